@@ -1,0 +1,12 @@
+# The two commands of the README:
+#   make app   set up (.venv, Debian packages) and launch the app on the shipped default model
+#   make test  set up and run the whole test suite
+.PHONY: setup app test bench
+setup:
+	bash scripts/setup.sh
+app: setup
+	.venv/bin/python app.py
+test: setup
+	.venv/bin/python -m pytest -q
+bench: setup
+	.venv/bin/python -m cgvu bench

@@ -1,0 +1,376 @@
+"""BVH text <-> (Skeleton, Motion), lossless, for any skeleton.
+
+Supported: any joint count, any channels per joint (typically 6 on the root and 3 elsewhere), any
+Euler order per joint (read from its CHANNELS line), End Site offsets (``End Site`` or ``End site``,
+the spelling is kept), any frame time. Values are kept exactly as parsed (float64, degrees and the
+file's length unit); writing uses the input's printed precision, so read -> write -> read returns
+the same hierarchy and the same channel values.
+
+No torch and no rotations here: see ``cgvu.skeleton`` for forward kinematics and
+``cgvu.motion`` for the pose representation.
+"""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cgvu.io import atomic_write_text
+
+POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
+VALID_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
+
+
+class BVHError(ValueError):
+    """A BVH file that cannot be parsed; the message names the file and line."""
+
+
+@dataclass
+class Skeleton:
+    """A joint hierarchy, in file (depth-first) order; parents always precede children.
+
+    names:     (J,) joint names
+    parents:   (J,) parent index, -1 for the root
+    offsets:   (J, 3) OFFSET of each joint relative to its parent (file units, cm in our data)
+    channels:  per joint the tuple of channel names, in file order
+    end_sites: per joint the End Site OFFSET (3,) or None
+    end_site_keyword: ``"End Site"`` or ``"End site"``, as the file spelled it
+    """
+
+    names: list[str]
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: list[tuple[str, ...]]
+    end_sites: list[np.ndarray | None]
+    end_site_keyword: str = "End Site"
+
+    def __post_init__(self):
+        self.parents = np.asarray(self.parents, dtype=np.int64)
+        self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
+        n = len(self.names)
+        if not (len(self.parents) == len(self.offsets) == len(self.channels) == len(self.end_sites) == n):
+            raise ValueError("skeleton fields must all have one entry per joint")
+        for j, p in enumerate(self.parents):
+            if (j == 0) != (p == -1) or p >= j:
+                raise ValueError(f"joint {self.names[j]!r}: parent index {p} must precede it (root first)")
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_channels(self) -> int:
+        return sum(len(c) for c in self.channels)
+
+    def channel_slices(self) -> list[slice]:
+        """Per joint the slice of its channels in a motion frame."""
+        out, start = [], 0
+        for ch in self.channels:
+            out.append(slice(start, start + len(ch)))
+            start += len(ch)
+        return out
+
+    def rotation_order(self, j: int) -> str:
+        """Intrinsic Euler order of joint j, e.g. ``"ZXY"``, from its CHANNELS line."""
+        order = "".join(c[0] for c in self.channels[j] if c in ROTATION_CHANNELS)
+        if len(order) != 3:
+            raise ValueError(f"joint {self.names[j]!r} has {len(order)} rotation channels, need 3")
+        return order
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no joint named {name!r} in this skeleton") from None
+
+    def signature(self) -> dict:
+        """A JSON-able description that identifies the skeleton (checkpoint compatibility)."""
+        return {
+            "names": list(self.names),
+            "parents": self.parents.tolist(),
+            "offsets": self.offsets.round(6).tolist(),
+            "channels": [list(c) for c in self.channels],
+            "end_sites": [None if e is None else np.round(e, 6).tolist() for e in self.end_sites],
+            "end_site_keyword": self.end_site_keyword,
+        }
+
+    @classmethod
+    def from_signature(cls, sig: dict) -> "Skeleton":
+        return cls(
+            names=list(sig["names"]),
+            parents=np.array(sig["parents"]),
+            offsets=np.array(sig["offsets"], dtype=np.float64),
+            channels=[tuple(c) for c in sig["channels"]],
+            end_sites=[None if e is None else np.array(e, dtype=np.float64) for e in sig["end_sites"]],
+            end_site_keyword=sig.get("end_site_keyword", "End Site"),
+        )
+
+    def same_as(self, other: "Skeleton") -> bool:
+        return (
+            self.names == other.names
+            and np.array_equal(self.parents, other.parents)
+            and self.channels == other.channels
+            and np.allclose(self.offsets, other.offsets, atol=1e-5)
+        )
+
+
+@dataclass
+class Motion:
+    """Channel values of every frame, exactly as in the file.
+
+    values: (T, C) float64, C = skeleton.n_channels, degrees for rotations, file units for positions
+    frame_time: seconds per frame (1 / fps)
+    decimals: printed precision of the values (None = shortest exact repr)
+    """
+
+    skeleton: Skeleton
+    values: np.ndarray
+    frame_time: float
+    decimals: int | None = 6
+    frame_time_text: str | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self.values = np.asarray(self.values, dtype=np.float64)
+        if self.values.ndim != 2 or self.values.shape[1] != self.skeleton.n_channels:
+            raise ValueError(
+                f"motion values must be (frames, {self.skeleton.n_channels}), got {self.values.shape}"
+            )
+        if not self.frame_time > 0:
+            raise ValueError(f"frame time must be positive, got {self.frame_time}")
+
+    @property
+    def n_frames(self) -> int:
+        return self.values.shape[0]
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.frame_time
+
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def _decimals_of(tokens: list[str]) -> int | None:
+    """Printed precision of number tokens: the most decimals seen; None if any uses an exponent."""
+    most = 0
+    for t in tokens:
+        if "e" in t or "E" in t:
+            return None
+        if "." in t:
+            most = max(most, len(t) - t.index(".") - 1)
+    return most if most <= 9 else None
+
+
+def parse(text: str, source: str = "<string>") -> Motion:
+    """Parse BVH text. Raises BVHError naming ``source`` and the line for malformed input."""
+    lines = text.splitlines()
+
+    def fail(lineno: int, msg: str):
+        raise BVHError(f"{source}, line {lineno}: {msg}")
+
+    names, parents, offsets, channels, end_sites = [], [], [], [], []
+    end_kw = "End Site"
+    stack: list[int] = []  # joint indices; -2 marks an End Site block
+    i = 0
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    if i >= len(lines) or lines[i].strip() != "HIERARCHY":
+        fail(i + 1, "expected 'HIERARCHY' at the start of a BVH file")
+    i += 1
+    pending = None  # ('joint', idx) or ('end', parent_idx) awaiting '{'
+    while i < len(lines):
+        raw = lines[i].strip()
+        i += 1
+        if not raw:
+            continue
+        tok = raw.split()
+        key = tok[0]
+        if key in ("ROOT", "JOINT"):
+            if len(tok) < 2:
+                fail(i, f"{key} without a joint name")
+            if key == "ROOT" and (names or stack):
+                fail(i, "only one ROOT is supported")
+            if key == "JOINT" and not stack:
+                fail(i, "JOINT outside of any joint block")
+            parent = stack[-1] if stack else -1
+            if parent == -2:
+                fail(i, "JOINT inside an End Site block")
+            names.append(" ".join(tok[1:]))
+            parents.append(parent)
+            offsets.append(None)
+            channels.append(None)
+            end_sites.append(None)
+            pending = ("joint", len(names) - 1)
+        elif key == "End":
+            if not stack or stack[-1] < 0:
+                fail(i, "End Site outside of a joint block")
+            end_kw = raw
+            if raw.lower() != "end site":
+                fail(i, f"expected 'End Site', got {raw!r}")
+            pending = ("end", stack[-1])
+        elif key == "{":
+            if pending is None:
+                fail(i, "'{' without a preceding ROOT, JOINT or End Site")
+            stack.append(pending[1] if pending[0] == "joint" else -2)
+            if pending[0] == "end":
+                stack[-1] = -2
+                end_parent = pending[1]
+            pending = None
+        elif key == "}":
+            if not stack:
+                fail(i, "unbalanced '}'")
+            top = stack.pop()
+            if top >= 0 and (offsets[top] is None):
+                fail(i, f"joint {names[top]!r} has no OFFSET")
+            if not stack:
+                break
+        elif key == "OFFSET":
+            if len(tok) != 4:
+                fail(i, f"OFFSET needs 3 numbers, got {len(tok) - 1}")
+            try:
+                vec = np.array([float(t) for t in tok[1:]])
+            except ValueError:
+                fail(i, f"OFFSET values must be numbers, got {tok[1:]}")
+            if not stack:
+                fail(i, "OFFSET outside of a block")
+            if stack[-1] == -2:
+                end_sites[end_parent] = vec
+            else:
+                offsets[stack[-1]] = vec
+        elif key == "CHANNELS":
+            if not stack or stack[-1] < 0:
+                fail(i, "CHANNELS outside of a joint block")
+            try:
+                n = int(tok[1])
+            except (IndexError, ValueError):
+                fail(i, "CHANNELS needs a count")
+            chans = tuple(tok[2:])
+            if len(chans) != n:
+                fail(i, f"CHANNELS says {n} channels but lists {len(chans)}")
+            bad = [c for c in chans if c not in VALID_CHANNELS]
+            if bad:
+                fail(i, f"unknown channel name(s) {bad}; expected some of {VALID_CHANNELS}")
+            channels[stack[-1]] = chans
+        else:
+            fail(i, f"unexpected {key!r} in HIERARCHY")
+    else:
+        fail(len(lines), "file ends inside the HIERARCHY (unbalanced braces)")
+    if not names:
+        fail(i, "no ROOT joint")
+    for j, c in enumerate(channels):
+        if c is None:
+            channels[j] = ()
+    # MOTION section
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    if i >= len(lines) or lines[i].strip() != "MOTION":
+        fail(i + 1, "expected 'MOTION' after the hierarchy")
+    i += 1
+    m = re.match(r"^\s*Frames:\s*(\d+)\s*$", lines[i]) if i < len(lines) else None
+    if not m:
+        fail(i + 1, "expected 'Frames: <count>'")
+    n_frames = int(m.group(1))
+    i += 1
+    m = re.match(rf"^\s*Frame Time:\s*({_NUM})\s*$", lines[i]) if i < len(lines) else None
+    if not m:
+        fail(i + 1, "expected 'Frame Time: <seconds>'")
+    frame_time_text = m.group(1)
+    frame_time = float(frame_time_text)
+    if frame_time <= 0:
+        fail(i + 1, f"Frame Time must be positive, got {frame_time}")
+    i += 1
+    skel = Skeleton(names, parents, offsets, channels, end_sites, end_kw)
+    n_ch = skel.n_channels
+    body = [ln for ln in lines[i:] if ln.strip()]
+    if len(body) < n_frames:
+        fail(len(lines), f"file is truncated: header says {n_frames} frames, found {len(body)}")
+    if len(body) > n_frames:
+        fail(i + n_frames + 1, f"header says {n_frames} frames but there are {len(body)} frame lines")
+    tokens = " ".join(body).split()
+    if len(tokens) != n_frames * n_ch:
+        # find the offending line for a precise message
+        for k, ln in enumerate(body):
+            if len(ln.split()) != n_ch:
+                fail(i + 1 + k, f"frame {k} has {len(ln.split())} values, expected {n_ch}")
+    try:
+        values = np.array(tokens, dtype=np.float64).reshape(n_frames, n_ch)
+    except ValueError:
+        for k, ln in enumerate(body):
+            try:
+                np.array(ln.split(), dtype=np.float64)
+            except ValueError:
+                fail(i + 1 + k, f"frame {k} holds a value that is not a number")
+        raise
+    if not np.isfinite(values).all():
+        k = int(np.argwhere(~np.isfinite(values))[0, 0])
+        fail(i + 1 + k, f"frame {k} holds a non-finite value")
+    decimals = _decimals_of(body[0].split() + body[-1].split()) if body else 6
+    return Motion(skel, values, frame_time, decimals=decimals, frame_time_text=frame_time_text)
+
+
+def read(path: str | os.PathLike) -> Motion:
+    """Read a BVH file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"BVH file not found: {path}") from None
+    except UnicodeDecodeError as e:
+        raise BVHError(f"{path}: not a text BVH file ({e})") from None
+    return parse(text, source=str(path))
+
+
+def _fmt(x: np.ndarray, decimals: int | None) -> str:
+    return repr(float(x)) if decimals is None else f"{x:.{decimals}f}"
+
+
+def dumps(motion: Motion, decimals: int | None | str = "same") -> str:
+    """BVH text for ``motion``; ``decimals="same"`` keeps the motion's printed precision."""
+    if decimals == "same":
+        decimals = motion.decimals
+    sk = motion.skeleton
+    out = ["HIERARCHY"]
+    children: dict[int, list[int]] = {j: [] for j in range(sk.n_joints)}
+    for j in range(1, sk.n_joints):
+        children[int(sk.parents[j])].append(j)
+
+    def offs(v):
+        return " ".join(_fmt(x, 6 if decimals is not None else None) for x in v)
+
+    def emit(j: int, depth: int):
+        ind = "\t" * depth
+        out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.names[j]}")
+        out.append(f"{ind}{{")
+        out.append(f"{ind}\tOFFSET {offs(sk.offsets[j])}")
+        if sk.channels[j]:
+            out.append(f"{ind}\tCHANNELS {len(sk.channels[j])} {' '.join(sk.channels[j])}")
+        for c in children[j]:
+            emit(c, depth + 1)
+        if sk.end_sites[j] is not None:
+            out.append(f"{ind}\t{sk.end_site_keyword}")
+            out.append(f"{ind}\t{{")
+            out.append(f"{ind}\t\tOFFSET {offs(sk.end_sites[j])}")
+            out.append(f"{ind}\t}}")
+        out.append(f"{ind}}}")
+
+    emit(0, 0)
+    out.append("MOTION")
+    out.append(f"Frames: {motion.n_frames}")
+    ft = motion.frame_time_text or f"{motion.frame_time:.6f}"
+    out.append(f"Frame Time: {ft}")
+    if decimals is None:
+        rows = (" ".join(map(repr, row)) for row in motion.values.tolist())
+    else:
+        fmt = " ".join([f"%.{decimals}f"] * motion.values.shape[1])
+        rows = (fmt % tuple(row) for row in motion.values.tolist())
+    out.extend(rows)
+    return "\n".join(out) + "\n"
+
+
+def write(motion: Motion, path: str | os.PathLike, decimals: int | None | str = "same") -> Path:
+    """Write ``motion`` to ``path`` atomically (no partial file on failure)."""
+    return atomic_write_text(path, dumps(motion, decimals))

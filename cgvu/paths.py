@@ -1,0 +1,49 @@
+"""Where things live: the shared third-party data (read by path, never copied into the repo), the
+local cache, and the shipped assets.
+
+``CGVU_SHARED_DATA`` overrides the shared data folder (default ``<repo>/../shared/data``);
+``CGVU_CACHE`` the cache folder (default ``<repo>/.cache``, git-ignored).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+ASSETS = REPO_ROOT / "assets"
+DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
+
+
+def shared_data_dir() -> Path:
+    return Path(os.environ.get("CGVU_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")).resolve()
+
+
+def cache_dir() -> Path:
+    p = Path(os.environ.get("CGVU_CACHE", REPO_ROOT / ".cache"))
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def genea_format_dir() -> Path:
+    return shared_data_dir() / "genea2020_format"
+
+
+def seg_dir() -> Path:
+    """The unpacked official SeG release (``.../SeG_dataset`` with ``bvh/`` and ``SeG_list.xlsx``),
+    unpacked from ``SeG_dataset.tar.xz`` into the cache on first use."""
+    target = cache_dir() / "seg"
+    root = target / "SeG_dataset"
+    if (root / "SeG_list.xlsx").is_file() and (root / "bvh").is_dir():
+        return root
+    archive = shared_data_dir() / "SeG_dataset.tar.xz"
+    if not archive.is_file():
+        raise FileNotFoundError(
+            f"SeG archive not found at {archive}; set CGVU_SHARED_DATA to the folder that holds it")
+    tmp = target.with_name("seg.partial")
+    subprocess.run(["rm", "-rf", str(tmp)], check=True)
+    tmp.mkdir(parents=True)
+    subprocess.run(["tar", "-xJf", str(archive), "-C", str(tmp)], check=True)
+    subprocess.run(["rm", "-rf", str(target)], check=True)
+    tmp.rename(target)
+    return root

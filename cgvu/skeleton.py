@@ -1,0 +1,130 @@
+"""Forward kinematics and the pose representation on top of a BVH skeleton.
+
+A pose here is (root position (3,), per-joint local rotation matrices (J, 3, 3)). Joint positions
+follow the BVH rule: ``p_j = p_parent + G_parent @ offset_j`` and ``G_j = G_parent @ R_j``, with the
+root placed at its position channels (plus its OFFSET). Vectorised over frames; the only Python
+loop is over joints (tens), never over frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from cgvu import rotations
+from cgvu.bvh import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
+
+
+def motion_to_pose(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """-> root position (T, 3) in file units, local rotations (T, J, 3, 3)."""
+    sk = motion.skeleton
+    T = motion.n_frames
+    rot = np.empty((T, sk.n_joints, 3, 3))
+    root_pos = np.zeros((T, 3))
+    for j, sl in enumerate(sk.channel_slices()):
+        chans = sk.channels[j]
+        vals = motion.values[:, sl]
+        rot_idx = [k for k, c in enumerate(chans) if c in ROTATION_CHANNELS]
+        if len(rot_idx) == 3:
+            rot[:, j] = rotations.euler_to_matrix(np.deg2rad(vals[:, rot_idx]), sk.rotation_order(j))
+        elif not rot_idx:
+            rot[:, j] = np.eye(3)
+        else:
+            raise ValueError(f"joint {sk.names[j]!r} has {len(rot_idx)} rotation channels; need 0 or 3")
+        if j == 0:
+            for k, c in enumerate(chans):
+                if c in POSITION_CHANNELS:
+                    root_pos[:, POSITION_CHANNELS.index(c)] = vals[:, k]
+    return root_pos, rot
+
+
+def pose_to_motion(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, frame_time: float,
+                   decimals: int | None = 6) -> Motion:
+    """Inverse of :func:`motion_to_pose`: (T, 3), (T, J, 3, 3) -> Motion in the skeleton's layout.
+
+    Position channels of non-root joints (rare) are filled with the joint's OFFSET, their rest value.
+    """
+    T = rot.shape[0]
+    if rot.shape[1:] != (skeleton.n_joints, 3, 3):
+        raise ValueError(f"rotations must be (T, {skeleton.n_joints}, 3, 3), got {rot.shape}")
+    values = np.zeros((T, skeleton.n_channels))
+    for j, sl in enumerate(skeleton.channel_slices()):
+        chans = skeleton.channels[j]
+        block = np.zeros((T, len(chans)))
+        rot_idx = [k for k, c in enumerate(chans) if c in ROTATION_CHANNELS]
+        if len(rot_idx) == 3:
+            block[:, rot_idx] = np.rad2deg(rotations.matrix_to_euler(rot[:, j], skeleton.rotation_order(j)))
+        for k, c in enumerate(chans):
+            if c in POSITION_CHANNELS:
+                axis = POSITION_CHANNELS.index(c)
+                block[:, k] = root_pos[:, axis] if j == 0 else skeleton.offsets[j, axis]
+        values[:, sl] = block
+    return Motion(skeleton, values, frame_time, decimals=decimals)
+
+
+def forward_kinematics(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray,
+                       end_sites: bool = False) -> np.ndarray:
+    """Global joint positions (T, J, 3) (file units; cm for our data).
+
+    With ``end_sites=True`` the End Site positions are appended after the J joints, in joint order
+    (see :func:`end_site_parents`).
+    """
+    T, J = rot.shape[:2]
+    glob = np.empty_like(rot)
+    pos = np.empty((T, J, 3))
+    for j in range(J):
+        p = skeleton.parents[j]
+        if p < 0:
+            glob[:, j] = rot[:, j]
+            pos[:, j] = root_pos + skeleton.offsets[j]
+        else:
+            glob[:, j] = glob[:, p] @ rot[:, j]
+            pos[:, j] = pos[:, p] + glob[:, p] @ skeleton.offsets[j]
+    if not end_sites:
+        return pos
+    ends = [pos[:, j] + glob[:, j] @ e for j, e in enumerate(skeleton.end_sites) if e is not None]
+    return np.concatenate([pos, np.stack(ends, axis=1)], axis=1) if ends else pos
+
+
+def end_site_parents(skeleton: Skeleton) -> list[int]:
+    """Joint index owning each End Site, in the order forward_kinematics appends them."""
+    return [j for j, e in enumerate(skeleton.end_sites) if e is not None]
+
+
+def motion_positions(motion: Motion) -> np.ndarray:
+    """Joint positions (T, J, 3) of a BVH motion."""
+    return forward_kinematics(motion.skeleton, *motion_to_pose(motion))
+
+
+def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out: float,
+                  phase: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a pose sequence from ``fps_in`` to ``fps_out``.
+
+    Method (documented choice): when ``fps_in`` is an integer multiple ``m`` of ``fps_out`` (60 -> 20,
+    the GENEA 2020 convention) keep every m-th frame starting at ``phase`` (0 <= phase < m; the
+    phase-shifted copies serve as augmentation, as in StyleGestures). Otherwise sample at times
+    k / fps_out (k = 0, 1, ... while inside the clip), rotations by per-joint quaternion slerp and
+    root positions linearly.
+    """
+    T = rot.shape[0]
+    ratio = fps_in / fps_out
+    m = round(ratio)
+    if m >= 1 and abs(ratio - m) < 1e-3 * m:  # 0.016667 s is 60 fps to printed precision
+        if not 0 <= phase < m:
+            raise ValueError(f"phase must be in [0, {m}), got {phase}")
+        return root_pos[phase::m], rot[phase::m]
+    if phase:
+        raise ValueError("phase applies only to integer frame-rate ratios")
+    duration = (T - 1) / fps_in
+    t_out = np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out
+    t_in = np.arange(T) / fps_in
+    new_rot = np.empty((len(t_out), rot.shape[1], 3, 3))
+    for j in range(rot.shape[1]):
+        new_rot[:, j] = Slerp(t_in, Rotation.from_matrix(rot[:, j]))(t_out).as_matrix()
+    new_root = np.stack([np.interp(t_out, t_in, root_pos[:, a]) for a in range(3)], axis=1)
+    return new_root, new_rot
+
+
+def resample_motion(motion: Motion, fps_out: float, phase: int = 0) -> Motion:
+    """A Motion at ``fps_out`` (see :func:`resample_pose` for the method)."""
+    root, rot = resample_pose(*motion_to_pose(motion), motion.fps, fps_out, phase)
+    return pose_to_motion(motion.skeleton, root, rot, 1.0 / fps_out, decimals=motion.decimals)

@@ -1,0 +1,208 @@
+"""Word-timed transcripts: the GENEA 2020 JSON layout, plain text and Praat TextGrid.
+
+This is the one place that maps seconds to frames. Frame ``i`` (20 fps) stands for time
+``i / 20`` s (see ``cgvu.audio``); a word *covers* frame ``i`` when ``start_s <= i / 20 < end_s``.
+Worked example: the word "deep" from 0.40 s to 0.80 s covers frames 8..15 (0.40, 0.45, ..., 0.75);
+frame 16 (0.80 s) belongs to the next word if one starts there, otherwise to no word.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+WORDS_SOURCES = ("given", "aligned", "estimated", "recognised")
+
+
+class TranscriptError(ValueError):
+    """A transcript that cannot be used; the message names the file, field and what was expected."""
+
+
+@dataclass(frozen=True)
+class Word:
+    word: str
+    start_s: float
+    end_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _seconds(value, where: str) -> float:
+    """GENEA / Google times look like "0.400s"; plain numbers are accepted too."""
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*s?\s*", value)
+        if m:
+            return float(m.group(1))
+    raise TranscriptError(f"{where}: expected a time like \"0.400s\", got {value!r}")
+
+
+def read_genea_json(path: str | os.PathLike) -> list[Word]:
+    """GENEA 2020 ``Transcripts/*.json``: a list of results, each ``alternatives[0].words`` holding
+    ``{"start_time": "0.400s", "end_time": "0.800s", "word": "deep"}``."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise TranscriptError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    if isinstance(data, dict) and "results" in data:  # raw Google response wrapper
+        data = data["results"]
+    if not isinstance(data, list):
+        raise TranscriptError(f"{path}: expected a JSON list of results, got {type(data).__name__}")
+    words = []
+    for r, result in enumerate(data):
+        try:
+            items = result["alternatives"][0]["words"]
+        except (KeyError, IndexError, TypeError):
+            raise TranscriptError(f"{path}: result {r} has no alternatives[0].words") from None
+        for w, item in enumerate(items):
+            where = f"{path}: result {r}, word {w}"
+            if not isinstance(item, dict) or "word" not in item:
+                raise TranscriptError(f"{where}: expected an object with 'word', 'start_time', 'end_time'")
+            words.append(Word(str(item["word"]), _seconds(item.get("start_time"), where + " start_time"),
+                              _seconds(item.get("end_time"), where + " end_time")))
+    return validate(words, str(path))
+
+
+def write_genea_json(path: str | os.PathLike, words: list[Word]) -> Path:
+    from cgvu.io import atomic_write_text
+
+    payload = [{"alternatives": [{"transcript": " ".join(w.word for w in words), "words": [
+        {"start_time": f"{w.start_s:.3f}s", "end_time": f"{w.end_s:.3f}s", "word": w.word} for w in words]}]}]
+    return atomic_write_text(path, json.dumps(payload, indent=1))
+
+
+def read_textgrid(path: str | os.PathLike, tier: str | None = None) -> list[Word]:
+    """Praat TextGrid (long or short text format). Uses the tier named ``tier``, else one named
+    "words" (any case), else the first interval tier. Empty intervals are pauses and are skipped."""
+    path = Path(path)
+    text = path.read_text(encoding="utf-8-sig", errors="strict")
+    if "ooTextFile" not in text[:200]:
+        raise TranscriptError(f"{path}: not a Praat TextGrid (no 'ooTextFile' header)")
+    tokens = re.findall(r'"(?:[^"]|"")*"|[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?|<exists>', text)
+    # Walk tokens: after the file header come xmin xmax <exists> ntiers, then per tier:
+    # class name xmin xmax n, then n x (xmin xmax text).
+    try:
+        i = tokens.index('"IntervalTier"') if '"IntervalTier"' in tokens else tokens.index('"TextTier"')
+    except ValueError:
+        raise TranscriptError(f"{path}: no tiers found") from None
+    tiers = {}
+    while i < len(tokens):
+        cls = tokens[i].strip('"')
+        name = tokens[i + 1].strip('"').replace('""', '"')
+        n = int(float(tokens[i + 4]))
+        i += 5
+        if cls == "IntervalTier":
+            items = [(float(tokens[i + 3 * k]), float(tokens[i + 3 * k + 1]), tokens[i + 3 * k + 2][1:-1].replace('""', '"'))
+                     for k in range(n)]
+            i += 3 * n
+            tiers.setdefault(name, items)
+        else:  # TextTier: points, skip
+            i += 2 * n
+        while i < len(tokens) and tokens[i] not in ('"IntervalTier"', '"TextTier"'):
+            i += 1
+    if not tiers:
+        raise TranscriptError(f"{path}: no interval tier found")
+    if tier is not None:
+        if tier not in tiers:
+            raise TranscriptError(f"{path}: no tier named {tier!r}; tiers are {list(tiers)}")
+        chosen = tiers[tier]
+    else:
+        named = [k for k in tiers if k.lower() in ("words", "word")]
+        chosen = tiers[named[0] if named else next(iter(tiers))]
+    words = [Word(t.strip(), a, b) for a, b, t in chosen if t.strip()]
+    return validate(words, str(path))
+
+
+def write_textgrid(path: str | os.PathLike, words: list[Word], duration_s: float) -> Path:
+    from cgvu.io import atomic_write_text
+
+    ivs, t = [], 0.0
+    for w in words:
+        if w.start_s > t + 1e-9:
+            ivs.append((t, w.start_s, ""))
+        ivs.append((w.start_s, w.end_s, w.word))
+        t = w.end_s
+    if duration_s > t + 1e-9:
+        ivs.append((t, duration_s, ""))
+    lines = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", "xmin = 0", f"xmax = {duration_s}",
+             "tiers? <exists>", "size = 1", "item []:", "    item [1]:", '        class = "IntervalTier"',
+             '        name = "words"', "        xmin = 0", f"        xmax = {duration_s}",
+             f"        intervals: size = {len(ivs)}"]
+    for k, (a, b, txt) in enumerate(ivs, 1):
+        lines += [f"        intervals [{k}]:", f"            xmin = {a}", f"            xmax = {b}",
+                  f'            text = "{txt}"']
+    return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_plain_text(path: str | os.PathLike) -> str:
+    """A plain transcript file: its words, whitespace-normalised (no timings)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise TranscriptError(f"{path}: not UTF-8 text") from None
+    return normalise_text(text, str(path))
+
+
+def normalise_text(text: str, source: str = "text") -> str:
+    text = " ".join(text.split())
+    if not text:
+        raise TranscriptError(f"{source}: the text is empty")
+    return text
+
+
+def tokenize(text: str) -> list[str]:
+    """Words of a plain text: letters, digits and inner apostrophes; punctuation dropped."""
+    return re.findall(r"[\w]+(?:['’][\w]+)*", text)
+
+
+def read_transcript(path: str | os.PathLike) -> list[Word]:
+    """A timed transcript by extension: ``.json`` (GENEA 2020) or ``.TextGrid``."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".json":
+        return read_genea_json(path)
+    if suffix == ".textgrid":
+        return read_textgrid(path)
+    raise TranscriptError(f"{path}: unknown transcript format {suffix!r}; expected .json (GENEA 2020) or .TextGrid")
+
+
+def validate(words: list[Word], source: str, duration_s: float | None = None, tolerance_s: float = 0.25) -> list[Word]:
+    """Check times are non-negative, each word ends after it starts, words are in order, and (with
+    ``duration_s``) nothing runs past the audio by more than ``tolerance_s``."""
+    prev_start = 0.0
+    for k, w in enumerate(words):
+        if not w.word:
+            raise TranscriptError(f"{source}: word {k} is empty")
+        if w.start_s < 0 or w.end_s < w.start_s:
+            raise TranscriptError(f"{source}: word {k} ({w.word!r}) has start {w.start_s} s and end {w.end_s} s")
+        if w.start_s + 1e-6 < prev_start:
+            raise TranscriptError(f"{source}: word {k} ({w.word!r}) starts before the previous word")
+        prev_start = w.start_s
+        if duration_s is not None and w.end_s > duration_s + tolerance_s:
+            raise TranscriptError(
+                f"{source}: word {k} ({w.word!r}) ends at {w.end_s:.2f} s, past the end of the audio "
+                f"({duration_s:.2f} s)")
+    return words
+
+
+def frame_word_index(words: list[Word], n_frames: int, fps: int = 20) -> np.ndarray:
+    """(n_frames,) index of the word covering each frame, -1 where none does (vectorised)."""
+    t = np.arange(n_frames) / fps
+    if not words:
+        return np.full(n_frames, -1, dtype=np.int64)
+    starts = np.array([w.start_s for w in words])
+    ends = np.array([w.end_s for w in words])
+    k = np.searchsorted(starts, t + 1e-9, side="right") - 1  # last word starting at or before t
+    covered = (k >= 0) & (t < ends[np.clip(k, 0, None)] - 1e-9)
+    return np.where(covered, k, -1)
+
+
+def words_to_dicts(words: list[Word]) -> list[dict]:
+    return [w.to_dict() for w in words]

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Set up everything the app and the tests need on a fresh Debian 12 / Python 3.11 machine:
+# Debian packages (espeak-ng for speech synthesis, chromium for browser tests), then a
+# project-local virtual environment .venv/ with torch==2.13.0 pinned first (the CPU wheel).
+# Re-running is cheap: each step is skipped when already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_apt=()
+command -v espeak-ng >/dev/null || need_apt+=(espeak-ng)
+command -v chromium >/dev/null || need_apt+=(chromium)
+if ((${#need_apt[@]})); then
+  SUDO=""; [[ $(id -u) -eq 0 ]] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}"
+fi
+
+PY=${PYTHON:-python3}
+[[ -x .venv/bin/python ]] || "$PY" -m venv .venv
+stamp=.venv/.cgvu-setup-$(cat requirements.txt pyproject.toml | sha1sum | cut -c1-12)
+if [[ ! -f $stamp ]]; then
+  .venv/bin/pip install -q --upgrade pip
+  .venv/bin/pip install -q torch==2.13.0
+  .venv/bin/pip install -q -r requirements.txt
+  .venv/bin/pip install -q --no-deps -e .
+  rm -f .venv/.cgvu-setup-*
+  touch "$stamp"
+fi
