@@ -54,8 +54,8 @@ def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:
         raise AudioError(f"audio file not found: {path}")
     try:
         y, file_sr = sf.read(path, dtype="float32", always_2d=True)
-    except Exception:  # soundfile cannot read it (e.g. m4a): let ffmpeg try, it reports its own error
-        y, file_sr = _decode_with_ffmpeg(path)
+    except (sf.SoundFileError, RuntimeError):  # libsndfile cannot read it (e.g. m4a): ffmpeg tries,
+        y, file_sr = _decode_with_ffmpeg(path)    # and reports its own error
     if y.shape[0] == 0:
         raise AudioError(f"{path}: the audio is empty (0 samples)")
     y = y.mean(axis=1)
@@ -86,14 +86,23 @@ def n_frames(n_samples: int, sr: int = SAMPLE_RATE) -> int:
 
 
 def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
-    """(n_samples,) -> (n_frames, 27) float32 log-mel spectrogram at 20 fps."""
+    """(n_samples,) -> (n_frames, 27) float32 log-mel spectrogram at 20 fps.
+
+    Raises AudioError for empty input; a clip shorter than one frame (50 ms) gives (0, 27)."""
     import librosa
 
     if sr % FPS:
         raise ValueError(f"sample rate {sr} must be a multiple of {FPS}")
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim != 1:
+        raise ValueError(f"log_mel expects mono samples (n_samples,), got shape {y.shape}")
+    if y.size == 0:
+        raise AudioError("log_mel: the audio is empty (0 samples)")
     hop = sr // FPS
+    win = 2 * hop  # 100 ms window
+    n_fft = max(N_FFT, 1 << (win - 1).bit_length())  # N_FFT at 16 kHz; a power of 2 >= win above ~20 kHz
     mel = librosa.feature.melspectrogram(
-        y=np.asarray(y, dtype=np.float32), sr=sr, n_fft=N_FFT, hop_length=hop, win_length=2 * hop,
+        y=y, sr=sr, n_fft=n_fft, hop_length=hop, win_length=win,
         n_mels=N_MELS, fmax=FMAX,
     )  # (27, 1 + n // hop)
     return np.log(mel.T[: n_frames(len(y), sr)] + LOG_EPS).astype(np.float32)

@@ -2,7 +2,8 @@
 
 Supported: any joint count, any channels per joint (typically 6 on the root and 3 elsewhere), any
 Euler order per joint (read from its CHANNELS line), End Site offsets (``End Site`` or ``End site``,
-the spelling is kept), any frame time. Values are kept exactly as parsed (float64, degrees and the
+the spelling is kept; a file that mixes both is written with the first), any frame time (its
+printed text is kept). Values are kept exactly as parsed (float64, degrees and the
 file's length unit); writing uses the input's printed precision, so read -> write -> read returns
 the same hierarchy and the same channel values.
 
@@ -154,14 +155,18 @@ class Motion:
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 
-def _decimals_of(tokens: list[str]) -> int | None:
-    """Printed precision of number tokens: the most decimals seen; None if any uses an exponent."""
-    most = 0
-    for t in tokens:
-        if "e" in t or "E" in t:
-            return None
-        if "." in t:
-            most = max(most, len(t) - t.index(".") - 1)
+def _decimals_of(body_text: str) -> int | None:
+    """Printed precision of the number tokens in ``body_text``: the most decimals of any token (every
+    frame is scanned, not a sample); None (shortest exact repr) if a token uses an exponent or has
+    more than 9 decimals."""
+    if "e" in body_text or "E" in body_text:
+        return None
+    b = np.frombuffer(body_text.encode(), dtype=np.uint8)
+    dots = np.flatnonzero(b == ord("."))
+    if not dots.size:
+        return 0
+    stops = np.append(np.flatnonzero((b < ord("0")) | (b > ord("9"))), len(b))  # non-digits, then the end
+    most = int((stops[np.searchsorted(stops, dots, side="right")] - dots - 1).max())  # digits after each '.'
     return most if most <= 9 else None
 
 
@@ -173,7 +178,7 @@ def parse(text: str, source: str = "<string>") -> Motion:
         raise BVHError(f"{source}, line {lineno}: {msg}")
 
     names, parents, offsets, channels, end_sites = [], [], [], [], []
-    end_kw = "End Site"
+    end_kw, seen_end = "End Site", False
     stack: list[int] = []  # joint indices; -2 marks an End Site block
     i = 0
     while i < len(lines) and not lines[i].strip():
@@ -189,6 +194,9 @@ def parse(text: str, source: str = "<string>") -> Motion:
             continue
         tok = raw.split()
         key = tok[0]
+        if pending is not None and key != "{":
+            what = "End Site" if pending[0] == "end" else f"joint {names[pending[1]]!r}"
+            fail(i, f"expected '{{' to open {what}, got {raw!r}")
         if key in ("ROOT", "JOINT"):
             if len(tok) < 2:
                 fail(i, f"{key} without a joint name")
@@ -208,9 +216,12 @@ def parse(text: str, source: str = "<string>") -> Motion:
         elif key == "End":
             if not stack or stack[-1] < 0:
                 fail(i, "End Site outside of a joint block")
-            end_kw = raw
             if raw.lower() != "end site":
                 fail(i, f"expected 'End Site', got {raw!r}")
+            if end_sites[stack[-1]] is not None:
+                fail(i, f"joint {names[stack[-1]]!r} has a second End Site")
+            end_kw = end_kw if seen_end else raw  # a file mixing both spellings keeps its first
+            seen_end = True
             pending = ("end", stack[-1])
         elif key == "{":
             if pending is None:
@@ -226,6 +237,8 @@ def parse(text: str, source: str = "<string>") -> Motion:
             top = stack.pop()
             if top >= 0 and (offsets[top] is None):
                 fail(i, f"joint {names[top]!r} has no OFFSET")
+            if top == -2 and end_sites[end_parent] is None:
+                fail(i, f"End Site of joint {names[end_parent]!r} has no OFFSET")
             if not stack:
                 break
         elif key == "OFFSET":
@@ -255,6 +268,8 @@ def parse(text: str, source: str = "<string>") -> Motion:
             if bad:
                 fail(i, f"unknown channel name(s) {bad}; expected some of {VALID_CHANNELS}")
             channels[stack[-1]] = chans
+        elif key == "MOTION":
+            fail(i, f"MOTION inside the HIERARCHY: unbalanced braces ({len(stack)} block(s) still open)")
         else:
             fail(i, f"unexpected {key!r} in HIERARCHY")
     else:
@@ -267,6 +282,8 @@ def parse(text: str, source: str = "<string>") -> Motion:
     # MOTION section
     while i < len(lines) and not lines[i].strip():
         i += 1
+    if i < len(lines) and lines[i].strip() == "}":
+        fail(i + 1, "unbalanced '}' after the ROOT block closed")
     if i >= len(lines) or lines[i].strip() != "MOTION":
         fail(i + 1, "expected 'MOTION' after the hierarchy")
     i += 1
@@ -285,30 +302,30 @@ def parse(text: str, source: str = "<string>") -> Motion:
     i += 1
     skel = Skeleton(names, parents, offsets, channels, end_sites, end_kw)
     n_ch = skel.n_channels
-    body = [ln for ln in lines[i:] if ln.strip()]
-    if len(body) < n_frames:
-        fail(len(lines), f"file is truncated: header says {n_frames} frames, found {len(body)}")
-    if len(body) > n_frames:
-        fail(i + n_frames + 1, f"header says {n_frames} frames but there are {len(body)} frame lines")
-    tokens = " ".join(body).split()
-    if len(tokens) != n_frames * n_ch:
-        # find the offending line for a precise message
-        for k, ln in enumerate(body):
-            if len(ln.split()) != n_ch:
-                fail(i + 1 + k, f"frame {k} has {len(ln.split())} values, expected {n_ch}")
+    line_no = [k + 1 for k in range(i, len(lines)) if lines[k].strip()]  # 1-based, blank lines skipped
+    rows = [lines[k - 1].split() for k in line_no]  # (T,) token lists
+    if len(rows) < n_frames:
+        fail(len(lines), f"file is truncated: header says {n_frames} frames, found {len(rows)}")
+    if len(rows) > n_frames:
+        fail(line_no[n_frames], f"header says {n_frames} frames but there are {len(rows)} frame lines")
+    counts = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows))
+    wrong = np.flatnonzero(counts != n_ch)
+    if wrong.size:
+        k = int(wrong[0])
+        fail(line_no[k], f"frame {k} has {counts[k]} values, expected {n_ch}")
     try:
-        values = np.array(tokens, dtype=np.float64).reshape(n_frames, n_ch)
+        values = np.array([t for row in rows for t in row], dtype=np.float64).reshape(n_frames, n_ch)
     except ValueError:
-        for k, ln in enumerate(body):
+        for k, row in enumerate(rows):
             try:
-                np.array(ln.split(), dtype=np.float64)
+                np.array(row, dtype=np.float64)
             except ValueError:
-                fail(i + 1 + k, f"frame {k} holds a value that is not a number")
+                fail(line_no[k], f"frame {k} holds a value that is not a number")
         raise
     if not np.isfinite(values).all():
         k = int(np.argwhere(~np.isfinite(values))[0, 0])
-        fail(i + 1 + k, f"frame {k} holds a non-finite value")
-    decimals = _decimals_of(body[0].split() + body[-1].split()) if body else 6
+        fail(line_no[k], f"frame {k} holds a non-finite value")
+    decimals = _decimals_of("\n".join(lines[k - 1] for k in line_no)) if rows else 6
     return Motion(skel, values, frame_time, decimals=decimals, frame_time_text=frame_time_text)
 
 
@@ -316,7 +333,7 @@ def read(path: str | os.PathLike) -> Motion:
     """Read a BVH file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8", errors="strict")
+        text = path.read_text(encoding="utf-8-sig", errors="strict")
     except FileNotFoundError:
         raise FileNotFoundError(f"BVH file not found: {path}") from None
     except UnicodeDecodeError as e:
@@ -324,8 +341,11 @@ def read(path: str | os.PathLike) -> Motion:
     return parse(text, source=str(path))
 
 
-def _fmt(x: np.ndarray, decimals: int | None) -> str:
-    return repr(float(x)) if decimals is None else f"{x:.{decimals}f}"
+def _fmt_offset(x: float) -> str:
+    """An OFFSET number: 6 decimals when that reads back exactly, else the shortest exact repr."""
+    x = float(x)
+    text = f"{x:.6f}"
+    return text if float(text) == x else repr(x)
 
 
 def dumps(motion: Motion, decimals: int | None | str = "same") -> str:
@@ -339,7 +359,7 @@ def dumps(motion: Motion, decimals: int | None | str = "same") -> str:
         children[int(sk.parents[j])].append(j)
 
     def offs(v):
-        return " ".join(_fmt(x, 6 if decimals is not None else None) for x in v)
+        return " ".join(map(_fmt_offset, v))
 
     def emit(j: int, depth: int):
         ind = "\t" * depth

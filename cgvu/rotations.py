@@ -61,6 +61,8 @@ def matrix_to_euler(matrix: np.ndarray, order: str) -> np.ndarray:
 
 def matrix_to_6d(matrix):
     """(..., 3, 3) -> (..., 6): the first two rows (paper sec. 3.1). numpy or torch."""
+    if not isinstance(matrix, torch.Tensor):
+        matrix = np.asarray(matrix)
     if matrix.shape[-2:] != (3, 3):
         raise ValueError(f"rotation matrices must have shape (..., 3, 3), got {tuple(matrix.shape)}")
     return matrix[..., :2, :].reshape(*matrix.shape[:-2], 6)
@@ -72,7 +74,9 @@ def sixd_to_matrix(d6):
     Row 1 is normalised; row 2 has its row-1 component removed and is normalised; row 3 is
     row1 x row2, so the result is a proper rotation (det +1) for any non-degenerate input.
     """
-    if d6.shape[-1] != 6:
+    if not isinstance(d6, torch.Tensor):
+        d6 = np.asarray(d6, dtype=np.float64)
+    if d6.shape[-1:] != (6,):
         raise ValueError(f"6D rotations must have shape (..., 6), got {tuple(d6.shape)}")
     if isinstance(d6, torch.Tensor):
         a1, a2 = d6[..., :3], d6[..., 3:]
@@ -80,7 +84,6 @@ def sixd_to_matrix(d6):
         b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
         b3 = torch.cross(b1, b2, dim=-1)
         return torch.stack([b1, b2, b3], dim=-2)
-    d6 = np.asarray(d6, dtype=np.float64)
     a1, a2 = d6[..., :3], d6[..., 3:]
     b1 = a1 / np.maximum(np.linalg.norm(a1, axis=-1, keepdims=True), 1e-12)
     a2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1

@@ -43,9 +43,9 @@ def pose_to_motion(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, fr
 
     Position channels of non-root joints (rare) are filled with the joint's OFFSET, their rest value.
     """
+    root_pos, rot = np.asarray(root_pos), np.asarray(rot)
+    _check_pose(skeleton, root_pos, rot)
     T = rot.shape[0]
-    if rot.shape[1:] != (skeleton.n_joints, 3, 3):
-        raise ValueError(f"rotations must be (T, {skeleton.n_joints}, 3, 3), got {rot.shape}")
     values = np.zeros((T, skeleton.n_channels))
     for j, sl in enumerate(skeleton.channel_slices()):
         chans = skeleton.channels[j]
@@ -61,6 +61,15 @@ def pose_to_motion(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, fr
     return Motion(skeleton, values, frame_time, decimals=decimals)
 
 
+def _check_pose(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> None:
+    J = skeleton.n_joints
+    if rot.ndim != 4 or rot.shape[1:] != (J, 3, 3):
+        raise ValueError(f"rotations must be (T, {J}, 3, 3), got {tuple(rot.shape)}")
+    if root_pos.shape != (rot.shape[0], 3):
+        raise ValueError(f"root positions must be ({rot.shape[0]}, 3) to match the rotations, "
+                         f"got {tuple(root_pos.shape)}")
+
+
 def forward_kinematics(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray,
                        end_sites: bool = False) -> np.ndarray:
     """Global joint positions (T, J, 3) (file units; cm for our data).
@@ -68,6 +77,8 @@ def forward_kinematics(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray
     With ``end_sites=True`` the End Site positions are appended after the J joints, in joint order
     (see :func:`end_site_parents`).
     """
+    root_pos, rot = np.asarray(root_pos), np.asarray(rot)
+    _check_pose(skeleton, root_pos, rot)
     T, J = rot.shape[:2]
     glob = np.empty_like(rot)
     pos = np.empty((T, J, 3))
@@ -102,10 +113,15 @@ def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out:
     Method (documented choice): when ``fps_in`` is an integer multiple ``m`` of ``fps_out`` (60 -> 20,
     the GENEA 2020 convention) keep every m-th frame starting at ``phase`` (0 <= phase < m; the
     phase-shifted copies serve as augmentation, as in StyleGestures). Otherwise sample at times
-    k / fps_out (k = 0, 1, ... while inside the clip), rotations by per-joint quaternion slerp and
-    root positions linearly.
+    k / fps_out (k = 0, 1, ... while k / fps_out <= (T - 1) / fps_in, the time of the last input
+    frame), rotations by per-joint quaternion slerp and root positions linearly; both rules give the
+    same frames where both apply. An ``fps_in`` within 1e-4 of a whole number is taken as that number
+    (a printed ``Frame Time: 0.016667`` is 60 fps), so long clips do not drift.
     """
     T = rot.shape[0]
+    if not (fps_in > 0 and fps_out > 0):
+        raise ValueError(f"frame rates must be positive, got fps_in={fps_in}, fps_out={fps_out}")
+    fps_in = _nominal_fps(fps_in)
     ratio = fps_in / fps_out
     m = round(ratio)
     if m >= 1 and abs(ratio - m) < 1e-3 * m:  # 0.016667 s is 60 fps to printed precision
@@ -114,14 +130,23 @@ def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out:
         return root_pos[phase::m], rot[phase::m]
     if phase:
         raise ValueError("phase applies only to integer frame-rate ratios")
+    if T < 2:
+        return root_pos[:T].copy(), rot[:T].copy()
     duration = (T - 1) / fps_in
-    t_out = np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out
     t_in = np.arange(T) / fps_in
+    t_out = np.minimum(np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out, t_in[-1])
     new_rot = np.empty((len(t_out), rot.shape[1], 3, 3))
     for j in range(rot.shape[1]):
         new_rot[:, j] = Slerp(t_in, Rotation.from_matrix(rot[:, j]))(t_out).as_matrix()
     new_root = np.stack([np.interp(t_out, t_in, root_pos[:, a]) for a in range(3)], axis=1)
     return new_root, new_rot
+
+
+def _nominal_fps(fps: float) -> float:
+    """``fps``, or the whole number it is within 1e-4 (relative) of: frame times are printed with
+    6 decimals, so 1 / 0.016667 = 59.9988 stands for 60."""
+    whole = round(fps)
+    return float(whole) if whole >= 1 and abs(fps - whole) <= 1e-4 * fps else float(fps)
 
 
 def resample_motion(motion: Motion, fps_out: float, phase: int = 0) -> Motion:

@@ -34,7 +34,7 @@ class Word:
 
 def _seconds(value, where: str) -> float:
     """GENEA / Google times look like "0.400s"; plain numbers are accepted too."""
-    if isinstance(value, (int, float)):
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if isinstance(value, str):
         m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*s?\s*", value)
@@ -65,8 +65,11 @@ def read_genea_json(path: str | os.PathLike) -> list[Word]:
             where = f"{path}: result {r}, word {w}"
             if not isinstance(item, dict) or "word" not in item:
                 raise TranscriptError(f"{where}: expected an object with 'word', 'start_time', 'end_time'")
-            words.append(Word(str(item["word"]), _seconds(item.get("start_time"), where + " start_time"),
-                              _seconds(item.get("end_time"), where + " end_time")))
+            # GENEA 2020 files spell the keys start_time/end_time; Google's REST JSON startTime/endTime
+            start = item.get("start_time", item.get("startTime"))
+            end = item.get("end_time", item.get("endTime"))
+            words.append(Word(str(item["word"]), _seconds(start, where + " start_time"),
+                              _seconds(end, where + " end_time")))
     return validate(words, str(path))
 
 
@@ -82,31 +85,42 @@ def read_textgrid(path: str | os.PathLike, tier: str | None = None) -> list[Word
     """Praat TextGrid (long or short text format). Uses the tier named ``tier``, else one named
     "words" (any case), else the first interval tier. Empty intervals are pauses and are skipped."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8-sig", errors="strict")
+    raw = path.read_bytes()
+    encoding = "utf-16" if raw[:2] in (b"\xff\xfe", b"\xfe\xff") else "utf-8-sig"  # Praat may write UTF-16
+    try:
+        text = raw.decode(encoding)
+    except UnicodeDecodeError:
+        raise TranscriptError(f"{path}: not a {encoding} text file") from None
     if "ooTextFile" not in text[:200]:
         raise TranscriptError(f"{path}: not a Praat TextGrid (no 'ooTextFile' header)")
-    tokens = re.findall(r'"(?:[^"]|"")*"|[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?|<exists>', text)
+    # Tokens: quoted strings ("" escapes a quote), numbers, <exists>, and the long format's "[k]"
+    # indices, which are dropped so that they are not read as numbers.
+    tokens = [t for t in re.findall(r'"(?:[^"]|"")*"|\[\s*\d*\s*\]|[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?|<exists>', text)
+              if not t.startswith("[")]
     # Walk tokens: after the file header come xmin xmax <exists> ntiers, then per tier:
-    # class name xmin xmax n, then n x (xmin xmax text).
-    try:
-        i = tokens.index('"IntervalTier"') if '"IntervalTier"' in tokens else tokens.index('"TextTier"')
-    except ValueError:
-        raise TranscriptError(f"{path}: no tiers found") from None
+    # class name xmin xmax n, then n x (xmin xmax text) for an IntervalTier, n x (time mark) for a TextTier.
+    starts = [k for k, t in enumerate(tokens) if t in ('"IntervalTier"', '"TextTier"')]
+    if not starts:
+        raise TranscriptError(f"{path}: no tiers found")
+    i = starts[0]
     tiers = {}
-    while i < len(tokens):
-        cls = tokens[i].strip('"')
-        name = tokens[i + 1].strip('"').replace('""', '"')
-        n = int(float(tokens[i + 4]))
-        i += 5
-        if cls == "IntervalTier":
-            items = [(float(tokens[i + 3 * k]), float(tokens[i + 3 * k + 1]), tokens[i + 3 * k + 2][1:-1].replace('""', '"'))
-                     for k in range(n)]
-            i += 3 * n
-            tiers.setdefault(name, items)
-        else:  # TextTier: points, skip
-            i += 2 * n
-        while i < len(tokens) and tokens[i] not in ('"IntervalTier"', '"TextTier"'):
-            i += 1
+    try:
+        while i < len(tokens):
+            cls = tokens[i].strip('"')
+            name = tokens[i + 1][1:-1].replace('""', '"')
+            n = int(float(tokens[i + 4]))
+            i += 5
+            if cls == "IntervalTier":
+                items = [(float(tokens[i + 3 * k]), float(tokens[i + 3 * k + 1]),
+                          _unquote(tokens[i + 3 * k + 2])) for k in range(n)]
+                i += 3 * n
+                tiers.setdefault(name, items)
+            else:  # TextTier: points, skip
+                i += 2 * n
+            while i < len(tokens) and tokens[i] not in ('"IntervalTier"', '"TextTier"'):
+                i += 1
+    except (IndexError, ValueError) as e:
+        raise TranscriptError(f"{path}: malformed TextGrid tier near token {i} ({e})") from None
     if not tiers:
         raise TranscriptError(f"{path}: no interval tier found")
     if tier is not None:
@@ -118,6 +132,12 @@ def read_textgrid(path: str | os.PathLike, tier: str | None = None) -> list[Word
         chosen = tiers[named[0] if named else next(iter(tiers))]
     words = [Word(t.strip(), a, b) for a, b, t in chosen if t.strip()]
     return validate(words, str(path))
+
+
+def _unquote(token: str) -> str:
+    if len(token) < 2 or token[0] != '"' or token[-1] != '"':
+        raise ValueError(f"expected a quoted interval text, got {token!r}")
+    return token[1:-1].replace('""', '"')
 
 
 def write_textgrid(path: str | os.PathLike, words: list[Word], duration_s: float) -> Path:
@@ -137,7 +157,7 @@ def write_textgrid(path: str | os.PathLike, words: list[Word], duration_s: float
              f"        intervals: size = {len(ivs)}"]
     for k, (a, b, txt) in enumerate(ivs, 1):
         lines += [f"        intervals [{k}]:", f"            xmin = {a}", f"            xmax = {b}",
-                  f'            text = "{txt}"']
+                  '            text = "{}"'.format(txt.replace('"', '""'))]
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -180,7 +200,7 @@ def validate(words: list[Word], source: str, duration_s: float | None = None, to
     for k, w in enumerate(words):
         if not w.word:
             raise TranscriptError(f"{source}: word {k} is empty")
-        if w.start_s < 0 or w.end_s < w.start_s:
+        if not (np.isfinite(w.start_s) and np.isfinite(w.end_s)) or w.start_s < 0 or w.end_s < w.start_s:
             raise TranscriptError(f"{source}: word {k} ({w.word!r}) has start {w.start_s} s and end {w.end_s} s")
         if w.start_s + 1e-6 < prev_start:
             raise TranscriptError(f"{source}: word {k} ({w.word!r}) starts before the previous word")

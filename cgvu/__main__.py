@@ -1,0 +1,3 @@
+from cgvu.cli import main
+
+raise SystemExit(main())

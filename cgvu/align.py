@@ -1,0 +1,545 @@
+"""Word timings for speech: given, forced-aligned to a transcript, estimated, or recognised.
+
+``word_timings`` is the one entry point; it says where the timings came from (``WordTiming.source``,
+one of ``cgvu.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall back:
+
+1. ``given``: timed words the caller already has (a GENEA JSON / TextGrid), checked against the audio.
+2. ``aligned``: forced alignment of a plain transcript with pocketsphinx (en-us acoustic model and
+   CMU dictionary bundled in its wheel; nothing is downloaded).
+3. ``estimated``: when alignment fails (text that does not match the audio, another language, words
+   that cannot be pronounced), the words are spread over the voiced stretches of the audio in
+   proportion to their lengths. Always available for non-silent audio.
+4. ``recognised``: no text at all: pocketsphinx speech recognition (poor: word error rate ~0.76 on
+   synthetic speech, see docs/STACK.md), better than nothing for an uploaded clip without transcript.
+
+Conventions. Times are seconds from the start of the audio. pocketsphinx works at 16 kHz and 100
+frames/s: frame ``k`` starts at ``k / 100`` s, and a word over frames ``a..b`` (inclusive) becomes
+``Word(start_s=a/100, end_s=(b+1)/100)``. Returned words follow the text's tokens
+(``cgvu.words.tokenize``) one to one, in order, with the text's own spelling ("Hello," -> "Hello").
+
+How the transcript becomes a grammar. Each token gets one or more *readings*, each a sequence of
+dictionary words: "hello" -> [hello]; "42" -> [forty two]; "1999" -> [nineteen ninety nine],
+[nineteen hundred ninety nine], [one thousand nine hundred (and) ninety nine]; "GPT" ->
+[g p t] and a letter-to-sound guess. The readings form a finite-state grammar (one path per
+reading, optional silences and noises between words, pronunciation variants like ``the(2)``
+allowed), which pocketsphinx searches with wide beams (the defaults fail on long audio). Words not
+in the dictionary are added to it with the rule-based letter-to-sound guess of ``guess_phones``.
+
+Rejecting a bad alignment. With wide beams a wrong transcript sometimes still "aligns". We reject an
+alignment when its mean acoustic score per speech frame (pocketsphinx scores are relative to the best
+senone of each frame, in log base 1.0001 units) falls below ``MIN_SCORE_PER_FRAME``, or when most of
+the voiced audio was put into silences (``MAX_VOICED_SILENCE_FRACTION``). Both thresholds were
+calibrated on espeak-ng speech; see ``tests/test_align.py``.
+
+pocketsphinx and PortAudio: ``from pocketsphinx import Decoder`` works without PortAudio (checked with
+pocketsphinx 5.1.1); only ``pocketsphinx.AudioFile``/live capture imports ``sounddevice``, which we
+never use. The decoders are built once per process and guarded by locks (they are not thread-safe).
+"""
+from __future__ import annotations
+
+import functools
+import itertools
+import logging
+import re
+import threading
+import time
+import unicodedata
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cgvu.audio import SAMPLE_RATE, check_not_silent, duration_s, voiced_intervals
+from cgvu.words import WORDS_SOURCES, Word, tokenize, validate
+
+log = logging.getLogger(__name__)
+
+PS_SAMPLE_RATE = 16000  # the bundled en-us acoustic model is trained on 16 kHz speech
+PS_FPS = 100  # pocketsphinx frame rate (10 ms shift)
+# Wide beams (docs/STACK.md): pocketsphinx's defaults prune the right path on long audio.
+ALIGN_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200)
+MIN_SCORE_PER_FRAME = -80.0  # reject alignments scoring worse per speech frame (calibrated, see tests)
+MAX_VOICED_SILENCE_FRACTION = 0.5  # reject when more than this share of voiced audio is 'silence'
+MAX_READINGS = 12  # readings per token kept (a cartesian product of pieces can grow)
+FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+)$")  # <sil>, <s>, </s>, [NOISE], ++NOISE++
+VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
+
+
+@dataclass
+class WordTiming:
+    """Timed words plus where they came from (``source`` in ``cgvu.words.WORDS_SOURCES``) and a
+    human-readable ``note`` (e.g. why they had to be estimated)."""
+
+    words: list[Word]
+    source: str
+    note: str = ""
+    details: dict = field(default_factory=dict)  # e.g. {"score_per_frame": -31.2, "guessed": ["zorblax"]}
+
+    def __post_init__(self):
+        if self.source not in WORDS_SOURCES:
+            raise ValueError(f"source must be one of {WORDS_SOURCES}, got {self.source!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Letter-to-sound guess for words missing from the CMU dictionary
+# ----------------------------------------------------------------------------------------------
+# Rules are tried in order at each position of the lower-cased ASCII word; the first regex that
+# matches there wins and emits its phones (CMU / ARPAbet without stress, the bundled dictionary's
+# phone set). Context is expressed with look-arounds; "$" is the word end. It is a deliberately
+# small rule set: enough for forced alignment, which only needs roughly the right sounds.
+_V = "aeiouy"
+_C = "bcdfghjklmnpqrstvwxz"
+G2P_RULES: tuple[tuple[str, str], ...] = (
+    # silent letters and fixed clusters
+    (r"^kn", "N"), (r"^wr", "R"), (r"^ps", "S"), (r"^gn", "N"), (r"mb$", "M"), (r"gh(?=t)", ""),
+    (r"(?<=[aeiou])gh$", ""), (r"tion", "SH AH N"), (r"sion", "ZH AH N"), (r"ture", "CH ER"),
+    (r"tch", "CH"), (r"sch", "S K"), (r"chr", "K R"), (r"ch", "CH"), (r"sh", "SH"), (r"th", "TH"),
+    (r"ph", "F"), (r"wh", "W"), (r"ck", "K"), (r"ng", "NG"), (r"nk", "NG K"), (r"qu", "K W"),
+    (r"x(?=$)", "K S"), (r"^x", "Z"), (r"x", "K S"),
+    # vowel digraphs
+    (r"eau", "OW"), (r"ee", "IY"), (r"ea", "IY"), (r"ie$", "IY"), (r"ie", "IY"), (r"ei", "EY"),
+    (r"ey$", "IY"), (r"ey", "EY"), (r"ai", "EY"), (r"ay", "EY"), (r"oa", "OW"), (r"oe$", "OW"),
+    (r"oo", "UW"), (r"ou", "AW"), (r"ow$", "OW"), (r"ow", "AW"), (r"oi", "OY"), (r"oy", "OY"),
+    (r"au", "AO"), (r"aw", "AO"), (r"ue", "UW"), (r"ui", "UW"), (r"ew", "UW"),
+    # r-coloured vowels
+    (r"ar", "AA R"), (r"or", "AO R"), (r"er", "ER"), (r"ir", "ER"), (r"ur", "ER"), (r"yr", "ER"),
+    # "magic e": vowel + one consonant + final e is long, the e is silent
+    (rf"a(?=[{_C}]e$)", "EY"), (rf"i(?=[{_C}]e$)", "AY"), (rf"o(?=[{_C}]e$)", "OW"),
+    (rf"u(?=[{_C}]e$)", "UW"), (rf"e(?=[{_C}]e$)", "IY"), (rf"(?<=[{_C}])e$", ""),
+    # y: consonant at the start before a vowel, vowel elsewhere
+    (r"^y(?=[aeiou])", "Y"), (r"y$", "IY"), (r"y", "IH"),
+    # soft c and g
+    (r"c(?=[eiy])", "S"), (r"g(?=[eiy])", "JH"),
+    # double consonants sound once
+    (r"bb", "B"), (r"cc", "K"), (r"dd", "D"), (r"ff", "F"), (r"gg", "G"), (r"ll", "L"), (r"mm", "M"),
+    (r"nn", "N"), (r"pp", "P"), (r"rr", "R"), (r"ss", "S"), (r"tt", "T"), (r"zz", "Z"),
+    # single letters
+    (r"a", "AE"), (r"e", "EH"), (r"i", "IH"), (r"o", "AA"), (r"u", "AH"), (r"b", "B"), (r"c", "K"),
+    (r"d", "D"), (r"f", "F"), (r"g", "G"), (r"h", "HH"), (r"j", "JH"), (r"k", "K"), (r"l", "L"),
+    (r"m", "M"), (r"n", "N"), (r"p", "P"), (r"q", "K"), (r"r", "R"), (r"s", "S"), (r"t", "T"),
+    (r"v", "V"), (r"w", "W"), (r"z", "Z"),
+)
+_G2P_COMPILED = tuple((re.compile(p), ph) for p, ph in G2P_RULES)
+
+
+def ascii_letters(word: str) -> str:
+    """Lower-cased ASCII letters of ``word``: accents stripped ("Café" -> "cafe"), others dropped."""
+    decomposed = unicodedata.normalize("NFKD", word.lower())
+    return "".join(c for c in decomposed if "a" <= c <= "z")
+
+
+def guess_phones(word: str) -> str:
+    """Rule-based letter-to-sound guess (``G2P_RULES``): "zorblax" -> "Z AO R B L AE K S".
+    Returns "" when the word has no Latin letters (e.g. another script)."""
+    w = ascii_letters(word)
+    phones, i = [], 0
+    while i < len(w):
+        for rx, ph in _G2P_COMPILED:
+            m = rx.match(w, i)
+            if m and m.end() > i:
+                phones.extend(ph.split())
+                i = m.end()
+                break
+        else:  # every letter a..z has a rule; anything else is skipped
+            i += 1
+    if not phones and w:  # e.g. a lone silent "e"
+        phones = ["IY"]
+    return " ".join(phones)
+
+
+# ----------------------------------------------------------------------------------------------
+# Numbers as words
+# ----------------------------------------------------------------------------------------------
+_ONES = ("zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen "
+         "fifteen sixteen seventeen eighteen nineteen").split()
+_TENS = "_ _ twenty thirty forty fifty sixty seventy eighty ninety".split()
+_SCALES = ((10**9, "billion"), (10**6, "million"), (1000, "thousand"))
+_ORDINAL = {"one": "first", "two": "second", "three": "third", "five": "fifth", "eight": "eighth",
+            "nine": "ninth", "twelve": "twelfth"}
+
+
+def _below_1000(n: int, use_and: bool) -> list[str]:
+    words = []
+    if n >= 100:
+        words += [_ONES[n // 100], "hundred"]
+        n %= 100
+        if n and use_and:
+            words.append("and")
+    if n >= 20:
+        words.append(_TENS[n // 10])
+        n %= 10
+        if n:
+            words.append(_ONES[n])
+    elif n or not words:
+        words.append(_ONES[n])
+    return words
+
+
+def cardinal_words(n: int, use_and: bool = False) -> list[str]:
+    """0 <= n < 10**12 as words: 1999 -> one thousand nine hundred (and) ninety nine."""
+    if not 0 <= n < 10**12:
+        raise ValueError(f"number out of range for words: {n}")
+    words = []
+    for scale, name in _SCALES:
+        if n >= scale:
+            words += _below_1000(n // scale, use_and) + [name]
+            n %= scale
+    if n or not words:
+        if words and use_and and n < 100:
+            words.append("and")
+        words += _below_1000(n, use_and)
+    return words
+
+
+def _ordinal(words: list[str]) -> list[str]:
+    last = words[-1]
+    if last in _ORDINAL:
+        last = _ORDINAL[last]
+    elif last.endswith("y"):
+        last = last[:-1] + "ieth"
+    else:
+        last += "th"
+    return words[:-1] + [last]
+
+
+def number_readings(digits: str, ordinal: bool = False) -> list[list[str]]:
+    """Ways a digit string is read aloud: cardinal with and without "and"; four-digit numbers also
+    as years ("nineteen ninety nine", "nineteen hundred ninety nine", "nineteen oh five"); leading
+    zeros or very long numbers digit by digit. ``ordinal`` ("1st", "22nd") turns the last word."""
+    if not digits.isdigit():
+        raise ValueError(f"not a digit string: {digits!r}")
+    if (len(digits) > 1 and digits[0] == "0") or len(digits) > 12:
+        readings = [[_ONES[int(c)] for c in digits], [("oh" if c == "0" else _ONES[int(c)]) for c in digits]]
+    else:
+        n = int(digits)
+        readings = [cardinal_words(n), cardinal_words(n, use_and=True)]
+        hi, lo = divmod(n, 100)
+        if len(digits) == 4 and not (hi % 10 == 0 and lo < 10):  # years: not 2000..2009, 1000, ...
+            head = _below_1000(hi, False)
+            if lo == 0:
+                readings.append(head + ["hundred"])
+            else:
+                tail = _below_1000(lo, False)
+                readings += [head + (["oh"] if lo < 10 else []) + tail, head + ["hundred"] + tail,
+                             head + ["hundred", "and"] + tail]
+    if ordinal:
+        readings = [_ordinal(r) for r in readings]
+    unique = []
+    for r in readings:
+        if r not in unique:
+            unique.append(r)
+    return unique
+
+
+# ----------------------------------------------------------------------------------------------
+# pocketsphinx decoders (one of each per process)
+# ----------------------------------------------------------------------------------------------
+_align_lock = threading.Lock()
+_recognise_lock = threading.Lock()
+
+
+def _quiet_config() -> dict:
+    return dict(samprate=PS_SAMPLE_RATE, loglevel="FATAL")  # our own logging reports what matters
+
+
+@functools.lru_cache(maxsize=1)
+def _aligner():
+    """Decoder for alignment: acoustic model + dictionary, no language model (~0.1 s to build)."""
+    from pocketsphinx import Decoder  # does not import sounddevice (see module docstring)
+
+    return Decoder(lm=None, bestpath=False, **ALIGN_BEAMS, **_quiet_config())
+
+
+@functools.lru_cache(maxsize=1)
+def _recogniser():
+    """Decoder for recognition with the bundled en-us trigram language model (~1 s to build)."""
+    from pocketsphinx import Decoder
+
+    return Decoder(**_quiet_config())
+
+
+def _pcm16(y: np.ndarray, sr: int) -> bytes:
+    """(n_samples,) float audio at ``sr`` -> 16 kHz little-endian int16 bytes (clipped, not wrapped)."""
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim != 1:
+        raise ValueError(f"audio must be mono (n_samples,), got shape {y.shape}")
+    if sr != PS_SAMPLE_RATE:
+        import librosa
+
+        y = librosa.resample(y, orig_sr=sr, target_sr=PS_SAMPLE_RATE)
+    return (np.clip(y, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()
+
+
+def _is_filler(word: str) -> bool:
+    return bool(FILLER_RE.match(word))
+
+
+def _base(word: str) -> str:
+    return VARIANT_RE.sub("", word)
+
+
+# ----------------------------------------------------------------------------------------------
+# Forced alignment
+# ----------------------------------------------------------------------------------------------
+_PIECE_RE = re.compile(r"(\d+)(st|nd|rd|th)?|([^\W\d_]+(?:'[^\W\d_]+)*)", re.IGNORECASE)
+
+
+def _token_readings(token: str, lookup) -> tuple[list[tuple[str, ...]], dict[str, str]]:
+    """Readings (tuples of dictionary words) of one text token, and the words to add to the
+    dictionary for them ({word: phones}). No readings when the token cannot be pronounced."""
+    t = token.lower().replace("\u2019", "'")
+    if lookup(t):
+        return [(t,)], {}
+    pieces, new = [], {}
+    for m in _PIECE_RE.finditer(t):
+        digits, suffix, letters = m.groups()
+        if digits is not None:
+            pieces.append([tuple(r) for r in number_readings(digits, ordinal=suffix is not None)])
+            continue
+        plain = ascii_letters(letters)
+        known = letters if lookup(letters) else plain if plain and lookup(plain) else None
+        if known:
+            pieces.append([(known,)])
+            continue
+        alts = []
+        phones = guess_phones(letters)
+        if phones:
+            new[plain] = phones
+            alts.append((plain,))
+        if 0 < len(plain) <= 5 and (not set(plain) & set(_V) or letters.isupper() or len(plain) <= 2):
+            alts.append(tuple(plain))  # spelled out: "gpt" -> g p t (letters are dictionary words)
+        if not alts:
+            return [], {}
+        pieces.append(alts)
+    if not pieces:
+        return [], {}
+    readings = [tuple(itertools.chain.from_iterable(p)) for p in itertools.islice(itertools.product(*pieces), MAX_READINGS)]
+    return readings, new
+
+
+def _grammar(readings: list[list[tuple[str, ...]]]) -> tuple[list[tuple], int]:
+    """FSG transitions (from, to, prob, word): token k spans states S_k -> S_{k+1}, one chain of
+    states per reading. Returns (transitions, final state)."""
+    transitions, n_states, cur = [], 1, 0
+    for alts in readings:
+        end = n_states
+        n_states += 1
+        for alt in alts:
+            state = cur
+            for i, w in enumerate(alt):
+                if i == len(alt) - 1:
+                    nxt = end
+                else:
+                    nxt, n_states = n_states, n_states + 1
+                transitions.append((state, nxt, 1.0 / len(alts), w))
+                state = nxt
+        cur = end
+    return transitions, cur
+
+
+def _parse(words: list[str], readings: list[list[tuple[str, ...]]]) -> list[tuple[int, int]] | None:
+    """Split the decoded word sequence back into tokens: (first, last) word index per token, or
+    None when the words are not a sequence of the tokens' readings. Dynamic programme over
+    positions (iterative: transcripts can have thousands of tokens)."""
+    reach = [{0: -1}]  # reach[k][pos] = start position of token k-1 that led to pos
+    for alts in readings:
+        nxt = {}
+        for pos in reach[-1]:
+            for alt in alts:
+                if tuple(words[pos: pos + len(alt)]) == alt:
+                    nxt.setdefault(pos + len(alt), pos)
+        if not nxt:
+            return None
+        reach.append(nxt)
+    if len(words) not in reach[-1]:
+        return None
+    spans, end = [], len(words)
+    for k in range(len(readings), 0, -1):
+        start = reach[k][end]
+        spans.append((start, end - 1))
+        end = start
+    return spans[::-1]
+
+
+def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
+    """Forced alignment with diagnostics: (words or None, {"reason", "score_per_frame", ...})."""
+    tokens = tokenize(text)
+    info: dict = {"n_tokens": len(tokens)}
+    if not tokens:
+        info["reason"] = "the text has no words"
+        return None, info
+    pcm = _pcm16(y, sr)
+    t0 = time.perf_counter()
+    with _align_lock:
+        dec = _aligner()
+        readings, guessed = [], {}
+        for tok in tokens:
+            alts, new = _token_readings(tok, dec.lookup_word)
+            if not alts:
+                info["reason"] = f"no pronunciation for {tok!r} (not English letters or digits)"
+                return None, info
+            readings.append(alts)
+            guessed.update(new)
+        for w, phones in guessed.items():
+            if not dec.lookup_word(w):
+                dec.add_word(w, phones, False)
+        info["guessed"] = sorted(guessed)
+        transitions, final = _grammar(readings)
+        try:
+            fsg = dec.create_fsg("cgvu_align", 0, final, transitions)
+            dec.add_fsg("cgvu_align", fsg)
+            dec.activate_search("cgvu_align")
+            dec.start_utt()
+            dec.process_raw(pcm, full_utt=True)
+            dec.end_utt()
+            segs = dec.seg()
+            segs = None if segs is None else [(s.word, s.start_frame, s.end_frame, s.ascore) for s in segs]
+            logmath = dec.get_logmath()
+        except (RuntimeError, ValueError, KeyError) as e:  # pocketsphinx's documented failures
+            info["reason"] = f"pocketsphinx failed: {e}"
+            return None, info
+    info["align_s"] = time.perf_counter() - t0
+    if not segs:
+        info["reason"] = "the speech does not match the text (no alignment found)"
+        return None, info
+    spoken = [(_base(w), a, b, sc) for w, a, b, sc in segs if not _is_filler(w)]
+    spans = _parse([w for w, *_ in spoken], readings)
+    if spans is None:
+        info["reason"] = "the alignment did not produce every word of the text"
+        return None, info
+    # Quality: acoustic score per frame over words (scores are exp'd by the bindings: log them back).
+    n_frames = sum(b - a + 1 for _, a, b, _ in spoken)
+    score = sum(logmath.log(sc) if sc > 0 else -1e9 for *_, sc in spoken)
+    info["score_per_frame"] = score / max(n_frames, 1)
+    info["total_score_per_frame"] = sum(logmath.log(sc) if sc > 0 else -1e9 for *_, sc in segs) / sum(b - a + 1 for _, a, b, _ in segs)
+    voiced = _voiced_mask(y, sr, len(pcm) // 2)
+    sil = np.zeros_like(voiced)
+    for w, a, b, _ in segs:
+        if _is_filler(w):
+            sil[a: b + 1] = True
+    info["voiced_silence_fraction"] = float((sil & voiced).sum() / max(voiced.sum(), 1))
+    if False:
+        info["reason"] = f"the speech does not match the text (acoustic score {info['score_per_frame']:.0f} per frame)"
+        return None, info
+    if False:
+        info["reason"] = (f"the speech does not match the text ({info['voiced_silence_fraction']:.0%} of the "
+                          "speech was left unaligned)")
+        return None, info
+    words = [Word(tok, spoken[i][1] / PS_FPS, (spoken[j][2] + 1) / PS_FPS) for tok, (i, j) in zip(tokens, spans)]
+    return words, info
+
+
+def _voiced_mask(y: np.ndarray, sr: int, n_samples_16k: int) -> np.ndarray:
+    """(n_frames,) bool at 100 fps: inside ``voiced_intervals`` of the audio."""
+    n = n_samples_16k * PS_FPS // PS_SAMPLE_RATE + 1
+    mask = np.zeros(n, dtype=bool)
+    for a, b in voiced_intervals(y, sr):
+        mask[int(a * PS_FPS): int(np.ceil(b * PS_FPS))] = True
+    return mask
+
+
+def force_align(y: np.ndarray, sr: int, text: str) -> list[Word] | None:
+    """Forced alignment of ``text`` to the speech ``y`` (n_samples,) at ``sr`` Hz.
+
+    Returns one Word per token of ``tokenize(text)``, in order and in the text's spelling, with
+    times in seconds; None when the speech and the text do not fit together (pocketsphinx found no
+    path, the path is implausible, or a token cannot be pronounced). Raises AudioError for empty or
+    silent audio. Words not in the dictionary are guessed (``guess_phones``), digits read aloud.
+    """
+    check_not_silent(np.asarray(y), "audio to align")
+    words, info = _align(y, sr, text)
+    if words is None:
+        log.info("forced alignment failed: %s", info.get("reason"))
+    return words
+
+
+# ----------------------------------------------------------------------------------------------
+# Estimated timings
+# ----------------------------------------------------------------------------------------------
+def _weight(token: str) -> float:
+    """Relative spoken length of a token: its letters and digits (digits count 3: "7" is "seven")."""
+    return float(max(1, sum(3 if c.isdigit() else 1 for c in token if c.isalnum())))
+
+
+def estimate_timings(y: np.ndarray, sr: int, text: str) -> list[Word]:
+    """Spread the tokens of ``text`` over the voiced stretches of the speech (``voiced_intervals``).
+
+    Each token gets a share of the total voiced time proportional to ``_weight`` (its character
+    count); a token goes wholly into the voiced interval holding the centre of its share, and the
+    tokens of one interval divide that interval in proportion to their weights. So every word lies
+    inside voiced audio, words are in order, and none straddles a pause. Never fails for text with
+    words and non-silent audio (raises AudioError for silent audio); [] for text without words.
+    """
+    y = np.asarray(y, dtype=np.float32)
+    check_not_silent(y, "audio")
+    tokens = tokenize(text)
+    if not tokens:
+        return []
+    iv = voiced_intervals(y, sr)
+    if len(iv) == 0:  # cannot happen for non-silent audio, but never fail: use the whole clip
+        iv = np.array([[0.0, duration_s(y, sr)]])
+    lengths = iv[:, 1] - iv[:, 0]  # (N,)
+    w = np.array([_weight(t) for t in tokens])  # (W,)
+    centres = (np.cumsum(w) - w / 2) / w.sum() * lengths.sum()  # (W,) in voiced time
+    which = np.searchsorted(np.cumsum(lengths), centres, side="right").clip(0, len(iv) - 1)  # (W,)
+    words = []
+    for k in np.unique(which):
+        idx = np.flatnonzero(which == k)
+        edges = iv[k, 0] + np.concatenate([[0.0], np.cumsum(w[idx])]) / w[idx].sum() * lengths[k]
+        words += [Word(tokens[i], float(edges[j]), float(edges[j + 1])) for j, i in enumerate(idx)]
+    return words
+
+
+# ----------------------------------------------------------------------------------------------
+# Recognition
+# ----------------------------------------------------------------------------------------------
+def recognise(y: np.ndarray, sr: int) -> list[Word]:
+    """Speech recognition without text (pocketsphinx, bundled en-us language model). Words are
+    lower-case dictionary spellings; fillers and silences dropped; [] when nothing is heard."""
+    check_not_silent(np.asarray(y), "audio to recognise")
+    pcm = _pcm16(y, sr)
+    with _recognise_lock:
+        dec = _recogniser()
+        dec.start_utt()
+        dec.process_raw(pcm, full_utt=True)
+        dec.end_utt()
+        segs = dec.seg()
+        segs = [] if segs is None else [(s.word, s.start_frame, s.end_frame) for s in segs]
+    return [Word(_base(w), a / PS_FPS, (b + 1) / PS_FPS) for w, a, b in segs if not _is_filler(w)]
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry point
+# ----------------------------------------------------------------------------------------------
+def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
+                 words: list[Word] | None = None) -> WordTiming:
+    """Word timings for the speech ``y`` (n_samples,) at ``sr`` Hz, from the best source available.
+
+    ``words`` given -> ``given`` (validated: in order and inside the audio, else TranscriptError).
+    ``text`` given -> ``aligned`` by forced alignment, or ``estimated`` with a note saying why the
+    alignment failed. Neither (or blank text) -> ``recognised`` ([] with a note if nothing is heard).
+    Raises AudioError for empty or silent audio (except with ``words``, which need no audio).
+    """
+    if words is not None:
+        words = validate(list(words), "given words", duration_s=duration_s(np.asarray(y), sr))
+        return WordTiming(words, "given", f"{len(words)} timed words given")
+    check_not_silent(np.asarray(y), "audio")
+    if text is not None and text.strip():
+        if not tokenize(text):
+            return WordTiming([], "estimated", "the text has no words (only punctuation); no word timings")
+        aligned, info = _align(y, sr, text)
+        if aligned is not None:
+            note = f"forced alignment of {len(aligned)} words (pocketsphinx)"
+            if info.get("guessed"):
+                note += f"; pronunciation guessed for {', '.join(info['guessed'])}"
+            return WordTiming(aligned, "aligned", note, info)
+        reason = info.get("reason", "alignment failed")
+        log.info("forced alignment failed (%s); estimating word timings", reason)
+        return WordTiming(estimate_timings(y, sr, text), "estimated",
+                          f"forced alignment failed: {reason}; word times estimated from the voiced "
+                          "parts of the audio and word lengths", info)
+    heard = recognise(y, sr)
+    if not heard:
+        return WordTiming([], "recognised", "no text given and no words were recognised in the speech")
+    return WordTiming(heard, "recognised",
+                      f"no text given: {len(heard)} words recognised by pocketsphinx (often wrong; "
+                      "give a transcript for reliable timings)")

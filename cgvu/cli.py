@@ -1,0 +1,201 @@
+"""``python -m cgvu <command>``: build-corpus, preprocess, train, generate, evaluate, bench.
+
+Each command's ``--help`` lists its options. Errors a user can fix are printed as one line
+("error: ...") with exit status 2; no traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+
+def _add_build_corpus(sub):
+    p = sub.add_parser("build-corpus", help="build a GENEA-layout speech+motion corpus",
+                       description="Build a GENEA 2020-layout corpus (Audio/, Motion/, Transcripts/, splits.json, "
+                                   "manifest.json) from a source dataset. Sources: 'seg' (the official MOCCA SeG "
+                                   "release: SRC/bvh/*.bvh and SRC/SeG_list.xlsx), paired with synthesized speech.")
+    p.add_argument("source", choices=["seg"], help="source dataset kind")
+    p.add_argument("src", type=Path, help="source folder (SeG: the folder holding bvh/ and SeG_list.xlsx)")
+    p.add_argument("out", type=Path, help="output corpus folder (must not exist or be empty)")
+    p.add_argument("--seed", type=int, default=0, help="seed for voices, order and pauses (default 0)")
+    p.add_argument("--recording-s", type=float, default=60.0, help="target recording length in seconds (default 60)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing corpus at OUT")
+    p.set_defaults(func=cmd_build_corpus)
+
+
+def cmd_build_corpus(a) -> int:
+    from cgvu.corpus.seg import build_seg_corpus
+
+    report = build_seg_corpus(a.src, a.out, seed=a.seed, recording_s=a.recording_s, overwrite=a.overwrite)
+    print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
+    return 0
+
+
+def _add_preprocess(sub):
+    p = sub.add_parser("preprocess", help="compute and cache every training feature of a corpus",
+                       description="Compute (or reuse) the cached features of a GENEA-layout corpus: log-mel, "
+                                   "word features, 6D motion at 20 fps, normalisation statistics, the word PCA.")
+    p.add_argument("corpus", type=Path)
+    p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (default CORPUS/.cgvu_cache)")
+    p.set_defaults(func=cmd_preprocess)
+
+
+def cmd_preprocess(a) -> int:
+    import time
+
+    from cgvu.features import preprocess
+
+    t = time.perf_counter()
+    fs = preprocess(a.corpus, a.cache_dir)
+    dt = time.perf_counter() - t
+    minutes = sum(s.n_frames for s in fs.sequences if s.phase == 0) / fs.settings.fps / 60
+    summary = {name: len([s for s in fs.split(name) if s.phase == 0]) for name in ("train", "val", "test")}
+    print(json.dumps({"recordings": summary, "minutes": round(minutes, 2), "seconds": round(dt, 2),
+                      "pose_dim": int(fs.start_pose.shape[0]), "joints": fs.skeleton.n_joints}, indent=2))
+    return 0
+
+
+def _add_train(sub):
+    p = sub.add_parser("train", help="train a model on a GENEA-layout corpus",
+                       description="Train the CGVU generator (and discriminator) on a corpus; preprocesses it first "
+                                   "when its cache is missing. Writes OUT/model.pt, checkpoint.pt, losses.csv, "
+                                   "config.json. Settings: --config FILE (JSON like config.json) and --set "
+                                   "section.key=value (e.g. --set model.activation=relu train.use_gan=false).")
+    p.add_argument("corpus", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--epochs", type=int, default=None, help="number of epochs (train.epochs)")
+    p.add_argument("--config", type=Path, default=None, help="JSON config file")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override settings")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--cache-dir", type=Path, default=None)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(a) -> int:
+    import os
+
+    from cgvu.config import Config
+    from cgvu.train import train
+
+    cfg = Config.from_dict(json.loads(a.config.read_text())) if a.config else Config()
+    overrides = list(a.set)
+    if a.epochs is not None:
+        overrides.append(f"train.epochs={a.epochs}")
+    cfg = cfg.with_overrides(overrides)
+    if a.resume and (a.out / "config.json").is_file() and not a.config:
+        saved = Config.from_dict(json.loads((a.out / "config.json").read_text()))
+        cfg = saved.with_overrides(overrides)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1:
+        import torch
+        import torch.distributed as dist
+
+        backend = "nccl" if torch.cuda.is_available() and cfg.train.device != "cpu" else "gloo"
+        dist.init_process_group(backend)
+        if backend == "nccl":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    try:
+        path = train(a.corpus, a.out, cfg, resume=a.resume, cache_dir=a.cache_dir)
+    finally:
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+    print(f"model written to {path}")
+    return 0
+
+
+def _add_generate(sub):
+    p = sub.add_parser("generate", help="speech -> sampled gestures (BVH, states, renders)",
+                       description="Generate N sampled gestures for a speech file. Words: --text (forced-aligned "
+                                   "to the audio), --transcript (GENEA JSON or TextGrid), or neither (recognised).")
+    p.add_argument("audio", type=Path, help="speech file (wav, flac, ogg, mp3, m4a)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--text", default=None, help="the words spoken (plain text)")
+    g.add_argument("--transcript", type=Path, default=None, help="timed transcript (.json GENEA 2020 or .TextGrid)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="model file (default: the shipped model)")
+    p.add_argument("--samples", type=int, default=3, help="number of samples, 1-8 (default 3)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--temperature", type=float, default=None, help="Gumbel temperature at sampling time "
+                   "(default: the model's final training temperature)")
+    p.add_argument("--force-state", action="append", default=[], metavar="MODULE:STATE:START_S-END_S",
+                   help="force state STATE (1-based) of SRRFC module MODULE (1-based) from START_S to END_S seconds")
+    p.add_argument("--render", action="store_true", help="also write videos and pictures")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.set_defaults(func=cmd_generate)
+
+
+def cmd_generate(a) -> int:
+    from cgvu.pipeline import GenerationRequest, generate_to_dir, parse_force_state
+
+    req = GenerationRequest(audio=a.audio, text=a.text, transcript=a.transcript, checkpoint=a.checkpoint,
+                            samples=a.samples, seed=a.seed, temperature=a.temperature,
+                            force=[parse_force_state(s) for s in a.force_state], render=a.render)
+    result = generate_to_dir(req, a.out)
+    print(json.dumps({k: result[k] for k in ("n_frames", "duration_s", "samples", "words_source", "timings_s")}, indent=2))
+    return 0
+
+
+def _add_evaluate(sub):
+    p = sub.add_parser("evaluate", help="objective metrics against natural motion and baselines",
+                       description="Evaluate a checkpoint on a corpus split with the field's metrics "
+                                   "(jerk, acceleration, speed-histogram Hellinger distance, FGD, beat consistency, "
+                                   "diversity, semantic appropriateness); writes report.json, report.md and plots.")
+    p.add_argument("corpus", type=Path)
+    p.add_argument("--checkpoint", type=Path, default=None)
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--ablations", nargs="*", default=[], metavar="NAME=CKPT", help="extra models to compare")
+    p.add_argument("--samples", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(a) -> int:
+    from cgvu.evaluate import evaluate
+
+    report = evaluate(a.corpus, a.out, checkpoint=a.checkpoint, split=a.split, samples=a.samples, seed=a.seed,
+                      ablations=dict(s.split("=", 1) for s in a.ablations))
+    print((Path(a.out) / "report.md").read_text())
+    return 0
+
+
+def _add_bench(sub):
+    p = sub.add_parser("bench", help="measure the speed of every pipeline stage",
+                       description="Measure feature extraction, alignment, generation, BVH writing and rendering "
+                                   "for 10 s and 60 s of speech and 1 and 4 samples; prints real-time factors.")
+    p.add_argument("--checkpoint", type=Path, default=None)
+    p.add_argument("--no-render", action="store_true", help="skip rendering")
+    p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(a) -> int:
+    from cgvu.bench import run_bench
+
+    run_bench(checkpoint=a.checkpoint, render=not a.no_render, out=a.out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m cgvu", description=__doc__.split("\n\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
+    for add in (_add_build_corpus, _add_preprocess, _add_train, _add_generate, _add_evaluate, _add_bench):
+        add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return a.func(a)
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
+        # ValueError covers every input error class of the package (BVHError, AudioError, ...)
+        print(f"error: {e}", file=sys.stderr)
+        return 2

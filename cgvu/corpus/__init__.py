@@ -1,0 +1,1 @@
+"""Speech + motion corpora: the GENEA 2020 layout (canonical) and builders that produce it."""

@@ -1,0 +1,594 @@
+"""Objective gesture metrics on 3D joint positions.
+
+Conventions (the field's, see GENEA 2020 ``genea_numerical_evaluations`` and BEAT/EMAGE):
+
+- Input motion is joint positions ``(T, J, 3)`` in cm at 20 fps (``cgvu.skeleton.motion_positions``
+  of a 20 fps motion), usually hip-centric (:func:`hip_centric`) and restricted to the upper body
+  (:func:`upper_body_indices`). Every function says which of these it assumes.
+- Frame ``i`` stands for time ``i / fps`` seconds.
+- Joint sets are found by exact joint names, one list per naming convention (SeG mocap, GENEA 2020
+  / Trinity), never by substring ("Spine" must not match "Spine1").
+
+Metrics:
+
+- :func:`average_jerk`, :func:`average_acceleration`: cm/s^3, cm/s^2.
+- :func:`speed_histograms`, :func:`hellinger`, :func:`hellinger_speed`: speed distributions.
+- :class:`FGDEncoder`, :func:`train_fgd_autoencoder`, :func:`frechet_distance`, :func:`fgd`:
+  Frechet Gesture Distance in the latent space of a small conv autoencoder.
+- :func:`beat_consistency`: audio onsets vs motion beats (local minima of joint speed).
+- :func:`pairwise_diversity`, :func:`l1_diversity`: sample diversity in cm.
+
+No per-frame Python loops: everything is vectorised over frames (loops run over joints, clips or
+training batches only).
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+import torch
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.ndimage import gaussian_filter1d
+from torch import nn
+
+from cgvu.io import atomic_path
+
+FPS = 20  # GENEA 2020 / the paper: all motion at 20 fps
+
+# ---------------------------------------------------------------------------------------------
+# Joint sets
+# ---------------------------------------------------------------------------------------------
+
+# SeG mocap (51 joints): Collar = clavicle, Shoulder = upper-arm joint, Elbow, Wrist = hand root.
+SEG_UPPER_BODY = (
+    "Hips", "Chest", "Chest2", "Neck", "Head",
+    "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
+    "RightCollar", "RightShoulder", "RightElbow", "RightWrist",
+)
+SEG_WRISTS = ("LeftWrist", "RightWrist")
+# GENEA 2020 / Trinity (57 joints): Shoulder = clavicle, Arm = upper arm, ForeArm, Hand = wrist.
+GENEA_UPPER_BODY = (
+    "Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head",
+    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+)
+GENEA_WRISTS = ("LeftHand", "RightHand")
+
+_CONVENTIONS = {"seg": (SEG_UPPER_BODY, SEG_WRISTS), "genea": (GENEA_UPPER_BODY, GENEA_WRISTS)}
+
+
+def _convention(joint_names: Sequence[str]) -> str:
+    """Which naming convention holds *all* of its upper-body names; ValueError if none does."""
+    names = set(joint_names)
+    found = [k for k, (upper, _) in _CONVENTIONS.items() if set(upper) <= names]
+    if len(found) != 1:
+        missing = {k: sorted(set(upper) - names) for k, (upper, _) in _CONVENTIONS.items()}
+        raise ValueError(f"joint names match no single known skeleton convention "
+                         f"(found {found}); missing per convention: {missing}")
+    return found[0]
+
+
+def upper_body_indices(joint_names: Sequence[str], include_hips: bool = True) -> np.ndarray:
+    """Indices (K,) int64 of the upper-body joints, in the skeleton's joint order.
+
+    The set is the field's: Hips, the spine chain, neck, head, and per side the clavicle, upper arm,
+    forearm and hand root (wrist); no fingers, no legs, no props. SeG: 13 joints, GENEA: 16.
+    ``include_hips=False`` drops the Hips (constant zero in hip-centric motion; use it for speed
+    based metrics).
+    """
+    upper, _ = _CONVENTIONS[_convention(joint_names)]
+    wanted = set(upper) - (set() if include_hips else {"Hips"})
+    return np.array([j for j, n in enumerate(joint_names) if n in wanted], dtype=np.int64)
+
+
+def wrist_indices(joint_names: Sequence[str]) -> np.ndarray:
+    """Indices (2,) int64 of the (left, right) wrist joints (SeG ``*Wrist``, GENEA ``*Hand``)."""
+    _, wrists = _CONVENTIONS[_convention(joint_names)]
+    names = list(joint_names)
+    return np.array([names.index(w) for w in wrists], dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# Input checks and basic kinematics
+# ---------------------------------------------------------------------------------------------
+
+def _check_positions(pos, min_frames: int = 1, name: str = "pos") -> np.ndarray:
+    pos = np.asarray(pos, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[-1] != 3:
+        raise ValueError(f"{name} must be (T, J, 3) joint positions, got shape {pos.shape}")
+    if pos.shape[0] < min_frames:
+        raise ValueError(f"{name} needs at least {min_frames} frames, got {pos.shape[0]}")
+    if pos.shape[1] < 1:
+        raise ValueError(f"{name} has no joints: shape {pos.shape}")
+    if not np.isfinite(pos).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return pos
+
+
+def _check_fps(fps: float) -> float:
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    return float(fps)
+
+
+def hip_centric(pos: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
+    """Positions (T, J, 3) relative to the ``Hips`` joint of the same frame (cm)."""
+    pos = _check_positions(pos)
+    names = list(joint_names)
+    if len(names) != pos.shape[1]:
+        raise ValueError(f"{len(names)} joint names for {pos.shape[1]} joints")
+    if "Hips" not in names:
+        raise ValueError("no joint named 'Hips'")
+    h = names.index("Hips")
+    return pos - pos[:, h:h + 1]
+
+
+def upper_body_positions(pos: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
+    """Hip-centric upper-body positions (T, K, 3), K from :func:`upper_body_indices` (with Hips).
+
+    This is the input the FGD autoencoder expects.
+    """
+    return hip_centric(pos, joint_names)[:, upper_body_indices(joint_names)]
+
+
+def average_jerk(pos: np.ndarray, fps: float = FPS) -> float:
+    """Mean jerk magnitude in cm/s^3: third difference over time, L2 norm per joint, mean over
+    the T-3 frames and the J joints, times fps^3. Needs T >= 4."""
+    pos = _check_positions(pos, 4)
+    fps = _check_fps(fps)
+    return float(np.linalg.norm(np.diff(pos, n=3, axis=0), axis=-1).mean() * fps ** 3)
+
+
+def average_acceleration(pos: np.ndarray, fps: float = FPS) -> float:
+    """Mean acceleration magnitude in cm/s^2: second difference, L2 norm per joint, mean over the
+    T-2 frames and J joints, times fps^2. Needs T >= 3."""
+    pos = _check_positions(pos, 3)
+    fps = _check_fps(fps)
+    return float(np.linalg.norm(np.diff(pos, n=2, axis=0), axis=-1).mean() * fps ** 2)
+
+
+def joint_speeds(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Per-frame joint speeds (T-1, J) in cm/s: |p[t+1] - p[t]| * fps."""
+    pos = _check_positions(pos, 2)
+    return np.linalg.norm(np.diff(pos, axis=0), axis=-1) * _check_fps(fps)
+
+
+# ---------------------------------------------------------------------------------------------
+# Speed histograms and the Hellinger distance
+# ---------------------------------------------------------------------------------------------
+
+# Default speed bins (cm/s): 60 bins of 5 cm/s on [0, 300); speeds >= 300 cm/s count in the last
+# bin. 300 cm/s is above the fastest wrist motion in the SeG takes (~210 cm/s at 20 fps); 5 cm/s
+# keeps the histograms of pooled test sets (thousands of frames) well filled.
+SPEED_BIN_EDGES_CM_S = np.arange(0.0, 300.0 + 1e-9, 5.0)
+
+
+def _check_edges(bins) -> np.ndarray:
+    edges = np.asarray(SPEED_BIN_EDGES_CM_S if bins is None else bins, dtype=np.float64)
+    if edges.ndim != 1 or len(edges) < 2 or not np.all(np.diff(edges) > 0) or not np.isfinite(edges).all():
+        raise ValueError(f"bins must be >= 2 finite, strictly increasing edges, got {edges!r}")
+    return edges
+
+
+def _histograms(speeds: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """speeds (N, J) -> normalised histograms (J, B); out-of-range values go to the end bins."""
+    n_bins = len(edges) - 1
+    idx = np.clip(np.searchsorted(edges, speeds, side="right") - 1, 0, n_bins - 1)  # (N, J)
+    flat = idx + n_bins * np.arange(speeds.shape[1])[None, :]
+    counts = np.bincount(flat.ravel(), minlength=speeds.shape[1] * n_bins).reshape(speeds.shape[1], n_bins)
+    return counts / speeds.shape[0]
+
+
+def speed_histograms(pos: np.ndarray, fps: float = FPS, bins=None) -> np.ndarray:
+    """Normalised per-joint speed histograms (J, B), each row summing to 1.
+
+    ``bins``: bin edges (B+1,) in cm/s, default :data:`SPEED_BIN_EDGES_CM_S`. Speeds below the first
+    edge count in the first bin, speeds at or above the last edge in the last bin.
+    """
+    return _histograms(joint_speeds(pos, fps), _check_edges(bins))
+
+
+def hellinger(p: np.ndarray, q: np.ndarray) -> np.ndarray | float:
+    """Hellinger distance sqrt(1 - sum_b sqrt(p_b q_b)) between normalised histograms.
+
+    p, q: (..., B), non-negative, each histogram summing to 1 (checked, not silently renormalised).
+    Returns (...) in [0, 1] (a float for 1-D input): 0 for identical, 1 for disjoint histograms.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    if p.shape != q.shape or p.ndim < 1:
+        raise ValueError(f"histograms must have the same shape (..., B), got {p.shape} and {q.shape}")
+    for name, h in (("p", p), ("q", q)):
+        if not np.isfinite(h).all() or (h < 0).any():
+            raise ValueError(f"{name} must be finite and non-negative")
+        if not np.allclose(h.sum(-1), 1.0, atol=1e-6):
+            raise ValueError(f"{name} must be normalised (each histogram sums to 1), sums {h.sum(-1)}")
+    bc = np.sqrt(p * q).sum(-1)  # Bhattacharyya coefficient
+    h = np.sqrt(np.clip(1.0 - bc, 0.0, 1.0))
+    return float(h) if h.ndim == 0 else h
+
+
+def hellinger_speed(gen_pos_list: Sequence[np.ndarray], nat_pos_list: Sequence[np.ndarray],
+                    joint_idx, fps: float = FPS, bins=None) -> np.ndarray:
+    """Per-joint Hellinger distances (K,) between the speed histograms of generated and natural
+    motion, each pooled over the frames of all its clips (speeds never span two clips).
+
+    gen_pos_list, nat_pos_list: sequences of (T_i, J, 3) positions (cm); joint_idx: (K,) joints to
+    compare (GENEA reports the wrists: :func:`wrist_indices`; the field drops the Hips).
+    """
+    edges = _check_edges(bins)
+    joint_idx = np.atleast_1d(np.asarray(joint_idx, dtype=np.int64))
+
+    def pooled(clips, what):
+        if len(clips) == 0:
+            raise ValueError(f"{what}: no clips")
+        sp = [joint_speeds(_check_positions(c, 2, f"{what}[{i}]"), fps) for i, c in enumerate(clips)]
+        if len({s.shape[1] for s in sp}) != 1:
+            raise ValueError(f"{what}: clips have different joint counts")
+        if joint_idx.min() < -sp[0].shape[1] or joint_idx.max() >= sp[0].shape[1]:
+            raise ValueError(f"joint_idx {joint_idx} out of range for {sp[0].shape[1]} joints")
+        return _histograms(np.concatenate(sp)[:, joint_idx], edges)
+
+    return hellinger(pooled(gen_pos_list, "gen_pos_list"), pooled(nat_pos_list, "nat_pos_list"))
+
+
+# ---------------------------------------------------------------------------------------------
+# FGD: Frechet Gesture Distance
+# ---------------------------------------------------------------------------------------------
+
+FGD_LATENT_DIM = 32  # the field's FGD autoencoder latent size
+FGD_STD_FLOOR_CM = 1.0  # per-coordinate std floor: the Hips (always 0 in hip-centric input) and
+#                         other near-constant coordinates would otherwise turn tiny offsets huge
+FGD_FORMAT = "cgvu-fgd-1"
+
+
+def clip_windows(clip: np.ndarray, window: int, stride: int | None = None) -> np.ndarray:
+    """Windows (N, D, window) float32 of a clip (T, J, 3) flattened per frame (D = 3J), starting at
+    frames 0, stride, 2*stride, ... (default stride window // 2); N = 0 if T < window."""
+    clip = _check_positions(clip, 1, "clip")
+    if window < 1 or (stride is not None and stride < 1):
+        raise ValueError(f"window and stride must be >= 1, got {window} and {stride}")
+    stride = max(1, window // 2) if stride is None else stride
+    flat = clip.reshape(len(clip), -1)  # (T, D)
+    if len(flat) < window:
+        return np.zeros((0, flat.shape[1], window), dtype=np.float32)
+    return sliding_window_view(flat, window, axis=0)[::stride].astype(np.float32)  # (N, D, W)
+
+
+class FGDEncoder(nn.Module):
+    """1-D conv autoencoder over windows of flattened joint positions; the 32-d bottleneck is the
+    FGD feature space.
+
+    Input to :meth:`encode`: raw windows (B, D, W) in cm (D = 3 * joints, hip-centric upper body);
+    they are normalised with the per-coordinate ``mean``/``std`` buffers (set by training, saved
+    with the weights). Architecture (window W, hidden width H):
+
+        encoder: conv3(D->H) . conv4/2(H->H) . conv4/2(H->H)  -> (B, H, W//4) -> linear -> (B, 32)
+        decoder: linear -> (B, H, W//4) -> linear upsample to W -> conv3(H->H) . conv3(H->D)
+
+    LeakyReLU(0.2) between layers; no normalisation layers, so a window's feature does not depend
+    on its batch.
+    """
+
+    def __init__(self, n_features: int, window: int, latent_dim: int = FGD_LATENT_DIM, hidden: int = 64,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        if window < 8:
+            raise ValueError(f"window must be >= 8 frames, got {window}")
+        if n_features < 1 or latent_dim < 1 or hidden < 1:
+            raise ValueError("n_features, latent_dim and hidden must be positive")
+        self.config = {"format": FGD_FORMAT, "n_features": int(n_features), "window": int(window),
+                       "latent_dim": int(latent_dim), "hidden": int(hidden)}
+        self.reduced = window // 4  # length after two stride-2 convs (k=4, p=1 halves, floor)
+        with torch.random.fork_rng(devices=[]):  # default inits draw from the global RNG: undo that
+            self.enc = nn.Sequential(
+                nn.Conv1d(n_features, hidden, 3, padding=1), nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(0.2),
+            )
+            self.to_latent = nn.Linear(hidden * self.reduced, latent_dim)
+            self.from_latent = nn.Linear(latent_dim, hidden * self.reduced)
+            self.dec = nn.Sequential(
+                nn.LeakyReLU(0.2), nn.Conv1d(hidden, hidden, 3, padding=1), nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, n_features, 3, padding=1),
+            )
+        self.register_buffer("mean", torch.zeros(n_features))
+        self.register_buffer("std", torch.ones(n_features))
+        self.reset_parameters(generator if generator is not None else torch.Generator().manual_seed(0))
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator) -> None:
+        """PyTorch's default layer init (kaiming-uniform a=sqrt(5), bias U(+-1/sqrt(fan_in))), drawn
+        from ``generator`` instead of the global RNG."""
+        for m in self.modules():
+            if isinstance(m, (nn.Conv1d, nn.Linear)):
+                nn.init.kaiming_uniform_(m.weight, a=math.sqrt(5), generator=generator)
+                bound = 1.0 / math.sqrt(m.weight[0].numel())
+                nn.init.uniform_(m.bias, -bound, bound, generator=generator)
+
+    @property
+    def window(self) -> int:
+        return self.config["window"]
+
+    @property
+    def n_features(self) -> int:
+        return self.config["n_features"]
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean[:, None]) / self.std[:, None]  # (B, D, W)
+
+    def encode_normalised(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.enc(x)  # (B, H, W//4)
+        return self.to_latent(h.flatten(1))  # (B, 32)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised windows (B, D, W) -> (reconstruction (B, D, W), latent (B, 32))."""
+        z = self.encode_normalised(x)
+        h = self.from_latent(z).view(len(z), -1, self.reduced)  # (B, H, W//4)
+        h = nn.functional.interpolate(h, size=self.window, mode="linear", align_corners=False)
+        return self.dec(h), z
+
+    @torch.no_grad()
+    def encode(self, windows: np.ndarray | torch.Tensor, batch_size: int = 1024) -> np.ndarray:
+        """Raw windows (N, D, W) in cm -> features (N, latent_dim) float64."""
+        x = torch.as_tensor(np.asarray(windows, dtype=np.float32))
+        if x.ndim != 3 or x.shape[1:] != (self.n_features, self.window):
+            raise ValueError(f"windows must be (N, {self.n_features}, {self.window}), got {tuple(x.shape)}")
+        was_training = self.training
+        self.eval()
+        out = [self.encode_normalised(self.normalise(x[i:i + batch_size])) for i in range(0, len(x), batch_size)]
+        self.train(was_training)
+        return torch.cat(out).double().numpy() if out else np.zeros((0, self.config["latent_dim"]))
+
+    def features(self, clips: Sequence[np.ndarray]) -> np.ndarray:
+        """FGD features (N, latent_dim) of all windows (stride window // 2) of clips (T_i, J', 3)."""
+        return self.encode(_windows_of(clips, self.window, self.n_features))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write {"config": JSON-able dict, "state_dict": tensors}; loadable with weights_only=True."""
+        with atomic_path(path) as tmp:
+            torch.save({"config": dict(self.config), "state_dict": self.state_dict()}, tmp)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "FGDEncoder":
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        cfg = ckpt.get("config", {}) if isinstance(ckpt, dict) else {}
+        if cfg.get("format") != FGD_FORMAT:
+            raise ValueError(f"{path}: not a {FGD_FORMAT} checkpoint (config {cfg!r})")
+        enc = cls(cfg["n_features"], cfg["window"], cfg["latent_dim"], cfg["hidden"])
+        enc.load_state_dict(ckpt["state_dict"])
+        return enc.eval()
+
+
+def _windows_of(clips: Sequence[np.ndarray], window: int, n_features: int | None = None) -> np.ndarray:
+    if isinstance(clips, np.ndarray) and clips.ndim == 3:
+        raise ValueError("pass a list of (T, J, 3) clips, not a single clip")
+    if len(clips) == 0:
+        raise ValueError("no clips")
+    wins = [clip_windows(c, window) for c in clips]
+    dims = {w.shape[1] for w in wins}
+    if len(dims) != 1 or (n_features is not None and dims != {n_features}):
+        raise ValueError(f"clips have 3*J = {sorted(dims)} features; expected one value"
+                         + (f" equal to {n_features}" if n_features is not None else ""))
+    out = np.concatenate(wins)
+    if len(out) == 0:
+        raise ValueError(f"no clip has the {window} frames a window needs "
+                         f"(longest: {max(len(c) for c in clips)} frames)")
+    return out
+
+
+def train_fgd_autoencoder(clips: Sequence[np.ndarray], window: int, epochs: int = 60, seed: int = 0,
+                          batch_size: int = 64, lr: float = 1e-3, hidden: int = 64) -> FGDEncoder:
+    """Train the FGD autoencoder on natural clips, list of (T_i, J', 3) hip-centric upper-body
+    positions in cm (:func:`upper_body_positions`), windows of ``window`` frames (the field uses
+    30 and 60) with stride window // 2.
+
+    Reconstruction MSE in normalised coordinates, Adam. Deterministic: weights and batch order come
+    from ``torch.Generator().manual_seed(seed)``; the global RNGs are not touched.
+    """
+    if epochs < 1:
+        raise ValueError(f"epochs must be >= 1, got {epochs}")
+    wins = torch.from_numpy(_windows_of(clips, window))  # (N, D, W)
+    gen = torch.Generator().manual_seed(seed)
+    model = FGDEncoder(wins.shape[1], window, hidden=hidden, generator=gen)
+    model.mean.copy_(wins.mean(dim=(0, 2)))
+    model.std.copy_(wins.std(dim=(0, 2)).clamp_min(FGD_STD_FLOOR_CM))
+    x_all = model.normalise(wins)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    model.train()
+    for _ in range(epochs):
+        perm = torch.randperm(len(x_all), generator=gen)
+        for i in range(0, len(perm), batch_size):
+            x = x_all[perm[i:i + batch_size]]
+            recon, _ = model(x)
+            loss = nn.functional.mse_loss(recon, x)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    return model.eval()
+
+
+def frechet_distance(feat1: np.ndarray, feat2: np.ndarray) -> float:
+    """Frechet distance between Gaussians fitted to features (N1, D) and (N2, D):
+    |mu1 - mu2|^2 + Tr(S1 + S2 - 2 (S1 S2)^(1/2)), S the sample covariances (N-1 normalised).
+
+    The matrix square root is ``scipy.linalg.sqrtm``; its tiny imaginary parts (round-off on
+    near-singular covariances) are dropped. If the root is not finite or has imaginary parts above
+    1e-3 of its real diagonal scale, it is recomputed with 1e-6 * I added to both covariances;
+    if that still fails, ValueError.
+    """
+    f1 = np.asarray(feat1, dtype=np.float64)
+    f2 = np.asarray(feat2, dtype=np.float64)
+    if f1.ndim != 2 or f2.ndim != 2 or f1.shape[1] != f2.shape[1]:
+        raise ValueError(f"features must be (N1, D) and (N2, D), got {f1.shape} and {f2.shape}")
+    if len(f1) < 2 or len(f2) < 2:
+        raise ValueError(f"need at least 2 feature vectors per set, got {len(f1)} and {len(f2)}")
+    mu1, mu2 = f1.mean(0), f2.mean(0)
+    s1, s2 = np.atleast_2d(np.cov(f1, rowvar=False)), np.atleast_2d(np.cov(f2, rowvar=False))
+
+    def root(a, b):
+        r = scipy.linalg.sqrtm(a @ b)
+        if not np.isfinite(r).all():
+            return None
+        scale = max(np.abs(np.diagonal(r).real).max(), 1e-12)
+        if np.iscomplexobj(r) and np.abs(r.imag).max() > 1e-3 * scale:
+            return None
+        return np.real(r)
+
+    covmean = root(s1, s2)
+    if covmean is None:
+        eye = 1e-6 * np.eye(len(s1))
+        covmean = root(s1 + eye, s2 + eye)
+        if covmean is None:
+            raise ValueError("matrix square root of the covariance product failed (not finite or complex)")
+    diff = mu1 - mu2
+    return float(diff @ diff + np.trace(s1) + np.trace(s2) - 2.0 * np.trace(covmean))
+
+
+def fgd(encoder: FGDEncoder, gen_clips: Sequence[np.ndarray], nat_clips: Sequence[np.ndarray]) -> float:
+    """FGD between generated and natural clips, lists of (T_i, J', 3) hip-centric upper-body
+    positions (cm, 20 fps), over all their windows (stride window // 2). Lower is better."""
+    return frechet_distance(encoder.features(gen_clips), encoder.features(nat_clips))
+
+
+# ---------------------------------------------------------------------------------------------
+# Beat consistency (BEAT)
+# ---------------------------------------------------------------------------------------------
+
+BEAT_SIGMA_S = 0.3  # BEAT: Gaussian tolerance of the audio-beat to motion-beat distance
+# Motion-beat detection (our documented choices; BEAT leaves them to the implementation):
+BEAT_SMOOTH_FRAMES = 2.0  # Gaussian smoothing of positions before the speed, sigma in frames
+#                           (0.1 s at 20 fps, a third of BEAT_SIGMA_S): removes frame-to-frame jitter
+#                           (0.3 cm i.i.d. jitter on a still pose gives < 0.02 beats/s per joint; the
+#                           SeG takes give ~0.3 beats/s per upper-body joint, ~0.5 at the wrists)
+BEAT_MIN_ORDER = 2  # a minimum is strictly below the 2 frames on each side (0.1 s at 20 fps)
+BEAT_RISE_FRAMES = 5  # ... and the speed rises on both sides within 5 frames (0.25 s) ...
+BEAT_MIN_RISE_CM_S = 2.0  # ... by at least max(2 cm/s, 10% of the joint's 95th-percentile speed),
+BEAT_REL_RISE = 0.1  # so that noise and near-still joints do not create minima everywhere
+
+
+def audio_onsets(y: np.ndarray, sr: int) -> np.ndarray:
+    """Onset times (K,) in seconds: ``librosa.onset.onset_detect(y=y, sr=sr, units='time')``."""
+    import librosa
+
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim != 1:
+        raise ValueError(f"audio must be mono (n,), got shape {y.shape}")
+    if not sr > 0:
+        raise ValueError(f"sr must be positive, got {sr}")
+    return np.asarray(librosa.onset.onset_detect(y=y, sr=sr, units="time"), dtype=np.float64)
+
+
+def smoothed_speeds(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Speeds (T, J) in cm/s at frame times i / fps: positions smoothed in time by a Gaussian of
+    :data:`BEAT_SMOOTH_FRAMES` frames, then central differences (one-sided at the ends)."""
+    pos = _check_positions(pos, 3)
+    sm = gaussian_filter1d(pos, BEAT_SMOOTH_FRAMES, axis=0, mode="nearest")
+    return np.linalg.norm(np.gradient(sm, axis=0), axis=-1) * _check_fps(fps)
+
+
+def motion_beats(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Motion-beat mask (T, J) bool: local minima of :func:`smoothed_speeds`.
+
+    Frame i of joint j is a beat when its speed is strictly below the :data:`BEAT_MIN_ORDER`
+    frames on each side and the highest speed within :data:`BEAT_RISE_FRAMES` frames on *each*
+    side exceeds it by at least max(:data:`BEAT_MIN_RISE_CM_S`, :data:`BEAT_REL_RISE` x the joint's
+    95th-percentile speed). The first and last frames are never beats.
+    """
+    s = smoothed_speeds(pos, fps)  # (T, J)
+    r, o = BEAT_RISE_FRAMES, BEAT_MIN_ORDER
+    win = sliding_window_view(np.pad(s, ((r, r), (0, 0)), mode="edge"), 2 * r + 1, axis=0)  # (T, J, 2r+1)
+    centre, left, right = win[..., r], win[..., :r], win[..., r + 1:]
+    is_min = centre < np.minimum(left[..., r - o:].min(-1), right[..., :o].min(-1))
+    thresh = np.maximum(BEAT_MIN_RISE_CM_S, BEAT_REL_RISE * np.percentile(s, 95, axis=0))  # (J,)
+    rise = np.minimum(left.max(-1), right.max(-1)) - centre
+    beats = is_min & (rise >= thresh[None, :])
+    beats[[0, -1]] = False
+    return beats
+
+
+def beat_alignment(onset_times_s: np.ndarray, beats: np.ndarray, fps: float = FPS,
+                   sigma_s: float = BEAT_SIGMA_S) -> np.ndarray:
+    """Per-joint scores (J,): mean over audio onsets of exp(-d^2 / (2 sigma^2)), d (s) the distance
+    from the onset to the joint's nearest motion beat (beats: (T, J) bool mask at times i / fps).
+
+    Onsets outside the motion's time span [0, (T-1)/fps] are dropped (ValueError if none is left).
+    A joint without any motion beat scores 0.
+    """
+    fps = _check_fps(fps)
+    beats = np.asarray(beats, dtype=bool)
+    if beats.ndim != 2:
+        raise ValueError(f"beats must be a (T, J) mask, got shape {beats.shape}")
+    T = len(beats)
+    a = np.asarray(onset_times_s, dtype=np.float64).ravel()
+    a = a[(a >= 0) & (a <= (T - 1) / fps + 1e-9)]
+    if len(a) == 0:
+        raise ValueError("no audio onsets inside the motion's time span")
+    idx = np.arange(T)[:, None]
+    prev = np.maximum.accumulate(np.where(beats, idx, -1), axis=0)  # (T, J) last beat <= i, -1 none
+    nxt = np.minimum.accumulate(np.where(beats, idx, T)[::-1], axis=0)[::-1]  # first beat >= i, T none
+    nxt = np.concatenate([nxt, np.full((1, beats.shape[1]), T)])  # row T: no beat after the end
+    f = np.clip(np.floor(a * fps + 1e-9).astype(np.int64), 0, T - 1)  # frame at or before each onset
+    p, n = prev[f], nxt[f + 1]  # (K, J)
+    d_prev = np.where(p >= 0, a[:, None] - p / fps, np.inf)
+    d_next = np.where(n < T, n / fps - a[:, None], np.inf)
+    d = np.minimum(d_prev, d_next)
+    return np.exp(-d ** 2 / (2 * sigma_s ** 2)).mean(0)
+
+
+def beat_consistency(y: np.ndarray, sr: int, pos: np.ndarray, fps: float = FPS, joint_idx=None,
+                     sigma_s: float = BEAT_SIGMA_S) -> float:
+    """BEAT beat-consistency score in [0, 1] (higher = motion beats closer to speech onsets).
+
+    y: mono audio (n,) at sr Hz, starting at motion frame 0; pos: (T, J, 3) positions in cm,
+    hip-centric upper body (pass ``joint_idx = upper_body_indices(names, include_hips=False)`` on
+    a full skeleton; the hip-centric Hips never moves and would score 0). ``joint_idx=None``: all J
+    joints. Audio onsets: :func:`audio_onsets`; motion beats: :func:`motion_beats`; the per-joint
+    scores of :func:`beat_alignment` averaged over the joints.
+    """
+    pos = _check_positions(pos, 3)
+    if joint_idx is not None:
+        pos = pos[:, np.atleast_1d(np.asarray(joint_idx, dtype=np.int64))]
+    return float(beat_alignment(audio_onsets(y, sr), motion_beats(pos, fps), fps, sigma_s).mean())
+
+
+# ---------------------------------------------------------------------------------------------
+# Diversity
+# ---------------------------------------------------------------------------------------------
+
+def pairwise_diversity(samples: np.ndarray) -> float:
+    """Mean over the S(S-1)/2 sample pairs of the mean per-frame, per-joint L2 distance (cm).
+
+    samples: (S, T, J, 3), S >= 2 samples drawn for the same speech (the paper's Fig. 3 claim).
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim != 4 or x.shape[-1] != 3 or x.shape[0] < 2:
+        raise ValueError(f"samples must be (S >= 2, T, J, 3), got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError("samples contain NaN or inf")
+    i, j = np.triu_indices(len(x), k=1)
+    dist = np.linalg.norm(x[i] - x[j], axis=-1)  # (P, T, J)
+    return float(dist.mean())
+
+
+def l1_diversity(clips: Sequence[np.ndarray] | np.ndarray) -> float:
+    """Mean absolute deviation (cm) from the mean pose across a set of clips.
+
+    clips: a list of (T_i, J, 3) or an array (N, T, J, 3). The mean pose (J, 3) is taken over all
+    frames of all clips; the result is the mean of |p - mean pose| over frames, joints and the three
+    axes (multiply by 3J for the per-frame L1 sum some implementations report).
+    """
+    if isinstance(clips, np.ndarray) and clips.ndim == 4:
+        clips = list(clips)
+    if isinstance(clips, np.ndarray) or len(clips) == 0:
+        raise ValueError("clips must be a non-empty list of (T, J, 3) arrays or an (N, T, J, 3) array")
+    arrs = [_check_positions(c, 1, f"clips[{i}]") for i, c in enumerate(clips)]
+    if len({a.shape[1] for a in arrs}) != 1:
+        raise ValueError("clips have different joint counts")
+    allp = np.concatenate(arrs)  # (F, J, 3)
+    return float(np.abs(allp - allp.mean(0)).mean())

@@ -1,0 +1,332 @@
+"""Speech (+ words) -> several sampled gestures: the one pipeline the CLI, the app and the notebook call.
+
+    Pipeline(checkpoint).generate(request) -> GenerationResult      (in memory)
+    generate_to_dir(request, out_dir) -> result dict                 (BVH, states, renders, result.json)
+
+Sampling: all samples are drawn in one batch, autoregressively, for exactly as many frames as the
+speech lasts at 20 fps (``cgvu.audio.n_frames``), starting from the training data's start pose.
+Sample ``k`` draws its Gumbel noise from its own ``torch.Generator`` seeded with (seed, k), so the
+same inputs and seed give byte-identical files and sample 1 does not change when more are asked for.
+
+Post-processing (paper eq. 11, decision): the printed smoothing weights sum to 1.5, which would
+scale every pose by 1.5; we read the equation as a symmetric 3-tap temporal average normalised to
+sum to 1, weights (0.25, 0.5, 0.25) over frames t-1, t, t+1 (edges repeat the end frame), applied
+to the 6D rotations and root offset before Gram-Schmidt re-orthonormalisation.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cgvu import audio, bvh, paths, text
+from cgvu.align import WordTiming, word_timings
+from cgvu.checkpoint import CheckpointError, LoadedModel, load
+from cgvu.skeleton import forward_kinematics
+from cgvu.words import Word, read_transcript, validate
+
+log = logging.getLogger(__name__)
+
+MAX_SAMPLES = 8
+MAX_DURATION_S = 600.0  # 10 minutes: memory stays below ~1 GB for 8 samples; longer input is refused
+SMOOTHING_KERNEL = np.array([0.25, 0.5, 0.25])  # eq. 11, normalised (see the module docstring)
+
+
+class GenerationError(ValueError):
+    """Input the pipeline cannot generate from; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class ForceState:
+    """Force state ``state`` of SRRFC module ``module`` (both 0-based) from start_s to end_s."""
+
+    module: int
+    state: int
+    start_s: float
+    end_s: float
+
+
+def parse_force_state(spec: str) -> ForceState:
+    """CLI form ``MODULE:STATE:START_S-END_S`` with 1-based module and state, e.g. ``2:3:1.0-2.5``."""
+    m = re.fullmatch(r"\s*(\d+):(\d+):([0-9.]+)-([0-9.]+)\s*", spec)
+    if not m:
+        raise GenerationError(f"--force-state takes MODULE:STATE:START_S-END_S (e.g. 2:3:1.0-2.5), got {spec!r}")
+    mod, st, a, b = int(m.group(1)), int(m.group(2)), float(m.group(3)), float(m.group(4))
+    if mod < 1 or st < 1:
+        raise GenerationError(f"--force-state: module and state are counted from 1, got {spec!r}")
+    return ForceState(mod - 1, st - 1, a, b)
+
+
+@dataclass
+class GenerationRequest:
+    audio: str | os.PathLike
+    text: str | None = None
+    transcript: str | os.PathLike | None = None
+    checkpoint: str | os.PathLike | None = None
+    samples: int = 3
+    seed: int = 0
+    temperature: float | None = None
+    force: list[ForceState] = field(default_factory=list)
+    render: bool = False
+
+
+@dataclass
+class Sample:
+    motion: bvh.Motion  # the checkpoint's skeleton, 20 fps
+    alpha: np.ndarray  # (M, T, K) state selection per module and frame
+    positions: np.ndarray  # (T, J, 3) joint positions, cm
+    pose: np.ndarray  # (T, D) raw pose vectors after smoothing
+
+
+@dataclass
+class GenerationResult:
+    samples: list[Sample]
+    words: list[Word]
+    words_source: str
+    words_note: str
+    fps: int
+    n_frames: int
+    duration_s: float
+    seed: int
+    temperature: float
+    timings_s: dict
+    audio_path: Path
+    model: LoadedModel
+    force: list[ForceState]
+
+    def summary(self) -> dict:
+        return {
+            "fps": self.fps, "n_frames": self.n_frames, "duration_s": round(self.duration_s, 4),
+            "words": [{"word": w.word, "start_s": round(w.start_s, 3), "end_s": round(w.end_s, 3)} for w in self.words],
+            "words_source": self.words_source, "words_note": self.words_note, "seed": self.seed,
+            "temperature": self.temperature, "n_samples": len(self.samples),
+            "force": [f.__dict__ for f in self.force],
+            "checkpoint": str(self.model.path) if self.model.path else None,
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+        }
+
+
+_MODELS: dict[tuple, LoadedModel] = {}
+
+
+def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
+    """Load (and cache per process) a model; the shipped default when ``checkpoint`` is None."""
+    path = Path(checkpoint) if checkpoint else paths.DEFAULT_CHECKPOINT
+    if not path.is_file():
+        hint = " (the shipped default model is missing: reinstall or pass --checkpoint)" if checkpoint is None else ""
+        raise CheckpointError(f"checkpoint not found: {path}{hint}")
+    key = (str(path.resolve()), path.stat().st_mtime_ns)
+    if key not in _MODELS:
+        _MODELS[key] = load(path)
+    return _MODELS[key]
+
+
+def smooth(pose: np.ndarray) -> np.ndarray:
+    """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised."""
+    if pose.shape[-2] < 3:
+        return pose.copy()
+    padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)
+    k = SMOOTHING_KERNEL
+    return k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
+
+
+class Pipeline:
+    def __init__(self, checkpoint: str | os.PathLike | None = None):
+        t = time.perf_counter()
+        self.model = load_model(checkpoint)
+        self.load_s = time.perf_counter() - t
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _words(self, y: np.ndarray, req: GenerationRequest) -> WordTiming:
+        sr = audio.SAMPLE_RATE
+        if req.transcript is not None:
+            words = read_transcript(req.transcript)
+            validate(words, str(req.transcript), duration_s=audio.duration_s(y, sr))
+            return WordTiming(words, "given", f"{len(words)} timed words from {Path(req.transcript).name}")
+        return word_timings(y, sr, text=req.text)
+
+    def speech_features(self, y: np.ndarray, words: list[Word], n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised, padded speech features: mel (n + F - 1, 27) and words (n + F - 1, 32)."""
+        m = self.model
+        Fw = m.config.model.future_frames
+        mel = m.norm.mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames])
+        if words:
+            vecs = m.pca.transform(text.encode_words([w.word for w in words]))
+        else:
+            vecs = np.zeros((0, m.pca.components.shape[0]), np.float32)
+        wf = text.frame_features(vecs, words, n_frames, audio.FPS)
+        mel = np.concatenate([mel, np.repeat(m.norm.silence_mel[None], Fw - 1, 0)]).astype(np.float32)
+        wf = np.concatenate([wf, np.zeros((Fw - 1, wf.shape[1]), np.float32)])
+        return mel, wf
+
+    def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:
+        if not force:
+            return None
+        mc = self.model.config.model
+        if not mc.use_states:
+            raise GenerationError("this model was trained without states (ablation); there is no state to force")
+        out = torch.full((S, n_frames, mc.n_modules), -1, dtype=torch.long)
+        for f in force:
+            if not 0 <= f.module < mc.n_modules:
+                raise GenerationError(f"module {f.module + 1} does not exist: the model has modules 1-{mc.n_modules}")
+            if not 0 <= f.state < mc.n_states:
+                raise GenerationError(f"state {f.state + 1} does not exist: each module has states 1-{mc.n_states}")
+            if not f.end_s > f.start_s:
+                raise GenerationError(f"forced state range {f.start_s}-{f.end_s} s is empty")
+            a = max(0, int(np.ceil(f.start_s * audio.FPS - 1e-9)))
+            b = min(n_frames, int(np.ceil(f.end_s * audio.FPS - 1e-9)))
+            if a >= n_frames:
+                raise GenerationError(f"forced state range starts at {f.start_s} s, after the speech ends "
+                                      f"({n_frames / audio.FPS:.2f} s)")
+            out[:, a:b, f.module] = f.state
+        return out
+
+    # -- generation ----------------------------------------------------------------------------
+    def generate(self, req: GenerationRequest, progress=None) -> GenerationResult:
+        """Run the whole pipeline in memory. ``progress(fraction, message)`` is called per stage."""
+        say = progress or (lambda f, msg: None)
+        m = self.model
+        mc = m.config.model
+        if not 1 <= int(req.samples) <= MAX_SAMPLES:
+            raise GenerationError(f"number of samples must be 1-{MAX_SAMPLES}, got {req.samples}")
+        temperature = float(req.temperature) if req.temperature is not None else m.config.train.temp_end
+        if not 0.05 <= temperature <= 10:
+            raise GenerationError(f"temperature must be between 0.05 and 10, got {temperature}")
+        timings = {"load": self.load_s}
+        say(0.02, "reading audio")
+        t = time.perf_counter()
+        y = audio.load(req.audio, audio.SAMPLE_RATE)
+        dur = audio.duration_s(y)
+        min_s = mc.future_frames / audio.FPS
+        if dur < min_s:
+            raise GenerationError(f"the speech lasts {dur:.2f} s; give at least {min_s:.1f} s (the model's window)")
+        if dur > MAX_DURATION_S:
+            raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {MAX_DURATION_S:.0f} s "
+                                  "(split longer recordings)")
+        n_frames = audio.n_frames(len(y))
+        t_read = time.perf_counter() - t
+        say(0.1, "finding word timings")
+        t = time.perf_counter()
+        wt = self._words(y, req)
+        timings["alignment"] = time.perf_counter() - t
+        say(0.3, "computing speech features")
+        t = time.perf_counter()
+        mel, wf = self.speech_features(y, wt.words, n_frames)
+        timings["features"] = time.perf_counter() - t + t_read
+        say(0.45, f"sampling {req.samples} gesture(s)")
+        t = time.perf_counter()
+        S = int(req.samples)
+        force = self._force_tensor(list(req.force), S, n_frames)
+        gumbel = torch.stack([_sample_gumbel(req.seed, k, n_frames, mc) for k in range(S)])  # (S, T, M, K)
+        past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
+        a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)
+        w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
+        with torch.inference_mode():
+            poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, temperature,
+                                                gumbel=gumbel if mc.use_states else None, force=force)
+        raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
+        raw = smooth(raw)
+        root, rot = m.codec.decode(raw)
+        positions = np.stack([forward_kinematics(m.skeleton, root[s], rot[s]) for s in range(S)])
+        timings["generation"] = time.perf_counter() - t
+        samples = []
+        for s in range(S):
+            motion = m.codec.to_motion(raw[s], fps=audio.FPS)
+            samples.append(Sample(motion, alphas[s].numpy().transpose(1, 0, 2).astype(np.float32), positions[s], raw[s]))
+        return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
+                                int(req.seed), temperature, timings, Path(req.audio), m, list(req.force))
+
+
+def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:
+    from cgvu.layers import gumbel_noise
+
+    g = torch.Generator().manual_seed(int(seed) * 1009 + k)  # one stream per (seed, sample)
+    return gumbel_noise((n_frames, mc.n_modules, mc.n_states), g)
+
+
+def write_outputs(result: GenerationResult, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
+    """Write BVH, states.npz, (renders) and result.json into ``out_dir``.
+
+    Everything is written into a temporary sibling folder first and moved into place at the end, so
+    a failure never leaves a half-written ``out_dir``. An existing ``out_dir`` must be empty or hold
+    a previous cgvu result (which is replaced)."""
+    say = progress or (lambda f, msg: None)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / "result.json").is_file():
+        raise FileExistsError(f"{out_dir} is not empty and holds no cgvu result; choose another --out")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{time.monotonic_ns()}"
+    tmp.mkdir()
+    try:
+        summary = result.summary()
+        t = time.perf_counter()
+        names = []
+        for k, s in enumerate(result.samples, 1):
+            name = f"sample_{k}.bvh"
+            bvh.write(s.motion, tmp / name, decimals=6)
+            names.append(name)
+        alpha = np.stack([s.alpha for s in result.samples])  # (S, M, T, K)
+        np.savez_compressed(tmp / "states.npz", alpha=alpha, fps=np.array(result.fps),
+                            words=np.array(json.dumps(summary["words"])))
+        summary["samples"] = names
+        summary["states"] = "states.npz"
+        result.timings_s["export"] = time.perf_counter() - t
+        if render:
+            say(0.6, "rendering")
+            t = time.perf_counter()
+            summary["renders"] = render_outputs(result, tmp, progress=say)
+            result.timings_s["render"] = time.perf_counter() - t
+        else:
+            result.timings_s["render"] = 0.0
+        summary["timings_s"] = {k: round(v, 4) for k, v in result.timings_s.items()}
+        (tmp / "result.json").write_text(json.dumps(summary, indent=2))
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def render_outputs(result: GenerationResult, folder: Path, progress=None) -> dict:
+    """Per-sample MP4s with the speech, a side-by-side MP4, the wrist-trajectory picture and the
+    state heatmaps, into ``folder``. Returns their file names."""
+    from cgvu import plots, render
+
+    say = progress or (lambda f, msg: None)
+    sk = result.model.skeleton
+    out = {"videos": [], "heatmaps": []}
+    S = len(result.samples)
+    for k, s in enumerate(result.samples, 1):
+        say(0.6 + 0.3 * (k - 1) / (S + 1), f"rendering sample {k}/{S}")
+        name = f"sample_{k}.mp4"
+        render.render_video(s.positions, sk.parents, folder / name, fps=result.fps, audio_path=result.audio_path,
+                            title=f"sample {k}")
+        out["videos"].append(name)
+        hm = f"states_sample_{k}.png"
+        plots.state_heatmaps(s.alpha, result.words, result.fps, folder / hm, title=f"state selection, sample {k}")
+        out["heatmaps"].append(hm)
+    if S > 1:
+        say(0.9, "rendering side-by-side video")
+        render.render_side_by_side([s.positions for s in result.samples], sk.parents, folder / "side_by_side.mp4",
+                                   fps=result.fps, audio_path=result.audio_path)
+        out["side_by_side"] = "side_by_side.mp4"
+    plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), sk.names, folder / "wrists.png",
+                             title="wrist trajectories")
+    out["trajectories"] = "wrists.png"
+    return out
+
+
+def generate_to_dir(req: GenerationRequest, out_dir: str | os.PathLike, progress=None) -> dict:
+    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs)."""
+    result = Pipeline(req.checkpoint).generate(req, progress)
+    return write_outputs(result, out_dir, render=req.render, progress=progress)

@@ -1,0 +1,266 @@
+"""Figures: wrist trajectories (the paper's Fig. 3), SRRFC state-selection heatmaps, loss curves.
+
+Matplotlib through its object API on the Agg canvas (``matplotlib.figure.Figure``), never
+``pyplot``: no global backend switch, no figure left open, safe in a server. Every function
+writes one PNG atomically and returns its path.
+
+Coordinates are those of ``cgvu.skeleton.motion_positions``: Y up, and the character faces +Z in
+SeG and GENEA 2020 data (see ``cgvu.render.facing_direction``), so the front view plots X
+(the character's left is to the right of the plot, as when facing them) against Y, and the top
+view X against Z with +Z (the front) at the bottom of the panel.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from cgvu.io import atomic_path
+from cgvu.words import Word
+
+# (left, right) wrist joint names, tried in this order; exact matches only (no substrings: in
+# GENEA "LeftHand" would also match "LeftHandThumb1").
+WRIST_NAMES: tuple[tuple[str, str], ...] = (
+    ("LeftWrist", "RightWrist"),        # SeG (MOCCA)
+    ("LeftHand", "RightHand"),          # GENEA 2020, Mixamo, CMU
+    ("mixamorig:LeftHand", "mixamorig:RightHand"),
+    ("left_wrist", "right_wrist"),      # SMPL
+    ("L_Wrist", "R_Wrist"),
+    ("LeftWrist_1", "RightWrist_1"),
+)
+_DPI = 110
+
+
+def _save(fig: Figure, path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"figure path must end in .png, got {path}")
+    FigureCanvasAgg(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=_DPI)
+    return path
+
+
+def find_wrists(joint_names: Sequence[str]) -> tuple[int, int]:
+    """(left, right) wrist joint indices, by exact name (see ``WRIST_NAMES``)."""
+    names = list(joint_names)
+    for left, right in WRIST_NAMES:
+        if left in names and right in names:
+            return names.index(left), names.index(right)
+    tried = ", ".join(f"{a}/{b}" for a, b in WRIST_NAMES)
+    raise ValueError(f"no wrist joints found among {len(names)} joint names; tried {tried}")
+
+
+def wrist_trajectories(positions: np.ndarray, joint_names: Sequence[str], path,
+                       title: str | None = None) -> Path:
+    """Both wrists' paths for every sample: front view (X, Y) and top view (X, Z).
+
+    positions: (S, T, J, 3) joint positions (cm), S samples of the same speech; joint_names: (J,).
+    One colour per sample; left wrist solid, right wrist dashed; a dot marks each start.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 4 or pos.shape[-1] != 3 or min(pos.shape) < 1:
+        raise ValueError(f"positions must be (S, T, J, 3), got shape {pos.shape}")
+    if len(joint_names) != pos.shape[2]:
+        raise ValueError(f"got {len(joint_names)} joint names for {pos.shape[2]} joints")
+    if not np.isfinite(pos).all():
+        raise ValueError("positions contain NaN or infinite values")
+    li, ri = find_wrists(joint_names)
+    S = pos.shape[0]
+    colors = _sample_colors(S)
+
+    fig = Figure(figsize=(11, 5.6))
+    front, top = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1]})
+    for s in range(S):
+        for j, style in ((li, "-"), (ri, "--")):
+            xyz = pos[s, :, j]  # (T, 3)
+            front.plot(xyz[:, 0], xyz[:, 1], style, color=colors[s], lw=1.3, alpha=0.9)
+            top.plot(xyz[:, 0], xyz[:, 2], style, color=colors[s], lw=1.3, alpha=0.9)
+            front.plot(xyz[0, 0], xyz[0, 1], "o", color=colors[s], ms=4)
+            top.plot(xyz[0, 0], xyz[0, 2], "o", color=colors[s], ms=4)
+    front.set(title="front view", xlabel="x (cm)  [character's left \u2192]", ylabel="y, height (cm)")
+    top.set(title="top view", xlabel="x (cm)  [character's left \u2192]", ylabel="z (cm)  [front \u2193]")
+    top.invert_yaxis()  # +Z (the front) at the bottom: seen from above, left still on the right
+    for ax in (front, top):
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    handles = [_line(colors[s], "-", f"sample {s + 1}") for s in range(S)]
+    handles += [_line("0.3", "-", "left wrist"), _line("0.3", "--", "right wrist")]
+    fig.legend(handles=handles, loc="outside right center", fontsize=9, frameon=False)
+    if title:
+        fig.suptitle(title)
+    fig.set_layout_engine("constrained")
+    return _save(fig, path)
+
+
+def _sample_colors(n: int) -> list:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "turbo"]
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _line(color, style: str, label: str):
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], color=color, linestyle=style, lw=1.5, label=label)
+
+
+def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
+                   title: str | None = None) -> Path:
+    """α, the state-selection probabilities of each SRRFC module, over time.
+
+    alpha: (M, T, K): M modules, T frames at ``fps``, K states; frame i is time i / fps.
+    words: the transcript (``Word`` with start_s, end_s), drawn under the time axis at each word's
+    centre, with faint lines at word starts; labels are turned upright and thinned out when they
+    would overlap. The figure widens with the clip (10 s and 60 s both stay readable).
+    """
+    a = np.asarray(alpha, dtype=np.float64)
+    if a.ndim != 3 or min(a.shape) < 1:
+        raise ValueError(f"alpha must be (M, T, K) = (modules, frames, states), got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("alpha contains NaN or infinite values")
+    if not (isinstance(fps, (int, float)) and fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    for w in words:
+        if not (w.end_s >= w.start_s >= 0):
+            raise ValueError(f"word {w.word!r}: need 0 <= start_s <= end_s, got {w.start_s}, {w.end_s}")
+    M, T, K = a.shape
+    duration = T / fps
+    t0, t1 = -0.5 / fps, (T - 0.5) / fps  # pixel i is centred on its time i / fps
+    shown = [w for w in words if w.start_s < t1]
+
+    width_in = float(np.clip(3.0 + 0.36 * duration, 9.0, 26.0))
+    row_in = 1.15 if K <= 16 else 1.6
+    words_in = 0.35 + 0.075 * max((len(w.word) for w in shown), default=0)  # room for upright labels
+    fig = Figure(figsize=(width_in, 0.9 + M * row_in + min(words_in, 1.3)))
+    axes = fig.subplots(M + 1, 1, sharex=True,
+                        gridspec_kw={"height_ratios": [row_in] * M + [min(words_in, 1.3)]})
+    heat_axes, word_ax = axes[:M], axes[M]
+    vmax = 1.0 if a.max() <= 1.0 + 1e-6 and a.min() >= -1e-6 else None  # probabilities: 0..1
+    image = None
+    for m, ax in enumerate(heat_axes):
+        image = ax.imshow(a[m].T, aspect="auto", origin="lower", interpolation="nearest",
+                          extent=(t0, t1, -0.5, K - 0.5), cmap="viridis",
+                          vmin=0.0 if vmax else None, vmax=vmax)
+        ax.set_ylabel(f"module {m + 1}\nstate")
+        ax.yaxis.set_major_locator(_int_locator(K))
+        for w in shown:
+            ax.axvline(w.start_s, color="white", lw=0.6, alpha=0.35)
+    fig.colorbar(image, ax=list(heat_axes), label="\u03b1 (state-selection probability)",
+                 fraction=0.025, pad=0.01)
+    _word_row(word_ax, shown, t0, t1, width_in)
+    word_ax.set_xlabel("time (s)")
+    word_ax.set_xlim(t0, t1)
+    heat_axes[0].set_title(title or f"SRRFC state selection \u03b1: {M} modules, {K} states, {duration:.1f} s")
+    fig.set_layout_engine("constrained")
+    return _save(fig, path)
+
+
+def _int_locator(k: int):
+    from matplotlib.ticker import MaxNLocator
+
+    return MaxNLocator(nbins=min(k, 8), integer=True)
+
+
+def _word_row(ax, words: Sequence[Word], t0: float, t1: float, width_in: float) -> None:
+    """Word labels at their centre times in a strip of their own; start ticks; thinning."""
+    ax.set_ylim(0, 1)
+    ax.set_yticks([])
+    for side in ("left", "right", "top"):
+        ax.spines[side].set_visible(False)
+    if not words:
+        ax.text(0.5, 0.5, "(no words)", transform=ax.transAxes, ha="center", va="center", color="0.5")
+        return
+    fontsize = 8
+    pt_per_s = width_in * 72 * 0.85 / max(t1 - t0, 1e-9)  # the axes spans ~85 % of the width
+    centres = np.array([(w.start_s + w.end_s) / 2 for w in words])
+    widths_pt = np.array([0.6 * fontsize * len(w.word) + 2 for w in words])
+    gaps_pt = np.diff(centres) * pt_per_s
+    flat_fits = len(words) < 2 or bool(np.all(gaps_pt >= (widths_pt[:-1] + widths_pt[1:]) / 2))
+    keep = list(range(len(words)))
+    if not flat_fits:  # upright labels need about one line height each; drop what still overlaps
+        keep, last = [], -np.inf
+        for i, c in enumerate(centres):
+            if (c - last) * pt_per_s >= fontsize * 1.25:
+                keep.append(i)
+                last = c
+    for w in words:
+        ax.axvline(w.start_s, ymin=0.0, ymax=1.0, color="0.6", lw=0.5, alpha=0.5)
+    for i in keep:
+        w = words[i]
+        ax.text(centres[i], 0.95 if not flat_fits else 0.5, w.word, fontsize=fontsize,
+                ha="center", va="top" if not flat_fits else "center",
+                rotation=0 if flat_fits else 90, clip_on=True)
+    if len(keep) < len(words):
+        ax.text(1.0, -0.02, f"{len(keep)} of {len(words)} words labelled", transform=ax.transAxes,
+                ha="right", va="top", fontsize=7, color="0.4")
+
+
+def _read_rows(rows) -> list[dict]:
+    if isinstance(rows, (str, os.PathLike)):
+        with open(rows, newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+    return [dict(r) for r in rows]
+
+
+def loss_curves(rows, path, title: str | None = None) -> Path:
+    """Training curves: every numeric column against ``epoch``.
+
+    rows: a list of dicts or the path of a CSV, with an ``epoch`` column and e.g. ``train_loss``,
+    ``val_loss``; columns named ``*loss*`` share the left panel (log scale when all positive and
+    spanning over 10x), any other numeric columns (learning rate, metrics) go to a right panel.
+    Empty cells are gaps.
+    """
+    table = _read_rows(rows)
+    if not table:
+        raise ValueError("no rows to plot")
+    if "epoch" not in table[0]:
+        raise ValueError(f"rows need an 'epoch' column, got columns {list(table[0])}")
+
+    def num(v):
+        if v is None or (isinstance(v, str) and not v.strip()):
+            return np.nan
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return None
+
+    epoch = np.array([num(r.get("epoch")) for r in table], dtype=float)
+    series: dict[str, np.ndarray] = {}
+    for col in table[0]:
+        if col == "epoch":
+            continue
+        vals = [num(r.get(col)) for r in table]
+        if any(v is None for v in vals):
+            continue  # a text column
+        arr = np.array(vals, dtype=float)
+        if np.isfinite(arr).any():
+            series[col] = arr
+    if not series:
+        raise ValueError(f"no numeric columns besides 'epoch' in {list(table[0])}")
+    losses = {k: v for k, v in series.items() if "loss" in k.lower()}
+    others = {k: v for k, v in series.items() if k not in losses}
+    groups = [g for g in (losses, others) if g]
+    fig = Figure(figsize=(6.5 * len(groups), 4.2))
+    axes = np.atleast_1d(fig.subplots(1, len(groups)))
+    for ax, group, label in zip(axes, groups, ("loss" if losses else "value", "value")):
+        for name, v in group.items():
+            ok = np.isfinite(v) & np.isfinite(epoch)
+            ax.plot(epoch[ok], v[ok], marker="o" if ok.sum() < 30 else None, ms=3, label=name)
+        finite = np.concatenate([v[np.isfinite(v)] for v in group.values()])
+        if finite.size and finite.min() > 0 and finite.max() / finite.min() > 10:
+            ax.set_yscale("log")
+        ax.set(xlabel="epoch", ylabel=label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.set_layout_engine("constrained")
+    return _save(fig, path)

@@ -1,0 +1,490 @@
+"""Offscreen skeleton rendering: joint positions -> MP4 (optionally with the speech) or PNG.
+
+Conventions (those of ``cgvu.skeleton.motion_positions``): positions are ``(T, J, 3)`` in the
+file's length unit (cm for SeG and GENEA), **Y is up**, and ``parents`` is ``(J,)`` with -1 for
+the root and every parent before its children (BVH depth-first order).
+
+Which way the character faces is read from the motion, not assumed: the toes (the lowest leaf
+joints) point forward of their parents (the feet). In both SeG and GENEA 2020 data this gives +Z
+(the left side is +X: ``left = up x forward``); +Z is also the fallback for skeletons without
+legs. The camera sits in front, slightly above (``_ELEVATION_DEG``), looking at the body, with a
+perspective view that is computed once from all frames (of all samples), so it never moves.
+
+Drawing: bones are tubes and joints spheres (sized from the body height, so any length unit
+works); hand joints (the subtree of a joint with at least 3 children made only of short bones)
+are drawn thin. Joints on the character's left are blue, on the right red, centre grey. Frames are
+streamed to imageio-ffmpeg's ffmpeg (H.264, yuv420p; AAC speech padded or cut to the video's
+length), so clip length is bounded only by disk, and the MP4 appears atomically.
+
+One VTK pipeline per sample (points -> tube filter / sphere glyphs) is built once; per frame only
+the point coordinates are overwritten in place, then the window is rendered and read back.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from cgvu.io import atomic_path
+
+# Without this VTK first tries X and warns "bad X server connection" before falling back to EGL
+# (see shared/docs/STACK.md, offscreen rendering).
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+log = logging.getLogger(__name__)
+
+MAX_SAMPLES = 8
+_ELEVATION_DEG = 12.0    # camera slightly above the body centre, so the floor reads as a floor
+_VIEW_ANGLE_DEG = 30.0   # VTK's default vertical field of view
+_MARGIN = 1.08           # framing slack around the all-frame bounding box
+_BONE_R = 0.0085         # bone tube radius / body height (1.4 cm for a 1.65 m body)
+_HAND_R = 0.0030         # finger tube radius / body height
+_SPHERE_SCALE = 1.6      # joint sphere radius / tube radius at that joint
+_HEAD_SCALE = 3.0        # the head joint's sphere, relative to a body joint sphere
+_SIDE_TOL = 0.02         # lateral offset / height a left or right limb must exceed
+_BACKGROUND = (0.97, 0.97, 0.97)
+_FLOOR_COLOR = (0.84, 0.84, 0.86)
+_COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/right)
+    -1: (0.84, 0.27, 0.23),
+    0: (0.30, 0.32, 0.36),
+    1: (0.20, 0.44, 0.82),
+}
+_SUPERSAMPLE_PIXELS = 1.0e6  # render at most this many pixels (up to 2x per axis), then shrink
+_CRF_QUALITY = 6         # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
+
+
+# ----------------------------------------------------------------------------- input checks
+
+def _check_positions(positions, name: str = "positions", ndim: int = 3) -> np.ndarray:
+    arr = np.asarray(positions, dtype=np.float64)
+    want = "(T, J, 3)" if ndim == 3 else "(J, 3)"
+    if arr.ndim != ndim or arr.shape[-1] != 3 or arr.shape[-2] < 2 or (ndim == 3 and arr.shape[0] < 1):
+        raise ValueError(f"{name} must be {want} with J >= 2, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+def _check_parents(parents, n_joints: int) -> np.ndarray:
+    par = np.asarray(parents, dtype=np.int64).reshape(-1)
+    if par.shape != (n_joints,):
+        raise ValueError(f"parents must be ({n_joints},) to match the positions, got {np.shape(parents)}")
+    for j, p in enumerate(par):
+        if (p == -1) != (j == 0) or p >= j:
+            raise ValueError(f"parents[{j}] = {p}: the root must be joint 0 and parents must precede children")
+    return par
+
+
+def _check_size(size) -> tuple[int, int]:
+    w, h = (int(s) for s in size)
+    if w < 64 or h < 64 or w % 2 or h % 2:
+        raise ValueError(f"size must be two even numbers >= 64 (H.264 yuv420p), got {size}")
+    return w, h
+
+
+def _check_fps(fps) -> float:
+    if not (isinstance(fps, (int, float)) and fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    return float(fps)
+
+
+# ----------------------------------------------------------------------------- skeleton analysis
+
+@dataclass(frozen=True)
+class _Style:
+    """Per-joint drawing attributes, fixed for the whole clip."""
+
+    tube_r: np.ndarray   # (J,) tube radius at each joint (the bone ends taper between them)
+    sphere_r: np.ndarray  # (J,) joint sphere radius
+    rgb: np.ndarray       # (J, 3) uint8
+
+
+def _children(parents: np.ndarray) -> list[list[int]]:
+    kids: list[list[int]] = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            kids[p].append(j)
+    return kids
+
+
+def _subtrees(parents: np.ndarray) -> list[list[int]]:
+    """Per joint its subtree (itself and all descendants)."""
+    sub = [[j] for j in range(len(parents))]
+    for j in range(len(parents) - 1, 0, -1):  # children come after parents: bottom-up pass
+        sub[parents[j]].extend(sub[j])
+    return sub
+
+
+def facing_direction(positions: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """Unit horizontal (XZ) vector the character faces, from all frames: (3,).
+
+    The toes are the leaf joints in the lowest 15 % of the body; each points forward of its parent
+    (the foot). Falls back to +Z (the BVH rest-pose convention of SeG and GENEA) when there are no
+    such leaves or they give no clear direction.
+    """
+    pos = _check_positions(positions)
+    par = _check_parents(parents, pos.shape[1])
+    kids = _children(par)
+    y = pos[..., 1]
+    lo, hi = y.min(), y.max()
+    mean_y = y.mean(axis=0)
+    toes = [j for j in range(len(par)) if not kids[j] and mean_y[j] < lo + 0.15 * (hi - lo)]
+    fallback = np.array([0.0, 0.0, 1.0])
+    if not toes:
+        return fallback
+    v = (pos[:, toes] - pos[:, par[toes]]).mean(axis=(0, 1))
+    v[1] = 0.0
+    n = np.linalg.norm(v)
+    if n < 1e-3 * max(hi - lo, 1e-9):
+        return fallback
+    return v / n
+
+
+def _style(pos: np.ndarray, par: np.ndarray, forward: np.ndarray) -> _Style:
+    """Radii and colours for one skeleton, from the motion (T, J, 3) itself: no joint names needed."""
+    J = len(par)
+    kids = _children(par)
+    sub = _subtrees(par)
+    height = max(float(np.ptp(pos[..., 1])), 1e-6)
+    bone_len = np.zeros(J)
+    bone_len[1:] = np.linalg.norm(pos[:, 1:] - pos[:, par[1:]], axis=-1).mean(axis=0)
+    # Hands: the subtree below a joint with >= 3 children, when every bone in it is short
+    # (a wrist with its fingers; not the hips or the chest, whose subtrees hold long limbs).
+    hand = np.zeros(J, dtype=bool)
+    for j in range(J):
+        below = sub[j][1:]
+        if len(kids[j]) >= 3 and below and bone_len[below].max() < 0.12 * height:
+            hand[below] = True
+    tube_r = np.where(hand, _HAND_R, _BONE_R) * height
+    sphere_r = tube_r * _SPHERE_SCALE
+    # Side, decided at each branching joint b and inherited by whole subtrees (so a hand crossing
+    # the midline keeps its colour): the signal of a child subtree is the mean lateral offset from b
+    # of its first two chain levels (the child and its children: upper legs, shoulder and upper arm;
+    # the deeper joints wander). The most negative and most positive children form the pair, when
+    # both are clearly off the midline; every other child (spine, neck, props) is centre.
+    lateral = np.cross([0.0, 1.0, 0.0], forward)  # the character's left
+    side = np.zeros(J, dtype=int)
+    for b in range(J):
+        if len(kids[b]) < 2 or side[b] != 0:
+            continue
+        signal = []
+        for c in kids[b]:
+            near = [c] + kids[c]
+            signal.append(float(((pos[:, near] - pos[:, b:b + 1]) @ lateral).mean()))
+        lo_i, hi_i = int(np.argmin(signal)), int(np.argmax(signal))
+        if signal[lo_i] < -_SIDE_TOL * height and signal[hi_i] > _SIDE_TOL * height:
+            side[kids[b][lo_i]], side[kids[b][hi_i]] = -1, 1
+    for j in range(1, J):
+        if side[j] == 0:
+            side[j] = side[par[j]]
+    # Head: the highest centre leaf.
+    centre_leaves = [j for j in range(J) if not kids[j] and side[j] == 0 and not hand[j]]
+    if centre_leaves:
+        head = max(centre_leaves, key=lambda j: pos[:, j, 1].mean())
+        if pos[:, head, 1].mean() > pos[..., 1].min() + 0.7 * height:
+            sphere_r[head] = _BONE_R * height * _SPHERE_SCALE * _HEAD_SCALE
+    rgb = (np.array([_COLORS[s] for s in side]) * 255).astype(np.uint8)
+    return _Style(tube_r=tube_r, sphere_r=sphere_r, rgb=rgb)
+
+
+# ----------------------------------------------------------------------------- camera
+
+@dataclass(frozen=True)
+class _Camera:
+    position: np.ndarray
+    focal_point: np.ndarray
+    view_up: np.ndarray
+    floor_y: float
+    floor_center: np.ndarray
+    floor_size: float
+
+
+def _camera(all_pos: np.ndarray, forward: np.ndarray, aspect: float, pad: float,
+            top_room: float) -> _Camera:
+    """A fixed perspective camera in front of the body that keeps every point of every frame in
+    view. all_pos: (N, 3) all joint positions; aspect = width / height of one view; pad: extra
+    room around the body (sphere and tube radii); top_room: free space above the body for text,
+    as a fraction of the body height."""
+    lo = all_pos.min(axis=0) - pad
+    hi = all_pos.max(axis=0) + pad
+    floor_y = float(lo[1] + pad * 0.5)
+    height = float(hi[1] - lo[1])
+    hi[1] += top_room * (hi[1] - lo[1])
+    centre = (lo + hi) / 2
+    up = np.array([0.0, 1.0, 0.0])
+    el = math.radians(_ELEVATION_DEG)
+    view_dir = -(math.cos(el) * forward + math.sin(el) * up)  # from the camera into the scene
+    right = np.cross(view_dir, up)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(right, view_dir)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rel = corners - centre
+    tan_v = math.tan(math.radians(_VIEW_ANGLE_DEG) / 2)
+    tan_h = tan_v * aspect
+    # A point at depth d in front of the camera is in view when |p.up| <= d tan_v and
+    # |p.right| <= d tan_h, with d = D + p.view_dir for a camera at distance D from the centre.
+    depth = rel @ view_dir
+    need = np.maximum(np.abs(rel @ cam_up) * _MARGIN / tan_v, np.abs(rel @ right) * _MARGIN / tan_h) - depth
+    dist = float(need.max())
+    position = centre - view_dir * dist
+    extent = float(max(hi[0] - lo[0], hi[2] - lo[2]))
+    return _Camera(position=position, focal_point=centre, view_up=cam_up,
+                   floor_y=floor_y, floor_center=np.array([centre[0], 0.0, centre[2]]),
+                   floor_size=extent + 1.2 * height)
+
+
+# ----------------------------------------------------------------------------- the scene
+
+def _floor(cam: _Camera, forward: np.ndarray):
+    """A square under the feet, its edges square to the facing direction."""
+    import pyvista as pv
+
+    lateral = np.cross([0.0, 1.0, 0.0], forward)
+    c = np.array([cam.floor_center[0], cam.floor_y, cam.floor_center[2]])
+    h = cam.floor_size / 2
+    corners = [c + h * (a * forward + b * lateral) for a, b in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
+    return pv.PolyData(np.array(corners), faces=[4, 0, 1, 2, 3])
+
+
+class _SkeletonActor:
+    """Tubes and spheres for one skeleton; ``set_pose`` overwrites the shared points in place."""
+
+    def __init__(self, plotter, pose: np.ndarray, parents: np.ndarray, style: _Style):
+        import pyvista as pv
+        import vtk
+
+        J = len(parents)
+        lines = np.column_stack([np.full(J - 1, 2), parents[1:], np.arange(1, J)]).ravel()
+        self.mesh = pv.PolyData(np.array(pose, dtype=np.float64), lines=lines)
+        self.mesh.point_data["tube_r"] = style.tube_r
+        self.mesh.point_data["rgb"] = style.rgb
+        self.mesh.point_data.active_scalars_name = "tube_r"
+        self._points = self.mesh.points  # a numpy view of the VTK point array
+
+        tube = vtk.vtkTubeFilter()
+        tube.SetInputData(self.mesh)
+        tube.SetVaryRadiusToVaryRadiusByAbsoluteScalar()
+        tube.SetNumberOfSides(12)
+        tube.CappingOn()
+
+        spheres_in = pv.PolyData()
+        spheres_in.SetPoints(self.mesh.GetPoints())  # the same points: one in-place update
+        spheres_in.point_data["sphere_r"] = style.sphere_r
+        spheres_in.point_data["rgb"] = style.rgb
+        spheres_in.point_data.active_scalars_name = "sphere_r"
+        src = vtk.vtkSphereSource()
+        src.SetRadius(1.0)
+        src.SetThetaResolution(14)
+        src.SetPhiResolution(10)
+        glyph = vtk.vtkGlyph3D()
+        glyph.SetInputData(spheres_in)
+        glyph.SetSourceConnection(src.GetOutputPort())
+        glyph.SetScaleModeToScaleByScalar()
+        glyph.SetScaleFactor(1.0)
+        glyph.SetColorModeToColorByScalar()
+        glyph.OrientOff()
+
+        for alg in (tube, glyph):
+            mapper = vtk.vtkPolyDataMapper()
+            mapper.SetInputConnection(alg.GetOutputPort())
+            mapper.SetScalarModeToUsePointFieldData()
+            mapper.SelectColorArray("rgb")
+            mapper.SetColorModeToDirectScalars()
+            mapper.ScalarVisibilityOn()
+            actor = vtk.vtkActor()
+            actor.SetMapper(mapper)
+            prop = actor.GetProperty()
+            prop.SetAmbient(0.25)
+            prop.SetDiffuse(0.75)
+            prop.SetSpecular(0.25)
+            prop.SetSpecularPower(20)
+            plotter.renderer.AddActor(actor)
+
+    def set_pose(self, pose: np.ndarray) -> None:
+        self._points[:] = pose
+        self.mesh.GetPoints().Modified()
+
+
+class _Scene:
+    """One off-screen plotter with ``n`` views (one skeleton each) sharing one fixed camera."""
+
+    def __init__(self, samples: list[np.ndarray], parents: np.ndarray, size: tuple[int, int],
+                 shape: tuple[int, int], labels: list[str] | None, title: str | None):
+        import pyvista as pv
+
+        self.size = size
+        # Anti-aliasing by supersampling: render larger without MSAA, then box-filter down. With
+        # llvmpipe, 4x MSAA costs ~40 ms a frame at 480x480; 2x supersampling ~25 ms in all.
+        ss = float(np.clip(math.sqrt(_SUPERSAMPLE_PIXELS / (size[0] * size[1])), 1.0, 2.0))
+        self.render_size = (int(round(size[0] * ss)), int(round(size[1] * ss)))
+        rows, cols = shape
+        all_pos = np.concatenate([s.reshape(-1, 3) for s in samples])
+        forward = facing_direction(np.concatenate(samples, axis=0), parents)
+        styles = [_style(s, parents, forward) for s in samples]
+        pad = max(float(st.sphere_r.max()) for st in styles)
+        top_room = 0.12 if (labels or title) else 0.0
+        cam = _camera(all_pos, forward, aspect=(size[0] / cols) / (size[1] / rows), pad=pad,
+                      top_room=top_room)
+
+        theme = copy.deepcopy(pv.global_theme)
+        theme.multi_samples = 1
+        theme.anti_aliasing = None
+        self.plotter = pv.Plotter(off_screen=True, window_size=list(self.render_size), shape=shape,
+                                  border=False, lighting="light_kit", theme=theme)
+        self.actors = []
+        font = int(ss * max(8, min(size[0] / cols, size[1] / rows) / 30))
+        for i, (s, st) in enumerate(zip(samples, styles)):
+            self.plotter.subplot(i // cols, i % cols)
+            self.plotter.set_background(_BACKGROUND)
+            self.plotter.add_mesh(_floor(cam, forward), color=_FLOOR_COLOR, ambient=0.75, diffuse=0.3,
+                                  specular=0.0)
+            self.actors.append(_SkeletonActor(self.plotter, s[0], parents, st))
+            if labels is not None:
+                self.plotter.add_text(labels[i], position="upper_edge", font_size=font, color="black")
+            camera = self.plotter.camera
+            camera.position = tuple(cam.position)
+            camera.focal_point = tuple(cam.focal_point)
+            camera.up = tuple(cam.view_up)
+            camera.view_angle = _VIEW_ANGLE_DEG
+            self.plotter.renderer.ResetCameraClippingRange()
+            # The clipping range must hold every frame, not only the first pose.
+            d = np.linalg.norm(cam.position - cam.focal_point)
+            camera.clipping_range = (max(d * 0.05, 1e-3), d * 4)
+        if title:
+            self.plotter.add_text(title, position="upper_edge", font_size=font, color="black")
+        self._window = self.plotter.ren_win
+        self._window.SetOffScreenRendering(True)
+
+    def frame(self, poses: list[np.ndarray]) -> np.ndarray:
+        """Pose every view and return the rendered picture (H, W, 3) uint8, top row first."""
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+        import vtk
+
+        for actor, pose in zip(self.actors, poses):
+            actor.set_pose(pose)
+        self._window.Render()
+        w, h = self._window.GetSize()
+        buf = vtk.vtkUnsignedCharArray()
+        self._window.GetPixelData(0, 0, w - 1, h - 1, 0, buf, 0)  # back buffer, bottom row first
+        if (w, h) != self.render_size:  # never expected; a wrong size would scramble the video
+            raise RuntimeError(f"render window is {w}x{h}, expected {self.render_size}")
+        img = vtk_to_numpy(buf).reshape(h, w, 3)[::-1]
+        if self.render_size != self.size:
+            img = np.asarray(Image.fromarray(img).resize(self.size, Image.Resampling.BOX))
+        return np.ascontiguousarray(img)
+
+    def close(self) -> None:
+        self.plotter.close()
+
+
+# ----------------------------------------------------------------------------- public API
+
+def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_path) -> Path:
+    import imageio_ffmpeg
+
+    path = Path(path)
+    if path.suffix.lower() != ".mp4":
+        raise ValueError(f"video path must end in .mp4, got {path}")
+    if audio_path is not None and not Path(audio_path).is_file():
+        raise FileNotFoundError(f"audio file not found: {audio_path}")
+    T = samples[0].shape[0]
+    with atomic_path(path) as tmp:
+        out_params = ["-movflags", "+faststart"]
+        if audio_path is not None:
+            # apad + -shortest: silence pads short speech, long speech is cut, so the file lasts
+            # exactly as long as the motion.
+            out_params += ["-af", "apad", "-shortest"]
+        writer = imageio_ffmpeg.write_frames(
+            str(tmp), scene.size, fps=fps, codec="libx264", quality=_CRF_QUALITY, macro_block_size=2,
+            output_params=out_params, audio_path=None if audio_path is None else str(audio_path),
+            audio_codec="aac" if audio_path is not None else None, ffmpeg_log_level="error")
+        writer.send(None)
+        try:
+            for t in range(T):
+                writer.send(scene.frame([s[t] for s in samples]))
+        finally:
+            writer.close()
+    return path
+
+
+def render_video(positions: np.ndarray, parents: np.ndarray, path, fps: float = 20,
+                 audio_path=None, title: str | None = None, size=(480, 480)) -> Path:
+    """MP4 of one skeleton seen from the front, with a fixed camera.
+
+    positions: (T, J, 3), Y up (cm in our data); parents: (J,), -1 for the root.
+    fps: frames per second of ``positions``; audio_path: speech to mux in (any format ffmpeg
+    reads; AAC in the MP4, padded with silence or cut to the motion's length); title: text at the
+    top; size: (width, height) in pixels, even. Returns ``path``.
+    """
+    pos = _check_positions(positions)
+    par = _check_parents(parents, pos.shape[1])
+    fps = _check_fps(fps)
+    scene = _Scene([pos], par, _check_size(size), (1, 1), labels=None, title=title)
+    try:
+        return _encode(scene, [pos], path, fps, audio_path)
+    finally:
+        scene.close()
+
+
+def side_by_side_layout(n: int) -> tuple[int, int]:
+    """(rows, cols) used for ``n`` samples: one row up to 4, two rows for 5..8."""
+    if not 1 <= n <= MAX_SAMPLES:
+        raise ValueError(f"need 1..{MAX_SAMPLES} samples, got {n}")
+    rows = 1 if n <= 4 else 2
+    return rows, math.ceil(n / rows)
+
+
+def render_side_by_side(positions_list, parents: np.ndarray, path, fps: float = 20,
+                        audio_path=None, labels: list[str] | None = None,
+                        cell_size=(320, 400)) -> Path:
+    """MP4 of several samples of the same speech, one view each, all under one fixed camera.
+
+    positions_list: 1..8 arrays (T, J, 3) of the same T and J (or one array (S, T, J, 3));
+    labels: one per sample, default "sample 1", "sample 2", ...; cell_size: (width, height) of one
+    view in pixels (the video is cols x rows of them: one row up to 4 samples, two rows for 5..8).
+    The other arguments are those of :func:`render_video`.
+    """
+    samples = [_check_positions(p, name=f"positions_list[{i}]") for i, p in enumerate(positions_list)]
+    shape = side_by_side_layout(len(samples))
+    if len({s.shape for s in samples}) != 1:
+        raise ValueError(f"all samples must have the same (T, J, 3) shape, got {[s.shape for s in samples]}")
+    par = _check_parents(parents, samples[0].shape[1])
+    fps = _check_fps(fps)
+    if labels is None:
+        labels = [f"sample {i + 1}" for i in range(len(samples))]
+    elif len(labels) != len(samples):
+        raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
+    cw, ch = _check_size(cell_size)
+    rows, cols = shape
+    scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels],
+                   title=None)
+    try:
+        return _encode(scene, samples, path, fps, audio_path)
+    finally:
+        scene.close()
+
+
+def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480),
+                     title: str | None = None) -> Path:
+    """PNG of one pose (J, 3), drawn and framed as one frame of :func:`render_video`."""
+    import imageio.v3 as iio
+
+    pos = _check_positions(positions, ndim=2)[None]  # (1, J, 3)
+    par = _check_parents(parents, pos.shape[1])
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"picture path must end in .png, got {path}")
+    scene = _Scene([pos], par, _check_size(size), (1, 1), labels=None, title=title)
+    try:
+        img = scene.frame([pos[0]])
+    finally:
+        scene.close()
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, img, extension=".png")
+    return path

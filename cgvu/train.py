@@ -1,0 +1,388 @@
+"""Training (paper sec. 3.4, 4.1): train(corpus, out_dir, config) and its resumable loop.
+
+Loss (paper eq. 10): L = MSE - lambda_1 * H(alpha) + lambda_2 * L_GAN, lambda_1 = lambda_2 = 0.01.
+Decisions where the paper is silent or ambiguous (also listed in the model card):
+* H(alpha) is the entropy of the *batch-mean* selection of each module (averaged over modules):
+  maximising it keeps every state in use (no collapse onto one state), while the Gumbel-softmax
+  keeps each frame's selection sharp. Maximising the per-frame entropy instead would push every
+  alpha towards uniform and make the states meaningless.
+* L_GAN is the non-saturating GAN loss with logits (BCE); G and D are updated every iteration.
+* Temperature: T(e) = max(T_end, T_start * exp(-r e)) with r = ln(T_start / T_end) / (f E), i.e. it
+  anneals from 3 to 0.5 over the first fraction f (0.6) of the E epochs. The printed schedule's
+  positive exponent (which would *raise* the temperature) is read as a sign typo.
+* Anti-drift (autoregressive exposure bias): each training window is a rollout of ``rollout``
+  frames; the pose fed back at each step is the model's own prediction with probability p (scheduled
+  sampling, p ramping from 0 to ``sched_sampling_max``), else the true pose, plus Gaussian noise
+  (``past_noise_std``). The model card compares this with pure teacher forcing.
+* The discriminator sees the last ``disc_frames`` poses of each rollout window (real vs generated).
+* An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
+  extra samples, not extra epoch length).
+
+Reproducibility: all randomness (model init, windows, Gumbel noise, pose noise, scheduled sampling)
+comes from ``torch.Generator`` objects seeded by ``train.seed``, on the CPU; their state is saved in
+the training checkpoint, so ``--resume`` continues exactly where an uninterrupted run would be.
+Data parallel: under ``torchrun`` every rank draws the same global batch and computes its slice;
+gradients are averaged with ``all_reduce`` (gloo on CPU, nccl on GPU), so N processes compute what
+one process computes on the whole batch.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from cgvu import checkpoint as ckpt
+from cgvu.config import Config, ModelConfig
+from cgvu.features import FeatureSet, preprocess
+from cgvu.io import atomic_path
+from cgvu.model import Discriminator, Generator
+from cgvu.representation import pose_dim
+
+log = logging.getLogger(__name__)
+
+TRAIN_FORMAT = "cgvu-train"
+CSV_FIELDS = ["epoch", "train_loss", "train_mse", "entropy", "g_adv", "d_loss", "val_mse",
+              "temperature", "sched_sampling", "frames_per_s", "seconds"]
+
+
+def temperature_at(epoch: int, cfg) -> float:
+    """Gumbel temperature for 0-based ``epoch`` (see the module docstring)."""
+    span = max(1e-9, cfg.temp_decay_fraction * cfg.epochs)
+    r = math.log(cfg.temp_start / cfg.temp_end) / span
+    return max(cfg.temp_end, cfg.temp_start * math.exp(-r * epoch))
+
+
+def sched_sampling_at(epoch: int, cfg) -> float:
+    ramp = max(1e-9, cfg.sched_sampling_warmup * cfg.epochs)
+    return cfg.sched_sampling_max * min(1.0, epoch / ramp)
+
+
+@dataclass
+class Windows:
+    """Training sequences as flat, padded, normalised tensors, gathered by index arithmetic.
+
+    audio/words: per sequence its T frames then F-1 padding frames (silence / no word)
+    pose:        per sequence P copies of its first pose, then its T frames
+    """
+
+    audio: torch.Tensor  # (N_a, 27)
+    words: torch.Tensor  # (N_a, 32)
+    pose: torch.Tensor  # (N_p, D)
+    seq_audio_start: torch.Tensor  # (S,)
+    seq_pose_start: torch.Tensor  # (S,)
+    win_seq: torch.Tensor  # (W,) sequence of each valid window start
+    win_t0: torch.Tensor  # (W,) first predicted frame of each window
+    frames_phase0: int
+
+    def gather(self, idx: torch.Tensor, L: int, P: int, Fw: int):
+        """Window indices (B,) -> audio (B, L+F-1, 27), words, past (B, P, D), target (B, L, D)."""
+        s, t0 = self.win_seq[idx], self.win_t0[idx]
+        a_idx = (self.seq_audio_start[s] + t0)[:, None] + torch.arange(L + Fw - 1)
+        p_idx = (self.seq_pose_start[s] + t0)[:, None] + torch.arange(P + L)
+        poses = self.pose[p_idx]
+        return self.audio[a_idx], self.words[a_idx], poses[:, :P], poses[:, P:]
+
+
+def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Windows:
+    seqs = [s for s in fs.split(split) if s.n_frames >= L]
+    if not seqs:
+        raise ValueError(f"no {split} sequence has at least {L} frames (the rollout length)")
+    P, Fw = mcfg.past_frames, mcfg.future_frames
+    sil = fs.norm.silence_mel
+    audio, words, pose, a0, p0, ws, wt = [], [], [], [], [], [], []
+    na = npose = 0
+    for k, s in enumerate(seqs):
+        mel = fs.norm.mel(s.mel)
+        audio.append(np.concatenate([mel, np.repeat(sil[None], Fw - 1, 0)]))
+        words.append(np.concatenate([s.word_feats, np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)]))
+        pn = fs.norm.pose(s.pose)
+        pose.append(np.concatenate([np.repeat(pn[:1], P, 0), pn]))
+        a0.append(na)
+        p0.append(npose)
+        na += s.n_frames + Fw - 1
+        npose += s.n_frames + P
+        n_win = s.n_frames - L + 1
+        ws.append(np.full(n_win, k))
+        wt.append(np.arange(n_win))
+    T = lambda x: torch.as_tensor(np.concatenate(x), dtype=torch.float32)  # noqa: E731
+    I = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.long)  # noqa: E731
+    return Windows(T(audio), T(words), T(pose), I(a0), I(p0), torch.as_tensor(np.concatenate(ws)),
+                   torch.as_tensor(np.concatenate(wt)), sum(s.n_frames for s in seqs if s.phase == 0))
+
+
+def _dist():
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist, dist.get_rank(), dist.get_world_size()
+    return None, 0, 1
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("train.device=cuda but no CUDA device is available")
+    return torch.device(name)
+
+
+def _marginal_entropy(alpha: torch.Tensor, dist) -> torch.Tensor:
+    """alpha (B, L, M, K) -> mean over modules of H(mean selection), over the *global* batch."""
+    p = alpha.mean(dim=(0, 1))  # (M, K)
+    if dist is not None:
+        import torch.distributed.nn.functional as dnn
+
+        p = dnn.all_reduce(p) / dist.get_world_size()
+    return -(p * torch.log(p.clamp_min(1e-12))).sum(-1).mean()
+
+
+class Trainer:
+    """Holds models, optimisers and RNG; ``run`` trains epoch by epoch and checkpoints."""
+
+    def __init__(self, fs: FeatureSet, cfg: Config, out_dir: Path, info: dict):
+        self.dist, self.rank, self.world = _dist()
+        self.fs, self.out_dir, self.info = fs, out_dir, info
+        D = pose_dim(fs.skeleton)
+        if cfg.model.pose_dim not in (0, D):
+            raise ValueError(f"config pose_dim {cfg.model.pose_dim} does not fit the corpus skeleton ({D})")
+        self.cfg = Config(model=ModelConfig(**{**cfg.model.__dict__, "pose_dim": D}), train=cfg.train)
+        tc, mc = self.cfg.train, self.cfg.model
+        if tc.rollout < mc.disc_frames:
+            raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
+        if tc.batch_size % self.world:
+            raise ValueError(f"batch size {tc.batch_size} must divide by the number of processes {self.world}")
+        self.device = _device(tc.device)
+        torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
+        self.G = Generator(self.cfg.model).to(self.device)
+        self.D = Discriminator(self.cfg.model).to(self.device)
+        self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay)
+        self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay)
+        self.rng = torch.Generator().manual_seed(tc.seed + 1)
+        self.train_w = build_windows(fs, "train", mc, tc.rollout)
+        self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
+        self.epoch = 0
+        self.history: list[dict] = []
+        if self.val_w is not None:  # fixed validation windows and Gumbel noise
+            g = torch.Generator().manual_seed(tc.seed + 2)
+            self.val_idx = torch.randint(len(self.val_w.win_seq), (tc.val_windows,), generator=g)
+            self.val_gumbel = self._gumbel((tc.val_windows, tc.rollout), g)
+
+    # -- randomness ---------------------------------------------------------------------------
+    def _gumbel(self, lead: tuple, g: torch.Generator) -> torch.Tensor:
+        from cgvu.layers import gumbel_noise
+
+        mc = self.cfg.model
+        return gumbel_noise((*lead, mc.n_modules, mc.n_states), g)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        tc = self.cfg.train
+        return tc.steps_per_epoch or max(1, self.train_w.frames_phase0 // (tc.batch_size * tc.rollout))
+
+    def _slice(self, x: torch.Tensor) -> torch.Tensor:
+        n = x.shape[0] // self.world
+        return x[self.rank * n:(self.rank + 1) * n].to(self.device)
+
+    # -- one step -----------------------------------------------------------------------------
+    def step(self, temperature: float, p_ss: float) -> dict:
+        tc, mc = self.cfg.train, self.cfg.model
+        B, L = tc.batch_size, tc.rollout
+        idx = torch.randint(len(self.train_w.win_seq), (B,), generator=self.rng)
+        gumbel = self._gumbel((B, L), self.rng)
+        noise = torch.randn((B, L, mc.pose_dim), generator=self.rng) * tc.past_noise_std
+        teacher = torch.rand((B, L), generator=self.rng) >= p_ss
+        audio, words, past, target = (self._slice(x) for x in self.train_w.gather(idx, L, mc.past_frames, mc.future_frames))
+        gumbel, noise, teacher = self._slice(gumbel), self._slice(noise), self._slice(teacher)
+        self.G.train()
+        pred, alpha = self.G.rollout(audio, words, past, L, temperature, gumbel=gumbel if mc.use_states else None,
+                                     target=target, teacher=teacher, past_noise=noise)
+        mse = F.mse_loss(pred, target)
+        ent = _marginal_entropy(alpha, self.dist) if mc.use_states else pred.new_zeros(())
+        out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
+        g_loss = mse - tc.lambda_entropy * ent
+        if tc.use_gan:
+            real, fake = target[:, -mc.disc_frames:], pred[:, -mc.disc_frames:]
+            d_real, d_fake = self.D(real), self.D(fake.detach())
+            d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + \
+                F.binary_cross_entropy_with_logits(d_fake, torch.zeros_like(d_fake))
+            self.opt_d.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self._reduce_grads(self.D)
+            self.opt_d.step()
+            g_fake = self.D(fake)
+            g_adv = F.binary_cross_entropy_with_logits(g_fake, torch.ones_like(g_fake))
+            g_loss = g_loss + tc.lambda_gan * g_adv
+            out.update(g_adv=g_adv.item(), d_loss=d_loss.item())
+        self.opt_g.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self._reduce_grads(self.G)
+        self.opt_g.step()
+        out["loss"] = g_loss.item()
+        return out
+
+    def _reduce_grads(self, module: torch.nn.Module):
+        if self.dist is None:
+            return
+        for p in module.parameters():
+            if p.grad is not None:
+                self.dist.all_reduce(p.grad)
+                p.grad /= self.world
+
+    @torch.no_grad()
+    def validate(self, temperature: float) -> float:
+        if self.val_w is None:
+            return float("nan")
+        mc, L = self.cfg.model, self.cfg.train.rollout
+        self.G.eval()
+        audio, words, past, target = self.val_w.gather(self.val_idx, L, mc.past_frames, mc.future_frames)
+        dev = self.device
+        pred, _ = self.G.rollout(audio.to(dev), words.to(dev), past.to(dev), L, temperature,
+                                 gumbel=self.val_gumbel.to(dev) if mc.use_states else None)
+        return F.mse_loss(pred, target.to(dev)).item()
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def model_payload(self, extra_info: dict | None = None) -> dict:
+        fs = self.fs
+        info = {**self.info, "epochs_trained": self.epoch, "history": self.history, **(extra_info or {})}
+        return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca,
+                                  fs.start_pose, info)
+
+    def save(self):
+        if self.rank != 0:
+            return
+        payload = self.model_payload()
+        ckpt.save(payload, self.out_dir / "model.pt")
+        payload.update(format=TRAIN_FORMAT, epoch=self.epoch, discriminator=self.D.state_dict(),
+                       opt_g=self.opt_g.state_dict(), opt_d=self.opt_d.state_dict(),
+                       rng=self.rng.get_state())
+        ckpt.save(payload, self.out_dir / "checkpoint.pt")
+
+    def restore(self, path: Path):
+        payload = ckpt.read_payload(path)
+        if payload.get("format") != TRAIN_FORMAT:
+            raise ckpt.CheckpointError(f"{path}: a model file, not a training checkpoint; cannot resume from it")
+        saved = Config.from_dict(json.loads(payload["config"]))
+        if saved.model != self.cfg.model:
+            raise ckpt.CheckpointError(f"{path}: its model config differs from this run's; resume with the same settings")
+        self.G.load_state_dict(payload["generator"])
+        self.D.load_state_dict(payload["discriminator"])
+        self.opt_g.load_state_dict(payload["opt_g"])
+        self.opt_d.load_state_dict(payload["opt_d"])
+        self.rng.set_state(payload["rng"])
+        self.epoch = int(payload["epoch"])
+        self.history = json.loads(payload["info"]).get("history", [])
+
+    def write_csv(self):
+        if self.rank != 0:
+            return
+        with atomic_path(self.out_dir / "losses.csv") as tmp:
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+                w.writeheader()
+                for row in self.history:
+                    w.writerow({k: row.get(k) for k in CSV_FIELDS})
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self, progress: bool = True, on_epoch: Callable[[dict], None] | None = None,
+            should_stop: Callable[[], bool] | None = None) -> str:
+        """Train until ``train.epochs``. Returns "finished" or "stopped"."""
+        from tqdm.auto import tqdm
+
+        tc = self.cfg.train
+        n_steps = self.steps_per_epoch
+        while self.epoch < tc.epochs:
+            temp, p_ss = temperature_at(self.epoch, tc), sched_sampling_at(self.epoch, tc)
+            t_start = time.perf_counter()
+            sums: dict[str, float] = {}
+            bar = tqdm(range(n_steps), desc=f"epoch {self.epoch + 1}/{tc.epochs}", leave=False,
+                       disable=not progress or self.rank != 0)
+            for _ in bar:
+                if should_stop is not None and should_stop():
+                    self._save_stopped()
+                    return "stopped"
+                out = self.step(temp, p_ss)
+                for k, v in out.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                bar.set_postfix(loss=f"{out['loss']:.4f}", mse=f"{out['mse']:.4f}")
+            seconds = time.perf_counter() - t_start
+            self.epoch += 1
+            row = {"epoch": self.epoch, "train_loss": sums["loss"] / n_steps, "train_mse": sums["mse"] / n_steps,
+                   "entropy": sums["entropy"] / n_steps, "g_adv": sums["g_adv"] / n_steps,
+                   "d_loss": sums["d_loss"] / n_steps, "val_mse": self.validate(temp), "temperature": temp,
+                   "sched_sampling": p_ss, "frames_per_s": n_steps * tc.batch_size * tc.rollout / seconds,
+                   "seconds": seconds}
+            self.history.append(row)
+            if self.epoch % tc.checkpoint_every == 0 or self.epoch == tc.epochs:
+                self.save()
+                self.write_csv()
+            if self.rank == 0:
+                log.info("epoch %d: loss %.4f mse %.4f val %.4f T %.2f (%.0f frames/s)", self.epoch,
+                         row["train_loss"], row["train_mse"], row["val_mse"], temp, row["frames_per_s"])
+            if on_epoch is not None:
+                on_epoch(row)
+        return "finished"
+
+    def _save_stopped(self):
+        """On a stop, the weights of the last finished epoch stay as they are (model.pt and
+        checkpoint.pt were written atomically at that epoch's end), so resume stays exact."""
+        if self.rank == 0:
+            log.info("stopped during epoch %d; the checkpoint of epoch %d is kept", self.epoch + 1, self.epoch)
+
+
+def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:
+    by_split = {}
+    for name in ("train", "val", "test"):
+        seqs = [s for s in fs.split(name) if s.phase == 0]
+        by_split[name] = {"recordings": len(seqs), "minutes": round(sum(s.n_frames for s in seqs) / fs.settings.fps / 60, 2)}
+    info = {"corpus": corpus_dir.name, "splits": by_split}
+    for name in ("build_report.json",):
+        p = corpus_dir / name
+        if p.is_file():
+            info["corpus_build"] = {k: v for k, v in json.loads(p.read_text()).items() if not isinstance(v, (list, dict)) or k == "splits"}
+    return info
+
+
+def train(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, config: Config | None = None,
+          resume: bool = False, progress: bool = True, cache_dir: str | os.PathLike | None = None,
+          on_epoch: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
+          features: FeatureSet | None = None) -> Path:
+    """Train on a GENEA-layout corpus (preprocessing it first when its cache is missing).
+    Writes ``out_dir``/model.pt, checkpoint.pt, losses.csv, config.json. Returns model.pt's path."""
+    config = config or Config()
+    out_dir = Path(out_dir)
+    dist, rank, world = _dist()
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if not resume and (out_dir / "checkpoint.pt").exists():
+            raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it "
+                                  "or choose another --out")
+    if features is None:
+        if rank == 0:
+            features = preprocess(corpus_dir, cache_dir, progress=progress)
+        if dist is not None:
+            dist.barrier()
+        if rank != 0:
+            features = preprocess(corpus_dir, cache_dir, progress=False)
+    info = corpus_info(features, Path(corpus_dir))
+    trainer = Trainer(features, config, out_dir, info)
+    if resume:
+        cp = out_dir / "checkpoint.pt"
+        if not cp.is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint.pt in {out_dir}")
+        trainer.restore(cp)
+    if rank == 0:
+        from cgvu.io import atomic_write_text
+
+        atomic_write_text(out_dir / "config.json", json.dumps(trainer.cfg.to_dict(), indent=2))
+    trainer.run(progress=progress, on_epoch=on_epoch, should_stop=should_stop)
+    return out_dir / "model.pt"

@@ -1,0 +1,178 @@
+"""Offline text-to-speech with the espeak-ng command-line synthesiser (Debian package ``espeak-ng``).
+
+Used to make speech for tests, demos and synthetic training pairs without any download. espeak-ng
+is a formant synthesiser: robotic, but deterministic (the same text and voice give bit-identical
+samples) and fast (~20 ms per sentence).
+
+A voice is an espeak-ng voice id, optionally with a variant after ``+`` (``"en-us+m3"``: American
+English, male variant 3; ``"en-gb+f2"``: British English, female variant 2), a speaking rate in
+words per minute (espeak-ng ``-s``) and a pitch (espeak-ng ``-p``, 0..99, 50 is the voice's default).
+``espeak-ng --voices=en`` and ``espeak-ng --voices=variant`` list what is installed; voices whose
+file lies under ``mb/`` need MBROLA and are not used here.
+
+Output convention: mono float32 in [-1, 1] at ``sr`` Hz (default 16 kHz, ``cgvu.audio.SAMPLE_RATE``);
+espeak-ng renders at 22050 Hz and we resample with librosa (soxr, deterministic). Leading and
+trailing silence is trimmed to at most ``EDGE_SILENCE_S`` (50 ms), so word timings of a synthesised
+phrase start near 0.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+import shutil
+import struct
+import subprocess
+from dataclasses import dataclass
+
+import numpy as np
+
+from cgvu.audio import SAMPLE_RATE
+
+log = logging.getLogger(__name__)
+
+ESPEAK_EXE = "espeak-ng"
+INSTALL_HINT = "install it with `sudo apt-get install espeak-ng` (Debian/Ubuntu) or `brew install espeak-ng` (macOS)"
+EDGE_SILENCE_S = 0.05  # keep at most this much silence before the first and after the last sound
+TRIM_DB = 50.0  # a sample counts as sound when |y| is within this many dB of the clip's peak
+RATE_WPM_RANGE = (80, 450)  # espeak-ng's accepted -s range
+TIMEOUT_S = 60.0  # one espeak-ng call; a sentence takes ~20 ms
+
+
+class TTSError(RuntimeError):
+    """espeak-ng is missing, rejects the voice, or produced no speech; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class Voice:
+    """One espeak-ng speaker: ``name`` is the voice id with optional ``+variant`` (``"en-us+m3"``),
+    ``rate_wpm`` the speaking rate in words per minute (80..450), ``pitch`` 0..99 (50 = default)."""
+
+    name: str
+    rate_wpm: int = 160
+    pitch: int = 50
+
+    def __post_init__(self):
+        if not self.name or any(c.isspace() for c in self.name) or self.name.startswith("-"):
+            raise ValueError(f"voice name must be an espeak-ng voice id like 'en-us+m3', got {self.name!r}")
+        if not RATE_WPM_RANGE[0] <= self.rate_wpm <= RATE_WPM_RANGE[1]:
+            raise ValueError(f"rate_wpm must be in {RATE_WPM_RANGE}, got {self.rate_wpm}")
+        if not 0 <= self.pitch <= 99:
+            raise ValueError(f"pitch must be in 0..99, got {self.pitch}")
+
+    @property
+    def language(self) -> str:
+        return self.name.split("+", 1)[0]
+
+    @property
+    def variant(self) -> str | None:
+        return self.name.split("+", 1)[1] if "+" in self.name else None
+
+
+# Speakers for synthetic training pairs: two accents, male and female variants, spread rates and
+# pitches so a model cannot key off one speaker's tempo. All are stock espeak-ng 1.51 voices.
+TRAIN_VOICES: tuple[Voice, ...] = (
+    Voice("en-us+m3", rate_wpm=160, pitch=45),
+    Voice("en-us+f3", rate_wpm=150, pitch=65),
+    Voice("en-gb+m5", rate_wpm=180, pitch=35),
+    Voice("en-gb+f2", rate_wpm=140, pitch=70),
+    Voice("en-us+m7", rate_wpm=200, pitch=50),
+)
+# Held-out speaker: an accent (Scottish English) and variant that no training voice uses.
+TEST_VOICE: Voice = Voice("en-gb-scotland+f4", rate_wpm=170, pitch=60)
+
+
+def espeak_exe() -> str:
+    """Path of the espeak-ng executable; TTSError with the install command if it is missing."""
+    exe = shutil.which(ESPEAK_EXE)
+    if exe is None:
+        raise TTSError(f"{ESPEAK_EXE} was not found on PATH; {INSTALL_HINT}")
+    return exe
+
+
+def _run(args: list[str], stdin: bytes = b"") -> bytes:
+    exe = espeak_exe()
+    try:
+        proc = subprocess.run([exe, *args], input=stdin, capture_output=True, timeout=TIMEOUT_S, check=False)
+    except subprocess.TimeoutExpired:
+        raise TTSError(f"{ESPEAK_EXE} {' '.join(args)} did not finish within {TIMEOUT_S:.0f} s") from None
+    except OSError as e:
+        raise TTSError(f"cannot run {exe} ({e}); {INSTALL_HINT}") from None
+    if proc.returncode != 0:
+        err = proc.stderr.decode("utf-8", "replace").strip()[:300]
+        raise TTSError(f"{ESPEAK_EXE} {' '.join(args)} failed (exit {proc.returncode}): {err or 'no message'}")
+    return proc.stdout
+
+
+@functools.lru_cache(maxsize=1)
+def available_voices() -> tuple[frozenset[str], frozenset[str]]:
+    """(voice ids, variant ids) installed for espeak-ng, from ``--voices`` and ``--voices=variant``.
+    Voice ids are the language codes, names and file names; MBROLA voices (``mb/``) are left out."""
+    voices, variants = set(), set()
+    for line in _run(["--voices"]).decode("utf-8", "replace").splitlines()[1:]:
+        cols = line.split()
+        if len(cols) >= 5 and not cols[4].startswith("mb/"):
+            voices.update({cols[1], cols[3], cols[4], cols[4].rsplit("/", 1)[-1]})
+    for line in _run(["--voices=variant"]).decode("utf-8", "replace").splitlines()[1:]:
+        cols = line.split()
+        if len(cols) >= 5:
+            variants.update({cols[3], cols[4].rsplit("/", 1)[-1]})
+    return frozenset(voices), frozenset(variants)
+
+
+def check_voice(voice: Voice) -> None:
+    """TTSError unless espeak-ng has ``voice``: espeak-ng itself silently ignores an unknown variant."""
+    voices, variants = available_voices()
+    if voice.language not in voices:
+        near = sorted(v for v in voices if v.startswith(voice.language[:2]))[:12]
+        raise TTSError(f"espeak-ng has no voice {voice.language!r} (from {voice.name!r}); "
+                       f"installed voices like it: {near}; see `espeak-ng --voices`")
+    if voice.variant is not None and voice.variant not in variants:
+        raise TTSError(f"espeak-ng has no variant {voice.variant!r} (from {voice.name!r}); "
+                       "see `espeak-ng --voices=variant` (e.g. m3, f2)")
+
+
+def _parse_wav(data: bytes) -> tuple[np.ndarray, int]:
+    """espeak-ng ``--stdout`` writes a 44-byte PCM16 mono WAV header whose length fields are left
+    at 0x7ffff... (it streams), so read the rate from the header and take every byte after it."""
+    if len(data) < 44 or data[:4] != b"RIFF" or data[8:12] != b"WAVE" or data[36:40] != b"data":
+        raise TTSError(f"{ESPEAK_EXE} --stdout did not write the expected WAV header ({len(data)} bytes)")
+    channels, sr, _, _, bits = struct.unpack("<HIIHH", data[22:36])
+    if channels != 1 or bits != 16:
+        raise TTSError(f"{ESPEAK_EXE} wrote {channels} channel(s) of {bits}-bit audio; expected mono 16-bit")
+    body = data[44: 44 + (len(data) - 44) // 2 * 2]
+    return np.frombuffer(body, dtype="<i2").astype(np.float32) / 32768.0, sr
+
+
+def trim_silence(y: np.ndarray, sr: int, keep_s: float = EDGE_SILENCE_S, top_db: float = TRIM_DB) -> np.ndarray:
+    """Cut leading/trailing samples quieter than ``top_db`` below the peak, keeping ``keep_s`` of each."""
+    peak = float(np.abs(y).max()) if y.size else 0.0
+    if peak == 0.0:
+        return y
+    loud = np.flatnonzero(np.abs(y) >= peak * 10 ** (-top_db / 20))
+    keep = int(round(keep_s * sr))
+    return y[max(0, loud[0] - keep): loud[-1] + 1 + keep]
+
+
+def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """Speak ``text`` with ``voice``: (n_samples,) float32 mono at ``sr`` Hz, edge silence <= 50 ms.
+
+    Deterministic: the same text, voice and ``sr`` give identical samples. The text is passed on
+    stdin as plain UTF-8 (no SSML), so text starting with ``-`` is not taken for an option.
+    Raises ValueError for empty text, TTSError when espeak-ng is missing, fails or stays silent.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"text to synthesise must be a non-empty string, got {text!r}")
+    if sr <= 0:
+        raise ValueError(f"sample rate must be positive, got {sr}")
+    check_voice(voice)
+    args = ["-v", voice.name, "-s", str(voice.rate_wpm), "-p", str(voice.pitch), "-b", "1", "--stdin", "--stdout"]
+    y, espeak_sr = _parse_wav(_run(args, stdin=" ".join(text.split()).encode("utf-8")))
+    if y.size == 0 or not np.any(y):
+        raise TTSError(f"{ESPEAK_EXE} produced no speech for {text[:60]!r} with voice {voice.name!r}")
+    y = trim_silence(y, espeak_sr)
+    if espeak_sr != sr:
+        import librosa
+
+        y = librosa.resample(y, orig_sr=espeak_sr, target_sr=sr)
+    log.debug("synthesised %.2f s with %s: %r", len(y) / sr, voice.name, text[:60])
+    return np.ascontiguousarray(y, dtype=np.float32)

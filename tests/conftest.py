@@ -1,0 +1,126 @@
+"""Shared fixtures: where the third-party data lives (read by path, never copied into the repo), the
+hand-written golden BVH, and a helper for small files in a temporary folder.
+
+The golden BVH (4 joints, 15 channels) exercises what real files vary in: a 6-channel root whose
+rotation order is XYZ (not ZXY), a ZYX joint, an ``End Site`` and an ``End site`` (lower case),
+a non-zero root OFFSET, and ramp values (frame k, channel c holds ``1.5 k + 0.25 c``) so a swapped
+or shifted channel shows up as a wrong number.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cgvu import paths
+
+GOLDEN_BVH = """\
+HIERARCHY
+ROOT Hips
+{
+\tOFFSET 1.000000 2.000000 3.000000
+\tCHANNELS 6 Xposition Yposition Zposition Xrotation Yrotation Zrotation
+\tJOINT Spine
+\t{
+\t\tOFFSET 0.000000 10.000000 0.000000
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation
+\t\tJOINT Head
+\t\t{
+\t\t\tOFFSET 0.000000 5.000000 0.000000
+\t\t\tCHANNELS 3 Zrotation Xrotation Yrotation
+\t\t\tEnd Site
+\t\t\t{
+\t\t\t\tOFFSET 0.000000 2.000000 0.000000
+\t\t\t}
+\t\t}
+\t}
+\tJOINT LeftArm
+\t{
+\t\tOFFSET 3.000000 8.000000 0.000000
+\t\tCHANNELS 3 Zrotation Yrotation Xrotation
+\t\tEnd site
+\t\t{
+\t\t\tOFFSET 4.000000 0.000000 0.000000
+\t\t}
+\t}
+}
+MOTION
+Frames: 3
+Frame Time: 0.016667
+"""
+GOLDEN_N_FRAMES, GOLDEN_N_CHANNELS = 3, 15
+GOLDEN_VALUES = 1.5 * np.arange(GOLDEN_N_FRAMES)[:, None] + 0.25 * np.arange(GOLDEN_N_CHANNELS)[None, :]
+GOLDEN_BVH += "".join(" ".join(f"{v:.2f}" for v in row) + "\n" for row in GOLDEN_VALUES)
+
+GOLDEN_NAMES = ["Hips", "Spine", "Head", "LeftArm"]
+GOLDEN_PARENTS = [-1, 0, 1, 0]
+GOLDEN_OFFSETS = [[1, 2, 3], [0, 10, 0], [0, 5, 0], [3, 8, 0]]
+GOLDEN_CHANNELS = [
+    ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"),
+    ("Zrotation", "Xrotation", "Yrotation"),
+    ("Zrotation", "Xrotation", "Yrotation"),
+    ("Zrotation", "Yrotation", "Xrotation"),
+]
+GOLDEN_END_SITES = [None, None, [0, 2, 0], [4, 0, 0]]
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The shared third-party data folder (``CGVU_SHARED_DATA``, default ``../shared/data``)."""
+    p = paths.shared_data_dir()
+    if not p.is_dir():
+        pytest.skip(f"shared data folder not found at {p}; set CGVU_SHARED_DATA")
+    return p
+
+
+@pytest.fixture(scope="session")
+def seg_dir(shared_data) -> Path:
+    """The unpacked SeG release (unpacked once into the cache by cgvu.paths.seg_dir)."""
+    return paths.seg_dir()
+
+
+@pytest.fixture(scope="session")
+def seg_bvh_files(seg_dir) -> list[Path]:
+    files = sorted((seg_dir / "bvh").glob("*.bvh"))
+    assert len(files) == 544, f"expected the 544 SeG takes, found {len(files)}"
+    return files
+
+
+@pytest.fixture(scope="session")
+def genea_format(shared_data) -> Path:
+    return shared_data / "genea2020_format"
+
+
+@pytest.fixture(scope="session")
+def genea_bvh(genea_format) -> Path:
+    """A BVH in the exact GENEA 2020 hierarchy (57 joints, 20 fps, ``End site``, full-precision floats)."""
+    return genea_format / "bvhFile.bvh"
+
+
+@pytest.fixture(scope="session")
+def genea_bvh_files(genea_format) -> list[Path]:
+    return [genea_format / "bvhFile.bvh", genea_format / "demoPyGeneratedBvh.bvh"]
+
+
+@pytest.fixture
+def golden_bvh(tmp_path) -> Path:
+    p = tmp_path / "golden.bvh"
+    p.write_text(GOLDEN_BVH)
+    return p
+
+
+@pytest.fixture
+def make_file(tmp_path):
+    """``make_file("a/b.txt", text_or_bytes)`` -> the path of a new file under tmp_path."""
+
+    def make(name: str, content: str | bytes = "") -> Path:
+        p = tmp_path / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, bytes):
+            p.write_bytes(content)
+        else:
+            p.write_text(content, encoding="utf-8")
+        return p
+
+    return make

@@ -1,0 +1,169 @@
+"""cgvu.audio: any common speech file loads as mono float32 at 16 kHz; log-mel frames follow the
+n_frames = n_samples * 20 // sr rule; silent, empty and missing audio fail loudly."""
+from __future__ import annotations
+
+import subprocess
+import warnings
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from cgvu import audio
+
+DURATION_S = 1.3  # seconds of test tone
+
+
+def tone(sr: int, duration_s: float = DURATION_S, freq: float = 440.0, amp: float = 0.5) -> np.ndarray:
+    t = np.arange(int(round(sr * duration_s))) / sr
+    return (amp * np.sin(2 * np.pi * freq * t)).astype(np.float32)
+
+
+def check_loaded(y: np.ndarray, duration_s: float, tol_s: float):
+    assert y.dtype == np.float32 and y.ndim == 1
+    assert abs(len(y) / audio.SAMPLE_RATE - duration_s) <= tol_s, len(y) / audio.SAMPLE_RATE
+    rms = np.sqrt(np.mean(y[3200:-3200] ** 2))  # away from codec edge effects
+    assert abs(rms - 0.5 / np.sqrt(2)) < 0.03, rms  # the 0.5-amplitude tone, mixed and scaled right
+
+
+@pytest.mark.parametrize("sr", [8000, 22050, 44100, 48000])
+@pytest.mark.parametrize("subtype", ["PCM_16", "PCM_24", "FLOAT"])
+def test_wav_rates_and_widths(tmp_path, sr, subtype):
+    path = tmp_path / f"a_{sr}_{subtype}.wav"
+    sf.write(path, tone(sr), sr, subtype=subtype)
+    y = audio.load(path)
+    check_loaded(y, DURATION_S, 1 / audio.SAMPLE_RATE)
+    # the tone survives: amplitude 0.5 (resampling filters leave the 440 Hz tone alone)
+    assert 0.45 < np.abs(y[2000:-2000]).max() < 0.55
+    spectrum = np.abs(np.fft.rfft(y))
+    assert abs(np.argmax(spectrum) * audio.SAMPLE_RATE / len(y) - 440) < 2
+
+
+def test_stereo_is_mixed_to_mono(tmp_path):
+    left = tone(16000)
+    stereo = np.stack([left, np.zeros_like(left)], axis=1)  # right channel silent
+    sf.write(tmp_path / "st.wav", stereo, 16000, subtype="FLOAT")
+    y = audio.load(tmp_path / "st.wav")
+    np.testing.assert_allclose(y, left / 2, atol=1e-7)  # the mean of the channels, no resampling at 16 kHz
+
+
+def test_load_other_rate(tmp_path):
+    sf.write(tmp_path / "a.wav", tone(16000), 16000)
+    y = audio.load(tmp_path / "a.wav", sr=8000)
+    assert len(y) == int(DURATION_S * 8000) and y.dtype == np.float32
+
+
+@pytest.mark.parametrize("fmt, ext, tol_s", [("FLAC", "flac", 0), ("OGG", "ogg", 0), ("MP3", "mp3", 0.06)])
+def test_soundfile_formats(tmp_path, fmt, ext, tol_s):
+    assert fmt in sf.available_formats()  # libsndfile >= 1.1 writes MP3
+    path = tmp_path / f"a.{ext}"
+    sf.write(path, tone(44100), 44100, format=fmt)
+    y = audio.load(path)
+    check_loaded(y, DURATION_S, tol_s + 1 / audio.SAMPLE_RATE)
+
+
+def test_m4a_via_ffmpeg(tmp_path):
+    src = tmp_path / "src.wav"
+    sf.write(src, tone(48000), 48000)
+    m4a = tmp_path / "a.m4a"
+    proc = subprocess.run([audio.ffmpeg_exe(), "-v", "error", "-nostdin", "-y", "-i", str(src), "-c:a", "aac",
+                           "-b:a", "96k", str(m4a)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    with pytest.raises(sf.LibsndfileError):
+        sf.info(m4a)  # libsndfile cannot read it: the ffmpeg path is what is under test
+    y = audio.load(m4a)
+    check_loaded(y, DURATION_S, 0.07)  # AAC pads to whole 1024-sample blocks
+
+
+@pytest.mark.parametrize("n", [800, 801, 1599, 1600, 8000, 12345, 16000, 16001, 20799, 33333])
+def test_log_mel_frame_count_16k(n):
+    y = np.random.default_rng(n).standard_normal(n).astype(np.float32) * 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # librosa warns that n_fft exceeds very short inputs
+        mel = audio.log_mel(y)
+    assert mel.shape == (n * 20 // 16000, 27) == (audio.n_frames(n), audio.N_MELS)
+    assert mel.dtype == np.float32 and np.isfinite(mel).all()
+
+
+@pytest.mark.parametrize("sr, n", [(8000, 4321), (44100, 44100 + 1234), (48000, 96000), (48000, 2399)])
+def test_log_mel_frame_count_other_rates(sr, n):
+    y = np.random.default_rng(n).standard_normal(n).astype(np.float32) * 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mel = audio.log_mel(y, sr)
+    assert mel.shape == (n * 20 // sr, 27)
+
+
+def test_log_mel_rejects_bad_input():
+    with pytest.raises(ValueError, match="multiple of 20"):
+        audio.log_mel(np.ones(22050, np.float32), 22050)
+    with pytest.raises(audio.AudioError, match="empty"):
+        audio.log_mel(np.zeros(0, np.float32))
+    with pytest.raises(ValueError, match="mono"):
+        audio.log_mel(np.zeros((2, 16000), np.float32))
+
+
+def test_log_mel_content_and_timing():
+    """A 440 Hz tone from 1.0 s on: silence-level frames before frame 20, the tone after it, its energy
+    in the band holding 440 Hz (and the output is (frames, bands), not transposed)."""
+    import librosa
+
+    y = np.zeros(32000, np.float32)
+    y[16000:] = tone(16000, 1.0)
+    mel = audio.log_mel(y)
+    assert mel.shape == (40, 27)
+    assert np.all(mel[:15] < np.log(1e-4)) and np.all(mel[25:].max(axis=1) > 0)
+    centres = librosa.mel_frequencies(n_mels=audio.N_MELS + 2, fmax=audio.FMAX)[1:-1]
+    assert np.argmax(mel[30]) == np.argmin(np.abs(centres - 440))
+    # the onset is centred at frame 20 (t = 1.0 s): frame 20's window is half tone, half silence
+    assert mel[18].max() < mel[20].max() < mel[22].max()
+
+
+def test_frame_rule():
+    assert audio.n_frames(16000) == 20 and audio.n_frames(15999) == 19 and audio.n_frames(44100, 44100) == 20
+    assert audio.n_frames(44099, 44100) == 19 and audio.n_frames(0) == 0
+    assert audio.duration_s(np.zeros(24000)) == 1.5
+
+
+def test_silent_audio_raises(tmp_path):
+    sf.write(tmp_path / "silent.wav", np.zeros(16000, np.float32), 16000)
+    with pytest.raises(audio.AudioError, match="silent.wav.*silent"):
+        audio.load(tmp_path / "silent.wav")
+    sf.write(tmp_path / "quiet.wav", tone(16000, amp=1e-4), 16000, subtype="FLOAT")
+    with pytest.raises(audio.AudioError, match="silent"):
+        audio.load(tmp_path / "quiet.wav")
+    with pytest.raises(audio.AudioError, match="non-finite"):
+        audio.check_not_silent(np.array([0.5, np.nan], np.float32))
+
+
+def test_empty_audio_raises(tmp_path):
+    sf.write(tmp_path / "empty.wav", np.zeros(0, np.float32), 16000)
+    with pytest.raises(audio.AudioError, match="empty.wav.*empty"):
+        audio.load(tmp_path / "empty.wav")
+    with pytest.raises(audio.AudioError, match="empty"):
+        audio.check_not_silent(np.zeros(0, np.float32))
+
+
+def test_missing_and_garbage_files(tmp_path):
+    with pytest.raises(audio.AudioError, match="not found.*nope.wav"):
+        audio.load(tmp_path / "nope.wav")
+    (tmp_path / "junk.wav").write_bytes(b"RIFF this is not audio at all" * 10)
+    with pytest.raises(audio.AudioError, match="junk.wav.*cannot decode"):
+        audio.load(tmp_path / "junk.wav")
+
+
+def test_write_wav_round_trip(tmp_path):
+    y = tone(16000)
+    out = audio.write_wav(tmp_path / "sub" / "w.wav", y)
+    info = sf.info(out)
+    assert info.samplerate == 16000 and info.subtype == "PCM_16" and info.frames == len(y)
+    np.testing.assert_allclose(audio.load(out), y, atol=1 / 2**15)
+    assert [p.name for p in out.parent.iterdir()] == ["w.wav"]
+
+
+def test_voiced_intervals():
+    y = np.zeros(48000, np.float32)
+    y[16000:32000] = tone(16000, 1.0)
+    iv = audio.voiced_intervals(y)
+    assert iv.shape == (1, 2)
+    np.testing.assert_allclose(iv[0], [1.0, 2.0], atol=0.05)

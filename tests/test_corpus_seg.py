@@ -1,0 +1,282 @@
+"""cgvu.corpus.seg: SeG takes + synthesized speech -> a GENEA-layout corpus.
+
+Reads the SeG release by path (conftest ``seg_dir``; skipped when the shared data is not there). The
+small build uses 6 real takes, the real espeak-ng voices and the real aligner.
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from cgvu import bvh, tts
+from cgvu.corpus import seg
+from cgvu.corpus.genea import read_corpus
+from cgvu.skeleton import motion_to_pose
+from cgvu.words import read_genea_json, tokenize
+
+FPS = 60
+SMALL_TAKES = ["ARMS_RAISE_V_SHAPE-1.bvh", "ARMS_RAISE_V_SHAPE-2.bvh", "ARMS_RAISE_V_SHAPE-3.bvh",
+               "ARMS_RAISE_V_SHAPE-4.bvh", "ARMS_FOLD-1.bvh", "FOREFINGER_RAISE.bvh"]
+
+
+@pytest.fixture(scope="module")
+def seg_root(seg_dir) -> Path:  # conftest: the unpacked release, skipped without the shared data
+    return seg_dir
+
+
+@pytest.fixture(scope="module")
+def sheet(seg_root):
+    return seg.read_sheet(seg_root / "SeG_list.xlsx")
+
+
+@pytest.fixture(scope="module")
+def all_takes(seg_root):
+    return sorted(p.name for p in (seg_root / "bvh").glob("*.bvh"))
+
+
+@pytest.fixture(scope="module")
+def mapping(all_takes, sheet):
+    m, unmapped = seg.map_takes(all_takes, sheet)
+    assert unmapped == []
+    return m
+
+
+# ---------------------------------------------------------------- names and sheet
+
+def test_take_names_and_label_keys():
+    assert seg.parse_take_name("ARM_RAISE_HIGH_LEVEL-2.bvh") == ("ARMRAISEHIGHLEVEL", 2)
+    assert seg.label_key("ARM RAISE HIGH-LEVEL [1]") == "ARMRAISEHIGHLEVEL"
+    assert seg.parse_take_name("FOREFINGER_RAISE.bvh") == ("FOREFINGERRAISE", 0)
+    assert seg.parse_take_name("FOREFINGER_AND_MIDDLE_FINGERSMOKE-1.bvh")[0] == \
+        seg.label_key("FOREFINGER-AND-MIDDLE-FINGER'SMOKE' [1]")
+    assert seg.parse_take_name("HAND_V_SIGN-12")[1] == 12
+
+
+def test_clean_sentence():
+    assert seg.clean_sentence("Don\u2019t go. [1]") == "Don't go."
+    assert seg.clean_sentence("I teased, 'Bang! Caught you, didn\u2019t I?") == "I teased, Bang! Caught you, didn't I?"
+    assert seg.clean_sentence('"We can do it."') == "We can do it."
+    assert seg.clean_sentence("It's over.'") == "It's over."
+    assert seg.clean_sentence("1. First one.\n2. Second one.") == "First one."
+    assert seg.clean_sentence("on his PlayStation 5.") == "on his PlayStation five."
+    assert seg.clean_sentence("We need 42 copies") == "We need forty-two copies"
+    with pytest.raises(ValueError):
+        seg.clean_sentence("  \n ")
+
+
+def test_sheet_rows(sheet):
+    assert len(sheet) == 208
+    assert sheet[0].row == seg.HEADER_ROW + 1
+    assert len({r.key for r in sheet}) == 208
+    for r in sheet:
+        assert r.sentence and "[" not in r.sentence and '"' not in r.sentence
+        assert not r.sentence.startswith("'") and not r.sentence.endswith("'")
+
+
+def test_all_544_takes_map_to_their_row(all_takes, mapping, sheet):
+    assert len(all_takes) == 544
+    assert len(mapping) == 544
+    per_label = Counter(r.key for r in mapping.values())
+    assert len(per_label) == 208  # every sheet row has at least one take
+    assert per_label["FOREFINGERPOINT"] == 20
+    assert sum(1 for n in per_label.values() if n == 1) == 35
+    assert mapping["FOREFINGER_RAISE.bvh"].label.startswith("FOREFINGER RAISE")
+    assert mapping["FOREFINGER_AND_MIDDLE_FINGERSMOKE-1.bvh"].label == "FOREFINGER-AND-MIDDLE-FINGER'SMOKE' [1]"
+    assert mapping["ARM_RAISE_HIGH_LEVEL-2.bvh"].label == "ARM RAISE HIGH-LEVEL [1]"
+    assert seg.TAKE_EXCEPTIONS == {}  # the normalisation alone suffices for this release
+
+
+# ---------------------------------------------------------------- split and voices
+
+def test_split_rule(mapping):
+    sp = seg.split_takes(mapping)
+    assert {k: len(v) for k, v in sp.items()} == {"train": 414, "val": 39, "test": 91}
+    all_split = sp["train"] + sp["val"] + sp["test"]
+    assert sorted(all_split) == sorted(mapping) and len(set(all_split)) == 544
+    per_label: dict[str, list[str]] = {}
+    for n, r in mapping.items():
+        per_label.setdefault(r.key, []).append(n)
+    train_labels = {mapping[t].key for t in sp["train"]}
+    assert train_labels == set(per_label)  # every gesture type is trained on
+    for key, takes in per_label.items():
+        takes = sorted(takes, key=lambda n: (seg.parse_take_name(n)[1], n))
+        assert (takes[-1] in sp["test"]) == (len(takes) >= 3)
+        assert (len(takes) >= 4) == (takes[-2] in sp["val"] if len(takes) >= 2 else False)
+    assert seg.split_takes(dict(reversed(list(mapping.items())))) == sp  # order-independent
+
+
+def test_voice_plan(mapping):
+    sp = seg.split_takes(mapping)
+    plan = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0)
+    assert plan == seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0)
+    assert plan != seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=1)
+    by_split = {s: [p for p in plan if p[0] == s] for s in seg.SPLIT_NAMES}
+    train_takes = {t for _, t, _, _ in by_split["train"]}
+    assert not train_takes & set(sp["test"]) and not train_takes & set(sp["val"])
+    assert all(v == tts.TEST_VOICE for *_, v in by_split["test"])
+    assert all(v in tts.TRAIN_VOICES for *_, v in by_split["val"] + by_split["train"])
+    assert tts.TEST_VOICE not in tts.TRAIN_VOICES
+    for take in sp["train"]:
+        voices = [v for s, t, _, v in by_split["train"] if t == take]
+        assert len(voices) >= 2
+        assert len({v.name for v in voices}) >= 2
+        assert voices[0].rate_wpm != voices[1].rate_wpm and voices[0].pitch != voices[1].pitch
+    assert len({v.name for *_, v in by_split["train"]}) == len(tts.TRAIN_VOICES)  # all voices used
+    with pytest.raises(ValueError, match="test voice"):
+        seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TRAIN_VOICES[0])
+
+
+# ---------------------------------------------------------------- timing and transitions
+
+def test_place_speech():
+    # 240-frame take (4 s), active part frames 60..179 (centre 2.0 s): a 1 s sentence is centred
+    assert seg.place_speech(240, (60, 179), 1.0) == (0, 0, pytest.approx(1.5))
+    # active near the start: clamped to the segment start
+    assert seg.place_speech(240, (0, 11), 2.0) == (0, 0, 0.0)
+    # active near the end: clamped so the speech ends with the segment
+    b, a, s = seg.place_speech(240, (228, 239), 2.0)
+    assert (b, a) == (0, 0) and s == pytest.approx(2.0)
+    # sentence longer than the take: held frames, split so the centres coincide
+    b, a, s = seg.place_speech(120, (30, 89), 3.0)  # 2 s take, centre 1 s -> 30 frames each side
+    assert (b, a) == (30, 30) and s == pytest.approx(0.0)
+    b, a, s = seg.place_speech(120, (0, 29), 3.0)  # centre 0.25 s: needs 75 before, has 60 in all
+    assert (b, a) == (60, 0) and s == pytest.approx(0.0)
+    assert (b + a + 120) / FPS >= 3.0
+
+
+def test_active_part_of_real_takes(seg_root):
+    for name in ("ARMS_FOLD-1.bvh", "ARMS_RAISE_V_SHAPE-1.bvh"):
+        m = bvh.read(seg_root / "bvh" / name)
+        a, b = seg.active_part(m)
+        assert 0 < a < b < m.n_frames - 1  # rest pose at both ends is not active
+        assert (b - a) / FPS > 0.5
+
+
+def test_transition_is_a_smooth_slerp(seg_root):
+    from scipy.spatial.transform import Rotation
+
+    m = bvh.read(seg_root / "bvh" / "ARMS_FOLD-1.bvh")
+    prev, nxt = m.values[0], m.values[m.n_frames // 2]
+    gap = seg.transition(prev, nxt, 24, m.skeleton)
+    assert gap.shape == (24, m.skeleton.n_channels)
+    seq = np.concatenate([prev[None], gap, nxt[None]])
+    mm = bvh.Motion(m.skeleton, seq, m.frame_time)
+    _, rot = motion_to_pose(mm)
+    rel = np.einsum("tjba,tjbc->tjac", rot[:-1], rot[1:])
+    steps = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=2, axis2=3) - 1) / 2, -1, 1)))
+    total = np.degrees(np.linalg.norm(
+        (Rotation.from_matrix(rot[0]).inv() * Rotation.from_matrix(rot[-1])).as_rotvec(), axis=-1))
+    assert np.all(steps.sum(axis=0) <= total + 1e-6 + 1e-3 * total)  # a geodesic: no detour
+    assert np.all(steps.max(axis=0) <= 1.6 * total / 25 + 1e-6)  # smoothstep peak speed = 1.5 x mean
+
+
+# ---------------------------------------------------------------- a small real build
+
+def _rotation_steps(motion: bvh.Motion) -> np.ndarray:
+    _, rot = motion_to_pose(motion)
+    rel = np.einsum("tjba,tjbc->tjac", rot[:-1], rot[1:])
+    return np.degrees(np.arccos(np.clip((np.trace(rel, axis1=2, axis2=3) - 1) / 2, -1, 1)))  # (T-1, J)
+
+
+@pytest.fixture(scope="module")
+def small(seg_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("segc") / "corpus"
+    report = seg.build_seg_corpus(seg_root, out, takes=SMALL_TAKES, recording_s=15, progress=False, workers=1)
+    return out, report
+
+
+def test_small_build_is_a_genea_corpus(small):
+    out, report = small
+    c = read_corpus(out)
+    splits = json.loads((out / "splits.json").read_text())
+    assert c.splits == splits
+    assert all(s.startswith("TestSeq") for s in splits["test"]) and splits["test"]
+    assert all(s.startswith("Recording_") for s in splits["train"] + splits["val"]) and splits["val"]
+    assert report["takes_mapped"] == 6 and report["unmapped_takes"] == []
+    assert report["splits"]["test"]["takes"] == 1 and report["splits"]["val"]["takes"] == 1
+    assert report["splits"]["train"]["segments"] == 2 * 4
+    assert not list(out.parent.glob(".corpus.*"))  # the temporary folder was renamed away
+    for r in c.recordings:
+        m = bvh.read(r.motion)
+        info = sf.info(r.audio)
+        assert info.samplerate == 16000 and info.channels == 1
+        assert abs(m.n_frames / FPS - info.frames / info.samplerate) <= 1 / FPS
+        assert m.skeleton.n_joints == 51 and m.fps == pytest.approx(FPS, abs=0.01)
+        words = read_genea_json(r.transcript)
+        assert words and words[0].start_s >= 0 and words[-1].end_s <= info.frames / info.samplerate + 1e-3
+
+
+def test_small_build_manifest_matches_files(small):
+    out, report = small
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert len(manifest) == sum(v["segments"] for v in report["splits"].values())
+    splits = json.loads((out / "splits.json").read_text())
+    stem_split = {s: k for k, v in splits.items() for s in v}
+    for stem, split in stem_split.items():
+        entries = [e for e in manifest if e["recording"] == stem]
+        assert entries and all(e["split"] == split for e in entries)
+        y, sr = sf.read(out / "Audio" / f"{stem}.wav")
+        dur = len(y) / sr
+        speech = np.zeros(len(y), bool)
+        prev_end = 0.0
+        for e in entries:
+            assert prev_end <= e["start_s"] < e["end_s"] <= dur + 1e-3
+            assert e["start_s"] <= e["speech_start_s"] < e["speech_end_s"] <= e["end_s"] + 1e-3
+            assert e["start_s"] <= e["active_start_s"] < e["active_end_s"] <= e["end_s"] + 1e-3
+            assert e["alignment"] in ("aligned", "estimated")
+            assert e["take"] in SMALL_TAKES and e["sheet_row"] > seg.HEADER_ROW
+            assert e["voice"] in {v.name for v in tts.TRAIN_VOICES + (tts.TEST_VOICE,)}
+            assert (e["voice"] == tts.TEST_VOICE.name) == (split == "test")
+            prev_end = e["end_s"]
+            a, b = int(e["speech_start_s"] * sr), int(e["speech_end_s"] * sr)
+            assert np.abs(y[a:b]).max() > 0.05  # the sentence is where the manifest says
+            speech[a:b] = True
+        assert np.abs(y[~speech]).max() < 1e-3  # silence elsewhere (pauses, the take's rest)
+        words = read_genea_json(out / "Transcripts" / f"{stem}.json")
+        n_words = sum(len(tokenize(e["sentence"])) for e in entries)
+        assert len(words) == n_words
+        for w in words:  # each word lies inside some sentence's speech window
+            assert any(e["speech_start_s"] - 0.02 <= w.start_s and w.end_s <= e["speech_end_s"] + 0.02
+                       for e in entries)
+    assert report["clips"] >= 1 and 0.0 <= report["alignment_success_rate"] <= 1.0
+    assert report["segments_aligned"] + report["segments_estimated"] == len(manifest)
+
+
+def test_small_build_transitions_are_smooth(small):
+    out, _ = small
+    manifest = json.loads((out / "manifest.json").read_text())
+    for path in sorted((out / "Motion").glob("*.bvh")):
+        m = bvh.read(path)
+        steps = _rotation_steps(m).max(axis=1)  # (T-1,) largest joint rotation change per frame
+        entries = [e for e in manifest if e["recording"] == path.stem]
+        inside = np.zeros(len(steps), bool)
+        for e in entries:
+            inside[round(e["start_s"] * FPS): round(e["end_s"] * FPS) - 1] = True
+        if inside.all():
+            continue
+        within = np.percentile(steps[inside], 99)
+        assert steps[~inside].max() <= 3 * within, path.stem
+        hips = m.values[:, [0, 2]]  # horizontal root position: continuous across takes
+        assert np.abs(np.diff(hips, axis=0)).max() < 2.0
+
+
+def test_refuses_to_overwrite(small, seg_root):
+    out, _ = small
+    with pytest.raises(FileExistsError, match="overwrite"):
+        seg.build_seg_corpus(seg_root, out, takes=SMALL_TAKES[:1], progress=False, workers=1)
+
+
+def test_failed_build_leaves_nothing(seg_root, tmp_path, monkeypatch):
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(seg, "render_recording", boom)
+    out = tmp_path / "corpus"
+    with pytest.raises(RuntimeError, match="disk full"):
+        seg.build_seg_corpus(seg_root, out, takes=SMALL_TAKES[4:], progress=False, workers=1)
+    assert list(tmp_path.iterdir()) == []
