@@ -25,11 +25,13 @@ reading, optional silences and noises between words, pronunciation variants like
 allowed), which pocketsphinx searches with wide beams (the defaults fail on long audio). Words not
 in the dictionary are added to it with the rule-based letter-to-sound guess of ``guess_phones``.
 
-Rejecting a bad alignment. With wide beams a wrong transcript sometimes still "aligns". We reject an
-alignment when its mean acoustic score per speech frame (pocketsphinx scores are relative to the best
-senone of each frame, in log base 1.0001 units) falls below ``MIN_SCORE_PER_FRAME``, or when most of
-the voiced audio was put into silences (``MAX_VOICED_SILENCE_FRACTION``). Both thresholds were
-calibrated on espeak-ng speech; see ``tests/test_align.py``.
+Rejecting a bad alignment. With wide beams a wrong transcript sometimes still "aligns" (a third of
+the wrong pairs we tried). Such an alignment is rejected when most of the voiced audio went into
+silences (``MAX_VOICED_SILENCE_FRACTION``), or when its *match score* is below ``MIN_MATCH_SCORE``:
+the mean acoustic score per word frame (pocketsphinx scores are relative to the best senone of each
+frame, in log base 1.0001 units, shifted by 10 bits) minus ``SILENCE_WEIGHT`` times the share of
+voiced audio aligned to silence. The constants were calibrated on espeak-ng speech; a transcript
+that covers only part of the speech may therefore be rejected too, which is the safe side.
 
 pocketsphinx and PortAudio: ``from pocketsphinx import Decoder`` works without PortAudio (checked with
 pocketsphinx 5.1.1); only ``pocketsphinx.AudioFile``/live capture imports ``sounddevice``, which we
@@ -55,10 +57,16 @@ log = logging.getLogger(__name__)
 
 PS_SAMPLE_RATE = 16000  # the bundled en-us acoustic model is trained on 16 kHz speech
 PS_FPS = 100  # pocketsphinx frame rate (10 ms shift)
-# Wide beams (docs/STACK.md): pocketsphinx's defaults prune the right path on long audio.
+# Very wide beams: pocketsphinx's defaults prune the right path on long audio, and even the 1e-80 of
+# docs/STACK.md lost it on 20 of 120 espeak-ng sentences (fast or accented voices); 1e-200 lost none.
 ALIGN_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200)
-MIN_SCORE_PER_FRAME = -80.0  # reject alignments scoring worse per speech frame (calibrated, see tests)
-MAX_VOICED_SILENCE_FRACTION = 0.5  # reject when more than this share of voiced audio is 'silence'
+# Rejecting wrong transcripts (module docstring). match score = acoustic score per word frame
+# - SILENCE_WEIGHT x (share of the voiced audio aligned to silence). On espeak-ng speech (6 voices x
+# 20 sentences) right transcripts scored >= -58, wrong ones that still aligned <= -63; real speech
+# fits the acoustic model better than formant synthesis, so real right transcripts score higher.
+MIN_MATCH_SCORE = -60.0
+SILENCE_WEIGHT = 30.0
+MAX_VOICED_SILENCE_FRACTION = 0.5  # more than half the speech outside the words: not this text
 MAX_READINGS = 12  # readings per token kept (a cartesian product of pieces can grow)
 FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+)$")  # <sil>, <s>, </s>, [NOISE], ++NOISE++
 VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
@@ -410,19 +418,20 @@ def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
     n_frames = sum(b - a + 1 for _, a, b, _ in spoken)
     score = sum(logmath.log(sc) if sc > 0 else -1e9 for *_, sc in spoken)
     info["score_per_frame"] = score / max(n_frames, 1)
-    info["total_score_per_frame"] = sum(logmath.log(sc) if sc > 0 else -1e9 for *_, sc in segs) / sum(b - a + 1 for _, a, b, _ in segs)
+    info["_words"] = [((logmath.log(sc) if sc > 0 else -1e9), b - a + 1, w) for w, a, b, sc in spoken]
     voiced = _voiced_mask(y, sr, len(pcm) // 2)
     sil = np.zeros_like(voiced)
     for w, a, b, _ in segs:
         if _is_filler(w):
             sil[a: b + 1] = True
     info["voiced_silence_fraction"] = float((sil & voiced).sum() / max(voiced.sum(), 1))
-    if False:
-        info["reason"] = f"the speech does not match the text (acoustic score {info['score_per_frame']:.0f} per frame)"
-        return None, info
-    if False:
+    info["match_score"] = info["score_per_frame"] - SILENCE_WEIGHT * info["voiced_silence_fraction"]
+    if info["voiced_silence_fraction"] > MAX_VOICED_SILENCE_FRACTION:
         info["reason"] = (f"the speech does not match the text ({info['voiced_silence_fraction']:.0%} of the "
-                          "speech was left unaligned)")
+                          "speech was left out of the words)")
+        return None, info
+    if info["match_score"] < MIN_MATCH_SCORE:
+        info["reason"] = f"the speech does not match the text (match score {info['match_score']:.0f} < {MIN_MATCH_SCORE:.0f})"
         return None, info
     words = [Word(tok, spoken[i][1] / PS_FPS, (spoken[j][2] + 1) / PS_FPS) for tok, (i, j) in zip(tokens, spans)]
     return words, info

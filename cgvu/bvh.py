@@ -380,7 +380,9 @@ def dumps(motion: Motion, decimals: int | None | str = "same") -> str:
     emit(0, 0)
     out.append("MOTION")
     out.append(f"Frames: {motion.n_frames}")
-    ft = motion.frame_time_text or f"{motion.frame_time:.6f}"
+    ft = motion.frame_time_text  # the file's own text, unless frame_time has been changed since
+    if ft is None or float(ft) != motion.frame_time:
+        ft = f"{motion.frame_time:.6f}"
     out.append(f"Frame Time: {ft}")
     if decimals is None:
         rows = (" ".join(map(repr, row)) for row in motion.values.tolist())

@@ -137,8 +137,8 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
     shown = [w for w in words if w.start_s < t1]
 
     width_in = float(np.clip(3.0 + 0.36 * duration, 9.0, 26.0))
-    row_in = 1.15 if K <= 16 else 1.6
-    words_in = 0.35 + 0.075 * max((len(w.word) for w in shown), default=0)  # room for upright labels
+    row_in = float(np.clip(width_in / 12, 1.15, 2.0)) * (1.0 if K <= 16 else 1.4)
+    words_in = 0.2 + 0.05 * max((len(w.word) for w in shown), default=0)  # room for upright labels
     fig = Figure(figsize=(width_in, 0.9 + M * row_in + min(words_in, 1.3)))
     axes = fig.subplots(M + 1, 1, sharex=True,
                         gridspec_kw={"height_ratios": [row_in] * M + [min(words_in, 1.3)]})

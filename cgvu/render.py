@@ -397,9 +397,9 @@ def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_pa
     with atomic_path(path) as tmp:
         out_params = ["-movflags", "+faststart"]
         if audio_path is not None:
-            # apad + -shortest: silence pads short speech, long speech is cut, so the file lasts
-            # exactly as long as the motion.
-            out_params += ["-af", "apad", "-shortest"]
+            # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
+            # as the motion (apad with -shortest overshoots by a few hundred ms).
+            out_params += ["-af", "apad", "-t", f"{T / fps:.6f}"]
         writer = imageio_ffmpeg.write_frames(
             str(tmp), scene.size, fps=fps, codec="libx264", quality=_CRF_QUALITY, macro_block_size=2,
             output_params=out_params, audio_path=None if audio_path is None else str(audio_path),

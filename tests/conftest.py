@@ -75,9 +75,13 @@ def shared_data() -> Path:
 
 
 @pytest.fixture(scope="session")
-def seg_dir(shared_data) -> Path:
-    """The unpacked SeG release (unpacked once into the cache by cgvu.paths.seg_dir)."""
-    return paths.seg_dir()
+def seg_dir() -> Path:
+    """The unpacked SeG release (unpacked once into the cache by cgvu.paths.seg_dir); skipped when
+    neither the cache nor the archive is there."""
+    try:
+        return paths.seg_dir()
+    except FileNotFoundError as e:
+        pytest.skip(str(e))
 
 
 @pytest.fixture(scope="session")
@@ -124,3 +128,18 @@ def make_file(tmp_path):
         return p
 
     return make
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus(tmp_path_factory, seg_dir) -> Path:
+    """8 real SeG takes paired with espeak-ng sentences, GENEA layout (see tests/tiny_corpus.py)."""
+    from tests.tiny_corpus import make_tiny_corpus
+
+    return make_tiny_corpus(tmp_path_factory.mktemp("tiny") / "corpus", seg_dir, n_takes=8)
+
+
+@pytest.fixture(scope="session")
+def tiny_features(tiny_corpus):
+    from cgvu.features import preprocess
+
+    return preprocess(tiny_corpus, progress=False)

@@ -2,6 +2,7 @@
 GENEA); malformed files raise BVHError naming the line; writes are atomic."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import time
@@ -118,6 +119,12 @@ def test_exponents_and_blank_lines():
     m = bvh.parse("\n".join(lines) + "\n\n")
     assert m.n_frames == 3 and m.values[2, 0] == 3.0 and m.decimals is None
     assert_same_motion(m, bvh.parse(bvh.dumps(m)))
+
+
+def test_changed_frame_time_is_written(golden_bvh):
+    m = dataclasses.replace(bvh.read(golden_bvh), frame_time=0.05)  # keeps the old frame_time_text
+    assert "Frame Time: 0.050000\n" in bvh.dumps(m)
+    assert bvh.parse(bvh.dumps(m)).frame_time == 0.05
 
 
 def test_zero_frames_round_trip():

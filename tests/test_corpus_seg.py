@@ -280,3 +280,17 @@ def test_failed_build_leaves_nothing(seg_root, tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="disk full"):
         seg.build_seg_corpus(seg_root, out, takes=SMALL_TAKES[4:], progress=False, workers=1)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_pool_gives_the_same_corpus(seg_root, tmp_path):
+    """Two spawned workers and one in-process loop build byte-identical corpora."""
+    takes = ["ARMS_FOLD-1.bvh", "ARMS_FOLD-2.bvh", "ARMS_AKIMBO-1.bvh"]
+    kw = dict(takes=takes, recording_s=10, progress=False, train_passes=3)
+    r1 = seg.build_seg_corpus(seg_root, tmp_path / "one", workers=1, **kw)
+    r2 = seg.build_seg_corpus(seg_root, tmp_path / "two", workers=2, **kw)
+    assert r1["clips"] >= 8
+    for rel in ["manifest.json", "splits.json"] + [f"{d}/{p.name}" for d in ("Audio", "Motion", "Transcripts")
+                                                   for p in sorted((tmp_path / "one" / d).iterdir())]:
+        assert (tmp_path / "one" / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes(), rel
+    drop = ("out_dir", "build_time_s", "workers")
+    assert {k: v for k, v in r1.items() if k not in drop} == {k: v for k, v in r2.items() if k not in drop}

@@ -4,7 +4,8 @@
     CORPUS/Motion/<stem>.bvh         motion (60 fps in GENEA 2020; any rate is resampled to 20 fps)
     CORPUS/Transcripts/<stem>.json   word timings, Google speech-to-text layout (optional per stem:
                                      without it a recording is aligned/recognised at preprocessing)
-    CORPUS/splits.json               optional {"train": [stems], "val": [...], "test": [...]}
+    CORPUS/splits.json               optional {"train": [stems], "val": [...], "test": [...]}; each
+                                     stem must be in the corpus and in at most one split
 
 Without ``splits.json`` the split is deterministic: stems sorted, every 10th (index 9, 19, ...) is
 validation, GENEA's ``TestSeq*`` stems are test, the rest train.
@@ -101,10 +102,12 @@ def read_corpus(root: str | os.PathLike) -> Corpus:
         raise CorpusError("; ".join(problems))
     audio_files = [p for p in sorted((root / "Audio").iterdir()) if p.suffix.lower() in AUDIO_EXTS]
     audio = {p.stem: p for p in audio_files}
-    for s in sorted(audio):
-        same = [p.name for p in audio_files if p.stem == s]
-        if len(same) > 1:
-            problems.append(f"{root / 'Audio'}: several audio files for recording {s!r}: {same}")
+    by_stem: dict[str, list[str]] = {}
+    for p in audio_files:
+        by_stem.setdefault(p.stem, []).append(p.name)
+    for s, names in sorted(by_stem.items()):
+        if len(names) > 1:
+            problems.append(f"{root / 'Audio'}: several audio files for recording {s!r}: {names}")
     motion = {p.stem: p for p in sorted((root / "Motion").iterdir()) if p.suffix.lower() == ".bvh"}
     tdir = root / "Transcripts"
     trans = {p.stem: p for p in sorted(tdir.iterdir()) if p.suffix.lower() == ".json"} if tdir.is_dir() else {}

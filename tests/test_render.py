@@ -1,0 +1,194 @@
+"""Offscreen skeleton rendering on real SeG and GENEA motion: files, decoding, audio, framing."""
+from __future__ import annotations
+
+import re
+import subprocess
+
+import imageio.v3 as iio
+import imageio_ffmpeg
+import numpy as np
+import pytest
+import soundfile as sf
+
+from cgvu import bvh, paths, render
+from cgvu.skeleton import motion_positions
+
+FPS = 20
+GENEA_BVH = paths.genea_format_dir() / "bvhFile.bvh"
+
+
+@pytest.fixture(scope="module")
+def seg_take():
+    """2 s of a real SeG take at 20 fps (every 3rd frame of the 60 fps capture): (40, 51, 3)."""
+    try:
+        root = paths.seg_dir()
+    except FileNotFoundError as e:
+        pytest.skip(str(e))
+    motion = bvh.read(root / "bvh" / "PALMS_FRONT-2.bvh")
+    return motion_positions(motion)[::3][:40], motion.skeleton.parents
+
+
+@pytest.fixture(scope="module")
+def genea_take():
+    if not GENEA_BVH.is_file():
+        pytest.skip(f"{GENEA_BVH} not found")
+    motion = bvh.read(GENEA_BVH)
+    return motion_positions(motion), motion.skeleton.parents
+
+
+def skeleton_mask(img: np.ndarray) -> np.ndarray:
+    """Pixels of the skeleton: coloured limbs (saturated) or the grey spine (dark). The background
+    (~247) and the floor (~214) are light and unsaturated."""
+    img = img[..., :3].astype(int)
+    saturated = img.max(-1) - img.min(-1) > 60
+    dark = img.mean(-1) < 120
+    return saturated | dark
+
+
+def assert_inside(mask: np.ndarray, min_pixels: int = 300):
+    assert mask.sum() > min_pixels, "frame is (nearly) blank"
+    ys, xs = np.nonzero(mask)
+    h, w = mask.shape
+    assert ys.min() > 2 and xs.min() > 2 and ys.max() < h - 3 and xs.max() < w - 3, \
+        f"skeleton touches the border: rows {ys.min()}..{ys.max()} of {h}, cols {xs.min()}..{xs.max()} of {w}"
+    assert ys.max() - ys.min() > 0.5 * h, "skeleton should fill most of the frame height"
+
+
+def probe(path) -> str:
+    """ffmpeg's description of a media file (stream lines, duration)."""
+    out = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)],
+                         capture_output=True, text=True)
+    return out.stderr
+
+
+def duration_s(info: str) -> float:
+    h, m, s = re.search(r"Duration: (\d+):(\d+):([\d.]+)", info).groups()
+    return int(h) * 3600 + int(m) * 60 + float(s)
+
+
+def test_facing_is_plus_z_in_seg_and_genea_and_follows_a_turn(seg_take, genea_take):
+    for pos, parents in (seg_take, genea_take):
+        f = render.facing_direction(pos, parents)
+        assert f[1] == 0 and np.isclose(np.linalg.norm(f), 1)
+        assert f[2] > 0.95, f
+    pos, parents = seg_take
+    turn = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # +90 deg about Y: +Z -> +X
+    assert render.facing_direction(pos @ turn.T, parents)[0] > 0.95
+
+
+@pytest.mark.slow
+def test_video_with_audio_decodes_with_the_right_frames_size_and_streams(seg_take, tmp_path):
+    pos, parents = seg_take
+    T = len(pos)
+    wav = tmp_path / "speech.wav"
+    sr = 16000
+    t = np.arange(int(1.5 * sr)) / sr  # shorter than the motion: padded to the video's length
+    sf.write(wav, 0.2 * np.sin(2 * np.pi * 220 * t), sr)
+    out = render.render_video(pos, parents, tmp_path / "clip.mp4", fps=FPS, audio_path=wav,
+                              size=(320, 256))
+    assert out == tmp_path / "clip.mp4" and out.stat().st_size > 1000
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp left
+
+    frames = list(imageio_ffmpeg.read_frames(str(out)))
+    meta, frames = frames[0], frames[1:]
+    assert tuple(meta["size"]) == (320, 256)
+    assert abs(len(frames) - T) <= 1
+    for i in (0, T // 2, T - 1):
+        assert_inside(skeleton_mask(np.frombuffer(frames[i], np.uint8).reshape(256, 320, 3)), 200)
+
+    info = probe(out)
+    assert re.search(r"Video: h264.*yuv420p", info), info
+    assert re.search(r"Audio: aac", info), info
+    assert abs(duration_s(info) - T / FPS) < 0.2, info
+
+
+def test_video_without_audio_has_no_audio_stream(seg_take, tmp_path):
+    pos, parents = seg_take
+    out = render.render_video(pos[:10], parents, tmp_path / "silent.mp4", fps=FPS, size=(160, 160))
+    info = probe(out)
+    assert "Video: h264" in info and "Audio:" not in info
+
+
+def test_a_failure_mid_video_leaves_no_file(seg_take, tmp_path, monkeypatch):
+    pos, parents = seg_take
+    calls = {"n": 0}
+    real = render._Scene.frame
+
+    def failing(self, poses):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise RuntimeError("boom")
+        return real(self, poses)
+
+    monkeypatch.setattr(render._Scene, "frame", failing)
+    with pytest.raises(RuntimeError, match="boom"):
+        render.render_video(pos, parents, tmp_path / "broken.mp4", size=(160, 160))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_frame_png_is_a_front_view_inside_the_picture(seg_take, genea_take, tmp_path):
+    for k, (pos, parents) in enumerate((seg_take, genea_take)):
+        png = render.render_frame_png(pos[0], parents, tmp_path / f"pose{k}.png")
+        img = iio.imread(png)
+        assert img.shape[:2] == (480, 480)
+        assert np.all(img[2, 2, :3] > 230)  # light background
+        assert_inside(skeleton_mask(img))
+        # Seen from the front, the character's left (blue) is on the picture's right.
+        rgb = img[..., :3].astype(int)
+        blue = (rgb[..., 2] - rgb[..., 0] > 60)
+        red = (rgb[..., 0] - rgb[..., 2] > 60)
+        assert blue.sum() > 50 and red.sum() > 50
+        assert np.nonzero(blue)[1].mean() > np.nonzero(red)[1].mean() + 20
+
+
+def test_title_is_drawn_above_the_body(seg_take, tmp_path):
+    pos, parents = seg_take
+    img = iio.imread(render.render_frame_png(pos[0], parents, tmp_path / "t.png", title="Hello"))
+    plain = iio.imread(render.render_frame_png(pos[0], parents, tmp_path / "p.png"))
+    def black_on_top(a):
+        return int((a[:40, :, :3].max(-1) < 60).sum())
+
+    assert black_on_top(img) > black_on_top(plain) + 200  # the black text in the top rows
+    assert_inside(skeleton_mask(img[40:]))  # the body was moved down to make room for it
+
+
+@pytest.mark.slow
+def test_side_by_side_shows_every_sample_in_its_own_view(seg_take, tmp_path):
+    pos, parents = seg_take
+    samples = [pos[:12], pos[12:24], pos[24:36]]
+    out = render.render_side_by_side(samples, parents, tmp_path / "three.mp4", fps=FPS,
+                                     cell_size=(160, 200))
+    frames = list(imageio_ffmpeg.read_frames(str(out)))
+    meta, frames = frames[0], frames[1:]
+    assert tuple(meta["size"]) == (480, 200)
+    assert abs(len(frames) - 12) <= 1
+    img = np.frombuffer(frames[5], np.uint8).reshape(200, 480, 3)
+    for c in range(3):
+        cell = skeleton_mask(img[30:, 160 * c:160 * (c + 1)])  # below the "sample i" label
+        assert cell.sum() > 100, f"view {c + 1} is empty"
+        xs = np.nonzero(cell)[1]
+        assert xs.min() > 2 and xs.max() < 157, f"view {c + 1} spills over its cell"
+
+
+def test_layouts_and_bad_inputs(seg_take, tmp_path):
+    pos, parents = seg_take
+    assert render.side_by_side_layout(4) == (1, 4)
+    assert render.side_by_side_layout(5) == (2, 3)
+    assert render.side_by_side_layout(8) == (2, 4)
+    with pytest.raises(ValueError, match="1..8 samples"):
+        render.render_side_by_side([pos] * 9, parents, tmp_path / "x.mp4")
+    with pytest.raises(ValueError, match="same"):
+        render.render_side_by_side([pos, pos[:5]], parents, tmp_path / "x.mp4")
+    with pytest.raises(ValueError, match=r"\(T, J, 3\)"):
+        render.render_video(pos[..., :2], parents, tmp_path / "x.mp4")
+    with pytest.raises(ValueError, match="parents"):
+        render.render_video(pos, parents[:-1], tmp_path / "x.mp4")
+    with pytest.raises(ValueError, match="even"):
+        render.render_video(pos, parents, tmp_path / "x.mp4", size=(481, 480))
+    with pytest.raises(ValueError, match=r"\(J, 3\)"):
+        render.render_frame_png(pos, parents, tmp_path / "x.png")
+    with pytest.raises(ValueError, match=".mp4"):
+        render.render_video(pos, parents, tmp_path / "x.avi")
+    with pytest.raises(FileNotFoundError):
+        render.render_video(pos, parents, tmp_path / "x.mp4", audio_path=tmp_path / "none.wav")
+    assert list(tmp_path.iterdir()) == []
