@@ -138,12 +138,15 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
 
     width_in = float(np.clip(3.0 + 0.36 * duration, 9.0, 26.0))
     row_in = float(np.clip(width_in / 12, 1.15, 2.0)) * (1.0 if K <= 16 else 1.4)
-    words_in = 0.2 + 0.05 * max((len(w.word) for w in shown), default=0)  # room for upright labels
+    words_in = 0.1 + 0.045 * max((len(w.word) for w in shown), default=0)  # room for upright labels
     fig = Figure(figsize=(width_in, 0.9 + M * row_in + min(words_in, 1.3)))
     axes = fig.subplots(M + 1, 1, sharex=True,
                         gridspec_kw={"height_ratios": [row_in] * M + [min(words_in, 1.3)]})
     heat_axes, word_ax = axes[:M], axes[M]
     vmax = 1.0 if a.max() <= 1.0 + 1e-6 and a.min() >= -1e-6 else None  # probabilities: 0..1
+    # Word-start lines: faint, and fainter still when speech is dense (they would stripe the map).
+    pt_per_s = width_in * 72 * 0.85 / duration
+    line_alpha = 0.35 if len(shown) < 2 or np.median(np.diff([w.start_s for w in shown])) * pt_per_s > 12 else 0.18
     image = None
     for m, ax in enumerate(heat_axes):
         image = ax.imshow(a[m].T, aspect="auto", origin="lower", interpolation="nearest",
@@ -152,7 +155,7 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
         ax.set_ylabel(f"module {m + 1}\nstate")
         ax.yaxis.set_major_locator(_int_locator(K))
         for w in shown:
-            ax.axvline(w.start_s, color="white", lw=0.6, alpha=0.35)
+            ax.axvline(w.start_s, color="white", lw=0.6, alpha=line_alpha)
     fig.colorbar(image, ax=list(heat_axes), label="\u03b1 (state-selection probability)",
                  fraction=0.025, pad=0.01)
     _word_row(word_ax, shown, t0, t1, width_in)

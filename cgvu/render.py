@@ -22,7 +22,6 @@ the point coordinates are overwritten in place, then the window is rendered and 
 from __future__ import annotations
 
 import copy
-import logging
 import math
 import os
 from dataclasses import dataclass
@@ -36,8 +35,6 @@ from cgvu.io import atomic_path
 # Without this VTK first tries X and warns "bad X server connection" before falling back to EGL
 # (see shared/docs/STACK.md, offscreen rendering).
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-
-log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 8
 _ELEVATION_DEG = 12.0    # camera slightly above the body centre, so the floor reads as a floor
@@ -55,7 +52,9 @@ _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/ri
     0: (0.30, 0.32, 0.36),
     1: (0.20, 0.44, 0.82),
 }
-_SUPERSAMPLE_PIXELS = 1.0e6  # render at most this many pixels (up to 2x per axis), then shrink
+_SUPERSAMPLE = 1.5       # render this much larger per axis, then shrink (anti-aliasing) ...
+_SUPERSAMPLE_PIXELS = 1.2e6  # ... unless that would render more pixels than this
+_LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _CRF_QUALITY = 6         # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
 
 
@@ -252,6 +251,23 @@ def _floor(cam: _Camera, forward: np.ndarray):
     return pv.PolyData(np.array(corners), faces=[4, 0, 1, 2, 3])
 
 
+def _add_text(renderer, text: str, font_px: int) -> None:
+    """Black text centred at the top of a view, ``font_px`` pixels high (no automatic scaling)."""
+    import vtk
+
+    actor = vtk.vtkTextActor()
+    actor.SetInput(text)
+    prop = actor.GetTextProperty()
+    prop.SetFontSize(font_px)
+    prop.SetColor(0.0, 0.0, 0.0)
+    prop.SetJustificationToCentered()
+    prop.SetVerticalJustificationToTop()
+    coord = actor.GetPositionCoordinate()
+    coord.SetCoordinateSystemToNormalizedViewport()
+    coord.SetValue(0.5, 0.975)
+    renderer.AddViewProp(actor)
+
+
 class _SkeletonActor:
     """Tubes and spheres for one skeleton; ``set_pose`` overwrites the shared points in place."""
 
@@ -319,9 +335,10 @@ class _Scene:
         import pyvista as pv
 
         self.size = size
-        # Anti-aliasing by supersampling: render larger without MSAA, then box-filter down. With
-        # llvmpipe, 4x MSAA costs ~40 ms a frame at 480x480; 2x supersampling ~25 ms in all.
-        ss = float(np.clip(math.sqrt(_SUPERSAMPLE_PIXELS / (size[0] * size[1])), 1.0, 2.0))
+        # Anti-aliasing by supersampling: render 1.5x larger without MSAA, then box-filter down.
+        # With llvmpipe (CPU) at 480x480, 4x MSAA costs ~40 ms a frame, 1.5x supersampling ~20 ms
+        # and none ~10 ms (CPU time). Pictures too big for it (8 views) are drawn without.
+        ss = _SUPERSAMPLE if size[0] * size[1] * _SUPERSAMPLE ** 2 <= _SUPERSAMPLE_PIXELS else 1.0
         self.render_size = (int(round(size[0] * ss)), int(round(size[1] * ss)))
         rows, cols = shape
         all_pos = np.concatenate([s.reshape(-1, 3) for s in samples])
@@ -336,9 +353,14 @@ class _Scene:
         theme.multi_samples = 1
         theme.anti_aliasing = None
         self.plotter = pv.Plotter(off_screen=True, window_size=list(self.render_size), shape=shape,
-                                  border=False, lighting="light_kit", theme=theme)
+                                  border=False, lighting=_LIGHTING, theme=theme)
         self.actors = []
-        font = int(ss * max(8, min(size[0] / cols, size[1] / rows) / 30))
+        font = ss * max(10, min(size[0] / cols, size[1] / rows) / 20)
+        view_w = self.render_size[0] / cols
+
+        def fit(text: str) -> int:  # shrink long text to the view's width (a glyph is ~0.6 font)
+            return max(6, int(min(font, 0.95 * view_w / (0.6 * max(len(text), 1)))))
+
         for i, (s, st) in enumerate(zip(samples, styles)):
             self.plotter.subplot(i // cols, i % cols)
             self.plotter.set_background(_BACKGROUND)
@@ -346,7 +368,7 @@ class _Scene:
                                   specular=0.0)
             self.actors.append(_SkeletonActor(self.plotter, s[0], parents, st))
             if labels is not None:
-                self.plotter.add_text(labels[i], position="upper_edge", font_size=font, color="black")
+                _add_text(self.plotter.renderer, labels[i], fit(labels[i]))
             camera = self.plotter.camera
             camera.position = tuple(cam.position)
             camera.focal_point = tuple(cam.focal_point)
@@ -357,7 +379,7 @@ class _Scene:
             d = np.linalg.norm(cam.position - cam.focal_point)
             camera.clipping_range = (max(d * 0.05, 1e-3), d * 4)
         if title:
-            self.plotter.add_text(title, position="upper_edge", font_size=font, color="black")
+            _add_text(self.plotter.renderer, title, fit(title))
         self._window = self.plotter.ren_win
         self._window.SetOffScreenRendering(True)
 

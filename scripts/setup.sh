@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up everything the app and the tests need on a fresh Debian 12 / Python 3.11 machine:
 # Debian packages (espeak-ng for speech synthesis, chromium for browser tests), then a
-# project-local virtual environment .venv/ with torch==2.13.0 pinned first (the CPU wheel).
+# project-local virtual environment .venv/ with torch==2.13.0 pinned first (the CPU wheel), and
+# .venv-blender/ holding Blender as a Python module for the BVH import tests.
 # Re-running is cheap: each step is skipped when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,4 +26,12 @@ if [[ ! -f $stamp ]]; then
   .venv/bin/pip install -q --no-deps -e .
   rm -f .venv/.cgvu-setup-*
   touch "$stamp"
+fi
+
+# Blender (PyPI bpy 4.5, Python 3.11) in its own venv: it pins numpy 1.x, which the main stack
+# cannot share. Only the BVH-in-Blender tests use it.
+if [[ ! -f .venv-blender/.cgvu-bpy ]]; then
+  [[ -x .venv-blender/bin/python ]] || "$PY" -m venv .venv-blender
+  .venv-blender/bin/pip install -q "bpy==4.5.*"
+  touch .venv-blender/.cgvu-bpy
 fi

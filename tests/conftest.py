@@ -143,3 +143,24 @@ def tiny_features(tiny_corpus):
     from cgvu.features import preprocess
 
     return preprocess(tiny_corpus, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_corpus, tiny_features, tmp_path_factory) -> Path:
+    """A small model trained for 2 short epochs on the tiny corpus (seconds on 2 cores)."""
+    from cgvu.config import Config
+    from cgvu.train import train
+
+    cfg = Config().with_overrides(["model.hidden=48", "model.disc_frames=4", "train.batch_size=8",
+                                   "train.rollout=6", "train.steps_per_epoch=4", "train.epochs=2",
+                                   "train.val_windows=8"])
+    return train(tiny_corpus, tmp_path_factory.mktemp("tiny_model") / "run", cfg, progress=False,
+                 features=tiny_features)
+
+
+@pytest.fixture(scope="session")
+def speech_clip(tiny_corpus) -> tuple[Path, str]:
+    """A real speech file of the tiny corpus and its text."""
+    from tests.tiny_corpus import SENTENCES
+
+    return tiny_corpus / "Audio" / "Recording_001.wav", SENTENCES[0]

@@ -294,3 +294,16 @@ def test_pool_gives_the_same_corpus(seg_root, tmp_path):
         assert (tmp_path / "one" / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes(), rel
     drop = ("out_dir", "build_time_s", "workers")
     assert {k: v for k, v in r1.items() if k not in drop} == {k: v for k, v in r2.items() if k not in drop}
+
+
+def test_clip_alignment_does_not_depend_on_earlier_clips(sheet):
+    """The aligner's decoder lives on in a worker: a clip must align the same after any other clips."""
+    voice = tts.TRAIN_VOICES[1]
+    sentences = sorted({r.sentence for r in sheet})
+    clip = (next(s for s in sentences if s.startswith("As she listened")), voice)
+    first = seg._speech_job(clip)
+    for s in sentences[:6]:
+        seg._speech_job((s, tts.TRAIN_VOICES[0]))
+    again = seg._speech_job(clip)
+    assert np.array_equal(first[0], again[0])
+    assert (first[1], first[2]) == (again[1], again[2])

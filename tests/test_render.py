@@ -145,10 +145,11 @@ def test_title_is_drawn_above_the_body(seg_take, tmp_path):
     pos, parents = seg_take
     img = iio.imread(render.render_frame_png(pos[0], parents, tmp_path / "t.png", title="Hello"))
     plain = iio.imread(render.render_frame_png(pos[0], parents, tmp_path / "p.png"))
-    def black_on_top(a):
-        return int((a[:40, :, :3].max(-1) < 60).sum())
 
-    assert black_on_top(img) > black_on_top(plain) + 200  # the black text in the top rows
+    def black_on_top(a):
+        return int((a[:40, :, :3].max(-1) < 40).sum())  # text is black, the head dark grey
+
+    assert black_on_top(img) > 100 and black_on_top(plain) == 0
     assert_inside(skeleton_mask(img[40:]))  # the body was moved down to make room for it
 
 

@@ -37,6 +37,8 @@ all other takes are *train*. Every label therefore keeps >= 1 train take (>= 2 w
 On the full release (takes per label: 35x1, 82x2, 52x3, 25x4, 9x5, 4x6, 1x20): test 91 takes
 (91 labels), validation 39 takes (39 labels), train 414 takes (all 208 labels). Test speech shares
 its sentences with train (sentences are per label) but not its voice or its motion takes.
+Measured (seed 0, recording_s 60, 2 train passes): 66 train recordings (828 segments, 65.8 min),
+3 validation (2.8 min), 7 test (7.0 min); 1.26 h in all, 58 % of it speech.
 
 **Voices.** Test uses ``tts.TEST_VOICE`` only (it is not one of ``tts.TRAIN_VOICES``). Validation:
 one pass, one train voice per take. Train: ``train_passes`` (default 2) passes; every take appears
@@ -72,6 +74,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
 import re
 import shutil
@@ -81,7 +84,6 @@ import warnings
 import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-import multiprocessing
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -347,7 +349,7 @@ def _reset_aligner(align) -> None:
 
 
 def _speech_job(job: tuple[str, object]) -> tuple[np.ndarray, list[Word], str]:
-    """(sentence, voice) -> (trimmed 16 kHz audio, word timings in it, "aligned" | "estimated")."""
+    """(sentence, voice) -> (16 kHz speech, word timings in it, "aligned" | "estimated")."""
     from cgvu import align, tts
 
     sentence, voice = job
@@ -379,7 +381,7 @@ class Segment:
     take: Take
     pass_index: int
     voice: object
-    audio: np.ndarray  # trimmed speech
+    audio: np.ndarray  # synthesized speech, 16 kHz (edge silence <= 50 ms)
     words: list[Word]  # relative to the clip start
     alignment: str
     pad_before: int = 0  # frames holding the take's first frame
@@ -440,7 +442,7 @@ def transition(prev: np.ndarray, nxt: np.ndarray, n: int, sk: bvh.Skeleton) -> n
     if n <= 0:
         return np.zeros((0, prev.shape[0]))
     t = np.arange(1, n + 1) / (n + 1)
-    w = t * t * (3 - 2 * t)  # smoothstep: zero velocity change at both ends
+    w = t * t * (3 - 2 * t)  # smoothstep: the blend leaves and reaches the two poses with zero speed
     out = prev[None] + w[:, None] * (nxt - prev)[None]  # positions (and a placeholder for rotations)
     for _, cols, order in _rotation_channels(sk):
         r0 = Rotation.from_euler(order, prev[cols], degrees=True)
@@ -455,7 +457,7 @@ def transition(prev: np.ndarray, nxt: np.ndarray, n: int, sk: bvh.Skeleton) -> n
 
 
 @dataclass
-class Recording:
+class RecordingPlan:
     stem: str
     split: str
     segments: list[Segment]
@@ -484,7 +486,7 @@ def chunk_recordings(segments: list[Segment], pauses_s: list[float], recording_s
     return groups
 
 
-def render_recording(rec: Recording, sk: bvh.Skeleton) -> tuple[bvh.Motion, np.ndarray, list[Word]]:
+def render_recording(rec: RecordingPlan, sk: bvh.Skeleton) -> tuple[bvh.Motion, np.ndarray, list[Word]]:
     """-> (motion in skeleton ``sk``, audio at 16 kHz, words) of one recording; fills
     rec.start_frames / rec.n_frames."""
     first = rec.segments[0].take.motion
@@ -646,7 +648,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
                 passes.append([])
             passes[p].append(seg)
 
-        recordings: list[Recording] = []
+        recordings: list[RecordingPlan] = []
         split_ids = {s: i for i, s in enumerate(SPLIT_NAMES)}
         for split in SPLIT_NAMES:
             ordered: list[Segment] = []
@@ -660,7 +662,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             pauses = np.round(pauses * FPS) / FPS  # whole frames
             pauses[0] = 0.0
             for g in chunk_recordings(ordered, list(pauses), recording_s):
-                recordings.append(Recording("", split, [ordered[i] for i in g],
+                recordings.append(RecordingPlan("", split, [ordered[i] for i in g],
                                             [0.0] + [float(pauses[i]) for i in g[1:]]))
         n_rec = 0
         n_test = 0
@@ -713,7 +715,8 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             counts[s] = {"takes": len(splits[s]), "segments": sum(len(r.segments) for r in recs),
                          "recordings": len(recs), "duration_s": round(sum(r.n_frames for r in recs) / FPS, 2)}
         total_s = sum(r.n_frames for r in recordings) / FPS
-        speech_s = sum(seg.speech_s for r in recordings for seg in r.segments)
+        all_segs = [sg for r in recordings for sg in r.segments]
+        speech_s = sum(sg.speech_s for sg in all_segs)
         report = {
             "seg_dir": str(seg_dir), "out_dir": str(out_dir), "seed": seed, "recording_s": recording_s,
             "train_passes": train_passes, "takes_found": len(names), "takes_mapped": len(mapping),
@@ -727,7 +730,8 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             "train_takes_with_distinct_voices": pair_ok,
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
             "test_voice": _voice_dict(tts.TEST_VOICE),
-            "sentences_longer_than_take": sum(1 for r in recordings for seg in r.segments if seg.pad_before + seg.pad_after),
+            "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
+            "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / FPS, 2),
             "max_audio_motion_mismatch_s": round(max_mismatch, 6),
             "max_bone_offset_difference_cm": round(max_offset_diff, 6),
             "workers": n_workers,

@@ -1,0 +1,185 @@
+"""The generation pipeline: files and keys, frame counts, determinism, forcing, bad input."""
+import json
+
+import numpy as np
+import pytest
+
+from cgvu import audio, bvh
+from cgvu.checkpoint import CheckpointError
+from cgvu.pipeline import (ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir,
+                           parse_force_state, smooth)
+from cgvu.skeleton import motion_positions
+
+
+def req(clip, model, **kw):
+    wav, text = clip
+    return GenerationRequest(audio=wav, text=kw.pop("text", text), checkpoint=model, **kw)
+
+
+def test_outputs_files_keys_and_lengths(speech_clip, tiny_model, tmp_path):
+    out = tmp_path / "gen"
+    summary = generate_to_dir(req(speech_clip, tiny_model, samples=3, seed=4), out)
+    res = json.loads((out / "result.json").read_text())
+    for key in ("fps", "n_frames", "duration_s", "samples", "words", "words_source", "seed", "temperature", "timings_s"):
+        assert key in res, key
+    for key in ("load", "features", "alignment", "generation", "export", "render"):
+        assert key in res["timings_s"], key
+    assert res == summary
+    y = audio.load(speech_clip[0])
+    assert res["fps"] == 20 and res["n_frames"] == audio.n_frames(len(y))
+    assert res["samples"] == ["sample_1.bvh", "sample_2.bvh", "sample_3.bvh"]
+    assert res["words_source"] == "aligned" and [w["word"] for w in res["words"]] == speech_clip[1].split()
+    from cgvu.checkpoint import load
+
+    model_skeleton = load(tiny_model).skeleton
+    for name in res["samples"]:
+        m = bvh.read(out / name)
+        assert m.n_frames == res["n_frames"] and m.frame_time == pytest.approx(0.05)
+        assert m.skeleton.signature() == model_skeleton.signature()  # exactly the checkpoint's skeleton
+    states = np.load(out / "states.npz")
+    assert states["alpha"].shape == (3, 5, res["n_frames"], 5)
+    assert np.allclose(states["alpha"].sum(-1), 1, atol=1e-5)
+
+
+def test_same_seed_gives_byte_identical_files_and_other_seeds_differ(speech_clip, tiny_model, tmp_path):
+    generate_to_dir(req(speech_clip, tiny_model, samples=2, seed=7), tmp_path / "a")
+    generate_to_dir(req(speech_clip, tiny_model, samples=2, seed=7), tmp_path / "b")
+    generate_to_dir(req(speech_clip, tiny_model, samples=2, seed=8), tmp_path / "c")
+    for name in ("sample_1.bvh", "sample_2.bvh"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+        assert (tmp_path / "a" / name).read_bytes() != (tmp_path / "c" / name).read_bytes()
+    assert (tmp_path / "a" / "sample_1.bvh").read_bytes() != (tmp_path / "a" / "sample_2.bvh").read_bytes()
+    assert np.array_equal(np.load(tmp_path / "a" / "states.npz")["alpha"], np.load(tmp_path / "b" / "states.npz")["alpha"])
+
+
+def test_sample_one_draws_the_same_noise_however_many_samples_are_drawn(speech_clip, tiny_model):
+    """Each sample has its own noise stream. Batched float rounding (1e-7) still grows over an
+    autoregressive rollout, so only the first frames are compared."""
+    p = Pipeline(tiny_model)
+    one = p.generate(req(speech_clip, tiny_model, samples=1, seed=3))
+    three = p.generate(req(speech_clip, tiny_model, samples=3, seed=3))
+    assert np.allclose(one.samples[0].alpha[:, :5], three.samples[0].alpha[:, :5], atol=1e-4)
+    assert not np.allclose(three.samples[1].alpha[:, :5], three.samples[0].alpha[:, :5], atol=1e-2)
+
+
+def test_bvh_positions_match_the_result_positions(speech_clip, tiny_model, tmp_path):
+    p = Pipeline(tiny_model)
+    r = p.generate(req(speech_clip, tiny_model, samples=1))
+    generate_to_dir(req(speech_clip, tiny_model, samples=1), tmp_path / "g")
+    pos = motion_positions(bvh.read(tmp_path / "g" / "sample_1.bvh"))
+    assert np.abs(pos - r.samples[0].positions).max() < 0.05  # cm, 6 printed decimals of degrees
+
+
+def test_forcing_a_state_changes_only_the_forced_range_onwards(speech_clip, tiny_model):
+    p = Pipeline(tiny_model)
+    free = p.generate(req(speech_clip, tiny_model, samples=1, seed=1))
+    forced = p.generate(req(speech_clip, tiny_model, samples=1, seed=1, force=[ForceState(1, 3, 1.0, 2.0)]))
+    a = forced.samples[0].alpha  # (M, T, K)
+    assert np.array_equal(a[1, 20:40], np.eye(5, dtype=np.float32)[[3] * 20])
+    # frames before the range are untouched (smoothing reaches one frame back)
+    assert np.array_equal(free.samples[0].pose[:19], forced.samples[0].pose[:19])
+    assert not np.allclose(free.samples[0].pose[20:40], forced.samples[0].pose[20:40])
+
+
+def test_parse_force_state_is_one_based_and_strict():
+    assert parse_force_state("2:3:1.0-2.5") == ForceState(1, 2, 1.0, 2.5)
+    for bad in ("0:1:0-1", "2:3", "a:b:c-d"):
+        with pytest.raises(GenerationError):
+            parse_force_state(bad)
+
+
+def test_words_from_a_transcript_and_from_nothing(speech_clip, tiny_model, tmp_path):
+    transcript = speech_clip[0].parent.parent / "Transcripts" / "Recording_001.json"
+    r = Pipeline(tiny_model).generate(GenerationRequest(audio=speech_clip[0], transcript=transcript,
+                                                        checkpoint=tiny_model, samples=1))
+    assert r.words_source == "given" and len(r.words) == len(speech_clip[1].split())
+    r = Pipeline(tiny_model).generate(GenerationRequest(audio=speech_clip[0], checkpoint=tiny_model, samples=1))
+    assert r.words_source == "recognised"
+
+
+def test_text_that_does_not_match_the_audio_is_estimated_not_fatal(speech_clip, tiny_model):
+    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1,
+                                          text="completely different words about elephants"))
+    assert r.words_source in ("estimated", "aligned")
+    assert len(r.words) == 5
+
+
+@pytest.mark.parametrize("case", ["silent", "short", "long", "samples", "temperature", "module", "state"])
+def test_bad_input_gives_a_clear_error_and_writes_nothing(case, speech_clip, tiny_model, tmp_path, monkeypatch):
+    wav, text = speech_clip
+    kw = {}
+    if case == "silent":
+        audio.write_wav(tmp_path / "silent.wav", np.zeros(16000 * 3, np.float32))
+        wav = tmp_path / "silent.wav"
+    elif case == "short":
+        y = audio.load(speech_clip[0])
+        audio.write_wav(tmp_path / "short.wav", y[len(y) // 2 - 4000:len(y) // 2 + 4000])
+        wav = tmp_path / "short.wav"
+    elif case == "long":
+        monkeypatch.setattr("cgvu.pipeline.MAX_DURATION_S", 2.0)
+    elif case == "samples":
+        kw["samples"] = 9
+    elif case == "temperature":
+        kw["temperature"] = 0.0
+    elif case == "module":
+        kw["force"] = [ForceState(7, 0, 0, 1)]
+    elif case == "state":
+        kw["force"] = [ForceState(0, 5, 0, 1)]
+    expected = {"silent": "silent", "short": "at least", "long": "limit", "samples": "1-8",
+                "temperature": "temperature", "module": "module 8", "state": "state 6"}[case]
+    with pytest.raises(ValueError, match=expected):
+        generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, **kw), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.partial")]
+
+
+def test_failure_while_writing_leaves_no_half_written_folder(speech_clip, tiny_model, tmp_path, monkeypatch):
+    import cgvu.pipeline
+
+    real = cgvu.pipeline.bvh.write
+    calls = {"n": 0}
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise OSError("disk full")
+        return real(*a, **k)
+
+    monkeypatch.setattr(cgvu.pipeline.bvh, "write", flaky)
+    with pytest.raises(OSError, match="disk full"):
+        generate_to_dir(req(speech_clip, tiny_model, samples=2), tmp_path / "out")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_checkpoint_whose_skeleton_does_not_fit_is_refused(tiny_model, tmp_path, speech_clip):
+    import torch
+
+    payload = torch.load(tiny_model, weights_only=True)
+    sk = json.loads(payload["skeleton"])
+    for key in ("names", "parents", "offsets", "channels", "end_sites"):
+        sk[key] = sk[key][:-1]
+    payload["skeleton"] = json.dumps(sk)
+    torch.save(payload, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="does not fit"):
+        generate_to_dir(req(speech_clip, tmp_path / "other.pt"), tmp_path / "out")
+
+
+def test_smoothing_is_a_normalised_three_tap_average():
+    x = np.zeros((1, 5, 2))
+    x[0, 2] = 4.0
+    s = smooth(x)
+    assert np.allclose(s[0, :, 0], [0, 1, 2, 1, 0])
+    const = np.ones((7, 3))
+    assert np.allclose(smooth(const), const)  # weights sum to 1: a still pose stays put
+
+
+def test_cli_generate(speech_clip, tiny_model, tmp_path, capsys):
+    from cgvu.cli import main
+
+    wav, text = speech_clip
+    code = main(["generate", str(wav), "--text", text, "--checkpoint", str(tiny_model), "--samples", "2",
+                 "--seed", "5", "--force-state", "1:2:0.5-1.5", "--out", str(tmp_path / "o")])
+    assert code == 0 and (tmp_path / "o" / "sample_2.bvh").is_file()
+    assert main(["generate", str(tmp_path / "missing.wav"), "--checkpoint", str(tiny_model), "--out",
+                 str(tmp_path / "p")]) == 2
+    assert "not found" in capsys.readouterr().err

@@ -1,0 +1,118 @@
+"""Figures: valid PNGs of sane size, wrist lookup by exact name, readable heatmaps, bad input."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from cgvu import plots
+from cgvu.words import Word
+
+SEG_ARM = ["Hips", "Chest", "LeftShoulder", "LeftElbow", "LeftWrist", "RightShoulder", "RightElbow",
+           "RightWrist"]
+GENEA_ARM = ["Hips", "Spine", "LeftArm", "LeftForeArm", "LeftHand", "LeftHandThumb1", "RightArm",
+             "RightForeArm", "RightHand", "RightHandThumb1"]
+WORDS = [Word("deep", 0.4, 0.8), Word("learning", 0.8, 1.3), Word("is", 1.5, 1.7),
+         Word("an", 1.7, 1.9), Word("algorithm", 1.9, 2.5), Word("inspired", 2.5, 2.9)]
+
+
+def check_png(path, min_side=300, max_side=4000) -> Image.Image:
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    img = Image.open(path)
+    img.load()
+    assert min_side <= img.width <= max_side and min_side <= img.height <= max_side, img.size
+    arr = np.asarray(img.convert("L"))
+    assert arr.std() > 10, "picture is (nearly) blank"
+    return img
+
+
+def random_positions(S, T, names, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(scale=20, size=(S, T, len(names), 3)).cumsum(axis=1) * 0.1 + [0, 120, 0]
+
+
+def test_wrists_are_found_by_exact_name_in_seg_and_genea():
+    assert plots.find_wrists(SEG_ARM) == (4, 7)
+    assert plots.find_wrists(GENEA_ARM) == (4, 8)
+    with pytest.raises(ValueError, match="no wrist joints"):
+        plots.find_wrists(["Hips", "LeftHandThumb1", "RightHandThumb1"])  # no substring matches
+
+
+def test_wrist_trajectories_png(tmp_path):
+    for names, tag in ((SEG_ARM, "seg"), (GENEA_ARM, "genea")):
+        out = plots.wrist_trajectories(random_positions(3, 60, names), names,
+                                       tmp_path / f"wrists_{tag}.png", title="three samples")
+        img = check_png(out)
+        assert img.width > img.height  # front and top views side by side
+
+
+def test_wrist_trajectories_rejects_bad_input(tmp_path):
+    pos = random_positions(2, 10, SEG_ARM)
+    with pytest.raises(ValueError, match=r"\(S, T, J, 3\)"):
+        plots.wrist_trajectories(pos[0], SEG_ARM, tmp_path / "x.png")
+    with pytest.raises(ValueError, match="joint names"):
+        plots.wrist_trajectories(pos, SEG_ARM[:-1], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="no wrist"):
+        plots.wrist_trajectories(pos, [f"j{i}" for i in range(len(SEG_ARM))], tmp_path / "x.png")
+    with pytest.raises(ValueError, match=".png"):
+        plots.wrist_trajectories(pos, SEG_ARM, tmp_path / "x.jpg")
+    assert list(tmp_path.iterdir()) == []
+
+
+def softmax_alpha(M, T, K, seed=0):
+    logits = np.random.default_rng(seed).normal(size=(M, T, K)).cumsum(axis=1) * 0.3
+    a = np.exp(logits - logits.max(-1, keepdims=True))
+    return a / a.sum(-1, keepdims=True)  # (M, T, K), rows sum to 1
+
+
+def test_state_heatmaps_10_and_60_seconds(tmp_path):
+    fps = 20
+    short = plots.state_heatmaps(softmax_alpha(3, 10 * fps, 8), WORDS, fps, tmp_path / "h10.png")
+    many = [Word(f"word{i}", 0.35 * i, 0.35 * i + 0.3) for i in range(170)]  # ~3 words a second
+    long = plots.state_heatmaps(softmax_alpha(3, 60 * fps, 8), many, fps, tmp_path / "h60.png",
+                                title="one minute")
+    a, b = check_png(short), check_png(long)
+    assert b.width > a.width  # the long clip gets a wider figure
+    # Heatmap colours (viridis) dominate the upper part.
+    arr = np.asarray(a.convert("RGB"), dtype=int)[: a.height // 2]
+    assert ((arr.max(-1) - arr.min(-1)) > 30).mean() > 0.4
+
+
+def test_state_heatmaps_without_words_and_words_past_the_end(tmp_path):
+    alpha = softmax_alpha(2, 40, 4)
+    check_png(plots.state_heatmaps(alpha, [], 20, tmp_path / "none.png"), min_side=200)
+    late = WORDS + [Word("after", 50.0, 50.5)]  # past the 2 s clip: not drawn, no error
+    check_png(plots.state_heatmaps(alpha, late, 20, tmp_path / "late.png"), min_side=200)
+
+
+def test_state_heatmaps_rejects_bad_input(tmp_path):
+    with pytest.raises(ValueError, match=r"\(M, T, K\)"):
+        plots.state_heatmaps(np.zeros((10, 4)), WORDS, 20, tmp_path / "x.png")
+    with pytest.raises(ValueError, match="fps"):
+        plots.state_heatmaps(softmax_alpha(1, 10, 3), WORDS, 0, tmp_path / "x.png")
+    with pytest.raises(ValueError, match="NaN"):
+        plots.state_heatmaps(np.full((1, 10, 3), np.nan), WORDS, 20, tmp_path / "x.png")
+    with pytest.raises(ValueError, match="start_s"):
+        plots.state_heatmaps(softmax_alpha(1, 10, 3), [Word("x", 1.0, 0.5)], 20, tmp_path / "x.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_loss_curves_from_rows_and_csv(tmp_path):
+    rows = [{"epoch": e, "train_loss": 5 * 0.9 ** e, "val_loss": 5 * 0.92 ** e + 0.2, "lr": 1e-3}
+            for e in range(30)]
+    check_png(plots.loss_curves(rows, tmp_path / "rows.png", title="training"))
+    csv_path = tmp_path / "log.csv"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss", "note"])
+        w.writeheader()
+        for e in range(5):
+            w.writerow({"epoch": e, "train_loss": 1 / (e + 1), "val_loss": "" if e % 2 else 1.2 / (e + 1),
+                        "note": "ok"})
+    check_png(plots.loss_curves(csv_path, tmp_path / "csv.png"))
+    with pytest.raises(ValueError, match="epoch"):
+        plots.loss_curves([{"step": 1, "loss": 2.0}], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="no rows"):
+        plots.loss_curves([], tmp_path / "x.png")
