@@ -25,8 +25,8 @@ reading, optional silences and noises between words, pronunciation variants like
 allowed), which pocketsphinx searches with wide beams (the defaults fail on long audio). Words not
 in the dictionary are added to it with the rule-based letter-to-sound guess of ``guess_phones``.
 
-Rejecting a bad alignment. With wide beams a wrong transcript sometimes still "aligns" (a third of
-the wrong pairs we tried). Such an alignment is rejected when most of the voiced audio went into
+Rejecting a bad alignment. With wide beams a wrong transcript usually still "aligns" (most of the
+wrong sentence pairs we tried). Such an alignment is rejected when most of the voiced audio went into
 silences (``MAX_VOICED_SILENCE_FRACTION``), or when its *match score* is below ``MIN_MATCH_SCORE``:
 the mean acoustic score per word frame (pocketsphinx scores are relative to the best senone of each
 frame, in log base 1.0001 units, shifted by 10 bits) minus ``SILENCE_WEIGHT`` times the share of
@@ -59,23 +59,20 @@ PS_SAMPLE_RATE = 16000  # the bundled en-us acoustic model is trained on 16 kHz 
 PS_FPS = 100  # pocketsphinx frame rate (10 ms shift)
 # Digital silence (exact zeros, as between synthesised phrases) gives degenerate log-energy features
 # that skew the utterance's cepstral mean: a 232 s espeak-ng clip with 0.4 s zero gaps failed to
-# align with any beam, and aligned in 8 s once this much noise (-70 dBFS, ~10 LSB) was added.
-DITHER_RMS = 3e-4
+# align with any beam, and aligned in 8 s once noise 70 dB below the peak (~10 LSB) was added.
+DITHER_REL = 3e-4
 # Very wide beams: pocketsphinx's defaults prune the right path on long audio, and even the 1e-80 of
 # docs/STACK.md lost it on 20 of 120 espeak-ng sentences (fast or accented voices); 1e-200 lost none.
 ALIGN_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200, maxhmmpf=-1)  # -1: no cap on HMMs/frame
 # Rejecting wrong transcripts (module docstring). match score = acoustic score per word frame
-# - SILENCE_WEIGHT x (share of the voiced audio aligned to silence). On espeak-ng speech (6 voices x
-# 20 sentences) right transcripts scored >= -58, wrong ones that still aligned <= -63; real speech
-# fits the acoustic model better than formant synthesis, so real right transcripts score higher.
+# - SILENCE_WEIGHT x (share of the voiced audio aligned to silence). Calibrated on espeak-ng speech
+# (32 sentences, 9 voices): all 192 right transcripts passed, 3 of 288 wrong ones too. Real speech
+# fits the acoustic model better than formant synthesis, so right transcripts should score higher.
 MIN_MATCH_SCORE = -58.0
 SILENCE_WEIGHT = 40.0
 MAX_VOICED_SILENCE_FRACTION = 0.35  # right transcripts: <= 0.19 on espeak-ng speech
-LONG_AUDIO_S = 40.0  # longer audio is aligned in chunks: one pass over minutes loses the path
-CHUNK_S = 20.0  # target chunk length; chunks are cut in pauses of at least MIN_PAUSE_S
-MIN_PAUSE_S = 0.15
 MAX_READINGS = 12  # readings per token kept (a cartesian product of pieces can grow)
-FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+|\(NULL\))$")  # <sil>, <s>, [NOISE], ++NOISE++, (NULL): epsilon
+FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+|\(NULL\))$")  # <sil>, </s>, [NOISE], ++NOISE++, (NULL)
 VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
 
 
@@ -250,6 +247,7 @@ def number_readings(digits: str, ordinal: bool = False) -> list[list[str]]:
 # ----------------------------------------------------------------------------------------------
 _align_lock = threading.Lock()
 _recognise_lock = threading.Lock()
+_GUESSED: set[str] = set()  # words this process added to the aligner's dictionary (guarded by _align_lock)
 
 
 def _quiet_config() -> dict:
@@ -274,7 +272,7 @@ def _recogniser():
 
 def _pcm16(y: np.ndarray, sr: int) -> bytes:
     """(n_samples,) float audio at ``sr`` -> 16 kHz little-endian int16 bytes (clipped, not wrapped),
-    with a fixed-seed dither of ``DITHER_RMS`` added (see its comment; deterministic)."""
+    with a fixed-seed dither of ``DITHER_REL`` x peak added (see its comment; deterministic)."""
     y = np.asarray(y, dtype=np.float32)
     if y.ndim != 1:
         raise ValueError(f"audio must be mono (n_samples,), got shape {y.shape}")
@@ -282,7 +280,8 @@ def _pcm16(y: np.ndarray, sr: int) -> bytes:
         import librosa
 
         y = librosa.resample(y, orig_sr=sr, target_sr=PS_SAMPLE_RATE)
-    y = y + np.random.default_rng(0).normal(0.0, DITHER_RMS, y.shape).astype(np.float32)
+    peak = float(np.abs(y).max()) if y.size else 0.0
+    y = y + np.random.default_rng(0).normal(0.0, DITHER_REL * peak, y.shape).astype(np.float32)
     return (np.clip(y, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()
 
 
@@ -302,16 +301,19 @@ _PIECE_RE = re.compile(r"(\d+)(st|nd|rd|th)?|([^\W\d_]+(?:'[^\W\d_]+)*)", re.IGN
 
 def _token_readings(token: str, lookup) -> tuple[list[tuple[str, ...]], dict[str, str]]:
     """Readings (tuples of dictionary words) of one text token, and the words to add to the
-    dictionary for them ({word: phones}). No readings when the token cannot be pronounced."""
-    t = token.lower().replace("\u2019", "'")
+    dictionary for them ({word: phones}). No readings when the token cannot be pronounced.
+    ``lookup(word)`` gives the dictionary's phones or None."""
+    token = token.replace("\u2019", "'")
+    t = token.lower()
     if lookup(t):
         return [(t,)], {}
     pieces, new = [], {}
-    for m in _PIECE_RE.finditer(t):
-        digits, suffix, letters = m.groups()
+    for m in _PIECE_RE.finditer(token):
+        digits, suffix, original = m.groups()
         if digits is not None:
             pieces.append([tuple(r) for r in number_readings(digits, ordinal=suffix is not None)])
             continue
+        letters = original.lower()
         plain = ascii_letters(letters)
         known = letters if lookup(letters) else plain if plain and lookup(plain) else None
         if known:
@@ -322,8 +324,8 @@ def _token_readings(token: str, lookup) -> tuple[list[tuple[str, ...]], dict[str
         if phones:
             new[plain] = phones
             alts.append((plain,))
-        if 0 < len(plain) <= 5 and (not set(plain) & set(_V) or letters.isupper() or len(plain) <= 2):
-            alts.append(tuple(plain))  # spelled out: "gpt" -> g p t (letters are dictionary words)
+        if 0 < len(plain) <= 5 and (not set(plain) & set(_V) or original.isupper() or len(plain) <= 2):
+            alts.append(tuple(plain))  # spelled out: "GPT" -> g p t (letters are dictionary words)
         if not alts:
             return [], {}
         pieces.append(alts)
@@ -333,11 +335,10 @@ def _token_readings(token: str, lookup) -> tuple[list[tuple[str, ...]], dict[str
     return readings, new
 
 
-def _grammar(readings: list[list[tuple[str, ...]]], free_end: bool = False) -> tuple[list[tuple], int]:
-    """FSG transitions (from, to, prob[, word]): token k spans states S_k -> S_{k+1}, one chain of
-    states per reading. With ``free_end`` the path may stop after any token (epsilon transitions to
-    an extra final state), which chunked alignment uses. Returns (transitions, final state)."""
-    transitions, n_states, cur, boundaries = [], 1, 0, []
+def _grammar(readings: list[list[tuple[str, ...]]]) -> tuple[list[tuple], int]:
+    """FSG transitions (from, to, prob, word): token k spans states S_k -> S_{k+1}, one chain of
+    states per reading. Returns (transitions, final state)."""
+    transitions, n_states, cur = [], 1, 0
     for alts in readings:
         end = n_states
         n_states += 1
@@ -351,20 +352,13 @@ def _grammar(readings: list[list[tuple[str, ...]]], free_end: bool = False) -> t
                 transitions.append((state, nxt, 1.0 / len(alts), w))
                 state = nxt
         cur = end
-        boundaries.append(end)
-    if not free_end:
-        return transitions, cur
-    final = n_states
-    transitions += [(b, final, 1.0) for b in boundaries]
-    return transitions, final
+    return transitions, cur
 
 
-def _parse(words: list[str], readings: list[list[tuple[str, ...]]],
-           prefix: bool = False) -> list[tuple[int, int]] | None:
+def _parse(words: list[str], readings: list[list[tuple[str, ...]]]) -> list[tuple[int, int]] | None:
     """Split the decoded word sequence back into tokens: (first, last) word index per token, or
-    None when the words are not a sequence of the tokens' readings (with ``prefix``: of the first
-    tokens' readings, as many as the words cover). Dynamic programme over positions (iterative:
-    transcripts can have thousands of tokens)."""
+    None when the words are not a sequence of the tokens' readings. Dynamic programme over
+    positions (iterative: transcripts can have thousands of tokens)."""
     reach = [{0: -1}]  # reach[k][pos]: start position of token k-1 on a parse reaching pos
     for alts in readings:
         nxt = {}
@@ -373,22 +367,21 @@ def _parse(words: list[str], readings: list[list[tuple[str, ...]]],
                 if tuple(words[pos: pos + len(alt)]) == alt:
                     nxt.setdefault(pos + len(alt), pos)
         if not nxt:
-            break
+            return None
         reach.append(nxt)
-    ks = [k for k in range(len(reach)) if len(words) in reach[k]]
-    if not ks or (not prefix and ks[-1] != len(readings)) or ks[-1] == 0:
+    if len(words) not in reach[-1]:
         return None
     spans, end = [], len(words)
-    for k in range(ks[-1], 0, -1):
+    for k in range(len(readings), 0, -1):
         start = reach[k][end]
         spans.append((start, end - 1))
         end = start
     return spans[::-1]
 
 
-def _decode(dec, pcm: bytes, readings, free_end: bool) -> list[tuple[str, int, int, float]] | None:
+def _decode(dec, pcm: bytes, readings) -> list[tuple[str, int, int, float]] | None:
     """Run the grammar of ``readings`` over ``pcm``: [(word, first frame, last frame, ascore)] or None."""
-    transitions, final = _grammar(readings, free_end)
+    transitions, final = _grammar(readings)
     dec.add_fsg("cgvu_align", dec.create_fsg("cgvu_align", 0, final, transitions))
     dec.activate_search("cgvu_align")
     dec.start_utt()
@@ -396,52 +389,6 @@ def _decode(dec, pcm: bytes, readings, free_end: bool) -> list[tuple[str, int, i
     dec.end_utt()
     segs = dec.seg()
     return None if segs is None else [(s.word, s.start_frame, s.end_frame, s.ascore) for s in segs]
-
-
-def _chunks(y: np.ndarray, sr: int, n_samples_16k: int) -> list[tuple[int, int]]:
-    """Cut long audio at pauses into pieces of about ``CHUNK_S``: [(first, end) frame at 100 fps]."""
-    iv = voiced_intervals(y, sr)
-    n_frames = n_samples_16k * PS_FPS // PS_SAMPLE_RATE
-    gaps = [(a + b) / 2 for (_, a), (b, _) in zip(iv[:-1], iv[1:]) if b - a >= MIN_PAUSE_S]
-    cuts, last = [0], 0.0
-    for g in gaps:
-        if g - last >= CHUNK_S:
-            cuts.append(int(g * PS_FPS))
-            last = g
-    if n_frames - cuts[-1] < CHUNK_S * PS_FPS / 2 and len(cuts) > 1:  # no short last chunk
-        cuts.pop()
-    return list(zip(cuts, cuts[1:] + [n_frames]))
-
-
-def _decode_chunked(dec, pcm: bytes, y: np.ndarray, sr: int, readings, tokens) -> tuple[list | None, str]:
-    """Long audio: align chunk by chunk (cut at pauses), each with a window of the text whose end is
-    left free, starting where the previous chunk stopped; the window is centred on the tokens the
-    chunk should hold by its share of the remaining voiced time. Returns (segments in absolute
-    frames, or None, and a reason)."""
-    chunks = _chunks(y, sr, len(pcm) // 2)
-    voiced = _voiced_mask(y, sr, len(pcm) // 2)
-    weights = np.array([_weight(t) for t in tokens])
-    spf = PS_SAMPLE_RATE // PS_FPS  # samples per frame
-    segs, p = [], 0
-    for c, (a, b) in enumerate(chunks):
-        last = c == len(chunks) - 1
-        if p >= len(tokens):
-            return None, f"the text ran out before the speech at {a / PS_FPS:.1f} s"
-        if last:
-            window = readings[p:]
-        else:
-            share = voiced[a:b].sum() / max(voiced[a:].sum(), 1)
-            expected = np.searchsorted(np.cumsum(weights[p:]), share * weights[p:].sum()) + 1
-            window = readings[p: p + int(expected + max(10, expected // 2))]
-        chunk_segs = _decode(dec, pcm[a * spf * 2: b * spf * 2], window, free_end=not last)
-        if chunk_segs is None:
-            return None, f"no alignment found for the speech from {a / PS_FPS:.1f} s to {b / PS_FPS:.1f} s"
-        spans = _parse([_base(w) for w, *_ in chunk_segs if not _is_filler(w)], window, prefix=not last)
-        if spans is None:
-            return None, f"the alignment from {a / PS_FPS:.1f} s did not produce the words in order"
-        segs += [(w, s + a, e + a, sc) for w, s, e, sc in chunk_segs]
-        p += len(spans)
-    return segs, ""
 
 
 def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
@@ -456,29 +403,30 @@ def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
     with _align_lock:
         dec = _aligner()
         readings, guessed = [], {}
+
+        def lookup(word: str) -> str | None:  # the dictionary as shipped, without our earlier guesses
+            return None if word in _GUESSED else dec.lookup_word(word)
+
         for tok in tokens:
-            alts, new = _token_readings(tok, dec.lookup_word)
+            alts, new = _token_readings(tok, lookup)
             if not alts:
                 info["reason"] = f"no pronunciation for {tok!r} (not English letters or digits)"
                 return None, info
             readings.append(alts)
             guessed.update(new)
         for w, phones in guessed.items():
-            if not dec.lookup_word(w):
-                dec.add_word(w, phones, False)
+            if w not in _GUESSED:
+                dec.add_word(w, phones, False)  # the search is rebuilt below: no update needed
+                _GUESSED.add(w)
         logmath = dec.get_logmath()
         try:
-            if len(pcm) // 2 > LONG_AUDIO_S * PS_SAMPLE_RATE:
-                segs, why = _decode_chunked(dec, pcm, y, sr, readings, tokens)
-                info["chunked"] = True
-            else:
-                segs, why = _decode(dec, pcm, readings, free_end=False), ""
+            segs = _decode(dec, pcm, readings)
         except (RuntimeError, ValueError, KeyError) as e:  # pocketsphinx's documented failures
             info["reason"] = f"pocketsphinx failed: {e}"
             return None, info
     info["align_s"] = time.perf_counter() - t0
     if not segs:
-        info["reason"] = f"the speech does not match the text ({why or 'no alignment found'})"
+        info["reason"] = "the speech does not match the text (no alignment found)"
         return None, info
     spoken = [(_base(w), a, b, sc) for w, a, b, sc in segs if not _is_filler(w)]
     spans = _parse([w for w, *_ in spoken], readings)

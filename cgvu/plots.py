@@ -267,3 +267,54 @@ def loss_curves(rows, path, title: str | None = None) -> Path:
         fig.suptitle(title)
     fig.set_layout_engine("constrained")
     return _save(fig, path)
+
+
+def training_curves(rows, path, title: str | None = None) -> Path:
+    """The columns of cgvu's ``losses.csv`` in four panels: MSE (train and validation), the state
+    entropy, the GAN losses, and the schedules (temperature, scheduled-sampling probability)."""
+    table = _read_rows(rows)
+    if not table:
+        raise ValueError("no rows to plot")
+    epoch = np.array([float(r["epoch"]) for r in table])
+
+    def col(name):
+        return np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan for r in table])
+
+    panels = [("MSE (normalised pose units)", ["train_mse", "val_mse"], True), ("entropy of mean selection", ["entropy"], False),
+              ("GAN", ["d_loss", "g_adv"], False), ("schedules", ["temperature", "sched_sampling"], False)]
+    fig = Figure(figsize=(13, 3.6))
+    axes = fig.subplots(1, len(panels))
+    for ax, (label, names, log) in zip(axes, panels):
+        for n in names:
+            if n in table[0]:
+                ax.plot(epoch, col(n), label=n)
+        if log:
+            ax.set_yscale("log")
+        ax.set(xlabel="epoch", title=label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.set_layout_engine("constrained")
+    return _save(fig, path)
+
+
+def loss_curves_compare(curves: dict, path, column: str = "val_mse", title: str | None = None) -> Path:
+    """One curve per run: ``curves`` maps a run name to its losses.csv path (or rows)."""
+    if not curves:
+        raise ValueError("no runs to compare")
+    fig = Figure(figsize=(7, 4.2))
+    ax = fig.subplots()
+    for name, rows in curves.items():
+        table = _read_rows(rows)
+        if not table or column not in table[0]:
+            raise ValueError(f"run {name!r} has no column {column!r}")
+        ax.plot([float(r["epoch"]) for r in table], [float(r[column]) for r in table], label=name)
+    ax.set(xlabel="epoch", ylabel=column)
+    ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.set_layout_engine("constrained")
+    return _save(fig, path)

@@ -1,0 +1,89 @@
+"""``python -m cgvu bench``: the speed of every pipeline stage, as real-time factors.
+
+For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.tts``) and 1 and 4 samples it times
+feature extraction, forced alignment, generation, BVH writing and rendering, each run once after a
+warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster than real time).
+Generation's RTF counts the whole autoregressive rollout, smoothing and forward kinematics.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cgvu import audio
+from cgvu.pipeline import GenerationRequest, Pipeline, render_outputs, write_outputs
+
+PARAGRAPH = ("so when we talk about the future of this city we have to think about everyone who lives here "
+             "the people who build it every day the ones who teach our children and the ones who keep us safe "
+             "I want you to imagine a place where every street is open and every voice is heard ")
+
+
+def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
+    """A WAV of exactly ``duration_s`` seconds of espeak-ng speech and its text."""
+    from cgvu.tts import TRAIN_VOICES, synthesize
+
+    words = PARAGRAPH.split()
+    text, y = [], np.zeros(0, np.float32)
+    k = 0
+    while len(y) < duration_s * audio.SAMPLE_RATE:
+        sentence = " ".join(words[(k * 12) % len(words):(k * 12) % len(words) + 12])
+        y = np.concatenate([y, synthesize(sentence, TRAIN_VOICES[0]), np.zeros(audio.SAMPLE_RATE // 4, np.float32)])
+        text.append(sentence)
+        k += 1
+    n = int(duration_s * audio.SAMPLE_RATE)
+    path = folder / f"speech_{int(duration_s)}s.wav"
+    audio.write_wav(path, y[:n])
+    # words past the cut are dropped: keep the text of whole sentences inside the clip only
+    return path, " ".join(text[:-1]) if len(text) > 1 else text[0]
+
+
+def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
+              durations=(10.0, 60.0), sample_counts=(1, 4)) -> list[dict]:
+    rows = []
+    pipe = Pipeline(checkpoint)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        clips = {d: speech(d, tmp) for d in durations}
+        # warm-up: librosa/numba, BERT, pocketsphinx and the GL context are loaded once per process
+        warm = pipe.generate(GenerationRequest(audio=clips[durations[0]][0], text=clips[durations[0]][1], samples=1))
+        if render:
+            render_outputs(warm, tmp / "warm")
+        for d in durations:
+            wav, text = clips[d]
+            for n in sample_counts:
+                res = pipe.generate(GenerationRequest(audio=wav, text=text, samples=n, seed=0))
+                t = dict(res.timings_s)
+                write_outputs(res, tmp / f"out_{d}_{n}", render=False)
+                t["export"] = res.timings_s["export"]
+                if render:
+                    r0 = time.perf_counter()
+                    (tmp / f"r_{d}_{n}").mkdir()
+                    render_outputs(res, tmp / f"r_{d}_{n}")
+                    t["render"] = time.perf_counter() - r0
+                row = {"speech_s": d, "samples": n, "words_source": res.words_source,
+                       **{f"{k}_s": round(v, 3) for k, v in t.items()},
+                       **{f"{k}_rtf": round(d / v, 1) if v > 0 else None for k, v in t.items() if k != "load"}}
+                total = sum(v for k, v in t.items() if k not in ("load", "render"))
+                row["total_without_render_rtf"] = round(d / total, 1)
+                rows.append(row)
+                print(_line(row), flush=True)
+    meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}
+    print(json.dumps(meta))
+    if out is not None:
+        Path(out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    return rows
+
+
+def _line(row: dict) -> str:
+    stages = ["features", "alignment", "generation", "export", "render"]
+    parts = [f"{row['speech_s']:>4.0f} s speech, {row['samples']} sample(s):"]
+    for s in stages:
+        if f"{s}_s" in row:
+            parts.append(f"{s} {row[f'{s}_s']:.2f} s ({row.get(f'{s}_rtf')}x)")
+    parts.append(f"all but render {row['total_without_render_rtf']}x real time")
+    return "  ".join(parts)

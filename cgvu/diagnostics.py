@@ -1,0 +1,50 @@
+"""Free-running diagnostics of a trained model on held-out recordings: how far long autoregressive
+rollouts drift from the natural motion, and whether they freeze or jitter.
+
+Used by the model card to show that the anti-drift training (scheduled sampling + noise on the
+fed-back poses, see ``cgvu.train``) helps compared with pure teacher forcing.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from cgvu.checkpoint import LoadedModel
+from cgvu.features import FeatureSet
+from cgvu.layers import gumbel_noise
+from cgvu.skeleton import forward_kinematics
+
+
+def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon: int = 200,
+                 seed: int = 0) -> dict:
+    """Roll the model out for ``horizon`` frames (10 s) from the true start of every ``split``
+    recording (phase 0), with the recording's own speech.
+
+    Returns pose MSE in normalised units over the first 20 frames and over the whole horizon, and
+    the ratio of generated to natural mean joint speed (1 = natural; near 0 = frozen)."""
+    mc = model.config.model
+    seqs = [s for s in fs.split(split) if s.phase == 0 and s.n_frames >= horizon]
+    if not seqs:
+        raise ValueError(f"no {split} recording has {horizon} frames")
+    Fw, P = mc.future_frames, mc.past_frames
+    sil = model.norm.silence_mel
+    a = np.stack([np.concatenate([model.norm.mel(s.mel[:horizon]), np.repeat(sil[None], Fw - 1, 0)]) for s in seqs])
+    w = np.stack([np.concatenate([s.word_feats[:horizon], np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)])
+                  for s in seqs])
+    nat = np.stack([model.norm.pose(s.pose[:horizon]) for s in seqs])  # (B, T, D)
+    past = np.repeat(nat[:, :1], P, axis=1)
+    gum = gumbel_noise((len(seqs), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
+    with torch.inference_mode():
+        pred, _ = model.generator.rollout(torch.as_tensor(a, dtype=torch.float32), torch.as_tensor(w, dtype=torch.float32),
+                                          torch.as_tensor(past, dtype=torch.float32), horizon,
+                                          model.config.train.temp_end, gumbel=gum if mc.use_states else None)
+    pred = pred.numpy()
+    err = (pred - nat) ** 2
+    speeds = []
+    for poses in (pred, nat):
+        raw = model.norm.pose_inv(poses.astype(np.float64))
+        root, rot = model.codec.decode(raw)
+        pos = np.stack([forward_kinematics(model.skeleton, root[b], rot[b]) for b in range(len(seqs))])
+        speeds.append(np.linalg.norm(np.diff(pos, axis=1), axis=-1).mean())
+    return {"recordings": len(seqs), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
+            "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1])}

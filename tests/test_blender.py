@@ -1,0 +1,59 @@
+"""Our BVH output opened by the reference client: Blender's own BVH importer (PyPI bpy 4.5, run in
+.venv-blender by scripts/blender_bvh_probe.py). Bone count, frame count, frame rate and joint
+positions must match what cgvu computes."""
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cgvu import bvh, paths
+from cgvu.pipeline import GenerationRequest, generate_to_dir
+from cgvu.skeleton import motion_positions
+
+BLENDER_PY = paths.REPO_ROOT / ".venv-blender" / "bin" / "python"
+PROBE = paths.REPO_ROOT / "scripts" / "blender_bvh_probe.py"
+FRAMES = [0, 17, 40]
+
+
+def blender_view(path: Path, tmp_path: Path) -> dict:
+    if not BLENDER_PY.is_file():
+        pytest.fail(f"{BLENDER_PY} missing: run scripts/setup.sh (it installs bpy into .venv-blender)")
+    out = tmp_path / "blender.json"
+    proc = subprocess.run([str(BLENDER_PY), str(PROBE), str(path), str(out), *map(str, FRAMES)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(out.read_text())
+
+
+def check_against_ours(path: Path, view: dict):
+    motion = bvh.read(path)
+    assert view["n_bones"] == motion.skeleton.n_joints
+    assert view["bone_names"] == motion.skeleton.names
+    first, last = view["action_frame_range"]  # the scene's own range only ever grows (default 1-250)
+    assert round(last - first) + 1 == motion.n_frames
+    assert view["fps"] == pytest.approx(motion.fps, rel=1e-3)
+    ours = motion_positions(motion)  # (T, J, 3), BVH axes, Y up
+    for f in FRAMES:
+        theirs = np.array([view["positions"][str(f)][n] for n in motion.skeleton.names])  # Blender axes, Z up
+        theirs_bvh_axes = np.stack([theirs[:, 0], theirs[:, 2], -theirs[:, 1]], axis=1)
+        assert np.abs(theirs_bvh_axes - ours[f]).max() < 0.01, f"frame {f}"  # cm
+
+
+def test_generated_bvh_imports_into_blender_with_matching_joints(speech_clip, tiny_model, tmp_path):
+    wav, text = speech_clip
+    generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2), tmp_path / "g")
+    path = tmp_path / "g" / "sample_1.bvh"
+    view = blender_view(path, tmp_path)
+    check_against_ours(path, view)
+    assert view["fps"] == pytest.approx(20.0)
+
+
+def test_genea_format_file_round_tripped_by_us_imports_into_blender(tmp_path):
+    src = paths.genea_format_dir() / "bvhFile.bvh"
+    if not src.is_file():
+        pytest.skip(f"{src} not found")
+    ours = tmp_path / "genea_roundtrip.bvh"
+    bvh.write(bvh.read(src), ours)
+    check_against_ours(ours, blender_view(ours, tmp_path))
