@@ -22,8 +22,13 @@ dictionary words: "hello" -> [hello]; "42" -> [forty two]; "1999" -> [nineteen n
 [nineteen hundred ninety nine], [one thousand nine hundred (and) ninety nine]; "GPT" ->
 [g p t] and a letter-to-sound guess. The readings form a finite-state grammar (one path per
 reading, optional silences and noises between words, pronunciation variants like ``the(2)``
-allowed), which pocketsphinx searches with wide beams (the defaults fail on long audio). Words not
-in the dictionary are added to it with the rule-based letter-to-sound guess of ``guess_phones``.
+allowed), which pocketsphinx searches with very wide beams (``ALIGN_BEAMS``) over the whole clip at
+once, after a faint fixed-seed dither (``DITHER_REL``; digital silence otherwise breaks long clips).
+Words not in the dictionary are added to it with the rule-based guess of ``guess_phones``. Measured
+on espeak-ng speech (2 shared CPU cores): ~55 ms for a 3 s sentence, 6-10 s for a 230 s clip.
+
+Known limitation: a short word right after a pause ("I", "The", "Can") is sometimes put before the
+pause, straight after the previous word (up to ~0.7 s early; seen with the accented test voice).
 
 Rejecting a bad alignment. With wide beams a wrong transcript usually still "aligns" (most of the
 wrong sentence pairs we tried). Such an alignment is rejected when most of the voiced audio went into
@@ -58,11 +63,13 @@ log = logging.getLogger(__name__)
 PS_SAMPLE_RATE = 16000  # the bundled en-us acoustic model is trained on 16 kHz speech
 PS_FPS = 100  # pocketsphinx frame rate (10 ms shift)
 # Digital silence (exact zeros, as between synthesised phrases) gives degenerate log-energy features
-# that skew the utterance's cepstral mean: a 232 s espeak-ng clip with 0.4 s zero gaps failed to
-# align with any beam, and aligned in 8 s once noise 70 dB below the peak (~10 LSB) was added.
+# that skew the utterance's cepstral mean: a 232 s espeak-ng clip with 0.4 s zero gaps did not align
+# with beams from 1e-80 to 1e-200, and aligned in 8 s once noise 70 dB below the peak was added.
 DITHER_REL = 3e-4
-# Very wide beams: pocketsphinx's defaults prune the right path on long audio, and even the 1e-80 of
-# docs/STACK.md lost it on 20 of 120 espeak-ng sentences (fast or accented voices); 1e-200 lost none.
+# Very wide beams: pocketsphinx's defaults prune the right path on long audio, and the 1e-80 of
+# docs/STACK.md still lost it on 1 of 120 espeak-ng sentences (20 of 120 without the dither above);
+# 1e-200 lost none. Scores are relative to the best *active* senone, so MIN_MATCH_SCORE below holds
+# for these beams only: recalibrate it if they change.
 ALIGN_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200, maxhmmpf=-1)  # -1: no cap on HMMs/frame
 # Rejecting wrong transcripts (module docstring). match score = acoustic score per word frame
 # - SILENCE_WEIGHT x (share of the voiced audio aligned to silence). Calibrated on espeak-ng speech
@@ -422,6 +429,8 @@ def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
         try:
             segs = _decode(dec, pcm, readings)
         except (RuntimeError, ValueError, KeyError) as e:  # pocketsphinx's documented failures
+            _aligner.cache_clear()  # it may be stuck inside an utterance: build a fresh one next time
+            _GUESSED.clear()
             info["reason"] = f"pocketsphinx failed: {e}"
             return None, info
     info["align_s"] = time.perf_counter() - t0

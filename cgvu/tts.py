@@ -169,10 +169,10 @@ def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:
     y, espeak_sr = _parse_wav(_run(args, stdin=" ".join(text.split()).encode("utf-8")))
     if y.size == 0 or not np.any(y):
         raise TTSError(f"{ESPEAK_EXE} produced no speech for {text[:60]!r} with voice {voice.name!r}")
-    y = trim_silence(y, espeak_sr)
     if espeak_sr != sr:
         import librosa
 
         y = librosa.resample(y, orig_sr=espeak_sr, target_sr=sr)
+    y = np.clip(trim_silence(y, sr), -1.0, 1.0)  # resampling can overshoot full scale slightly
     log.debug("synthesised %.2f s with %s: %r", len(y) / sr, voice.name, text[:60])
     return np.ascontiguousarray(y, dtype=np.float32)

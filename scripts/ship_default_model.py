@@ -62,6 +62,8 @@ def main(run: Path, ablations: Path, corpus: Path | None = None) -> None:
             continue
         m = checkpoint.load(p)
         hist = m.info["history"]
+        (assets / "ablations").mkdir(exist_ok=True)
+        shutil.copyfile(ablations / name / "losses.csv", assets / "ablations" / f"{name}.csv")
         fr = free_running(m, fs, "val", horizon=200)
         curves[name] = ablations / name / "losses.csv"
         abl_rows.append(f"| {name} | {desc} | {len(hist)} | {hist[-1]['val_mse']:.4f} | {fr['mse_first_20']:.3f} | "
@@ -142,6 +144,11 @@ relative to natural motion).
 {DECISIONS}
 """
     (assets / "MODEL_CARD.md").write_text(card)
+    (assets / "ablations").mkdir(exist_ok=True)
+    (assets / "ablations" / "README.md").write_text(
+        "Per-epoch losses (`losses.csv` of `cgvu train`) of the ablation runs in the model card; "
+        "the notebook plots them (the ablation weights are not shipped).\n")
+    shutil.copyfile(run / "losses.csv", assets / "default_model_losses.csv")
     print(f"wrote {assets / 'default_model.pt'} and {assets / 'MODEL_CARD.md'}")
 
 

@@ -1,0 +1,99 @@
+"""Preprocessing: feature shapes and alignment of modalities, the cache and its invalidation."""
+import json
+
+import numpy as np
+import pytest
+
+import cgvu.features as features
+from cgvu import audio, text
+from cgvu.features import preprocess
+from cgvu.representation import pose_dim
+from cgvu.words import frame_word_index, read_genea_json
+
+
+def test_feature_shapes_and_frame_alignment(tiny_corpus, tiny_features):
+    fs = tiny_features
+    assert fs.skeleton.n_joints == 51
+    for s in fs.sequences:
+        T = s.n_frames
+        assert s.mel.shape == (T, 27) and s.word_feats.shape == (T, 32) and s.pose.shape == (T, pose_dim(fs.skeleton))
+        if s.phase == 0:
+            y = audio.load(tiny_corpus / "Audio" / f"{s.stem}.wav")
+            assert T <= audio.n_frames(len(y)) and T >= audio.n_frames(len(y)) - 1
+        words = read_genea_json(tiny_corpus / "Transcripts" / f"{s.stem}.json")
+        uncovered = frame_word_index(words, T) < 0
+        assert np.all(s.word_feats[uncovered] == 0) and np.all(np.abs(s.word_feats[~uncovered]).sum(1) > 0)
+
+
+def test_training_split_has_three_phases_and_stats_come_from_training(tiny_features):
+    fs = tiny_features
+    assert sorted({s.phase for s in fs.split("train")}) == [0, 1, 2]
+    assert {s.phase for s in fs.split("val")} == {0} and {s.phase for s in fs.split("test")} == {0}
+    train_pose = np.concatenate([s.pose for s in fs.split("train")])
+    assert np.allclose(fs.norm.pose_mean, train_pose.mean(0), atol=1e-4)
+    assert fs.pca.components.shape == (32, 384)
+
+
+def test_pose_features_decode_back_to_the_motion(tiny_corpus, tiny_features):
+    from cgvu import bvh
+    from cgvu.skeleton import forward_kinematics, motion_positions, resample_motion
+
+    s = next(x for x in tiny_features.sequences if x.stem == "Recording_001" and x.phase == 0)
+    root, rot = tiny_features.codec.decode(s.pose)
+    ours = forward_kinematics(tiny_features.skeleton, root, rot)
+    ref = motion_positions(resample_motion(bvh.read(tiny_corpus / "Motion" / "Recording_001.bvh"), 20))[: s.n_frames]
+    assert np.abs(ours - ref).max() < 0.05  # cm (float32 storage)
+
+
+def test_rerun_uses_the_cache_and_a_changed_input_invalidates_it(tiny_corpus, tmp_path, monkeypatch):
+    import shutil
+
+    corpus = tmp_path / "c"
+    shutil.copytree(tiny_corpus, corpus, ignore=shutil.ignore_patterns(".cgvu_cache"))
+    first = preprocess(corpus, progress=False)
+    calls = []
+    real_load = features.audio.load
+    monkeypatch.setattr(features.audio, "load", lambda *a, **k: calls.append(a[0]) or real_load(*a, **k))
+    again = preprocess(corpus, progress=False)
+    assert calls == []  # everything from the cache
+    assert all(np.array_equal(a.pose, b.pose) for a, b in zip(first.sequences, again.sequences))
+    tr = corpus / "Transcripts" / "Recording_002.json"
+    data = json.loads(tr.read_text())
+    data[0]["alternatives"][0]["words"][0]["word"] = "changed"
+    tr.write_text(json.dumps(data))
+    preprocess(corpus, progress=False)
+    assert [p.stem for p in calls] == ["Recording_002"]
+
+
+def test_a_changed_setting_invalidates_the_cache(tiny_corpus, tmp_path, monkeypatch):
+    import shutil
+
+    corpus = tmp_path / "c"
+    shutil.copytree(tiny_corpus, corpus, ignore=shutil.ignore_patterns(".cgvu_cache"))
+    preprocess(corpus, progress=False)
+    calls = []
+    real_load = features.audio.load
+    monkeypatch.setattr(features.audio, "load", lambda *a, **k: calls.append(a[0]) or real_load(*a, **k))
+    preprocess(corpus, settings=features.FeatureSettings(bert_model=text.model_name(), train_phases=1), progress=False)
+    assert len(calls) == 8
+
+
+def test_encode_words_pools_subwords_and_handles_long_transcripts(monkeypatch):
+    words = "the zorblaxification of unbelievably long words".split()
+    v = text.encode_words(words)
+    assert v.shape == (len(words), 384) and np.isfinite(v).all()
+    monkeypatch.setattr(text, "MAX_TOKENS", 12)  # force several overlapping chunks
+    long = (words * 30)[:130]
+    v2 = text.encode_words(long)
+    assert v2.shape == (130, 384) and np.all(np.abs(v2).sum(1) > 0)
+    # context matters: the same word in different sentences gets different vectors
+    a = text.encode_words("I sat by the river bank".split())[-1]
+    b = text.encode_words("I paid money into the bank".split())[-1]
+    assert not np.allclose(a, b, atol=1e-3)
+
+
+def test_pca_refuses_vectors_of_another_model():
+    pca = text.WordPCA.fit(np.random.default_rng(0).normal(size=(100, 384)).astype(np.float32))
+    assert pca.transform(np.zeros((3, 384), np.float32)).shape == (3, 32)
+    with pytest.raises(ValueError, match="different BERT"):
+        pca.transform(np.zeros((3, 768), np.float32))
