@@ -306,20 +306,19 @@ def render_outputs(result: GenerationResult, folder: Path, progress=None) -> dic
     sk = result.model.skeleton
     out = {"videos": [], "heatmaps": []}
     S = len(result.samples)
+    say(0.6, f"rendering {S} sample video(s)")
+    names = [f"sample_{k}.mp4" for k in range(1, S + 1)]
+    render.render_samples([s.positions for s in result.samples], sk.parents, [folder / n for n in names],
+                          side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
+                          fps=result.fps, audio_path=result.audio_path)
+    out["videos"] = names
+    if S > 1:
+        out["side_by_side"] = "side_by_side.mp4"
+    say(0.9, "drawing state heatmaps")
     for k, s in enumerate(result.samples, 1):
-        say(0.6 + 0.3 * (k - 1) / (S + 1), f"rendering sample {k}/{S}")
-        name = f"sample_{k}.mp4"
-        render.render_video(s.positions, sk.parents, folder / name, fps=result.fps, audio_path=result.audio_path,
-                            title=f"sample {k}")
-        out["videos"].append(name)
         hm = f"states_sample_{k}.png"
         plots.state_heatmaps(s.alpha, result.words, result.fps, folder / hm, title=f"state selection, sample {k}")
         out["heatmaps"].append(hm)
-    if S > 1:
-        say(0.9, "rendering side-by-side video")
-        render.render_side_by_side([s.positions for s in result.samples], sk.parents, folder / "side_by_side.mp4",
-                                   fps=result.fps, audio_path=result.audio_path)
-        out["side_by_side"] = "side_by_side.mp4"
     plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), sk.names, folder / "wrists.png",
                              title="wrist trajectories")
     out["trajectories"] = "wrists.png"

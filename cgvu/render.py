@@ -408,31 +408,80 @@ class _Scene:
 # ----------------------------------------------------------------------------- public API
 
 def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_path) -> Path:
+    return _encode_many(scene, samples, [(path, None)], fps, audio_path)[0]
+
+
+def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float,
+                 audio_path) -> list[Path]:
+    """Render every frame once and stream it to several MP4s: ``outputs`` holds (path, box), box
+    = (x0, y0, x1, y1) pixels of the picture to keep, or None for all of it. All files appear
+    atomically, together."""
+    import contextlib
+
     import imageio_ffmpeg
 
-    path = Path(path)
-    if path.suffix.lower() != ".mp4":
-        raise ValueError(f"video path must end in .mp4, got {path}")
+    paths = [Path(p) for p, _ in outputs]
+    for path in paths:
+        if path.suffix.lower() != ".mp4":
+            raise ValueError(f"video path must end in .mp4, got {path}")
     if audio_path is not None and not Path(audio_path).is_file():
         raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
-    with atomic_path(path) as tmp:
-        out_params = ["-movflags", "+faststart"]
-        if audio_path is not None:
-            # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
-            # as the motion (apad with -shortest overshoots by a few hundred ms).
-            out_params += ["-af", "apad", "-t", f"{T / fps:.6f}"]
-        writer = imageio_ffmpeg.write_frames(
-            str(tmp), scene.size, fps=fps, codec="libx264", quality=_CRF_QUALITY, macro_block_size=2,
-            output_params=out_params, audio_path=None if audio_path is None else str(audio_path),
-            audio_codec="aac" if audio_path is not None else None, ffmpeg_log_level="error")
-        writer.send(None)
+    out_params = ["-movflags", "+faststart"]
+    if audio_path is not None:
+        # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
+        # as the motion (apad with -shortest overshoots by a few hundred ms).
+        out_params += ["-af", "apad", "-t", f"{T / fps:.6f}"]
+    with contextlib.ExitStack() as stack:
+        tmps = [stack.enter_context(atomic_path(p)) for p in paths]
+        writers = []
         try:
+            for tmp, (_, box) in zip(tmps, outputs):
+                size = scene.size if box is None else (box[2] - box[0], box[3] - box[1])
+                w = imageio_ffmpeg.write_frames(
+                    str(tmp), size, fps=fps, codec="libx264", quality=_CRF_QUALITY, macro_block_size=2,
+                    output_params=list(out_params),  # imageio-ffmpeg extends the list it is given
+                    audio_path=None if audio_path is None else str(audio_path),
+                    audio_codec="aac" if audio_path is not None else None, ffmpeg_log_level="error")
+                w.send(None)
+                writers.append(w)
             for t in range(T):
-                writer.send(scene.frame([s[t] for s in samples]))
+                img = scene.frame([s[t] for s in samples])
+                for w, (_, box) in zip(writers, outputs):
+                    w.send(img if box is None else np.ascontiguousarray(img[box[1]:box[3], box[0]:box[2]]))
         finally:
-            writer.close()
-    return path
+            for w in writers:
+                w.close()
+    return paths
+
+
+def render_samples(positions_list, parents: np.ndarray, paths, side_by_side_path=None, fps: float = 20,
+                   audio_path=None, labels: list[str] | None = None, cell_size=(320, 400)) -> list[Path]:
+    """One MP4 per sample (``paths``) and optionally the side-by-side MP4 of all of them, from a
+    single rendering pass: every frame is drawn once as the side-by-side picture and each sample's
+    video is its cell of it, so N samples cost one N-view render instead of 2N single renders.
+    Same camera, framing and labels as :func:`render_side_by_side`."""
+    samples = [_check_positions(p, name=f"positions_list[{i}]") for i, p in enumerate(positions_list)]
+    rows, cols = side_by_side_layout(len(samples))
+    if len(paths) != len(samples):
+        raise ValueError(f"need one video path per sample ({len(samples)}), got {len(paths)}")
+    if len({s.shape for s in samples}) != 1:
+        raise ValueError(f"all samples must have the same (T, J, 3) shape, got {[s.shape for s in samples]}")
+    par = _check_parents(parents, samples[0].shape[1])
+    fps = _check_fps(fps)
+    labels = [f"sample {i + 1}" for i in range(len(samples))] if labels is None else [str(x) for x in labels]
+    if len(labels) != len(samples):
+        raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
+    cw, ch = _check_size(cell_size)
+    scene = _Scene(samples, par, (cw * cols, ch * rows), (rows, cols), labels=labels, title=None)
+    outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch))
+               for i, p in enumerate(paths)]
+    if side_by_side_path is not None:
+        outputs.append((side_by_side_path, None))
+    try:
+        return _encode_many(scene, samples, outputs, fps, audio_path)
+    finally:
+        scene.close()
 
 
 def render_video(positions: np.ndarray, parents: np.ndarray, path, fps: float = 20,

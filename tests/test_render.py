@@ -193,3 +193,26 @@ def test_layouts_and_bad_inputs(seg_take, tmp_path):
     with pytest.raises(FileNotFoundError):
         render.render_video(pos, parents, tmp_path / "x.mp4", audio_path=tmp_path / "none.wav")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path):
+    pos, parents = seg_take
+    T = 12
+    samples = [pos[:T], pos[5:5 + T] + np.array([0.0, 0.0, 3.0]), pos[10:10 + T]]
+    wav = tmp_path / "speech.wav"
+    sf.write(wav, 0.2 * np.sin(2 * np.pi * 220 * np.arange(16000) / 16000), 16000)
+    names = [tmp_path / f"s{k}.mp4" for k in range(3)]
+    render.render_samples(samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS,
+                          audio_path=wav, cell_size=(160, 200))
+    full = [np.frombuffer(f, np.uint8).reshape(200, 480, 3) for f in list(imageio_ffmpeg.read_frames(str(tmp_path / "all.mp4")))[1:]]
+    assert len(full) == T
+    for k, path in enumerate(names):
+        info = probe(path)
+        assert info.count("Video:") == 1 and info.count("Audio:") == 1, info  # one stream each
+        frames = list(imageio_ffmpeg.read_frames(str(path)))
+        assert tuple(frames[0]["size"]) == (160, 200) and len(frames) - 1 == T
+        img = np.frombuffer(frames[1 + T // 2], np.uint8).reshape(200, 160, 3).astype(int)
+        cell = full[T // 2][:, 160 * k:160 * (k + 1)].astype(int)
+        assert np.abs(img - cell).mean() < 6  # the sample's video is its cell (up to encoding)
+        assert_inside(skeleton_mask(img.astype(np.uint8)), 100)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

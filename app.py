@@ -1,0 +1,426 @@
+"""The cgvu Gradio app: speech (+ words) -> sampled 3D gestures, state steering, training, model cards.
+
+    python app.py          # http://127.0.0.1:7860, on the shipped default model
+
+Gradio only: widgets <-> cgvu.pipeline / cgvu.train; every non-Gradio helper lives in
+cgvu.app_support (settings from CGVU_* environment variables are documented there and in the
+README's "The app" section). ``demo`` is built at import; it launches only under ``__main__``.
+
+Endpoints (gradio_client): /generate, /steer, /new_seed, /start_training, /stop_training; see
+the README for their arguments.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import random
+import time
+from pathlib import Path
+
+os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"  # before gradio is imported: no telemetry
+
+import gradio as gr  # noqa: E402
+
+from cgvu import app_support as sup  # noqa: E402
+from cgvu import paths  # noqa: E402
+from cgvu.pipeline import MAX_SAMPLES, ForceState, Pipeline, load_model  # noqa: E402
+
+log = logging.getLogger("cgvu.app")
+
+EXAMPLES_DIR = paths.ASSETS / "examples"
+SOURCES = ("GENEA-layout folder under the data root", "uploaded zip of a GENEA-layout corpus",
+           "SeG folder under the data root (builds a corpus first)")
+CSS = ".sample-row {align-items: flex-start}"
+
+
+@contextlib.contextmanager
+def user_errors():
+    """Input errors of the package (ValueError subclasses with readable messages) -> gr.Error."""
+    try:
+        yield
+    except ValueError as e:
+        raise gr.Error(str(e), print_exception=False) from None
+
+
+def _examples() -> list[list[str]]:
+    out = []
+    for wav in sorted(EXAMPLES_DIR.glob("*.wav")):
+        txt = wav.with_suffix(".txt")
+        out.append([str(wav), txt.read_text(encoding="utf-8").strip() if txt.is_file() else ""])
+    return out
+
+
+class CgvuApp:
+    """The handlers. Each takes the widgets' values and returns theirs, so tests call them directly."""
+
+    def __init__(self, settings: sup.AppSettings):
+        self.settings = settings
+        self.trainer = sup.TrainingManager()
+
+    # -- models --------------------------------------------------------------------------------
+    def model_labels(self) -> list[str]:
+        return [e.label for e in sup.list_models(self.settings)]
+
+    def model_update(self, current: str | None = None):
+        labels = self.model_labels()
+        value = current if current in labels else (labels[0] if labels else None)
+        return gr.update(choices=labels, value=value)
+
+    def model_info(self, label: str | None):
+        """Steering choices (modules, states) and the temperature default of the picked model."""
+        try:
+            m = load_model(sup.model_path(self.settings, label))
+        except ValueError as e:
+            return gr.update(choices=[], value=None), gr.update(choices=[], value=None), f"*{e}*", gr.skip()
+        mc = m.config.model
+        if not mc.use_states:
+            note = "*This model was trained without states (ablation): there is no state to force.*"
+            return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, m.config.train.temp_end
+        mods = [str(i) for i in range(1, mc.n_modules + 1)]
+        states = [str(i) for i in range(1, mc.n_states + 1)]
+        return (gr.update(choices=mods, value=mods[0]), gr.update(choices=states, value=states[0]),
+                f"{mc.n_modules} modules with {mc.n_states} states each.", m.config.train.temp_end)
+
+    def card(self, label: str | None):
+        try:
+            folder = sup.new_request_dir(self.settings, "card")
+            md, curve, figures = sup.model_card(self.settings, label, folder)
+        except ValueError as e:
+            return f"*{e}*", None, []
+        return md, (str(curve) if curve else None), figures
+
+    # -- generation ----------------------------------------------------------------------------
+    @staticmethod
+    def new_seed() -> int:
+        return random.SystemRandom().randrange(2**31)
+
+    def generate(self, audio, text, transcript, model, seed, samples, temperature, render=True,
+                 progress=gr.Progress()):
+        """Generate; yields the BVH files and words first, then each rendered video as it is done.
+
+        Outputs: BVH files, zip, result.json, words table, words note, timings table, side-by-side
+        video, wrists picture, 8 videos, 8 heatmaps."""
+        t_click = time.perf_counter()
+        with user_errors():
+            req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature)
+            progress(0.0, desc="loading the model")
+            pipe = Pipeline(req.checkpoint)
+            result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
+            folder = sup.new_request_dir(self.settings) / "result"
+            summary = sup.write_core(result, folder)
+        S = len(result.samples)
+        if result.words_source == "estimated":
+            gr.Warning(result.words_note)
+        bvhs = [str(folder / n) for n in summary["samples"]]
+        note = f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, " \
+               f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}."
+        videos = [gr.update(value=None, visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
+        heatmaps = [gr.update(value=None, visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
+        out = {"zip": None, "sbs": gr.update(value=None, visible=bool(render) and S > 1),
+               "wrists": gr.update(value=None, visible=bool(render))}
+
+        def emit():
+            return (bvhs, out["zip"], summary, sup.words_rows(result), note, sup.timing_rows(result.timings_s),
+                    out["sbs"], out["wrists"], *videos, *heatmaps)
+
+        result.timings_s["first_result"] = time.perf_counter() - t_click
+        yield emit()
+        renders: dict = {}
+        t_render = time.perf_counter()
+        if render:
+            renders = {"videos": [], "heatmaps": []}
+            for k in range(1, S + 1):
+                progress(0.5 + 0.4 * (k - 1) / S, desc=f"rendering sample {k}/{S}")
+                heatmaps[k - 1] = gr.update(value=str(sup.render_heatmap(result, k, folder)), visible=True)
+                videos[k - 1] = gr.update(value=str(sup.render_sample_video(result, k, folder)), visible=True)
+                renders["videos"].append(f"sample_{k}.mp4")
+                renders["heatmaps"].append(f"states_sample_{k}.png")
+                if k == 1:
+                    result.timings_s["first_video"] = time.perf_counter() - t_click
+                yield emit()
+            if S > 1:
+                progress(0.92, desc="rendering the side-by-side video")
+                out["sbs"] = gr.update(value=str(sup.render_side_by_side(result, folder)), visible=True)
+                renders["side_by_side"] = "side_by_side.mp4"
+            out["wrists"] = gr.update(value=str(sup.render_wrists(result, folder)), visible=True)
+            renders["trajectories"] = "wrists.png"
+        zip_path = sup.finish_outputs(result, folder, summary, renders, time.perf_counter() - t_render)
+        result.timings_s["total"] = time.perf_counter() - t_click
+        summary = {**summary, "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()}}
+        if renders:
+            summary["renders"] = renders
+        out["zip"] = str(zip_path)
+        yield emit()
+
+    def steer(self, audio, text, transcript, model, seed, temperature, module, state, start_s, end_s,
+              progress=gr.Progress()):
+        """Sample 1 with and without a forced state, same seed: a side-by-side video (unforced left,
+        forced right), both heatmaps, the forced BVH and a note on how much the motion changed."""
+        import numpy as np
+
+        with user_errors():
+            if not module or not state:
+                raise sup.AppError("pick the module and the state to force (the model needs states)")
+            try:
+                force = ForceState(int(module) - 1, int(state) - 1, float(start_s), float(end_s))
+            except (TypeError, ValueError):
+                raise sup.AppError("the forced range needs a start and an end time in seconds") from None
+            req = sup.make_request(self.settings, audio, text, transcript, model, seed, 1, temperature)
+            pipe = Pipeline(req.checkpoint)
+            progress(0.05, desc="sampling without forcing")
+            plain = pipe.generate(req)
+            progress(0.25, desc=f"sampling with module {module} forced to state {state}")
+            req.force = [force]
+            forced = pipe.generate(req)
+            root = sup.new_request_dir(self.settings, "steer")
+            sup.write_core(plain, root / "unforced")
+            sup.write_core(forced, root / "forced")
+        progress(0.45, desc="rendering the comparison")
+        video = sup.render_side_by_side(plain, root, labels=["unforced", f"forced M{module} S{state}"],
+                                        name="unforced_vs_forced.mp4", samples=[plain.samples[0], forced.samples[0]])
+        h0 = sup.render_heatmap(plain, 1, root / "unforced")
+        h1 = sup.render_heatmap(forced, 1, root / "forced")
+        d = np.linalg.norm(plain.samples[0].positions - forced.samples[0].positions, axis=-1).mean(-1)  # (T,) cm
+        changed = np.flatnonzero(d > 1e-3)
+        a = forced.samples[0].alpha[force.module]  # (T, K)
+        f0, f1 = int(np.ceil(force.start_s * forced.fps - 1e-9)), int(np.ceil(force.end_s * forced.fps - 1e-9))
+        share = float(a[f0:f1, force.state].mean()) if f1 > f0 else float("nan")
+        note = (f"Forced module {module} to state {state} from {force.start_s:g} to {force.end_s:g} s (seed {plain.seed}). "
+                f"State {state} holds {share:.0%} of module {module}'s selection there. " +
+                (f"The motion differs from {changed[0] / forced.fps:.2f} s on: mean joint distance "
+                 f"{d[changed].mean():.1f} cm, at most {d.max():.1f} cm." if changed.size else
+                 "The motion did not change (the forced state was already selected)."))
+        return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
+
+    # -- training ------------------------------------------------------------------------------
+    def corpus_updates(self):
+        root = self.settings.data_root
+        return gr.update(choices=sup.list_corpora(root)), gr.update(choices=sup.list_seg_folders(root))
+
+    def start_training(self, source, corpus_folder, zip_file, seg_folder, epochs, batch_size, lr_g, lr_d, seed,
+                       activation, use_states, residual, use_gan, hidden, steps_per_epoch, rollout, run_name,
+                       progress=gr.Progress()):
+        s = self.settings
+        with user_errors():
+            cfg = sup.training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual,
+                                      use_gan, hidden, steps_per_epoch, rollout)
+            self.trainer.ensure_idle()
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            out_dir = s.models_dir / f"{sup.safe_name(run_name)}-{stamp}"
+            if source == SOURCES[0]:
+                corpus = sup.resolve_in_root(s.data_root, corpus_folder, "corpus folder")
+                desc = sup.check_corpus(corpus)
+                plan = sup.TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"{corpus_folder}: {desc}")
+            elif source == SOURCES[1]:
+                if not zip_file:
+                    raise sup.AppError("upload a zip of a GENEA-layout corpus first")
+                progress(0.1, desc="extracting the zip")
+                uploads = s.data_root / "uploads"
+                uploads.mkdir(parents=True, exist_ok=True)
+                dest = sup.extract_zip(Path(zip_file), uploads / f"{sup.safe_name(Path(zip_file).stem, 'corpus')}-{stamp}",
+                                       s.zip_max_bytes, s.zip_max_files)
+                try:
+                    corpus = sup.corpus_in(dest)
+                    desc = sup.check_corpus(corpus)
+                except ValueError:
+                    import shutil
+
+                    shutil.rmtree(dest, ignore_errors=True)
+                    raise
+                plan = sup.TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"uploaded, in uploads/{dest.name}: {desc}")
+            elif source == SOURCES[2]:
+                seg = sup.resolve_in_root(s.data_root, seg_folder, "SeG folder")
+                if not sup.is_seg_folder(seg):
+                    raise sup.AppError(f"{seg_folder!r} is not a SeG release (needs bvh/ and SeG_list.xlsx)")
+                built = seg.parent / f"{seg.name}_corpus"
+                plan = sup.TrainPlan(out_dir, cfg, seg_dir=seg, seg_corpus_dir=built,
+                                     corpus_label=f"built from SeG folder {seg_folder} into {built.name}")
+            else:
+                raise sup.AppError(f"choose where the corpus comes from, one of {SOURCES}")
+            st = self.trainer.start(plan)
+        return sup.status_markdown(st)
+
+    def stop_training(self):
+        if not self.trainer.stop():
+            return "No training job is running."
+        return sup.status_markdown(self.trainer.snapshot())
+
+    def poll(self, last_version, known_models, current_model):
+        """Timer tick: status, curves, table and (when a model appeared) the model picker."""
+        st = self.trainer.snapshot()
+        if st.version == last_version:
+            return (gr.skip(),) * 8
+        plot = None
+        if st.rows:
+            folder = self.settings.work_dir / "training" / st.run
+            plot = str(sup.loss_plot(st.rows, folder / f"curves_{len(st.rows)}.png", f"{st.run}: training curves"))
+        labels = self.model_labels()
+        picker = gr.skip() if labels == known_models else self.model_update(current_model)
+        return (sup.status_markdown(st), plot if plot else gr.skip(), sup.loss_table(st.rows), picker,
+                gr.update(interactive=not st.running), gr.update(interactive=st.running), st.version, labels)
+
+    def on_load(self, current_model):
+        corpora, segs = self.corpus_updates()
+        return self.model_update(current_model), corpora, segs, self.model_labels()
+
+
+def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
+    settings = settings or sup.AppSettings.from_env()
+    app = CgvuApp(settings)
+    labels = app.model_labels()
+    with gr.Blocks(title="cgvu: speech to gesture", analytics_enabled=False,
+                   delete_cache=(1800, int(settings.output_max_age_s))) as demo:
+        demo.cgvu = app  # the handlers, for tests and scripts
+        gr.Markdown("# cgvu: speech to 3D gesture\nCGVU (Pang et al., GENEA 2020): speech and its words in, "
+                    "several sampled gestures out, as BVH and videos. English speech only.")
+        with gr.Tabs():
+            with gr.Tab("Generate", id="generate"):
+                with gr.Row():
+                    with gr.Column(scale=1, min_width=320):
+                        audio = gr.Audio(sources=["upload", "microphone"], type="filepath", label="Speech")
+                        text = gr.Textbox(label="Words spoken (optional: aligned to the speech)", lines=2,
+                                          placeholder="leave empty to use a transcript file or speech recognition")
+                        transcript = gr.File(label="...or a timed transcript (GENEA JSON or TextGrid)",
+                                             file_types=[".json", ".TextGrid", ".textgrid"], type="filepath")
+                        with gr.Row():
+                            model = gr.Dropdown(labels, value=labels[0] if labels else None, label="Model",
+                                                scale=4, elem_id="model-picker")
+                            refresh = gr.Button("Refresh", size="sm", scale=1)
+                        temperature = gr.Slider(0.1, 3.0, value=0.5, step=0.05, label="Temperature",
+                                                info="Gumbel temperature of the state sampling (lower: sharper)")
+                        with gr.Row():
+                            seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3)
+                            new_seed = gr.Button("New seed", size="sm", scale=1)
+                        samples = gr.Slider(1, MAX_SAMPLES, value=3, step=1, label="Number of samples")
+                        render = gr.Checkbox(True, label="Render videos and pictures")
+                        go = gr.Button("Generate", variant="primary")
+                        examples = _examples()
+                        if examples:
+                            gr.Examples(examples, inputs=[audio, text], label="Example speech (espeak-ng)",
+                                        cache_examples=False)
+                    with gr.Column(scale=2):
+                        words_note = gr.Markdown("")
+                        sbs = gr.Video(label="All samples side by side", visible=False, elem_id="side-by-side")
+                        videos, heatmaps = [], []
+                        for k in range(MAX_SAMPLES):
+                            with gr.Row(elem_classes="sample-row"):
+                                videos.append(gr.Video(label=f"Sample {k + 1}", visible=False, scale=1,
+                                                       elem_id=f"video-{k + 1}"))
+                                heatmaps.append(gr.Image(label=f"States, sample {k + 1}", visible=False, scale=2,
+                                                         type="filepath", elem_id=f"heatmap-{k + 1}"))
+                        wrists = gr.Image(label="Wrist trajectories", visible=False, type="filepath",
+                                          elem_id="wrists")
+                        with gr.Row():
+                            bvh_files = gr.File(label="BVH per sample", file_count="multiple", elem_id="bvh-files")
+                            zip_file = gr.File(label="Everything (zip)", elem_id="zip-file")
+                        with gr.Row():
+                            words = gr.Dataframe(headers=["word", "start (s)", "end (s)"], label="Words",
+                                                 interactive=False, max_height=300)
+                            timings = gr.Dataframe(headers=["stage", "seconds"], label="Time per stage",
+                                                   interactive=False)
+                        with gr.Accordion("result.json", open=False):
+                            summary = gr.JSON(label="result.json")
+                with gr.Accordion("Steer a state: force it and regenerate sample 1 with the same seed", open=False):
+                    with gr.Row():
+                        module = gr.Dropdown([], label="Module", elem_id="steer-module")
+                        state = gr.Dropdown([], label="State", elem_id="steer-state")
+                        start_s = gr.Number(0.5, label="From (s)", minimum=0)
+                        end_s = gr.Number(2.5, label="To (s)", minimum=0)
+                        steer_go = gr.Button("Force and regenerate", variant="primary")
+                    steer_info = gr.Markdown("")
+                    with gr.Row():
+                        compare = gr.Video(label="Sample 1: unforced (left) vs forced (right)", elem_id="compare")
+                        forced_bvh = gr.File(label="Forced sample BVH", elem_id="forced-bvh")
+                    with gr.Row():
+                        heat_plain = gr.Image(label="States, unforced", type="filepath", elem_id="heat-unforced")
+                        heat_forced = gr.Image(label="States, forced", type="filepath", elem_id="heat-forced")
+                    steer_note = gr.Markdown("", elem_id="steer-note")
+
+            with gr.Tab("Train", id="train"):
+                gr.Markdown(f"Corpora are read from the data root `{settings.data_root}` only. Trained models "
+                            f"go to `{settings.models_dir}` and appear in the Generate tab's model picker.")
+                source = gr.Radio(list(SOURCES), value=SOURCES[0], label="Corpus")
+                with gr.Row():
+                    corpus_folder = gr.Dropdown(sup.list_corpora(settings.data_root), label="Corpus folder",
+                                                allow_custom_value=True, elem_id="corpus-folder")
+                    seg_folder = gr.Dropdown(sup.list_seg_folders(settings.data_root), label="SeG folder",
+                                             allow_custom_value=True)
+                    corpus_zip = gr.File(label="Corpus zip", file_types=[".zip"], type="filepath")
+                    refresh_corpora = gr.Button("Refresh folders", size="sm")
+                with gr.Row():
+                    epochs = gr.Number(10, precision=0, minimum=1, label="Epochs", elem_id="epochs")
+                    batch_size = gr.Number(64, precision=0, minimum=1, label="Batch size", elem_id="batch-size")
+                    lr_g = gr.Number(5e-5, label="Generator learning rate")
+                    lr_d = gr.Number(1e-5, label="Discriminator learning rate")
+                    train_seed = gr.Number(0, precision=0, minimum=0, label="Seed")
+                with gr.Row():
+                    activation = gr.Radio(["sine", "relu"], value="sine", label="Activation")
+                    use_states = gr.Checkbox(True, label="States (SRRFC)")
+                    residual = gr.Checkbox(True, label="Residual connections")
+                    use_gan = gr.Checkbox(True, label="Discriminator (GAN loss)")
+                with gr.Accordion("Advanced", open=False):
+                    with gr.Row():
+                        hidden = gr.Number(384, precision=0, minimum=8, label="Hidden size", elem_id="hidden")
+                        steps = gr.Number(0, precision=0, minimum=0, label="Steps per epoch (0: one pass over the data)",
+                                          elem_id="steps")
+                        rollout = gr.Number(20, precision=0, minimum=10, label="Rollout frames per window",
+                                            elem_id="rollout")
+                        run_name = gr.Textbox("run", label="Run name", elem_id="run-name")
+                with gr.Row():
+                    start = gr.Button("Start training", variant="primary")
+                    stop = gr.Button("Stop", variant="stop", interactive=False)
+                train_status = gr.Markdown(sup.status_markdown(app.trainer.snapshot()), elem_id="train-status")
+                loss_img = gr.Image(label="Training curves", type="filepath", elem_id="loss-plot")
+                loss_df = gr.Dataframe(headers=list(sup.LOSS_COLUMNS), label="Losses per epoch", interactive=False)
+                timer = gr.Timer(1.0)
+                version = gr.State(-1)
+                known = gr.State(labels)
+
+            with gr.Tab("Model", id="model"):
+                card_md = gr.Markdown("", elem_id="model-card")
+                card_curve = gr.Image(label="Training curves", type="filepath")
+                card_figs = gr.Gallery(label="Figures of the model card", columns=2, height="auto")
+
+        gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render]
+        gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps]
+        go.click(app.generate, gen_inputs, gen_outputs, api_name="generate", concurrency_limit=settings.generate_concurrency,
+                 concurrency_id="generate")
+        new_seed.click(app.new_seed, None, seed, api_name="new_seed", queue=False)
+        steer_go.click(app.steer, [audio, text, transcript, model, seed, temperature, module, state, start_s, end_s],
+                       [compare, heat_plain, heat_forced, forced_bvh, steer_note], api_name="steer",
+                       concurrency_id="generate")
+        refresh.click(app.model_update, model, model, api_visibility="private", queue=False)
+        model.change(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
+        model.change(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")
+        refresh_corpora.click(app.corpus_updates, None, [corpus_folder, seg_folder], api_visibility="private")
+        start.click(app.start_training, [source, corpus_folder, corpus_zip, seg_folder, epochs, batch_size, lr_g, lr_d,
+                                         train_seed, activation, use_states, residual, use_gan, hidden, steps, rollout,
+                                         run_name], train_status, api_name="start_training")
+        stop.click(app.stop_training, None, train_status, api_name="stop_training", queue=False)
+        timer.tick(app.poll, [version, known, model], [train_status, loss_img, loss_df, model, start, stop, version, known],
+                   show_progress="hidden", api_visibility="private", concurrency_limit=None)
+        demo.load(app.on_load, model, [model, corpus_folder, seg_folder, known], api_visibility="private")
+        demo.load(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
+        demo.load(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")
+    demo.queue(default_concurrency_limit=1, max_size=64)
+    return demo
+
+
+def launch_options(settings: sup.AppSettings) -> dict:
+    """launch() arguments: local only, no share link, an upload limit, nothing extra served
+    (outputs are returned from the app's own work folder; the data and models are blocked)."""
+    return dict(server_name="127.0.0.1", share=False, max_file_size=f"{settings.max_upload_mb}mb", allowed_paths=[],
+                blocked_paths=[str(settings.data_root.resolve()), str(settings.models_dir.resolve())],
+                show_error=True, css=CSS, footer_links=["api"])
+
+
+demo = build_app()
+
+if __name__ == "__main__":
+    import threading
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    _settings = demo.cgvu.settings
+    threading.Thread(target=sup.warm_up, args=(_settings.checkpoint,), daemon=True).start()
+    demo.launch(**launch_options(_settings))

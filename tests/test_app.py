@@ -1,0 +1,492 @@
+"""The app's handlers and helpers, without a browser: generation, steering, bad input, paths under the
+data root, zip extraction, the training job (finish, stop, crash, one at a time), model cards."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Module-level app: never let it scan the repository's runs/ or data/ during tests.
+os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
+os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
+
+import gradio as gr  # noqa: E402
+
+import app as app_module  # noqa: E402
+from cgvu import app_support as sup  # noqa: E402
+from cgvu import audio, bvh, checkpoint, paths  # noqa: E402
+
+EXAMPLE = paths.ASSETS / "examples" / "stop_here.wav"
+EXAMPLE_TEXT = (paths.ASSETS / "examples" / "stop_here.txt").read_text().strip() if EXAMPLE.is_file() else ""
+TINY_TRAIN = dict(epochs=2, batch_size=8, lr_g=5e-4, lr_d=1e-4, seed=0, activation="sine", use_states=True,
+                  residual=True, use_gan=True, hidden=32, steps_per_epoch=3, rollout=10, run_name="tiny")
+
+
+def drain(gen) -> list:
+    return list(gen)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory, tiny_model, tiny_corpus):
+    """Settings on temp folders: the tiny model as the default, the tiny corpus under the data root."""
+    base = tmp_path_factory.mktemp("app")
+    data = base / "data"
+    shutil.copytree(tiny_corpus, data / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
+    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=data,
+                                        work_dir=base / "work")
+    return app_module.CgvuApp(settings)
+
+
+@pytest.fixture
+def gen_args(speech_clip):
+    wav, text = speech_clip
+    return dict(audio=str(wav), text=text, transcript=None, model=sup.DEFAULT_LABEL, seed=3, samples=2,
+                temperature=0.5)
+
+
+def outputs(yielded) -> dict:
+    names = ["bvh", "zip", "summary", "words", "note", "timings", "sbs", "wrists"]
+    d = dict(zip(names, yielded[:8]))
+    d["videos"], d["heatmaps"] = yielded[8:16], yielded[16:24]
+    return d
+
+
+# ---------------------------------------------------------------------------------------------- generation
+def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip):
+    ys = drain(env.generate(**gen_args, render=True))
+    first, last = outputs(ys[0]), outputs(ys[-1])
+    assert len(ys) == 4  # BVH and words; sample 1; sample 2; side by side, wrists and zip
+    assert first["zip"] is None and all(v["value"] is None for v in first["videos"])
+    assert [v["visible"] for v in first["videos"]] == [True, True] + [False] * 6
+    n = audio.n_frames(len(audio.load(speech_clip[0])))
+    assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
+    for p in last["bvh"]:
+        assert bvh.read(p).n_frames == n
+    for k in range(2):
+        assert Path(last["videos"][k]["value"]).stat().st_size > 1000
+        assert Path(last["heatmaps"][k]["value"]).stat().st_size > 1000
+    assert Path(last["sbs"]["value"]).is_file() and Path(last["wrists"]["value"]).is_file()
+    s = last["summary"]
+    assert s["words_source"] == "aligned" and s["seed"] == 3 and s["n_samples"] == 2
+    assert [w[0] for w in last["words"]] == speech_clip[1].split()
+    assert {"first_result", "first_video", "render", "total"} <= set(s["timings_s"])
+    stages = [row[0] for row in last["timings"]]
+    assert "word timings" in stages and "rendering" in stages
+    with zipfile.ZipFile(last["zip"]) as z:
+        names = set(z.namelist())
+    assert {"sample_1.bvh", "sample_2.bvh", "sample_1.mp4", "side_by_side.mp4", "wrists.png", "states.npz",
+            "result.json", "states_sample_1.png"} <= names
+    folder = Path(last["bvh"][0]).parent
+    assert folder.is_relative_to(env.settings.work_dir)  # only the app's own files are returned
+    assert json.loads((folder / "result.json").read_text())["renders"]["videos"] == ["sample_1.mp4", "sample_2.mp4"]
+
+
+def test_generate_without_render_is_deterministic_per_seed(env, gen_args):
+    a = outputs(drain(env.generate(**gen_args, render=False))[-1])
+    b = outputs(drain(env.generate(**gen_args, render=False))[-1])
+    c = outputs(drain(env.generate(**{**gen_args, "seed": 4}, render=False))[-1])
+    assert Path(a["bvh"][0]).parent != Path(b["bvh"][0]).parent  # a fresh folder per request
+    assert Path(a["bvh"][0]).read_bytes() == Path(b["bvh"][0]).read_bytes()
+    assert Path(a["bvh"][0]).read_bytes() != Path(c["bvh"][0]).read_bytes()
+    assert a["videos"][0]["visible"] is False and a["wrists"]["visible"] is False
+
+
+def test_words_from_a_transcript_and_from_nothing(env, gen_args, tiny_corpus):
+    tr = tiny_corpus / "Transcripts" / "Recording_001.json"
+    given = outputs(drain(env.generate(**{**gen_args, "text": "", "transcript": str(tr)}, render=False))[-1])
+    assert given["summary"]["words_source"] == "given" and "Recording_001.json" in given["note"]
+    heard = outputs(drain(env.generate(**{**gen_args, "text": None}, render=False))[-1])
+    assert heard["summary"]["words_source"] == "recognised"
+
+
+def test_new_seed_is_a_valid_seed(env):
+    seeds = {env.new_seed() for _ in range(5)}
+    assert len(seeds) > 1 and all(0 <= s < 2**31 for s in seeds)
+
+
+@pytest.fixture
+def bad_files(tmp_path):
+    silent = tmp_path / "silent.wav"
+    audio.write_wav(silent, np.zeros(3 * audio.SAMPLE_RATE, np.float32))
+    junk = tmp_path / "junk.wav"
+    junk.write_text("this is not audio")
+    short = tmp_path / "short.wav"
+    audio.write_wav(short, 0.3 * np.sin(np.arange(4000) / 5.0).astype(np.float32))
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text("{not json")
+    txt = tmp_path / "words.txt"
+    txt.write_text("hello")
+    return {"silent": silent, "junk": junk, "short": short, "bad_json": bad_json, "txt": txt}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"audio": None}, "no speech given"),
+    ({"audio": "silent"}, "silent"),
+    ({"audio": "junk"}, "cannot decode"),
+    ({"audio": "short"}, "at least"),
+    ({"text": "je suis très content de vous voir aujourd'hui"}, "French"),
+    ({"text": "Ich habe heute keine Zeit für dich, mein Freund"}, "German"),
+    ({"text": "我今天很高兴见到你"}, "not in English"),
+    ({"text": "Привет, как у тебя дела"}, "not in English"),
+    ({"transcript": "bad_json"}, "not both"),
+    ({"text": "", "transcript": "bad_json"}, "bad.json"),
+    ({"text": "", "transcript": "txt"}, "TextGrid"),
+    ({"seed": -1}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"seed": None}, "seed"),
+    ({"samples": 0}, "1-8"),
+    ({"samples": 9}, "1-8"),
+    ({"temperature": 50}, "temperature"),
+    ({"model": "no such model"}, "unknown model"),
+])
+def test_bad_input_is_a_readable_error(env, gen_args, bad_files, change, message):
+    args = {**gen_args, **{k: str(bad_files[v]) if v in bad_files else v for k, v in change.items()}}
+    with pytest.raises(gr.Error, match=message):
+        drain(env.generate(**args, render=False))
+
+
+def test_too_long_speech_is_refused_and_the_app_stays_usable(env, gen_args):
+    strict = app_module.CgvuApp(sup.AppSettings.from_env(**{**env.settings.__dict__, "max_speech_s": 3.0}))
+    with pytest.raises(gr.Error, match="at most 3 s"):
+        drain(strict.generate(**gen_args, render=False))
+    assert outputs(drain(env.generate(**gen_args, render=False))[-1])["bvh"]
+
+
+def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
+    results = {}
+
+    def one(seed):
+        results[seed] = outputs(drain(env.generate(str(speech_clip[0]), speech_clip[1], None, sup.DEFAULT_LABEL,
+                                                   seed, 1, 0.5, render=False))[-1])
+
+    threads = [threading.Thread(target=one, args=(s,)) for s in (11, 12, 13)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    folders = {Path(r["bvh"][0]).parent for r in results.values()}
+    assert len(folders) == 3
+    assert {r["summary"]["seed"] for r in results.values()} == {11, 12, 13}
+    assert len({Path(r["bvh"][0]).read_bytes() for r in results.values()}) == 3
+
+
+# ---------------------------------------------------------------------------------------------- steering
+def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
+    video, h0, h1, forced_bvh, note = env.steer(gen_args["audio"], gen_args["text"], None, sup.DEFAULT_LABEL, 3,
+                                                0.5, "2", "3", 1.0, 3.0)
+    assert Path(video).stat().st_size > 1000 and Path(h0).is_file() and Path(h1).is_file() and h0 != h1
+    forced = bvh.read(forced_bvh)
+    plain = bvh.read(Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh")
+    assert np.array_equal(forced.values[:19], plain.values[:19])  # forced from frame 20 (1.0 s); smoothing reaches 19
+    assert not np.allclose(forced.values, plain.values)
+    assert "differs from" in note
+    # sample 1 of the steering run is sample 1 of a plain generation with the same seed
+    g = outputs(drain(env.generate(**gen_args, render=False))[-1])
+    assert Path(g["bvh"][0]).read_bytes() == (Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh").read_bytes()
+
+
+@pytest.mark.parametrize("module, state, a, b, message", [
+    (None, "1", 0.5, 1.0, "pick the module"),
+    ("9", "1", 0.5, 1.0, "module 9 does not exist"),
+    ("1", "9", 0.5, 1.0, "state 9 does not exist"),
+    ("1", "1", 2.0, 1.0, "empty"),
+    ("1", "1", 60.0, 61.0, "after the speech ends"),
+    ("1", "1", None, 1.0, "start and an end"),
+])
+def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, message):
+    with pytest.raises(gr.Error, match=message):
+        env.steer(gen_args["audio"], gen_args["text"], None, sup.DEFAULT_LABEL, 0, 0.5, module, state, a, b)
+
+
+def test_model_info_gives_the_steering_choices(env):
+    mods, states, note, temp = env.model_info(sup.DEFAULT_LABEL)
+    assert mods["choices"][0] in ("1", ("1", "1")) and len(mods["choices"]) == 5 and len(states["choices"]) == 5
+    assert temp == 0.5
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+@pytest.mark.parametrize("text", ["I raise my hand high to show you how tall it was",
+                                  "The café on Zorblax street opened in 1999",
+                                  "no no no that is not what I said at all", "hello", "!!!", ""])
+def test_english_text_passes(text):
+    sup.check_english(text)
+
+
+@pytest.mark.parametrize("text", ["El perro come la comida en la casa grande", "Questo è il mio amico che abita a Roma",
+                                  "Eu gosto muito de café com leite", "Het is vandaag mooi weer in Amsterdam",
+                                  "こんにちは、元気ですか", "مرحبا كيف حالك"])
+def test_other_languages_are_refused(text):
+    with pytest.raises(sup.AppError):
+        sup.check_english(text)
+
+
+def test_request_folders_are_fresh_and_old_ones_are_cleaned_up(tmp_path):
+    s = sup.AppSettings.from_env(checkpoint=tmp_path / "none.pt", models_dir=tmp_path / "m", data_root=tmp_path / "d",
+                                 work_dir=tmp_path / "w", output_max_age_s=60)
+    a, b = sup.new_request_dir(s), sup.new_request_dir(s)
+    assert a != b and a.parent == b.parent == tmp_path / "w" / "outputs"
+    old = time.time() - 120
+    os.utime(a, (old, old))
+    c = sup.new_request_dir(s)
+    assert not a.exists() and b.exists() and c.exists()
+
+
+def test_model_registry(tmp_path, tiny_model):
+    models = tmp_path / "models"
+    for rel in ("run-a/model.pt", "group/run-b/model.pt", ".run-c.partial/model.pt", "loose.pt", "run-a/checkpoint.pt"):
+        (models / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(tiny_model, models / rel)
+    s = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=models, data_root=tmp_path, work_dir=tmp_path / "w")
+    labels = [e.label for e in sup.list_models(s)]
+    assert labels[0] == sup.DEFAULT_LABEL and sorted(labels[1:]) == ["group/run-b", "loose.pt", "run-a"]
+    assert sup.model_path(s, "run-a") == models / "run-a" / "model.pt"
+    for bad in ("/etc/passwd", "../x", ".run-c.partial", str(tiny_model)):
+        with pytest.raises(sup.AppError, match="unknown model"):
+            sup.model_path(s, bad)
+    none = sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty",
+                                    data_root=tmp_path, work_dir=tmp_path / "w")
+    with pytest.raises(sup.AppError, match="no model is available"):
+        sup.model_path(none, None)
+
+
+def test_paths_under_the_data_root_never_escape(tmp_path):
+    root, outside = tmp_path / "root", tmp_path / "outside"
+    (root / "corpus" / "Audio").mkdir(parents=True)
+    (root / "corpus" / "Motion").mkdir()
+    (outside / "Audio").mkdir(parents=True)
+    (outside / "Motion").mkdir()
+    (outside / "secret.wav").write_text("x")
+    (root / "link_out").symlink_to(outside)
+    (root / "inner").mkdir()
+    (root / "inner" / "link_in").symlink_to(root / "corpus")
+    assert sup.resolve_in_root(root, "corpus") == (root / "corpus").resolve()
+    assert sup.resolve_in_root(root, "inner") == (root / "inner").resolve()  # a link inside the root is fine
+    for bad in ("..", "../outside", str(outside), "link_out", "corpus/../../outside", "/etc"):
+        with pytest.raises(sup.AppError, match="outside the data root"):
+            sup.resolve_in_root(root, bad)
+    with pytest.raises(sup.AppError, match="no corpus folder"):
+        sup.resolve_in_root(root, "missing", "corpus folder")
+    (root / "corpus" / "Audio" / "a.wav").symlink_to(outside / "secret.wav")
+    with pytest.raises(sup.AppError, match="link to outside"):
+        sup.resolve_in_root(root, "corpus")
+    assert sup.list_corpora(root) == ["corpus", "inner/link_in"]  # link_out is not offered
+
+
+def _zip(path: Path, members: list[tuple], symlink: str | None = None) -> Path:
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members:
+            z.writestr(name, data)
+        if symlink:
+            info = zipfile.ZipInfo(symlink)
+            info.external_attr = (0o120777 << 16)
+            z.writestr(info, "/etc/passwd")
+    return path
+
+
+@pytest.mark.parametrize("members, symlink, message", [
+    ([("../evil.txt", "x")], None, "out of its folder"),
+    ([("c/../../evil.txt", "x")], None, "out of its folder"),
+    ([("/abs/evil.txt", "x")], None, "absolute"),
+    ([("C:/evil.txt", "x")], None, "absolute"),
+    ([("c\\evil.txt", "x")], None, "absolute"),
+    ([("c/Audio/a.wav", "x")], "c/Motion/link.bvh", "symbolic link"),
+    ([(f"c/f{i}.txt", "x") for i in range(11)], None, "11 files"),
+    ([("c/big.bin", b"\0" * 5000)], None, "unpacks to more"),
+])
+def test_unsafe_zips_are_refused_and_leave_nothing(tmp_path, members, symlink, message):
+    z = _zip(tmp_path / "c.zip", members, symlink)
+    dest = tmp_path / "out" / "c"
+    dest.parent.mkdir()
+    with pytest.raises(sup.AppError, match=message):
+        sup.extract_zip(z, dest, max_bytes=4000, max_files=10)
+    assert list(dest.parent.iterdir()) == [] and not (tmp_path / "evil.txt").exists()
+
+
+def test_a_lying_zip_header_does_not_help(tmp_path, monkeypatch):
+    z = _zip(tmp_path / "c.zip", [("c/big.bin", b"\0" * 50_000)])
+    real_infolist = zipfile.ZipFile.infolist
+
+    def lying(self):
+        infos = real_infolist(self)
+        for i in infos:
+            i.file_size = 10  # the central directory claims 10 bytes
+        return infos
+
+    monkeypatch.setattr(zipfile.ZipFile, "infolist", lying)
+    with pytest.raises(sup.AppError):
+        sup.extract_zip(z, tmp_path / "out", max_bytes=4000, max_files=10)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_corpus_zip_extracts_to_its_corpus(tmp_path, tiny_corpus):
+    src = tmp_path / "zipme"
+    shutil.copytree(tiny_corpus, src / "mycorpus", ignore=shutil.ignore_patterns(".cgvu_cache"))
+    z = shutil.make_archive(str(tmp_path / "corpus"), "zip", src)
+    dest = sup.extract_zip(Path(z), tmp_path / "x", 1 << 30, 1000)
+    corpus = sup.corpus_in(dest)
+    assert corpus == dest / "mycorpus" and "8 recordings" in sup.check_corpus(corpus)
+    with pytest.raises(sup.AppError, match="GENEA-layout"):
+        sup.corpus_in(tmp_path / "zipme" / "mycorpus" / "Audio")
+
+
+def test_training_settings_become_a_config():
+    cfg = sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, False, False, 64, 7, 12)
+    assert (cfg.train.epochs, cfg.train.batch_size, cfg.train.lr_g, cfg.train.lr_d, cfg.train.seed) == (3, 32, 1e-4, 2e-5, 5)
+    assert (cfg.model.activation, cfg.model.use_states, cfg.model.residual, cfg.train.use_gan) == ("relu", False, False, False)
+    assert (cfg.model.hidden, cfg.train.steps_per_epoch, cfg.train.rollout) == (64, 7, 12)
+    for bad, msg in [(dict(epochs=0), "epochs"), (dict(batch_size=2.5), "batch size"), (dict(lr_g=0), "learning rate"),
+                     (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10")]:
+        args = dict(epochs=1, batch_size=8, lr_g=1e-4, lr_d=1e-5, seed=0, activation="sine", use_states=True,
+                    residual=True, use_gan=True, rollout=20)
+        with pytest.raises(sup.AppError, match=msg):
+            sup.training_config(**{**args, **bad})
+
+
+# ---------------------------------------------------------------------------------------------- training
+def _start(app, **kw):
+    args = {**TINY_TRAIN, "source": app_module.SOURCES[0], "corpus_folder": "tiny", "zip_file": None,
+            "seg_folder": None, **kw}
+    return app.start_training(**args)
+
+
+def _wait(app, timeout=300):
+    st = app.trainer.wait(timeout)
+    assert not st.running, f"training did not end in {timeout} s: {st}"
+    return st
+
+
+def test_training_runs_in_the_background_one_at_a_time_and_the_model_appears(env, gen_args):
+    before = env.model_labels()
+    status = _start(env)
+    assert "tiny-" in status
+    with pytest.raises(gr.Error, match="already running"):
+        _start(env)
+    polled = env.poll(-1, before, sup.DEFAULT_LABEL)
+    assert "tiny-" in polled[0]
+    st = _wait(env)
+    assert st.phase == "finished" and st.epoch == 2 and len(st.rows) == 2 and st.steps_per_epoch == 3
+    status, plot, table, picker, start_btn, stop_btn, version, labels = env.poll(polled[6], before, sup.DEFAULT_LABEL)
+    assert "finished 2 epochs" in status and Path(plot).is_file() and len(table) == 2
+    new = [lab for lab in labels if lab not in before]
+    assert len(new) == 1 and new[0].startswith("tiny-") and new[0] in picker["choices"]
+    assert start_btn["interactive"] is True and stop_btn["interactive"] is False
+    m = checkpoint.load(sup.model_path(env.settings, new[0]))
+    assert m.info["epochs_trained"] == 2 and m.config.model.hidden == 32
+    out = outputs(drain(env.generate(**{**gen_args, "model": new[0]}, render=False))[-1])
+    assert out["summary"]["checkpoint"].endswith("model.pt") and new[0] in out["summary"]["checkpoint"]
+
+
+def test_a_repeat_poll_sends_nothing(env):
+    st = env.trainer.snapshot()
+    labels = env.model_labels()
+    assert all(isinstance(x, type(gr.skip())) for x in env.poll(st.version, labels, sup.DEFAULT_LABEL))
+
+
+def test_stop_keeps_the_last_finished_epoch(env):
+    _start(env, epochs=200, run_name="stopme")
+    deadline = time.time() + 300
+    while not env.trainer.snapshot().rows and time.time() < deadline:
+        time.sleep(0.2)
+    assert "stopme" in env.stop_training()
+    st = _wait(env)
+    assert st.phase == "stopped" and 1 <= st.epoch < 200 and "is kept" in st.message
+    m = checkpoint.load(st.model)
+    assert m.info["epochs_trained"] == st.epoch
+    assert env.stop_training() == "No training job is running."
+
+
+def test_a_crash_is_reported_and_leaves_a_loadable_model(env, monkeypatch):
+    from cgvu.train import Trainer
+
+    real_step, calls = Trainer.step, []
+
+    def flaky(self, *a, **kw):
+        calls.append(1)
+        if len(calls) > 4:  # epoch 1 (3 steps) finishes, epoch 2 crashes
+            raise RuntimeError("simulated crash")
+        return real_step(self, *a, **kw)
+
+    monkeypatch.setattr(Trainer, "step", flaky)
+    _start(env, run_name="crash")
+    st = _wait(env)
+    assert st.phase == "failed" and "simulated crash" in st.message and "epoch 1 is kept" in st.message
+    assert checkpoint.load(st.model).info["epochs_trained"] == 1
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(corpus_folder="../"), "outside the data root"),
+    (dict(corpus_folder="nope"), "no corpus folder"),
+    (dict(corpus_folder=""), "choose a corpus folder"),
+    (dict(source=app_module.SOURCES[1]), "upload a zip"),
+    (dict(source=app_module.SOURCES[2], seg_folder="tiny"), "not a SeG release"),
+    (dict(epochs=0), "epochs"),
+])
+def test_bad_training_requests_are_readable_errors(env, kw, message):
+    with pytest.raises(gr.Error, match=message):
+        _start(env, **kw)
+    assert not env.trainer.snapshot().running
+
+
+def test_training_from_an_uploaded_zip(env, tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(env.settings.data_root / "tiny", src / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
+    z = shutil.make_archive(str(tmp_path / "upload"), "zip", src)
+    _start(env, source=app_module.SOURCES[1], zip_file=z, epochs=1, run_name="fromzip")
+    st = _wait(env)
+    assert st.phase == "finished", st.message
+    assert len(list((env.settings.data_root / "uploads").glob("upload-*/tiny/Audio/*.wav"))) == 8
+    bad = _zip(tmp_path / "bad.zip", [("x/readme.txt", "no corpus")])
+    with pytest.raises(gr.Error, match="GENEA-layout"):
+        _start(env, source=app_module.SOURCES[1], zip_file=str(bad))
+    assert not list((env.settings.data_root / "uploads").glob("bad-*"))  # a refused upload is removed
+
+
+def test_training_from_a_seg_folder_builds_the_corpus_first(env, seg_dir):
+    seg = env.settings.data_root / "seg_small"
+    (seg / "bvh").mkdir(parents=True)
+    shutil.copyfile(seg_dir / "SeG_list.xlsx", seg / "SeG_list.xlsx")
+    for name in ("ARMS_AKIMBO-1.bvh", "ARMS_AKIMBO-2.bvh", "ARMS_AKIMBO-3.bvh"):
+        shutil.copyfile(seg_dir / "bvh" / name, seg / "bvh" / name)
+    assert "seg_small" in sup.list_seg_folders(env.settings.data_root)
+    _start(env, source=app_module.SOURCES[2], seg_folder="seg_small", epochs=1, run_name="fromseg")
+    st = _wait(env, timeout=600)
+    assert st.phase == "finished", st.message
+    built = env.settings.data_root / "seg_small_corpus"
+    assert (built / "build_report.json").is_file() and sup.is_corpus_folder(built)
+
+
+# ---------------------------------------------------------------------------------------------- model card
+def test_model_card_from_the_checkpoint_and_a_card_file(env, tmp_path, tiny_model):
+    md, curve, figures = env.card(sup.DEFAULT_LABEL)
+    assert "Training data" in md and "model.hidden" in md and "License" in md and "Decisions" in md
+    assert Path(curve).is_file() and figures == []
+    run = env.settings.models_dir / "carded"
+    run.mkdir(parents=True)
+    shutil.copyfile(tiny_model, run / "model.pt")
+    shutil.copyfile(curve, run / "fig.png")
+    (run / "MODEL_CARD.md").write_text("# My card\n\nDecided things.\n\n![the curve](fig.png)\n![gone](../../etc/x.png)\n")
+    md, curve, figures = env.card("carded")
+    assert "Decided things." in md and "(figure: the curve, shown below)" in md
+    assert len(figures) == 1 and figures[0][1] == "the curve" and Path(figures[0][0]).is_relative_to(env.settings.work_dir)
+    assert env.card("nope")[0].startswith("*unknown model")
+
+
+# ---------------------------------------------------------------------------------------------- the app object
+def test_app_is_built_at_import_with_safe_launch_options(env):
+    assert os.environ["GRADIO_ANALYTICS_ENABLED"] == "False"
+    demo = app_module.build_app(env.settings)
+    opts = app_module.launch_options(env.settings)
+    assert opts["server_name"] == "127.0.0.1" and opts["share"] is False and opts["allowed_paths"] == []
+    assert opts["max_file_size"] == "200mb"
+    assert str(env.settings.data_root.resolve()) in opts["blocked_paths"]
+    api = {d.api_name for d in demo.fns.values() if d.api_visibility == "public"}
+    assert {"generate", "steer", "new_seed", "start_training", "stop_training"} <= api
+    assert demo.analytics_enabled is False and isinstance(app_module.demo, gr.Blocks)
