@@ -409,6 +409,10 @@ def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
     t0 = time.perf_counter()
     with _align_lock:
         dec = _aligner()
+        # The decoder's feature state (cepstral mean) carries over between utterances: without a
+        # reset the same clip scores differently after different predecessors, so results would
+        # depend on what this process aligned before. reinit_feat gives a fresh decoder's result.
+        dec.reinit_feat()
         readings, guessed = [], {}
 
         def lookup(word: str) -> str | None:  # the dictionary as shipped, without our earlier guesses
@@ -537,6 +541,7 @@ def recognise(y: np.ndarray, sr: int) -> list[Word]:
     pcm = _pcm16(y, sr)
     with _recognise_lock:
         dec = _recogniser()
+        dec.reinit_feat()  # independent of earlier utterances (see _align)
         dec.start_utt()
         dec.process_raw(pcm, full_utt=True)
         dec.end_utt()

@@ -204,8 +204,8 @@ _FOREIGN = {
                "molto anche come sempre",
     "Portuguese": "o os as da do das dos e é um uma com não para muito eu ele ela você obrigado sim "
                   "está estou são",
-    "Dutch": "de het een en is niet ik je jij hij zij wij met voor op van dat dit ook maar vandaag "
-             "goed heel",
+    "Dutch": "de het een en niet ik je jij hij zij wij met voor op van dat dit ook maar vandaag "
+             "goed heel mooi weer heb hebben zijn geen naar waar wat",
 }
 _FOREIGN_WORDS = {lang: frozenset(w for w in ws.split() if w not in _ENGLISH) for lang, ws in _FOREIGN.items()}
 

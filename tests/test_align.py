@@ -160,3 +160,17 @@ def test_parse_maps_multiword_readings_back_to_tokens():
     readings = [[("i",)], [("one", "hundred", "five"), ("one", "hundred", "and", "five")], [("dollars",)]]
     assert align._parse(["i", "one", "hundred", "and", "five", "dollars"], readings) == [(0, 0), (1, 4), (5, 5)]
     assert align._parse(["i", "one", "hundred", "dollars"], readings) is None
+
+
+def test_alignment_does_not_depend_on_what_was_aligned_before():
+    """One decoder per process: its feature state must not carry over between utterances."""
+    from cgvu import align, tts
+
+    a_text, b_text = "the weather is lovely today", "seven green bottles hanging on the wall"
+    a = tts.synthesize(a_text, tts.TRAIN_VOICES[0])
+    b = tts.synthesize(b_text, tts.TEST_VOICE)
+    first = align.force_align(a, 16000, a_text)
+    align.force_align(b, 16000, b_text)
+    align.force_align(b, 16000, b_text)
+    again = align.force_align(a, 16000, a_text)
+    assert first is not None and first == again

@@ -188,8 +188,8 @@ def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
     assert np.array_equal(forced.values[:19], plain.values[:19])  # forced from frame 20 (1.0 s); smoothing reaches 19
     assert not np.allclose(forced.values, plain.values)
     assert "differs from" in note
-    # sample 1 of the steering run is sample 1 of a plain generation with the same seed
-    g = outputs(drain(env.generate(**gen_args, render=False))[-1])
+    # the unforced sample is what a plain generation of one sample with the same seed gives
+    g = outputs(drain(env.generate(**{**gen_args, "samples": 1}, render=False))[-1])
     assert Path(g["bvh"][0]).read_bytes() == (Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh").read_bytes()
 
 

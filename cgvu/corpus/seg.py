@@ -333,28 +333,12 @@ def load_take(path: Path, row: SheetRow) -> Take:
 
 # ---------------------------------------------------------------- speech (runs in worker processes)
 
-def _reset_aligner(align) -> None:
-    """Make each clip's alignment independent of the clips a worker aligned before it.
-
-    cgvu.align keeps one pocketsphinx decoder per process, and its feature state (cepstral mean)
-    carries over between utterances: the same clip scores differently after different predecessors,
-    so pass/fail near the threshold would depend on how the pool distributed the jobs. Resetting the
-    feature state (~0.1 ms) gives the result of a fresh decoder (checked: same words and scores in
-    any order). A no-op once cgvu.align resets it itself or stops exposing its decoder.
-    """
-    get = getattr(align, "_aligner", None)
-    reinit = getattr(get(), "reinit_feat", None) if callable(get) else None
-    if callable(reinit):
-        reinit()
-
-
 def _speech_job(job: tuple[str, object]) -> tuple[np.ndarray, list[Word], str]:
     """(sentence, voice) -> (16 kHz speech, word timings in it, "aligned" | "estimated")."""
     from cgvu import align, tts
 
     sentence, voice = job
     y = tts.synthesize(sentence, voice, sr=SAMPLE_RATE)  # edge silence <= tts.EDGE_SILENCE_S
-    _reset_aligner(align)
     words = align.force_align(y, SAMPLE_RATE, sentence)
     status = "aligned"
     if not words:

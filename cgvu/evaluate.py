@@ -1,0 +1,718 @@
+"""Objective evaluation of a checkpoint (and its ablations) against natural motion and baselines.
+
+    evaluate(corpus_dir, out_dir, checkpoint, split="test", samples=3, seed=0, ablations={...})
+        -> report dict; writes OUT/report.json, OUT/report.md, OUT/timings.json and PNG plots
+
+Conditions (rows of the report; GENEA 2020's practice):
+
+- ``N``: the natural motion of each recording of the split, paired with its own speech.
+- ``M``: the same natural clips, each paired with the speech (audio onsets, gesture labels) of
+  another recording of the split: a derangement of the recordings fixed by ``seed``. The motion
+  clips are N's, unchanged and in N's order, so every metric that looks at motion alone (jerk,
+  acceleration, speed histograms, FGD, L1 diversity) gives *exactly* N's value: such a metric
+  cannot judge appropriateness, and the report says so. The speech side is cropped to the
+  overlap of the two recordings (onsets after the motion's last frame and segments ending after
+  it are dropped).
+- ``static``: the training mean pose (mean pose vector, re-orthonormalised by the pose codec)
+  held for every frame of each recording; a deterministic system, so its ``samples`` draws are
+  identical (pairwise diversity 0).
+- ``model`` and each ablation: the checkpoint run through :class:`cgvu.pipeline.Pipeline` on each
+  recording's own audio and transcript (``Transcripts/<stem>.json``; without one the pipeline's
+  aligner/recogniser runs, as for users), ``samples`` samples, request seed
+  ``seed * 1000 + recording index`` (the pipeline then gives sample k its own Gumbel stream).
+
+Every metric is computed per *draw* (one clip per recording: N, M have one draw, the model
+conditions ``samples``) and averaged over the draws (``std`` over draws in report.json), so each
+condition's value rests on the same number of clips, frames and windows as N's. Metrics, on
+hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.metrics.upper_body_positions`):
+
+- jerk, acceleration (cm/s^3, cm/s^2), pooled over all frames of the draw, and their ratio to N;
+- Hellinger distance of speed histograms to N's: the wrists, and all upper-body joints but the
+  Hips (mean over joints);
+- FGD for windows of 30 and 60 frames, encoders trained once on the training split's natural
+  motion (phase 0) and cached as ``CACHE/fgd_w{30,60}-<key>.pt``, the key a hash of the training
+  clips and the training settings;
+- beat consistency (BEAT): pooled over all audio onsets of the split;
+- pairwise diversity between the draws for the same speech (model conditions and static), and
+  L1 diversity across the split;
+- semantic appropriateness: a gesture-label classifier trained on the training split's labelled
+  natural segments (``manifest.json`` of a SeG-built corpus: each segment's [start_s, end_s] cut
+  out of the recording's 20 fps natural motion) scores the same segments cut from each
+  condition's motion: top-1 / top-5 accuracy. N's accuracy is the classifier's ceiling. Without
+  ``manifest.json`` the metric is skipped with a note.
+
+Decisions (the field leaves them open):
+
+- FGD encoders and the classifier use a fixed seed (0), not ``seed``: their values stay comparable
+  between evaluation seeds. ``seed`` drives generation and the M derangement only.
+- Classifier: multinomial logistic regression (scikit-learn, lbfgs, C = 1) on standardised
+  features of the segment's upper-body positions: the clip linearly resampled to 16 frames, plus
+  per-coordinate mean, std, min, max, mean |velocity| and velocity std. On the SeG-built corpus
+  (208 labels, 828 training segments) this scored about 0.62 top-1 on the validation segments,
+  above a 1-nearest-neighbour rule (0.59) and pooled statistics alone (0.59).
+- Timings are not in report.json (two runs with one seed give identical report.json files);
+  they go to timings.json and report.md.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from cgvu import audio, metrics, paths
+from cgvu.io import atomic_path, atomic_write_text
+from cgvu.skeleton import forward_kinematics
+
+log = logging.getLogger(__name__)
+
+FPS = metrics.FPS  # 20 fps, GENEA 2020 / the paper
+REPORT_VERSION = 1
+FGD_WINDOWS = (30, 60)  # frames (1.5 s, 3 s): the field's windows (genea_numerical_evaluations)
+FGD_EPOCHS = 60  # autoencoder epochs (cgvu.metrics.train_fgd_autoencoder's default)
+QUICK_FGD_EPOCHS = 2
+QUICK_MAX_RECORDINGS = 2
+AUX_SEED = 0  # FGD encoders and the classifier: fixed, see the module docstring
+TOP_K = 5
+CLF_FRAMES = 16  # classifier: segments resampled to this many frames (~0.25 s apart for a 4 s segment)
+CLF_C = 1.0  # inverse L2 strength of the logistic regression (chosen on the SeG validation split)
+CLF_MIN_FRAMES = 4  # shorter segments (< 0.2 s) are dropped
+CLF_FORMAT = "cgvu-gesture-clf-1"
+EQUAL_RTOL = 1e-9  # N and M values this close are "equal" (M's motion-only metrics are N's exactly)
+
+BUILTIN = ("N", "M", "static")
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    key: str
+    header: str
+    fmt: str
+    better: str
+
+
+METRICS: tuple[MetricSpec, ...] = (
+    MetricSpec("jerk", "jerk (cm/s³)", "{:.0f}", "close to N"),
+    MetricSpec("jerk_ratio", "jerk / N", "{:.3f}", "close to 1"),
+    MetricSpec("acceleration", "accel. (cm/s²)", "{:.1f}", "close to N"),
+    MetricSpec("acceleration_ratio", "accel. / N", "{:.3f}", "close to 1"),
+    MetricSpec("hellinger_wrists", "H wrists", "{:.3f}", "lower"),
+    MetricSpec("hellinger_upper_body", "H upper body", "{:.3f}", "lower"),
+    MetricSpec("fgd_w30", "FGD 30", "{:.2f}", "lower"),
+    MetricSpec("fgd_w60", "FGD 60", "{:.2f}", "lower"),
+    MetricSpec("beat_consistency", "beat cons.", "{:.3f}", "close to N"),
+    MetricSpec("pairwise_diversity", "div. pairs (cm)", "{:.2f}", "higher (0 = deterministic)"),
+    MetricSpec("l1_diversity", "L1 div. (cm)", "{:.2f}", "close to N"),
+    MetricSpec("semantic_top1", "sem. top-1", "{:.3f}", "higher (N = ceiling)"),
+    MetricSpec("semantic_top5", "sem. top-5", "{:.3f}", "higher (N = ceiling)"),
+)
+METRIC_KEYS = tuple(m.key for m in METRICS)
+
+
+# ---------------------------------------------------------------------------------------------
+# Data for the evaluation
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Speech:
+    """One recording's speech side: audio onsets (s), its length in frames, its labelled segments."""
+
+    stem: str
+    audio_path: Path
+    transcript: Path | None
+    onsets_s: np.ndarray  # (K,)
+    n_frames: int  # 20 fps frames of the audio
+    segments: list[tuple[int, int, str]] = field(default_factory=list)  # (first frame, end frame, label)
+
+
+@dataclass
+class Condition:
+    name: str
+    kind: str  # natural | mismatched | static | model
+    description: str
+    draws: list[list[np.ndarray]]  # draws[d][i]: clip i (T_i, K, 3), hip-centric upper body, cm
+    speech: list[int]  # clip i is paired with the speech of recording speech[i]
+    checkpoint: str | None = None
+    info: dict = field(default_factory=dict)
+
+
+def derangement(n: int, seed: int) -> np.ndarray:
+    """A permutation (n,) of range(n) without fixed points, drawn with ``np.random.default_rng(seed)``
+    (rejection sampling: a uniform derangement, e^-1 of the permutations). n >= 2."""
+    if n < 2:
+        raise ValueError(f"a derangement needs at least 2 items, got {n}")
+    rng = np.random.default_rng(seed)
+    while True:
+        p = rng.permutation(n)
+        if not (p == np.arange(n)).any():
+            return p
+
+
+def _recording_seed(seed: int, index: int) -> int:
+    return int(seed) * 1000 + int(index)
+
+
+def _segments_of(manifest: list[dict], stem: str) -> list[tuple[int, int, str]]:
+    out = []
+    for m in manifest:
+        if m.get("recording") != stem:
+            continue
+        a, b = int(round(float(m["start_s"]) * FPS)), int(round(float(m["end_s"]) * FPS))
+        if b - a >= CLF_MIN_FRAMES:
+            out.append((a, b, str(m["label"])))
+    return out
+
+
+def _read_manifest(corpus_dir: Path) -> list[dict] | None:
+    path = corpus_dir / "manifest.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    rows = data.get("segments") if isinstance(data, dict) else data
+    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+        raise ValueError(f"{path}: expected a list of segment objects")
+    for k, r in enumerate(rows):
+        missing = [key for key in ("recording", "start_s", "end_s", "label") if key not in r]
+        if missing:
+            raise ValueError(f"{path}: segment {k} lacks {missing}")
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Cached trained helpers: FGD encoders, gesture classifier
+# ---------------------------------------------------------------------------------------------
+
+def _hash_clips(clips: Sequence[np.ndarray], *extra) -> str:
+    h = hashlib.sha1()
+    for c in clips:
+        a = np.ascontiguousarray(c, dtype=np.float32)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps([str(e) for e in extra]).encode())
+    return h.hexdigest()[:16]
+
+
+def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int, cache_dir: Path) -> tuple[metrics.FGDEncoder, Path, bool]:
+    """The FGD encoder for ``window``, trained on train_clips (list of (T, K, 3)) or loaded from
+    ``cache_dir/fgd_w{window}-<key>.pt``. Returns (encoder, path, loaded_from_cache)."""
+    key = _hash_clips(train_clips, metrics.FGD_FORMAT, window, epochs, AUX_SEED)
+    path = Path(cache_dir) / f"fgd_w{window}-{key}.pt"
+    if path.is_file():
+        return metrics.FGDEncoder.load(path), path, True
+    log.info("training the FGD autoencoder (window %d, %d epochs)", window, epochs)
+    enc = metrics.train_fgd_autoencoder(list(train_clips), window, epochs=epochs, seed=AUX_SEED)
+    enc.save(path)
+    return metrics.FGDEncoder.load(path), path, False
+
+
+def clip_features(clip: np.ndarray, n_frames: int = CLF_FRAMES) -> np.ndarray:
+    """Classifier features (F,) of a segment (T, K, 3), T >= 2: the clip linearly resampled to
+    ``n_frames`` frames (n_frames * 3K values), then per coordinate mean, std, min, max of the
+    positions and mean |v|, std of the velocity (cm/s): F = 3K (n_frames + 6)."""
+    clip = np.asarray(clip, dtype=np.float64)
+    if clip.ndim != 3 or clip.shape[0] < 2:
+        raise ValueError(f"segment must be (T >= 2, K, 3), got shape {clip.shape}")
+    flat = clip.reshape(len(clip), -1)  # (T, 3K)
+    t = np.linspace(0.0, len(flat) - 1, n_frames)
+    i0 = np.minimum(np.floor(t).astype(np.int64), len(flat) - 2)
+    w = (t - i0)[:, None]
+    resampled = flat[i0] * (1 - w) + flat[i0 + 1] * w  # (n_frames, 3K)
+    v = np.diff(flat, axis=0) * FPS  # (T-1, 3K)
+    return np.concatenate([resampled.ravel(), flat.mean(0), flat.std(0), flat.min(0), flat.max(0),
+                           np.abs(v).mean(0), v.std(0)])
+
+
+@dataclass
+class GestureClassifier:
+    """Linear softmax classifier on standardised :func:`clip_features` (see the module docstring)."""
+
+    labels: list[str]
+    mean: np.ndarray  # (F,)
+    scale: np.ndarray  # (F,)
+    coef: np.ndarray  # (C, F)
+    intercept: np.ndarray  # (C,)
+
+    def scores(self, segments: Sequence[np.ndarray]) -> np.ndarray:
+        """Class scores (N, C) of segments, each (T, K, 3)."""
+        x = (np.stack([clip_features(s) for s in segments]) - self.mean) / self.scale
+        return x @ self.coef.T + self.intercept
+
+    def ranked(self, segments: Sequence[np.ndarray]) -> np.ndarray:
+        """Label indices (N, C), best first (ties: the lower index first)."""
+        return np.argsort(-self.scores(segments), axis=1, kind="stable")
+
+    def save(self, path: Path) -> Path:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, format=np.array(CLF_FORMAT), labels=np.array(json.dumps(self.labels)), mean=self.mean,
+                         scale=self.scale, coef=self.coef, intercept=self.intercept)
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> "GestureClassifier":
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["format"]) != CLF_FORMAT:
+                raise ValueError(f"{path}: not a {CLF_FORMAT} file")
+            return cls(json.loads(str(z["labels"])), z["mean"], z["scale"], z["coef"], z["intercept"])
+
+
+def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str], cache_dir: Path) -> tuple[GestureClassifier, Path, bool]:
+    """Train (or load from ``cache_dir/semantic_clf-<key>.npz``) the classifier on natural training
+    segments (list of (T, K, 3)) and their labels. Deterministic (lbfgs, no random init)."""
+    from sklearn.linear_model import LogisticRegression
+
+    if len(set(labels)) < 2:
+        raise ValueError(f"the classifier needs at least 2 labels in the training segments, got {sorted(set(labels))}")
+    key = _hash_clips(segments, CLF_FORMAT, CLF_FRAMES, CLF_C, *labels)
+    path = Path(cache_dir) / f"semantic_clf-{key}.npz"
+    if path.is_file():
+        return GestureClassifier.load(path), path, True
+    names = sorted(set(labels))
+    index = {n: i for i, n in enumerate(names)}
+    x = np.stack([clip_features(s) for s in segments])  # (N, F)
+    mean = x.mean(0)
+    scale = x.std(0)
+    scale = np.where(scale > 1e-6, scale, 1.0)  # constant features (e.g. the Hips) stay as they are
+    y = np.array([index[l] for l in labels])
+    log.info("training the gesture classifier (%d segments, %d labels)", len(x), len(names))
+    lr = LogisticRegression(C=CLF_C, max_iter=2000).fit((x - mean) / scale, y)
+    coef, intercept = lr.coef_, lr.intercept_
+    if len(names) == 2:  # binary problems come back as one row: expand to two classes
+        coef = np.concatenate([-coef / 2, coef / 2])
+        intercept = np.array([-intercept[0] / 2, intercept[0] / 2])
+    clf = GestureClassifier(names, mean, scale, np.asarray(coef, np.float64), np.asarray(intercept, np.float64))
+    clf.save(path)
+    return GestureClassifier.load(path), path, False
+
+
+# ---------------------------------------------------------------------------------------------
+# Metrics of one draw
+# ---------------------------------------------------------------------------------------------
+
+def _pooled(values: list[float], weights: list[int]) -> float:
+    w = np.asarray(weights, dtype=np.float64)
+    return float(np.dot(values, w) / w.sum())
+
+
+def _kinematics(draw: list[np.ndarray]) -> dict:
+    jerk = _pooled([metrics.average_jerk(c) for c in draw], [len(c) - 3 for c in draw])
+    acc = _pooled([metrics.average_acceleration(c) for c in draw], [len(c) - 2 for c in draw])
+    return {"jerk": jerk, "acceleration": acc}
+
+
+def _beat(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech], joints: np.ndarray) -> tuple[float | None, int]:
+    """Beat consistency pooled over all audio onsets inside the clips' spans; (score, n_onsets)."""
+    total, n = 0.0, 0
+    for clip, s in zip(draw, speech_of):
+        T = min(len(clip), speech[s].n_frames)
+        a = speech[s].onsets_s
+        k = int(((a >= 0) & (a <= (T - 1) / FPS + 1e-9)).sum())
+        if k == 0:
+            continue
+        per_joint = metrics.beat_alignment(a, metrics.motion_beats(clip[:T, joints]), FPS)
+        total += k * float(per_joint.mean())
+        n += k
+    return (total / n if n else None), n
+
+
+def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech],
+              clf: GestureClassifier) -> tuple[float | None, float | None, int]:
+    """Top-1 / top-K accuracy of the classifier on the speech's labelled segments cut from the
+    clips (segments ending after a clip's last frame are dropped); (top1, topk, n_segments)."""
+    cuts, labels = [], []
+    for clip, s in zip(draw, speech_of):
+        for a, b, label in speech[s].segments:
+            if b <= len(clip):
+                cuts.append(clip[a:b])
+                labels.append(label)
+    if not cuts:
+        return None, None, 0
+    index = {n: i for i, n in enumerate(clf.labels)}
+    y = np.array([index.get(l, -1) for l in labels])  # -1: a label the classifier never saw
+    ranked = clf.ranked(cuts)
+    k = min(TOP_K, len(clf.labels))
+    return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean()), len(cuts)
+
+
+def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndarray) -> float | None:
+    clips = [c for c in draw if len(c) >= encoder.window]
+    if not clips:
+        return None
+    feats = encoder.features(clips)
+    if len(feats) < 2 or len(nat_feats) < 2:
+        return None
+    return metrics.frechet_distance(feats, nat_feats)
+
+
+# ---------------------------------------------------------------------------------------------
+# The evaluation
+# ---------------------------------------------------------------------------------------------
+
+def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
+    names = fs.skeleton.names
+    out = {}
+    for s in fs.sequences:
+        if s.phase == 0 and s.stem in stems:
+            root, rot = fs.codec.decode(s.pose)
+            out[s.stem] = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), names)
+    missing = [s for s in stems if s not in out]
+    if missing:
+        raise ValueError(f"no features for recordings {missing[:5]}")
+    return out
+
+
+def _model_condition(name: str, ckpt: Path, recs, speech: list[Speech], fs, samples: int, seed: int,
+                     progress: bool) -> Condition:
+    from tqdm.auto import tqdm
+
+    from cgvu.pipeline import GenerationRequest, Pipeline
+
+    pipe = Pipeline(ckpt)
+    sk = pipe.model.skeleton
+    if list(sk.names) != list(fs.skeleton.names):
+        raise ValueError(f"{ckpt}: the model's skeleton ({sk.n_joints} joints) is not the corpus skeleton "
+                         f"({fs.skeleton.n_joints} joints); evaluate a model on the corpus it was trained for")
+    draws: list[list[np.ndarray]] = [[] for _ in range(samples)]
+    for i, rec in enumerate(tqdm(recs, desc=f"generate {name}", unit="rec", disable=not progress)):
+        req = GenerationRequest(audio=rec.audio, transcript=rec.transcript, checkpoint=ckpt, samples=samples,
+                                seed=_recording_seed(seed, i))
+        result = pipe.generate(req)
+        for k, smp in enumerate(result.samples):
+            draws[k].append(metrics.upper_body_positions(smp.positions, sk.names))
+    info = {"epochs_trained": pipe.model.info.get("epochs_trained"), "corpus": pipe.model.info.get("corpus"),
+            "activation": pipe.model.config.model.activation, "use_states": pipe.model.config.model.use_states}
+    return Condition(name, "model", f"checkpoint {Path(ckpt).name}, {samples} sample(s) per recording", draws,
+                     list(range(len(recs))), str(ckpt), info)
+
+
+def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None,
+             split: str = "test", samples: int = 3, seed: int = 0, ablations: dict[str, str | os.PathLike] | None = None,
+             fgd_epochs: int = FGD_EPOCHS, progress: bool = True, quick: bool = False,
+             cache_dir: str | os.PathLike | None = None) -> dict:
+    """Evaluate ``checkpoint`` (default :data:`cgvu.paths.DEFAULT_CHECKPOINT`) and ``ablations``
+    (name -> checkpoint) on ``split`` of a GENEA-layout corpus; see the module docstring.
+
+    ``cache_dir``: where features, FGD encoders and the classifier are cached (default
+    ``CORPUS/.cgvu_cache``, the preprocessing cache). ``quick``: at most 2 recordings and 2 FGD
+    epochs (tests). Writes report.json, report.md, timings.json, speed_histograms.png and
+    metrics.png into ``out_dir``; returns the report.json dict.
+    """
+    from cgvu.corpus.genea import read_corpus
+    from cgvu.features import preprocess
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    corpus_dir, out_dir = Path(corpus_dir), Path(out_dir)
+    cache = Path(cache_dir) if cache_dir else corpus_dir / ".cgvu_cache"
+    ablations = dict(ablations or {})
+    if not 1 <= int(samples) <= 8:
+        raise ValueError(f"samples must be 1-8 (the pipeline's limit), got {samples}")
+    if fgd_epochs < 1:
+        raise ValueError(f"fgd_epochs must be >= 1, got {fgd_epochs}")
+    clash = sorted(set(ablations) & (set(BUILTIN) | {"model"}))
+    if clash:
+        raise ValueError(f"ablation names {clash} clash with the built-in conditions {BUILTIN + ('model',)}")
+    checkpoint = Path(checkpoint) if checkpoint else paths.DEFAULT_CHECKPOINT
+    for name, ck in [("model", checkpoint)] + list(ablations.items()):
+        if not Path(ck).is_file():
+            raise FileNotFoundError(f"checkpoint of condition {name!r} not found: {ck}")
+    epochs = min(fgd_epochs, QUICK_FGD_EPOCHS) if quick else int(fgd_epochs)
+    notes: list[str] = []
+
+    # -- data ----------------------------------------------------------------------------------
+    t = time.perf_counter()
+    corpus = read_corpus(corpus_dir)
+    recs = corpus.split(split)
+    if not recs:
+        raise ValueError(f"{corpus_dir}: split {split!r} has no recordings")
+    if quick:
+        recs = recs[:QUICK_MAX_RECORDINGS]
+    train_recs = corpus.split("train")
+    fs = preprocess(corpus_dir, cache_dir=cache, progress=progress)
+    names = list(fs.skeleton.names)
+    ub_names = [names[j] for j in metrics.upper_body_indices(names)]
+    speed_joints = metrics.upper_body_indices(ub_names, include_hips=False)  # indices into the upper body
+    wrists = metrics.wrist_indices(ub_names)
+    nat = _natural_clips(fs, [r.stem for r in recs])
+    train_nat = _natural_clips(fs, [r.stem for r in train_recs])
+    manifest = _read_manifest(corpus_dir)
+    speech = []
+    for r in recs:
+        y = audio.load(r.audio, audio.SAMPLE_RATE)
+        speech.append(Speech(r.stem, r.audio, r.transcript, metrics.audio_onsets(y, audio.SAMPLE_RATE),
+                             audio.n_frames(len(y)), _segments_of(manifest, r.stem) if manifest else []))
+    timings["data"] = time.perf_counter() - t
+
+    # -- conditions ----------------------------------------------------------------------------
+    n_rec = len(recs)
+    nat_clips = [nat[r.stem] for r in recs]
+    conditions = [Condition("N", "natural", "natural motion, its own speech", [nat_clips], list(range(n_rec)))]
+    if n_rec >= 2:
+        perm = derangement(n_rec, seed)
+        conditions.append(Condition("M", "mismatched", "natural motion, another recording's speech "
+                                    f"(derangement, seed {seed})", [nat_clips], [int(p) for p in perm]))
+    else:
+        notes.append(f"M (mismatched) needs at least 2 recordings; split {split!r} has {n_rec}: M omitted.")
+    root, rot = fs.codec.decode(fs.norm.pose_mean[None].astype(np.float64))  # (1, 3), (1, J, 3, 3)
+    mean_pose = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), names)  # (1, K, 3)
+    static = [np.repeat(mean_pose, len(c), axis=0) for c in nat_clips]
+    conditions.append(Condition("static", "static", "training mean pose held for every frame",
+                                [static] * samples, list(range(n_rec))))
+    t = time.perf_counter()
+    for name, ck in [("model", checkpoint)] + list(ablations.items()):
+        t0 = time.perf_counter()
+        conditions.append(_model_condition(name, Path(ck), recs, speech, fs, samples, seed, progress))
+        timings[f"generate_{name}"] = time.perf_counter() - t0
+    timings["generation"] = time.perf_counter() - t
+
+    # -- trained helpers -----------------------------------------------------------------------
+    t = time.perf_counter()
+    train_list = [train_nat[r.stem] for r in train_recs]
+    encoders, fgd_info = {}, {}
+    for w in FGD_WINDOWS:
+        if not any(len(c) >= w for c in train_list):
+            notes.append(f"FGD {w}: no training recording has {w} frames; skipped.")
+            continue
+        enc, path, cached = fgd_encoder(train_list, w, epochs, cache)
+        encoders[w] = enc
+        fgd_info[str(w)] = {"encoder": path.name, "from_cache": cached, "epochs": epochs,
+                            "train_windows": int(sum(len(metrics.clip_windows(c, w)) for c in train_list)),
+                            "test_windows": int(sum(len(metrics.clip_windows(c, w)) for c in nat_clips))}
+    timings["fgd_encoders"] = time.perf_counter() - t
+    t = time.perf_counter()
+    clf, semantic_info = None, {}
+    if manifest is None:
+        notes.append("semantic appropriateness skipped: the corpus has no manifest.json (labelled segments).")
+    else:
+        cuts, labels = [], []
+        for r in train_recs:
+            for a, b, label in _segments_of(manifest, r.stem):
+                if b <= len(train_nat[r.stem]):
+                    cuts.append(train_nat[r.stem][a:b])
+                    labels.append(label)
+        test_labels = [lab for s in speech for _, _, lab in s.segments]
+        if len(set(labels)) < 2 or not test_labels:
+            notes.append(f"semantic appropriateness skipped: {len(set(labels))} training label(s), "
+                         f"{len(test_labels)} {split} segment(s).")
+        else:
+            clf, path, cached = gesture_classifier(cuts, labels, cache)
+            unseen = sum(lab not in set(clf.labels) for lab in test_labels)
+            semantic_info = {"classifier": path.name, "from_cache": cached, "classes": len(clf.labels),
+                             "train_segments": len(cuts), "test_segments": len(test_labels),
+                             "test_segments_unseen_label": unseen, "chance_top1": 1.0 / len(clf.labels),
+                             "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels)}
+    timings["classifier"] = time.perf_counter() - t
+
+    # -- metrics -------------------------------------------------------------------------------
+    t = time.perf_counter()
+    nat_feats = {w: enc.features([c for c in nat_clips if len(c) >= w]) if any(len(c) >= w for c in nat_clips)
+                 else np.zeros((0, 1)) for w, enc in encoders.items()}
+    ub_joints = np.arange(len(ub_names))[speed_joints]
+    results, per_draw_all = {}, {}
+    for cond in conditions:
+        rows = []
+        for draw in cond.draws:
+            row = _kinematics(draw)
+            row["hellinger_wrists"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, wrists)))
+            row["hellinger_upper_body"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, ub_joints)))
+            for w in FGD_WINDOWS:
+                row[f"fgd_w{w}"] = _fgd(encoders[w], draw, nat_feats[w]) if w in encoders else None
+            row["beat_consistency"], row["_onsets"] = _beat(draw, cond.speech, speech, speed_joints)
+            row["l1_diversity"] = metrics.l1_diversity(draw)
+            if clf is not None:
+                row["semantic_top1"], row["semantic_top5"], row["_segments"] = _semantic(draw, cond.speech, speech, clf)
+            rows.append(row)
+        per_draw_all[cond.name] = rows
+        agg = {}
+        for key in METRIC_KEYS:
+            vals = [r.get(key) for r in rows]
+            agg[key] = float(np.mean(vals)) if vals and all(v is not None for v in vals) else None
+        std = {k: (float(np.std([r[k] for r in rows])) if agg.get(k) is not None and len(rows) > 1 else None)
+               for k in METRIC_KEYS}
+        if len(cond.draws) >= 2:
+            div = [metrics.pairwise_diversity(np.stack([d[i] for d in cond.draws])) for i in range(n_rec)]
+            agg["pairwise_diversity"] = _pooled(div, [len(c) for c in cond.draws[0]])
+        results[cond.name] = {"metrics": agg, "std_over_draws": std, "onsets": rows[0]["_onsets"],
+                              "segments": rows[0].get("_segments", 0)}
+    for cond in conditions:
+        m = results[cond.name]["metrics"]
+        for key in ("jerk", "acceleration"):
+            ref = results["N"]["metrics"][key]
+            m[f"{key}_ratio"] = m[key] / ref if ref else None
+        results[cond.name]["metrics"] = {k: m.get(k) for k in METRIC_KEYS}
+    timings["metrics"] = time.perf_counter() - t
+
+    # -- N vs M: what cannot judge appropriateness --------------------------------------------
+    n_equals_m, undefined = [], []
+    if "M" in results:
+        for key in METRIC_KEYS:
+            a, b = results["N"]["metrics"][key], results["M"]["metrics"][key]
+            if a is None or b is None:
+                undefined.append(key)
+            elif np.isclose(a, b, rtol=EQUAL_RTOL, atol=1e-12):
+                n_equals_m.append(key)
+
+    counts = {"recordings": n_rec, "frames": int(sum(len(c) for c in nat_clips)),
+              "duration_s": round(sum(len(c) for c in nat_clips) / FPS, 3),
+              "onsets": results["N"]["onsets"], "segments": results["N"]["segments"],
+              "train_recordings": len(train_recs), "upper_body_joints": len(ub_names),
+              "fgd_windows": {w: info["test_windows"] for w, info in fgd_info.items()},
+              "fgd_train_windows": {w: info["train_windows"] for w, info in fgd_info.items()}}
+    report = {
+        "version": REPORT_VERSION, "corpus": corpus_dir.name, "split": split, "seed": int(seed),
+        "samples": int(samples), "quick": bool(quick), "fps": FPS, "recordings": [r.stem for r in recs],
+        "counts": counts,
+        "metrics": [{"key": m.key, "header": m.header, "better": m.better} for m in METRICS],
+        "conditions": [{"name": c.name, "kind": c.kind, "description": c.description, "draws": len(c.draws),
+                        "checkpoint": c.checkpoint, "info": c.info,
+                        "speech_of": [recs[i].stem for i in c.speech], **results[c.name]} for c in conditions],
+        "n_equals_m": n_equals_m, "undefined_for_n_or_m": undefined,
+        "fgd": fgd_info, "semantic": semantic_info or None, "upper_body": ub_names, "notes": notes,
+    }
+    timings["total"] = time.perf_counter() - t_start
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
+    atomic_write_text(out_dir / "timings.json", json.dumps({k: round(v, 3) for k, v in timings.items()}, indent=1))
+    _plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
+    _plot_metrics(report, out_dir / "metrics.png")
+    atomic_write_text(out_dir / "report.md", render_markdown(report, timings))
+    return report
+
+
+# ---------------------------------------------------------------------------------------------
+# Report and plots
+# ---------------------------------------------------------------------------------------------
+
+def _fmt(v, fmt: str) -> str:
+    return "n/a" if v is None else fmt.format(v)
+
+
+def render_markdown(report: dict, timings: dict | None = None) -> str:
+    c = report["counts"]
+    eq = set(report["n_equals_m"])
+    lines = [f"# Objective evaluation: {report['corpus']}, split {report['split']}", "",
+             f"{c['recordings']} recordings, {c['frames']} frames ({c['duration_s']:.1f} s) at {report['fps']} fps; "
+             f"{c['onsets']} audio onsets; {c['segments']} labelled segments; "
+             + ", ".join(f"{n} FGD windows of {w} frames" for w, n in c["fgd_windows"].items())
+             + f"; {c['upper_body_joints']} upper-body joints (hip-centric). Model conditions: "
+             f"{report['samples']} sample(s) per recording, seed {report['seed']}"
+             + (" (quick mode)" if report["quick"] else "") + ".", ""]
+    head = ["condition", "draws"] + [m["header"] + (" †" if m["key"] in eq else "") for m in report["metrics"]]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    fmts = {m.key: m.fmt for m in METRICS}
+    for cond in report["conditions"]:
+        cells = [cond["name"], str(cond["draws"])] + [_fmt(cond["metrics"][m["key"]], fmts[m["key"]])
+                                                      for m in report["metrics"]]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Better: " + "; ".join(f"{m['header']}: {m['better']}" for m in report["metrics"]) + ".", ""]
+    lines += ["## Conditions", ""]
+    for cond in report["conditions"]:
+        extra = f" ({cond['checkpoint']}; {cond['info']})" if cond["checkpoint"] else ""
+        lines.append(f"- **{cond['name']}**: {cond['description']}{extra}; {cond['onsets']} onsets and "
+                     f"{cond['segments']} segments inside its clips.")
+    lines += ["", "## What can judge appropriateness (N vs M)", ""]
+    if "M" not in {cond["name"] for cond in report["conditions"]}:
+        lines.append("No M condition (fewer than 2 recordings): appropriateness cannot be checked.")
+    else:
+        header = {m["key"]: m["header"] for m in report["metrics"]}
+        if eq:
+            lines.append("† **Cannot judge appropriateness**: N and M are equal for "
+                         + ", ".join(header[k] for k in report["n_equals_m"])
+                         + ". These metrics see the motion only, never the speech it is paired with (M is N's "
+                         "motion paired with other speech), so they measure motion quality, not appropriateness.")
+        diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
+        if diff:
+            lines.append("")
+            lines.append("N and M differ for " + ", ".join(diff) + ": only these see the pairing with the speech.")
+        if report["undefined_for_n_or_m"]:
+            lines.append("")
+            lines.append("Not defined for N or M: " + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
+                         + " (one natural take per speech).")
+    sem = report.get("semantic")
+    if sem:
+        lines += ["", "## Semantic classifier", "",
+                  f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
+                  f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
+                  f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
+                  f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
+                  "the classifier's accuracy on real motion of that gesture."]
+    if report["fgd"]:
+        lines += ["", "## FGD encoders", ""]
+        for w, info in report["fgd"].items():
+            lines.append(f"- window {w}: {info['encoder']} ({'cached' if info['from_cache'] else 'trained now'}, "
+                         f"{info['epochs']} epochs, {info['train_windows']} training windows, "
+                         f"{info['test_windows']} {report['split']} windows)")
+    if report["notes"]:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
+    lines += ["", "Plots: speed_histograms.png (speed distributions per condition), metrics.png."]
+    if timings:
+        lines += ["", "Run time: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def _save_png(fig, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    return path
+
+
+def _pooled_histogram(clips: Sequence[np.ndarray], joints: np.ndarray) -> np.ndarray:
+    edges = metrics.SPEED_BIN_EDGES_CM_S
+    sp = np.concatenate([metrics.joint_speeds(c)[:, joints].ravel() for c in clips])
+    counts, _ = np.histogram(np.clip(sp, edges[0], edges[-1] - 1e-9), bins=edges)
+    return counts / counts.sum()
+
+
+def _plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_joints, path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    edges = metrics.SPEED_BIN_EDGES_CM_S
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig = Figure(figsize=(11, 4.2))
+    for ax, joints, title in ((fig.add_subplot(1, 2, 1), wrists, "wrists"),
+                              (fig.add_subplot(1, 2, 2), speed_joints, "upper body (no Hips)")):
+        for k, cond in enumerate(conditions):
+            if cond.name == "M":
+                continue  # M's motion is N's: the same histogram
+            h = _pooled_histogram([c for d in cond.draws for c in d], joints)
+            style = "-" if cond.kind != "static" else ":"
+            ax.step(centres, np.maximum(h, 1e-5), where="mid", linestyle=style, lw=2.2 if cond.name == "N" else 1.3,
+                    color="black" if cond.name == "N" else f"C{k}", label=cond.name)
+        ax.set_yscale("log")
+        ax.set_ylim(1e-5, 1.0)
+        ax.set_xlabel("speed (cm/s); the last bin holds all faster frames")
+        ax.set_ylabel("fraction of frames")
+        ax.set_title(f"joint speed, {title}")
+        ax.legend(fontsize=8)
+    fig.suptitle("speed histograms per condition (M = N's motion, not drawn)")
+    fig.tight_layout()
+    return _save_png(fig, path)
+
+
+def _plot_metrics(report: dict, path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    keys = [k for k in ("jerk_ratio", "hellinger_wrists", "fgd_w60", "beat_consistency", "l1_diversity",
+                        "semantic_top1") if any(c["metrics"].get(k) is not None for c in report["conditions"])]
+    header = {m["key"]: m["header"] for m in report["metrics"]}
+    names = [c["name"] for c in report["conditions"]]
+    fig = Figure(figsize=(3.2 * max(1, len(keys)), 3.6))
+    for i, key in enumerate(keys):
+        ax = fig.add_subplot(1, len(keys), i + 1)
+        vals = [c["metrics"].get(key) for c in report["conditions"]]
+        ax.bar(range(len(names)), [np.nan if v is None else v for v in vals],
+               color=["black" if n == "N" else "grey" if n in ("M", "static") else f"C{j}" for j, n in enumerate(names)])
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=8)
+        ax.set_title(header[key], fontsize=10)
+    fig.tight_layout()
+    return _save_png(fig, path)
