@@ -367,8 +367,7 @@ def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
     return out
 
 
-def _model_condition(name: str, ckpt: Path, recs, speech: list[Speech], fs, samples: int, seed: int,
-                     progress: bool) -> Condition:
+def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool) -> Condition:
     from tqdm.auto import tqdm
 
     from cgvu.pipeline import GenerationRequest, Pipeline
@@ -467,21 +466,22 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     t = time.perf_counter()
     for name, ck in [("model", checkpoint)] + list(ablations.items()):
         t0 = time.perf_counter()
-        conditions.append(_model_condition(name, Path(ck), recs, speech, fs, samples, seed, progress))
+        conditions.append(_model_condition(name, Path(ck), recs, fs, samples, seed, progress))
         timings[f"generate_{name}"] = time.perf_counter() - t0
     timings["generation"] = time.perf_counter() - t
 
     # -- trained helpers -----------------------------------------------------------------------
     t = time.perf_counter()
     train_list = [train_nat[r.stem] for r in train_recs]
-    encoders, fgd_info = {}, {}
+    encoders, fgd_info, from_cache = {}, {}, {}
     for w in FGD_WINDOWS:
         if not any(len(c) >= w for c in train_list):
             notes.append(f"FGD {w}: no training recording has {w} frames; skipped.")
             continue
         enc, path, cached = fgd_encoder(train_list, w, epochs, cache)
         encoders[w] = enc
-        fgd_info[str(w)] = {"encoder": path.name, "from_cache": cached, "epochs": epochs,
+        from_cache[path.name] = cached
+        fgd_info[str(w)] = {"encoder": path.name, "epochs": epochs,
                             "train_windows": int(sum(len(metrics.clip_windows(c, w)) for c in train_list)),
                             "test_windows": int(sum(len(metrics.clip_windows(c, w)) for c in nat_clips))}
     timings["fgd_encoders"] = time.perf_counter() - t
@@ -503,7 +503,8 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         else:
             clf, path, cached = gesture_classifier(cuts, labels, cache)
             unseen = sum(lab not in set(clf.labels) for lab in test_labels)
-            semantic_info = {"classifier": path.name, "from_cache": cached, "classes": len(clf.labels),
+            from_cache[path.name] = cached
+            semantic_info = {"classifier": path.name, "classes": len(clf.labels),
                              "train_segments": len(cuts), "test_segments": len(test_labels),
                              "test_segments_unseen_label": unseen, "chance_top1": 1.0 / len(clf.labels),
                              "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels)}
@@ -513,14 +514,13 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     t = time.perf_counter()
     nat_feats = {w: enc.features([c for c in nat_clips if len(c) >= w]) if any(len(c) >= w for c in nat_clips)
                  else np.zeros((0, 1)) for w, enc in encoders.items()}
-    ub_joints = np.arange(len(ub_names))[speed_joints]
     results, per_draw_all = {}, {}
     for cond in conditions:
         rows = []
         for draw in cond.draws:
             row = _kinematics(draw)
             row["hellinger_wrists"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, wrists)))
-            row["hellinger_upper_body"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, ub_joints)))
+            row["hellinger_upper_body"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, speed_joints)))
             for w in FGD_WINDOWS:
                 row[f"fgd_w{w}"] = _fgd(encoders[w], draw, nat_feats[w]) if w in encoders else None
             row["beat_consistency"], row["_onsets"] = _beat(draw, cond.speech, speech, speed_joints)
@@ -578,10 +578,11 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     timings["total"] = time.perf_counter() - t_start
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
-    atomic_write_text(out_dir / "timings.json", json.dumps({k: round(v, 3) for k, v in timings.items()}, indent=1))
+    atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": {k: round(v, 3) for k, v in timings.items()},
+                                                            "from_cache": from_cache}, indent=1))
     _plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
     _plot_metrics(report, out_dir / "metrics.png")
-    atomic_write_text(out_dir / "report.md", render_markdown(report, timings))
+    atomic_write_text(out_dir / "report.md", render_markdown(report, timings, from_cache))
     return report
 
 
@@ -593,7 +594,8 @@ def _fmt(v, fmt: str) -> str:
     return "n/a" if v is None else fmt.format(v)
 
 
-def render_markdown(report: dict, timings: dict | None = None) -> str:
+def render_markdown(report: dict, timings: dict | None = None, from_cache: dict | None = None) -> str:
+    """report.md from a report.json dict (plus run times and which helpers came from the cache)."""
     c = report["counts"]
     eq = set(report["n_equals_m"])
     lines = [f"# Objective evaluation: {report['corpus']}, split {report['split']}", "",
@@ -645,7 +647,8 @@ def render_markdown(report: dict, timings: dict | None = None) -> str:
     if report["fgd"]:
         lines += ["", "## FGD encoders", ""]
         for w, info in report["fgd"].items():
-            lines.append(f"- window {w}: {info['encoder']} ({'cached' if info['from_cache'] else 'trained now'}, "
+            how = {True: "from the cache", False: "trained now"}.get((from_cache or {}).get(info["encoder"]), "")
+            lines.append(f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
                          f"{info['epochs']} epochs, {info['train_windows']} training windows, "
                          f"{info['test_windows']} {report['split']} windows)")
     if report["notes"]:

@@ -1,0 +1,208 @@
+"""cgvu.evaluate on the tiny corpus: report files, reference values of N / M / static, determinism,
+the N == M 'cannot judge' detection, the semantic classifier, missing manifest and bad input."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cgvu import evaluate as E
+
+SPLITS = {"train": [f"Recording_{k:03d}" for k in range(1, 7)], "val": [], "test": ["Recording_007", "Recording_008"]}
+MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
+               "hellinger_upper_body", "fgd_w30", "fgd_w60", "l1_diversity")
+
+
+def _copy_corpus(src: Path, dst: Path, splits: dict | None, manifest: list | None) -> Path:
+    """A copy of the tiny corpus (with its feature cache, so nothing is recomputed) with new splits
+    and, optionally, a manifest.json."""
+    shutil.copytree(src, dst)
+    if splits is not None:
+        (dst / "splits.json").write_text(json.dumps(splits))
+    if manifest is not None:
+        (dst / "manifest.json").write_text(json.dumps(manifest))
+    return dst
+
+
+def _halves_manifest(corpus: Path) -> list[dict]:
+    """Two labelled segments per recording: its first and its second half."""
+    import soundfile as sf
+
+    rows = []
+    for wav in sorted((corpus / "Audio").glob("*.wav")):
+        d = sf.info(wav).duration
+        rows += [{"recording": wav.stem, "start_s": 0.0, "end_s": d / 2, "label": "first half"},
+                 {"recording": wav.stem, "start_s": d / 2, "end_s": d - 0.1, "label": "second half"}]
+    return rows
+
+
+@pytest.fixture(scope="module")
+def eval_corpus(tiny_corpus, tiny_features, tmp_path_factory) -> Path:
+    """The tiny corpus with two test recordings (M needs two) and a synthetic manifest."""
+    return _copy_corpus(tiny_corpus, tmp_path_factory.mktemp("eval") / "corpus", SPLITS, _halves_manifest(tiny_corpus))
+
+
+def _run(corpus, model, out, **kw):
+    kw = {"samples": 2, "seed": 0, "quick": True, "progress": False, "ablations": {"same_model": model}} | kw
+    return E.evaluate(corpus, out, checkpoint=model, **kw)
+
+
+@pytest.fixture(scope="module")
+def run1(eval_corpus, tiny_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval_out") / "run1"
+    return _run(eval_corpus, tiny_model, out), out
+
+
+def _metrics(report: dict, name: str) -> dict:
+    return next(c for c in report["conditions"] if c["name"] == name)["metrics"]
+
+
+def test_report_files_conditions_metrics_and_counts(run1):
+    report, out = run1
+    for f in ("report.json", "report.md", "timings.json", "speed_histograms.png", "metrics.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    assert json.loads((out / "report.json").read_text()) == report
+    assert [c["name"] for c in report["conditions"]] == ["N", "M", "static", "model", "same_model"]
+    assert [c["draws"] for c in report["conditions"]] == [1, 1, 2, 2, 2]
+    for cond in report["conditions"]:
+        assert set(cond["metrics"]) == set(E.METRIC_KEYS)
+        defined = [k for k in E.METRIC_KEYS if k != "pairwise_diversity"]
+        assert all(cond["metrics"][k] is not None for k in defined), cond["name"]
+    c = report["counts"]
+    assert c["recordings"] == 2 and report["recordings"] == ["Recording_007", "Recording_008"]
+    assert c["frames"] > 100 and c["onsets"] > 0 and c["segments"] == 4
+    assert c["fgd_windows"]["30"] >= 2 and c["fgd_windows"]["60"] >= 2
+    md = (out / "report.md").read_text()
+    table = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert len(table) == 1 + 5  # header + one row per condition
+    for m in E.METRICS:
+        assert m.header in table[0]
+    assert f"{c['recordings']} recordings, {c['frames']} frames" in md
+    assert "4 labelled segments" in md
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["timings_s"]["total"] > 0
+
+
+def test_natural_motion_is_its_own_reference(run1):
+    n = _metrics(run1[0], "N")
+    assert n["jerk_ratio"] == 1.0 and n["acceleration_ratio"] == 1.0
+    assert n["hellinger_wrists"] == pytest.approx(0.0, abs=1e-6)
+    assert n["hellinger_upper_body"] == pytest.approx(0.0, abs=1e-6)
+    assert n["fgd_w30"] == pytest.approx(0.0, abs=1e-3) and n["fgd_w60"] == pytest.approx(0.0, abs=1e-3)
+    assert n["pairwise_diversity"] is None  # one natural take per speech
+    assert n["jerk"] > 100 and n["l1_diversity"] > 0.5
+
+
+def test_static_pose_has_no_motion_and_no_diversity(run1):
+    s, n = _metrics(run1[0], "static"), _metrics(run1[0], "N")
+    assert s["jerk"] == pytest.approx(0.0, abs=1e-6) and s["acceleration"] == pytest.approx(0.0, abs=1e-6)
+    assert s["pairwise_diversity"] == 0.0 and s["l1_diversity"] == pytest.approx(0.0, abs=1e-9)
+    assert s["beat_consistency"] == 0.0  # no motion beats at all
+    assert s["hellinger_wrists"] > 0.5  # every frame in the zero-speed bin
+    assert s["fgd_w30"] > n["fgd_w30"]
+
+
+def test_model_samples_differ(run1):
+    m = _metrics(run1[0], "model")
+    assert m["pairwise_diversity"] > 0
+    assert m == _metrics(run1[0], "same_model")  # same checkpoint, same seeds: same numbers
+
+
+def test_mismatched_differs_in_beats_not_in_motion(run1):
+    report, out = run1
+    n, m = _metrics(report, "N"), _metrics(report, "M")
+    mc = next(c for c in report["conditions"] if c["name"] == "M")
+    assert mc["speech_of"] == ["Recording_008", "Recording_007"]
+    for key in MOTION_ONLY:
+        assert m[key] == n[key], key
+    assert m["beat_consistency"] != n["beat_consistency"]
+    assert set(MOTION_ONLY) <= set(report["n_equals_m"])
+    assert "beat_consistency" not in report["n_equals_m"]
+    assert "pairwise_diversity" in report["undefined_for_n_or_m"]
+    md = (out / "report.md").read_text()
+    assert "Cannot judge appropriateness" in md
+    header = md.splitlines()[[ln.startswith("| condition") for ln in md.splitlines()].index(True)]
+    assert "jerk (cm/s³) †" in header and "FGD 60 †" in header
+    assert "beat cons. †" not in header and "beat cons." in header
+
+
+def test_semantic_classifier_scores(run1):
+    report = run1[0]
+    sem = report["semantic"]
+    assert sem["classes"] == 2 and sem["train_segments"] == 12 and sem["test_segments"] == 4
+    assert sem["test_segments_unseen_label"] == 0
+    for cond in report["conditions"]:
+        assert 0.0 <= cond["metrics"]["semantic_top1"] <= 1.0
+        assert cond["metrics"]["semantic_top5"] == 1.0  # only 2 labels
+        assert cond["segments"] == 4
+
+
+def test_evaluation_is_deterministic(run1, eval_corpus, tiny_model, tmp_path):
+    report, out = run1
+    _run(eval_corpus, tiny_model, tmp_path / "run2")  # encoders and classifier now from the cache
+    assert (tmp_path / "run2" / "report.json").read_text() == (out / "report.json").read_text()
+    cached = json.loads((tmp_path / "run2" / "timings.json").read_text())["from_cache"]
+    assert cached and all(cached.values())
+    assert sorted(p.name for p in (eval_corpus / ".cgvu_cache").glob("fgd_w*.pt")) == sorted(
+        info["encoder"] for info in report["fgd"].values())
+
+
+def test_other_seed_other_derangement_and_samples(run1, eval_corpus, tiny_model, tmp_path):
+    other = _run(eval_corpus, tiny_model, tmp_path / "seed1", seed=1, ablations={})
+    assert _metrics(other, "N") == _metrics(run1[0], "N")
+    assert _metrics(other, "model")["jerk"] != _metrics(run1[0], "model")["jerk"]
+
+
+def test_without_manifest_and_single_recording(tiny_corpus, tiny_features, tiny_model, tmp_path):
+    corpus = _copy_corpus(tiny_corpus, tmp_path / "corpus", None, None)  # 1 test recording, no manifest
+    report = E.evaluate(corpus, tmp_path / "out", checkpoint=tiny_model, samples=1, quick=True, progress=False)
+    assert [c["name"] for c in report["conditions"]] == ["N", "static", "model"]
+    assert any("no manifest.json" in n for n in report["notes"])
+    assert any("M (mismatched) needs at least 2 recordings" in n for n in report["notes"])
+    assert report["semantic"] is None
+    for cond in report["conditions"]:
+        assert cond["metrics"]["semantic_top1"] is None and cond["metrics"]["pairwise_diversity"] is None
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "no manifest.json" in md and "n/a" in md
+
+
+def test_derangement():
+    for n in (2, 3, 7):
+        p = E.derangement(n, seed=3)
+        assert sorted(p) == list(range(n)) and not (p == np.arange(n)).any()
+        assert (E.derangement(n, seed=3) == p).all()
+    assert {tuple(E.derangement(7, s)) for s in range(10)} != {tuple(E.derangement(7, 0))}
+    with pytest.raises(ValueError, match="at least 2"):
+        E.derangement(1, 0)
+
+
+def test_classifier_separates_and_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    t = np.arange(40)[:, None, None] / 20
+
+    def clip(kind):
+        base = rng.normal(0, 1, (1, 3, 3))
+        wave = np.sin(2 * np.pi * (0.5 if kind == "slow" else 2.0) * t) * 10
+        return base + wave + rng.normal(0, 0.5, (40, 3, 3))
+
+    labels = ["slow", "fast"] * 10
+    train = [clip(k) for k in labels]
+    clf, path, cached = E.gesture_classifier(train, labels, tmp_path)
+    assert not cached and path.is_file() and clf.labels == ["fast", "slow"]
+    test = [clip(k) for k in ("slow", "fast", "fast")]
+    assert [clf.labels[r[0]] for r in clf.ranked(test)] == ["slow", "fast", "fast"]
+    again, path2, cached = E.gesture_classifier(train, labels, tmp_path)
+    assert cached and path2 == path
+    np.testing.assert_array_equal(again.scores(test), clf.scores(test))
+
+
+def test_bad_input(eval_corpus, tiny_model, tmp_path):
+    with pytest.raises(FileNotFoundError, match="not found"):
+        E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tmp_path / "missing.pt", progress=False)
+    with pytest.raises(ValueError, match="clash"):
+        E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, ablations={"N": tiny_model}, progress=False)
+    with pytest.raises(ValueError, match="samples"):
+        E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, samples=0, progress=False)
