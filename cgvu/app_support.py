@@ -139,13 +139,10 @@ def model_path(settings: AppSettings, label: str | None) -> Path:
     raise AppError(f"unknown model {label!r}; pick one from the list (press refresh if it was just trained)")
 
 
-def model_card_path(settings: AppSettings, checkpoint: Path) -> Path | None:
-    """MODEL_CARD.md beside the checkpoint, or in assets/ for the default model."""
-    for p in (checkpoint.parent / "MODEL_CARD.md",
-              paths.ASSETS / "MODEL_CARD.md" if checkpoint.resolve() == settings.checkpoint.resolve() else None):
-        if p is not None and p.is_file():
-            return p
-    return None
+def model_card_path(checkpoint: Path) -> Path | None:
+    """MODEL_CARD.md beside the checkpoint (assets/MODEL_CARD.md for the shipped default model)."""
+    p = checkpoint.parent / "MODEL_CARD.md"
+    return p if p.is_file() else None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -490,7 +487,7 @@ def extract_zip(zip_path: Path, dest: Path, max_bytes: int, max_files: int) -> P
                 mode = info.external_attr >> 16
                 if stat.S_ISLNK(mode):
                     raise AppError(f"the zip holds a symbolic link ({info.filename!r}); refused")
-                if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                if stat.S_IFMT(mode) not in (0, stat.S_IFREG, stat.S_IFDIR):  # 0: permission bits only
                     raise AppError(f"the zip holds a special file ({info.filename!r}); refused")
                 target = tmp.joinpath(*rel.parts)
                 if info.is_dir():
@@ -814,7 +811,7 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
     lines += ["", "### Config", "", _table({f"model.{k}": v for k, v in cfg.model.__dict__.items()}),
               "", _table({f"train.{k}": v for k, v in cfg.train.__dict__.items()})]
     figures = []
-    card = model_card_path(settings, path)
+    card = model_card_path(path)
     if card is not None:
         text = card.read_text(encoding="utf-8")
         for alt, ref in _IMAGE_RE.findall(text):

@@ -60,11 +60,13 @@ import json
 import logging
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import scipy.linalg
 
 from cgvu import audio, metrics, paths
 from cgvu.io import atomic_path, atomic_write_text
@@ -113,6 +115,9 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("semantic_top5", "sem. top-5", "{:.3f}", "higher (N = ceiling)"),
 )
 METRIC_KEYS = tuple(m.key for m in METRICS)
+# metrics that look at the motion alone, never at the speech it is paired with: N == M by construction
+MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
+               "hellinger_upper_body", "fgd_w30", "fgd_w60", "pairwise_diversity", "l1_diversity")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,7 +352,10 @@ def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndar
     feats = encoder.features(clips)
     if len(feats) < 2 or len(nat_feats) < 2:
         return None
-    return metrics.frechet_distance(feats, nat_feats)
+    with warnings.catch_warnings():  # a static pose has a singular covariance: frechet_distance copes
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+        d = metrics.frechet_distance(feats, nat_feats)
+    return max(d, 0.0)  # a distance: negative values are round-off (N against itself gives ~ -1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -624,10 +632,19 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
     else:
         header = {m["key"]: m["header"] for m in report["metrics"]}
         if eq:
+            motion_only = [header[k] for k in report["n_equals_m"] if k in MOTION_ONLY]
+            other = [header[k] for k in report["n_equals_m"] if k not in MOTION_ONLY]
             lines.append("† **Cannot judge appropriateness**: N and M are equal for "
                          + ", ".join(header[k] for k in report["n_equals_m"])
-                         + ". These metrics see the motion only, never the speech it is paired with (M is N's "
-                         "motion paired with other speech), so they measure motion quality, not appropriateness.")
+                         + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
+                         "about appropriateness.")
+            if motion_only:
+                lines += ["", f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
+                             "speech it is paired with (M is N's motion paired with other speech): motion quality, "
+                             "not appropriateness."]
+            if other:
+                lines += ["", f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
+                             "(saturated, or too few recordings / segments to tell)."]
         diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
         if diff:
             lines.append("")

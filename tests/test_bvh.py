@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import (GOLDEN_BVH, GOLDEN_CHANNELS, GOLDEN_END_SITES, GOLDEN_NAMES, GOLDEN_OFFSETS,
+from tests.conftest import (GOLDEN_BVH, GOLDEN_CHANNELS, GOLDEN_END_SITES, GOLDEN_NAMES, GOLDEN_OFFSETS,
                       GOLDEN_PARENTS, GOLDEN_VALUES)
 
 from cgvu import bvh

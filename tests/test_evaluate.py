@@ -137,7 +137,9 @@ def test_semantic_classifier_scores(run1):
     for cond in report["conditions"]:
         assert 0.0 <= cond["metrics"]["semantic_top1"] <= 1.0
         assert cond["metrics"]["semantic_top5"] == 1.0  # only 2 labels
-        assert cond["segments"] == 4
+        # M: the speech of the longer recording 007 over the motion of 008 (3.25 s): its second
+        # half ends after the motion does and is dropped
+        assert cond["segments"] == (3 if cond["name"] == "M" else 4)
 
 
 def test_evaluation_is_deterministic(run1, eval_corpus, tiny_model, tmp_path):

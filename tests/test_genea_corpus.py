@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import GOLDEN_BVH
+from tests.conftest import GOLDEN_BVH
 
 from cgvu import audio, bvh
 from cgvu.corpus import genea

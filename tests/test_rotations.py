@@ -6,24 +6,9 @@ import pytest
 import torch
 
 from cgvu import rotations as R
+from tests.elementary import ELEMENTARY, rx, ry, rz
 
 
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-ELEMENTARY = {"X": rx, "Y": ry, "Z": rz}
 
 
 def random_rotations(n, seed=0):

@@ -3,30 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import GOLDEN_BVH
+from tests.conftest import GOLDEN_BVH
 from scipy.spatial.transform import Rotation
 
 from cgvu import bvh, skeleton
+from tests.elementary import ELEMENTARY as ELEM, rx, ry, rz
 
 SEG_FK_STEP = 136  # every 136th sorted SeG take: 4 takes (about 1 s)
 
 
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-ELEM = {"X": rx, "Y": ry, "Z": rz}
 
 
 @pytest.fixture
