@@ -20,8 +20,10 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
     """Roll the model out for ``horizon`` frames (10 s) from the true start of every ``split``
     recording (phase 0), with the recording's own speech.
 
-    Returns pose MSE in normalised units over the first 20 frames and over the whole horizon, and
-    the ratio of generated to natural mean joint speed (1 = natural; near 0 = frozen)."""
+    Returns pose MSE in normalised units over the first 20 frames and over the whole horizon, the
+    same for the baseline that holds the true start pose (a model that has learnt nothing about
+    motion but does not drift scores this), and the ratio of generated to natural mean joint speed
+    (1 = natural; near 0 = frozen)."""
     mc = model.config.model
     seqs = [s for s in fs.split(split) if s.phase == 0 and s.n_frames >= horizon]
     if not seqs:
@@ -46,5 +48,7 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
         root, rot = model.codec.decode(raw)
         pos = np.stack([forward_kinematics(model.skeleton, root[b], rot[b]) for b in range(len(seqs))])
         speeds.append(np.linalg.norm(np.diff(pos, axis=1), axis=-1).mean())
+    hold = (nat - nat[:, :1]) ** 2  # baseline: hold the true start pose for the whole horizon
     return {"recordings": len(seqs), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
-            "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1])}
+            "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1]),
+            "hold_mse_first_20": float(hold[:, :20].mean()), "hold_mse_horizon": float(hold.mean())}

@@ -70,6 +70,7 @@ import scipy.linalg
 
 from cgvu import audio, metrics, paths
 from cgvu.io import atomic_path, atomic_write_text
+from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -129,8 +130,6 @@ class Speech:
     """One recording's speech side: audio onsets (s), its length in frames, its labelled segments."""
 
     stem: str
-    audio_path: Path
-    transcript: Path | None
     onsets_s: np.ndarray  # (K,)
     n_frames: int  # 20 fps frames of the audio
     segments: list[tuple[int, int, str]] = field(default_factory=list)  # (first frame, end frame, label)
@@ -358,6 +357,54 @@ def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndar
     return max(d, 0.0)  # a distance: negative values are round-off (N against itself gives ~ -1e-9)
 
 
+@dataclass
+class _Reference:
+    """What every draw is compared with: N's clips, joint sets, FGD encoders, the speech, the classifier."""
+
+    nat_clips: list[np.ndarray]
+    wrists: np.ndarray  # (2,) indices into the upper-body joints
+    speed_joints: np.ndarray  # (K-1,) upper-body joints without the Hips
+    encoders: dict[int, metrics.FGDEncoder]
+    speech: list[Speech]
+    clf: GestureClassifier | None
+    nat_feats: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self):
+        for w, enc in self.encoders.items():
+            clips = [c for c in self.nat_clips if len(c) >= w]
+            self.nat_feats[w] = enc.features(clips) if clips else np.zeros((0, enc.config["latent_dim"]))
+
+
+def _draw_metrics(draw: list[np.ndarray], speech_of: list[int], ref: _Reference) -> dict:
+    """Every per-draw metric of one draw (one clip per recording); keys starting with _ are counts."""
+    row = _kinematics(draw)
+    row["hellinger_wrists"] = float(np.mean(metrics.hellinger_speed(draw, ref.nat_clips, ref.wrists)))
+    row["hellinger_upper_body"] = float(np.mean(metrics.hellinger_speed(draw, ref.nat_clips, ref.speed_joints)))
+    for w in FGD_WINDOWS:
+        row[f"fgd_w{w}"] = _fgd(ref.encoders[w], draw, ref.nat_feats[w]) if w in ref.encoders else None
+    row["beat_consistency"], row["_onsets"] = _beat(draw, speech_of, ref.speech, ref.speed_joints)
+    row["l1_diversity"] = metrics.l1_diversity(draw)
+    row["_segments"] = 0
+    if ref.clf is not None:
+        row["semantic_top1"], row["semantic_top5"], row["_segments"] = _semantic(draw, speech_of, ref.speech, ref.clf)
+    return row
+
+
+def _condition_result(cond: Condition, ref: _Reference) -> dict:
+    """Metrics averaged over the condition's draws, their std over draws, and the counts."""
+    rows = [_draw_metrics(draw, cond.speech, ref) for draw in cond.draws]
+    agg, std = {}, {}
+    for key in METRIC_KEYS:
+        vals = [r.get(key) for r in rows]
+        ok = all(v is not None for v in vals)
+        agg[key] = float(np.mean(vals)) if ok else None
+        std[key] = float(np.std(vals)) if ok and len(rows) > 1 else None
+    if len(cond.draws) >= 2:  # the draws for the same speech, per recording, frame-weighted
+        div = [metrics.pairwise_diversity(np.stack([d[i] for d in cond.draws])) for i in range(len(cond.draws[0]))]
+        agg["pairwise_diversity"] = _pooled(div, [len(c) for c in cond.draws[0]])
+    return {"metrics": agg, "std_over_draws": std, "onsets": rows[0]["_onsets"], "segments": rows[0]["_segments"]}
+
+
 # ---------------------------------------------------------------------------------------------
 # The evaluation
 # ---------------------------------------------------------------------------------------------
@@ -377,8 +424,6 @@ def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
 
 def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool) -> Condition:
     from tqdm.auto import tqdm
-
-    from cgvu.pipeline import GenerationRequest, Pipeline
 
     pipe = Pipeline(ckpt)
     sk = pipe.model.skeleton
@@ -418,8 +463,8 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     corpus_dir, out_dir = Path(corpus_dir), Path(out_dir)
     cache = Path(cache_dir) if cache_dir else corpus_dir / ".cgvu_cache"
     ablations = dict(ablations or {})
-    if not 1 <= int(samples) <= 8:
-        raise ValueError(f"samples must be 1-8 (the pipeline's limit), got {samples}")
+    if not 1 <= int(samples) <= MAX_SAMPLES:
+        raise ValueError(f"samples must be 1-{MAX_SAMPLES} (the pipeline's limit), got {samples}")
     if fgd_epochs < 1:
         raise ValueError(f"fgd_epochs must be >= 1, got {fgd_epochs}")
     clash = sorted(set(ablations) & (set(BUILTIN) | {"model"}))
@@ -452,7 +497,7 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     speech = []
     for r in recs:
         y = audio.load(r.audio, audio.SAMPLE_RATE)
-        speech.append(Speech(r.stem, r.audio, r.transcript, metrics.audio_onsets(y, audio.SAMPLE_RATE),
+        speech.append(Speech(r.stem, metrics.audio_onsets(y, audio.SAMPLE_RATE),
                              audio.n_frames(len(y)), _segments_of(manifest, r.stem) if manifest else []))
     timings["data"] = time.perf_counter() - t
 
@@ -520,40 +565,14 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
 
     # -- metrics -------------------------------------------------------------------------------
     t = time.perf_counter()
-    nat_feats = {w: enc.features([c for c in nat_clips if len(c) >= w]) if any(len(c) >= w for c in nat_clips)
-                 else np.zeros((0, 1)) for w, enc in encoders.items()}
-    results, per_draw_all = {}, {}
-    for cond in conditions:
-        rows = []
-        for draw in cond.draws:
-            row = _kinematics(draw)
-            row["hellinger_wrists"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, wrists)))
-            row["hellinger_upper_body"] = float(np.mean(metrics.hellinger_speed(draw, nat_clips, speed_joints)))
-            for w in FGD_WINDOWS:
-                row[f"fgd_w{w}"] = _fgd(encoders[w], draw, nat_feats[w]) if w in encoders else None
-            row["beat_consistency"], row["_onsets"] = _beat(draw, cond.speech, speech, speed_joints)
-            row["l1_diversity"] = metrics.l1_diversity(draw)
-            if clf is not None:
-                row["semantic_top1"], row["semantic_top5"], row["_segments"] = _semantic(draw, cond.speech, speech, clf)
-            rows.append(row)
-        per_draw_all[cond.name] = rows
-        agg = {}
-        for key in METRIC_KEYS:
-            vals = [r.get(key) for r in rows]
-            agg[key] = float(np.mean(vals)) if vals and all(v is not None for v in vals) else None
-        std = {k: (float(np.std([r[k] for r in rows])) if agg.get(k) is not None and len(rows) > 1 else None)
-               for k in METRIC_KEYS}
-        if len(cond.draws) >= 2:
-            div = [metrics.pairwise_diversity(np.stack([d[i] for d in cond.draws])) for i in range(n_rec)]
-            agg["pairwise_diversity"] = _pooled(div, [len(c) for c in cond.draws[0]])
-        results[cond.name] = {"metrics": agg, "std_over_draws": std, "onsets": rows[0]["_onsets"],
-                              "segments": rows[0].get("_segments", 0)}
-    for cond in conditions:
-        m = results[cond.name]["metrics"]
+    ref = _Reference(nat_clips, wrists, speed_joints, encoders, speech, clf)
+    results = {cond.name: _condition_result(cond, ref) for cond in conditions}
+    for res in results.values():
+        m = res["metrics"]
         for key in ("jerk", "acceleration"):
-            ref = results["N"]["metrics"][key]
-            m[f"{key}_ratio"] = m[key] / ref if ref else None
-        results[cond.name]["metrics"] = {k: m.get(k) for k in METRIC_KEYS}
+            nat_value = results["N"]["metrics"][key]
+            m[f"{key}_ratio"] = m[key] / nat_value if nat_value else None
+        res["metrics"] = {k: m.get(k) for k in METRIC_KEYS}
     timings["metrics"] = time.perf_counter() - t
 
     # -- N vs M: what cannot judge appropriateness --------------------------------------------

@@ -137,6 +137,11 @@ relative to natural motion).
 | run | condition | epochs | val MSE | MSE 20 | MSE 200 | speed ratio |
 |---|---|---|---|---|---|---|
 {chr(10).join(abl_rows)}
+| baseline | hold the true start pose (no motion at all) | - | - | {fr_default['hold_mse_first_20']:.3f} | {fr_default['hold_mse_horizon']:.3f} | 0.00 |
+
+MSE rewards the mean of the possible motions, so a stochastic gesture model is not expected to
+beat holding still on it; the speed ratio shows whether motion is alive (1 = as fast as natural)
+and the drift shows in MSE 200 against MSE 20.
 
 ![ablation curves](ablation_curves.png)
 

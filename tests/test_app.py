@@ -387,7 +387,7 @@ def test_training_runs_in_the_background_one_at_a_time_and_the_model_appears(env
 def test_a_repeat_poll_sends_nothing(env):
     st = env.trainer.snapshot()
     labels = env.model_labels()
-    assert all(isinstance(x, type(gr.skip())) for x in env.poll(st.version, labels, sup.DEFAULT_LABEL))
+    assert all(x == gr.skip() for x in env.poll(st.version, labels, sup.DEFAULT_LABEL))
 
 
 def test_stop_keeps_the_last_finished_epoch(env):
