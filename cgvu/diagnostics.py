@@ -16,9 +16,9 @@ from cgvu.skeleton import forward_kinematics
 
 
 def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon: int = 200,
-                 seed: int = 0) -> dict:
-    """Roll the model out for ``horizon`` frames (10 s) from the true start of every ``split``
-    recording (phase 0), with the recording's own speech.
+                 seed: int = 0, stride: int = 100) -> dict:
+    """Roll the model out for ``horizon`` frames (10 s) from the true past poses at every
+    ``stride``-th frame of every ``split`` recording (phase 0), with the recording's own speech.
 
     Returns pose MSE in normalised units over the first 20 frames and over the whole horizon, the
     same for the baseline that holds the true start pose (a model that has learnt nothing about
@@ -30,12 +30,16 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
         raise ValueError(f"no {split} recording has {horizon} frames")
     Fw, P = mc.future_frames, mc.past_frames
     sil = model.norm.silence_mel
-    a = np.stack([np.concatenate([model.norm.mel(s.mel[:horizon]), np.repeat(sil[None], Fw - 1, 0)]) for s in seqs])
-    w = np.stack([np.concatenate([s.word_feats[:horizon], np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)])
-                  for s in seqs])
-    nat = np.stack([model.norm.pose(s.pose[:horizon]) for s in seqs])  # (B, T, D)
-    past = np.repeat(nat[:, :1], P, axis=1)
-    gum = gumbel_noise((len(seqs), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
+    # every window of `horizon` frames starting at a multiple of `stride` frames in each recording
+    wins = [(s, t0) for s in seqs for t0 in range(0, s.n_frames - horizon + 1, stride)]
+    a = np.stack([np.concatenate([model.norm.mel(s.mel[t0:t0 + horizon]), np.repeat(sil[None], Fw - 1, 0)])
+                  for s, t0 in wins])
+    w = np.stack([np.concatenate([s.word_feats[t0:t0 + horizon], np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)])
+                  for s, t0 in wins])
+    nat = np.stack([model.norm.pose(s.pose[t0:t0 + horizon]) for s, t0 in wins])  # (B, T, D)
+    past = np.stack([model.norm.pose(s.pose[max(0, t0 - P):t0]) if t0 >= P else np.repeat(nat[k, :1], P, axis=0)
+                     for k, (s, t0) in enumerate(wins)])
+    gum = gumbel_noise((len(wins), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
     with torch.inference_mode():
         pred, _ = model.generator.rollout(torch.as_tensor(a, dtype=torch.float32), torch.as_tensor(w, dtype=torch.float32),
                                           torch.as_tensor(past, dtype=torch.float32), horizon,
@@ -46,9 +50,9 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
     for poses in (pred, nat):
         raw = model.norm.pose_inv(poses.astype(np.float64))
         root, rot = model.codec.decode(raw)
-        pos = np.stack([forward_kinematics(model.skeleton, root[b], rot[b]) for b in range(len(seqs))])
+        pos = np.stack([forward_kinematics(model.skeleton, root[b], rot[b]) for b in range(len(wins))])
         speeds.append(np.linalg.norm(np.diff(pos, axis=1), axis=-1).mean())
-    hold = (nat - nat[:, :1]) ** 2  # baseline: hold the true start pose for the whole horizon
-    return {"recordings": len(seqs), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
+    hold = (nat - past[:, -1:]) ** 2  # baseline: hold the last true pose for the whole horizon
+    return {"recordings": len(seqs), "windows": len(wins), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
             "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1]),
             "hold_mse_first_20": float(hold[:, :20].mean()), "hold_mse_horizon": float(hold.mean())}

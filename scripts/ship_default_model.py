@@ -131,13 +131,13 @@ joint speed {fr_default['speed_ratio']:.2f} x natural.
 ## Ablations (paper Fig. 4) and the anti-drift measurement
 Each condition trained with the same short budget (25 epochs of 20 steps, `scripts/train_ablations.sh`),
 same data and seed. Columns: epochs, final validation MSE (20-frame rollout), free-running 10 s
-rollouts on the validation recordings (MSE over the first 20 and all 200 frames, mean joint speed
-relative to natural motion).
+rollouts from the true past at every 5th second of the validation recordings ({fr_default['windows']} windows;
+MSE over the first 20 and all 200 frames, mean joint speed relative to natural motion).
 
 | run | condition | epochs | val MSE | MSE 20 | MSE 200 | speed ratio |
 |---|---|---|---|---|---|---|
 {chr(10).join(abl_rows)}
-| baseline | hold the true start pose (no motion at all) | - | - | {fr_default['hold_mse_first_20']:.3f} | {fr_default['hold_mse_horizon']:.3f} | 0.00 |
+| baseline | hold the last true pose (no motion at all) | - | - | {fr_default['hold_mse_first_20']:.3f} | {fr_default['hold_mse_horizon']:.3f} | 0.00 |
 
 MSE rewards the mean of the possible motions, so a stochastic gesture model is not expected to
 beat holding still on it; the speed ratio shows whether motion is alive (1 = as fast as natural)
