@@ -150,6 +150,9 @@ def _add_evaluate(sub):
     p.add_argument("--ablations", nargs="*", default=[], metavar="NAME=CKPT", help="extra models to compare")
     p.add_argument("--samples", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="feature/FGD/classifier cache (default CORPUS/.cgvu_cache; use for read-only corpora)")
+    p.add_argument("--quick", action="store_true", help="at most 2 recordings and short FGD training (smoke test)")
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_evaluate)
 
@@ -157,8 +160,11 @@ def _add_evaluate(sub):
 def cmd_evaluate(a) -> int:
     from cgvu.evaluate import evaluate
 
-    report = evaluate(a.corpus, a.out, checkpoint=a.checkpoint, split=a.split, samples=a.samples, seed=a.seed,
-                      ablations=dict(s.split("=", 1) for s in a.ablations))
+    bad = [s for s in a.ablations if "=" not in s]
+    if bad:
+        raise ValueError(f"--ablations takes NAME=CHECKPOINT, got {bad[0]!r}")
+    evaluate(a.corpus, a.out, checkpoint=a.checkpoint, split=a.split, samples=a.samples, seed=a.seed,
+             ablations=dict(s.split("=", 1) for s in a.ablations), quick=a.quick, cache_dir=a.cache_dir)
     print((Path(a.out) / "report.md").read_text())
     return 0
 

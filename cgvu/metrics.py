@@ -163,8 +163,9 @@ def joint_speeds(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 # Default speed bins (cm/s): 60 bins of 5 cm/s on [0, 300); speeds >= 300 cm/s count in the last
-# bin. 300 cm/s is above the fastest wrist motion in the SeG takes (~210 cm/s at 20 fps); 5 cm/s
-# keeps the histograms of pooled test sets (thousands of frames) well filled.
+# bin. 300 cm/s covers all but the fastest bursts of SeG wrist motion (natural test wrists peak near
+# 680 cm/s at 20 fps, but only ~0.2 % of wrist frames exceed 300 cm/s); 5 cm/s keeps the
+# histograms of pooled test sets (thousands of frames) well filled.
 SPEED_BIN_EDGES_CM_S = np.arange(0.0, 300.0 + 1e-9, 5.0)
 
 

@@ -15,6 +15,7 @@ to the 6D rotations and root offset before Gram-Schmidt re-orthonormalisation.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -229,7 +230,7 @@ class Pipeline:
         past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
         a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
-        with torch.inference_mode():
+        with torch.inference_mode(), _one_thread():
             poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, temperature,
                                                 gumbel=gumbel if mc.use_states else None, force=force)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
@@ -243,6 +244,19 @@ class Pipeline:
             samples.append(Sample(motion, alphas[s].numpy().transpose(1, 0, 2).astype(np.float32), positions[s], raw[s]))
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force))
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """Run the rollout on one intra-op thread. Its matrices are small (batch <= 8) and sequential:
+    a second thread gains nothing on an idle machine and costs 3-4x when the cores are busy
+    (measured: 60 s x 4 samples in 1.6-2.1 s on one thread, 6.7-7.2 s on two, load average 3)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:
