@@ -12,7 +12,7 @@ Conditions (rows of the report; GENEA 2020's practice):
   acceleration, speed histograms, FGD, L1 diversity) gives *exactly* N's value: such a metric
   cannot judge appropriateness, and the report says so. The speech side is cropped to the
   overlap of the two recordings (onsets after the motion's last frame and segments ending after
-  it are dropped).
+  it are dropped; :data:`SEGMENT_END_TOLERANCE`).
 - ``static``: the training mean pose (mean pose vector, re-orthonormalised by the pose codec)
   held for every frame of each recording; a deterministic system, so its ``samples`` draws are
   identical (pairwise diversity 0).
@@ -32,7 +32,9 @@ hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.metrics.upper_bo
 - FGD for windows of 30 and 60 frames, encoders trained once on the training split's natural
   motion (phase 0) and cached as ``CACHE/fgd_w{30,60}-<key>.pt``, the key a hash of the training
   clips and the training settings;
-- beat consistency (BEAT): pooled over all audio onsets of the split;
+- beat consistency (BEAT): pooled over all audio onsets of the split; beside it the motion-beat
+  rate (beats per second and joint), because jittery motion has beats everywhere and so scores
+  high against any speech;
 - pairwise diversity between the draws for the same speech (model conditions and static), and
   L1 diversity across the split;
 - semantic appropriateness: a gesture-label classifier trained on the training split's labelled
@@ -86,6 +88,9 @@ TOP_K = 5
 CLF_FRAMES = 16  # classifier: segments resampled to this many frames (~0.25 s apart for a 4 s segment)
 CLF_C = 1.0  # inverse L2 strength of the logistic regression (chosen on the SeG validation split)
 CLF_MIN_FRAMES = 4  # shorter segments (< 0.2 s) are dropped
+SEGMENT_END_TOLERANCE = 2  # frames: a segment ending this little after its clip is cut at the clip's end
+#                           (the manifest's end times are rounded to frames and a natural clip is
+#                           min(audio, motion) frames long: 24 SeG-built segments overshoot by 1 frame)
 CLF_FORMAT = "cgvu-gesture-clf-1"
 EQUAL_RTOL = 1e-9  # N and M values this close are "equal" (M's motion-only metrics are N's exactly)
 
@@ -110,6 +115,7 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("fgd_w30", "FGD 30", "{:.2f}", "lower"),
     MetricSpec("fgd_w60", "FGD 60", "{:.2f}", "lower"),
     MetricSpec("beat_consistency", "beat cons.", "{:.3f}", "close to N"),
+    MetricSpec("motion_beat_rate", "motion beats/s", "{:.2f}", "close to N"),
     MetricSpec("pairwise_diversity", "div. pairs (cm)", "{:.2f}", "higher (0 = deterministic)"),
     MetricSpec("l1_diversity", "L1 div. (cm)", "{:.2f}", "close to N"),
     MetricSpec("semantic_top1", "sem. top-1", "{:.3f}", "higher (N = ceiling)"),
@@ -118,7 +124,8 @@ METRICS: tuple[MetricSpec, ...] = (
 METRIC_KEYS = tuple(m.key for m in METRICS)
 # metrics that look at the motion alone, never at the speech it is paired with: N == M by construction
 MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
-               "hellinger_upper_body", "fgd_w30", "fgd_w60", "pairwise_diversity", "l1_diversity")
+               "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "pairwise_diversity",
+               "l1_diversity")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,15 +332,24 @@ def _beat(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech], jo
     return (total / n if n else None), n
 
 
+def _cut(clip: np.ndarray, a: int, b: int) -> np.ndarray | None:
+    """Frames [a, b) of a clip; None if the segment ends more than SEGMENT_END_TOLERANCE frames
+    after the clip (or keeps fewer than CLF_MIN_FRAMES frames)."""
+    if b > len(clip) + SEGMENT_END_TOLERANCE or min(b, len(clip)) - a < CLF_MIN_FRAMES:
+        return None
+    return clip[a:b]
+
+
 def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech],
               clf: GestureClassifier) -> tuple[float | None, float | None, int]:
     """Top-1 / top-K accuracy of the classifier on the speech's labelled segments cut from the
-    clips (segments ending after a clip's last frame are dropped); (top1, topk, n_segments)."""
+    clips (see :func:`_cut` for the segments dropped); (top1, topk, n_segments)."""
     cuts, labels = [], []
     for clip, s in zip(draw, speech_of):
         for a, b, label in speech[s].segments:
-            if b <= len(clip):
-                cuts.append(clip[a:b])
+            cut = _cut(clip, a, b)
+            if cut is not None:
+                cuts.append(cut)
                 labels.append(label)
     if not cuts:
         return None, None, 0
@@ -383,6 +399,8 @@ def _draw_metrics(draw: list[np.ndarray], speech_of: list[int], ref: _Reference)
     for w in FGD_WINDOWS:
         row[f"fgd_w{w}"] = _fgd(ref.encoders[w], draw, ref.nat_feats[w]) if w in ref.encoders else None
     row["beat_consistency"], row["_onsets"] = _beat(draw, speech_of, ref.speech, ref.speed_joints)
+    n_beats = sum(int(metrics.motion_beats(c[:, ref.speed_joints]).sum()) for c in draw)
+    row["motion_beat_rate"] = n_beats / (sum(len(c) for c in draw) / FPS) / len(ref.speed_joints)
     row["l1_diversity"] = metrics.l1_diversity(draw)
     row["_segments"] = 0
     if ref.clf is not None:
@@ -546,8 +564,9 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         cuts, labels = [], []
         for r in train_recs:
             for a, b, label in _segments_of(manifest, r.stem):
-                if b <= len(train_nat[r.stem]):
-                    cuts.append(train_nat[r.stem][a:b])
+                cut = _cut(train_nat[r.stem], a, b)
+                if cut is not None:
+                    cuts.append(cut)
                     labels.append(label)
         test_labels = [lab for s in speech for _, _, lab in s.segments]
         if len(set(labels)) < 2 or not test_labels:
@@ -695,6 +714,19 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
     return "\n".join(lines) + "\n"
 
 
+_MODEL_COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9")  # tab10 without its grey (C7)
+
+
+def _color(names: list[str], name: str) -> str:
+    """N black, M and static grey, the models the tab10 colours in their order."""
+    if name == "N":
+        return "black"
+    if name in ("M", "static"):
+        return "grey"
+    models = [n for n in names if n not in BUILTIN]
+    return _MODEL_COLORS[models.index(name) % len(_MODEL_COLORS)]
+
+
 def _save_png(fig, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
@@ -719,13 +751,14 @@ def _plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_
     fig = Figure(figsize=(11, 4.2))
     for ax, joints, title in ((fig.add_subplot(1, 2, 1), wrists, "wrists"),
                               (fig.add_subplot(1, 2, 2), speed_joints, "upper body (no Hips)")):
-        for k, cond in enumerate(conditions):
+        names = [c.name for c in conditions]
+        for cond in conditions:
             if cond.name == "M":
                 continue  # M's motion is N's: the same histogram
             h = _pooled_histogram([c for d in cond.draws for c in d], joints)
             style = "-" if cond.kind != "static" else ":"
             ax.step(centres, np.maximum(h, 1e-5), where="mid", linestyle=style, lw=2.2 if cond.name == "N" else 1.3,
-                    color="black" if cond.name == "N" else f"C{k}", label=cond.name)
+                    color=_color(names, cond.name), label=cond.name)
         ax.set_yscale("log")
         ax.set_ylim(1e-5, 1.0)
         ax.set_xlabel("speed (cm/s); the last bin holds all faster frames")
@@ -749,7 +782,7 @@ def _plot_metrics(report: dict, path: Path) -> Path:
         ax = fig.add_subplot(1, len(keys), i + 1)
         vals = [c["metrics"].get(key) for c in report["conditions"]]
         ax.bar(range(len(names)), [np.nan if v is None else v for v in vals],
-               color=["black" if n == "N" else "grey" if n in ("M", "static") else f"C{j}" for j, n in enumerate(names)])
+               color=[_color(names, n) for n in names])
         ax.set_xticks(range(len(names)))
         ax.set_xticklabels(names, rotation=60, ha="right", fontsize=8)
         ax.set_title(header[key], fontsize=10)

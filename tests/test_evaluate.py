@@ -13,7 +13,7 @@ from cgvu import evaluate as E
 
 SPLITS = {"train": [f"Recording_{k:03d}" for k in range(1, 7)], "val": [], "test": ["Recording_007", "Recording_008"]}
 MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
-               "hellinger_upper_body", "fgd_w30", "fgd_w60", "l1_diversity")
+               "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "l1_diversity")
 
 
 def _copy_corpus(src: Path, dst: Path, splits: dict | None, manifest: list | None) -> Path:
@@ -93,14 +93,14 @@ def test_natural_motion_is_its_own_reference(run1):
     assert n["hellinger_upper_body"] == pytest.approx(0.0, abs=1e-6)
     assert n["fgd_w30"] == pytest.approx(0.0, abs=1e-3) and n["fgd_w60"] == pytest.approx(0.0, abs=1e-3)
     assert n["pairwise_diversity"] is None  # one natural take per speech
-    assert n["jerk"] > 100 and n["l1_diversity"] > 0.5
+    assert n["jerk"] > 100 and n["l1_diversity"] > 0.5 and n["motion_beat_rate"] > 0.05
 
 
 def test_static_pose_has_no_motion_and_no_diversity(run1):
     s, n = _metrics(run1[0], "static"), _metrics(run1[0], "N")
     assert s["jerk"] == pytest.approx(0.0, abs=1e-6) and s["acceleration"] == pytest.approx(0.0, abs=1e-6)
     assert s["pairwise_diversity"] == 0.0 and s["l1_diversity"] == pytest.approx(0.0, abs=1e-9)
-    assert s["beat_consistency"] == 0.0  # no motion beats at all
+    assert s["beat_consistency"] == 0.0 and s["motion_beat_rate"] == 0.0  # no motion beats at all
     assert s["hellinger_wrists"] > 0.5  # every frame in the zero-speed bin
     assert s["fgd_w30"] > n["fgd_w30"]
 
