@@ -237,11 +237,11 @@ class Pipeline:
         raw = smooth(raw)
         root, rot = m.codec.decode(raw)
         positions = np.stack([forward_kinematics(m.skeleton, root[s], rot[s]) for s in range(S)])
-        timings["generation"] = time.perf_counter() - t
         samples = []
         for s in range(S):
             motion = m.codec.to_motion(raw[s], fps=audio.FPS)
             samples.append(Sample(motion, alphas[s].numpy().transpose(1, 0, 2).astype(np.float32), positions[s], raw[s]))
+        timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force))
 

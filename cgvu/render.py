@@ -53,7 +53,8 @@ _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/ri
     1: (0.20, 0.44, 0.82),
 }
 _SUPERSAMPLE = 1.5       # render this much larger per axis, then shrink (anti-aliasing) ...
-_SUPERSAMPLE_PIXELS = 1.2e6  # ... unless that would render more pixels than this
+_SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than this (one 480x480 view
+                             # is supersampled; several views are not, so N samples cost about one)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _CRF_QUALITY = 6         # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
 
