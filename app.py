@@ -15,18 +15,18 @@ import contextlib
 import logging
 import os
 import random
+import shutil
 import time
 from pathlib import Path
 
 os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"  # before gradio is imported: no telemetry
 
 import gradio as gr  # noqa: E402
+import numpy as np  # noqa: E402
 
 from cgvu import app_support as sup  # noqa: E402
 from cgvu import paths  # noqa: E402
 from cgvu.pipeline import MAX_SAMPLES, ForceState, Pipeline, load_model  # noqa: E402
-
-log = logging.getLogger("cgvu.app")
 
 EXAMPLES_DIR = paths.ASSETS / "examples"
 SOURCES = ("GENEA-layout folder under the data root", "uploaded zip of a GENEA-layout corpus",
@@ -87,8 +87,8 @@ class CgvuApp:
             folder = sup.new_request_dir(self.settings, "card")
             md, curve, figures = sup.model_card(self.settings, label, folder)
         except ValueError as e:
-            return f"*{e}*", None, []
-        return md, (str(curve) if curve else None), figures
+            return f"*{e}*", None, gr.update(value=[], visible=False)
+        return md, (str(curve) if curve else None), gr.update(value=figures, visible=bool(figures))
 
     # -- generation ----------------------------------------------------------------------------
     @staticmethod
@@ -100,7 +100,7 @@ class CgvuApp:
         """Generate; yields the BVH files and words first, then each rendered video as it is done.
 
         Outputs: BVH files, zip, result.json, words table, words note, timings table, side-by-side
-        video, wrists picture, 8 videos, 8 heatmaps."""
+        video, wrists picture, 8 videos, 8 heatmaps, then the 8 sample rows' visibility (not in the API)."""
         t_click = time.perf_counter()
         with user_errors():
             req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature)
@@ -115,14 +115,15 @@ class CgvuApp:
         bvhs = [str(folder / n) for n in summary["samples"]]
         note = f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, " \
                f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}."
-        videos = [gr.update(value=None, visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
-        heatmaps = [gr.update(value=None, visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
+        videos = [None] * MAX_SAMPLES
+        heatmaps = [None] * MAX_SAMPLES
+        rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
         out = {"zip": None, "sbs": gr.update(value=None, visible=bool(render) and S > 1),
                "wrists": gr.update(value=None, visible=bool(render))}
 
         def emit():
             return (bvhs, out["zip"], summary, sup.words_rows(result), note, sup.timing_rows(result.timings_s),
-                    out["sbs"], out["wrists"], *videos, *heatmaps)
+                    out["sbs"], out["wrists"], *videos, *heatmaps, *rows)
 
         result.timings_s["first_result"] = time.perf_counter() - t_click
         yield emit()
@@ -132,8 +133,8 @@ class CgvuApp:
             renders = {"videos": [], "heatmaps": []}
             for k in range(1, S + 1):
                 progress(0.5 + 0.4 * (k - 1) / S, desc=f"rendering sample {k}/{S}")
-                heatmaps[k - 1] = gr.update(value=str(sup.render_heatmap(result, k, folder)), visible=True)
-                videos[k - 1] = gr.update(value=str(sup.render_sample_video(result, k, folder)), visible=True)
+                heatmaps[k - 1] = str(sup.render_heatmap(result, k, folder))
+                videos[k - 1] = str(sup.render_sample_video(result, k, folder))
                 renders["videos"].append(f"sample_{k}.mp4")
                 renders["heatmaps"].append(f"states_sample_{k}.png")
                 if k == 1:
@@ -157,13 +158,17 @@ class CgvuApp:
               progress=gr.Progress()):
         """Sample 1 with and without a forced state, same seed: a side-by-side video (unforced left,
         forced right), both heatmaps, the forced BVH and a note on how much the motion changed."""
-        import numpy as np
-
         with user_errors():
             if not module or not state:
                 raise sup.AppError("pick the module and the state to force (the model needs states)")
             try:
-                force = ForceState(int(module) - 1, int(state) - 1, float(start_s), float(end_s))
+                mod, st = int(module), int(state)
+            except (TypeError, ValueError):
+                raise sup.AppError(f"module and state are whole numbers counted from 1, got {module!r}, {state!r}") from None
+            if mod < 1 or st < 1:
+                raise sup.AppError(f"module and state are counted from 1, got {mod}, {st}")
+            try:
+                force = ForceState(mod - 1, st - 1, float(start_s), float(end_s))
             except (TypeError, ValueError):
                 raise sup.AppError("the forced range needs a start and an end time in seconds") from None
             req = sup.make_request(self.settings, audio, text, transcript, model, seed, 1, temperature)
@@ -179,8 +184,9 @@ class CgvuApp:
         progress(0.45, desc="rendering the comparison")
         video = sup.render_side_by_side(plain, root, labels=["unforced", f"forced M{module} S{state}"],
                                         name="unforced_vs_forced.mp4", samples=[plain.samples[0], forced.samples[0]])
-        h0 = sup.render_heatmap(plain, 1, root / "unforced")
-        h1 = sup.render_heatmap(forced, 1, root / "forced")
+        h0 = sup.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
+        h1 = sup.render_heatmap(forced, 1, root / "forced",
+                                title=f"state selection, sample 1, module {module} forced to state {state}")
         d = np.linalg.norm(plain.samples[0].positions - forced.samples[0].positions, axis=-1).mean(-1)  # (T,) cm
         changed = np.flatnonzero(d > 1e-3)
         a = forced.samples[0].alpha[force.module]  # (T, K)
@@ -224,9 +230,7 @@ class CgvuApp:
                     corpus = sup.corpus_in(dest)
                     desc = sup.check_corpus(corpus)
                 except ValueError:
-                    import shutil
-
-                    shutil.rmtree(dest, ignore_errors=True)
+                    shutil.rmtree(dest, ignore_errors=True)  # a refused upload leaves nothing behind
                     raise
                 plan = sup.TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"uploaded, in uploads/{dest.name}: {desc}")
             elif source == SOURCES[2]:
@@ -252,9 +256,9 @@ class CgvuApp:
         if st.version == last_version:
             return (gr.skip(),) * 8
         plot = None
-        if st.rows:
-            folder = self.settings.work_dir / "training" / st.run
-            plot = str(sup.loss_plot(st.rows, folder / f"curves_{len(st.rows)}.png", f"{st.run}: training curves"))
+        if st.rows:  # drawn once per finished epoch, whatever the number of sessions polling
+            path = self.settings.work_dir / "training" / st.run / f"curves_{len(st.rows)}.png"
+            plot = str(path if path.is_file() else sup.loss_plot(st.rows, path, f"{st.run}: training curves"))
         labels = self.model_labels()
         picker = gr.skip() if labels == known_models else self.model_update(current_model)
         return (sup.status_markdown(st), plot if plot else gr.skip(), sup.loss_table(st.rows), picker,
@@ -278,76 +282,89 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
             with gr.Tab("Generate", id="generate"):
                 with gr.Row():
                     with gr.Column(scale=1, min_width=320):
-                        audio = gr.Audio(sources=["upload", "microphone"], type="filepath", label="Speech")
+                        audio = gr.Audio(sources=["upload", "microphone"], type="filepath", label="Speech", elem_id="speech")
                         text = gr.Textbox(label="Words spoken (optional: aligned to the speech)", lines=2,
-                                          placeholder="leave empty to use a transcript file or speech recognition")
+                                          placeholder="leave empty to use a transcript file or speech recognition",
+                                          elem_id="text")
                         transcript = gr.File(label="...or a timed transcript (GENEA JSON or TextGrid)",
-                                             file_types=[".json", ".TextGrid", ".textgrid"], type="filepath")
+                                             file_types=[".json", ".TextGrid", ".textgrid"], type="filepath",
+                                             height=140, elem_id="transcript")
                         with gr.Row():
+                            # custom values pass gradio's check so that API callers can name a model trained
+                            # after launch; the handlers accept only names in the registry (sup.model_path)
                             model = gr.Dropdown(labels, value=labels[0] if labels else None, label="Model",
-                                                scale=4, elem_id="model-picker")
+                                                scale=4, elem_id="model-picker", allow_custom_value=True)
                             refresh = gr.Button("Refresh", size="sm", scale=1)
                         temperature = gr.Slider(0.1, 3.0, value=0.5, step=0.05, label="Temperature",
-                                                info="Gumbel temperature of the state sampling (lower: sharper)")
+                                                info="Gumbel temperature of the state sampling (lower: sharper)",
+                                                elem_id="temperature")
                         with gr.Row():
-                            seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3)
+                            seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3, elem_id="seed")
                             new_seed = gr.Button("New seed", size="sm", scale=1)
-                        samples = gr.Slider(1, MAX_SAMPLES, value=3, step=1, label="Number of samples")
-                        render = gr.Checkbox(True, label="Render videos and pictures")
+                        samples = gr.Slider(1, MAX_SAMPLES, value=3, step=1, label="Number of samples", elem_id="samples")
+                        render = gr.Checkbox(True, label="Render videos and pictures", elem_id="render")
                         go = gr.Button("Generate", variant="primary")
                         examples = _examples()
                         if examples:
                             gr.Examples(examples, inputs=[audio, text], label="Example speech (espeak-ng)",
                                         cache_examples=False)
                     with gr.Column(scale=2):
-                        words_note = gr.Markdown("")
+                        words_note = gr.Markdown("", label="Words note", elem_id="words-note")
+                        with gr.Row():
+                            bvh_files = gr.File(label="BVH per sample", file_count="multiple", elem_id="bvh-files",
+                                                interactive=False, scale=2)
+                            zip_file = gr.File(label="Everything (zip)", elem_id="zip-file", interactive=False,
+                                               scale=1)
                         sbs = gr.Video(label="All samples side by side", visible=False, elem_id="side-by-side")
-                        videos, heatmaps = [], []
+                        videos, heatmaps, sample_rows = [], [], []
                         for k in range(MAX_SAMPLES):
-                            with gr.Row(elem_classes="sample-row"):
-                                videos.append(gr.Video(label=f"Sample {k + 1}", visible=False, scale=1,
-                                                       elem_id=f"video-{k + 1}"))
-                                heatmaps.append(gr.Image(label=f"States, sample {k + 1}", visible=False, scale=2,
-                                                         type="filepath", elem_id=f"heatmap-{k + 1}"))
+                            with gr.Row(elem_classes="sample-row", visible=False) as row:
+                                videos.append(gr.Video(label=f"Sample {k + 1}", scale=1, elem_id=f"video-{k + 1}"))
+                                heatmaps.append(gr.Image(label=f"States, sample {k + 1}", scale=2, type="filepath",
+                                                         elem_id=f"heatmap-{k + 1}"))
+                            sample_rows.append(row)
                         wrists = gr.Image(label="Wrist trajectories", visible=False, type="filepath",
                                           elem_id="wrists")
                         with gr.Row():
-                            bvh_files = gr.File(label="BVH per sample", file_count="multiple", elem_id="bvh-files")
-                            zip_file = gr.File(label="Everything (zip)", elem_id="zip-file")
-                        with gr.Row():
                             words = gr.Dataframe(headers=["word", "start (s)", "end (s)"], label="Words",
-                                                 interactive=False, max_height=300)
+                                                 interactive=False, max_height=300, elem_id="words")
                             timings = gr.Dataframe(headers=["stage", "seconds"], label="Time per stage",
-                                                   interactive=False)
+                                                   interactive=False, elem_id="timings")
                         with gr.Accordion("result.json", open=False):
                             summary = gr.JSON(label="result.json")
                 with gr.Accordion("Steer a state: force it and regenerate sample 1 with the same seed", open=False):
                     with gr.Row():
-                        module = gr.Dropdown([], label="Module", elem_id="steer-module")
-                        state = gr.Dropdown([], label="State", elem_id="steer-state")
-                        start_s = gr.Number(0.5, label="From (s)", minimum=0)
-                        end_s = gr.Number(2.5, label="To (s)", minimum=0)
+                        # choices follow the picked model; custom values let API callers name any (checked)
+                        module = gr.Dropdown([], label="Module", elem_id="steer-module", allow_custom_value=True)
+                        state = gr.Dropdown([], label="State", elem_id="steer-state", allow_custom_value=True)
+                        start_s = gr.Number(0.5, label="From (s)", minimum=0, elem_id="steer-from")
+                        end_s = gr.Number(2.5, label="To (s)", minimum=0, elem_id="steer-to")
                         steer_go = gr.Button("Force and regenerate", variant="primary")
-                    steer_info = gr.Markdown("")
+                    steer_info = gr.Markdown("", label="Model states")
+                    gr.Markdown("Sample 1: **unforced** (left) and **forced** (right), same seed")
                     with gr.Row():
-                        compare = gr.Video(label="Sample 1: unforced (left) vs forced (right)", elem_id="compare")
+                        compare = gr.Video(label="unforced vs forced", show_label=False, elem_id="compare")
                         forced_bvh = gr.File(label="Forced sample BVH", elem_id="forced-bvh")
                     with gr.Row():
                         heat_plain = gr.Image(label="States, unforced", type="filepath", elem_id="heat-unforced")
                         heat_forced = gr.Image(label="States, forced", type="filepath", elem_id="heat-forced")
-                    steer_note = gr.Markdown("", elem_id="steer-note")
+                    steer_note = gr.Markdown("", label="Steering note", elem_id="steer-note")
 
             with gr.Tab("Train", id="train"):
                 gr.Markdown(f"Corpora are read from the data root `{settings.data_root}` only. Trained models "
                             f"go to `{settings.models_dir}` and appear in the Generate tab's model picker.")
-                source = gr.Radio(list(SOURCES), value=SOURCES[0], label="Corpus")
-                with gr.Row():
-                    corpus_folder = gr.Dropdown(sup.list_corpora(settings.data_root), label="Corpus folder",
-                                                allow_custom_value=True, elem_id="corpus-folder")
-                    seg_folder = gr.Dropdown(sup.list_seg_folders(settings.data_root), label="SeG folder",
-                                             allow_custom_value=True)
-                    corpus_zip = gr.File(label="Corpus zip", file_types=[".zip"], type="filepath")
-                    refresh_corpora = gr.Button("Refresh folders", size="sm")
+                source = gr.Radio(list(SOURCES), value=SOURCES[0], label="Corpus", elem_id="source")
+                with gr.Row(equal_height=True):
+                    corpus_folder = gr.Dropdown(sup.list_corpora(settings.data_root), label="Corpus folder "
+                                                "(relative to the data root)", allow_custom_value=True,
+                                                elem_id="corpus-folder", scale=3)
+                    seg_folder = gr.Dropdown(sup.list_seg_folders(settings.data_root), label="SeG folder (with bvh/ and "
+                                             "SeG_list.xlsx)", allow_custom_value=True, visible=False, elem_id="seg-folder",
+                                             scale=3)
+                    corpus_zip = gr.File(label="Corpus zip (Audio/, Motion/, Transcripts/, splits.json)",
+                                         file_types=[".zip"], type="filepath", visible=False, height=120,
+                                         elem_id="corpus-zip", scale=3)
+                    refresh_corpora = gr.Button("Refresh folders", size="sm", scale=1)
                 with gr.Row():
                     epochs = gr.Number(10, precision=0, minimum=1, label="Epochs", elem_id="epochs")
                     batch_size = gr.Number(64, precision=0, minimum=1, label="Batch size", elem_id="batch-size")
@@ -370,7 +387,8 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                 with gr.Row():
                     start = gr.Button("Start training", variant="primary")
                     stop = gr.Button("Stop", variant="stop", interactive=False)
-                train_status = gr.Markdown(sup.status_markdown(app.trainer.snapshot()), elem_id="train-status")
+                train_status = gr.Markdown(sup.status_markdown(app.trainer.snapshot()), label="Training status",
+                                           elem_id="train-status")
                 loss_img = gr.Image(label="Training curves", type="filepath", elem_id="loss-plot")
                 loss_df = gr.Dataframe(headers=list(sup.LOSS_COLUMNS), label="Losses per epoch", interactive=False)
                 timer = gr.Timer(1.0)
@@ -378,22 +396,27 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                 known = gr.State(labels)
 
             with gr.Tab("Model", id="model"):
+                card_curve = gr.Image(label="Training curves (from the checkpoint)", type="filepath",
+                                      elem_id="card-curve")
                 card_md = gr.Markdown("", elem_id="model-card")
-                card_curve = gr.Image(label="Training curves", type="filepath")
-                card_figs = gr.Gallery(label="Figures of the model card", columns=2, height="auto")
+                card_figs = gr.Gallery(label="Figures of the model card", columns=1, height="auto", object_fit="contain",
+                                       visible=False, elem_id="card-figures")
 
         gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render]
-        gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps]
+        gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps,
+                       *sample_rows]
         go.click(app.generate, gen_inputs, gen_outputs, api_name="generate", concurrency_limit=settings.generate_concurrency,
                  concurrency_id="generate")
         new_seed.click(app.new_seed, None, seed, api_name="new_seed", queue=False)
         steer_go.click(app.steer, [audio, text, transcript, model, seed, temperature, module, state, start_s, end_s],
                        [compare, heat_plain, heat_forced, forced_bvh, steer_note], api_name="steer",
-                       concurrency_id="generate")
+                       concurrency_limit=settings.generate_concurrency, concurrency_id="generate")  # a group takes its lowest limit
         refresh.click(app.model_update, model, model, api_visibility="private", queue=False)
         model.change(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
         model.change(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")
         refresh_corpora.click(app.corpus_updates, None, [corpus_folder, seg_folder], api_visibility="private")
+        source.change(lambda src: [gr.update(visible=src == s) for s in SOURCES], source,
+                      [corpus_folder, corpus_zip, seg_folder], api_visibility="private", queue=False)
         start.click(app.start_training, [source, corpus_folder, corpus_zip, seg_folder, epochs, batch_size, lr_g, lr_d,
                                          train_seed, activation, use_states, residual, use_gan, hidden, steps, rollout,
                                          run_name], train_status, api_name="start_training")
@@ -421,6 +444,7 @@ if __name__ == "__main__":
     import threading
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    sup.limit_malloc_arenas(2)  # before the worker threads start (see its docstring)
     _settings = demo.cgvu.settings
     threading.Thread(target=sup.warm_up, args=(_settings.checkpoint,), daemon=True).start()
     demo.launch(**launch_options(_settings))

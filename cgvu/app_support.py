@@ -311,12 +311,12 @@ def write_core(result, folder: Path) -> dict:
     return write_outputs(result, folder, render=False)
 
 
-def render_heatmap(result, k: int, folder: Path) -> Path:
+def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Path:
     """State heatmap of sample ``k`` (1-based), as the pipeline draws it."""
     from cgvu import plots
 
     return plots.state_heatmaps(result.samples[k - 1].alpha, result.words, result.fps,
-                                folder / f"states_sample_{k}.png", title=f"state selection, sample {k}")
+                                folder / f"states_sample_{k}.png", title=title or f"state selection, sample {k}")
 
 
 def render_sample_video(result, k: int, folder: Path) -> Path:
@@ -369,7 +369,8 @@ def words_rows(result) -> list[list]:
 
 def timing_rows(timings: dict) -> list[list]:
     names = {"load": "load model", "alignment": "word timings", "features": "speech features",
-             "generation": "sampling", "export": "BVH export", "render": "rendering"}
+             "generation": "sampling", "export": "BVH export", "render": "rendering",
+             "first_result": "click to first result", "first_video": "click to first video", "total": "total"}
     return [[names.get(k, k), round(float(v), 3)] for k, v in timings.items()]
 
 
@@ -659,7 +660,10 @@ class TrainingManager:
             if not self._state.running:
                 return False
             self._stop.set()
-            self._state.message = "stopping after the current step ..."
+            self._state.message = {
+                "building corpus": "stopping when the corpus build ends (it cannot be interrupted) ...",
+                "preprocessing": "stopping when preprocessing ends (it cannot be interrupted; training will not start) ...",
+            }.get(self._state.phase, "stopping after the current step ...")
             self._state.version += 1
             return True
 
@@ -745,7 +749,7 @@ def status_markdown(st: JobState) -> str:
         lines.append(st.message)
     if st.started:
         end = st.finished or time.time()
-        lines.append(f"{end - st.started:.0f} s")
+        lines.append(f"{end - st.started:.0f} s {'so far' if st.running else 'in all'}")
     return "  \n".join(lines)
 
 
@@ -773,6 +777,17 @@ _IMAGE_RE = re.compile(r"!\[([^\]]*)\]\(([^)\s]+)\)")
 def _table(d: dict) -> str:
     rows = "\n".join(f"| `{k}` | {v} |" for k, v in d.items())
     return "| setting | value |\n|---|---|\n" + rows
+
+
+def _two_tables(model: dict, train: dict) -> str:
+    """The model and train settings side by side in one four-column table."""
+    m, t = list(model.items()), list(train.items())
+    rows = []
+    for i in range(max(len(m), len(t))):
+        a = f"`model.{m[i][0]}` | {m[i][1]}" if i < len(m) else " | "
+        b = f"`train.{t[i][0]}` | {t[i][1]}" if i < len(t) else " | "
+        rows.append(f"| {a} | {b} |")
+    return "| model setting | value | training setting | value |\n|---|---|---|---|\n" + "\n".join(rows)
 
 
 def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, Path | None, list[tuple[str, str]]]:
@@ -807,9 +822,8 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
     if hist:
         last = hist[-1]
         lines += ["", "### Curves", f"Last epoch {last.get('epoch')}: train MSE {last.get('train_mse', float('nan')):.4f}, "
-                  f"validation MSE {last.get('val_mse', float('nan')):.4f}."]
-    lines += ["", "### Config", "", _table({f"model.{k}": v for k, v in cfg.model.__dict__.items()}),
-              "", _table({f"train.{k}": v for k, v in cfg.train.__dict__.items()})]
+                  f"validation MSE {last.get('val_mse', float('nan')):.4f} (the curves are drawn above)."]
+    lines += ["", "### Config", "", _two_tables(cfg.model.__dict__, cfg.train.__dict__)]
     figures = []
     card = model_card_path(path)
     if card is not None:
@@ -825,10 +839,35 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
     else:
         from cgvu import train as train_mod
 
-        decisions = train_mod.__doc__.split("Decisions", 1)[-1].split("Reproducibility", 1)[0]
-        lines += ["", "### Decisions (from cgvu.train)", "", "Decisions" + decisions.strip()]
+        # the training module's docstring lists them: "Decisions where ... :\n* ...\n* ...\n\nReproducibility"
+        decisions = train_mod.__doc__.split("Decisions", 1)[-1].split(":", 1)[-1].split("Reproducibility", 1)[0]
+        lines += ["", "### Decisions where the paper is silent or ambiguous (from cgvu.train)", "", decisions.strip()]
     curve = loss_plot(hist, out_dir / "curves.png", f"{label}: training curves") if hist else None
     return "\n".join(lines), curve, figures
+
+
+# ----------------------------------------------------------------------------------------------
+# Process set-up
+# ----------------------------------------------------------------------------------------------
+M_ARENA_MAX = -8  # glibc <malloc.h>
+
+
+def limit_malloc_arenas(n: int = 2) -> bool:
+    """Cap glibc's malloc arenas (like MALLOC_ARENA_MAX=n). Gradio runs each request in a worker
+    thread and glibc gives threads arenas of their own (up to 8 per core), each keeping its high-water
+    mark: measured here, the app's resident memory after ten 10 s requests fell from ~1.7 GB to
+    ~1.16 GB with 2 arenas, at no measurable cost in speed. False where it does not apply (no glibc)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        return bool(libc.mallopt(M_ARENA_MAX, int(n)))
+    except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to cap
+        return False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -852,10 +891,14 @@ def warm_up(checkpoint: Path | None) -> float:
             with RENDER_LOCK:
                 render.render_frame_png(pos[0], m.skeleton.parents, Path(tmp) / "warm.png")
     text.encode_words(["hello", "world"])
-    rng = np.random.default_rng(0)
-    y = (0.1 * rng.standard_normal(audio.SAMPLE_RATE)).astype(np.float32)
+    from cgvu import tts
+
+    try:
+        y = tts.synthesize("hello world", tts.Voice("en-us"))
+    except tts.TTSError:  # no espeak-ng: the aligner warms up on the first request instead
+        return time.perf_counter() - t
     audio.log_mel(y)
-    align.word_timings(y, audio.SAMPLE_RATE, text="hello")
+    align.word_timings(y, audio.SAMPLE_RATE, text="hello world")
     return time.perf_counter() - t
 
 

@@ -55,7 +55,7 @@ def gen_args(speech_clip):
 def outputs(yielded) -> dict:
     names = ["bvh", "zip", "summary", "words", "note", "timings", "sbs", "wrists"]
     d = dict(zip(names, yielded[:8]))
-    d["videos"], d["heatmaps"] = yielded[8:16], yielded[16:24]
+    d["videos"], d["heatmaps"], d["rows"] = yielded[8:16], yielded[16:24], yielded[24:32]
     return d
 
 
@@ -64,15 +64,15 @@ def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip)
     ys = drain(env.generate(**gen_args, render=True))
     first, last = outputs(ys[0]), outputs(ys[-1])
     assert len(ys) == 4  # BVH and words; sample 1; sample 2; side by side, wrists and zip
-    assert first["zip"] is None and all(v["value"] is None for v in first["videos"])
-    assert [v["visible"] for v in first["videos"]] == [True, True] + [False] * 6
+    assert first["zip"] is None and list(first["videos"]) == [None] * 8 and list(first["heatmaps"]) == [None] * 8
+    assert [r["visible"] for r in first["rows"]] == [True, True] + [False] * 6
     n = audio.n_frames(len(audio.load(speech_clip[0])))
     assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
     for p in last["bvh"]:
         assert bvh.read(p).n_frames == n
     for k in range(2):
-        assert Path(last["videos"][k]["value"]).stat().st_size > 1000
-        assert Path(last["heatmaps"][k]["value"]).stat().st_size > 1000
+        assert Path(last["videos"][k]).stat().st_size > 1000
+        assert Path(last["heatmaps"][k]).stat().st_size > 1000
     assert Path(last["sbs"]["value"]).is_file() and Path(last["wrists"]["value"]).is_file()
     s = last["summary"]
     assert s["words_source"] == "aligned" and s["seed"] == 3 and s["n_samples"] == 2
@@ -96,7 +96,7 @@ def test_generate_without_render_is_deterministic_per_seed(env, gen_args):
     assert Path(a["bvh"][0]).parent != Path(b["bvh"][0]).parent  # a fresh folder per request
     assert Path(a["bvh"][0]).read_bytes() == Path(b["bvh"][0]).read_bytes()
     assert Path(a["bvh"][0]).read_bytes() != Path(c["bvh"][0]).read_bytes()
-    assert a["videos"][0]["visible"] is False and a["wrists"]["visible"] is False
+    assert a["rows"][0]["visible"] is False and a["wrists"]["visible"] is False
 
 
 def test_words_from_a_transcript_and_from_nothing(env, gen_args, tiny_corpus):
@@ -105,6 +105,41 @@ def test_words_from_a_transcript_and_from_nothing(env, gen_args, tiny_corpus):
     assert given["summary"]["words_source"] == "given" and "Recording_001.json" in given["note"]
     heard = outputs(drain(env.generate(**{**gen_args, "text": None}, render=False))[-1])
     assert heard["summary"]["words_source"] == "recognised"
+
+
+def test_text_that_does_not_match_the_speech_is_estimated_with_a_note(env, gen_args):
+    out = outputs(drain(env.generate(**{**gen_args, "text": "the weather will be sunny tomorrow afternoon"},
+                                     render=False))[-1])
+    assert out["summary"]["words_source"] == "estimated" and "alignment failed" in out["note"]
+    assert [w[0] for w in out["words"]][:2] == ["the", "weather"]
+
+
+def test_a_textgrid_transcript_gives_given_words(env, gen_args, tiny_corpus, tmp_path):
+    from cgvu import words
+
+    ws = words.read_genea_json(tiny_corpus / "Transcripts" / "Recording_001.json")
+    tg = words.write_textgrid(tmp_path / "words.TextGrid", ws, duration_s=5.5)
+    out = outputs(drain(env.generate(**{**gen_args, "text": "", "transcript": str(tg)}, render=False))[-1])
+    assert out["summary"]["words_source"] == "given" and [w[0] for w in out["words"]] == [w.word for w in ws]
+
+
+def test_without_any_model_generation_says_so(tmp_path, gen_args):
+    none = app_module.CgvuApp(sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m",
+                                                        data_root=tmp_path / "d", work_dir=tmp_path / "w"))
+    assert none.model_labels() == []
+    with pytest.raises(gr.Error, match="no model is available"):
+        drain(none.generate(**{**gen_args, "model": None}, render=False))
+    assert none.card(None)[0].startswith("*no model is available")
+
+
+def test_warm_up_loads_what_the_first_request_needs(env):
+    assert sup.warm_up(env.settings.checkpoint) > 0
+
+
+def test_malloc_arenas_can_be_capped():
+    import platform
+
+    assert sup.limit_malloc_arenas(2) is (platform.libc_ver()[0] == "glibc")
 
 
 def test_new_seed_is_a_valid_seed(env):
@@ -200,6 +235,8 @@ def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
     ("1", "1", 2.0, 1.0, "empty"),
     ("1", "1", 60.0, 61.0, "after the speech ends"),
     ("1", "1", None, 1.0, "start and an end"),
+    ("x", "1", 0.5, 1.0, "whole numbers"),
+    ("0", "1", 0.5, 1.0, "counted from 1"),
 ])
 def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, message):
     with pytest.raises(gr.Error, match=message):
@@ -466,8 +503,9 @@ def test_training_from_a_seg_folder_builds_the_corpus_first(env, seg_dir):
 # ---------------------------------------------------------------------------------------------- model card
 def test_model_card_from_the_checkpoint_and_a_card_file(env, tmp_path, tiny_model):
     md, curve, figures = env.card(sup.DEFAULT_LABEL)
-    assert "Training data" in md and "model.hidden" in md and "License" in md and "Decisions" in md
-    assert Path(curve).is_file() and figures == []
+    assert "Training data" in md and "model.hidden" in md and "License" in md and "Decisions where" in md
+    assert "batch-mean" in md  # the decisions of cgvu.train, for a model without a card file
+    assert Path(curve).is_file() and figures == {"__type__": "update", "value": [], "visible": False}
     run = env.settings.models_dir / "carded"
     run.mkdir(parents=True)
     shutil.copyfile(tiny_model, run / "model.pt")
@@ -475,7 +513,9 @@ def test_model_card_from_the_checkpoint_and_a_card_file(env, tmp_path, tiny_mode
     (run / "MODEL_CARD.md").write_text("# My card\n\nDecided things.\n\n![the curve](fig.png)\n![gone](../../etc/x.png)\n")
     md, curve, figures = env.card("carded")
     assert "Decided things." in md and "(figure: the curve, shown below)" in md
-    assert len(figures) == 1 and figures[0][1] == "the curve" and Path(figures[0][0]).is_relative_to(env.settings.work_dir)
+    figs = figures["value"]
+    assert figures["visible"] and len(figs) == 1 and figs[0][1] == "the curve"
+    assert Path(figs[0][0]).is_relative_to(env.settings.work_dir)
     assert env.card("nope")[0].startswith("*unknown model")
 
 
@@ -487,6 +527,11 @@ def test_app_is_built_at_import_with_safe_launch_options(env):
     assert opts["server_name"] == "127.0.0.1" and opts["share"] is False and opts["allowed_paths"] == []
     assert opts["max_file_size"] == "200mb"
     assert str(env.settings.data_root.resolve()) in opts["blocked_paths"]
+    speech = next(b for b in demo.blocks.values() if getattr(b, "elem_id", None) == "speech")
+    assert speech.sources == ["upload", "microphone"] and speech.type == "filepath"
     api = {d.api_name for d in demo.fns.values() if d.api_visibility == "public"}
     assert {"generate", "steer", "new_seed", "start_training", "stop_training"} <= api
+    group = [d for d in demo.fns.values() if d.concurrency_id == "generate"]
+    assert sorted(d.api_name for d in group) == ["generate", "steer"]
+    assert all(d.concurrency_limit == env.settings.generate_concurrency == 3 for d in group)  # the group takes its lowest
     assert demo.analytics_enabled is False and isinstance(app_module.demo, gr.Blocks)

@@ -1,0 +1,230 @@
+"""The app in a real headless Chromium (Playwright + Debian's /usr/bin/chromium): generate from an
+uploaded speech file, see the videos and heatmaps, download a BVH, steer a state, train a tiny model
+and generate with it. Screenshots go to test-artifacts/ (git-ignored)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import tempfile
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
+os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--no-first-run", "--disable-sync", "--disable-quic"]
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, tiny_model, tiny_corpus):
+    import app as app_module
+    from cgvu import app_support as sup
+
+    base = tmp_path_factory.mktemp("browser")
+    shutil.copytree(tiny_corpus, base / "data" / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
+    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=base / "data",
+                                        work_dir=base / "work")
+    demo = app_module.build_app(settings)
+    port = free_port()
+    demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
+    try:
+        yield f"http://127.0.0.1:{port}/", demo
+    finally:
+        demo.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(f"{CHROMIUM} not found (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, server):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
+    pg = ctx.new_page()
+    pg.set_default_timeout(120_000)
+    pg.goto(server[0])
+    pg.get_by_role("button", name="Generate", exact=True).wait_for()
+    yield pg
+    ctx.close()
+
+
+def shot(page, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def fill_number(page, elem_id: str, value) -> None:
+    box = page.locator(f"#{elem_id} input[type=number]").first
+    box.fill(str(value))
+    box.press("Tab")
+
+
+def pick(page, elem_id: str, option: str) -> None:
+    """Choose ``option`` in a gr.Dropdown by typing it and clicking the listed option."""
+    box = page.locator(f"#{elem_id} input").first
+    box.click()
+    box.fill(option)
+    page.locator(f"#{elem_id}").get_by_role("option", name=option, exact=True).click()
+
+
+def video_ready(page, selector: str, timeout_ms: float = 180_000) -> dict:
+    """Wait until the <video> under ``selector`` has loaded its metadata; return its size and length."""
+    page.wait_for_function(f"""() => {{ const v = document.querySelector({selector!r} + ' video');
+                                       return v && v.readyState >= 1 && v.duration > 0; }}""", timeout=timeout_ms)
+    return page.evaluate(f"""() => {{ const v = document.querySelector({selector!r} + ' video');
+                                     return {{w: v.videoWidth, h: v.videoHeight, d: v.duration, src: v.currentSrc}}; }}""")
+
+
+def image_ready(page, selector: str, timeout_ms: float = 180_000) -> dict:
+    page.wait_for_function(f"""() => {{ const i = document.querySelector({selector!r} + ' img');
+                                       return i && i.complete && i.naturalWidth > 0; }}""", timeout=timeout_ms)
+    return page.evaluate(f"""() => {{ const i = document.querySelector({selector!r} + ' img');
+                                     return {{w: i.naturalWidth, h: i.naturalHeight}}; }}""")
+
+
+def generate(page, wav: Path, text: str, seed: int, samples: int) -> None:
+    page.locator("#speech input[type=file]").set_input_files(str(wav))
+    page.locator("#speech [data-testid^=waveform]").first.wait_for()
+    page.locator("#text textarea").fill(text)
+    fill_number(page, "seed", seed)
+    fill_number(page, "samples", samples)
+    page.get_by_role("button", name="Generate", exact=True).click()
+
+
+def download_bvh(page, name: str, dest: Path):
+    from cgvu import bvh
+
+    link = page.locator(f"#bvh-files a[download='{name}']").first
+    link.wait_for()
+    with page.expect_download() as dl:
+        link.click()
+    path = dest / name
+    dl.value.save_as(str(path))
+    return bvh.read(path)
+
+
+def test_generate_see_videos_and_heatmaps_download_a_bvh(page, speech_clip, tmp_path):
+    from cgvu import audio
+
+    wav, text = speech_clip
+    page.get_by_role("button", name="Generate", exact=True).click()  # no speech yet: a readable error
+    page.get_by_text("no speech given").first.wait_for()
+    shot(page, "error_no_speech")
+    generate(page, wav, text, seed=5, samples=2)  # ... and the app stays usable
+    for k in (1, 2):
+        v = video_ready(page, f"#video-{k}")
+        assert v["w"] >= 200 and v["h"] >= 200 and v["d"] > 3
+        assert image_ready(page, f"#heatmap-{k}")["w"] > 400
+    assert not page.locator("#video-3").is_visible()
+    sbs = video_ready(page, "#side-by-side")
+    assert sbs["w"] > sbs["h"]  # two views next to each other
+    image_ready(page, "#wrists")
+    page.locator("#zip-file a[download='cgvu_result.zip']").wait_for()
+    n = audio.n_frames(len(audio.load(wav)))
+    motion = download_bvh(page, "sample_2.bvh", tmp_path)
+    assert motion.n_frames == n and abs(motion.frame_time - 0.05) < 1e-9
+    words = page.locator("text=aligned").first
+    assert words.is_visible()
+    shot(page, "generate")
+
+
+def test_force_a_state_and_see_a_different_sample(page, speech_clip, tmp_path):
+    wav, text = speech_clip
+    generate(page, wav, text, seed=5, samples=1)
+    video_ready(page, "#video-1")
+    page.get_by_text("Steer a state").click()
+    pick(page, "steer-module", "2")
+    pick(page, "steer-state", "4")
+    fill_number(page, "steer-from", 1.0)
+    fill_number(page, "steer-to", 3.0)
+    page.get_by_role("button", name="Force and regenerate").click()
+    v = video_ready(page, "#compare")
+    assert v["w"] > v["h"]
+    image_ready(page, "#heat-unforced")
+    image_ready(page, "#heat-forced")
+    note = page.locator("#steer-note")
+    note.get_by_text("differs from").wait_for()
+    assert "module 2 to state 4" in note.inner_text()
+    page.locator("#forced-bvh a[download='sample_1.bvh']").wait_for()
+    page.locator("#compare").scroll_into_view_if_needed()
+    shot(page, "steer")
+
+
+def test_train_a_tiny_model_watch_it_and_generate_with_it(page, server, speech_clip, tmp_path):
+    from app import SOURCES
+    from cgvu import app_support as sup
+    from cgvu import checkpoint
+
+    page.get_by_role("tab", name="Train").click()
+    page.get_by_label(SOURCES[1]).check()  # the zip upload replaces the folder picker ...
+    page.locator("#corpus-zip").wait_for()
+    assert not page.locator("#corpus-folder").is_visible()
+    page.get_by_label(SOURCES[0]).check()  # ... and back
+    pick(page, "corpus-folder", "tiny")
+    fill_number(page, "epochs", 2)
+    fill_number(page, "batch-size", 8)
+    page.get_by_text("Advanced").click()
+    fill_number(page, "hidden", 32)
+    fill_number(page, "steps", 3)
+    fill_number(page, "rollout", 10)
+    page.locator("#run-name textarea, #run-name input").first.fill("browser")
+    page.get_by_role("button", name="Start training").click()
+    status = page.locator("#train-status")
+    status.get_by_text("browser-").wait_for()
+    status.get_by_text("finished 2 epochs").wait_for(timeout=300_000)
+    image_ready(page, "#loss-plot")
+    shot(page, "train")
+
+    page.get_by_role("tab", name="Generate").click()
+    picker = page.locator("#model-picker input").first
+    picker.click()
+    option = page.get_by_role("option").filter(has_text="browser-")
+    option.first.wait_for()
+    name = option.first.inner_text().strip()
+    option.first.click()
+    page.locator("#render input").uncheck()
+    generate(page, speech_clip[0], speech_clip[1], seed=1, samples=1)
+    motion = download_bvh(page, "sample_1.bvh", tmp_path)
+    assert motion.n_frames > 50
+    app = server[1].cgvu
+    newest = max((app.settings.work_dir / "outputs").glob("*-gen-*/result/result.json"), key=lambda p: p.stat().st_mtime)
+    used = json.loads(newest.read_text())["checkpoint"]
+    assert used == str(sup.model_path(app.settings, name)) and name in used
+    assert checkpoint.load(used).config.model.hidden == 32
+    page.get_by_role("tab", name="Model").click()
+    page.locator("#model-card").get_by_text(name).first.wait_for()
+    page.locator("#card-curve").scroll_into_view_if_needed()  # images load lazily, when in view
+    assert image_ready(page, "#card-curve")["w"] > 800
+    page.locator("#model-card").scroll_into_view_if_needed()
+    shot(page, "model_card")
+
+
+def test_an_example_fills_the_speech_and_its_text(page):
+    from cgvu import paths
+
+    text = (paths.ASSETS / "examples" / "turn_around.txt").read_text().strip()
+    page.get_by_text("turn_around.wav").first.click()
+    page.locator("#speech [data-testid^=waveform]").first.wait_for()
+    page.wait_for_function(f"() => document.querySelector('#text textarea').value === {text!r}")
