@@ -855,8 +855,9 @@ M_ARENA_MAX = -8  # glibc <malloc.h>
 def limit_malloc_arenas(n: int = 2) -> bool:
     """Cap glibc's malloc arenas (like MALLOC_ARENA_MAX=n). Gradio runs each request in a worker
     thread and glibc gives threads arenas of their own (up to 8 per core), each keeping its high-water
-    mark: measured here, the app's resident memory after ten 10 s requests fell from ~1.7 GB to
-    ~1.16 GB with 2 arenas, at no measurable cost in speed. False where it does not apply (no glibc)."""
+    mark. Measured on 2 cores: resident memory after five browser requests of 10 s speech (3 samples,
+    renders) 1.43 GB without the cap (and still growing: 1.75 GB after nine), 1.21 GB with 2 arenas,
+    at no measurable cost in speed. False where it does not apply (no glibc)."""
     import ctypes
     import ctypes.util
 

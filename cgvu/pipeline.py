@@ -6,7 +6,9 @@
 Sampling: all samples are drawn in one batch, autoregressively, for exactly as many frames as the
 speech lasts at 20 fps (``cgvu.audio.n_frames``), starting from the training data's start pose.
 Sample ``k`` draws its Gumbel noise from its own ``torch.Generator`` seeded with (seed, k), so the
-same inputs and seed give byte-identical files and sample 1 does not change when more are asked for.
+same inputs and seed give byte-identical files, and sample 1 gets the same noise however many
+samples are asked for (its output still differs slightly: batched float rounding, ~1e-7, grows
+over an autoregressive rollout).
 
 Post-processing (paper eq. 11, decision): the printed smoothing weights sum to 1.5, which would
 scale every pose by 1.5; we read the equation as a symmetric 3-tap temporal average normalised to
