@@ -1,4 +1,4 @@
-"""Figures: wrist trajectories (the paper's Fig. 3), SRRFC state-selection heatmaps, loss curves.
+"""Figures: wrist trajectories (the paper's Fig. 3), SRRFC state-selection heatmaps, training curves.
 
 Matplotlib through its object API on the Agg canvas (``matplotlib.figure.Figure``), never
 ``pyplot``: no global backend switch, no figure left open, safe in a server. Every function
@@ -213,68 +213,14 @@ def _read_rows(rows) -> list[dict]:
     return [dict(r) for r in rows]
 
 
-def loss_curves(rows, path, title: str | None = None) -> Path:
-    """Training curves: every numeric column against ``epoch``.
-
-    rows: a list of dicts or the path of a CSV, with an ``epoch`` column and e.g. ``train_loss``,
-    ``val_loss``; columns named ``*loss*`` share the left panel (log scale when all positive and
-    spanning over 10x), any other numeric columns (learning rate, metrics) go to a right panel.
-    Empty cells are gaps.
-    """
-    table = _read_rows(rows)
-    if not table:
-        raise ValueError("no rows to plot")
-    if "epoch" not in table[0]:
-        raise ValueError(f"rows need an 'epoch' column, got columns {list(table[0])}")
-
-    def num(v):
-        if v is None or (isinstance(v, str) and not v.strip()):
-            return np.nan
-        try:
-            return float(v)
-        except (TypeError, ValueError):
-            return None
-
-    epoch = np.array([num(r.get("epoch")) for r in table], dtype=float)
-    series: dict[str, np.ndarray] = {}
-    for col in table[0]:
-        if col == "epoch":
-            continue
-        vals = [num(r.get(col)) for r in table]
-        if any(v is None for v in vals):
-            continue  # a text column
-        arr = np.array(vals, dtype=float)
-        if np.isfinite(arr).any():
-            series[col] = arr
-    if not series:
-        raise ValueError(f"no numeric columns besides 'epoch' in {list(table[0])}")
-    losses = {k: v for k, v in series.items() if "loss" in k.lower()}
-    others = {k: v for k, v in series.items() if k not in losses}
-    groups = [g for g in (losses, others) if g]
-    fig = Figure(figsize=(6.5 * len(groups), 4.2))
-    axes = np.atleast_1d(fig.subplots(1, len(groups)))
-    for ax, group, label in zip(axes, groups, ("loss" if losses else "value", "value")):
-        for name, v in group.items():
-            ok = np.isfinite(v) & np.isfinite(epoch)
-            ax.plot(epoch[ok], v[ok], marker="o" if ok.sum() < 30 else None, ms=3, label=name)
-        finite = np.concatenate([v[np.isfinite(v)] for v in group.values()])
-        if finite.size and finite.min() > 0 and finite.max() / finite.min() > 10:
-            ax.set_yscale("log")
-        ax.set(xlabel="epoch", ylabel=label)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.set_layout_engine("constrained")
-    return _save(fig, path)
-
-
 def training_curves(rows, path, title: str | None = None) -> Path:
     """The columns of cgvu's ``losses.csv`` in four panels: MSE (train and validation), the state
     entropy, the GAN losses, and the schedules (temperature, scheduled-sampling probability)."""
     table = _read_rows(rows)
     if not table:
         raise ValueError("no rows to plot")
+    if "epoch" not in table[0]:
+        raise ValueError(f"rows need an 'epoch' column, got columns {list(table[0])}")
     epoch = np.array([float(r["epoch"]) for r in table])
 
     def col(name):

@@ -100,19 +100,20 @@ def test_state_heatmaps_rejects_bad_input(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_loss_curves_from_rows_and_csv(tmp_path):
-    rows = [{"epoch": e, "train_loss": 5 * 0.9 ** e, "val_loss": 5 * 0.92 ** e + 0.2, "lr": 1e-3}
-            for e in range(30)]
-    check_png(plots.loss_curves(rows, tmp_path / "rows.png", title="training"))
-    csv_path = tmp_path / "log.csv"
+def test_training_curves_and_run_comparison_from_rows_and_csv(tmp_path):
+    rows = [{"epoch": e, "train_mse": 0.9 ** e, "val_mse": 0.92 ** e + 0.2, "entropy": 1.5, "d_loss": 1.2,
+             "g_adv": 0.9, "temperature": 3 * 0.9 ** e, "sched_sampling": 0.01 * e} for e in range(1, 31)]
+    check_png(plots.training_curves(rows, tmp_path / "rows.png", title="training"))
+    csv_path = tmp_path / "losses.csv"
     with open(csv_path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss", "note"])
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
-        for e in range(5):
-            w.writerow({"epoch": e, "train_loss": 1 / (e + 1), "val_loss": "" if e % 2 else 1.2 / (e + 1),
-                        "note": "ok"})
-    check_png(plots.loss_curves(csv_path, tmp_path / "csv.png"))
+        w.writerows(rows)
+    check_png(plots.training_curves(csv_path, tmp_path / "csv.png"))
+    check_png(plots.loss_curves_compare({"a": csv_path, "b": rows[:10]}, tmp_path / "cmp.png"))
     with pytest.raises(ValueError, match="epoch"):
-        plots.loss_curves([{"step": 1, "loss": 2.0}], tmp_path / "x.png")
+        plots.training_curves([{"step": 1, "loss": 2.0}], tmp_path / "x.png")
     with pytest.raises(ValueError, match="no rows"):
-        plots.loss_curves([], tmp_path / "x.png")
+        plots.training_curves([], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="no column"):
+        plots.loss_curves_compare({"a": [{"epoch": 1, "x": 2}]}, tmp_path / "x.png")
