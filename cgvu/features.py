@@ -7,7 +7,7 @@ Per recording (cached, keyed by the SHA-1 of its files and the feature settings)
     root, rot  the motion at 20 fps: root position (T, 3) and local rotations (T, J, 3, 3), for each
                phase-shifted copy (60 -> 20 fps keeps every 3rd frame; the training split also uses
                phases 1 and 2 as augmentation, StyleGestures' practice)
-Per corpus (cached, keyed by all recording keys and the split): the word PCA fitted on the training
+Per corpus (cached in ``corpus-<key>.npz``, keyed by all recording keys and the split): the word PCA fitted on the training
 split's words, the normalisation statistics of mel and pose on the training split, and the start
 pose (the mean first frame of the training recordings) from which generation starts.
 
@@ -189,11 +189,19 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
     if not train:
         raise ValueError(f"{corpus_dir}: the training split is empty")
 
-    # corpus-level statistics (train split only)
-    word_train = np.concatenate([raw[r]["word_vecs"] for r in train])
-    pca = text.WordPCA.fit(word_train, settings.pca_dims)
-    root_all = np.concatenate([raw[r][k] for r in train for k in raw[r] if k.startswith("root_")])
-    codec = PoseCodec(skeleton, root_all.mean(axis=0).astype(np.float64))
+    # corpus-level statistics (train split only), cached under a key of every recording's key and
+    # the split, so a changed recording, setting or split recomputes them
+    corpus_key = hashlib.sha1(json.dumps([[r, raw[r]["key"], split_of.get(r)] for r in sorted(raw)]).encode()).hexdigest()[:16]
+    stats_path = cache / f"corpus-{corpus_key}.npz"
+    cached = dict(np.load(stats_path, allow_pickle=False)) if stats_path.is_file() else None
+    if cached is not None:
+        pca = text.WordPCA(cached["pca_mean"], cached["pca_components"])
+        codec = PoseCodec(skeleton, cached["root_mean"].astype(np.float64))
+    else:
+        word_train = np.concatenate([raw[r]["word_vecs"] for r in train])
+        pca = text.WordPCA.fit(word_train, settings.pca_dims)
+        root_all = np.concatenate([raw[r][k] for r in train for k in raw[r] if k.startswith("root_")])
+        codec = PoseCodec(skeleton, root_all.mean(axis=0).astype(np.float64))
 
     sequences = []
     for rec in corpus.recordings:
@@ -211,12 +219,20 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
             sequences.append(Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T],
                                       wf, pose[:T], words, wj["source"]))
     tr = [s for s in sequences if s.split == "train"]
-    mel_all = np.concatenate([s.mel for s in tr])
-    pose_all = np.concatenate([s.pose for s in tr])
-    pose_std = pose_all.std(axis=0)
-    pose_std[:3] = np.maximum(pose_std[:3], STD_FLOOR_ROOT_CM)
-    pose_std[3:] = np.maximum(pose_std[3:], STD_FLOOR_6D)
-    norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std)
-    start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
+    if cached is not None:
+        norm = Normalizer.from_arrays(cached)
+        start_pose = cached["start_pose"]
+    else:
+        mel_all = np.concatenate([s.mel for s in tr])
+        pose_all = np.concatenate([s.pose for s in tr])
+        pose_std = pose_all.std(axis=0)
+        pose_std[:3] = np.maximum(pose_std[:3], STD_FLOOR_ROOT_CM)
+        pose_std[3:] = np.maximum(pose_std[3:], STD_FLOOR_6D)
+        norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std)
+        start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
+        with atomic_path(stats_path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, pca_mean=pca.mean, pca_components=pca.components, root_mean=codec.root_mean,
+                         start_pose=start_pose, **norm.to_arrays())
     assert start_pose.shape == (pose_dim(skeleton),)
     return FeatureSet(settings, skeleton, codec, pca, norm, start_pose, sequences)

@@ -97,3 +97,16 @@ def test_pca_refuses_vectors_of_another_model():
     assert pca.transform(np.zeros((3, 384), np.float32)).shape == (3, 32)
     with pytest.raises(ValueError, match="different BERT"):
         pca.transform(np.zeros((3, 768), np.float32))
+
+
+def test_corpus_statistics_are_cached_and_reused(tiny_corpus, tmp_path, monkeypatch):
+    import shutil
+
+    corpus = tmp_path / "c"
+    shutil.copytree(tiny_corpus, corpus, ignore=shutil.ignore_patterns(".cgvu_cache"))
+    first = preprocess(corpus, progress=False)
+    assert len(list((corpus / ".cgvu_cache").glob("corpus-*.npz"))) == 1
+    monkeypatch.setattr(features.text.WordPCA, "fit", lambda *a, **k: pytest.fail("PCA refitted"))
+    again = preprocess(corpus, progress=False)
+    assert np.array_equal(first.pca.components, again.pca.components)
+    assert np.array_equal(first.norm.pose_std, again.norm.pose_std) and np.array_equal(first.start_pose, again.start_pose)
