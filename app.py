@@ -131,18 +131,20 @@ class CgvuApp:
         t_render = time.perf_counter()
         if render:
             renders = {"videos": [], "heatmaps": []}
-            for k in range(1, S + 1):
-                progress(0.5 + 0.4 * (k - 1) / S, desc=f"rendering sample {k}/{S}")
+            for k in range(1, S + 1):  # the heatmaps are cheap: show them first
                 heatmaps[k - 1] = str(sup.render_heatmap(result, k, folder))
-                videos[k - 1] = str(sup.render_sample_video(result, k, folder))
-                renders["videos"].append(f"sample_{k}.mp4")
                 renders["heatmaps"].append(f"states_sample_{k}.png")
-                if k == 1:
-                    result.timings_s["first_video"] = time.perf_counter() - t_click
-                yield emit()
+            yield emit()
+            # every sample's video and the side-by-side come from one rendering pass (about half the
+            # time of rendering them one by one), so they appear together
+            progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
+            paths = sup.render_sample_videos(result, folder)
+            for k in range(1, S + 1):
+                videos[k - 1] = str(paths[k - 1])
+                renders["videos"].append(f"sample_{k}.mp4")
+            result.timings_s["first_video"] = time.perf_counter() - t_click
             if S > 1:
-                progress(0.92, desc="rendering the side-by-side video")
-                out["sbs"] = gr.update(value=str(sup.render_side_by_side(result, folder)), visible=True)
+                out["sbs"] = gr.update(value=str(paths[-1]), visible=True)
                 renders["side_by_side"] = "side_by_side.mp4"
             out["wrists"] = gr.update(value=str(sup.render_wrists(result, folder)), visible=True)
             renders["trajectories"] = "wrists.png"

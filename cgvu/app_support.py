@@ -319,14 +319,17 @@ def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Pa
                                 folder / f"states_sample_{k}.png", title=title or f"state selection, sample {k}")
 
 
-def render_sample_video(result, k: int, folder: Path) -> Path:
-    """MP4 of sample ``k`` (1-based) with the speech, as the pipeline renders it."""
+def render_sample_videos(result, folder: Path) -> list[Path]:
+    """Every sample's MP4 (sample_k.mp4) and, for several samples, side_by_side.mp4, in one
+    rendering pass as the pipeline renders them. Returns the sample videos, then the side-by-side."""
     from cgvu import render
 
+    S = len(result.samples)
     with RENDER_LOCK:
-        return render.render_video(result.samples[k - 1].positions, result.model.skeleton.parents,
-                                   folder / f"sample_{k}.mp4", fps=result.fps, audio_path=result.audio_path,
-                                   title=f"sample {k}")
+        return render.render_samples([s.positions for s in result.samples], result.model.skeleton.parents,
+                                     [folder / f"sample_{k}.mp4" for k in range(1, S + 1)],
+                                     side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
+                                     fps=result.fps, audio_path=result.audio_path)
 
 
 def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_side.mp4", samples=None) -> Path:

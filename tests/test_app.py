@@ -63,8 +63,10 @@ def outputs(yielded) -> dict:
 def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip):
     ys = drain(env.generate(**gen_args, render=True))
     first, last = outputs(ys[0]), outputs(ys[-1])
-    assert len(ys) == 4  # BVH and words; sample 1; sample 2; side by side, wrists and zip
+    assert len(ys) == 3  # BVH and words; the heatmaps; the videos (one rendering pass), wrists and zip
     assert first["zip"] is None and list(first["videos"]) == [None] * 8 and list(first["heatmaps"]) == [None] * 8
+    middle = outputs(ys[1])
+    assert all(middle["heatmaps"][:2]) and list(middle["videos"]) == [None] * 8
     assert [r["visible"] for r in first["rows"]] == [True, True] + [False] * 6
     n = audio.n_frames(len(audio.load(speech_clip[0])))
     assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
