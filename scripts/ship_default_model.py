@@ -6,7 +6,6 @@ Usage: .venv/bin/python scripts/ship_default_model.py runs/default runs/ablation
 from __future__ import annotations
 
 import csv
-import json
 import shutil
 import sys
 from pathlib import Path

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import tempfile
 from pathlib import Path
 
@@ -20,31 +19,17 @@ pytestmark = pytest.mark.browser
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--no-first-run", "--disable-sync", "--disable-quic"]
+from tests.app_server import launched_app  # noqa: E402
+
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory, tiny_model, tiny_corpus):
-    import app as app_module
-    from cgvu import app_support as sup
-
     base = tmp_path_factory.mktemp("browser")
     shutil.copytree(tiny_corpus, base / "data" / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
-    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=base / "data",
-                                        work_dir=base / "work")
-    demo = app_module.build_app(settings)
-    port = free_port()
-    demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
-    try:
-        yield f"http://127.0.0.1:{port}/", demo
-    finally:
-        demo.close()
+    with launched_app(base, tiny_model) as (url, demo):
+        yield url, demo
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import tempfile
 import threading
 import zipfile
@@ -18,31 +17,17 @@ os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-
 
 from cgvu import audio, bvh, paths  # noqa: E402
 
+from tests.app_server import free_port, launched_app  # noqa: E402
+
 EXAMPLES = sorted((paths.ASSETS / "examples").glob("*.wav"))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def url(tmp_path_factory, tiny_model):
-    import app as app_module
-    from cgvu import app_support as sup
-
     base = tmp_path_factory.mktemp("client")
     os.environ["CGVU_TEST_CLIENT_MODELS"] = str(base / "models")
-    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=base / "data",
-                                        work_dir=base / "work")
-    demo = app_module.build_app(settings)
-    port = free_port()
-    demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
-    try:
-        yield f"http://127.0.0.1:{port}/"
-    finally:
-        demo.close()
+    with launched_app(base, tiny_model) as (address, _):
+        yield address
 
 
 def client(url):

@@ -62,6 +62,12 @@ def test_fk_golden_ramp_matches_explicit_matrices(golden):
         p_head = p_spine + r_hips @ r_spine @ [0, 5, 0]
         p_arm = p_hips + r_hips @ [3, 8, 0]
         np.testing.assert_allclose(pos[t], [p_hips, p_spine, p_head, p_arm], atol=1e-12)
+        # the leaf rotations show in the End Sites: Head's (0, 2, 0) and LeftArm's (4, 0, 0)
+        r_head = rz(d[9]) @ rx(d[10]) @ ry(d[11])  # ZXY
+        ends = skeleton.forward_kinematics(golden.skeleton, *[x[t:t + 1] for x in skeleton.motion_to_pose(golden)],
+                                           end_sites=True)[0, 4:]
+        np.testing.assert_allclose(ends, [p_head + r_hips @ r_spine @ r_head @ [0, 2, 0],
+                                          p_arm + r_hips @ r_arm @ [4, 0, 0]], atol=1e-12)
 
 
 def test_motion_to_pose_matches_channels(golden):
