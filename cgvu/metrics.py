@@ -23,7 +23,6 @@ training batches only).
 """
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 from pathlib import Path
@@ -37,6 +36,7 @@ from scipy.ndimage import gaussian_filter1d
 from torch import nn
 
 from cgvu.io import atomic_path
+from cgvu.threads import one_torch_thread
 
 FPS = 20  # GENEA 2020 / the paper: all motion at 20 fps
 
@@ -248,21 +248,6 @@ FGD_STD_FLOOR_CM = 1.0  # per-coordinate std floor: the Hips (always 0 in hip-ce
 FGD_FORMAT = "cgvu-fgd-1"
 
 
-@contextlib.contextmanager
-def _one_torch_thread():
-    """Run torch ops on one intra-op thread, then restore the caller's setting.
-
-    The FGD network is tiny: one thread is as fast as several (~9 ms per training step of 64
-    windows), while on a shared, oversubscribed CPU two spinning OpenMP threads measured 35x slower.
-    """
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
-
-
 def clip_windows(clip: np.ndarray, window: int, stride: int | None = None) -> np.ndarray:
     """Windows (N, D, window) float32 of a clip (T, J, 3) flattened per frame (D = 3J), starting at
     frames 0, stride, 2*stride, ... (default stride window // 2); N = 0 if T < window."""
@@ -357,7 +342,7 @@ class FGDEncoder(nn.Module):
             raise ValueError(f"windows must be (N, {self.n_features}, {self.window}), got {tuple(x.shape)}")
         was_training = self.training
         self.eval()
-        with _one_torch_thread():
+        with one_torch_thread():
             out = [self.encode_normalised(self.normalise(x[i:i + batch_size]))
                    for i in range(0, len(x), batch_size)]
         self.train(was_training)
@@ -420,7 +405,7 @@ def train_fgd_autoencoder(clips: Sequence[np.ndarray], window: int, epochs: int 
     x_all = model.normalise(wins)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     model.train()
-    with _one_torch_thread():
+    with one_torch_thread():
         _fit(model, opt, x_all, epochs, batch_size, gen)
     return model.eval()
 

@@ -17,7 +17,6 @@ to the 6D rotations and root offset before Gram-Schmidt re-orthonormalisation.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -34,6 +33,7 @@ from cgvu import audio, bvh, paths, text
 from cgvu.align import WordTiming, word_timings
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.skeleton import forward_kinematics
+from cgvu.threads import one_torch_thread
 from cgvu.words import Word, read_transcript, validate
 
 log = logging.getLogger(__name__)
@@ -232,7 +232,7 @@ class Pipeline:
         past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
         a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
-        with torch.inference_mode(), _one_thread():
+        with torch.inference_mode(), one_torch_thread():
             poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, temperature,
                                                 gumbel=gumbel if mc.use_states else None, force=force)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
@@ -246,19 +246,6 @@ class Pipeline:
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force))
-
-
-@contextlib.contextmanager
-def _one_thread():
-    """Run the rollout on one intra-op thread. Its matrices are small (batch <= 8) and sequential:
-    a second thread gains nothing on an idle machine and costs 3-4x when the cores are busy
-    (measured: 60 s x 4 samples in 1.6-2.1 s on one thread, 6.7-7.2 s on two, load average 3)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:

@@ -345,10 +345,10 @@ def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:
         seqs = [s for s in fs.split(name) if s.phase == 0]
         by_split[name] = {"recordings": len(seqs), "minutes": round(sum(s.n_frames for s in seqs) / fs.settings.fps / 60, 2)}
     info = {"corpus": corpus_dir.name, "splits": by_split}
-    for name in ("build_report.json",):
-        p = corpus_dir / name
-        if p.is_file():
-            info["corpus_build"] = {k: v for k, v in json.loads(p.read_text()).items() if not isinstance(v, (list, dict)) or k == "splits"}
+    report = corpus_dir / "build_report.json"  # written by the corpus builders
+    if report.is_file():
+        info["corpus_build"] = {k: v for k, v in json.loads(report.read_text()).items()
+                                if not isinstance(v, (list, dict)) or k == "splits"}
     return info
 
 
