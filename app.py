@@ -208,11 +208,11 @@ class CgvuApp:
 
     def start_training(self, source, corpus_folder, zip_file, seg_folder, epochs, batch_size, lr_g, lr_d, seed,
                        activation, use_states, residual, use_gan, hidden, steps_per_epoch, rollout, run_name,
-                       progress=gr.Progress()):
+                       configuration="default", progress=gr.Progress()):
         s = self.settings
         with user_errors():
             cfg = sup.training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual,
-                                      use_gan, hidden, steps_per_epoch, rollout)
+                                      use_gan, hidden, steps_per_epoch, rollout, configuration=configuration)
             self.trainer.ensure_idle()
             stamp = time.strftime("%Y%m%d-%H%M%S")
             out_dir = s.models_dir / f"{sup.safe_name(run_name)}-{stamp}"
@@ -367,6 +367,9 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                                          file_types=[".zip"], type="filepath", visible=False, height=120,
                                          elem_id="corpus-zip", scale=3)
                     refresh_corpora = gr.Button("Refresh folders", size="sm", scale=1)
+                configuration = gr.Dropdown(list(sup.CONFIGURATIONS), value="default", elem_id="configuration",
+                                            label="Configuration: the shipped default's recipe, the paper as printed, "
+                                                  "or a Fig. 4 ablation (the settings below apply on top)")
                 with gr.Row():
                     epochs = gr.Number(10, precision=0, minimum=1, label="Epochs", elem_id="epochs")
                     batch_size = gr.Number(64, precision=0, minimum=1, label="Batch size", elem_id="batch-size")
@@ -380,10 +383,10 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                     use_gan = gr.Checkbox(True, label="Discriminator (GAN loss)")
                 with gr.Accordion("Advanced", open=False):
                     with gr.Row():
-                        hidden = gr.Number(384, precision=0, minimum=8, label="Hidden size", elem_id="hidden")
+                        hidden = gr.Number(256, precision=0, minimum=8, label="Hidden size", elem_id="hidden")
                         steps = gr.Number(0, precision=0, minimum=0, label="Steps per epoch (0: one pass over the data)",
                                           elem_id="steps")
-                        rollout = gr.Number(20, precision=0, minimum=10, label="Rollout frames per window",
+                        rollout = gr.Number(10, precision=0, minimum=10, label="Rollout frames per window",
                                             elem_id="rollout")
                         run_name = gr.Textbox("run", label="Run name", elem_id="run-name")
                 with gr.Row():
@@ -421,7 +424,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                       [corpus_folder, corpus_zip, seg_folder], api_visibility="private", queue=False)
         start.click(app.start_training, [source, corpus_folder, corpus_zip, seg_folder, epochs, batch_size, lr_g, lr_d,
                                          train_seed, activation, use_states, residual, use_gan, hidden, steps, rollout,
-                                         run_name], train_status, api_name="start_training")
+                                         run_name, configuration], train_status, api_name="start_training")
         stop.click(app.stop_training, None, train_status, api_name="stop_training", queue=False)
         timer.tick(app.poll, [version, known, model], [train_status, loss_img, loss_df, model, start, stop, version, known],
                    show_progress="hidden", api_visibility="private", concurrency_limit=None)

@@ -41,6 +41,7 @@ from cgvu.words import tokenize
 log = logging.getLogger(__name__)
 
 DEFAULT_LABEL = "default model"
+PAPER_LABEL = "paper model"  # the shipped model of the paper's configuration (cgvu.paths.PAPER_CHECKPOINT)
 ZIP_NAME = "cgvu_result.zip"
 MAX_SEARCH_DEPTH = 3  # folders below the data root searched for corpora (each level lists one folder)
 
@@ -105,11 +106,14 @@ def list_models(settings: AppSettings) -> list[ModelEntry]:
     out = []
     if settings.checkpoint.is_file():
         out.append(ModelEntry(DEFAULT_LABEL, settings.checkpoint, True))
+    paper = paths.PAPER_CHECKPOINT
+    if paper.is_file() and not (settings.checkpoint.is_file() and paper.resolve() == settings.checkpoint.resolve()):
+        out.append(ModelEntry(PAPER_LABEL, paper))
     root = settings.models_dir
     if root.is_dir():
         found = [p for p in root.glob("*.pt") if p.name != "checkpoint.pt"]
         found += list(root.glob("*/model.pt")) + list(root.glob("*/*/model.pt"))
-        seen = {settings.checkpoint.resolve()} if settings.checkpoint.is_file() else set()
+        seen = {e.path.resolve() for e in out}
         rows = []
         for p in found:
             rel = p.relative_to(root)
@@ -140,7 +144,11 @@ def model_path(settings: AppSettings, label: str | None) -> Path:
 
 
 def model_card_path(checkpoint: Path) -> Path | None:
-    """MODEL_CARD.md beside the checkpoint (assets/MODEL_CARD.md for the shipped default model)."""
+    """A shipped model's own card (cgvu.paths.MODEL_CARDS), else MODEL_CARD.md beside the checkpoint."""
+    resolved = checkpoint.resolve()
+    for shipped, card in paths.MODEL_CARDS.items():
+        if shipped.resolve() == resolved:
+            return card if card.is_file() else None
     p = checkpoint.parent / "MODEL_CARD.md"
     return p if p.is_file() else None
 
@@ -533,9 +541,18 @@ def safe_name(text: str, default: str = "run") -> str:
 # ----------------------------------------------------------------------------------------------
 # Training settings
 # ----------------------------------------------------------------------------------------------
+CONFIGURATIONS = {"default": "the shipped default's recipe", "paper": "the paper as printed",
+                  "fc_relu": "Fig. 4: FC-ReLU", "fc_sine": "Fig. 4: FC-sine", "sr_no_residual": "Fig. 4: SR, no residual",
+                  "srrfc": "Fig. 4: SRRFC, no GAN", "srrfc_gan": "Fig. 4: SRRFC + GAN (= paper)"}
+
+
 def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual, use_gan,
-                    hidden=None, steps_per_epoch=None, rollout=None) -> Config:
-    """The Train tab's settings as a Config (AppError naming the bad value)."""
+                    hidden=None, steps_per_epoch=None, rollout=None, configuration="default") -> Config:
+    """The Train tab's settings on top of a named configuration, as a Config (AppError naming the bad value)."""
+    from cgvu.config import PRESETS, preset
+
+    if configuration not in PRESETS:
+        raise AppError(f"configuration must be one of {', '.join(PRESETS)}, got {configuration!r}")
     def whole(name, v, lo, hi):
         try:
             f = float(v)
@@ -569,7 +586,7 @@ def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states
         sets.append(f"train.steps_per_epoch={whole('steps per epoch', steps_per_epoch, 0, 10**7)}")
     if rollout not in (None, ""):
         sets.append(f"train.rollout={whole('rollout frames', rollout, 1, 1000)}")
-    cfg = Config().with_overrides(sets)
+    cfg = preset(configuration).with_overrides(sets)
     if cfg.train.rollout < cfg.model.disc_frames:
         raise AppError(f"rollout frames must be at least {cfg.model.disc_frames} (the discriminator's window), "
                        f"got {cfg.train.rollout}")

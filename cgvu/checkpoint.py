@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from cgvu.bvh import Skeleton
-from cgvu.config import Config
+from cgvu.config import Config, migrate
 from cgvu.features import FeatureSettings, Normalizer
 from cgvu.io import atomic_path
 from cgvu.model import Generator
@@ -33,7 +33,8 @@ from cgvu.representation import PoseCodec, pose_dim
 from cgvu.text import WordPCA
 
 FORMAT = "cgvu-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the paper's SRRFC and sine layers; version 1 files load through config.migrate
+READABLE_VERSIONS = (1, 2)
 
 
 class CheckpointError(ValueError):
@@ -93,17 +94,22 @@ def read_payload(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"{path}: not a loadable cgvu checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, "cgvu-train"):
         raise CheckpointError(f"{path}: not a cgvu checkpoint (no 'format': '{FORMAT}' entry)")
-    if payload.get("format_version") != FORMAT_VERSION:
+    if payload.get("format_version") not in READABLE_VERSIONS:
         raise CheckpointError(f"{path}: checkpoint format version {payload.get('format_version')}, "
                               f"this code reads version {FORMAT_VERSION}; retrain or use a matching cgvu")
     return payload
+
+
+def config_of(payload: dict) -> Config:
+    """The payload's Config, in this code's fields (older format versions are migrated)."""
+    return Config.from_dict(migrate(json.loads(payload["config"]), int(payload["format_version"])))
 
 
 def load(path: str | os.PathLike) -> LoadedModel:
     """Load a model file (or the model inside a training checkpoint) for generation."""
     payload = read_payload(path)
     try:
-        config = Config.from_dict(json.loads(payload["config"]))
+        config = config_of(payload)
         settings = FeatureSettings.from_dict(json.loads(payload["features"]))
         skeleton = Skeleton.from_signature(json.loads(payload["skeleton"]))
         stats = payload["stats"]

@@ -62,12 +62,15 @@ def _add_train(sub):
     p = sub.add_parser("train", help="train a model on a GENEA-layout corpus",
                        description="Train the CGVU generator (and discriminator) on a corpus; preprocesses it first "
                                    "when its cache is missing. Writes OUT/model.pt, checkpoint.pt, losses.csv, "
-                                   "config.json. Settings: --config FILE (JSON like config.json) and --set "
+                                   "config.json. Settings: --config NAME (a named configuration: 'default', the shipped model's, "
+                                   "or 'paper', the paper as printed) or FILE (JSON like config.json), then --set "
                                    "section.key=value (e.g. --set model.activation=relu train.use_gan=false).")
     p.add_argument("corpus", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--epochs", type=int, default=None, help="number of epochs (train.epochs)")
-    p.add_argument("--config", type=Path, default=None, help="JSON config file")
+    p.add_argument("--config", default="default", metavar="NAME|FILE",
+                   help="named configuration (default, paper, or a Fig. 4 ablation) or a JSON config file "
+                        "(default: default)")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override settings")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--cache-dir", type=Path, default=None)
@@ -77,15 +80,20 @@ def _add_train(sub):
 def cmd_train(a) -> int:
     import os
 
-    from cgvu.config import Config
+    from cgvu.config import PRESETS, Config, preset
     from cgvu.train import train
 
-    cfg = Config.from_dict(json.loads(a.config.read_text())) if a.config else Config()
+    if a.config in PRESETS:
+        cfg = preset(a.config)
+    elif Path(a.config).is_file():
+        cfg = Config.from_dict(json.loads(Path(a.config).read_text()))
+    else:
+        raise ValueError(f"--config {a.config!r} is neither a named configuration ({', '.join(PRESETS)}) nor a file")
     overrides = list(a.set)
     if a.epochs is not None:
         overrides.append(f"train.epochs={a.epochs}")
     cfg = cfg.with_overrides(overrides)
-    if a.resume and (a.out / "config.json").is_file() and not a.config:
+    if a.resume and (a.out / "config.json").is_file():
         saved = Config.from_dict(json.loads((a.out / "config.json").read_text()))
         cfg = saved.with_overrides(overrides)
     world = int(os.environ.get("WORLD_SIZE", "1"))

@@ -3,24 +3,32 @@ GENEA 2020) or says why it was chosen where the paper is silent. ``--set key=val
 overrides any field by name (``model.hidden=256``, ``train.epochs=10``)."""
 from __future__ import annotations
 
-import dataclasses
 import json
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """The defaults are the paper's configuration (``preset("paper")``); where the paper is silent
+    the comment says what we chose and why."""
+
     # Windows (paper: "future audio + future words + past poses"; lengths not given; decision):
     past_frames: int = 10  # P: previous poses fed back, 0.5 s at 20 fps
     future_frames: int = 20  # F: audio/word frames t .. t+F-1, 1 s lookahead (gestures lead speech)
-    hidden: int = 384  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
+    hidden: int = 256  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
     n_modules: int = 5  # SRRFC modules (paper sec. 3.2)
     n_states: int = 5  # K learnable states per module (paper sec. 3.2)
     state_init: float = 0.5  # states ~ U[-0.5, 0.5] (paper sec. 3.2)
-    activation: str = "sine"  # "sine" (SIREN, paper) | "relu" (ablation, paper Fig. 4)
-    use_states: bool = True  # ablation: SRRFC states on | off
-    residual: bool = True  # ablation: residual connections on | off
-    omega_0: float = 30.0  # SIREN frequency (Sitzmann et al. 2020, sec. 3.2)
+    activation: str = "sine"  # "sine" (eq. 2) | "relu" (Fig. 4 ablation)
+    use_states: bool = True  # Fig. 4 ablation: off gives the plain FC stack
+    residual: bool = True  # eq. 6 with x_i; off: phi(s_new) (sec. 4.2 "without residual")
+    omega_0: float = 1.0  # sin(omega_0 (W x + b)); eq. 2 is sin(W x + b): 1 (SIREN uses 30)
+    sine_init: str = "torch"  # "torch": PyTorch default init (sec. 4.1) | "siren" (Sitzmann et al.)
+    srrfc_form: str = "paper"  # "paper": eqs. 3-6 | "outer": cgvu 0.1's x + sin(u + s_new) (old checkpoints)
+    noise_hold: int = 1  # frames each Gumbel draw is held; 1: a fresh draw every frame (eq. 4)
+    smoothing: str = "alternate"  # eq. 11 on frames t = 2, 4, 6, ... | "every_frame" | "none"
+    temperature_mode: str = "gumbel"  # sampling: "gumbel" (eq. 4) | "categorical" (cgvu.model.selection_args)
     audio_dim: int = 27
     word_dim: int = 32
     pose_dim: int = 0  # set from the data (3 + 6 J)
@@ -31,23 +39,27 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 150  # the paper trains 500 epochs on Trinity; the shipped model is trained shorter
-    batch_size: int = 64  # windows per step
-    rollout: int = 20  # frames per window, predicted autoregressively (anti-drift; decision)
+    epochs: int = 500  # paper sec. 4.1
+    batch_size: int = 64  # windows per step (paper silent)
+    rollout: int = 10  # frames per window (= the discriminator's stack; paper silent)
     lr_g: float = 5e-5  # paper sec. 4.1
     lr_d: float = 1e-5  # paper sec. 4.1
     weight_decay: float = 1e-4  # paper sec. 4.1 (AdamW, on weights and states)
-    lambda_entropy: float = 0.01  # paper eq. 10
-    lambda_gan: float = 0.01  # paper eq. 10
+    lambda_entropy: float = 0.01  # paper eq. 9
+    entropy: str = "per_alpha"  # eq. 9: mean entropy of each alpha | "marginal": of the batch-mean alpha
+    lambda_gan: float = 0.01  # paper eq. 9
     use_gan: bool = True  # ablation: discriminator on | off
-    temp_start: float = 3.0  # Gumbel temperature (paper sec. 4.1)
-    temp_end: float = 0.5
-    temp_decay_fraction: float = 0.6  # reach temp_end after this fraction of the epochs (decision)
-    past_noise_std: float = 0.05  # Gaussian noise on fed-back poses, normalised units (anti-drift)
-    sched_sampling_max: float = 0.5  # probability of feeding back the model's own pose (anti-drift)
+    temp_start: float = 3.0  # T(e) = max(temp_end, temp_start exp(-temp_rate e)) (paper sec. 4.1;
+    temp_end: float = 0.5  # the printed "+" in the exponent is a typo: it would raise T)
+    temp_rate: float = 0.1  # per epoch (paper sec. 4.1): T reaches 0.5 after 18 epochs
+    # Exposure bias: the paper describes plain teacher forcing (every fed-back pose is the true one)
+    past_noise_std: float = 0.0  # Gaussian noise on fed-back poses, normalised units (anti-drift)
+    sched_sampling_max: float = 0.0  # probability of feeding back the model's own pose (anti-drift)
     sched_sampling_warmup: float = 0.3  # fraction of epochs over which that probability ramps up
+    past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
+    lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
-    val_windows: int = 128  # validation windows (fixed, teacher-forced rollout loss)
+    val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
     seed: int = 0
     device: str = "auto"  # "auto" (CUDA if available) | "cpu" | "cuda"
     checkpoint_every: int = 1  # epochs
@@ -113,5 +125,40 @@ def _build(cls, d: dict):
     return cls(**d)
 
 
-def replace(cfg, **kw):
-    return dataclasses.replace(cfg, **kw)
+# Named configurations. "paper" is the paper as printed (the dataclass defaults); every way another
+# configuration differs from it is one of the switches above, listed here and in the model card.
+# The Fig. 4 ablations are the paper's configuration with its parts switched off.
+PRESETS: dict[str, list[str]] = {
+    "paper": [],
+    "fc_relu": ["model.activation=relu", "model.use_states=false", "train.use_gan=false"],
+    "fc_sine": ["model.use_states=false", "train.use_gan=false"],
+    "sr_no_residual": ["model.residual=false", "train.use_gan=false"],
+    "srrfc": ["train.use_gan=false"],
+    "srrfc_gan": [],
+    # The shipped default: the paper's network and losses, plus (each measured in the model card)
+    "default": ["model.noise_hold=10", "model.smoothing=every_frame", "model.temperature_mode=categorical",
+                "train.entropy=marginal", "train.past_noise_std=0.3", "train.past_dropout=0.1",
+                "train.lambda_velocity=1.0", "train.epochs=150"],
+}
+FIG4 = ("fc_relu", "fc_sine", "sr_no_residual", "srrfc", "srrfc_gan")
+
+
+def preset(name: str) -> Config:
+    if name not in PRESETS:
+        raise ValueError(f"unknown configuration {name!r}; known: {', '.join(PRESETS)}")
+    return Config().with_overrides(PRESETS[name])
+
+
+def migrate(d: dict, version: int) -> dict:
+    """A config dict saved by checkpoint format ``version`` -> this code's fields.
+
+    Version 1 (cgvu 0.1) had SIREN sine layers, the "outer" SRRFC reading, the batch-mean entropy,
+    every-frame smoothing and a temperature that reached its end after a fraction of the epochs."""
+    d = {"model": dict(d.get("model", {})), "train": dict(d.get("train", {}))}
+    if version == 1:
+        m, t = d["model"], d["train"]
+        m.update(sine_init="siren", srrfc_form="outer", noise_hold=1, smoothing="every_frame", temperature_mode="gumbel")
+        frac = t.pop("temp_decay_fraction", 0.6)
+        t["temp_rate"] = math.log(t.get("temp_start", 3.0) / t.get("temp_end", 0.5)) / max(1e-9, frac * t.get("epochs", 1))
+        t["entropy"] = "marginal"
+    return d

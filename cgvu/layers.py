@@ -1,22 +1,30 @@
-"""Building blocks of the CGVU generator (paper sec. 3.2-3.3).
+"""Building blocks of the CGVU generator (paper sec. 3.2-3.3, eqs. 2-6).
 
-SIREN sine layer (Sitzmann et al., "Implicit Neural Representations with Periodic Activation
-Functions", NeurIPS 2020, sec. 3.2 "Distribution of activations, frequencies, and a principled
-initialization scheme"): y = sin(omega_0 (W x + b)), omega_0 = 30; weights ~ U(-1/n, 1/n) in the
-first layer and U(-sqrt(6/n)/omega_0, sqrt(6/n)/omega_0) after it (n = fan-in).
-Bias init (the paper leaves it open; decision): PyTorch's nn.Linear default U(-1/sqrt(n), 1/sqrt(n)),
-as in the SIREN reference code, which never re-initialises biases.
+Sine FC layer (eq. 2): phi(x) = sin(omega_0 (W x + b)). The paper's layer is sin(W x + b) with
+PyTorch's default initialisation (sec. 4.1: "We initialise both generator and discriminator
+parameters with Pytorch default setting"); it cites SIREN (Sitzmann et al. 2020) only for the claim
+that sine networks converge faster. So the paper configuration is omega_0 = 1 and
+``init="torch"`` (nn.Linear's default: W, b ~ U(-1/sqrt(n), 1/sqrt(n)), n = fan-in). The SIREN
+variant (omega_0 = 30, W ~ U(-1/n, 1/n) in a first layer and U(-sqrt(6/n)/omega_0, sqrt(6/n)/omega_0)
+after it, Sitzmann et al. sec. 3.2) is a named switch (``ModelConfig.sine_init = "siren"``).
 
-State-regularised residual FC module (SRRFC, CGVU eqs. 3-6), our reading:
-    u     = phi(FC(x))                         (B, H)  the module's feature
-    e_k   = u . s_k                            (B, K)  scores against K learnable states s_k (eq. 3)
-    alpha = softmax((e + g) / T), g ~ Gumbel    (B, K)  Gumbel-softmax selection (eq. 4)
-    s_new = sum_k alpha_k s_k                  (B, H)  the new state (eq. 5)
-    x_out = x + phi(u + s_new)                 (B, H)  residual update (eq. 6)
-phi is the module's activation: a plain sine for the second application (its input is already in
-the sine layer's output range, no omega_0), ReLU in the ReLU ablation. The Gumbel noise g is drawn
-by the caller from a ``torch.Generator`` (``F.gumbel_softmax`` takes none), so sampling is
-reproducible. A forced state (index k >= 0 per row) replaces alpha with the one-hot e_k.
+State-regularised residual FC module (SRRFC), the paper's eqs. 3-6. Module i receives x_i, the
+output of the FC layer before it (the tanh input layer for the first module):
+    e_k   = x_i . s_k                               (B, K)  scores against K learnable states (eqs. 3-4)
+    alpha = softmax((e + g) / T), g ~ Gumbel(0, 1)  (B, K)  Gumbel-softmax selection (eq. 4)
+    s_new = sum_k alpha_k s_k                       (B, H)  the state mixture (eq. 5)
+    x_i+1 = phi_i+1(x_i + s_new)                    (B, H)  eq. 6, "with residual"
+    x_i+1 = phi_i+1(s_new)                                  "without residual" (sec. 4.2)
+phi_i+1 is the module's own affine + activation layer (sine, or ReLU in the Fig. 4 ablation).
+With states off (``use_states=False``) a module is a plain FC layer x_i+1 = phi_i+1(x_i): the
+generator is then the plain FC stack of Fig. 4 ("fully connected networks").
+
+``form="outer"`` is cgvu 0.1's reading, kept so its checkpoints still load: u = phi(x_i),
+alpha from u . s_k, x_i+1 = x_i + sin(u + s_new). It is not the paper's.
+
+The Gumbel noise g is drawn by the caller from a ``torch.Generator`` (``F.gumbel_softmax`` takes
+none), so sampling is reproducible. A forced state (index k >= 0 per row) replaces alpha with the
+one-hot e_k.
 """
 from __future__ import annotations
 
@@ -25,26 +33,36 @@ import math
 import torch
 from torch import nn
 
+SINE_INITS = ("torch", "siren")
+SRRFC_FORMS = ("paper", "outer")
+
 
 class SineLayer(nn.Module):
-    """sin(omega_0 * (W x + b)) with SIREN initialisation (Sitzmann et al. 2020, sec. 3.2)."""
+    """sin(omega_0 (W x + b)) (eq. 2). ``init="torch"``: nn.Linear's default (the paper);
+    ``init="siren"``: Sitzmann et al. 2020 sec. 3.2 (weights only; biases keep the default)."""
 
-    def __init__(self, in_features: int, out_features: int, omega_0: float = 30.0, is_first: bool = False):
+    def __init__(self, in_features: int, out_features: int, omega_0: float = 1.0, is_first: bool = False,
+                 init: str = "torch"):
         super().__init__()
-        self.omega_0 = omega_0
-        self.linear = nn.Linear(in_features, out_features)  # bias keeps nn.Linear's default init
-        bound = 1.0 / in_features if is_first else math.sqrt(6.0 / in_features) / omega_0
-        with torch.no_grad():
-            self.linear.weight.uniform_(-bound, bound)
+        if init not in SINE_INITS:
+            raise ValueError(f"sine_init must be one of {SINE_INITS}, got {init!r}")
+        self.omega_0 = float(omega_0)
+        self.linear = nn.Linear(in_features, out_features)
+        if init == "siren":
+            bound = 1.0 / in_features if is_first else math.sqrt(6.0 / in_features) / self.omega_0
+            with torch.no_grad():
+                self.linear.weight.uniform_(-bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.sin(self.omega_0 * self.linear(x))
+        u = self.linear(x)
+        return torch.sin(u if self.omega_0 == 1.0 else self.omega_0 * u)
 
 
-def dense(in_features: int, out_features: int, activation: str, omega_0: float, is_first: bool) -> nn.Module:
+def dense(in_features: int, out_features: int, activation: str, omega_0: float = 1.0, is_first: bool = False,
+          init: str = "torch") -> nn.Module:
     """A hidden FC layer with the configured activation."""
     if activation == "sine":
-        return SineLayer(in_features, out_features, omega_0, is_first)
+        return SineLayer(in_features, out_features, omega_0, is_first, init)
     if activation == "relu":
         return nn.Sequential(nn.Linear(in_features, out_features), nn.ReLU())
     raise ValueError(f"activation must be 'sine' or 'relu', got {activation!r}")
@@ -59,39 +77,58 @@ def gumbel_noise(shape, generator: torch.Generator | None, device=None) -> torch
 class SRRFC(nn.Module):
     """State-regularised residual FC module (see the module docstring for the equations)."""
 
-    def __init__(self, hidden: int, n_states: int = 5, activation: str = "sine", omega_0: float = 30.0,
-                 is_first: bool = False, use_states: bool = True, residual: bool = True, state_init: float = 0.5):
+    def __init__(self, hidden: int, n_states: int = 5, activation: str = "sine", omega_0: float = 1.0,
+                 is_first: bool = False, use_states: bool = True, residual: bool = True, state_init: float = 0.5,
+                 init: str = "torch", form: str = "paper"):
         super().__init__()
-        self.fc = dense(hidden, hidden, activation, omega_0, is_first)
+        if form not in SRRFC_FORMS:
+            raise ValueError(f"srrfc_form must be one of {SRRFC_FORMS}, got {form!r}")
+        self.fc = dense(hidden, hidden, activation, omega_0, is_first, init)  # phi_{i+1}
         self.activation = activation
         self.use_states = use_states
         self.residual = residual
+        self.form = form
         self.n_states = n_states
         # K learnable states, U[-0.5, 0.5] (paper sec. 3.2)
         self.states = nn.Parameter(torch.empty(n_states, hidden).uniform_(-state_init, state_init))
         if not use_states:
             self.states.requires_grad_(False)
 
-    def phi(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.sin(x) if self.activation == "sine" else torch.relu(x)
-
-    def forward(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None = None,
-                force: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """x (B, H); noise (B, K) Gumbel samples or None (plain softmax); force (B,) state index or -1.
-
-        Returns x_out (B, H) and alpha (B, K) (None when states are off)."""
-        u = self.fc(x)  # (B, H)
-        if not self.use_states:
-            return (x + u if self.residual else u), None
-        scores = u @ self.states.t()  # (B, K)  eq. 3
+    def select(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None,
+               force: torch.Tensor | None, score_scale: float = 1.0) -> torch.Tensor:
+        """alpha (B, K): Gumbel-softmax over x . s_k (eqs. 3-4), one-hot where forced.
+        ``score_scale`` multiplies the scores before the noise is added (sampling temperature; see
+        ``cgvu.model.selection_args``)."""
+        scores = x @ self.states.t()
+        if score_scale != 1.0:
+            scores = scores * score_scale
         if noise is not None:
             scores = scores + noise
-        alpha = torch.softmax(scores / temperature, dim=-1)  # (B, K)  eq. 4
+        alpha = torch.softmax(scores / temperature, dim=-1)
         if force is not None:
             forced = force >= 0
             if forced.any():
                 onehot = nn.functional.one_hot(force.clamp(min=0), self.n_states).to(alpha.dtype)
                 alpha = torch.where(forced[:, None], onehot, alpha)
-        s_new = alpha @ self.states  # (B, H)  eq. 5
-        h = self.phi(u + s_new)  # eq. 6
-        return (x + h if self.residual else h), alpha
+        return alpha
+
+    def forward(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None = None,
+                force: torch.Tensor | None = None, score_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """x (..., H); noise (..., K) Gumbel samples or None (plain softmax); force (...,) state
+        index or -1. Returns x_next (..., H) and alpha (..., K) (None when states are off)."""
+        if not self.use_states:
+            u = self.fc(x)
+            if self.form == "outer" and self.residual:
+                return x + u, None
+            return u, None
+        if self.form == "outer":  # cgvu 0.1 (not the paper): u = phi(x); x + sin(u + s_new)
+            u = self.fc(x)
+            alpha = self.select(u, temperature, noise, force, score_scale)
+            h = self._phi(u + alpha @ self.states)
+            return (x + h if self.residual else h), alpha
+        alpha = self.select(x, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
+        s_new = alpha @ self.states  # eq. 5
+        return self.fc(x + s_new if self.residual else s_new), alpha  # eq. 6
+
+    def _phi(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.sin(x) if self.activation == "sine" else torch.relu(x)

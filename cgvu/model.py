@@ -16,18 +16,55 @@ from cgvu.config import ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
+def hold_noise(gumbel: torch.Tensor, hold: int) -> torch.Tensor:
+    """(B, T, M, K) Gumbel noise -> the same with each draw held for ``hold`` frames: frame t uses
+    the draw of frame hold * (t // hold) (state persistence; hold = 1 is the paper's per-frame
+    noise). Causal: no frame uses a later frame's draw."""
+    if hold <= 1:
+        return gumbel
+    idx = (torch.arange(gumbel.shape[1], device=gumbel.device) // hold) * hold
+    return gumbel[:, idx]
+
+
+TEMPERATURE_MODES = ("gumbel", "categorical")
+
+
+def selection_args(cfg: ModelConfig, temperature: float, trained_temperature: float) -> tuple[float, float]:
+    """The sampling temperature a user asks for -> (Gumbel-softmax temperature, score scale).
+
+    "gumbel" (the paper): alpha = softmax((e + g) / T). Lowering T sharpens alpha towards the
+    one-hot argmax(e + g), a categorical draw from softmax(e) whatever T is, so T changes how
+    sharp a selection is, not how varied the draws are.
+    "categorical" (a switch): the noise keeps the temperature the model was trained to end at, T0,
+    and T scales the scores instead: alpha = softmax((e T0 / T + g) / T0), a relaxed draw from
+    softmax(e / T). T = T0 is exactly the paper's sampling; above it the states are drawn more
+    uniformly (more varied samples), below it the most likely state wins more often."""
+    if cfg.temperature_mode == "gumbel":
+        return temperature, 1.0
+    if cfg.temperature_mode == "categorical":
+        return trained_temperature, trained_temperature / temperature
+    raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
+
+
 class Generator(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         if cfg.pose_dim <= 0:
             raise ValueError("ModelConfig.pose_dim must be set from the data (3 + 6 x joints)")
+        if cfg.temperature_mode not in TEMPERATURE_MODES:
+            raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
+        if cfg.noise_hold < 1:
+            raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
         self.cfg = cfg
         in_dim = cfg.future_frames * (cfg.audio_dim + cfg.word_dim) + cfg.past_frames * cfg.pose_dim
         self.fc_in = nn.Linear(in_dim, cfg.hidden)  # tanh FC (paper sec. 3.3)
         self.blocks = nn.ModuleList(
             SRRFC(cfg.hidden, cfg.n_states, cfg.activation, cfg.omega_0, is_first=(m == 0),
-                  use_states=cfg.use_states, residual=cfg.residual, state_init=cfg.state_init)
+                  use_states=cfg.use_states, residual=cfg.residual, state_init=cfg.state_init,
+                  init=cfg.sine_init, form=cfg.srrfc_form)
             for m in range(cfg.n_modules))
+        # Decision: the output FC is linear. A sine output could not reach poses more than one
+        # standard deviation from the mean (the poses are normalised), and the paper gives none.
         self.fc_out = nn.Linear(cfg.hidden, cfg.pose_dim)
 
     def step(self, audio_win: torch.Tensor, word_win: torch.Tensor, past: torch.Tensor, temperature: float,
@@ -39,13 +76,13 @@ class Generator(nn.Module):
         x = torch.cat([audio_win.reshape(B, -1), word_win.reshape(B, -1), past.reshape(B, -1)], dim=1)
         return self._trunk(torch.tanh(self.fc_in(x)), temperature, noise, force)  # tanh FC (sec. 3.3)
 
-    def _trunk(self, x: torch.Tensor, temperature: float, noise, force):
+    def _trunk(self, x: torch.Tensor, temperature: float, noise, force, score_scale: float = 1.0):
         """(B, H) after the tanh FC -> pose (B, D), alpha (B, M, K)."""
         B = x.shape[0]
         alphas = []
         for m, block in enumerate(self.blocks):
             x, a = block(x, temperature, None if noise is None else noise[:, m],
-                         None if force is None else force[:, m])
+                         None if force is None else force[:, m], score_scale)
             alphas.append(a if a is not None else x.new_zeros(B, self.cfg.n_states))
         return self.fc_out(x), torch.stack(alphas, dim=1)
 
@@ -53,17 +90,19 @@ class Generator(nn.Module):
                 temperature: float, generator: torch.Generator | None = None,
                 force: torch.Tensor | None = None, target: torch.Tensor | None = None,
                 teacher: torch.Tensor | None = None, past_noise: torch.Tensor | None = None,
-                gumbel: torch.Tensor | None = None):
+                gumbel: torch.Tensor | None = None, past_mask: torch.Tensor | None = None,
+                score_scale: float = 1.0):
         """Autoregressive generation of ``n_frames`` poses.
 
         audio (B, n_frames + F - 1, 27) and words (B, n_frames + F - 1, 32): padded speech features;
         past (B, P, D): the poses before the first frame.
         Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` frame by
-        frame, else none (deterministic softmax).
+        frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames.
         force (B, n_frames, M): forced state per module and frame, -1 where free.
         Training only: ``target`` (B, n_frames, D) true poses, ``teacher`` (B, n_frames) bool: feed
         back the true pose instead of the prediction; ``past_noise`` (B, n_frames, D) added to what is
-        fed back.
+        fed back; ``past_mask`` (B, n_frames) bool: frame t sees no past poses (zeros, the mean pose)
+        where True (past-pose dropout). ``score_scale``: see :func:`selection_args`.
         Returns poses (B, n_frames, D) and alphas (B, n_frames, M, K).
         """
         cfg = self.cfg
@@ -82,16 +121,23 @@ class Generator(nn.Module):
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
         speech = torch.cat([a_win.reshape(B, n_frames, -1), w_win.reshape(B, n_frames, -1)], dim=2)
         speech_proj = speech @ w_speech.t() + self.fc_in.bias  # (B, n_frames, H)
+        if gumbel is not None:
+            gumbel = hold_noise(gumbel, cfg.noise_hold)
         poses, alphas = [], []
+        g = None
         for t in range(n_frames):  # autoregressive: inherently sequential over frames
             if gumbel is not None:
                 g = gumbel[:, t]
             elif generator is not None and cfg.use_states:
-                g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
+                if t % max(1, cfg.noise_hold) == 0:
+                    g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
             else:
                 g = None
-            x = torch.tanh(speech_proj[:, t] + past.reshape(B, -1) @ w_past.t())
-            pose, alpha = self._trunk(x, temperature, g, None if force is None else force[:, t])
+            hist = past.reshape(B, -1)
+            if past_mask is not None:
+                hist = hist.masked_fill(past_mask[:, t, None], 0.0)
+            x = torch.tanh(speech_proj[:, t] + hist @ w_past.t())
+            pose, alpha = self._trunk(x, temperature, g, None if force is None else force[:, t], score_scale)
             poses.append(pose)
             alphas.append(alpha)
             fed = pose
@@ -102,17 +148,45 @@ class Generator(nn.Module):
             past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
         return torch.stack(poses, dim=1), torch.stack(alphas, dim=1)
 
+    def teacher_forced(self, audio: torch.Tensor, words: torch.Tensor, past: torch.Tensor, target: torch.Tensor,
+                       temperature: float, gumbel: torch.Tensor | None = None,
+                       past_noise: torch.Tensor | None = None, past_mask: torch.Tensor | None = None):
+        """What ``rollout`` computes with ``teacher`` all True, for all frames at once.
+
+        With teacher forcing every frame's past poses are known in advance (the true poses, plus
+        ``past_noise``), so the L one-step predictions are independent and run as one batch of
+        B * L rows instead of L sequential steps. Same arguments and results as ``rollout``
+        (equal to float rounding; tested)."""
+        cfg = self.cfg
+        B, L, D = target.shape
+        P, Fw = cfg.past_frames, cfg.future_frames
+        fed = target if past_noise is None else target + past_noise
+        hist = torch.cat([past, fed[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3)  # (B, L, P, D)
+        hist = hist.reshape(B, L, P * D)
+        if past_mask is not None:
+            hist = hist.masked_fill(past_mask[..., None], 0.0)
+        a_win = audio[:, :L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+        w_win = words[:, :L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+        x = torch.tanh(self.fc_in(torch.cat([a_win, w_win, hist], dim=2)))  # (B, L, H)
+        g = None
+        if gumbel is not None:
+            g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
+        pose, alpha = self._trunk(x.reshape(B * L, -1), temperature, g, None)
+        return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)
+
 
 class Discriminator(nn.Module):
     """Three FC layers on a flattened stack of ``disc_frames`` consecutive poses (paper sec. 3.4):
-    two sine layers (SIREN init) and a linear output giving one real/fake logit."""
+    two sine layers (initialised as the generator's) and a linear output giving one real/fake logit
+    (decision, as for the generator's output: a sine would cap the logit at +-1)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         self.net = nn.Sequential(
-            SineLayer(cfg.disc_frames * cfg.pose_dim, cfg.disc_hidden, cfg.omega_0, is_first=True),
-            SineLayer(cfg.disc_hidden, cfg.disc_hidden, cfg.omega_0),
+            SineLayer(cfg.disc_frames * cfg.pose_dim, cfg.disc_hidden, cfg.omega_0, is_first=True,
+                      init=cfg.sine_init),
+            SineLayer(cfg.disc_hidden, cfg.disc_hidden, cfg.omega_0, init=cfg.sine_init),
             nn.Linear(cfg.disc_hidden, 1),
         )
 

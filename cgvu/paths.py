@@ -13,6 +13,9 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 ASSETS = REPO_ROOT / "assets"
 DEFAULT_CHECKPOINT = ASSETS / "default_model.pt"
+PAPER_CHECKPOINT = ASSETS / "paper_model.pt"  # the paper's configuration, 500 epochs
+# each shipped model's card
+MODEL_CARDS = {DEFAULT_CHECKPOINT: ASSETS / "MODEL_CARD.md", PAPER_CHECKPOINT: ASSETS / "PAPER_MODEL_CARD.md"}
 
 
 def shared_data_dir() -> Path:

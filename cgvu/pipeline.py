@@ -10,10 +10,12 @@ same inputs and seed give byte-identical files, and sample 1 gets the same noise
 samples are asked for (its output still differs slightly: batched float rounding, ~1e-7, grows
 over an autoregressive rollout).
 
-Post-processing (paper eq. 11, decision): the printed smoothing weights sum to 1.5, which would
-scale every pose by 1.5; we read the equation as a symmetric 3-tap temporal average normalised to
-sum to 1, weights (0.25, 0.5, 0.25) over frames t-1, t, t+1 (edges repeat the end frame), applied
-to the 6D rotations and root offset before Gram-Schmidt re-orthonormalisation.
+Post-processing (paper eq. 11): a symmetric 3-tap temporal average over frames t-1, t, t+1 applied,
+as the paper prints it, to the frames at fixed spacing t = 2, 4, 6, ... (counted from 1; the
+others keep the network's output), on the 6D rotations and root offset before Gram-Schmidt
+re-orthonormalisation. Decision: the printed weights sum to 1.5, which would scale every smoothed
+pose by 1.5; we normalise them to sum to 1, weights (0.25, 0.5, 0.25) (edges repeat the end frame).
+``ModelConfig.smoothing`` = "every_frame" (a switch) smooths every frame; "none" none.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ import torch
 from cgvu import audio, bvh, paths, text
 from cgvu.align import WordTiming, word_timings
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
+from cgvu.model import selection_args
 from cgvu.skeleton import forward_kinematics
 from cgvu.threads import one_torch_thread
 from cgvu.words import Word, read_transcript, validate
@@ -132,13 +135,25 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
     return _MODELS[key]
 
 
-def smooth(pose: np.ndarray) -> np.ndarray:
-    """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised."""
-    if pose.shape[-2] < 3:
+SMOOTHING_MODES = ("alternate", "every_frame", "none")
+
+
+def smooth(pose: np.ndarray, mode: str = "alternate") -> np.ndarray:
+    """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised.
+    "alternate": frames 2, 4, 6, ... (1-based; 0-based 1, 3, 5, ...) are averaged with their raw
+    neighbours, the others kept; "every_frame": every frame; "none": a copy."""
+    if mode not in SMOOTHING_MODES:
+        raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
+    if mode == "none" or pose.shape[-2] < 3:
         return pose.copy()
     padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)
     k = SMOOTHING_KERNEL
-    return k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
+    avg = k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
+    if mode == "every_frame":
+        return avg
+    out = pose.copy()
+    out[..., 1::2, :] = avg[..., 1::2, :]
+    return out
 
 
 class Pipeline:
@@ -232,11 +247,13 @@ class Pipeline:
         past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
         a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
+        t_gumbel, scale = selection_args(mc, temperature, m.config.train.temp_end)
         with torch.inference_mode(), one_torch_thread():
-            poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, temperature,
-                                                gumbel=gumbel if mc.use_states else None, force=force)
+            poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, t_gumbel,
+                                                gumbel=gumbel if mc.use_states else None, force=force,
+                                                score_scale=scale)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
-        raw = smooth(raw)
+        raw = smooth(raw, mc.smoothing)
         root, rot = m.codec.decode(raw)
         positions = np.stack([forward_kinematics(m.skeleton, root[s], rot[s]) for s in range(S)])
         samples = []

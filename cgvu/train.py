@@ -1,22 +1,22 @@
 """Training (paper sec. 3.4, 4.1): train(corpus, out_dir, config) and its resumable loop.
 
-Loss (paper eq. 10): L = MSE - lambda_1 * H(alpha) + lambda_2 * L_GAN, lambda_1 = lambda_2 = 0.01.
-Decisions where the paper is silent or ambiguous (also listed in the model card):
-* H(alpha) is the entropy of the *batch-mean* selection of each module (averaged over modules):
-  maximising it keeps every state in use (no collapse onto one state), while the Gumbel-softmax
-  keeps each frame's selection sharp. Maximising the per-frame entropy instead would push every
-  alpha towards uniform and make the states meaningless.
+Loss (paper eq. 9): L = MSE - lambda_1 * H(alpha) + lambda_2 * L_GAN, lambda_1 = lambda_2 = 0.01.
+Readings and decisions (also listed in the model card):
+* H(alpha) (``train.entropy``): "per_alpha", the paper's, is the entropy of every selection alpha
+  (each frame, each module), averaged; "marginal" (a switch) is the entropy of the batch-mean alpha
+  per module, which keeps all states in use without flattening each frame's selection.
 * L_GAN is the non-saturating GAN loss with logits (BCE); G and D are updated every iteration.
-* Temperature: T(e) = max(T_end, T_start * exp(-r e)) with r = ln(T_start / T_end) / (f E), i.e. it
-  anneals from 3 to 0.5 over the first fraction f (0.6) of the E epochs. The printed schedule's
-  positive exponent (which would *raise* the temperature) is read as a sign typo.
-* Anti-drift (autoregressive exposure bias): each training window is a rollout of ``rollout``
-  frames; the pose fed back at each step is the model's own prediction with probability p (scheduled
-  sampling, p ramping from 0 to ``sched_sampling_max``), else the true pose, plus Gaussian noise
-  (``past_noise_std``). The model card compares this with pure teacher forcing.
-* The discriminator sees the last ``disc_frames`` poses of each rollout window (real vs generated).
+  The discriminator sees the last ``disc_frames`` poses of each window (real vs generated).
+* Temperature: T(e) = max(0.5, 3 exp(-0.1 e)) for 0-based epoch e (paper sec. 4.1; the printed
+  positive exponent, which would raise the temperature, is a sign typo; the rate is the paper's).
+* Exposure bias: the paper describes teacher forcing (every fed-back pose is the true one), which
+  is what its configuration does; all ``rollout`` frames of a window are then computed in one batch
+  (``Generator.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
+  the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame), Gaussian
+  noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
+  remedy for a model that copies its past) and a velocity loss (``lambda_velocity``).
 * An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
-  extra samples, not extra epoch length).
+  extra samples, not extra epoch length); the batch holds ``batch_size`` windows.
 
 Reproducibility: all randomness (model init, windows, Gumbel noise, pose noise, scheduled sampling)
 comes from ``torch.Generator`` objects seeded by ``train.seed``, on the CPU; their state is saved in
@@ -57,9 +57,7 @@ CSV_FIELDS = ["epoch", "train_loss", "train_mse", "entropy", "g_adv", "d_loss", 
 
 def temperature_at(epoch: int, cfg) -> float:
     """Gumbel temperature for 0-based ``epoch`` (see the module docstring)."""
-    span = max(1e-9, cfg.temp_decay_fraction * cfg.epochs)
-    r = math.log(cfg.temp_start / cfg.temp_end) / span
-    return max(cfg.temp_end, cfg.temp_start * math.exp(-r * epoch))
+    return max(cfg.temp_end, cfg.temp_start * math.exp(-cfg.temp_rate * epoch))
 
 
 def sched_sampling_at(epoch: int, cfg) -> float:
@@ -136,8 +134,16 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _marginal_entropy(alpha: torch.Tensor, dist) -> torch.Tensor:
-    """alpha (B, L, M, K) -> mean over modules of H(mean selection), over the *global* batch."""
+def _entropy(alpha: torch.Tensor, kind: str, dist) -> torch.Tensor:
+    """alpha (B, L, M, K) -> the entropy term of eq. 9 (see the module docstring).
+
+    "per_alpha": mean over batch, frames and modules of H(alpha) (a mean, so data-parallel ranks
+    average to the global value with the gradients); "marginal": mean over modules of H(mean alpha),
+    the mean taken over the *global* batch."""
+    if kind == "per_alpha":
+        return -(alpha * torch.log(alpha.clamp_min(1e-12))).sum(-1).mean()
+    if kind != "marginal":
+        raise ValueError(f"train.entropy must be 'per_alpha' or 'marginal', got {kind!r}")
     p = alpha.mean(dim=(0, 1))  # (M, K)
     if dist is not None:
         import torch.distributed.nn.functional as dnn
@@ -201,15 +207,26 @@ class Trainer:
         gumbel = self._gumbel((B, L), self.rng)
         noise = torch.randn((B, L, mc.pose_dim), generator=self.rng) * tc.past_noise_std
         teacher = torch.rand((B, L), generator=self.rng) >= p_ss
+        mask = torch.rand((B, L), generator=self.rng) < tc.past_dropout if tc.past_dropout > 0 else None
         audio, words, past, target = (self._slice(x) for x in self.train_w.gather(idx, L, mc.past_frames, mc.future_frames))
         gumbel, noise, teacher = self._slice(gumbel), self._slice(noise), self._slice(teacher)
+        mask = None if mask is None else self._slice(mask)
+        gumbel = gumbel if mc.use_states else None
         self.G.train()
-        pred, alpha = self.G.rollout(audio, words, past, L, temperature, gumbel=gumbel if mc.use_states else None,
-                                     target=target, teacher=teacher, past_noise=noise)
+        if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
+            pred, alpha = self.G.teacher_forced(audio, words, past, target, temperature, gumbel=gumbel,
+                                                past_noise=noise if tc.past_noise_std > 0 else None, past_mask=mask)
+        else:
+            pred, alpha = self.G.rollout(audio, words, past, L, temperature, gumbel=gumbel, target=target,
+                                         teacher=teacher, past_noise=noise, past_mask=mask)
         mse = F.mse_loss(pred, target)
-        ent = _marginal_entropy(alpha, self.dist) if mc.use_states else pred.new_zeros(())
+        ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
         out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
         g_loss = mse - tc.lambda_entropy * ent
+        if tc.lambda_velocity > 0:  # differences from the last past pose on, against the true ones
+            last = past[:, -1:]
+            vel = F.mse_loss(torch.diff(torch.cat([last, pred], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
+            g_loss = g_loss + tc.lambda_velocity * vel
         if tc.use_gan:
             real, fake = target[:, -mc.disc_frames:], pred[:, -mc.disc_frames:]
             d_real, d_fake = self.D(real), self.D(fake.detach())
@@ -271,7 +288,7 @@ class Trainer:
         payload = ckpt.read_payload(path)
         if payload.get("format") != TRAIN_FORMAT:
             raise ckpt.CheckpointError(f"{path}: a model file, not a training checkpoint; cannot resume from it")
-        saved = Config.from_dict(json.loads(payload["config"]))
+        saved = ckpt.config_of(payload)
         if saved.model != self.cfg.model:
             raise ckpt.CheckpointError(f"{path}: its model config differs from this run's; resume with the same settings")
         self.G.load_state_dict(payload["generator"])

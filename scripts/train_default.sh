@@ -1,18 +1,27 @@
 #!/usr/bin/env bash
-# Reproduce the shipped default model (assets/default_model.pt) and its model card, end to end:
+# Reproduce both shipped models and their model cards, end to end:
 #   1. unpack SeG from ../shared/data (CGVU_SHARED_DATA) and build the speech+motion corpus,
-#   2. train the default model (100 epochs; ~35 min on 2 CPU cores; resumable: rerun to continue),
-#   3. train the Fig. 4 ablations and the anti-drift comparison (scripts/train_ablations.sh),
-#   4. write assets/default_model.pt and assets/MODEL_CARD.md (scripts/ship_default_model.py).
-# Usage: bash scripts/train_default.sh [WORK_DIR]   (default WORK_DIR: .cache; runs go to runs/)
+#   2. train the default model (--config default) and the paper's configuration (--config paper,
+#      500 epochs, about 90 min on one CPU core), both resumable: rerun the script to continue,
+#   3. train the Fig. 4 ablations with one shared budget (scripts/train_ablations.sh),
+#   4. evaluate on the validation split and write assets/default_model.pt, assets/paper_model.pt
+#      and their cards (scripts/ship_default_model.py).
+# Usage: bash scripts/train_default.sh [WORK_DIR]   (default WORK_DIR: $HOME/cgvu-work; it holds the
+# corpus, the feature cache and the runs, outside the work tree so a long run survives a checkout)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-work=${1:-.cache}
+work=${1:-$HOME/cgvu-work}
 py=.venv/bin/python
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}  # one thread per process: faster on 2 busy cores
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}  # one thread per process: two runs share the 2 cores
+mkdir -p "$work/runs"
 seg=$($py -c "from cgvu import paths; print(paths.seg_dir())")
 [[ -f $work/corpus_seg/build_report.json ]] || $py -m cgvu build-corpus seg "$seg" "$work/corpus_seg"
-resume=(); [[ -f runs/default/checkpoint.pt ]] && resume=(--resume)
-$py -m cgvu train "$work/corpus_seg" --out runs/default --epochs 100 "${resume[@]}"
-bash scripts/train_ablations.sh "$work/corpus_seg" runs/ablations
-$py scripts/ship_default_model.py runs/default runs/ablations
+run() {  # NAME CONFIG: train (or resume) a run
+  local resume=(); [[ -f $work/runs/$1/checkpoint.pt ]] && resume=(--resume)
+  $py -m cgvu train "$work/corpus_seg" --out "$work/runs/$1" --config "$2" --cache-dir "$work/cache" "${resume[@]}"
+}
+run default default &
+run paper paper &
+wait
+PY=$py bash scripts/train_ablations.sh "$work/corpus_seg" "$work/runs/ablations" "$work/cache"
+$py scripts/ship_default_model.py "$work"

@@ -118,17 +118,103 @@ def test_forced_state_is_one_hot_and_leaves_earlier_frames_alone():
     assert not torch.allclose(p0[:, 5:9], p1[:, 5:9])
 
 
-def test_siren_initialisation_bounds():
-    first = SineLayer(100, 50, 30.0, is_first=True)
-    hidden = SineLayer(100, 50, 30.0)
+def test_sine_layer_is_sin_of_affine_with_torch_default_init():
+    """Eq. 2: sin(W x + b), PyTorch's default nn.Linear init (paper sec. 4.1), no omega_0."""
+    torch.manual_seed(0)
+    layer = SineLayer(100, 50)
+    torch.manual_seed(0)
+    ref = torch.nn.Linear(100, 50)
+    assert torch.equal(layer.linear.weight, ref.weight) and torch.equal(layer.linear.bias, ref.bias)
+    x = torch.randn(7, 100)
+    assert torch.allclose(layer(x), torch.sin(ref(x)))
+    assert layer.linear.weight.abs().max() <= 1 / math.sqrt(100)
+
+
+def test_siren_switch_initialisation_bounds():
+    first = SineLayer(100, 50, 30.0, is_first=True, init="siren")
+    hidden = SineLayer(100, 50, 30.0, init="siren")
     assert first.linear.weight.abs().max() <= 1 / 100
     assert hidden.linear.weight.abs().max() <= math.sqrt(6 / 100) / 30
     assert hidden.linear.weight.abs().max() > 0.8 * math.sqrt(6 / 100) / 30  # really uniform over the range
+    x = torch.randn(3, 100)
+    assert torch.allclose(hidden(x), torch.sin(30 * hidden.linear(x)))
     block = SRRFC(64, n_states=5)
     assert block.states.shape == (5, 64) and block.states.abs().max() <= 0.5
+    assert block.states.abs().max() > 0.4  # U[-0.5, 0.5], not a narrower range
 
 
-@pytest.mark.parametrize("kw", [dict(activation="relu"), dict(use_states=False), dict(residual=False)])
+def _eq6_reference(block: SRRFC, x, T, g, residual=True):
+    """The paper's eqs. 3-6 written out: alpha = softmax((x.s + g) / T); phi(x + sum alpha s)."""
+    alpha = torch.softmax((x @ block.states.t() + g) / T, dim=-1)
+    s_new = alpha @ block.states
+    inp = x + s_new if residual else s_new
+    return torch.sin(inp @ block.fc.linear.weight.t() + block.fc.linear.bias), alpha
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_srrfc_is_equation_6(residual):
+    torch.manual_seed(1)
+    block = SRRFC(16, n_states=5, residual=residual)
+    x = torch.randn(4, 16)
+    g = gumbel_noise((4, 5), torch.Generator().manual_seed(2))
+    out, alpha = block(x, 0.7, g)
+    ref, ref_alpha = _eq6_reference(block, x, 0.7, g, residual)
+    assert torch.allclose(out, ref, atol=1e-6) and torch.allclose(alpha, ref_alpha, atol=1e-6)
+    # with a forced (one-hot) selection, x reaches the output only through the residual path
+    force = torch.full((4,), 2)
+    o1, _ = block(x, 0.7, g, force)
+    o2, _ = block(x + torch.randn_like(x), 0.7, g, force)
+    assert torch.equal(o1, o2) != residual
+
+
+def test_states_off_gives_the_plain_fc_stack():
+    """Fig. 4's "fully connected networks": tanh FC -> 5 sine FC -> FC, no skip connections."""
+    cfg = tiny_cfg(use_states=False)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=2, T=1)
+    x = torch.cat([a[:, :cfg.future_frames].reshape(2, -1), w[:, :cfg.future_frames].reshape(2, -1),
+                   past.reshape(2, -1)], 1)
+    h = torch.tanh(G.fc_in(x))
+    for block in G.blocks:
+        h = torch.sin(block.fc.linear(h))
+    with torch.no_grad():
+        pose, _ = G.rollout(a, w, past, 1, 1.0)
+    assert torch.allclose(pose[:, 0], G.fc_out(h), atol=1e-5)
+
+
+def test_teacher_forced_batch_equals_the_sequential_rollout():
+    cfg = tiny_cfg(noise_hold=3)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=3, T=8)
+    target = torch.randn(3, 8, D, generator=torch.Generator().manual_seed(4))
+    noise = 0.1 * torch.randn(3, 8, D, generator=torch.Generator().manual_seed(5))
+    mask = torch.rand(3, 8, generator=torch.Generator().manual_seed(6)) < 0.3
+    gum = gumbel_noise((3, 8, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(7))
+    with torch.no_grad():
+        p1, a1 = G.rollout(a, w, past, 8, 0.8, gumbel=gum, target=target, teacher=torch.ones(3, 8, dtype=torch.bool),
+                           past_noise=noise, past_mask=mask)
+        p2, a2 = G.teacher_forced(a, w, past, target, 0.8, gumbel=gum, past_noise=noise, past_mask=mask)
+    assert torch.allclose(p1, p2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-6)
+
+
+def test_noise_hold_keeps_each_draw_for_n_frames():
+    cfg = tiny_cfg(noise_hold=4)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=1, T=10)
+    gum = gumbel_noise((1, 10, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(0))
+    held = gum.clone()
+    held[:, 1:4], held[:, 5:8], held[:, 9:] = gum[:, :1], gum[:, 4:5], gum[:, 8:9]
+    ref = make(tiny_cfg(noise_hold=1))
+    with torch.no_grad():
+        p1, a1 = G.rollout(a, w, past, 10, 1.0, gumbel=gum)
+        p2, a2 = ref.rollout(a, w, past, 10, 1.0, gumbel=held)
+        p3, _ = G.rollout(a, w, past, 10, 1.0, torch.Generator().manual_seed(0))  # drawn inside: same rule
+    assert torch.equal(p1, p2) and torch.equal(a1, a2)
+    assert torch.isfinite(p3).all()
+
+
+@pytest.mark.parametrize("kw", [dict(activation="relu"), dict(use_states=False), dict(residual=False),
+                                dict(srrfc_form="outer", sine_init="siren", omega_0=30.0)])
 def test_ablation_switches_build_and_run(kw):
     cfg = tiny_cfg(**kw)
     G = make(cfg)
@@ -146,6 +232,10 @@ def test_bad_config_and_inputs_raise():
         Generator(ModelConfig())
     with pytest.raises(ValueError, match="activation"):
         Generator(tiny_cfg(activation="gelu"))
+    with pytest.raises(ValueError, match="sine_init"):
+        Generator(tiny_cfg(sine_init="xavier"))
+    with pytest.raises(ValueError, match="srrfc_form"):
+        Generator(tiny_cfg(srrfc_form="inner"))
     cfg = tiny_cfg()
     G = make(cfg)
     a, w, past = inputs(cfg, T=5)
@@ -171,3 +261,26 @@ def test_tiny_model_overfits_a_tiny_batch():
         loss.backward()
         opt.step()
     assert loss.item() < 0.02 * first
+
+
+def test_categorical_temperature_equals_the_paper_at_t0_and_controls_variety():
+    from cgvu.model import selection_args
+
+    cfg = tiny_cfg(temperature_mode="categorical")
+    G = make(cfg)
+    paper = make(tiny_cfg())
+    a, w, past = inputs(cfg, B=1, T=6)
+    a, w, past = a.expand(64, -1, -1), w.expand(64, -1, -1), past.expand(64, -1, -1)
+    gum = gumbel_noise((64, 6, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(0))
+    assert selection_args(cfg, 0.5, 0.5) == (0.5, 1.0) and selection_args(tiny_cfg(), 2.0, 0.5) == (2.0, 1.0)
+    with torch.no_grad():
+        T, scale = selection_args(cfg, 0.5, 0.5)
+        p_cat, _ = G.rollout(a, w, past, 6, T, gumbel=gum, score_scale=scale)
+        p_pap, _ = paper.rollout(a, w, past, 6, 0.5, gumbel=gum)
+        assert torch.equal(p_cat, p_pap)  # at the trained temperature: exactly the paper's sampling
+        spread = []
+        for temp in (0.1, 0.5, 5.0):
+            T, scale = selection_args(cfg, temp, 0.5)
+            _, al = G.rollout(a, w, past, 6, T, gumbel=gum, score_scale=scale)
+            spread.append(al.argmax(-1)[:, 0].float().std(0).mean().item())  # how the first frame's pick varies
+    assert spread[0] <= spread[1] <= spread[2] and spread[2] > spread[0]

@@ -167,10 +167,27 @@ def test_checkpoint_whose_skeleton_does_not_fit_is_refused(tiny_model, tmp_path,
 def test_smoothing_is_a_normalised_three_tap_average():
     x = np.zeros((1, 5, 2))
     x[0, 2] = 4.0
-    s = smooth(x)
+    s = smooth(x, "every_frame")
     assert np.allclose(s[0, :, 0], [0, 1, 2, 1, 0])
     const = np.ones((7, 3))
-    assert np.allclose(smooth(const), const)  # weights sum to 1: a still pose stays put
+    for mode in ("alternate", "every_frame", "none"):
+        assert np.allclose(smooth(const, mode), const)  # weights sum to 1: a still pose stays put
+    assert np.array_equal(smooth(x, "none"), x)
+    with pytest.raises(ValueError, match="smoothing"):
+        smooth(x, "gaussian")
+
+
+def test_eq11_smooths_frames_2_4_6_only():
+    """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
+    average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2, 9, 3))
+    s = smooth(x, "alternate")
+    assert np.array_equal(s[:, 0::2], x[:, 0::2])
+    pad = np.concatenate([x, x[:, -1:]], axis=1)  # the last frame (t = 9) is odd; t = 8 uses t = 9
+    for t0 in (1, 3, 5, 7):
+        assert np.allclose(s[:, t0], 0.25 * pad[:, t0 - 1] + 0.5 * pad[:, t0] + 0.25 * pad[:, t0 + 1])
+    assert np.array_equal(smooth(x), s)  # the paper's reading is the default
 
 
 def test_cli_generate(speech_clip, tiny_model, tmp_path, capsys):

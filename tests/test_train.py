@@ -81,12 +81,88 @@ def test_refuses_to_overwrite_a_run_and_to_resume_nothing(tiny_corpus, tiny_feat
         train(tiny_corpus, tmp_path / "empty", fast_cfg(), resume=True, progress=False, features=tiny_features)
 
 
-def test_temperature_anneals_from_3_to_half():
+def test_temperature_is_the_papers_schedule():
+    """T = max(0.5, 3 exp(-0.1 e)) (paper sec. 4.1, with the sign typo corrected)."""
     tc = Config().train
+    assert (tc.temp_start, tc.temp_end, tc.temp_rate) == (3.0, 0.5, 0.1)
     temps = [temperature_at(e, tc) for e in range(tc.epochs)]
     assert temps[0] == 3.0 and temps[-1] == 0.5
+    assert math.isclose(temperature_at(10, tc), 3 * math.exp(-1.0))
+    assert temperature_at(17, tc) > 0.5 and temperature_at(18, tc) == 0.5  # 3 e^-1.8 = 0.496
     assert all(b <= a for a, b in zip(temps, temps[1:]))
-    assert temperature_at(int(tc.temp_decay_fraction * tc.epochs) - 2, tc) > 0.5
+
+
+def test_entropy_terms():
+    """per_alpha (eq. 9): mean entropy of every alpha; marginal: entropy of the mean alpha."""
+    from cgvu.train import _entropy
+
+    onehots = torch.nn.functional.one_hot(torch.tensor([0, 1, 2, 3, 4] * 2), 5).float().reshape(2, 5, 1, 5)
+    assert _entropy(onehots, "per_alpha", None).item() == pytest.approx(0.0, abs=1e-6)
+    assert _entropy(onehots, "marginal", None).item() == pytest.approx(math.log(5), rel=1e-5)
+    uniform = torch.full((2, 3, 4, 5), 0.2)
+    assert _entropy(uniform, "per_alpha", None).item() == pytest.approx(math.log(5), rel=1e-5)
+    with pytest.raises(ValueError, match="entropy"):
+        _entropy(uniform, "batch", None)
+
+
+def test_presets_differ_from_the_paper_only_by_named_switches():
+    from cgvu.config import FIG4, PRESETS, preset
+
+    paper = preset("paper")
+    assert paper == Config()
+    assert (paper.model.omega_0, paper.model.sine_init, paper.model.srrfc_form) == (1.0, "torch", "paper")
+    assert (paper.train.entropy, paper.train.epochs, paper.model.smoothing) == ("per_alpha", 500, "alternate")
+    assert (paper.train.sched_sampling_max, paper.train.past_noise_std) == (0.0, 0.0)  # teacher forcing
+    for name in FIG4:
+        cfg = preset(name)
+        assert cfg.train == paper.train.__class__(**{**paper.train.__dict__, "use_gan": cfg.train.use_gan})
+    assert preset("fc_relu").model.activation == "relu" and not preset("fc_sine").model.use_states
+    assert not preset("sr_no_residual").model.residual and preset("srrfc").model.use_states
+    assert preset("default") != paper and set(PRESETS) >= {"paper", "default", *FIG4}
+    with pytest.raises(ValueError, match="unknown configuration"):
+        preset("nope")
+
+
+def test_version_1_checkpoint_configs_migrate():
+    from cgvu.config import migrate
+
+    v1 = {"model": {"omega_0": 30.0, "hidden": 384}, "train": {"temp_decay_fraction": 0.6, "epochs": 100}}
+    cfg = Config.from_dict(migrate(v1, 1))
+    assert (cfg.model.sine_init, cfg.model.srrfc_form, cfg.model.smoothing) == ("siren", "outer", "every_frame")
+    assert cfg.train.entropy == "marginal"
+    assert cfg.train.temp_rate == pytest.approx(math.log(6) / 60)  # reached 0.5 after 60 % of 100 epochs
+
+
+def test_teacher_forced_step_matches_the_sequential_rollout(tiny_corpus, tiny_features, tmp_path):
+    """With pure teacher forcing the trainer batches the window; scheduled sampling with p = 0
+    forced through the frame-by-frame path trains to the same weights (float tolerance)."""
+    from cgvu import model as model_mod
+    from cgvu.train import Trainer
+
+    cfg = fast_cfg("train.epochs=1", "train.past_noise_std=0.1", "train.past_dropout=0.2", "train.lambda_velocity=0.5")
+    a = Trainer(tiny_features, cfg, tmp_path / "a", {})
+    b = Trainer(tiny_features, cfg, tmp_path / "b", {})
+    calls = {"n": 0}
+    orig = model_mod.Generator.teacher_forced
+
+    def counting(self, *args, **kw):
+        calls["n"] += 1
+        return orig(self, *args, **kw)
+
+    model_mod.Generator.teacher_forced = counting
+    try:
+        for _ in range(3):
+            a.step(1.0, 0.0)
+    finally:
+        model_mod.Generator.teacher_forced = orig
+    assert calls["n"] == 3
+    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None: \
+        b.G.rollout(audio, words, past, target.shape[1], T, gumbel=gumbel, target=target,
+                    teacher=torch.ones(target.shape[:2], dtype=torch.bool), past_noise=past_noise, past_mask=past_mask)
+    for _ in range(3):
+        b.step(1.0, 0.0)
+    wa, wb = a.G.state_dict(), b.G.state_dict()
+    assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
 
 
 def test_broken_and_foreign_checkpoints_fail_clearly(tmp_path):
@@ -118,7 +194,7 @@ def test_data_parallel_two_processes_match_single_process(tiny_corpus, tiny_feat
                    features=tiny_features)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-           "-m", "cgvu", "train", str(tiny_corpus), "--out", str(tmp_path / "ddp"), "--set", *FAST,
+           "-m", "cgvu", "train", str(tiny_corpus), "--out", str(tmp_path / "ddp"), "--config", "paper", "--set", *FAST,
            "train.epochs=1", "train.device=cpu"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
