@@ -161,6 +161,8 @@ def _add_evaluate(sub):
     p.add_argument("--cache-dir", type=Path, default=None,
                    help="feature/FGD/classifier cache (default CORPUS/.cgvu_cache; use for read-only corpora)")
     p.add_argument("--quick", action="store_true", help="at most 2 recordings and short FGD training (smoke test)")
+    p.add_argument("--temperatures", nargs="*", type=float, default=[], metavar="T",
+                   help="also evaluate the model at these sampling temperatures (e.g. 0.25 0.5 1 2)")
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_evaluate)
 
@@ -172,7 +174,8 @@ def cmd_evaluate(a) -> int:
     if bad:
         raise ValueError(f"--ablations takes NAME=CHECKPOINT, got {bad[0]!r}")
     evaluate(a.corpus, a.out, checkpoint=a.checkpoint, split=a.split, samples=a.samples, seed=a.seed,
-             ablations=dict(s.split("=", 1) for s in a.ablations), quick=a.quick, cache_dir=a.cache_dir)
+             ablations=dict(s.split("=", 1) for s in a.ablations), quick=a.quick, cache_dir=a.cache_dir,
+             temperatures=a.temperatures)
     print((Path(a.out) / "report.md").read_text())
     return 0
 

@@ -117,6 +117,7 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("beat_consistency", "beat cons.", "{:.3f}", "close to N"),
     MetricSpec("motion_beat_rate", "motion beats/s", "{:.2f}", "close to N"),
     MetricSpec("pairwise_diversity", "div. pairs (cm)", "{:.2f}", "higher (0 = deterministic)"),
+    MetricSpec("label_variety", "label var.", "{:.3f}", "higher (0 = one gesture)"),
     MetricSpec("l1_diversity", "L1 div. (cm)", "{:.2f}", "close to N"),
     MetricSpec("semantic_top1", "sem. top-1", "{:.3f}", "higher (N = ceiling)"),
     MetricSpec("semantic_top5", "sem. top-5", "{:.3f}", "higher (N = ceiling)"),
@@ -125,7 +126,7 @@ METRIC_KEYS = tuple(m.key for m in METRICS)
 # metrics that look at the motion alone, never at the speech it is paired with: N == M by construction
 MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
                "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "pairwise_diversity",
-               "l1_diversity")
+               "label_variety", "l1_diversity")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -360,6 +361,23 @@ def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech]
     return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean()), len(cuts)
 
 
+def _label_variety(draws: list[list[np.ndarray]], speech_of: list[int], speech: list[Speech],
+                   clf: GestureClassifier) -> float | None:
+    """How often two samples for the same speech make different gestures: over every labelled
+    segment, the fraction of sample pairs whose classified top-1 labels differ (0: every sample
+    shows the same gesture; jitter alone does not change a label)."""
+    fractions = []
+    for i, s in enumerate(speech_of):
+        for a, b, _ in speech[s].segments:
+            cuts = [_cut(d[i], a, b) for d in draws]
+            if any(c is None for c in cuts):
+                continue
+            top = clf.ranked(cuts)[:, 0]
+            pairs = [(j, k) for j in range(len(top)) for k in range(j + 1, len(top))]
+            fractions.append(np.mean([top[j] != top[k] for j, k in pairs]))
+    return float(np.mean(fractions)) if fractions else None
+
+
 def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndarray) -> float | None:
     clips = [c for c in draw if len(c) >= encoder.window]
     if not clips:
@@ -420,6 +438,8 @@ def _condition_result(cond: Condition, ref: _Reference) -> dict:
     if len(cond.draws) >= 2:  # the draws for the same speech, per recording, frame-weighted
         div = [metrics.pairwise_diversity(np.stack([d[i] for d in cond.draws])) for i in range(len(cond.draws[0]))]
         agg["pairwise_diversity"] = _pooled(div, [len(c) for c in cond.draws[0]])
+        if ref.clf is not None:
+            agg["label_variety"] = _label_variety(cond.draws, cond.speech, ref.speech, ref.clf)
     return {"metrics": agg, "std_over_draws": std, "onsets": rows[0]["_onsets"], "segments": rows[0]["_segments"]}
 
 
@@ -440,7 +460,8 @@ def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
     return out
 
 
-def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool) -> Condition:
+def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool,
+                     temperature: float | None = None) -> Condition:
     from tqdm.auto import tqdm
 
     pipe = Pipeline(ckpt)
@@ -451,20 +472,21 @@ def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, p
     draws: list[list[np.ndarray]] = [[] for _ in range(samples)]
     for i, rec in enumerate(tqdm(recs, desc=f"generate {name}", unit="rec", disable=not progress)):
         req = GenerationRequest(audio=rec.audio, transcript=rec.transcript, checkpoint=ckpt, samples=samples,
-                                seed=_recording_seed(seed, i))
+                                seed=_recording_seed(seed, i), temperature=temperature)
         result = pipe.generate(req)
         for k, smp in enumerate(result.samples):
             draws[k].append(metrics.upper_body_positions(smp.positions, sk.names))
     info = {"epochs_trained": pipe.model.info.get("epochs_trained"), "corpus": pipe.model.info.get("corpus"),
             "activation": pipe.model.config.model.activation, "use_states": pipe.model.config.model.use_states}
-    return Condition(name, "model", f"checkpoint {Path(ckpt).name}, {samples} sample(s) per recording", draws,
+    at = "" if temperature is None else f", temperature {temperature:g}"
+    return Condition(name, "model", f"checkpoint {Path(ckpt).name}, {samples} sample(s) per recording{at}", draws,
                      list(range(len(recs))), str(ckpt), info)
 
 
 def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None,
              split: str = "test", samples: int = 3, seed: int = 0, ablations: dict[str, str | os.PathLike] | None = None,
              fgd_epochs: int = FGD_EPOCHS, progress: bool = True, quick: bool = False,
-             cache_dir: str | os.PathLike | None = None) -> dict:
+             cache_dir: str | os.PathLike | None = None, temperatures: Sequence[float] = ()) -> dict:
     """Evaluate ``checkpoint`` (default :data:`cgvu.paths.DEFAULT_CHECKPOINT`) and ``ablations``
     (name -> checkpoint) on ``split`` of a GENEA-layout corpus; see the module docstring.
 
@@ -539,6 +561,11 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         t0 = time.perf_counter()
         conditions.append(_model_condition(name, Path(ck), recs, fs, samples, seed, progress))
         timings[f"generate_{name}"] = time.perf_counter() - t0
+    for temp in temperatures:  # the temperature sweep of the main model: does it control variety?
+        t0 = time.perf_counter()
+        conditions.append(_model_condition(f"model T={temp:g}", Path(checkpoint), recs, fs, samples, seed, progress,
+                                           temperature=float(temp)))
+        timings[f"generate_model_T{temp:g}"] = time.perf_counter() - t0
     timings["generation"] = time.perf_counter() - t
 
     # -- trained helpers -----------------------------------------------------------------------

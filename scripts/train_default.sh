@@ -5,7 +5,7 @@
 #      500 epochs, about 90 min on one CPU core), both resumable: rerun the script to continue,
 #   3. train the Fig. 4 ablations with one shared budget (scripts/train_ablations.sh),
 #   4. evaluate on the validation split and write assets/default_model.pt, assets/paper_model.pt
-#      and their cards (scripts/ship_default_model.py).
+#      and their cards (scripts/ship_models.py).
 # Usage: bash scripts/train_default.sh [WORK_DIR]   (default WORK_DIR: $HOME/cgvu-work; it holds the
 # corpus, the feature cache and the runs, outside the work tree so a long run survives a checkout)
 set -euo pipefail
@@ -24,4 +24,10 @@ run default default &
 run paper paper &
 wait
 PY=$py bash scripts/train_ablations.sh "$work/corpus_seg" "$work/runs/ablations" "$work/cache"
-$py scripts/ship_default_model.py "$work"
+# choose on validation, report on test (every condition in one run), then ship
+$py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
+  --ablations paper="$work/runs/paper/model.pt" --temperatures 0.25 1 2 --out "$work/eval_val"
+abl=(); for n in fc_relu fc_sine sr_no_residual srrfc srrfc_gan; do abl+=("$n=$work/runs/ablations/$n/model.pt"); done
+$py -m cgvu evaluate "$work/corpus_seg" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
+  --ablations paper="$work/runs/paper/model.pt" "${abl[@]}" --temperatures 0.25 1 2 --out "$work/eval_test"
+$py scripts/ship_models.py "$work"

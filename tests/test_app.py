@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cgvu.config import preset
+
 # Module-level app: never let it scan the repository's runs/ or data/ during tests.
 os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
 os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
@@ -125,7 +127,8 @@ def test_a_textgrid_transcript_gives_given_words(env, gen_args, tiny_corpus, tmp
     assert out["summary"]["words_source"] == "given" and [w[0] for w in out["words"]] == [w.word for w in ws]
 
 
-def test_without_any_model_generation_says_so(tmp_path, gen_args):
+def test_without_any_model_generation_says_so(tmp_path, gen_args, monkeypatch):
+    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
     none = app_module.CgvuApp(sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m",
                                                         data_root=tmp_path / "d", work_dir=tmp_path / "w"))
     assert none.model_labels() == []
@@ -278,18 +281,32 @@ def test_request_folders_are_fresh_and_old_ones_are_cleaned_up(tmp_path):
     assert not a.exists() and b.exists() and c.exists()
 
 
-def test_model_registry(tmp_path, tiny_model):
+def test_model_registry(tmp_path, tiny_model, monkeypatch):
+    paper = tmp_path / "assets" / "paper_model.pt"
+    paper.parent.mkdir()
+    shutil.copyfile(tiny_model, paper)
+    card = paper.parent / "PAPER_MODEL_CARD.md"
+    card.write_text("# paper card")
+    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", paper)
+    monkeypatch.setattr(sup.paths, "MODEL_CARDS", {paper: card})
     models = tmp_path / "models"
     for rel in ("run-a/model.pt", "group/run-b/model.pt", ".run-c.partial/model.pt", "loose.pt", "run-a/checkpoint.pt"):
         (models / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(tiny_model, models / rel)
     s = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=models, data_root=tmp_path, work_dir=tmp_path / "w")
     labels = [e.label for e in sup.list_models(s)]
-    assert labels[0] == sup.DEFAULT_LABEL and sorted(labels[1:]) == ["group/run-b", "loose.pt", "run-a"]
+    assert labels[:2] == [sup.DEFAULT_LABEL, sup.PAPER_LABEL]
+    assert sorted(labels[2:]) == ["group/run-b", "loose.pt", "run-a"]
     assert sup.model_path(s, "run-a") == models / "run-a" / "model.pt"
+    assert sup.model_path(s, sup.PAPER_LABEL) == paper
+    assert sup.model_card_path(paper) == card  # each shipped model has its own card
+    assert sup.model_card_path(models / "run-a" / "model.pt") is None
+    card.unlink()
+    assert sup.model_card_path(paper) is None  # never another model's card
     for bad in ("/etc/passwd", "../x", ".run-c.partial", str(tiny_model)):
         with pytest.raises(sup.AppError, match="unknown model"):
             sup.model_path(s, bad)
+    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
     none = sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty",
                                     data_root=tmp_path, work_dir=tmp_path / "w")
     with pytest.raises(sup.AppError, match="no model is available"):
@@ -381,8 +398,14 @@ def test_training_settings_become_a_config():
     assert (cfg.train.epochs, cfg.train.batch_size, cfg.train.lr_g, cfg.train.lr_d, cfg.train.seed) == (3, 32, 1e-4, 2e-5, 5)
     assert (cfg.model.activation, cfg.model.use_states, cfg.model.residual, cfg.train.use_gan) == ("relu", False, False, False)
     assert (cfg.model.hidden, cfg.train.steps_per_epoch, cfg.train.rollout) == (64, 7, 12)
+    paper = sup.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True, configuration="paper")
+    default = sup.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True)
+    assert paper.train.entropy == "per_alpha" and paper.model.noise_hold == 1  # the paper as printed
+    assert default.model == preset("default").model  # the Train tab's default is the shipped recipe
+    assert sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu").model.activation == "relu"
     for bad, msg in [(dict(epochs=0), "epochs"), (dict(batch_size=2.5), "batch size"), (dict(lr_g=0), "learning rate"),
-                     (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10")]:
+                     (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10"),
+                     (dict(configuration="mine"), "configuration")]:
         args = dict(epochs=1, batch_size=8, lr_g=1e-4, lr_d=1e-5, seed=0, activation="sine", use_states=True,
                     residual=True, use_gan=True, rollout=20)
         with pytest.raises(sup.AppError, match=msg):

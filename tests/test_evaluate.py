@@ -69,7 +69,7 @@ def test_report_files_conditions_metrics_and_counts(run1):
     assert [c["draws"] for c in report["conditions"]] == [1, 1, 2, 2, 2]
     for cond in report["conditions"]:
         assert set(cond["metrics"]) == set(E.METRIC_KEYS)
-        defined = [k for k in E.METRIC_KEYS if k != "pairwise_diversity"]
+        defined = [k for k in E.METRIC_KEYS if k not in ("pairwise_diversity", "label_variety")]  # need 2 draws
         assert all(cond["metrics"][k] is not None for k in defined), cond["name"]
     c = report["counts"]
     assert c["recordings"] == 2 and report["recordings"] == ["Recording_007", "Recording_008"]
@@ -208,3 +208,32 @@ def test_bad_input(eval_corpus, tiny_model, tmp_path):
         E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, ablations={"N": tiny_model}, progress=False)
     with pytest.raises(ValueError, match="samples"):
         E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, samples=0, progress=False)
+
+
+class _HeightClassifier:
+    """A stand-in gesture classifier: label 1 when a clip's mean height is above 0, else 0."""
+
+    labels = ["low", "high"]
+
+    def ranked(self, cuts):
+        hi = np.array([c[..., 1].mean() > 0 for c in cuts])
+        return np.stack([hi.astype(int), 1 - hi.astype(int)], axis=1)
+
+
+def test_label_variety_counts_pairs_that_make_different_gestures():
+    segs = [E.Speech("r", np.zeros(0), 40, [(0, 20, "a"), (20, 40, "b")])]
+    low, high = np.full((40, 3, 3), -1.0), np.full((40, 3, 3), 1.0)
+    jitter = low + 0.01 * np.random.default_rng(0).normal(size=low.shape)
+    clf = _HeightClassifier()
+    assert E._label_variety([[low], [jitter]], [0], segs, clf) == 0.0  # jitter is not another gesture
+    assert E._label_variety([[low], [high]], [0], segs, clf) == 1.0
+    assert E._label_variety([[low], [high], [jitter]], [0], segs, clf) == pytest.approx(2 / 3)
+
+
+def test_temperature_sweep_adds_one_condition_per_temperature(eval_corpus, tiny_model, tmp_path):
+    report = _run(eval_corpus, tiny_model, tmp_path / "sweep", ablations={}, temperatures=(0.25, 2.0))
+    conds = {c["name"]: c for c in report["conditions"]}
+    assert {"model", "model T=0.25", "model T=2"} <= set(conds)
+    assert "temperature 0.25" in conds["model T=0.25"]["description"]
+    assert conds["model T=0.25"]["metrics"] != conds["model T=2"]["metrics"]
+    assert conds["model"]["metrics"]["label_variety"] is not None

@@ -1,0 +1,229 @@
+"""Ship both models: copy WORK/runs/default/model.pt to assets/default_model.pt and
+WORK/runs/paper/model.pt to assets/paper_model.pt, and write each one's card (assets/MODEL_CARD.md,
+assets/PAPER_MODEL_CARD.md) with its training curve, the Fig. 4 ablations and the scores of one
+evaluation run on the test split (WORK/eval_test/report.json, written by `python -m cgvu evaluate`
+with every condition; see the README) and of the validation run used to choose (WORK/eval_val).
+
+Usage: .venv/bin/python scripts/ship_models.py WORK   (WORK as in scripts/train_default.sh)
+"""
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+from cgvu import checkpoint, paths, plots
+from cgvu.config import FIG4, PRESETS, Config
+
+FIG4_NAMES = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
+              "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
+              "sr_no_residual": "SR without residual: x_i+1 = phi(s_new), no GAN",
+              "srrfc": "SRRFC, no GAN", "srrfc_gan": "SRRFC + GAN (the paper's configuration)"}
+
+DECISIONS = """\
+| where | the paper | our decision |
+|---|---|---|
+| speech window | "future audio" | frames t .. t+19 (1 s, current + 19 future frames) of log-mel and word features |
+| pose window | "past poses" | the 10 previous poses (0.5 s) |
+| hidden size | not given | 256 for every FC layer (2-core CPU budget) |
+| sine layers (eq. 2) | sin(Wx + b), PyTorch default init (sec. 4.1) | as printed: omega_0 = 1, nn.Linear's default init; SIREN (omega_0 = 30, SIREN init) only as a switch |
+| SRRFC (eqs. 3-6) | alpha = Gumbel-softmax(x_i . s_k); x_i+1 = phi(x_i + sum alpha_k s_k) | as printed; "without residual" is phi(s_new) |
+| output layers | "FC" | linear (a sine would cap the normalised pose at +-1 std and D's logit at +-1) |
+| discriminator | 3 sine FC layers on a pose stack | 2 sine layers + linear logit on the last 10 poses of each window; non-saturating BCE; G and D step every iteration |
+| entropy (eq. 9) | -0.01 entropy(alpha) | as printed: the mean entropy of every alpha (module x frame) |
+| temperature | T = max(0.5, 3 exp(+0.1 e)) | the sign is a typo: T = max(0.5, 3 exp(-0.1 e)), 0-based epochs; 0.5 from epoch 18 |
+| exposure bias | not discussed | teacher forcing (every fed-back pose is the true one), as the text implies; the 10-frame window is computed as one batch |
+| batch | not given | 64 windows of 10 frames; an epoch is one pass over the phase-0 training frames |
+| smoothing (eq. 11) | frames t = 2, 4, 6, ...; weights sum to 1.5 | frames 2, 4, 6, ... (1-based) averaged with their raw neighbours, weights normalised to (0.25, 0.5, 0.25) |
+| root motion | not discussed | root orientation as a joint; root translation as the offset from the training mean root position |
+| pose | 6D (first two rows) | 6D rows for all joints, fingers and legs included; Gram-Schmidt back to matrices |
+| words | BERT, PCA 32 | MiniLM BERT (6 layers, 384 d, offline) mean-pooled per word; PCA 32 fitted on the training words; zero vector where no word |
+| data augmentation | - | the 3 phase-shifted 20 fps copies of each 60 fps training recording |
+| sampling temperature | - | default 0.5 (the final training temperature); adjustable per request |
+"""
+
+SWITCHES = {  # the default configuration's departures from the paper: what each does and why
+    "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
+                        "gesture phase instead of flickering per frame",
+    "model.smoothing": "eq. 11's average on every frame instead of every other frame",
+    "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
+                              "from softmax(e / T)); at T = 0.5 it is exactly the paper's sampling, above it "
+                              "the states are drawn more uniformly (`cgvu.model.selection_args`)",
+    "train.entropy": "entropy of the batch-mean alpha (keeps every state in use) instead of each alpha's",
+    "train.past_noise_std": "Gaussian noise on the fed-back past poses (normalised units): the model cannot "
+                            "copy its past and must use the speech",
+    "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy)",
+    "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
+    "train.epochs": "training length",
+}
+
+TABLE_KEYS = [("jerk_ratio", "jerk / N", "{:.2f}"), ("acceleration_ratio", "accel. / N", "{:.2f}"),
+              ("hellinger_wrists", "H wrists", "{:.3f}"), ("fgd_w30", "FGD 30", "{:.1f}"),
+              ("fgd_w60", "FGD 60", "{:.1f}"), ("beat_consistency", "beat cons.", "{:.3f}"),
+              ("pairwise_diversity", "div. pairs (cm)", "{:.2f}"), ("label_variety", "label var.", "{:.3f}"),
+              ("semantic_top1", "sem. top-1", "{:.3f}"), ("semantic_top5", "sem. top-5", "{:.3f}")]
+
+
+def report_table(report: dict, names: list[str] | None = None) -> str:
+    rows = [c for c in report["conditions"] if names is None or c["name"] in names]
+    out = ["| condition | draws | " + " | ".join(h for _, h, _ in TABLE_KEYS) + " |",
+           "|---|---|" + "---|" * len(TABLE_KEYS)]
+    for c in rows:
+        vals = [("n/a" if c["metrics"].get(k) is None else f.format(c["metrics"][k])) for k, _, f in TABLE_KEYS]
+        out.append(f"| {c['name']} | {c['draws']} | " + " | ".join(vals) + " |")
+    return "\n".join(out)
+
+
+def switches_table(cfg: Config) -> str:
+    paper = Config()
+    lines = ["| switch | paper | this model | what it does |", "|---|---|---|---|"]
+    for section in ("model", "train"):
+        a, b = getattr(paper, section).__dict__, getattr(cfg, section).__dict__
+        for k in a:
+            if k != "pose_dim" and a[k] != b[k]:
+                lines.append(f"| `{section}.{k}` | {a[k]} | {b[k]} | {SWITCHES.get(f'{section}.{k}', '')} |")
+    return "\n".join(lines)
+
+
+def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
+    sel = [r for r in rows if int(r["epoch"]) in marks or r is rows[-1]]
+    return "\n".join(f"| {r['epoch']} | {float(r['train_mse']):.4f} | {float(r['val_mse']):.4f} | "
+                     f"{float(r['entropy']):.3f} | {float(r['d_loss']):.3f} | {float(r['temperature']):.2f} |"
+                     for r in sel)
+
+
+def card(kind: str, run: Path, work: Path, test: dict, val: dict | None) -> str:
+    m = checkpoint.load(run / "model.pt")
+    rows = list(csv.DictReader(open(run / "losses.csv")))
+    fps = sorted(float(r["frames_per_s"]) for r in rows)
+    n_params = sum(v.numel() for v in torch.load(run / "model.pt", weights_only=True)["generator"].values())
+    info, cfg = m.info, m.config
+    splits = info.get("splits", {})
+    build = info.get("corpus_build", {})
+    asset = "default_model" if kind == "default" else "paper_model"
+    title = ("cgvu default model" if kind == "default" else "cgvu paper model: the paper's configuration as printed")
+    what = ("the configuration `default` (`cgvu.config.PRESETS`): the paper's network and losses with the "
+            "switches below, chosen on the validation split" if kind == "default" else
+            "the configuration `paper` (`cgvu.config.PRESETS`): every choice the paper's text makes, "
+            "followed to the letter; the decisions below fill what it leaves open")
+    names = ["N", "M", "static", "model", "paper", *FIG4]
+    sweep = [c["name"] for c in test["conditions"] if c["name"].startswith("model T=")]
+    val_part = ""
+    if val is not None:
+        val_part = ("\n### Validation split (what the default was chosen on)\n\n" + report_table(val) + "\n")
+    return f"""# Model card: {title} (`assets/{asset}.pt`)
+
+**License: non-commercial research use only.** The weights were trained on motion capture from the
+MOCCA Semantic Gesture dataset (SeG; Zhang et al., "Semantic Gesticulator", ACM TOG 43(4), 2024),
+released under the MOCCA non-commercial research license, which forbids redistributing the data.
+The weights inherit that restriction: research, non-commercial use only. The data itself is not in
+this repository; `bash scripts/train_default.sh` rebuilds everything from the official release.
+
+## What it is
+The CGVU generator (Pang, Joo, Komura, Shiratori, GENEA Challenge 2020) in {what}. An autoregressive
+network (tanh FC, 5 state-regularised residual FC modules with 5 learnable states each, FC out;
+sin(Wx + b) layers) maps 1 s of upcoming speech (27-band log-mel + 32-d contextual word features)
+and the 10 previous poses to the next pose at 20 fps; loss MSE - 0.01 entropy + 0.01 GAN.
+Output: the SeG skeleton (51 joints, fingers and legs), per-joint 6D rotations plus root offset;
+{n_params / 1e6:.2f} M generator parameters; checkpoint format version {checkpoint.FORMAT_VERSION}.
+
+## How it differs from the paper's configuration
+{switches_table(cfg) if kind == "default" else "It does not: this is the paper's configuration (`--config paper`)."}
+
+## Training data
+A corpus built from SeG by `python -m cgvu build-corpus seg` (`cgvu/corpus/seg.py`): each of the
+544 takes (208 semantic gesture labels, one male performer) paired with espeak-ng speech of its
+label's example sentence, joined into recordings of about a minute with pauses and blends.
+Training split: {splits.get('train', {}).get('recordings')} recordings, {splits.get('train', {}).get('minutes')} min
+(every training take twice, with two different voices); validation {splits.get('val', {}).get('recordings')}
+recordings ({splits.get('val', {}).get('minutes')} min); test {splits.get('test', {}).get('recordings')} recordings
+({splits.get('test', {}).get('minutes')} min, held-out takes and a voice never used in training).
+Word timings by forced alignment (pocketsphinx) of every synthesized clip; alignment success
+{build.get('alignment_success_rate', 'n/a')}.
+
+Limits this data implies: the speech is synthetic and each sentence accompanies one isolated
+semantic gesture, so the model can learn "a sentence about X goes with gesture X", not natural
+conversational beat gestures; one performer; 1.1 h instead of Trinity's 4 h.
+
+## Training
+{len(rows)} epochs (`python -m cgvu train CORPUS --config {kind}`; `bash scripts/train_default.sh` does
+everything), batch {cfg.train.batch_size} windows x {cfg.train.rollout} frames, AdamW lr {cfg.train.lr_g:g} (G) /
+{cfg.train.lr_d:g} (D), weight decay {cfg.train.weight_decay:g}, seed {cfg.train.seed}, CPU, one thread.
+Throughput: median {fps[len(fps) // 2]:.0f} training frames per second.
+
+![training curve]({asset}_curve.png)
+
+| epoch | train MSE | val MSE | entropy | D loss | temperature |
+|---|---|---|---|---|---|
+{curve_table(rows, (1, 5, 10, 25, 50, 100, 150, 200, 300, 400, 500))}
+
+Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts from the true past on
+held-out takes, normalised pose units.
+
+## Scores (`python -m cgvu evaluate`, test split, {test['counts']['recordings']} recordings, {test['counts']['duration_s']:.0f} s, {test['samples']} samples, seed {test['seed']})
+One evaluation run with every condition (the README says how to reproduce it). N: natural test
+motion; M: the same motion with another recording's speech; static: the mean pose; model: the
+default model; paper: the paper model; the Fig. 4 ablations (same budget as one another, below).
+Label variety: the fraction of sample pairs for the same speech whose classified gestures differ.
+
+{report_table(test, names)}
+
+The default model at other sampling temperatures:
+
+{report_table(test, ["model", *sweep])}
+{val_part}
+## Fig. 4 ablations (as the paper defines them)
+{chr(10).join(f"- `{n}`: {FIG4_NAMES[n]}" for n in FIG4)}
+
+All five were trained with one budget ({_epochs(work / 'runs' / 'ablations')} epochs each, same data,
+seed and everything else; `scripts/train_ablations.sh`). Their curves:
+
+![ablation curves](ablation_curves.png)
+
+## Decisions where the paper is silent or has a typo
+{DECISIONS}
+"""
+
+
+def _epochs(ablations: Path) -> str:
+    n = {len(list(csv.DictReader(open(p)))) for p in ablations.glob("*/losses.csv")}
+    return "/".join(str(x) for x in sorted(n)) or "n/a"
+
+
+def main(work: Path) -> None:
+    assets = paths.ASSETS
+    runs = work / "runs"
+    test = json.loads((work / "eval_test" / "report.json").read_text())
+    val_path = work / "eval_val" / "report.json"
+    val = json.loads(val_path.read_text()) if val_path.is_file() else None
+    (assets / "ablations").mkdir(parents=True, exist_ok=True)
+    for old in (assets / "ablations").glob("*.csv"):
+        old.unlink()
+    curves = {}
+    for name in FIG4:
+        src = runs / "ablations" / name / "losses.csv"
+        shutil.copyfile(src, assets / "ablations" / f"{name}.csv")
+        curves[name] = src
+    plots.loss_curves_compare(curves, assets / "ablation_curves.png", column="val_mse",
+                              title="Fig. 4: validation MSE (free-running rollout) per condition")
+    for kind, dest, card_path in (("default", paths.DEFAULT_CHECKPOINT, assets / "MODEL_CARD.md"),
+                                  ("paper", paths.PAPER_CHECKPOINT, assets / "PAPER_MODEL_CARD.md")):
+        run = runs / kind
+        assert PRESETS[kind] is not None
+        shutil.copyfile(run / "model.pt", dest)
+        stem = dest.stem
+        shutil.copyfile(run / "losses.csv", assets / f"{stem}_losses.csv")
+        plots.training_curves(run / "losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
+        card_path.write_text(card(kind, run, work, test, val if kind == "default" else None))
+        print(f"wrote {dest} and {card_path}")
+    (assets / "ablations" / "README.md").write_text(
+        "Per-epoch losses (`losses.csv` of `cgvu train`) of the Fig. 4 ablation runs in the model cards; "
+        "the notebook plots them (the ablation weights are not shipped).\n")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
