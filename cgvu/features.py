@@ -212,8 +212,9 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
         for k in sorted(k for k in d if k.startswith("root_")):
             ph = int(k.split("_")[1])
             pose = codec.encode(d[k].astype(np.float64), d[f"rot_{ph}"].astype(np.float64))
-            # a phase-shifted copy starts ph/60 s later: shift the audio-side features to match
-            # by using the nearest 20 fps audio frame (the phase offset is below one frame)
+            # Decision: phase copy ph's frame i is the motion ph source frames after i / 20 s (60 fps
+            # source: (3 i + ph) / 60 s); it is paired with the unshifted audio and word frame i. The
+            # offset is below one 20 fps frame (at most 33 ms at 60 fps), so the speech is not shifted.
             T = min(len(pose), len(d["mel"]))
             wf = text.frame_features(wf_all, words, T, settings.fps)
             sequences.append(Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T],

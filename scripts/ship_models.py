@@ -115,6 +115,12 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None) -> str:
     val_part = ""
     if val is not None:
         val_part = ("\n### Validation split (what the default was chosen on)\n\n" + report_table(val) + "\n")
+    sw = work / "eval_switches" / "report.json"
+    if kind == "default" and sw.is_file():
+        val_part += ("\n### Each switch measured (validation split)\nThe default model with one "
+                     "inference-time switch set back to the paper's value (same weights), and the "
+                     "training-recipe candidates at an equal budget; see the issue notes for the runs.\n\n"
+                     + report_table(json.loads(sw.read_text())) + "\n")
     return f"""# Model card: {title} (`assets/{asset}.pt`)
 
 **License: non-commercial research use only.** The weights were trained on motion capture from the
@@ -194,6 +200,24 @@ def _epochs(ablations: Path) -> str:
     return "/".join(str(x) for x in sorted(n)) or "n/a"
 
 
+README_START, README_END = "<!-- evaluation table: scripts/ship_models.py -->", "<!-- end of evaluation table -->"
+
+
+def update_readme(report_md: str) -> None:
+    """Replace the README's evaluation table with the first table of the evaluation's report.md."""
+    lines = report_md.splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.startswith("| condition"))
+    table = []
+    for ln in lines[first:]:
+        if not ln.startswith("|"):
+            break
+        table.append(ln)
+    readme = paths.REPO_ROOT / "README.md"
+    text = readme.read_text()
+    a, b = text.index(README_START), text.index(README_END)
+    readme.write_text(text[:a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
+
+
 def main(work: Path) -> None:
     assets = paths.ASSETS
     runs = work / "runs"
@@ -220,6 +244,7 @@ def main(work: Path) -> None:
         plots.training_curves(run / "losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         card_path.write_text(card(kind, run, work, test, val if kind == "default" else None))
         print(f"wrote {dest} and {card_path}")
+    update_readme((work / "eval_test" / "report.md").read_text())
     (assets / "ablations" / "README.md").write_text(
         "Per-epoch losses (`losses.csv` of `cgvu train`) of the Fig. 4 ablation runs in the model cards; "
         "the notebook plots them (the ablation weights are not shipped).\n")
