@@ -10,7 +10,7 @@ one of ``cgvu.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall b
    that cannot be pronounced), the words are spread over the voiced stretches of the audio in
    proportion to their lengths. Always available for non-silent audio.
 4. ``recognised``: no text at all: pocketsphinx speech recognition (poor: word error rate ~0.76 on
-   synthetic speech, see docs/STACK.md), better than nothing for an uploaded clip without transcript.
+   synthetic speech, measured with pocketsphinx 5.1.1), better than nothing for an uploaded clip without transcript.
 
 Conventions. Times are seconds from the start of the audio. pocketsphinx works at 16 kHz and 100
 frames/s: frame ``k`` starts at ``k / 100`` s, and a word over frames ``a..b`` (inclusive) becomes
@@ -67,7 +67,7 @@ PS_FPS = 100  # pocketsphinx frame rate (10 ms shift)
 # with beams from 1e-80 to 1e-200, and aligned in 8 s once noise 70 dB below the peak was added.
 DITHER_REL = 3e-4
 # Very wide beams: pocketsphinx's defaults prune the right path on long audio, and the 1e-80 of
-# docs/STACK.md still lost it on 1 of 120 espeak-ng sentences (20 of 120 without the dither above);
+# the recipe verified for pocketsphinx 5.1.1 still lost it on 1 of 120 espeak-ng sentences (20 of 120 without the dither above);
 # 1e-200 lost none. Scores are relative to the best *active* senone, so MIN_MATCH_SCORE below holds
 # for these beams only: recalibrate it if they change.
 ALIGN_BEAMS = dict(beam=1e-200, wbeam=1e-200, pbeam=1e-200, maxhmmpf=-1)  # -1: no cap on HMMs/frame

@@ -8,7 +8,7 @@ file's length unit); writing uses the input's printed precision, so read -> writ
 the same hierarchy and the same channel values.
 
 No torch and no rotations here: see ``cgvu.skeleton`` for forward kinematics and
-``cgvu.motion`` for the pose representation.
+``cgvu.representation`` for the pose representation.
 """
 from __future__ import annotations
 

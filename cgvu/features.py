@@ -235,5 +235,7 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
             with open(tmp, "wb") as f:
                 np.savez(f, pca_mean=pca.mean, pca_components=pca.components, root_mean=codec.root_mean,
                          start_pose=start_pose, **norm.to_arrays())
-    assert start_pose.shape == (pose_dim(skeleton),)
+    if start_pose.shape != (pose_dim(skeleton),):  # a stale or foreign corpus cache
+        raise ValueError(f"{stats_path}: start pose of shape {start_pose.shape}, the skeleton needs "
+                         f"({pose_dim(skeleton)},); delete the cache folder {cache} and preprocess again")
     return FeatureSet(settings, skeleton, codec, pca, norm, start_pose, sequences)

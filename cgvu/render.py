@@ -33,7 +33,7 @@ from PIL import Image
 from cgvu.io import atomic_path
 
 # Without this VTK first tries X and warns "bad X server connection" before falling back to EGL
-# (see shared/docs/STACK.md, offscreen rendering).
+# (VTK 9.7 offscreen: with no display it renders through EGL, Mesa llvmpipe).
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 MAX_SAMPLES = 8

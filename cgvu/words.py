@@ -223,6 +223,3 @@ def frame_word_index(words: list[Word], n_frames: int, fps: int = 20) -> np.ndar
     covered = (k >= 0) & (t < ends[np.clip(k, 0, None)] - 1e-9)
     return np.where(covered, k, -1)
 
-
-def words_to_dicts(words: list[Word]) -> list[dict]:
-    return [w.to_dict() for w in words]

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from cgvu import checkpoint, paths, plots
-from cgvu.config import FIG4, PRESETS, Config
+from cgvu.config import FIG4, PRESETS, Config, preset
 
 FIG4_NAMES = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
               "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
@@ -58,6 +58,11 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
                             "copy its past and must use the speech",
     "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
+    "train.rollout": "frames per training window",
+    "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
+                                "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
+    "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0 "
+                                   "(0.08 of 150: 12 epochs)",
     "train.epochs": "training length",
 }
 
@@ -96,9 +101,9 @@ def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
                      for r in sel)
 
 
-def card(kind: str, run: Path, work: Path, test: dict, val: dict | None) -> str:
-    m = checkpoint.load(run / "model.pt")
-    rows = list(csv.DictReader(open(run / "losses.csv")))
+def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped: Path) -> str:
+    m = checkpoint.load(shipped)
+    rows = m.info["history"]  # the shipped weights' own epochs
     fps = sorted(float(r["frames_per_s"]) for r in rows)
     n_params = sum(v.numel() for v in torch.load(run / "model.pt", weights_only=True)["generator"].values())
     info, cfg = m.info, m.config
@@ -182,6 +187,7 @@ The default model at other sampling temperatures:
 
 {report_table(test, ["model", *sweep])}
 {val_part}
+{_findings(kind)}
 ## Fig. 4 ablations (as the paper defines them)
 {chr(10).join(f"- `{n}`: {FIG4_NAMES[n]}" for n in FIG4)}
 
@@ -193,6 +199,12 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 ## Decisions where the paper is silent or has a typo
 {DECISIONS}
 """
+
+
+def _findings(kind: str) -> str:
+    """The hand-written reading of the numbers above (scripts/findings_KIND.md), when there is one."""
+    p = Path(__file__).with_name(f"findings_{kind}.md")
+    return "\n" + p.read_text().strip() + "\n" if p.is_file() else ""
 
 
 def _epochs(ablations: Path) -> str:
@@ -218,6 +230,29 @@ def update_readme(report_md: str) -> None:
     readme.write_text(text[:a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
 
 
+INFERENCE_ONLY = ("smoothing",)  # model fields training never reads (cgvu.pipeline applies them)
+
+
+def ship(run: Path, kind: str, dest: Path) -> None:
+    """Copy the run's model.pt to ``dest``, checking that its configuration is the named one. Fields
+    that training never reads (the smoothing) are set to the configuration's value, so a run trained
+    before such a field was chosen ships exactly what ``--config KIND`` trains now."""
+    payload = torch.load(run / "model.pt", weights_only=True)
+    cfg = checkpoint.config_of(payload).to_dict()  # every field, older files migrated
+    want = preset(kind).to_dict()
+    for section in ("model", "train"):
+        for k, v in want[section].items():
+            if k == "pose_dim" or cfg[section][k] == v:
+                continue
+            if section == "model" and k in INFERENCE_ONLY:
+                print(f"{kind}: model.{k} {cfg[section][k]!r} -> {v!r} (inference only)")
+                cfg[section][k] = v
+            else:
+                raise SystemExit(f"{run}: {section}.{k} = {cfg[section][k]!r}, but --config {kind} has {v!r}")
+    payload["config"] = json.dumps(cfg, sort_keys=True)
+    checkpoint.save(payload, dest)
+
+
 def main(work: Path) -> None:
     assets = paths.ASSETS
     runs = work / "runs"
@@ -237,12 +272,17 @@ def main(work: Path) -> None:
     for kind, dest, card_path in (("default", paths.DEFAULT_CHECKPOINT, assets / "MODEL_CARD.md"),
                                   ("paper", paths.PAPER_CHECKPOINT, assets / "PAPER_MODEL_CARD.md")):
         run = runs / kind
-        assert PRESETS[kind] is not None
-        shutil.copyfile(run / "model.pt", dest)
+        assert kind in PRESETS
+        ship(run, kind, dest)
         stem = dest.stem
-        shutil.copyfile(run / "losses.csv", assets / f"{stem}_losses.csv")
-        plots.training_curves(run / "losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
-        card_path.write_text(card(kind, run, work, test, val if kind == "default" else None))
+        hist = checkpoint.load(dest).info["history"]
+        with open(assets / f"{stem}_losses.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(hist[0]))
+            w.writeheader()
+            w.writerows(hist)
+        plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png",
+                              title=f"{kind} model: training curves")
+        card_path.write_text(card(kind, run, work, test, val if kind == "default" else None, dest))
         print(f"wrote {dest} and {card_path}")
     update_readme((work / "eval_test" / "report.md").read_text())
     (assets / "ablations" / "README.md").write_text(
