@@ -137,13 +137,13 @@ PRESETS: dict[str, list[str]] = {
     "srrfc_gan": [],
     # The shipped default: the paper's network and losses (and its eq. 11 smoothing), plus these
     # switches (each measured in the model card; chosen on the validation split): state
-    # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift training (20-frame
-    # windows rolled out with scheduled sampling, noise on the fed-back poses, past-pose dropout,
-    # a velocity loss). Scheduled sampling ramps to 0.5 over the first 12 epochs.
-    "default": ["model.noise_hold=10", "model.temperature_mode=categorical",
-                "train.entropy=marginal", "train.rollout=20", "train.sched_sampling_max=0.5",
-                "train.sched_sampling_warmup=0.08", "train.past_noise_std=0.3", "train.past_dropout=0.1",
-                "train.lambda_velocity=1.0", "train.epochs=150"],
+    # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift
+    # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first
+    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss). 40 epochs: longer
+    # training lowered the training and validation MSE but raised the validation FGD (model card).
+    "default": ["model.noise_hold=10", "model.temperature_mode=categorical", "train.entropy=marginal",
+                "train.rollout=20", "train.sched_sampling_max=0.5", "train.past_noise_std=0.3",
+                "train.past_dropout=0.1", "train.lambda_velocity=1.0", "train.epochs=40"],
 }
 FIG4 = ("fc_relu", "fc_sine", "sr_no_residual", "srrfc", "srrfc_gan")
 

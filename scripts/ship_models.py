@@ -61,9 +61,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
                                 "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
-    "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0 "
-                                   "(0.08 of 150: 12 epochs)",
-    "train.epochs": "training length",
+    "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0",
+    "train.epochs": "training length (chosen on the validation FGD; see the switch measurements)",
 }
 
 TABLE_KEYS = [("jerk_ratio", "jerk / N", "{:.2f}"), ("acceleration_ratio", "accel. / N", "{:.2f}"),
