@@ -74,13 +74,14 @@ class CgvuApp:
         except ValueError as e:
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), f"*{e}*", gr.skip()
         mc = m.config.model
+        temp = gr.update(value=m.config.train.temp_end, info=sup.temperature_info(mc, m.config.train.temp_end))
         if not mc.use_states:
             note = "*This model was trained without states (ablation): there is no state to force.*"
-            return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, m.config.train.temp_end
+            return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, temp
         mods = [str(i) for i in range(1, mc.n_modules + 1)]
         states = [str(i) for i in range(1, mc.n_states + 1)]
         return (gr.update(choices=mods, value=mods[0]), gr.update(choices=states, value=states[0]),
-                f"{mc.n_modules} modules with {mc.n_states} states each.", m.config.train.temp_end)
+                f"{mc.n_modules} modules with {mc.n_states} states each.", temp)
 
     def card(self, label: str | None):
         try:
@@ -298,7 +299,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                                                 scale=4, elem_id="model-picker", allow_custom_value=True)
                             refresh = gr.Button("Refresh", size="sm", scale=1)
                         temperature = gr.Slider(0.1, 3.0, value=0.5, step=0.05, label="Temperature",
-                                                info="Gumbel temperature of the state sampling (lower: sharper)",
+                                                info="state sampling temperature (the model's own meaning is shown once it loads)",
                                                 elem_id="temperature")
                         with gr.Row():
                             seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3, elem_id="seed")

@@ -282,6 +282,16 @@ def parse_samples(samples) -> int:
     return int(v)
 
 
+def temperature_info(mc, trained: float) -> str:
+    """What the temperature slider does for a model (its ``temperature_mode``; cgvu.model.selection_args)."""
+    if not mc.use_states:
+        return "this model has no states: the temperature changes nothing"
+    if mc.temperature_mode == "categorical":
+        return (f"how varied the samples are: higher draws the states more uniformly; {trained:g} samples as "
+                "the model was trained (the paper's sampling)")
+    return f"Gumbel-softmax temperature of the state selection (lower: sharper); trained down to {trained:g}"
+
+
 def make_request(settings: AppSettings, audio, text, transcript, model_label, seed, samples, temperature,
                  force=()):
     """Check every input and build the GenerationRequest (AppError for anything wrong)."""

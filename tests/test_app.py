@@ -251,7 +251,9 @@ def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, me
 def test_model_info_gives_the_steering_choices(env):
     mods, states, note, temp = env.model_info(sup.DEFAULT_LABEL)
     assert mods["choices"][0] in ("1", ("1", "1")) and len(mods["choices"]) == 5 and len(states["choices"]) == 5
-    assert temp == 0.5
+    assert temp["value"] == 0.5 and "Gumbel" in temp["info"]  # the env's tiny model samples as the paper
+    cfg = preset("default").model
+    assert "varied" in sup.temperature_info(cfg, 0.5) and "no states" in sup.temperature_info(preset("fc_sine").model, 0.5)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
