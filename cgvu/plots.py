@@ -150,7 +150,7 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
     image = None
     for m, ax in enumerate(heat_axes):
         image = ax.imshow(a[m].T, aspect="auto", origin="lower", interpolation="nearest",
-                          extent=(t0, t1, -0.5, K - 0.5), cmap="viridis",
+                          extent=(t0, t1, 0.5, K + 0.5), cmap="viridis",  # states counted from 1, as in --force-state
                           vmin=0.0 if vmax else None, vmax=vmax)
         ax.set_ylabel(f"module {m + 1}\nstate")
         ax.yaxis.set_major_locator(_int_locator(K))
