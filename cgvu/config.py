@@ -8,6 +8,9 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 
 
+SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """The defaults are the paper's configuration (``preset("paper")``); where the paper is silent

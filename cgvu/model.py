@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from cgvu.config import ModelConfig
+from cgvu.config import SMOOTHING_MODES, ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
@@ -53,6 +53,8 @@ class Generator(nn.Module):
             raise ValueError("ModelConfig.pose_dim must be set from the data (3 + 6 x joints)")
         if cfg.temperature_mode not in TEMPERATURE_MODES:
             raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
+        if cfg.smoothing not in SMOOTHING_MODES:
+            raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {cfg.smoothing!r}")
         if cfg.noise_hold < 1:
             raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
         self.cfg = cfg

@@ -34,6 +34,7 @@ import torch
 from cgvu import audio, bvh, paths, text
 from cgvu.align import WordTiming, word_timings
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
+from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
 from cgvu.skeleton import forward_kinematics
 from cgvu.threads import one_torch_thread
@@ -133,9 +134,6 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
     if key not in _MODELS:
         _MODELS[key] = load(path)
     return _MODELS[key]
-
-
-SMOOTHING_MODES = ("alternate", "every_frame", "none")
 
 
 def smooth(pose: np.ndarray, mode: str = "alternate") -> np.ndarray:

@@ -236,6 +236,12 @@ def test_bad_config_and_inputs_raise():
         Generator(tiny_cfg(sine_init="xavier"))
     with pytest.raises(ValueError, match="srrfc_form"):
         Generator(tiny_cfg(srrfc_form="inner"))
+    with pytest.raises(ValueError, match="smoothing"):
+        Generator(tiny_cfg(smoothing="gaussian"))
+    with pytest.raises(ValueError, match="temperature_mode"):
+        Generator(tiny_cfg(temperature_mode="softmax"))
+    with pytest.raises(ValueError, match="noise_hold"):
+        Generator(tiny_cfg(noise_hold=0))
     cfg = tiny_cfg()
     G = make(cfg)
     a, w, past = inputs(cfg, T=5)
