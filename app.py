@@ -368,7 +368,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                                          file_types=[".zip"], type="filepath", visible=False, height=120,
                                          elem_id="corpus-zip", scale=3)
                     refresh_corpora = gr.Button("Refresh folders", size="sm", scale=1)
-                configuration = gr.Dropdown(list(sup.CONFIGURATIONS), value="default", elem_id="configuration",
+                configuration = gr.Dropdown(list(sup.PRESETS), value="default", elem_id="configuration",
                                             label="Configuration: the shipped default's recipe, the paper as printed, "
                                                   "or a Fig. 4 ablation (the settings below apply on top)")
                 with gr.Row():

@@ -35,7 +35,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from cgvu import paths
-from cgvu.config import Config
+from cgvu.config import PRESETS, Config, preset
 from cgvu.words import tokenize
 
 log = logging.getLogger(__name__)
@@ -551,16 +551,9 @@ def safe_name(text: str, default: str = "run") -> str:
 # ----------------------------------------------------------------------------------------------
 # Training settings
 # ----------------------------------------------------------------------------------------------
-CONFIGURATIONS = {"default": "the shipped default's recipe", "paper": "the paper as printed",
-                  "fc_relu": "Fig. 4: FC-ReLU", "fc_sine": "Fig. 4: FC-sine", "sr_no_residual": "Fig. 4: SR, no residual",
-                  "srrfc": "Fig. 4: SRRFC, no GAN", "srrfc_gan": "Fig. 4: SRRFC + GAN (= paper)"}
-
-
 def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual, use_gan,
                     hidden=None, steps_per_epoch=None, rollout=None, configuration="default") -> Config:
     """The Train tab's settings on top of a named configuration, as a Config (AppError naming the bad value)."""
-    from cgvu.config import PRESETS, preset
-
     if configuration not in PRESETS:
         raise AppError(f"configuration must be one of {', '.join(PRESETS)}, got {configuration!r}")
     def whole(name, v, lo, hi):

@@ -13,7 +13,7 @@ corpus=${1:?corpus folder}; runs=${2:?runs folder}; cache=${3:-}
 epochs=${ABLATION_EPOCHS:-40}
 cache_args=(); [[ -n $cache ]] && cache_args=(--cache-dir "$cache")
 py=${PY:-.venv/bin/python}
-for name in fc_relu fc_sine sr_no_residual srrfc srrfc_gan; do
+for name in $($py -c "from cgvu.config import FIG4; print(*FIG4)"); do  # the one list of Fig. 4 conditions
   out="$runs/$name"
   if [[ -f $out/model.pt ]] && $py -c "import csv,sys; r=list(csv.DictReader(open('$out/losses.csv'))); sys.exit(0 if len(r)>=$epochs else 1)" 2>/dev/null; then
     echo "$name: done"; continue

@@ -27,7 +27,7 @@ PY=$py bash scripts/train_ablations.sh "$work/corpus_seg" "$work/runs/ablations"
 # choose on validation, report on test (every condition in one run), then ship
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
   --ablations paper="$work/runs/paper/model.pt" --temperatures 0.25 1 2 --out "$work/eval_val"
-abl=(); for n in fc_relu fc_sine sr_no_residual srrfc srrfc_gan; do abl+=("$n=$work/runs/ablations/$n/model.pt"); done
+abl=(); for n in $($py -c "from cgvu.config import FIG4; print(*FIG4)"); do abl+=("$n=$work/runs/ablations/$n/model.pt"); done
 $py -m cgvu evaluate "$work/corpus_seg" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
   --ablations paper="$work/runs/paper/model.pt" "${abl[@]}" --temperatures 0.25 1 2 --out "$work/eval_test"
 $py scripts/ship_models.py "$work"
