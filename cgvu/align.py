@@ -6,11 +6,19 @@ one of ``cgvu.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall b
 1. ``given``: timed words the caller already has (a GENEA JSON / TextGrid), checked against the audio.
 2. ``aligned``: forced alignment of a plain transcript with pocketsphinx (en-us acoustic model and
    CMU dictionary bundled in its wheel; nothing is downloaded).
-3. ``estimated``: when alignment fails (text that does not match the audio, another language, words
-   that cannot be pronounced), the words are spread over the voiced stretches of the audio in
-   proportion to their lengths. Always available for non-silent audio.
-4. ``recognised``: no text at all: pocketsphinx speech recognition (poor: word error rate ~0.76 on
-   synthetic speech, measured with pocketsphinx 5.1.1), better than nothing for an uploaded clip without transcript.
+   The recogniser (Whisper, ``cgvu.asr``) then listens to up to ``CHECK_WINDOWS`` stretches of about
+   ``CHECK_WINDOW_S`` seconds and compares what it hears with the aligned words there; when more
+   than ``MISMATCH_WER`` of them differ, the note says that the text does not match the speech
+   (the timings are still used: the user's text is the user's choice).
+3. When alignment fails, the recogniser hears the whole clip and the text's tokens take the times
+   of the recognised words they match (``timings_from_recognition``; tokens in between share the
+   gaps); still ``aligned``, and the note says so. When too few tokens match
+   (``MIN_MATCHED_FRACTION``), the text is not what was said: ``estimated``, the words are spread
+   over the voiced stretches of the audio in proportion to their lengths. Always available for
+   non-silent audio.
+4. ``recognised``: no text at all: Whisper tiny.en (``cgvu.asr``; word error rates in the README).
+   pocketsphinx's own recogniser (``recognise_pocketsphinx``, word error rate ~0.76 on synthetic
+   speech) is kept only for comparison.
 
 Conventions. Times are seconds from the start of the audio. pocketsphinx works at 16 kHz and 100
 frames/s: frame ``k`` starts at ``k / 100`` s, and a word over frames ``a..b`` (inclusive) becomes
@@ -55,6 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cgvu import asr
 from cgvu.audio import SAMPLE_RATE, check_not_silent, duration_s, voiced_intervals
 from cgvu.words import WORDS_SOURCES, Word, tokenize, validate
 
@@ -81,6 +90,14 @@ MAX_VOICED_SILENCE_FRACTION = 0.35  # right transcripts: <= 0.19 on espeak-ng sp
 MAX_READINGS = 12  # readings per token kept (a cartesian product of pieces can grow)
 FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+|\(NULL\))$")  # <sil>, </s>, [NOISE], ++NOISE++, (NULL)
 VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
+# Checking given text against the speech (module docstring, 2). Decisions: at most 3 stretches of
+# ~10 s (start, middle, end) are heard, so the check costs ~2 s however long the clip; a text counts
+# as not matching when the word error rate of what is heard against it exceeds 0.5 (Whisper tiny.en
+# errs on ~5-15 % of the words of clear speech, a wrong text on ~80-100 %).
+CHECK_WINDOWS = 3
+CHECK_WINDOW_S = 10.0
+MISMATCH_WER = 0.5
+MIN_MATCHED_FRACTION = 0.5  # alignment fallback: at least half the tokens must be heard
 
 
 @dataclass
@@ -535,8 +552,13 @@ def estimate_timings(y: np.ndarray, sr: int, text: str) -> list[Word]:
 # Recognition
 # ----------------------------------------------------------------------------------------------
 def recognise(y: np.ndarray, sr: int) -> list[Word]:
-    """Speech recognition without text (pocketsphinx, bundled en-us language model). Words are
-    lower-case dictionary spellings; fillers and silences dropped; [] when nothing is heard."""
+    """Speech recognition without text: Whisper (``cgvu.asr.recognise``, the model it names)."""
+    return asr.recognise(y, sr)
+
+
+def recognise_pocketsphinx(y: np.ndarray, sr: int) -> list[Word]:
+    """pocketsphinx's recogniser (bundled en-us language model), kept to compare against Whisper.
+    Words are lower-case dictionary spellings; fillers and silences dropped; [] when nothing is heard."""
     check_not_silent(np.asarray(y), "audio to recognise")
     pcm = _pcm16(y, sr)
     with _recognise_lock:
@@ -550,16 +572,115 @@ def recognise(y: np.ndarray, sr: int) -> list[Word]:
     return [Word(_base(w), a / PS_FPS, (b + 1) / PS_FPS) for w, a, b in segs if not _is_filler(w)]
 
 
+def timings_from_recognition(tokens: list[str], heard: list[Word], duration: float) -> tuple[list[Word], int]:
+    """Times for ``tokens`` from recognised words: a token matched to a heard word (longest common
+    subsequence of the normalised words, ``difflib``) takes its times; each run of unmatched tokens
+    shares the gap between its matched neighbours in proportion to ``_weight``. Returns the words
+    (one per token, in order) and the number of matched tokens."""
+    import difflib
+
+    a = [asr.normalise(t) for t in tokens]
+    b = [asr.normalise(w.word) for w in heard]
+    match = {}
+    for blk in difflib.SequenceMatcher(None, a, b, autojunk=False).get_matching_blocks():
+        for k in range(blk.size):
+            match[blk.a + k] = heard[blk.b + k]
+    out: list[Word | None] = [Word(t, match[i].start_s, match[i].end_s) if i in match else None
+                              for i, t in enumerate(tokens)]
+    i = 0
+    while i < len(out):
+        if out[i] is not None:
+            i += 1
+            continue
+        j = i
+        while j < len(out) and out[j] is None:
+            j += 1
+        lo = out[i - 1].end_s if i > 0 else 0.0
+        hi = out[j].start_s if j < len(out) else duration
+        w = np.array([_weight(t) for t in tokens[i:j]])
+        edges = lo + np.concatenate([[0.0], np.cumsum(w)]) / w.sum() * max(hi - lo, 0.0)
+        for k in range(i, j):
+            out[k] = Word(tokens[k], float(edges[k - i]), float(edges[k - i + 1]))
+        i = j
+    # zero-length words (a run squeezed into no gap) get a minimal span, kept in order
+    fixed, end = [], 0.0
+    for w in out:
+        start = max(w.start_s, end)
+        stop = min(max(w.end_s, start + asr.MIN_WORD_S), duration)
+        start = min(start, stop - 1e-3)
+        fixed.append(Word(w.word, start, stop))
+        end = stop
+    return fixed, len(match)
+
+
+def _check_windows(words: list[Word], duration: float) -> list[tuple[float, float, list[Word]]]:
+    """Up to CHECK_WINDOWS stretches of about CHECK_WINDOW_S s (start, middle, end of the speech),
+    each cut between words: (start_s, end_s, the words inside)."""
+    chunks, cur = [], []
+    for w in words:
+        if cur and w.end_s - cur[0].start_s > CHECK_WINDOW_S:
+            chunks.append(cur)
+            cur = []
+        cur.append(w)
+    if cur:
+        chunks.append(cur)
+    pick = sorted(set(np.linspace(0, len(chunks) - 1, min(CHECK_WINDOWS, len(chunks))).round().astype(int)))
+    out = []
+    for k in pick:
+        c = chunks[k]
+        lo = (chunks[k - 1][-1].end_s + c[0].start_s) / 2 if k > 0 else 0.0
+        hi = (c[-1].end_s + chunks[k + 1][0].start_s) / 2 if k + 1 < len(chunks) else duration
+        out.append((lo, hi, c))
+    return out
+
+
+def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
+    """Hear parts of the speech and compare them with the aligned ``words`` (module docstring, 2).
+    Returns {"wer": float, "heard": str, "expected": str, "window_s": [a, b], "matches": bool}."""
+    duration = duration_s(np.asarray(y), sr)
+    errors = total = 0
+    worst = None
+    for lo, hi, expected in _check_windows(words, duration):
+        seg = np.asarray(y)[int(lo * sr):int(np.ceil(hi * sr))]
+        try:
+            heard = asr.recognise(seg, sr, offset_s=lo)
+        except ValueError:  # a silent stretch: nothing is heard there
+            heard = []
+        ref = [w.word for w in expected]
+        e = asr.edit_distance([asr.normalise(w) for w in ref], [asr.normalise(w.word) for w in heard])
+        errors, total = errors + e, total + len(ref)
+        if worst is None or e / max(1, len(ref)) > worst[0]:
+            worst = (e / max(1, len(ref)), " ".join(w.word for w in heard), " ".join(ref), [round(lo, 2), round(hi, 2)])
+    wer = errors / max(1, total)
+    return {"wer": wer, "heard": worst[1] if worst else "", "expected": worst[2] if worst else "",
+            "window_s": worst[3] if worst else [0.0, 0.0], "matches": wer <= MISMATCH_WER}
+
+
+def _mismatch_note(check: dict) -> str:
+    a, b = check["window_s"]
+    heard = check["heard"] or "no words"
+    return (f"the given text does not match what is heard ({check['wer']:.0%} of the checked words differ; "
+            f"at {a:.1f}-{b:.1f} s the speech says \"{_clip(heard)}\", the text \"{_clip(check['expected'])}\"); "
+            "the gestures follow the text as given")
+
+
+def _clip(s: str, n: int = 80) -> str:
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
 # ----------------------------------------------------------------------------------------------
 # Entry point
 # ----------------------------------------------------------------------------------------------
 def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
-                 words: list[Word] | None = None) -> WordTiming:
+                 words: list[Word] | None = None, check: bool = True) -> WordTiming:
     """Word timings for the speech ``y`` (n_samples,) at ``sr`` Hz, from the best source available.
 
     ``words`` given -> ``given`` (validated: in order and inside the audio, else TranscriptError).
-    ``text`` given -> ``aligned`` by forced alignment, or ``estimated`` with a note saying why the
-    alignment failed. Neither (or blank text) -> ``recognised`` ([] with a note if nothing is heard).
+    ``text`` given -> ``aligned`` by forced alignment (with ``check``, the recogniser tells when the
+    text does not match the speech); when alignment fails, ``aligned`` from recognised words, or
+    ``estimated`` when the text is not what was said, with a note saying why. Neither (or blank
+    text) -> ``recognised`` ([] with a note if nothing is heard). ``details`` holds the measured
+    figures (alignment score, text-check word error rate, matched tokens).
     Raises AudioError for empty or silent audio (except with ``words``, which need no audio).
     """
     if words is not None:
@@ -567,22 +688,36 @@ def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
         return WordTiming(words, "given", f"{len(words)} timed words given")
     check_not_silent(np.asarray(y), "audio")
     if text is not None and text.strip():
-        if not tokenize(text):
+        tokens = tokenize(text)
+        if not tokens:
             return WordTiming([], "estimated", "the text has no words (only punctuation); no word timings")
         aligned, info = _align(y, sr, text)
         if aligned is not None:
             note = f"forced alignment of {len(aligned)} words (pocketsphinx)"
             if info.get("guessed"):
                 note += f"; pronunciation guessed for {', '.join(info['guessed'])}"
+            if check:
+                info["text_check"] = checked = check_text(y, sr, aligned)
+                if not checked["matches"]:
+                    note += "; " + _mismatch_note(checked)
             return WordTiming(aligned, "aligned", note, info)
         reason = info.get("reason", "alignment failed")
-        log.info("forced alignment failed (%s); estimating word timings", reason)
+        log.info("forced alignment failed (%s); timing the text from recognised words", reason)
+        heard = asr.recognise(y, sr)
+        timed, matched = timings_from_recognition(tokens, heard, duration_s(np.asarray(y), sr))
+        info.update(recognised=" ".join(w.word for w in heard), matched_tokens=matched)
+        if heard and matched >= MIN_MATCHED_FRACTION * len(tokens):
+            return WordTiming(timed, "aligned",
+                              f"forced alignment failed ({reason}); {matched} of {len(tokens)} words timed "
+                              "by speech recognition, the others placed between them", info)
+        heard_s = " ".join(w.word for w in heard) or "no words"
         return WordTiming(estimate_timings(y, sr, text), "estimated",
-                          f"forced alignment failed: {reason}; word times estimated from the voiced "
-                          "parts of the audio and word lengths", info)
+                          f"forced alignment failed ({reason}) and the given text does not match what is "
+                          f"heard ({matched} of {len(tokens)} words found; the speech says \"{_clip(heard_s)}\"); "
+                          "word times estimated from the voiced parts of the audio and word lengths", info)
     heard = recognise(y, sr)
     if not heard:
         return WordTiming([], "recognised", "no text given and no words were recognised in the speech")
     return WordTiming(heard, "recognised",
-                      f"no text given: {len(heard)} words recognised by pocketsphinx (often wrong; "
-                      "give a transcript for reliable timings)")
+                      f"no text given: {len(heard)} words recognised by Whisper ({asr.model_label()}); "
+                      "give the text for exact words")

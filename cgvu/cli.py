@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -132,6 +133,12 @@ def _add_generate(sub):
     p.add_argument("--force-state", action="append", default=[], metavar="MODULE:STATE:START_S-END_S",
                    help="force state STATE (1-based) of SRRFC module MODULE (1-based) from START_S to END_S seconds")
     p.add_argument("--render", action="store_true", help="also write videos and pictures")
+    p.add_argument("--fps", type=float, default=20, help="frame rate of the BVH files, e.g. 30 or 60 (slerp "
+                   "from the model's 20 fps; states and renders stay at 20 fps; default 20)")
+    p.add_argument("--no-text-check", action="store_true", help="do not listen to the speech to check that "
+                   "--text matches it (saves the recognition time)")
+    p.add_argument("--asr-model", type=Path, default=None, metavar="DIR", help="CTranslate2 Whisper model folder "
+                   "for recognition (default: $CGVU_ASR_MODEL, else the bundled tiny.en)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=cmd_generate)
 
@@ -139,11 +146,17 @@ def _add_generate(sub):
 def cmd_generate(a) -> int:
     from cgvu.pipeline import GenerationRequest, generate_to_dir, parse_force_state
 
+    if a.asr_model is not None:
+        from cgvu import asr
+
+        os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
     req = GenerationRequest(audio=a.audio, text=a.text, transcript=a.transcript, checkpoint=a.checkpoint,
                             samples=a.samples, seed=a.seed, temperature=a.temperature,
-                            force=[parse_force_state(s) for s in a.force_state], render=a.render)
+                            force=[parse_force_state(s) for s in a.force_state], render=a.render,
+                            fps=a.fps, check_text=not a.no_text_check)
     result = generate_to_dir(req, a.out)
-    print(json.dumps({k: result[k] for k in ("n_frames", "duration_s", "samples", "words_source", "timings_s")}, indent=2))
+    print(json.dumps({k: result[k] for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples",
+                                             "words_source", "words_note", "timings_s")}, indent=2))
     return 0
 
 

@@ -6,7 +6,9 @@ Per recording (cached, keyed by the SHA-1 of its files and the feature settings)
     words      the word timings and how they were obtained (given / aligned / estimated / recognised)
     root, rot  the motion at 20 fps: root position (T, 3) and local rotations (T, J, 3, 3), for each
                phase-shifted copy (60 -> 20 fps keeps every 3rd frame; the training split also uses
-               phases 1 and 2 as augmentation, StyleGestures' practice)
+               phases 1 and 2 as augmentation, StyleGestures' practice). Any other rate is
+               resampled by slerp (``cgvu.skeleton.resample_pose``); where the ratio is not whole
+               (24, 25, 30, 50 fps) the copies start whole source frames later (30 fps: 0 and 33 ms)
 Per corpus (cached in ``corpus-<key>.npz``, keyed by all recording keys and the split): the word PCA fitted on the training
 split's words, the normalisation statistics of mel and pose on the training split, and the start
 pose (the mean first frame of the training recordings) from which generation starts.
@@ -28,6 +30,7 @@ from cgvu import audio, bvh, text
 from cgvu.corpus.genea import Corpus, read_corpus
 from cgvu.io import atomic_path
 from cgvu.representation import PoseCodec, motion_to_pose_at, pose_dim
+from cgvu.skeleton import phases as skeleton_phases
 from cgvu.words import Word, read_genea_json
 
 log = logging.getLogger(__name__)
@@ -153,8 +156,7 @@ def _recording_features(rec, settings: FeatureSettings, phases: int, cache: Path
     out = {"mel": mel, "word_vecs": vecs,
            "words_json": np.array(json.dumps({"words": [w.to_dict() for w in words], "source": source, "note": note})),
            "skeleton_json": np.array(json.dumps(motion.skeleton.signature()))}
-    n_phase = min(phases, max(1, round(motion.fps / settings.fps)))
-    for ph in range(n_phase):
+    for ph in skeleton_phases(motion.fps, settings.fps, phases):
         root, rot = motion_to_pose_at(motion, settings.fps, ph)
         out[f"root_{ph}"] = root.astype(np.float32)
         out[f"rot_{ph}"] = rot.astype(np.float32)
@@ -214,7 +216,7 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
             pose = codec.encode(d[k].astype(np.float64), d[f"rot_{ph}"].astype(np.float64))
             # Decision: phase copy ph's frame i is the motion ph source frames after i / 20 s (60 fps
             # source: (3 i + ph) / 60 s); it is paired with the unshifted audio and word frame i. The
-            # offset is below one 20 fps frame (at most 33 ms at 60 fps), so the speech is not shifted.
+            # offset is below one 20 fps frame (at most 42 ms, 24 fps), so the speech is not shifted.
             T = min(len(pose), len(d["mel"]))
             wf = text.frame_features(wf_all, words, T, settings.fps)
             sequences.append(Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T],

@@ -16,6 +16,12 @@ others keep the network's output), on the 6D rotations and root offset before Gr
 re-orthonormalisation. Decision: the printed weights sum to 1.5, which would scale every smoothed
 pose by 1.5; we normalise them to sum to 1, weights (0.25, 0.5, 0.25) (edges repeat the end frame).
 ``ModelConfig.smoothing`` = "every_frame" (a switch) smooths every frame; "none" none.
+
+Output frame rate: the model runs at 20 fps; ``GenerationRequest.fps`` (30 or 60 for most engines
+and Blender scenes) writes the BVH files at that rate, resampled from the smoothed 20 fps result by
+per-joint quaternion slerp (root linearly, ``cgvu.skeleton.resample_pose``) to
+``round(n_frames * fps / 20)`` frames, so the file lasts as long as the speech. States, heatmaps,
+positions and renders stay at 20 fps, the model's own rate.
 """
 from __future__ import annotations
 
@@ -43,6 +49,7 @@ from cgvu.words import Word, read_transcript, validate
 log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 8
+MAX_OUTPUT_FPS = 240
 MAX_DURATION_S = 600.0  # 10 minutes: memory stays below ~1 GB for 8 samples; longer input is refused
 SMOOTHING_KERNEL = np.array([0.25, 0.5, 0.25])  # eq. 11, normalised (see the module docstring)
 
@@ -83,12 +90,14 @@ class GenerationRequest:
     temperature: float | None = None
     force: list[ForceState] = field(default_factory=list)
     render: bool = False
+    fps: float = audio.FPS  # frame rate of the written BVH files (the model runs at 20 fps)
+    check_text: bool = True  # listen to the speech and say when the given text does not match it
 
 
 @dataclass
 class Sample:
-    motion: bvh.Motion  # the checkpoint's skeleton, 20 fps
-    alpha: np.ndarray  # (M, T, K) state selection per module and frame
+    motion: bvh.Motion  # the checkpoint's skeleton at the requested output rate (GenerationRequest.fps)
+    alpha: np.ndarray  # (M, T, K) state selection per module and frame (20 fps, as everything below)
     positions: np.ndarray  # (T, J, 3) joint positions, cm
     pose: np.ndarray  # (T, D) raw pose vectors after smoothing
 
@@ -108,10 +117,12 @@ class GenerationResult:
     audio_path: Path
     model: LoadedModel
     force: list[ForceState]
+    bvh_fps: float = audio.FPS
 
     def summary(self) -> dict:
         return {
             "fps": self.fps, "n_frames": self.n_frames, "duration_s": round(self.duration_s, 4),
+            "bvh_fps": self.bvh_fps, "bvh_frames": self.samples[0].motion.n_frames if self.samples else 0,
             "words": [{"word": w.word, "start_s": round(w.start_s, 3), "end_s": round(w.end_s, 3)} for w in self.words],
             "words_source": self.words_source, "words_note": self.words_note, "seed": self.seed,
             "temperature": self.temperature, "n_samples": len(self.samples),
@@ -167,7 +178,7 @@ class Pipeline:
             words = read_transcript(req.transcript)
             validate(words, str(req.transcript), duration_s=audio.duration_s(y, sr))
             return WordTiming(words, "given", f"{len(words)} timed words from {Path(req.transcript).name}")
-        return word_timings(y, sr, text=req.text)
+        return word_timings(y, sr, text=req.text, check=req.check_text)
 
     def speech_features(self, y: np.ndarray, words: list[Word], n_frames: int) -> tuple[np.ndarray, np.ndarray]:
         """Normalised, padded speech features: mel (n + F - 1, 27) and words (n + F - 1, 32)."""
@@ -216,6 +227,9 @@ class Pipeline:
         temperature = float(req.temperature) if req.temperature is not None else m.config.train.temp_end
         if not 0.05 <= temperature <= 10:
             raise GenerationError(f"temperature must be between 0.05 and 10, got {temperature}")
+        bvh_fps = float(req.fps)
+        if not 1 <= bvh_fps <= MAX_OUTPUT_FPS:
+            raise GenerationError(f"the output frame rate must be 1-{MAX_OUTPUT_FPS} fps, got {req.fps:g}")
         timings = {"load": self.load_s}
         say(0.02, "reading audio")
         t = time.perf_counter()
@@ -256,11 +270,24 @@ class Pipeline:
         positions = np.stack([forward_kinematics(m.skeleton, root[s], rot[s]) for s in range(S)])
         samples = []
         for s in range(S):
-            motion = m.codec.to_motion(raw[s], fps=audio.FPS)
+            if bvh_fps == audio.FPS:
+                motion = m.codec.to_motion(raw[s], fps=audio.FPS)
+            else:
+                motion = _at_rate(m.skeleton, root[s], rot[s], bvh_fps)
             samples.append(Sample(motion, alphas[s].numpy().transpose(1, 0, 2).astype(np.float32), positions[s], raw[s]))
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
-                                int(req.seed), temperature, timings, Path(req.audio), m, list(req.force))
+                                int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
+                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps)
+
+
+def _at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:
+    """A 20 fps pose (T, 3), (T, J, 3, 3) as a Motion at ``fps`` lasting as long (module docstring)."""
+    from cgvu.skeleton import pose_to_motion, resample_pose
+
+    n_out = max(1, int(round(len(rot) * fps / audio.FPS)))
+    root, rot = resample_pose(root, rot, audio.FPS, fps, n_out=n_out)
+    return pose_to_motion(skeleton, root, rot, 1.0 / fps, decimals=6)
 
 
 def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:

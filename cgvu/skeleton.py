@@ -8,7 +8,7 @@ loop is over joints (tens), never over frames.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from cgvu import rotations
 from cgvu.bvh import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
@@ -107,39 +107,80 @@ def motion_positions(motion: Motion) -> np.ndarray:
 
 
 def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out: float,
-                  phase: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                  phase: int = 0, n_out: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Resample a pose sequence from ``fps_in`` to ``fps_out``.
 
     Method (documented choice): when ``fps_in`` is an integer multiple ``m`` of ``fps_out`` (60 -> 20,
     the GENEA 2020 convention) keep every m-th frame starting at ``phase`` (0 <= phase < m; the
     phase-shifted copies serve as augmentation, as in StyleGestures). Otherwise sample at times
-    k / fps_out (k = 0, 1, ... while k / fps_out <= (T - 1) / fps_in, the time of the last input
-    frame), rotations by per-joint quaternion slerp and root positions linearly; both rules give the
-    same frames where both apply. An ``fps_in`` within 1e-4 of a whole number is taken as that number
-    (a printed ``Frame Time: 0.016667`` is 60 fps), so long clips do not drift.
+    ``phase / fps_in + k / fps_out`` (k = 0, 1, ... while the time is at most (T - 1) / fps_in, the
+    time of the last input frame), rotations by per-joint quaternion slerp and root positions
+    linearly; both rules give the same frames where both apply. For a non-whole ratio ``phase`` is
+    thus a time offset of whole input frames (30 -> 20 fps: phase 1 starts 33 ms in), 0 <= phase <
+    ceil(ratio). ``n_out`` asks for exactly that many output frames; times past the last input
+    frame hold it (how a 20 fps result becomes a 30 fps file of the same duration). An ``fps_in``
+    within 1e-4 of a whole number is taken as that number (a printed ``Frame Time: 0.016667`` is
+    60 fps), so long clips do not drift.
     """
+    root_pos, rot = np.asarray(root_pos), np.asarray(rot)
     T = rot.shape[0]
     if not (fps_in > 0 and fps_out > 0):
         raise ValueError(f"frame rates must be positive, got fps_in={fps_in}, fps_out={fps_out}")
-    fps_in = _nominal_fps(fps_in)
+    fps_in, fps_out = _nominal_fps(fps_in), _nominal_fps(fps_out)
     ratio = fps_in / fps_out
     m = round(ratio)
-    if m >= 1 and abs(ratio - m) < 1e-3 * m:  # 0.016667 s is 60 fps to printed precision
-        if not 0 <= phase < m:
-            raise ValueError(f"phase must be in [0, {m}), got {phase}")
+    whole = m >= 1 and abs(ratio - m) < 1e-3 * m  # 0.016667 s is 60 fps to printed precision
+    n_phase = m if whole else max(1, int(np.ceil(ratio - 1e-9)))
+    if not 0 <= phase < n_phase:
+        raise ValueError(f"phase must be in [0, {n_phase}) for {fps_in:g} -> {fps_out:g} fps, got {phase}")
+    if whole and n_out is None:
         return root_pos[phase::m], rot[phase::m]
-    if phase:
-        raise ValueError("phase applies only to integer frame-rate ratios")
-    if T < 2:
-        return root_pos[:T].copy(), rot[:T].copy()
-    duration = (T - 1) / fps_in
-    t_in = np.arange(T) / fps_in
-    t_out = np.minimum(np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out, t_in[-1])
-    new_rot = np.empty((len(t_out), rot.shape[1], 3, 3))
-    for j in range(rot.shape[1]):
-        new_rot[:, j] = Slerp(t_in, Rotation.from_matrix(rot[:, j]))(t_out).as_matrix()
-    new_root = np.stack([np.interp(t_out, t_in, root_pos[:, a]) for a in range(3)], axis=1)
-    return new_root, new_rot
+    if T == 0:
+        return root_pos[:0].copy(), rot[:0].copy()
+    t_last = (T - 1) / fps_in
+    t0 = phase / fps_in
+    if n_out is None:
+        n_out = int(np.floor((t_last - t0) * fps_out + 1e-9)) + 1 if t_last >= t0 else 0
+    t_out = t0 + np.arange(n_out) / fps_out
+    return _interpolate(root_pos, rot, t_out * fps_in)
+
+
+def phases(fps_in: float, fps_out: float, n: int) -> list[int]:
+    """Up to ``n`` phases of ``resample_pose`` for augmentation, spread evenly over one output frame:
+    60 -> 20 fps, n 3: [0, 1, 2]; 120 -> 20: [0, 2, 4]; 30 -> 20: [0, 1] (0 and 33 ms); 20 -> 20: [0]."""
+    fps_in, fps_out = _nominal_fps(fps_in), _nominal_fps(fps_out)
+    ratio = fps_in / fps_out
+    m = round(ratio)
+    available = m if m >= 1 and abs(ratio - m) < 1e-3 * m else max(1, int(np.ceil(ratio - 1e-9)))
+    k = max(1, min(int(n), available))
+    return sorted({int(v) for v in np.floor(np.arange(k) * available / k)})
+
+
+def _interpolate(root_pos: np.ndarray, rot: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose at fractional input-frame positions ``x`` (n,), clamped to [0, T - 1]: root linearly,
+    every joint's rotation by quaternion slerp along the shorter arc, all joints and frames at once."""
+    T, J = rot.shape[:2]
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, T - 1)
+    i0 = np.minimum(np.floor(x + 1e-9).astype(int), T - 1)
+    i1 = np.minimum(i0 + 1, T - 1)
+    f = np.clip(x - i0, 0.0, 1.0)
+    exact = f < 1e-9
+    root = root_pos[i0] + (root_pos[i1] - root_pos[i0]) * f[:, None]
+    q = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(T, J, 4)
+    q0, q1 = q[i0], q[i1]  # (n, J, 4)
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.clip(np.abs(dot), 0.0, 1.0)
+    theta = np.arccos(dot)
+    sin_t = np.sin(theta)
+    ff = f[:, None, None]
+    small = sin_t < 1e-6
+    w0 = np.where(small, 1 - ff, np.sin((1 - ff) * theta) / np.where(small, 1, sin_t))
+    w1 = np.where(small, ff, np.sin(ff * theta) / np.where(small, 1, sin_t))
+    qi = w0 * q0 + w1 * q1
+    out = Rotation.from_quat(qi.reshape(-1, 4)).as_matrix().reshape(len(x), J, 3, 3)
+    out[exact] = rot[i0[exact]]  # frames that fall on an input frame are copied, not re-derived
+    return root, out
 
 
 def _nominal_fps(fps: float) -> float:

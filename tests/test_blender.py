@@ -50,6 +50,20 @@ def test_generated_bvh_imports_into_blender_with_matching_joints(speech_clip, ti
     assert view["fps"] == pytest.approx(20.0)
 
 
+@pytest.mark.parametrize("fps", [30, 60])
+def test_bvh_at_30_and_60_fps_imports_with_the_right_frame_count_and_rate(speech_clip, tiny_model, tmp_path, fps):
+    wav, text = speech_clip
+    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2,
+                                            fps=fps, check_text=False), tmp_path / "g")
+    path = tmp_path / "g" / "sample_1.bvh"
+    assert res["bvh_fps"] == fps and res["bvh_frames"] == round(res["n_frames"] * fps / 20)
+    view = blender_view(path, tmp_path)
+    check_against_ours(path, view)
+    assert view["fps"] == pytest.approx(fps, rel=1e-3)
+    first, last = view["action_frame_range"]
+    assert round(last - first) + 1 == res["bvh_frames"]
+
+
 def test_genea_format_file_round_tripped_by_us_imports_into_blender(tmp_path):
     src = paths.genea_format_dir() / "bvhFile.bvh"
     if not src.is_file():

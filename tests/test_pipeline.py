@@ -101,7 +101,35 @@ def test_text_that_does_not_match_the_audio_is_estimated_not_fatal(speech_clip, 
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1,
                                           text="completely different words about elephants"))
     assert r.words_source in ("estimated", "aligned")
+    assert "does not match what is heard" in r.words_note  # the recogniser tells the user
     assert len(r.words) == 5
+
+
+@pytest.mark.parametrize("fps", [30, 60, 24])
+def test_output_frame_rate_resamples_the_20_fps_result(speech_clip, tiny_model, tmp_path, fps):
+    """The BVH at 30/60/24 fps lasts as long as the speech; its frames on the 20 fps grid are the
+    20 fps result's frames; states stay at 20 fps."""
+    base = generate_to_dir(req(speech_clip, tiny_model, samples=2, seed=3, check_text=False), tmp_path / "a")
+    res = generate_to_dir(req(speech_clip, tiny_model, samples=2, seed=3, check_text=False, fps=fps), tmp_path / "b")
+    n = base["n_frames"]
+    assert res["bvh_fps"] == fps and res["bvh_frames"] == round(n * fps / 20) and res["n_frames"] == n
+    for name in res["samples"]:
+        m20, mf = bvh.read(tmp_path / "a" / name), bvh.read(tmp_path / "b" / name)
+        assert mf.n_frames == res["bvh_frames"] and mf.fps == pytest.approx(fps, rel=1e-4)
+        p20, pf = motion_positions(m20), motion_positions(mf)
+        k20 = np.arange(0, n, {30: 2, 60: 1, 24: 5}[fps])  # 20 fps frames that fall on an output frame
+        kf = k20 * fps // 20
+        np.testing.assert_allclose(pf[kf], p20[k20], atol=1e-3)  # cm (6-decimal Euler channels)
+        # in between, the path is continuous: no output frame jumps further than two 20 fps frames do
+        jump20 = np.linalg.norm(np.diff(p20, axis=0), axis=-1).max()
+        assert np.linalg.norm(np.diff(pf, axis=0), axis=-1).max() <= jump20 + 1e-6
+    assert np.load(tmp_path / "b" / "states.npz")["alpha"].shape[2] == n
+
+
+def test_output_frame_rate_out_of_range_is_refused(speech_clip, tiny_model, tmp_path):
+    with pytest.raises(GenerationError, match="output frame rate"):
+        generate_to_dir(req(speech_clip, tiny_model, fps=0), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("case", ["silent", "short", "long", "samples", "temperature", "module", "state"])

@@ -174,7 +174,43 @@ def test_integer_ratio_rejects_bad_phase(golden):
     with pytest.raises(ValueError, match="phase"):
         skeleton.resample_pose(root, rot, 60, 20, 3)
     with pytest.raises(ValueError, match="phase"):
-        skeleton.resample_pose(root, rot, 60, 25, 1)
+        skeleton.resample_pose(root, rot, 60, 25, 3)  # 2.4 input frames per output frame: phases 0-2
+    with pytest.raises(ValueError, match="phase"):
+        skeleton.resample_pose(root, rot, 25, 20, 2)  # 1.25: phases 0-1
+
+
+@pytest.mark.parametrize("fps_in, phase", [(30, 1), (50, 2), (25, 1), (24, 1), (120, 5)])
+def test_phase_of_a_non_whole_ratio_is_a_time_offset(golden, fps_in, phase):
+    """Phase p of a non-whole ratio samples at p / fps_in + k / 20 s (augmentation by time offsets)."""
+    T = 4 * fps_in
+    m = ramp_motion(golden, T, 1 / fps_in)
+    root, rot = skeleton.motion_to_pose(m)
+    r2, q2 = skeleton.resample_pose(root, rot, fps_in, 20, phase)
+    t_out = phase / fps_in + np.arange(len(r2)) / 20
+    assert t_out[-1] <= (T - 1) / fps_in + 1e-9 < t_out[-1] + 1 / 20
+    np.testing.assert_allclose(r2[:, 0], t_out * fps_in, atol=1e-9)
+    np.testing.assert_allclose(q2[:, 1], np.stack([rz(a) for a in np.deg2rad(0.5 * t_out * fps_in)]), atol=1e-9)
+
+
+def test_n_out_holds_the_last_frame(golden):
+    """20 -> 30 fps for a whole clip: exactly n_out frames, times past the last input frame hold it."""
+    m = ramp_motion(golden, 40, 1 / 20)
+    root, rot = skeleton.motion_to_pose(m)
+    r2, q2 = skeleton.resample_pose(root, rot, 20, 30, n_out=60)
+    assert r2.shape == (60, 3) and q2.shape == (60, 4, 3, 3)
+    np.testing.assert_allclose(r2[:, 0], np.minimum(np.arange(60) * 20 / 30, 39), atol=1e-9)
+    np.testing.assert_array_equal(q2[::3], rot[::2])  # frames on input frames are copies
+    np.testing.assert_array_equal(q2[-1], rot[-1])
+
+
+def test_slerp_takes_the_shorter_arc(golden):
+    """Two rotations 350 deg apart about Z are 10 deg apart: the midpoint is 5 deg past the first."""
+    m = ramp_motion(golden, 2, 1 / 20)
+    root, rot = skeleton.motion_to_pose(m)
+    rot = rot.copy()
+    rot[0, 1], rot[1, 1] = rz(np.deg2rad(175)), rz(np.deg2rad(-175))
+    _, q2 = skeleton.resample_pose(root, rot, 20, 40, n_out=2)
+    np.testing.assert_allclose(q2[1, 1], rz(np.deg2rad(180)), atol=1e-9)
 
 
 @pytest.mark.parametrize("fps_in, fps_out, T", [(60, 25, 301), (30, 20, 300), (30, 20, 301), (20, 30, 40),
