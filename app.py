@@ -96,7 +96,7 @@ class CgvuApp:
     def new_seed() -> int:
         return random.SystemRandom().randrange(2**31)
 
-    def generate(self, audio, text, transcript, model, seed, samples, temperature, render=True,
+    def generate(self, audio, text, transcript, model, seed, samples, temperature, render=True, bvh_fps=20,
                  progress=gr.Progress()):
         """Generate; yields the BVH files and words first, then each rendered video as it is done.
 
@@ -104,7 +104,8 @@ class CgvuApp:
         video, wrists picture, 8 videos, 8 heatmaps, then the 8 sample rows' visibility (not in the API)."""
         t_click = time.perf_counter()
         with user_errors():
-            req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature)
+            req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature,
+                                   bvh_fps=bvh_fps)
             progress(0.0, desc="loading the model")
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
@@ -115,7 +116,10 @@ class CgvuApp:
             gr.Warning(result.words_note)
         bvhs = [str(folder / n) for n in summary["samples"]]
         note = f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, " \
-               f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}."
+               f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}; " \
+               f"BVH at {result.bvh_fps:g} fps."
+        if result.audio and result.audio.notes:
+            note += " **Audio:** " + "; ".join(result.audio.notes) + "."
         videos = [None] * MAX_SAMPLES
         heatmaps = [None] * MAX_SAMPLES
         rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
@@ -305,7 +309,11 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                             seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3, elem_id="seed")
                             new_seed = gr.Button("New seed", size="sm", scale=1)
                         samples = gr.Slider(1, MAX_SAMPLES, value=3, step=1, label="Number of samples", elem_id="samples")
-                        render = gr.Checkbox(True, label="Render videos and pictures", elem_id="render")
+                        with gr.Row():
+                            render = gr.Checkbox(True, label="Render videos and pictures", elem_id="render")
+                            bvh_fps = gr.Dropdown([20, 24, 25, 30, 60], value=20, label="BVH frame rate (fps)",
+                                                  info="the model runs at 20 fps; other rates are resampled (slerp)",
+                                                  elem_id="bvh-fps")
                         go = gr.Button("Generate", variant="primary")
                         examples = _examples()
                         if examples:
@@ -408,7 +416,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                 card_figs = gr.Gallery(label="Figures of the model card", columns=1, height="auto", object_fit="contain",
                                        visible=False, elem_id="card-figures")
 
-        gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render]
+        gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render, bvh_fps]
         gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps,
                        *sample_rows]
         go.click(app.generate, gen_inputs, gen_outputs, api_name="generate", concurrency_limit=settings.generate_concurrency,

@@ -293,7 +293,7 @@ def temperature_info(mc, trained: float) -> str:
 
 
 def make_request(settings: AppSettings, audio, text, transcript, model_label, seed, samples, temperature,
-                 force=()):
+                 force=(), bvh_fps=20):
     """Check every input and build the GenerationRequest (AppError for anything wrong)."""
     from cgvu.pipeline import GenerationRequest
 
@@ -311,9 +311,15 @@ def make_request(settings: AppSettings, audio, text, transcript, model_label, se
         temp = None if temperature is None else float(temperature)
     except (TypeError, ValueError):
         raise AppError(f"the temperature must be a number, got {temperature!r}") from None
+    try:
+        fps = float(bvh_fps if bvh_fps not in (None, "") else 20)
+    except (TypeError, ValueError):
+        raise AppError(f"the BVH frame rate must be a number of frames per second, got {bvh_fps!r}") from None
+    if not 1 <= fps <= 240:
+        raise AppError(f"the BVH frame rate must be 1-240 fps, got {fps:g}")
     return GenerationRequest(audio=wav, text=text, transcript=transcript,
                              checkpoint=model_path(settings, model_label), samples=parse_samples(samples),
-                             seed=parse_seed(seed), temperature=temp, force=list(force))
+                             seed=parse_seed(seed), temperature=temp, force=list(force), fps=fps)
 
 
 # ----------------------------------------------------------------------------------------------

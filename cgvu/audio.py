@@ -1,5 +1,14 @@
 """Speech audio: loading any common format, and the paper's 27-band log-mel features at 20 fps.
 
+Recordings as they come (``load_speech``; decisions, each reported in ``AudioReport.notes``):
+* several channels: their mean, unless one channel is much quieter than the loudest (RMS more
+  than 20 dB lower: speech on one channel of a stereo interview file), then the loudest alone;
+* quiet speech (99.9th percentile of |y| below ``QUIET_LEVEL``, 20 dB under our training corpus'
+  0.5) is raised to that level (at most +40 dB, never past full scale): the log-mel features are
+  level dependent, and a quiet file would otherwise look like near-silence to the model;
+* clipping (more than 0.1 % of samples at full scale), narrow-band recordings (telephone, 8 kHz:
+  nothing above 4 kHz reaches the upper mel bands) and long pauses are used as they are, with a note.
+
 Frame-count rule (so mel frames and motion frames line up exactly for any duration):
 a clip of ``n`` samples at ``sr`` Hz has ``n_frames = n * FPS // sr`` frames (whole 50 ms frames;
 a trailing partial frame is dropped). Frame ``i`` stands for time ``i / FPS`` seconds: its mel window
@@ -11,6 +20,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +34,14 @@ FMAX = 8000
 LOG_EPS = 1e-6  # added before the log so digital silence stays finite
 
 SILENCE_PEAK = 1e-3  # a clip whose peak |amplitude| is below this (-60 dBFS) counts as silent
+QUIET_LEVEL = 0.05  # 99.9th percentile of |y| below this is raised to TARGET_LEVEL (module docstring)
+TARGET_LEVEL = 0.5  # the training corpus' 99.9th percentile (SeG speech: 0.53-0.55)
+MAX_GAIN_DB = 40.0
+SINGLE_CHANNEL_DB = 20.0  # a channel this much quieter than the loudest is left out of the mix
+CLIP_LEVEL = 0.999
+CLIP_FRACTION = 1e-3
+NARROW_BAND_SR = 16000  # files below this rate miss part of the 0-8 kHz mel range
+LONG_PAUSE_S = 5.0
 
 
 class AudioError(ValueError):
@@ -46,10 +64,26 @@ def _decode_with_ffmpeg(path: Path) -> tuple[np.ndarray, int]:
     return y, sr
 
 
-def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:
-    """Read a speech file (WAV of any rate/width/channels, FLAC, OGG, MP3, M4A/AAC, ...) as mono
-    float32 at ``sr`` Hz. Raises AudioError for unreadable, empty or silent audio."""
-    path = Path(path)
+@dataclass
+class AudioReport:
+    """What was done to a recording before the model hears it (see the module docstring)."""
+
+    file_sample_rate: int
+    channels: int
+    duration_s: float
+    channel_used: str = "mix"  # "mix", "only channel" or "channel k" (1-based)
+    gain_db: float = 0.0
+    peak_dbfs: float = 0.0
+    clipped_fraction: float = 0.0
+    longest_pause_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        return {k: round(v, 4) if isinstance(v, float) else v for k, v in d.items()}
+
+
+def _read(path: Path) -> tuple[np.ndarray, int]:
     if not path.is_file():
         raise AudioError(f"audio file not found: {path}")
     try:
@@ -58,13 +92,70 @@ def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:
         y, file_sr = _decode_with_ffmpeg(path)    # and reports its own error
     if y.shape[0] == 0:
         raise AudioError(f"{path}: the audio is empty (0 samples)")
-    y = y.mean(axis=1)
+    return y, file_sr
+
+
+def _dbfs(x: float) -> float:
+    return float(20 * np.log10(max(x, 1e-12)))
+
+
+def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndarray, AudioReport]:
+    """Read a speech file (WAV of any rate/width/channels, FLAC, OGG, MP3, M4A/AAC, ...) as mono
+    float32 at ``sr`` Hz, prepared as the module docstring says, with a report of what was done.
+    Raises AudioError for unreadable, empty or silent audio."""
+    path = Path(path)
+    y2, file_sr = _read(path)
+    n_ch = y2.shape[1]
+    rep = AudioReport(int(file_sr), int(n_ch), y2.shape[0] / file_sr, "only channel" if n_ch == 1 else "mix")
+    if n_ch > 1:
+        rms = np.sqrt(np.einsum("ij,ij->j", y2, y2) / len(y2))  # (C,), without a squared copy of the file
+        loud = int(np.argmax(rms))
+        quiet = rms < rms[loud] * 10 ** (-SINGLE_CHANNEL_DB / 20)
+        if quiet.any() and rms[loud] > 0:
+            y = np.ascontiguousarray(y2[:, loud])
+            rep.channel_used = f"channel {loud + 1}"
+            rep.notes.append(f"speech on channel {loud + 1} of {n_ch} only (the others are over "
+                             f"{SINGLE_CHANNEL_DB:.0f} dB quieter): using that channel")
+        else:
+            y = y2.mean(axis=1)
+    else:
+        y = y2[:, 0]
+    del y2
     if file_sr != sr:
         import librosa
 
         y = librosa.resample(y, orig_sr=file_sr, target_sr=sr).astype(np.float32)
     check_not_silent(y, str(path))
-    return y
+    a = np.abs(y)
+    peak = float(a.max())
+    rep.peak_dbfs = _dbfs(peak)
+    rep.clipped_fraction = float(np.mean(a >= CLIP_LEVEL))
+    if rep.clipped_fraction > CLIP_FRACTION:
+        rep.notes.append(f"clipped: {rep.clipped_fraction:.1%} of the samples are at full scale; "
+                         "the model hears the distorted speech as it is")
+    level = float(np.quantile(a, 0.999))
+    if level < QUIET_LEVEL:
+        gain = min(TARGET_LEVEL / max(level, 1e-9), CLIP_LEVEL / peak, 10 ** (MAX_GAIN_DB / 20))
+        y = (y * gain).astype(np.float32)
+        rep.gain_db = _dbfs(gain)
+        rep.notes.append(f"quiet recording (peak {rep.peak_dbfs:.0f} dBFS): raised by {rep.gain_db:.0f} dB "
+                         "to the level the model was trained on")
+    if file_sr < NARROW_BAND_SR:
+        rep.notes.append(f"narrow-band recording ({file_sr / 1000:g} kHz, e.g. telephone): nothing above "
+                         f"{file_sr / 2000:g} kHz, so the upper mel bands are empty and the model hears muffled speech")
+    voiced = voiced_intervals(y, sr)
+    if len(voiced):
+        gaps = np.diff(np.concatenate([[0.0], voiced.ravel(), [len(y) / sr]]))[::2]  # silences between
+        rep.longest_pause_s = float(gaps.max())
+        if rep.longest_pause_s > LONG_PAUSE_S:
+            rep.notes.append(f"long pauses (the longest {rep.longest_pause_s:.0f} s): the model gets silence "
+                             "there and the gestures come to rest")
+    return y, rep
+
+
+def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:
+    """``load_speech`` without its report: mono float32 at ``sr`` Hz."""
+    return load_speech(path, sr)[0]
 
 
 def check_not_silent(y: np.ndarray, source: str = "audio") -> None:

@@ -155,8 +155,10 @@ def cmd_generate(a) -> int:
                             force=[parse_force_state(s) for s in a.force_state], render=a.render,
                             fps=a.fps, check_text=not a.no_text_check)
     result = generate_to_dir(req, a.out)
-    print(json.dumps({k: result[k] for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples",
-                                             "words_source", "words_note", "timings_s")}, indent=2))
+    shown = {k: result[k] for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples",
+                                    "words_source", "words_note", "timings_s")}
+    shown["audio_notes"] = (result.get("audio") or {}).get("notes", [])
+    print(json.dumps(shown, indent=2))
     return 0
 
 

@@ -35,7 +35,7 @@ from cgvu.words import Word, read_genea_json
 
 log = logging.getLogger(__name__)
 
-FEATURE_VERSION = 1
+FEATURE_VERSION = 2  # 2: quiet recordings raised, one-channel speech picked (cgvu.audio), phases at any rate
 STD_FLOOR_6D = 1e-2  # 6D components that never move (e.g. an unused dummy joint) keep unit-ish scale
 STD_FLOOR_ROOT_CM = 0.5
 

@@ -118,6 +118,7 @@ class GenerationResult:
     model: LoadedModel
     force: list[ForceState]
     bvh_fps: float = audio.FPS
+    audio: audio.AudioReport | None = None  # what was done to the recording (channel, gain, notes)
 
     def summary(self) -> dict:
         return {
@@ -127,6 +128,7 @@ class GenerationResult:
             "words_source": self.words_source, "words_note": self.words_note, "seed": self.seed,
             "temperature": self.temperature, "n_samples": len(self.samples),
             "force": [f.__dict__ for f in self.force],
+            "audio": self.audio.to_dict() if self.audio else None,
             "checkpoint": str(self.model.path) if self.model.path else None,
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
         }
@@ -233,7 +235,7 @@ class Pipeline:
         timings = {"load": self.load_s}
         say(0.02, "reading audio")
         t = time.perf_counter()
-        y = audio.load(req.audio, audio.SAMPLE_RATE)
+        y, audio_report = audio.load_speech(req.audio, audio.SAMPLE_RATE)
         dur = audio.duration_s(y)
         min_s = mc.future_frames / audio.FPS
         if dur < min_s:
@@ -278,7 +280,7 @@ class Pipeline:
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
-                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps)
+                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report)
 
 
 def _at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:

@@ -47,7 +47,7 @@ def test_the_api_lists_every_endpoint_with_its_arguments(url):
     api = client(url).view_api(return_format="dict", print_info=False)["named_endpoints"]
     assert {"/generate", "/steer", "/new_seed", "/start_training", "/stop_training"} <= set(api)
     params = [p["parameter_name"] for p in api["/generate"]["parameters"]]
-    assert params == ["audio", "text", "transcript", "model", "seed", "samples", "temperature", "render"]
+    assert params == ["audio", "text", "transcript", "model", "seed", "samples", "temperature", "render", "bvh_fps"]
     assert api["/generate"]["returns"][0]["component"] == "File"
     assert [p["parameter_name"] for p in api["/steer"]["parameters"]][-4:] == ["module", "state", "start_s", "end_s"]
 
@@ -63,6 +63,18 @@ def test_generate_returns_the_bvh_files(url, speech_clip):
     assert Path(out[8]).suffix == ".mp4" and Path(out[16]).suffix == ".png"  # sample 1's video and heatmap
     with zipfile.ZipFile(zip_path) as z:
         assert {"sample_1.bvh", "sample_1.mp4", "side_by_side.mp4", "result.json"} <= set(z.namelist())
+
+
+def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
+    from gradio_client import handle_file
+
+    wav, text = speech_clip
+    out = client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
+                              samples=1, temperature=0.5, render=False, bvh_fps=30, api_name="/generate")
+    m = bvh.read(out[0][0])
+    n = audio.n_frames(len(audio.load(wav)))
+    assert m.fps == pytest.approx(30, rel=1e-4) and m.n_frames == round(n * 1.5)
+    assert out[2]["bvh_fps"] == 30 and out[2]["n_frames"] == n
 
 
 def test_api_errors_are_readable_and_the_app_stays_usable(url, speech_clip):

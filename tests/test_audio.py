@@ -40,11 +40,65 @@ def test_wav_rates_and_widths(tmp_path, sr, subtype):
 
 
 def test_stereo_is_mixed_to_mono(tmp_path):
-    left = tone(16000)
-    stereo = np.stack([left, np.zeros_like(left)], axis=1)  # right channel silent
-    sf.write(tmp_path / "st.wav", stereo, 16000, subtype="FLOAT")
-    y = audio.load(tmp_path / "st.wav")
-    np.testing.assert_allclose(y, left / 2, atol=1e-7)  # the mean of the channels, no resampling at 16 kHz
+    left, right = tone(16000), tone(16000, freq=300.0, amp=0.3)
+    sf.write(tmp_path / "st.wav", np.stack([left, right], axis=1), 16000, subtype="FLOAT")
+    y, rep = audio.load_speech(tmp_path / "st.wav")
+    np.testing.assert_allclose(y, (left + right) / 2, atol=1e-7)  # the mean of the channels, no resampling
+    assert rep.channels == 2 and rep.channel_used == "mix" and rep.notes == []
+
+
+def test_speech_on_one_channel_is_taken_alone(tmp_path):
+    """An interview file: speech on the right, a faint hiss on the left (30 dB down)."""
+    speech = tone(16000)
+    hiss = np.random.default_rng(0).normal(0, 0.011, speech.shape).astype(np.float32)
+    sf.write(tmp_path / "st.wav", np.stack([hiss, speech], axis=1), 16000, subtype="FLOAT")
+    y, rep = audio.load_speech(tmp_path / "st.wav")
+    np.testing.assert_allclose(y, speech, atol=1e-7)  # not halved, no hiss
+    assert rep.channel_used == "channel 2" and "channel 2 of 2" in rep.notes[0]
+
+
+def test_a_quiet_recording_is_raised_to_the_training_level(tmp_path):
+    sf.write(tmp_path / "q.wav", tone(16000, amp=0.01), 16000, subtype="FLOAT")  # -40 dBFS
+    y, rep = audio.load_speech(tmp_path / "q.wav")
+    assert rep.gain_db == pytest.approx(20 * np.log10(audio.TARGET_LEVEL / 0.01), abs=0.1)
+    assert np.quantile(np.abs(y), 0.999) == pytest.approx(audio.TARGET_LEVEL, rel=1e-3)
+    assert "quiet recording" in rep.notes[0] and "-40 dBFS" in rep.notes[0]
+    # a normal level is left alone, byte for byte
+    sf.write(tmp_path / "n.wav", tone(16000), 16000, subtype="FLOAT")
+    y, rep = audio.load_speech(tmp_path / "n.wav")
+    np.testing.assert_array_equal(y, tone(16000))
+    assert rep.gain_db == 0 and rep.notes == []
+
+
+def test_clipping_narrow_band_and_long_pauses_are_reported(tmp_path):
+    clipped = np.clip(tone(8000, amp=2.0), -1, 1)  # a clipped 8 kHz (telephone) recording
+    y8 = np.concatenate([clipped, np.zeros(8000 * 7, np.float32), clipped])  # with a 7 s pause
+    sf.write(tmp_path / "tel.wav", y8, 8000, subtype="PCM_16")
+    y, rep = audio.load_speech(tmp_path / "tel.wav")
+    assert rep.file_sample_rate == 8000 and len(y) == len(y8) * 2
+    assert rep.clipped_fraction > 0.05
+    text = " | ".join(rep.notes)
+    assert "clipped" in text and "narrow-band" in text and "4 kHz" in text and "long pauses" in text
+    assert 6.5 < rep.longest_pause_s < 7.5
+    assert audio.log_mel(y).shape[0] == audio.n_frames(len(y))  # and it still gives features
+
+
+def test_ten_minutes_load_in_bounded_memory(tmp_path):
+    """10 min of 44.1 kHz stereo: decoding and preparing it stays within a few copies of the result."""
+    import tracemalloc
+
+    sr, n = 44100, 44100 * 600
+    t = np.arange(n, dtype=np.float32) / sr
+    st = (0.3 * np.sin(2 * np.pi * 220 * t) * (np.sin(2 * np.pi * 0.5 * t) > 0))[:, None].repeat(2, 1)
+    sf.write(tmp_path / "long.flac", st, sr)
+    del st, t
+    tracemalloc.start()
+    y, rep = audio.load_speech(tmp_path / "long.flac")
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert rep.duration_s == pytest.approx(600) and len(y) == 600 * audio.SAMPLE_RATE
+    decoded = n * 2 * 4  # the file as float32 stereo: 212 MB
+    assert peak < 2.5 * decoded, peak / 1e6
 
 
 def test_load_other_rate(tmp_path):
