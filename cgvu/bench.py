@@ -1,9 +1,12 @@
 """``python -m cgvu bench``: the speed of every pipeline stage, as real-time factors.
 
 For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.tts``) and 1 and 4 samples it times
-feature extraction, forced alignment, generation, BVH writing and rendering, each run once after a
+feature extraction, forced alignment (with the recogniser's check that the text matches the speech),
+generation, BVH writing (20 fps, and resampled to 60 fps) and rendering, each run once after a
 warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster than real time).
 Generation's RTF counts the whole autoregressive rollout, smoothing and forward kinematics.
+Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
+and the text check alone.
 """
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import audio
-from cgvu.pipeline import GenerationRequest, Pipeline, render_outputs, write_outputs
+from cgvu.pipeline import GenerationRequest, Pipeline, motion_at_rate, render_outputs, write_outputs
 
 PARAGRAPH = ("so when we talk about the future of this city we have to think about everyone who lives here "
              "the people who build it every day the ones who teach our children and the ones who keep us safe "
@@ -53,13 +56,29 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
         warm = pipe.generate(GenerationRequest(audio=clips[durations[0]][0], text=clips[durations[0]][1], samples=1))
         if render:
             render_outputs(warm, tmp / "warm")
+        from cgvu import asr
+        from cgvu.align import check_text, force_align
+
         for d in durations:
             wav, text = clips[d]
+            y = audio.load(wav)
+            r0 = time.perf_counter()
+            heard = asr.recognise(y)
+            recognition_s = time.perf_counter() - r0
+            wer = asr.word_error_rate(text.split(), [w.word for w in heard])
+            aligned = force_align(y, audio.SAMPLE_RATE, text)
+            r0 = time.perf_counter()
+            check_text(y, audio.SAMPLE_RATE, aligned or heard)
+            check_s = time.perf_counter() - r0
             for n in sample_counts:
                 res = pipe.generate(GenerationRequest(audio=wav, text=text, samples=n, seed=0))
                 t = dict(res.timings_s)
                 write_outputs(res, tmp / f"out_{d}_{n}", render=False)
                 t["export"] = res.timings_s["export"]
+                r0 = time.perf_counter()  # what GenerationRequest(fps=60) adds to the generation stage
+                for smp in res.samples:
+                    motion_at_rate(pipe.model.skeleton, *pipe.model.codec.decode(smp.pose), 60)
+                t["resample_60fps"] = time.perf_counter() - r0
                 if render:
                     r0 = time.perf_counter()
                     (tmp / f"r_{d}_{n}").mkdir()
@@ -69,7 +88,10 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
                        **{f"{k}_s": round(v, 3) for k, v in t.items()},
                        **{f"{k}_rtf": round(d / v, 1) if v > 0 else None for k, v in t.items() if k != "load"}}
                 total = sum(v for k, v in t.items() if k not in ("load", "render"))
+                total -= t["resample_60fps"]
                 row["total_without_render_rtf"] = round(d / total, 1)
+                row.update(recognition_s=round(recognition_s, 3), recognition_rtf=round(d / recognition_s, 1),
+                           recognition_wer=round(wer, 3), text_check_s=round(check_s, 3))
                 rows.append(row)
                 print(_line(row), flush=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}
@@ -80,7 +102,7 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
 
 
 def _line(row: dict) -> str:
-    stages = ["features", "alignment", "generation", "export", "render"]
+    stages = ["features", "alignment", "generation", "export", "resample_60fps", "render", "recognition"]
     parts = [f"{row['speech_s']:>4.0f} s speech, {row['samples']} sample(s):"]
     for s in stages:
         if f"{s}_s" in row:

@@ -54,7 +54,7 @@ class SineLayer(nn.Module):
                 self.linear.weight.uniform_(-bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        u = self.linear(x)
+        u = nn.functional.linear(x, self.linear.weight, self.linear.bias)  # = self.linear(x), no hook overhead
         return torch.sin(u if self.omega_0 == 1.0 else self.omega_0 * u)
 
 

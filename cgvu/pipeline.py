@@ -42,7 +42,7 @@ from cgvu.align import WordTiming, word_timings
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
-from cgvu.skeleton import forward_kinematics
+from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.threads import one_torch_thread
 from cgvu.words import Word, read_transcript, validate
 
@@ -268,22 +268,24 @@ class Pipeline:
                                                 score_scale=scale)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing)
-        root, rot = m.codec.decode(raw)
-        positions = np.stack([forward_kinematics(m.skeleton, root[s], rot[s]) for s in range(S)])
-        samples = []
-        for s in range(S):
-            if bvh_fps == audio.FPS:
-                motion = m.codec.to_motion(raw[s], fps=audio.FPS)
-            else:
-                motion = _at_rate(m.skeleton, root[s], rot[s], bvh_fps)
-            samples.append(Sample(motion, alphas[s].numpy().transpose(1, 0, 2).astype(np.float32), positions[s], raw[s]))
+        root, rot = m.codec.decode(raw)  # (S, T, 3), (S, T, J, 3, 3): Gram-Schmidt once for everything
+        J = m.skeleton.n_joints
+        # all samples' frames in one batch (element by element the same numbers as one sample at a time)
+        positions = forward_kinematics(m.skeleton, root.reshape(-1, 3), rot.reshape(-1, J, 3, 3)).reshape(S, n_frames, J, 3)
+        if bvh_fps == audio.FPS:
+            channels = pose_channels(m.skeleton, root.reshape(-1, 3), rot.reshape(-1, J, 3, 3)).reshape(S, n_frames, -1)
+            motions = [bvh.Motion(m.skeleton, channels[s], 1.0 / audio.FPS, decimals=6) for s in range(S)]
+        else:
+            motions = [motion_at_rate(m.skeleton, root[s], rot[s], bvh_fps) for s in range(S)]
+        alpha = alphas.numpy().transpose(0, 2, 1, 3).astype(np.float32)  # (S, M, T, K)
+        samples = [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(S)]
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
                                 bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report)
 
 
-def _at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:
+def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:
     """A 20 fps pose (T, 3), (T, J, 3, 3) as a Motion at ``fps`` lasting as long (module docstring)."""
     from cgvu.skeleton import pose_to_motion, resample_pose
 

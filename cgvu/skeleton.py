@@ -45,19 +45,31 @@ def pose_to_motion(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, fr
     """
     root_pos, rot = np.asarray(root_pos), np.asarray(rot)
     _check_pose(skeleton, root_pos, rot)
+    return Motion(skeleton, pose_channels(skeleton, root_pos, rot), frame_time, decimals=decimals)
+
+
+def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """The BVH channel values (T, C) of a pose (T, 3), (T, J, 3, 3); any leading frame count.
+    Joints sharing a rotation order are converted to Euler angles in one call (element by
+    element the same numbers as one joint at a time)."""
     T = rot.shape[0]
     values = np.zeros((T, skeleton.n_channels))
-    for j, sl in enumerate(skeleton.channel_slices()):
-        chans = skeleton.channels[j]
-        block = np.zeros((T, len(chans)))
+    starts = [sl.start for sl in skeleton.channel_slices()]
+    by_order: dict[str, list[tuple[int, list[int]]]] = {}
+    for j, chans in enumerate(skeleton.channels):
         rot_idx = [k for k, c in enumerate(chans) if c in ROTATION_CHANNELS]
         if len(rot_idx) == 3:
-            block[:, rot_idx] = np.rad2deg(rotations.matrix_to_euler(rot[:, j], skeleton.rotation_order(j)))
+            by_order.setdefault(skeleton.rotation_order(j), []).append((j, rot_idx))
         for k, c in enumerate(chans):
             if c in POSITION_CHANNELS:
                 axis = POSITION_CHANNELS.index(c)
-                block[:, k] = root_pos[:, axis] if j == 0 else skeleton.offsets[j, axis]
-        values[:, sl] = block
+                values[:, starts[j] + k] = root_pos[:, axis] if j == 0 else skeleton.offsets[j, axis]
+    for order, joints in by_order.items():
+        js = [j for j, _ in joints]
+        deg = np.rad2deg(rotations.matrix_to_euler(rot[:, js], order))  # (T, n, 3)
+        cols = np.array([[starts[j] + k for k in idx] for j, idx in joints])  # (n, 3)
+        values[:, cols] = deg
+    return values
     return Motion(skeleton, values, frame_time, decimals=decimals)
 
 
