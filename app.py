@@ -97,6 +97,7 @@ class CgvuApp:
         return random.SystemRandom().randrange(2**31)
 
     def generate(self, audio, text, transcript, model, seed, samples, temperature, render=True, bvh_fps=20,
+                 target_skeleton=None, joint_map=None,
                  progress=gr.Progress()):
         """Generate; yields the BVH files and words first, then each rendered video as it is done.
 
@@ -105,7 +106,7 @@ class CgvuApp:
         t_click = time.perf_counter()
         with user_errors():
             req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature,
-                                   bvh_fps=bvh_fps)
+                                   bvh_fps=bvh_fps, target_skeleton=target_skeleton, joint_map=joint_map)
             progress(0.0, desc="loading the model")
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
@@ -118,6 +119,9 @@ class CgvuApp:
         note = f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, " \
                f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}; " \
                f"BVH at {result.bvh_fps:g} fps."
+        if result.retarget:
+            note += (f" **Rig:** written on {result.retarget['target_skeleton']} ({result.retarget['joints']} joints, "
+                     f"{result.retarget['convention']} names, {len(result.retarget['parts'])} body parts mapped).")
         if result.audio and result.audio.notes:
             note += " **Audio:** " + "; ".join(result.audio.notes) + "."
         videos = [None] * MAX_SAMPLES
@@ -296,6 +300,13 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                         transcript = gr.File(label="...or a timed transcript (GENEA JSON or TextGrid)",
                                              file_types=[".json", ".TextGrid", ".textgrid"], type="filepath",
                                              height=140, elem_id="transcript")
+                        with gr.Accordion("Your rig (optional): write the samples on your own BVH skeleton",
+                                          open=False):
+                            rig = gr.File(label="Rig (BVH: hierarchy, names, channels, rest pose)",
+                                          file_types=[".bvh"], type="filepath", height=110, elem_id="rig")
+                            joint_map = gr.File(label="Joint map (JSON {part: joint name}, only if automatic "
+                                                "mapping misses joints)", file_types=[".json"], type="filepath",
+                                                height=110, elem_id="joint-map")
                         with gr.Row():
                             # custom values pass gradio's check so that API callers can name a model trained
                             # after launch; the handlers accept only names in the registry (sup.model_path)
@@ -416,7 +427,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                 card_figs = gr.Gallery(label="Figures of the model card", columns=1, height="auto", object_fit="contain",
                                        visible=False, elem_id="card-figures")
 
-        gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render, bvh_fps]
+        gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render, bvh_fps, rig, joint_map]
         gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps,
                        *sample_rows]
         go.click(app.generate, gen_inputs, gen_outputs, api_name="generate", concurrency_limit=settings.generate_concurrency,

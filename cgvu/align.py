@@ -656,6 +656,21 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
             "window_s": worst[3] if worst else [0.0, 0.0], "matches": wer <= MISMATCH_WER}
 
 
+def add_text_check(wt: WordTiming, check: dict) -> WordTiming:
+    """Record a ``check_text`` result in ``wt`` (details and, when the text does not match, the note).
+    Callers that run the check concurrently with other work (the pipeline) call this when it is done."""
+    wt.details["text_check"] = check
+    if not check["matches"]:
+        wt.note += "; " + _mismatch_note(check)
+    return wt
+
+
+def needs_text_check(wt: WordTiming) -> bool:
+    """Whether ``wt`` holds text forced-aligned without the check (a failed alignment was already
+    compared with recognised words)."""
+    return wt.source == "aligned" and "text_check" not in wt.details and "recognised" not in wt.details
+
+
 def _mismatch_note(check: dict) -> str:
     a, b = check["window_s"]
     heard = check["heard"] or "no words"
@@ -696,11 +711,10 @@ def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
             note = f"forced alignment of {len(aligned)} words (pocketsphinx)"
             if info.get("guessed"):
                 note += f"; pronunciation guessed for {', '.join(info['guessed'])}"
+            wt = WordTiming(aligned, "aligned", note, info)
             if check:
-                info["text_check"] = checked = check_text(y, sr, aligned)
-                if not checked["matches"]:
-                    note += "; " + _mismatch_note(checked)
-            return WordTiming(aligned, "aligned", note, info)
+                add_text_check(wt, check_text(y, sr, aligned))
+            return wt
         reason = info.get("reason", "alignment failed")
         log.info("forced alignment failed (%s); timing the text from recognised words", reason)
         heard = asr.recognise(y, sr)

@@ -293,7 +293,7 @@ def temperature_info(mc, trained: float) -> str:
 
 
 def make_request(settings: AppSettings, audio, text, transcript, model_label, seed, samples, temperature,
-                 force=(), bvh_fps=20):
+                 force=(), bvh_fps=20, target_skeleton=None, joint_map=None):
     """Check every input and build the GenerationRequest (AppError for anything wrong)."""
     from cgvu.pipeline import GenerationRequest
 
@@ -317,9 +317,18 @@ def make_request(settings: AppSettings, audio, text, transcript, model_label, se
         raise AppError(f"the BVH frame rate must be a number of frames per second, got {bvh_fps!r}") from None
     if not 1 <= fps <= 240:
         raise AppError(f"the BVH frame rate must be 1-240 fps, got {fps:g}")
+    rig = Path(target_skeleton) if target_skeleton else None
+    if rig is not None and rig.suffix.lower() != ".bvh":
+        raise AppError(f"the rig must be a BVH file (.bvh), got {rig.name!r}")
+    jmap = Path(joint_map) if joint_map else None
+    if jmap is not None and rig is None:
+        raise AppError("a joint map goes with a rig: upload the rig's BVH file too")
+    if jmap is not None and jmap.suffix.lower() != ".json":
+        raise AppError(f"the joint map must be a JSON file (.json), got {jmap.name!r}")
     return GenerationRequest(audio=wav, text=text, transcript=transcript,
                              checkpoint=model_path(settings, model_label), samples=parse_samples(samples),
-                             seed=parse_seed(seed), temperature=temp, force=list(force), fps=fps)
+                             seed=parse_seed(seed), temperature=temp, force=list(force), fps=fps,
+                             target_skeleton=rig, joint_map=jmap)
 
 
 # ----------------------------------------------------------------------------------------------

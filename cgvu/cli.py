@@ -135,6 +135,12 @@ def _add_generate(sub):
     p.add_argument("--render", action="store_true", help="also write videos and pictures")
     p.add_argument("--fps", type=float, default=20, help="frame rate of the BVH files, e.g. 30 or 60 (slerp "
                    "from the model's 20 fps; states and renders stay at 20 fps; default 20)")
+    p.add_argument("--target-skeleton", type=Path, default=None, metavar="RIG.bvh",
+                   help="write every sample on this humanoid BVH rig (its hierarchy, names, channels, rest pose; "
+                   "joints mapped by name: SeG, GENEA 2020/Trinity, Mixamo, CMU, BEAT, GENEA 2023)")
+    p.add_argument("--joint-map", type=Path, default=None, metavar="MAP.json",
+                   help='JSON {part: joint name or null} overriding or completing the automatic mapping, '
+                   'e.g. {"l_hand": "hand_L"}; parts: see cgvu.retarget.PARTS')
     p.add_argument("--no-text-check", action="store_true", help="do not listen to the speech to check that "
                    "--text matches it (saves the recognition time)")
     p.add_argument("--asr-model", type=Path, default=None, metavar="DIR", help="CTranslate2 Whisper model folder "
@@ -153,7 +159,8 @@ def cmd_generate(a) -> int:
     req = GenerationRequest(audio=a.audio, text=a.text, transcript=a.transcript, checkpoint=a.checkpoint,
                             samples=a.samples, seed=a.seed, temperature=a.temperature,
                             force=[parse_force_state(s) for s in a.force_state], render=a.render,
-                            fps=a.fps, check_text=not a.no_text_check)
+                            fps=a.fps, check_text=not a.no_text_check, target_skeleton=a.target_skeleton,
+                            joint_map=a.joint_map)
     result = generate_to_dir(req, a.out)
     shown = {k: result[k] for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples",
                                     "words_source", "words_note", "timings_s")}

@@ -74,6 +74,36 @@ def gumbel_noise(shape, generator: torch.Generator | None, device=None) -> torch
     return -torch.log(-torch.log(u.clamp(1e-10, 1.0 - 1e-7)))
 
 
+def select_state(x: torch.Tensor, states: torch.Tensor, temperature: float, noise: torch.Tensor | None,
+                 force: torch.Tensor | None, score_scale: float = 1.0) -> torch.Tensor:
+    """alpha (B, K) = softmax((score_scale x . s_k + g) / T) (eqs. 3-4), one-hot e_k where force >= 0."""
+    scores = x @ states.t()
+    if score_scale != 1.0:
+        scores = scores * score_scale
+    if noise is not None:
+        scores = scores + noise
+    alpha = torch.softmax(scores / temperature, dim=-1)
+    if force is not None:
+        forced = force >= 0
+        if forced.any():
+            onehot = nn.functional.one_hot(force.clamp(min=0), states.shape[0]).to(alpha.dtype)
+            alpha = torch.where(forced[:, None], onehot, alpha)
+    return alpha
+
+
+def srrfc_step(x: torch.Tensor, states: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, sine: bool,
+               omega_0: float, residual: bool, temperature: float, noise: torch.Tensor | None,
+               force: torch.Tensor | None, score_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """One SRRFC module as the paper prints it (eqs. 3-6): (x_next, alpha). The one place this
+    arithmetic lives: ``SRRFC.forward`` and the rollout's fast path both call it."""
+    alpha = select_state(x, states, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
+    s_new = alpha @ states  # eq. 5
+    u = nn.functional.linear(x + s_new if residual else s_new, weight, bias)  # eq. 6: phi_{i+1}(...)
+    if sine:
+        return torch.sin(u if omega_0 == 1.0 else omega_0 * u), alpha
+    return torch.relu(u), alpha
+
+
 class SRRFC(nn.Module):
     """State-regularised residual FC module (see the module docstring for the equations)."""
 
@@ -99,18 +129,14 @@ class SRRFC(nn.Module):
         """alpha (B, K): Gumbel-softmax over x . s_k (eqs. 3-4), one-hot where forced.
         ``score_scale`` multiplies the scores before the noise is added (sampling temperature; see
         ``cgvu.model.selection_args``)."""
-        scores = x @ self.states.t()
-        if score_scale != 1.0:
-            scores = scores * score_scale
-        if noise is not None:
-            scores = scores + noise
-        alpha = torch.softmax(scores / temperature, dim=-1)
-        if force is not None:
-            forced = force >= 0
-            if forced.any():
-                onehot = nn.functional.one_hot(force.clamp(min=0), self.n_states).to(alpha.dtype)
-                alpha = torch.where(forced[:, None], onehot, alpha)
-        return alpha
+        return select_state(x, self.states, temperature, noise, force, score_scale)
+
+    def step_params(self) -> tuple:
+        """What :func:`srrfc_step` needs, looked up once (the rollout's fast path): states, the
+        affine weight and bias, whether the activation is sine, omega_0, the residual switch."""
+        lin = self.fc.linear if isinstance(self.fc, SineLayer) else self.fc[0]
+        omega = self.fc.omega_0 if isinstance(self.fc, SineLayer) else 1.0
+        return self.states, lin.weight, lin.bias, self.activation == "sine", omega, self.residual
 
     def forward(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None = None,
                 force: torch.Tensor | None = None, score_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -126,9 +152,7 @@ class SRRFC(nn.Module):
             alpha = self.select(u, temperature, noise, force, score_scale)
             h = self._phi(u + alpha @ self.states)
             return (x + h if self.residual else h), alpha
-        alpha = self.select(x, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
-        s_new = alpha @ self.states  # eq. 5
-        return self.fc(x + s_new if self.residual else s_new), alpha  # eq. 6
+        return srrfc_step(x, *self.step_params(), temperature, noise, force, score_scale)  # eqs. 3-6
 
     def _phi(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sin(x) if self.activation == "sine" else torch.relu(x)

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from cgvu.config import SMOOTHING_MODES, ModelConfig
-from cgvu.layers import SRRFC, SineLayer, gumbel_noise
+from cgvu.layers import SRRFC, SineLayer, gumbel_noise, srrfc_step
 
 
 def hold_noise(gumbel: torch.Tensor, hold: int) -> torch.Tensor:
@@ -140,6 +140,9 @@ class Generator(nn.Module):
         # views, so the window is rebuilt each frame and the outputs stacked at the end.
         inplace = not torch.is_grad_enabled()
         plain = teacher is None and past_noise is None  # what is fed back is the prediction itself
+        if inplace and plain and past_mask is None and cfg.use_states and cfg.srrfc_form == "paper":
+            return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, generator, force,
+                                      gumbel, score_scale)
         if inplace:
             fed_seq = past.new_empty(B, P + n_frames, D)
             fed_seq[:, :P] = past
@@ -178,6 +181,34 @@ class Generator(nn.Module):
         if not inplace:
             return torch.stack(pose_list, dim=1), torch.stack(alpha_list, dim=1)
         return poses, alphas
+
+    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel,
+                      score_scale):
+        """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
+        SRRFC): the same operations in the same order, so the same numbers bit for bit (tested),
+        with every weight looked up once instead of through the modules each frame (~25 % faster)."""
+        cfg = self.cfg
+        B = past.shape[0]
+        P, D = cfg.past_frames, cfg.pose_dim
+        fed_seq = past.new_empty(B, P + n_frames, D)
+        fed_seq[:, :P] = past
+        alphas = past.new_zeros(B, n_frames, cfg.n_modules, cfg.n_states)
+        params = [b.step_params() for b in self.blocks]
+        out_w, out_b = self.fc_out.weight, self.fc_out.bias
+        forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
+        g = None
+        for t in range(n_frames):
+            if gumbel is not None:
+                g = gumbel[:, t]
+            elif generator is not None and t % max(1, cfg.noise_hold) == 0:
+                g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
+            f = force[:, t] if forced_at is not None and forced_at[t] else None
+            x = torch.tanh(speech_proj[:, t] + fed_seq[:, t:t + P].reshape(B, P * D) @ w_past_t)
+            for m, prm in enumerate(params):
+                x, alphas[:, t, m] = srrfc_step(x, *prm, temperature, None if g is None else g[:, m],
+                                                None if f is None else f[:, m], score_scale)
+            fed_seq[:, P + t] = nn.functional.linear(x, out_w, out_b)
+        return fed_seq[:, P:], alphas
 
     def teacher_forced(self, audio: torch.Tensor, words: torch.Tensor, past: torch.Tensor, target: torch.Tensor,
                        temperature: float, gumbel: torch.Tensor | None = None,

@@ -31,6 +31,7 @@ import os
 import re
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,7 +39,7 @@ import numpy as np
 import torch
 
 from cgvu import audio, bvh, paths, text
-from cgvu.align import WordTiming, word_timings
+from cgvu.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
@@ -91,12 +92,14 @@ class GenerationRequest:
     force: list[ForceState] = field(default_factory=list)
     render: bool = False
     fps: float = audio.FPS  # frame rate of the written BVH files (the model runs at 20 fps)
+    target_skeleton: str | os.PathLike | None = None  # a BVH rig: the samples are written on it (cgvu.retarget)
+    joint_map: str | os.PathLike | None = None  # JSON {part: joint name} completing the rig's mapping
     check_text: bool = True  # listen to the speech and say when the given text does not match it
 
 
 @dataclass
 class Sample:
-    motion: bvh.Motion  # the checkpoint's skeleton at the requested output rate (GenerationRequest.fps)
+    motion: bvh.Motion  # the checkpoint's skeleton (or the target rig) at the requested output rate
     alpha: np.ndarray  # (M, T, K) state selection per module and frame (20 fps, as everything below)
     positions: np.ndarray  # (T, J, 3) joint positions, cm
     pose: np.ndarray  # (T, D) raw pose vectors after smoothing
@@ -119,6 +122,7 @@ class GenerationResult:
     force: list[ForceState]
     bvh_fps: float = audio.FPS
     audio: audio.AudioReport | None = None  # what was done to the recording (channel, gain, notes)
+    retarget: dict | None = None  # the rig written on and its joint mapping, when retargeted
 
     def summary(self) -> dict:
         return {
@@ -129,6 +133,7 @@ class GenerationResult:
             "temperature": self.temperature, "n_samples": len(self.samples),
             "force": [f.__dict__ for f in self.force],
             "audio": self.audio.to_dict() if self.audio else None,
+            "retarget": self.retarget,
             "checkpoint": str(self.model.path) if self.model.path else None,
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
         }
@@ -180,7 +185,7 @@ class Pipeline:
             words = read_transcript(req.transcript)
             validate(words, str(req.transcript), duration_s=audio.duration_s(y, sr))
             return WordTiming(words, "given", f"{len(words)} timed words from {Path(req.transcript).name}")
-        return word_timings(y, sr, text=req.text, check=req.check_text)
+        return word_timings(y, sr, text=req.text, check=False)  # the check runs beside the rest (generate)
 
     def speech_features(self, y: np.ndarray, words: list[Word], n_frames: int) -> tuple[np.ndarray, np.ndarray]:
         """Normalised, padded speech features: mel (n + F - 1, 27) and words (n + F - 1, 32)."""
@@ -218,6 +223,27 @@ class Pipeline:
             out[:, a:b, f.module] = f.state
         return out
 
+    def _retargeter(self, req: GenerationRequest):
+        """The Retargeter for ``req.target_skeleton`` (None without one); GenerationError for a rig
+        that cannot be read or driven."""
+        if req.target_skeleton is None:
+            if req.joint_map is not None:
+                raise GenerationError("a joint map needs a target skeleton (--target-skeleton RIG.bvh)")
+            return None
+        from cgvu.retarget import Retargeter, RetargetError, read_joint_map
+
+        path = Path(req.target_skeleton)
+        if not path.is_file():
+            raise GenerationError(f"target skeleton not found: {path}")
+        try:
+            rig = bvh.read(path).skeleton
+            jm = read_joint_map(req.joint_map) if req.joint_map is not None else None
+            r = Retargeter(self.model.skeleton, rig, jm, target_name=path.name)
+        except RetargetError as e:
+            raise GenerationError(str(e)) from None
+        r.fit_floor(self.model.codec.root_mean)
+        return r
+
     # -- generation ----------------------------------------------------------------------------
     def generate(self, req: GenerationRequest, progress=None) -> GenerationResult:
         """Run the whole pipeline in memory. ``progress(fraction, message)`` is called per stage."""
@@ -232,6 +258,7 @@ class Pipeline:
         bvh_fps = float(req.fps)
         if not 1 <= bvh_fps <= MAX_OUTPUT_FPS:
             raise GenerationError(f"the output frame rate must be 1-{MAX_OUTPUT_FPS} fps, got {req.fps:g}")
+        retarget = self._retargeter(req)  # a rig that cannot be driven fails here, before any work
         timings = {"load": self.load_s}
         say(0.02, "reading audio")
         t = time.perf_counter()
@@ -249,6 +276,11 @@ class Pipeline:
         t = time.perf_counter()
         wt = self._words(y, req)
         timings["alignment"] = time.perf_counter() - t
+        # Listening for whether the given text matches the speech (Whisper, ~1-2 s) runs in a thread
+        # beside features and sampling (CTranslate2 releases the GIL); its note is added at the end.
+        checking = None
+        if req.check_text and needs_text_check(wt):
+            checking = _CHECKER.submit(_timed, check_text, y, audio.SAMPLE_RATE, wt.words)
         say(0.3, "computing speech features")
         t = time.perf_counter()
         mel, wf = self.speech_features(y, wt.words, n_frames)
@@ -268,21 +300,36 @@ class Pipeline:
                                                 score_scale=scale)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing)
-        root, rot = m.codec.decode(raw)  # (S, T, 3), (S, T, J, 3, 3): Gram-Schmidt once for everything
-        J = m.skeleton.n_joints
-        # all samples' frames in one batch (element by element the same numbers as one sample at a time)
-        positions = forward_kinematics(m.skeleton, root.reshape(-1, 3), rot.reshape(-1, J, 3, 3)).reshape(S, n_frames, J, 3)
-        if bvh_fps == audio.FPS:
-            channels = pose_channels(m.skeleton, root.reshape(-1, 3), rot.reshape(-1, J, 3, 3)).reshape(S, n_frames, -1)
-            motions = [bvh.Motion(m.skeleton, channels[s], 1.0 / audio.FPS, decimals=6) for s in range(S)]
-        else:
-            motions = [motion_at_rate(m.skeleton, root[s], rot[s], bvh_fps) for s in range(S)]
+        # one sample at a time (memory stays bounded for 10 minutes x 8 samples); within a sample
+        # Gram-Schmidt, kinematics and the Euler channels run once over all frames and joints
+        positions, motions = [], []
+        out_sk = retarget.target if retarget else m.skeleton
+        for k in range(S):
+            root, rot = m.codec.decode(raw[k])  # (T, 3), (T, J, 3, 3)
+            positions.append(forward_kinematics(m.skeleton, root, rot))
+            if retarget:
+                root, rot = retarget(root, rot)
+            if bvh_fps == audio.FPS:
+                motions.append(bvh.Motion(out_sk, pose_channels(out_sk, root, rot), 1.0 / audio.FPS, decimals=6))
+            else:
+                motions.append(motion_at_rate(out_sk, root, rot, bvh_fps))
+            del root, rot
         alpha = alphas.numpy().transpose(0, 2, 1, 3).astype(np.float32)  # (S, M, T, K)
         samples = [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(S)]
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
+        if checking is not None:
+            t = time.perf_counter()
+            check, timings["text_check"] = checking.result()
+            timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
+            add_text_check(wt, check)
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
-                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report)
+                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report,
+                                retarget=None if retarget is None else {
+                                    "target_skeleton": Path(req.target_skeleton).name,
+                                    "convention": retarget.tgt.convention,
+                                    "joints": retarget.target.n_joints,
+                                    "parts": retarget.tgt.describe()})
 
 
 def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:
@@ -292,6 +339,14 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
     n_out = max(1, int(round(len(rot) * fps / audio.FPS)))
     root, rot = resample_pose(root, rot, audio.FPS, fps, n_out=n_out)
     return pose_to_motion(skeleton, root, rot, 1.0 / fps, decimals=6)
+
+
+_CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
+
+
+def _timed(fn, *args):
+    t = time.perf_counter()
+    return fn(*args), time.perf_counter() - t
 
 
 def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:

@@ -46,6 +46,18 @@ DECISIONS = """\
 | sampling temperature | - | default 0.5 (the final training temperature); adjustable per request |
 """
 
+INPUTS = """## Inputs at inference
+Speech of any common format, rate and channel layout (`cgvu.audio.load_speech`: one channel of a
+stereo file when the other is silent, quiet recordings raised to the training level, clipping,
+telephone band and long pauses reported). Words: a timed transcript as given; plain text
+forced-aligned (pocketsphinx), checked against what Whisper hears; no text: recognised by Whisper
+tiny.en (`cgvu.asr`). Word error rate of that recogniser (`scripts/measure_asr.py`, 347 words
+per voice, SeG sentences): 0.02 on piper's neural voice, 0.15 and 0.21 on the two espeak-ng
+training voices, 0.42 on the unseen espeak-ng test voice (pocketsphinx's recogniser: 0.17, 0.58,
+0.80, 0.94). The model was trained on espeak-ng speech only (see Training data): natural speech
+is outside what it has heard.
+"""
+
 SWITCHES = {  # the default configuration's departures from the paper: what each does and why
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
                         "gesture phase instead of flickering per frame",
@@ -159,6 +171,7 @@ Limits this data implies: the speech is synthetic and each sentence accompanies 
 semantic gesture, so the model can learn "a sentence about X goes with gesture X", not natural
 conversational beat gestures; one performer; 1.1 h instead of Trinity's 4 h.
 
+{INPUTS}
 ## Training
 {len(rows)} epochs (`python -m cgvu train CORPUS --config {kind}`; `bash scripts/train_default.sh` does
 everything), batch {cfg.train.batch_size} windows x {cfg.train.rollout} frames, AdamW lr {cfg.train.lr_g:g} (G) /

@@ -47,7 +47,8 @@ def test_the_api_lists_every_endpoint_with_its_arguments(url):
     api = client(url).view_api(return_format="dict", print_info=False)["named_endpoints"]
     assert {"/generate", "/steer", "/new_seed", "/start_training", "/stop_training"} <= set(api)
     params = [p["parameter_name"] for p in api["/generate"]["parameters"]]
-    assert params == ["audio", "text", "transcript", "model", "seed", "samples", "temperature", "render", "bvh_fps"]
+    assert params == ["audio", "text", "transcript", "model", "seed", "samples", "temperature", "render", "bvh_fps",
+                      "target_skeleton", "joint_map"]
     assert api["/generate"]["returns"][0]["component"] == "File"
     assert [p["parameter_name"] for p in api["/steer"]["parameters"]][-4:] == ["module", "state", "start_s", "end_s"]
 
@@ -75,6 +76,28 @@ def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
     n = audio.n_frames(len(audio.load(wav)))
     assert m.fps == pytest.approx(30, rel=1e-4) and m.n_frames == round(n * 1.5)
     assert out[2]["bvh_fps"] == 30 and out[2]["n_frames"] == n
+
+
+def test_generate_writes_on_an_uploaded_rig(url, speech_clip, tmp_path):
+    from gradio_client import handle_file
+
+    from cgvu import paths
+
+    rig = paths.genea_format_dir() / "bvhFile.bvh"
+    if not rig.is_file():
+        pytest.skip(f"{rig} not found")
+    wav, text = speech_clip
+    out = client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
+                              samples=1, temperature=0.5, render=False, bvh_fps=30, target_skeleton=handle_file(str(rig)),
+                              joint_map=None, api_name="/generate")
+    m = bvh.read(out[0][0])
+    assert m.skeleton.same_as(bvh.read(rig).skeleton) and m.fps == pytest.approx(30, rel=1e-4)
+    assert out[2]["retarget"]["convention"] == "standard" and "Rig:" in out[4]
+    (tmp_path / "map.json").write_text('{"l_hand": "NoSuchJoint"}')
+    with pytest.raises(Exception, match="no joint 'NoSuchJoint'"):
+        client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
+                            samples=1, temperature=0.5, render=False, bvh_fps=20, target_skeleton=handle_file(str(rig)),
+                            joint_map=handle_file(str(tmp_path / "map.json")), api_name="/generate")
 
 
 def test_api_errors_are_readable_and_the_app_stays_usable(url, speech_clip):

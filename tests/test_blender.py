@@ -64,6 +64,28 @@ def test_bvh_at_30_and_60_fps_imports_with_the_right_frame_count_and_rate(speech
     assert round(last - first) + 1 == res["bvh_frames"]
 
 
+@pytest.mark.parametrize("rig", ["genea2020", "mixamo_a_pose_metres", "genea2023_z_up"])
+def test_retargeted_bvh_imports_with_the_rigs_bones_frames_and_rate(speech_clip, tiny_model, tmp_path, rig):
+    from tests.test_retarget import genea2023_rig, mixamo_a_pose
+
+    genea_path = paths.genea_format_dir() / "bvhFile.bvh"
+    if rig != "genea2023_z_up" and not genea_path.is_file():
+        pytest.skip(f"{genea_path} not found")
+    sk = {"genea2020": lambda: bvh.read(genea_path).skeleton,
+          "mixamo_a_pose_metres": lambda: mixamo_a_pose(bvh.read(genea_path).skeleton),
+          "genea2023_z_up": genea2023_rig}[rig]()
+    rig_path = tmp_path / "rig.bvh"
+    bvh.write(bvh.Motion(sk, np.zeros((1, sk.n_channels)), 1 / 30), rig_path)
+    wav, text = speech_clip
+    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2, fps=30,
+                                            target_skeleton=rig_path, check_text=False), tmp_path / "g")
+    path = tmp_path / "g" / "sample_1.bvh"
+    view = blender_view(path, tmp_path)
+    check_against_ours(path, view)  # bone count and names, frame count, rate, joint positions
+    assert view["n_bones"] == sk.n_joints and view["fps"] == pytest.approx(30, rel=1e-3)
+    assert round(view["action_frame_range"][1] - view["action_frame_range"][0]) + 1 == res["bvh_frames"]
+
+
 def test_genea_format_file_round_tripped_by_us_imports_into_blender(tmp_path):
     src = paths.genea_format_dir() / "bvhFile.bvh"
     if not src.is_file():

@@ -59,6 +59,29 @@ def test_rollout_equals_stepwise_generation():
             p = torch.cat([p[:, 1:], pose[:, None]], 1)
 
 
+@pytest.mark.parametrize("kw", [{}, {"activation": "relu"}, {"residual": False}, {"omega_0": 30.0, "sine_init": "siren"},
+                                {"noise_hold": 3}])
+def test_sampling_fast_path_gives_the_training_loop_numbers_bit_for_bit(kw):
+    """Without autograd the rollout takes its fast path (weights looked up once, outputs written in
+    place); with autograd the module-by-module loop. Same operations: identical bits, with noise
+    drawn up front or from a generator, and with forced states."""
+    cfg = tiny_cfg(**kw)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=3, T=15)
+    gum = gumbel_noise((3, 15, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(4))
+    force = torch.full((3, 15, cfg.n_modules), -1, dtype=torch.long)
+    force[1, 5:9, 2] = 3
+    for extra in ({"gumbel": gum}, {"gumbel": gum, "force": force}, {"generator": None}):
+        runs = []
+        for grad in (False, True):
+            if "generator" in extra:
+                extra = {"generator": torch.Generator().manual_seed(9)}
+            with torch.set_grad_enabled(grad):
+                poses, alphas = G.rollout(a, w, past, 15, 0.6, score_scale=1.3, **extra)
+            runs.append((poses.detach(), alphas.detach()))
+        assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1]), (kw, list(extra))
+
+
 @pytest.mark.parametrize("changed", [6, 10])
 def test_causality_future_speech_never_changes_earlier_frames(changed):
     """Speech frame j is seen first by the pose at frame j - F + 1; earlier poses must not move."""

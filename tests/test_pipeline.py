@@ -105,6 +105,18 @@ def test_text_that_does_not_match_the_audio_is_estimated_not_fatal(speech_clip, 
     assert len(r.words) == 5
 
 
+def test_the_text_check_runs_beside_generation_and_its_note_arrives(speech_clip, tiny_model, monkeypatch):
+    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
+    assert r.words_source == "aligned" and "text_check" in r.timings_s and "does not match" not in r.words_note
+    fake = {"wer": 0.9, "heard": "something else entirely", "expected": "the text", "window_s": [0.0, 2.0],
+            "matches": False}
+    monkeypatch.setattr("cgvu.pipeline.check_text", lambda y, sr, words: fake)
+    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
+    assert "does not match what is heard" in r.words_note and "something else entirely" in r.words_note
+    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1, check_text=False))
+    assert "text_check" not in r.timings_s and "does not match" not in r.words_note
+
+
 @pytest.mark.parametrize("fps", [30, 60, 24])
 def test_output_frame_rate_resamples_the_20_fps_result(speech_clip, tiny_model, tmp_path, fps):
     """The BVH at 30/60/24 fps lasts as long as the speech; its frames on the 20 fps grid are the
