@@ -2,8 +2,13 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import torch
+
+_lock = threading.Lock()
+_users = 0  # callers inside one_torch_thread now
+_saved = None  # the thread count before the first of them entered
 
 
 @contextlib.contextmanager
@@ -14,11 +19,22 @@ def one_torch_thread():
     thread gains nothing on an idle machine and costs a lot when the cores are busy (measured:
     rollout of 60 s x 4 samples 1.6-2.1 s on one thread vs 6.7-7.2 s on two at load average 3;
     FGD training up to 35x slower with two spinning OpenMP threads on an oversubscribed CPU).
-    ``torch.set_num_threads`` is process-wide, so concurrent callers all run on one thread.
+
+    ``torch.set_num_threads`` is process-wide, so concurrent callers (the app's requests) share
+    one setting: the first to enter saves the count and sets 1, the last to leave restores it.
+    Without the count a request finishing early would restore two threads under another still
+    running, or two overlapping requests would "restore" 1 for good.
     """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
+    global _users, _saved
+    with _lock:
+        if _users == 0:
+            _saved = torch.get_num_threads()
+            torch.set_num_threads(1)
+        _users += 1
     try:
         yield
     finally:
-        torch.set_num_threads(before)
+        with _lock:
+            _users -= 1
+            if _users == 0:
+                torch.set_num_threads(_saved)

@@ -82,8 +82,11 @@ def test_report_files_conditions_metrics_and_counts(run1):
         assert m.header in table[0]
     assert f"{c['recordings']} recordings, {c['frames']} frames" in md
     assert "4 labelled segments" in md
-    timings = json.loads((out / "timings.json").read_text())
-    assert timings["timings_s"]["total"] > 0
+    t = json.loads((out / "timings.json").read_text())["timings_s"]
+    # the stages are timed one after another inside the total: their sum cannot exceed it
+    stages = ("data", "generation", "fgd_encoders", "classifier", "metrics")
+    assert set(stages) <= set(t) and sum(t[k] for k in stages) <= t["total"] + 0.01
+    assert all(f"{k} {t[k]:.1f} s" in md for k in stages)  # and report.md says so
 
 
 def test_natural_motion_is_its_own_reference(run1):
