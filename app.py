@@ -314,7 +314,8 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                                                 scale=4, elem_id="model-picker", allow_custom_value=True)
                             refresh = gr.Button("Refresh", size="sm", scale=1)
                         temperature = gr.Slider(0.1, 3.0, value=0.5, step=0.05, label="Temperature",
-                                                info="state sampling temperature (the model's own meaning is shown once it loads)",
+                                                info="state sampling temperature "
+                                                     "(the model's own meaning is shown once it loads)",
                                                 elem_id="temperature")
                         with gr.Row():
                             seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3, elem_id="seed")
@@ -435,7 +436,8 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
         new_seed.click(app.new_seed, None, seed, api_name="new_seed", queue=False)
         steer_go.click(app.steer, [audio, text, transcript, model, seed, temperature, module, state, start_s, end_s],
                        [compare, heat_plain, heat_forced, forced_bvh, steer_note], api_name="steer",
-                       concurrency_limit=settings.generate_concurrency, concurrency_id="generate")  # a group takes its lowest limit
+                       # a concurrency group takes its lowest limit
+                       concurrency_limit=settings.generate_concurrency, concurrency_id="generate")
         refresh.click(app.model_update, model, model, api_visibility="private", queue=False)
         model.change(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
         model.change(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")

@@ -294,6 +294,12 @@ def _recogniser():
     return Decoder(**_quiet_config())
 
 
+def preload() -> None:
+    """Build the alignment decoder now (once per process, ~0.1-1 s)."""
+    with _align_lock:
+        _aligner()
+
+
 def _pcm16(y: np.ndarray, sr: int) -> bytes:
     """(n_samples,) float audio at ``sr`` -> 16 kHz little-endian int16 bytes (clipped, not wrapped),
     with a fixed-seed dither of ``DITHER_REL`` x peak added (see its comment; deterministic)."""
@@ -643,7 +649,7 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
     for lo, hi, expected in _check_windows(words, duration):
         seg = np.asarray(y)[int(lo * sr):int(np.ceil(hi * sr))]
         try:
-            heard = asr.recognise(seg, sr, offset_s=lo)
+            heard = asr.recognise(seg, sr, offset_s=lo, threads=1)  # runs beside sampling: one core each
         except ValueError:  # a silent stretch: nothing is heard there
             heard = []
         ref = [w.word for w in expected]

@@ -66,14 +66,14 @@ def model_label(explicit: str | os.PathLike | None = None) -> str:
     return Path(chosen).name if chosen else "tiny.en, bundled"
 
 
-def _model(path: Path):
-    key = str(path.resolve())
+def _model(path: Path, threads: int | None = None):
+    threads = threads or max(1, min(2, os.cpu_count() or 1))
+    key = (str(path.resolve()), threads)
     if key not in _models:
         from faster_whisper import WhisperModel
 
-        threads = max(1, min(2, os.cpu_count() or 1))
         try:
-            _models[key] = WhisperModel(key, device="cpu", compute_type="int8", cpu_threads=threads)
+            _models[key] = WhisperModel(key[0], device="cpu", compute_type="int8", cpu_threads=threads)
         except Exception as e:  # ctranslate2 raises RuntimeError/ValueError for broken folders
             raise RecognitionError(f"{path}: cannot load the Whisper model ({e})") from e
     return _models[key]
@@ -91,9 +91,10 @@ def _split_word(text: str, start: float, end: float) -> list[Word]:
 
 
 def recognise(y: np.ndarray, sr: int = SAMPLE_RATE, model: str | os.PathLike | None = None,
-              offset_s: float = 0.0) -> list[Word]:
+              offset_s: float = 0.0, threads: int | None = None) -> list[Word]:
     """Words heard in the speech ``y`` (n_samples,) at ``sr`` Hz, with times in seconds (plus
-    ``offset_s``). [] when nothing is heard. Raises AudioError for silent audio and
+    ``offset_s``). [] when nothing is heard. ``threads``: CPU threads (default: up to 2; the text
+    check, which runs beside the sampling, uses 1). Raises AudioError for silent audio and
     RecognitionError when the model cannot be loaded."""
     y = np.asarray(y, dtype=np.float32)
     check_not_silent(y, "audio to recognise")
@@ -103,7 +104,7 @@ def recognise(y: np.ndarray, sr: int = SAMPLE_RATE, model: str | os.PathLike | N
         y = librosa.resample(y, orig_sr=sr, target_sr=ASR_SAMPLE_RATE).astype(np.float32)
     path = model_dir(model)
     with _lock:  # one decode at a time per process: the model uses both cores already
-        segments, _ = _model(path).transcribe(
+        segments, _ = _model(path, threads).transcribe(
             y, language="en", word_timestamps=True, beam_size=BEAM_SIZE, temperature=0.0,
             condition_on_previous_text=True, vad_filter=False)
         raw = [(w.word, w.start, w.end) for s in segments for w in (s.words or [])]

@@ -87,8 +87,9 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
                 row = {"speech_s": d, "samples": n, "words_source": res.words_source,
                        **{f"{k}_s": round(v, 3) for k, v in t.items()},
                        **{f"{k}_rtf": round(d / v, 1) if v > 0 else None for k, v in t.items() if k != "load"}}
-                total = sum(v for k, v in t.items() if k not in ("load", "render"))
-                total -= t["resample_60fps"]
+                # what the user waits for: the text check runs beside the other stages (only its wait
+                # counts), the 60 fps resampling is an extra figure, rendering has its own column
+                total = sum(v for k, v in t.items() if k not in ("load", "render", "text_check", "resample_60fps"))
                 row["total_without_render_rtf"] = round(d / total, 1)
                 row.update(recognition_s=round(recognition_s, 3), recognition_rtf=round(d / recognition_s, 1),
                            recognition_wer=round(wer, 3), text_check_s=round(check_s, 3))

@@ -7,7 +7,6 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 
-
 SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
 
 

@@ -210,7 +210,8 @@ def _hash_clips(clips: Sequence[np.ndarray], *extra) -> str:
     return h.hexdigest()[:16]
 
 
-def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int, cache_dir: Path) -> tuple[metrics.FGDEncoder, Path, bool]:
+def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int,
+                cache_dir: Path) -> tuple[metrics.FGDEncoder, Path, bool]:
     """The FGD encoder for ``window``, trained on train_clips (list of (T, K, 3)) or loaded from
     ``cache_dir/fgd_w{window}-<key>.pt``. Returns (encoder, path, loaded_from_cache)."""
     key = _hash_clips(train_clips, metrics.FGD_FORMAT, window, epochs, AUX_SEED)
@@ -274,7 +275,8 @@ class GestureClassifier:
             return cls(json.loads(str(z["labels"])), z["mean"], z["scale"], z["coef"], z["intercept"])
 
 
-def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str], cache_dir: Path) -> tuple[GestureClassifier, Path, bool]:
+def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str],
+                       cache_dir: Path) -> tuple[GestureClassifier, Path, bool]:
     """Train (or load from ``cache_dir/semantic_clf-<key>.npz``) the classifier on natural training
     segments (list of (T, K, 3)) and their labels. Deterministic (lbfgs, no random init)."""
     from sklearn.linear_model import LogisticRegression
@@ -291,7 +293,7 @@ def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str], ca
     mean = x.mean(0)
     scale = x.std(0)
     scale = np.where(scale > 1e-6, scale, 1.0)  # constant features (e.g. the Hips) stay as they are
-    y = np.array([index[l] for l in labels])
+    y = np.array([index[lab] for lab in labels])
     log.info("training the gesture classifier (%d segments, %d labels)", len(x), len(names))
     lr = LogisticRegression(C=CLF_C, max_iter=2000).fit((x - mean) / scale, y)
     coef, intercept = lr.coef_, lr.intercept_
@@ -355,7 +357,7 @@ def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech]
     if not cuts:
         return None, None, 0
     index = {n: i for i, n in enumerate(clf.labels)}
-    y = np.array([index.get(l, -1) for l in labels])  # -1: a label the classifier never saw
+    y = np.array([index.get(lab, -1) for lab in labels])  # -1: a label the classifier never saw
     ranked = clf.ranked(cuts)
     k = min(TOP_K, len(clf.labels))
     return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean()), len(cuts)

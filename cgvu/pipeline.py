@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 8
 MAX_OUTPUT_FPS = 240
-MAX_DURATION_S = 600.0  # 10 minutes: memory stays below ~1 GB for 8 samples; longer input is refused
+MAX_DURATION_S = 600.0  # 10 minutes (measured: 4 samples peak at 1.7 GB resident); longer input is refused
 SMOOTHING_KERNEL = np.array([0.25, 0.5, 0.25])  # eq. 11, normalised (see the module docstring)
 
 
@@ -174,8 +174,14 @@ def smooth(pose: np.ndarray, mode: str = "alternate") -> np.ndarray:
 
 class Pipeline:
     def __init__(self, checkpoint: str | os.PathLike | None = None):
+        """Load the model, the word model (BERT) and the aligner: ``timings_s["load"]`` is all of it
+        (once per process: later Pipelines reuse them, and their load is ~0)."""
         t = time.perf_counter()
         self.model = load_model(checkpoint)
+        text.preload()
+        from cgvu import align
+
+        align.preload()
         self.load_s = time.perf_counter() - t
 
     # -- inputs --------------------------------------------------------------------------------

@@ -386,8 +386,8 @@ class _Scene:
 
     def frame(self, poses: list[np.ndarray]) -> np.ndarray:
         """Pose every view and return the rendered picture (H, W, 3) uint8, top row first."""
-        from vtkmodules.util.numpy_support import vtk_to_numpy
         import vtk
+        from vtkmodules.util.numpy_support import vtk_to_numpy
 
         for actor, pose in zip(self.actors, poses):
             actor.set_pose(pose)

@@ -346,7 +346,7 @@ class Retargeter:
         """(target joint, source joint whose turn it takes, target joint it aims at, a0, a1) per
         target spine joint: its bone spans the share a0..a1 of the target spine's rest length
         (hips to neck), and aims along the source spine between the same shares."""
-        tgt_parts, src_parts = self.tgt.parts, self.src.parts
+        tgt_parts = self.tgt.parts
         chain_t = [tgt_parts["hips"], *self.tgt.spine, tgt_parts.get("neck", tgt_parts["head"])]
         chain_s = self._chain_s()
         ct = _arc(rest_positions(self.target)[chain_t])

@@ -70,7 +70,6 @@ def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> 
         cols = np.array([[starts[j] + k for k in idx] for j, idx in joints])  # (n, 3)
         values[:, cols] = deg
     return values
-    return Motion(skeleton, values, frame_time, decimals=decimals)
 
 
 def _check_pose(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> None:

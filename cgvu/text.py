@@ -51,6 +51,11 @@ def _load(model_path: str):
     return tok, model
 
 
+def preload(model_path: str | None = None) -> None:
+    """Load the word model now (cached per process), so that its cost is counted where it belongs."""
+    _load(model_path or default_model_path())
+
+
 def model_name(model_path: str | None = None) -> str:
     """A short identifier of the model, stored with features and checkpoints."""
     path = model_path or default_model_path()

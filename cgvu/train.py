@@ -113,8 +113,8 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
         ws.append(np.full(n_win, k))
         wt.append(np.arange(n_win))
     T = lambda x: torch.as_tensor(np.concatenate(x), dtype=torch.float32)  # noqa: E731
-    I = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.long)  # noqa: E731
-    return Windows(T(audio), T(words), T(pose), I(a0), I(p0), torch.as_tensor(np.concatenate(ws)),
+    Ix = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.long)  # noqa: E731
+    return Windows(T(audio), T(words), T(pose), Ix(a0), Ix(p0), torch.as_tensor(np.concatenate(ws)),
                    torch.as_tensor(np.concatenate(wt)), sum(s.n_frames for s in seqs if s.phase == 0))
 
 

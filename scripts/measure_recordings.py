@@ -117,7 +117,21 @@ def main(argv=None) -> int:
             print(json.dumps(row), flush=True)
     if a.out:
         a.out.write_text(json.dumps(rows, indent=2))
+    print(markdown(rows))
     return 0
+
+
+def markdown(rows: list[dict]) -> str:
+    """The README's table."""
+    out = ["| recording | result | what the model gets (notes) | wall | peak memory |", "|---|---|---|---|---|"]
+    for r in rows:
+        if r["rc"] != 0:
+            out.append(f"| {r['recording']} | error: {r.get('error', '')} | | {r['wall_s']} s | {r['peak_rss_mb']} MB |")
+            continue
+        notes = "; ".join(r["audio_notes"]) or "as it is"
+        out.append(f"| {r['recording']} | {r['duration_s']:.0f} s, words {r['words_source']} | {notes} | "
+                   f"{r['wall_s']} s | {r['peak_rss_mb']} MB |")
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,7 @@ import numpy as np
 import pytest
 
 from cgvu import align
-from cgvu.align import (WordTiming, estimate_timings, force_align, guess_phones, number_readings,
-                        recognise, word_timings)
+from cgvu.align import WordTiming, estimate_timings, force_align, guess_phones, number_readings, recognise, word_timings
 from cgvu.audio import AudioError, voiced_intervals
 from cgvu.tts import TEST_VOICE, TRAIN_VOICES, Voice, synthesize
 from cgvu.words import TranscriptError, Word, tokenize

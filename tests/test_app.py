@@ -404,7 +404,8 @@ def test_training_settings_become_a_config():
     default = sup.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True)
     assert paper.train.entropy == "per_alpha" and paper.model.noise_hold == 1  # the paper as printed
     assert default.model == preset("default").model  # the Train tab's default is the shipped recipe
-    assert sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu").model.activation == "relu"
+    cfg = sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu")
+    assert cfg.model.activation == "relu"
     for bad, msg in [(dict(epochs=0), "epochs"), (dict(batch_size=2.5), "batch size"), (dict(lr_g=0), "learning rate"),
                      (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10"),
                      (dict(configuration="mine"), "configuration")]:

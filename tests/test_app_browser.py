@@ -61,9 +61,16 @@ def shot(page, name: str) -> None:
 
 
 def fill_number(page, elem_id: str, value) -> None:
+    """Type ``value`` into a gr.Number as a user does, and wait until the box holds it (under load
+    a bare fill() was once lost before the next click read the form)."""
+    from playwright.sync_api import expect
+
     box = page.locator(f"#{elem_id} input[type=number]").first
-    box.fill(str(value))
+    box.click()
+    box.press("Control+A")
+    box.press_sequentially(str(value))
     box.press("Tab")
+    expect(box).to_have_value(str(value))
 
 
 def pick(page, elem_id: str, option: str) -> None:

@@ -10,10 +10,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.conftest import (GOLDEN_BVH, GOLDEN_CHANNELS, GOLDEN_END_SITES, GOLDEN_NAMES, GOLDEN_OFFSETS,
-                      GOLDEN_PARENTS, GOLDEN_VALUES)
 
 from cgvu import bvh
+from tests.conftest import (
+    GOLDEN_BVH,
+    GOLDEN_CHANNELS,
+    GOLDEN_END_SITES,
+    GOLDEN_NAMES,
+    GOLDEN_OFFSETS,
+    GOLDEN_PARENTS,
+    GOLDEN_VALUES,
+)
 
 SEG_SAMPLE_STEP = 18  # every 18th of the 544 sorted takes: 31 takes, about 1 s (all 544 take ~12 s)
 

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.conftest import GOLDEN_BVH
 
 from cgvu import audio, bvh
 from cgvu.corpus import genea
 from cgvu.words import Word, write_genea_json
+from tests.conftest import GOLDEN_BVH
 
 SR = 8000  # small files; the reader takes any rate
 

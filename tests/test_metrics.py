@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from cgvu import bvh, metrics as M, paths, skeleton
+from cgvu import bvh, paths, skeleton
+from cgvu import metrics as M
 
 FPS = 20
 

@@ -6,8 +6,7 @@ import pytest
 
 from cgvu import audio, bvh
 from cgvu.checkpoint import CheckpointError
-from cgvu.pipeline import (ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir,
-                           parse_force_state, smooth)
+from cgvu.pipeline import ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir, parse_force_state, smooth
 from cgvu.skeleton import motion_positions
 
 

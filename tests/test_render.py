@@ -204,7 +204,8 @@ def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, t
     names = [tmp_path / f"s{k}.mp4" for k in range(3)]
     render.render_samples(samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS,
                           audio_path=wav, cell_size=(160, 200))
-    full = [np.frombuffer(f, np.uint8).reshape(200, 480, 3) for f in list(imageio_ffmpeg.read_frames(str(tmp_path / "all.mp4")))[1:]]
+    frames = list(imageio_ffmpeg.read_frames(str(tmp_path / "all.mp4")))[1:]
+    full = [np.frombuffer(f, np.uint8).reshape(200, 480, 3) for f in frames]
     assert len(full) == T
     for k, path in enumerate(names):
         info = probe(path)

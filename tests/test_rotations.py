@@ -9,8 +9,6 @@ from cgvu import rotations as R
 from tests.elementary import ELEMENTARY, rx, ry, rz
 
 
-
-
 def random_rotations(n, seed=0):
     """(n, 3, 3) random proper rotations (QR of Gaussian matrices, det fixed to +1)."""
     rng = np.random.default_rng(seed)

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.conftest import GOLDEN_BVH
 from scipy.spatial.transform import Rotation
 
 from cgvu import bvh, skeleton
-from tests.elementary import ELEMENTARY as ELEM, rx, ry, rz
+from tests.conftest import GOLDEN_BVH
+from tests.elementary import ELEMENTARY as ELEM
+from tests.elementary import rx, ry, rz
 
 SEG_FK_STEP = 136  # every 136th sorted SeG take: 4 takes (about 1 s)
 
