@@ -719,11 +719,19 @@ def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
                 note += f"; pronunciation guessed for {', '.join(info['guessed'])}"
             wt = WordTiming(aligned, "aligned", note, info)
             if check:
-                add_text_check(wt, check_text(y, sr, aligned))
+                try:
+                    add_text_check(wt, check_text(y, sr, aligned))
+                except asr.RecognitionError as e:
+                    wt.note += f"; the text was not checked against the speech ({e})"
             return wt
         reason = info.get("reason", "alignment failed")
         log.info("forced alignment failed (%s); timing the text from recognised words", reason)
-        heard = asr.recognise(y, sr)
+        try:
+            heard = asr.recognise(y, sr)
+        except asr.RecognitionError as e:
+            return WordTiming(estimate_timings(y, sr, text), "estimated",
+                              f"forced alignment failed ({reason}) and the recogniser is unavailable ({e}); "
+                              "word times estimated from the voiced parts of the audio and word lengths", info)
         timed, matched = timings_from_recognition(tokens, heard, duration_s(np.asarray(y), sr))
         info.update(recognised=" ".join(w.word for w in heard), matched_tokens=matched)
         if heard and matched >= MIN_MATCHED_FRACTION * len(tokens):

@@ -40,6 +40,7 @@ import torch
 
 from cgvu import audio, bvh, paths, text
 from cgvu.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
+from cgvu.asr import RecognitionError
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
@@ -325,9 +326,12 @@ class Pipeline:
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
         if checking is not None:
             t = time.perf_counter()
-            check, timings["text_check"] = checking.result()
+            try:
+                check, timings["text_check"] = checking.result()
+                add_text_check(wt, check)
+            except RecognitionError as e:  # the check is a courtesy: the gestures do not depend on it
+                wt.note += f"; the text was not checked against the speech ({e})"
             timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
-            add_text_check(wt, check)
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
                                 int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
                                 bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report,
