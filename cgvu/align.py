@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cgvu import asr
-from cgvu.audio import SAMPLE_RATE, check_not_silent, duration_s, voiced_intervals
+from cgvu.audio import SAMPLE_RATE, check_not_silent, duration_s, resample, voiced_intervals
 from cgvu.words import WORDS_SOURCES, Word, tokenize, validate
 
 log = logging.getLogger(__name__)
@@ -307,9 +307,7 @@ def _pcm16(y: np.ndarray, sr: int) -> bytes:
     if y.ndim != 1:
         raise ValueError(f"audio must be mono (n_samples,), got shape {y.shape}")
     if sr != PS_SAMPLE_RATE:
-        import librosa
-
-        y = librosa.resample(y, orig_sr=sr, target_sr=PS_SAMPLE_RATE)
+        y = resample(y, sr, PS_SAMPLE_RATE)
     peak = float(np.abs(y).max()) if y.size else 0.0
     y = y + np.random.default_rng(0).normal(0.0, DITHER_REL * peak, y.shape).astype(np.float32)
     return (np.clip(y, -1.0, 1.0) * 32767.0).astype("<i2").tobytes()

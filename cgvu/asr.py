@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.audio import SAMPLE_RATE, check_not_silent
+from cgvu.audio import SAMPLE_RATE, check_not_silent, resample
 from cgvu.words import Word, tokenize
 
 log = logging.getLogger(__name__)
@@ -99,9 +99,7 @@ def recognise(y: np.ndarray, sr: int = SAMPLE_RATE, model: str | os.PathLike | N
     y = np.asarray(y, dtype=np.float32)
     check_not_silent(y, "audio to recognise")
     if sr != ASR_SAMPLE_RATE:
-        import librosa
-
-        y = librosa.resample(y, orig_sr=sr, target_sr=ASR_SAMPLE_RATE).astype(np.float32)
+        y = resample(y, sr, ASR_SAMPLE_RATE)
     path = model_dir(model)
     with _lock:  # one decode at a time per process: the model uses both cores already
         segments, _ = _model(path, threads).transcribe(

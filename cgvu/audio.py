@@ -122,9 +122,7 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
         y = y2[:, 0]
     del y2
     if file_sr != sr:
-        import librosa
-
-        y = librosa.resample(y, orig_sr=file_sr, target_sr=sr).astype(np.float32)
+        y = resample(y, file_sr, sr)
     check_not_silent(y, str(path))
     a = np.abs(y)
     peak = float(a.max())
@@ -143,14 +141,43 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     if file_sr < NARROW_BAND_SR:
         rep.notes.append(f"narrow-band recording ({file_sr / 1000:g} kHz, e.g. telephone): nothing above "
                          f"{file_sr / 2000:g} kHz, so the upper mel bands are empty and the model hears muffled speech")
-    voiced = voiced_intervals(y, sr)
-    if len(voiced):
-        gaps = np.diff(np.concatenate([[0.0], voiced.ravel(), [len(y) / sr]]))[::2]  # silences between
-        rep.longest_pause_s = float(gaps.max())
-        if rep.longest_pause_s > LONG_PAUSE_S:
-            rep.notes.append(f"long pauses (the longest {rep.longest_pause_s:.0f} s): the model gets silence "
-                             "there and the gestures come to rest")
+    rep.longest_pause_s = longest_pause_s(y, sr)
+    if rep.longest_pause_s > LONG_PAUSE_S:
+        rep.notes.append(f"long pauses (the longest {rep.longest_pause_s:.0f} s): the model gets silence "
+                         "there and the gestures come to rest")
     return y, rep
+
+
+def resample(y: np.ndarray, orig_sr: int, target_sr: int) -> np.ndarray:
+    """(n,) float32 at ``orig_sr`` -> ``ceil(n * target_sr / orig_sr)`` samples at ``target_sr``:
+    soxr "HQ", exactly what ``librosa.resample`` (its default soxr_hq, fix=True) gives, without
+    importing librosa (~1-2 s at start-up)."""
+    import soxr
+
+    y = np.asarray(y, dtype=np.float32)
+    n_out = int(np.ceil(y.shape[-1] * float(target_sr) / orig_sr))
+    out = soxr.resample(y, orig_sr, target_sr, quality="HQ")
+    if len(out) >= n_out:
+        return np.ascontiguousarray(out[:n_out])
+    return np.pad(out, (0, n_out - len(out)))
+
+
+def longest_pause_s(y: np.ndarray, sr: int = SAMPLE_RATE, top_db: float = 35.0) -> float:
+    """The longest stretch (s) whose 64 ms RMS stays ``top_db`` below the loudest, start and end
+    included: the "long pauses" note of ``load_speech`` (numpy, frame hop 16 ms; the word-timing
+    estimate uses ``voiced_intervals``)."""
+    hop, win = 256 * sr // 16000, 1024 * sr // 16000
+    n = 1 + max(0, len(y) - win) // hop
+    if n < 1 or len(y) < win:
+        return 0.0
+    frames = np.lib.stride_tricks.sliding_window_view(np.asarray(y, dtype=np.float32), win)[::hop][:n]
+    rms = np.sqrt(np.mean(np.square(frames, dtype=np.float64), axis=1))
+    quiet = rms <= rms.max() * 10 ** (-top_db / 20)
+    if not quiet.any():
+        return 0.0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], quiet.astype(np.int8), [0]])))
+    runs = edges[1::2] - edges[::2]  # lengths of the quiet runs, in frames
+    return float(runs.max() * hop / sr)
 
 
 def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:

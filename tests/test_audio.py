@@ -221,3 +221,23 @@ def test_voiced_intervals():
     iv = audio.voiced_intervals(y)
     assert iv.shape == (1, 2)
     np.testing.assert_allclose(iv[0], [1.0, 2.0], atol=0.05)
+
+
+@pytest.mark.parametrize("sr_in, sr_out, n", [(48000, 16000, 48000 * 3 + 7), (44100, 16000, 44100 * 2 + 1),
+                                              (8000, 16000, 8000 * 2 + 3), (22050, 16000, 22050)])
+def test_resample_is_librosas_soxr_hq_bit_for_bit(sr_in, sr_out, n):
+    import librosa
+
+    y = np.random.default_rng(sr_in).normal(0, 0.2, n).astype(np.float32)
+    ours = audio.resample(y, sr_in, sr_out)
+    theirs = librosa.resample(y, orig_sr=sr_in, target_sr=sr_out)
+    assert ours.dtype == np.float32 and ours.shape == theirs.shape
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def test_longest_pause():
+    sr = audio.SAMPLE_RATE
+    speech = tone(sr, 1.0)
+    y = np.concatenate([speech, np.zeros(3 * sr, np.float32), speech, np.zeros(sr, np.float32), speech])
+    assert audio.longest_pause_s(y) == pytest.approx(3.0, abs=0.1)
+    assert audio.longest_pause_s(speech) == 0.0
