@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cgvu import asr
-from cgvu.audio import SAMPLE_RATE, check_not_silent, duration_s, resample, voiced_intervals
+from cgvu.audio import SAMPLE_RATE, AudioError, check_not_silent, duration_s, resample, voiced_intervals
 from cgvu.words import WORDS_SOURCES, Word, tokenize, validate
 
 log = logging.getLogger(__name__)
@@ -577,8 +577,8 @@ def recognise_pocketsphinx(y: np.ndarray, sr: int) -> list[Word]:
 
 
 def timings_from_recognition(tokens: list[str], heard: list[Word], duration: float) -> tuple[list[Word], int]:
-    """Times for ``tokens`` from recognised words: a token matched to a heard word (longest common
-    subsequence of the normalised words, ``difflib``) takes its times; each run of unmatched tokens
+    """Times for ``tokens`` from recognised words: a token matched to a heard word (the matching
+    blocks of ``difflib.SequenceMatcher`` over the normalised words) takes its times; each run of unmatched tokens
     shares the gap between its matched neighbours in proportion to ``_weight``. Returns the words
     (one per token, in order) and the number of matched tokens."""
     import difflib
@@ -634,7 +634,9 @@ def _check_windows(words: list[Word], duration: float) -> list[tuple[float, floa
         c = chunks[k]
         lo = (chunks[k - 1][-1].end_s + c[0].start_s) / 2 if k > 0 else 0.0
         hi = (c[-1].end_s + chunks[k + 1][0].start_s) / 2 if k + 1 < len(chunks) else duration
-        out.append((lo, hi, c))
+        # at most a second around the words: a long intro, outro or pause is not heard (cost, and
+        # Whisper invents words in silence and music)
+        out.append((max(lo, c[0].start_s - 1.0), min(hi, c[-1].end_s + 1.0), c))
     return out
 
 
@@ -648,7 +650,7 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
         seg = np.asarray(y)[int(lo * sr):int(np.ceil(hi * sr))]
         try:
             heard = asr.recognise(seg, sr, offset_s=lo, threads=1)  # runs beside sampling: one core each
-        except ValueError:  # a silent stretch: nothing is heard there
+        except AudioError:  # a silent stretch: nothing is heard there
             heard = []
         ref = [w.word for w in expected]
         e = asr.edit_distance([asr.normalise(w) for w in ref], [asr.normalise(w.word) for w in heard])
@@ -741,7 +743,11 @@ def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
                           f"forced alignment failed ({reason}) and the given text does not match what is "
                           f"heard ({matched} of {len(tokens)} words found; the speech says \"{_clip(heard_s)}\"); "
                           "word times estimated from the voiced parts of the audio and word lengths", info)
-    heard = recognise(y, sr)
+    try:
+        heard = recognise(y, sr)
+    except asr.RecognitionError as e:
+        raise asr.RecognitionError(f"no text given and the recogniser is unavailable ({e}); "
+                                   "give the words as text or a timed transcript") from None
     if not heard:
         return WordTiming([], "recognised", "no text given and no words were recognised in the speech")
     return WordTiming(heard, "recognised",

@@ -37,7 +37,7 @@ _lock = threading.Lock()
 _models: dict[str, object] = {}
 
 
-class RecognitionError(RuntimeError):
+class RecognitionError(ValueError):
     """The recogniser cannot be loaded; the message says which folder and how to fix it."""
 
 
@@ -70,8 +70,11 @@ def _model(path: Path, threads: int | None = None):
     threads = threads or max(1, min(2, os.cpu_count() or 1))
     key = (str(path.resolve()), threads)
     if key not in _models:
-        from faster_whisper import WhisperModel
-
+        try:
+            from faster_whisper import WhisperModel
+        except ImportError as e:
+            raise RecognitionError(f"speech recognition is unavailable: {e} (pip install faster-whisper, "
+                                   "or give the text)") from None
         try:
             _models[key] = WhisperModel(key[0], device="cpu", compute_type="int8", cpu_threads=threads)
         except Exception as e:  # ctranslate2 raises RuntimeError/ValueError for broken folders

@@ -55,7 +55,8 @@ def _decode_with_ffmpeg(path: Path) -> tuple[np.ndarray, int]:
     with tempfile.TemporaryDirectory() as tmp:
         wav = Path(tmp) / "decoded.wav"
         proc = subprocess.run(
-            [exe, "-v", "error", "-nostdin", "-i", str(path), "-ac", "1", "-ar", str(SAMPLE_RATE), str(wav)],
+            # the file's own channels and rate (load_speech picks the channel and reports the rate)
+            [exe, "-v", "error", "-nostdin", "-i", str(path), "-c:a", "pcm_f32le", str(wav)],
             capture_output=True, text=True,
         )
         if proc.returncode != 0 or not wav.exists():
@@ -107,6 +108,8 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     y2, file_sr = _read(path)
     n_ch = y2.shape[1]
     rep = AudioReport(int(file_sr), int(n_ch), y2.shape[0] / file_sr, "only channel" if n_ch == 1 else "mix")
+    # clipping in the file's own samples (mixing and resampling would hide flat tops)
+    rep.clipped_fraction = float(np.count_nonzero(np.abs(y2) >= CLIP_LEVEL)) / y2.size
     if n_ch > 1:
         rms = np.sqrt(np.einsum("ij,ij->j", y2, y2) / len(y2))  # (C,), without a squared copy of the file
         loud = int(np.argmax(rms))
@@ -127,17 +130,20 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     a = np.abs(y)
     peak = float(a.max())
     rep.peak_dbfs = _dbfs(peak)
-    rep.clipped_fraction = float(np.mean(a >= CLIP_LEVEL))
     if rep.clipped_fraction > CLIP_FRACTION:
         rep.notes.append(f"clipped: {rep.clipped_fraction:.1%} of the samples are at full scale; "
                          "the model hears the distorted speech as it is")
     level = float(np.quantile(a, 0.999))
     if level < QUIET_LEVEL:
         gain = min(TARGET_LEVEL / max(level, 1e-9), CLIP_LEVEL / peak, 10 ** (MAX_GAIN_DB / 20))
-        y = (y * gain).astype(np.float32)
-        rep.gain_db = _dbfs(gain)
-        rep.notes.append(f"quiet recording (peak {rep.peak_dbfs:.0f} dBFS): raised by {rep.gain_db:.0f} dB "
-                         "to the level the model was trained on")
+        if _dbfs(gain) >= 1.0:
+            y = (y * gain).astype(np.float32)
+            rep.gain_db = _dbfs(gain)
+            rep.notes.append(f"quiet recording (peak {rep.peak_dbfs:.0f} dBFS): raised by {rep.gain_db:.0f} dB "
+                             "to the level the model was trained on")
+        else:  # a few loud peaks (clicks) leave no headroom: used as it is
+            rep.notes.append(f"quiet speech (99.9 % of it below {_dbfs(level):.0f} dBFS) with loud peaks: "
+                             "not raised; the model hears it quieter than its training speech")
     if file_sr < NARROW_BAND_SR:
         rep.notes.append(f"narrow-band recording ({file_sr / 1000:g} kHz, e.g. telephone): nothing above "
                          f"{file_sr / 2000:g} kHz, so the upper mel bands are empty and the model hears muffled speech")
@@ -167,11 +173,12 @@ def longest_pause_s(y: np.ndarray, sr: int = SAMPLE_RATE, top_db: float = 35.0) 
     included: the "long pauses" note of ``load_speech`` (numpy, frame hop 16 ms; the word-timing
     estimate uses ``voiced_intervals``)."""
     hop, win = 256 * sr // 16000, 1024 * sr // 16000
-    n = 1 + max(0, len(y) - win) // hop
-    if n < 1 or len(y) < win:
+    if len(y) < win:
         return 0.0
-    frames = np.lib.stride_tricks.sliding_window_view(np.asarray(y, dtype=np.float32), win)[::hop][:n]
-    rms = np.sqrt(np.mean(np.square(frames, dtype=np.float64), axis=1))
+    n = 1 + (len(y) - win) // hop
+    c = np.concatenate([[0.0], np.cumsum(np.square(np.asarray(y, dtype=np.float64)))])  # O(n) memory
+    starts = np.arange(n) * hop
+    rms = np.sqrt(np.maximum(c[starts + win] - c[starts], 0.0) / win)
     quiet = rms <= rms.max() * 10 ** (-top_db / 20)
     if not quiet.any():
         return 0.0

@@ -40,7 +40,6 @@ import torch
 
 from cgvu import audio, bvh, paths, text
 from cgvu.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
-from cgvu.asr import RecognitionError
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
@@ -330,7 +329,8 @@ class Pipeline:
             try:
                 check, timings["text_check"] = checking.result()
                 add_text_check(wt, check)
-            except RecognitionError as e:  # the check is a courtesy: the gestures do not depend on it
+            except Exception as e:  # noqa: BLE001 - a courtesy: the gestures never depend on it
+                log.warning("text check failed: %s", e)
                 wt.note += f"; the text was not checked against the speech ({e})"
             timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
         return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,

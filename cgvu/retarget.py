@@ -332,7 +332,7 @@ class Retargeter:
         for part, tj in tgt_parts.items():
             if part not in src_parts:
                 continue
-            aim = self._aim(part)
+            aim = self._aim(part, src_parts, tgt_parts)
             drive[tj] = (src_parts[part], tgt_parts.get(aim) if aim else None, src_parts.get(aim) if aim else None)
         # the spine: each target spine joint aims where the source spine is at the same share of
         # its length (``_spine_plan``); it turns with the source joint below that point
@@ -363,11 +363,14 @@ class Retargeter:
         return [p["hips"], *self.src.spine, p.get("neck", p["head"])]
 
     @staticmethod
-    def _aim(part: str) -> str | None:
+    def _aim(part: str, src_parts: dict, tgt_parts: dict) -> str | None:
+        """The part ``part`` aims at: the next part after it, in any chain, mapped in both skeletons
+        (the hand, last of the arm chain, aims at the middle finger)."""
         for chain in CHAINS:
-            if part in chain:
-                i = chain.index(part)
-                return chain[i + 1] if i + 1 < len(chain) else None
+            if part in chain[:-1]:
+                for nxt in chain[chain.index(part) + 1:]:
+                    if nxt in src_parts and nxt in tgt_parts:
+                        return nxt
         return None
 
     def fit_floor(self, root_mean: np.ndarray) -> None:

@@ -58,7 +58,7 @@ class LeanBert:
         self.tokenizer.no_truncation()
         w = load_file(os.path.join(root, "model.safetensors"))
         pre = "" if "embeddings.word_embeddings.weight" in w else "bert."
-        self.w = {k[len(pre):]: v for k, v in w.items() if k.startswith(pre)}
+        self.w = {k[len(pre):]: v.float() if v.is_floating_point() else v for k, v in w.items() if k.startswith(pre)}
         self.hidden_size = int(cfg["hidden_size"])
         self.n_heads = int(cfg["num_attention_heads"])
         self.n_layers = int(cfg["num_hidden_layers"])

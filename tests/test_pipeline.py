@@ -115,10 +115,8 @@ def test_the_text_check_runs_beside_generation_and_its_note_arrives(speech_clip,
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1, check_text=False))
     assert "text_check" not in r.timings_s and "does not match" not in r.words_note
     # a recogniser that cannot load does not stop the generation: the note says the check did not run
-    from cgvu.asr import RecognitionError
-
     def broken(y, sr, words):
-        raise RecognitionError("/nowhere: not a CTranslate2 Whisper model folder")
+        raise RuntimeError("ctranslate2 failed in the middle of a decode")  # any failure, not only loading
 
     monkeypatch.setattr("cgvu.pipeline.check_text", broken)
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))

@@ -116,6 +116,7 @@ def directions(sk: bvh.Skeleton, root, rot, mapping) -> dict[str, np.ndarray]:
     P = mapping.parts
     limbs = {f"{s}_{a}": (P[f"{s}_{a}"], P[f"{s}_{b}"]) for s in "lr"
              for a, b in (("upper_arm", "forearm"), ("forearm", "hand"), ("thigh", "shin"))}
+    limbs.update({f"{s}_hand": (P[f"{s}_hand"], P[f"{s}_middle_1"]) for s in "lr"})  # the hand aims too
     limbs["head"] = (P["neck"], P["head"])
     top = P["neck"]
     limbs["torso"] = (P["hips"], top)
@@ -151,6 +152,16 @@ def test_conventions_are_recognised_from_the_whole_set_of_names(source, genea):
     d = g23.describe()
     assert d["hips"] == "b_root" and d["l_hand"] == "b_l_wrist" and d["r_thumb_1"] == "b_r_thumb1"
     assert not any("twist" in n or n.startswith("p_") or "eye" in n for n in d.values())
+
+
+def test_cmu_and_beat_names_are_the_standard_family(genea):
+    cmu = bake(genea, {}, rename=lambda n: {"Spine": "LowerBack", "Spine1": "Spine", "Spine2": "Spine1",
+                                            "LeftHandThumb1": "LThumb", "RightHandThumb1": "RThumb"}.get(n, n))
+    m = map_joints(cmu)
+    assert m.convention == "standard" and m.describe()["l_thumb_1"] == "LThumb"
+    assert [cmu.names[j] for j in m.spine] == ["LowerBack", "Spine", "Spine1", "Spine3"]
+    beat = bake(genea, {}, rename=lambda n: f"beat:{n}")  # BEAT's names with a namespace, as exported
+    assert map_joints(beat).describe()["r_forearm"] == "beat:RightForeArm"
 
 
 def test_missing_essential_joints_are_named_and_a_joint_map_completes_them(genea, tmp_path):
