@@ -5,10 +5,11 @@ The model is Whisper tiny.en in CTranslate2 format, shipped inside the PyPI pack
 run time. ``CGVU_ASR_MODEL`` (or ``model_dir=``) names another CTranslate2 Whisper folder (one
 holding ``model.bin``, ``config.json`` and the tokenizer), e.g. a converted base.en or small.en.
 
-Settings (decisions): English, greedy decoding (beam 1: 14-18x real time on 2 cores; beam 5 is
-~2x slower), temperature 0 only (faster-whisper's fallback to sampling at higher temperatures would
-make the words depend on chance, and results must be reproducible), int8 weights, word timestamps,
-no VAD filter (Whisper's own segmentation handles pauses; the VAD pulls in a second network).
+Settings (decisions): English, greedy decoding (beam 1; measured on 2 cores: 23-26x real time on
+a 60 s clip, ~4x on 3 s sentences, each padded to Whisper's 30 s window), temperature 0 only
+(faster-whisper's fallback to sampling at higher temperatures would make the words depend on
+chance, and results must be reproducible), int8 weights, word timestamps, no VAD filter (Whisper's
+own segmentation handles pauses; the VAD pulls in a second network).
 
 Words come back in the project's word convention (``cgvu.words.tokenize``): Whisper's " well-known,"
 becomes the tokens "well" and "known", which share the word's time in proportion to their letters.

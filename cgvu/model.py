@@ -78,22 +78,15 @@ class Generator(nn.Module):
         x = torch.cat([audio_win.reshape(B, -1), word_win.reshape(B, -1), past.reshape(B, -1)], dim=1)
         return self._trunk(torch.tanh(self.fc_in(x)), temperature, noise, force)  # tanh FC (sec. 3.3)
 
-    def _trunk(self, x: torch.Tensor, temperature: float, noise, force, score_scale: float = 1.0,
-               alpha_out: torch.Tensor | None = None):
-        """(B, H) after the tanh FC -> pose (B, D), alpha (B, M, K) (zeros where states are off). With
-        ``alpha_out`` (B, M, K) the alphas are written there (the rollout's preallocated frame, no
-        autograd) instead of stacked."""
+    def _trunk(self, x: torch.Tensor, temperature: float, noise, force, score_scale: float = 1.0):
+        """(B, H) after the tanh FC -> pose (B, D), alpha (B, M, K) (zeros where states are off)."""
         B = x.shape[0]
         alphas = []
         for m, block in enumerate(self.blocks):
-            x, a = block.forward(x, temperature, None if noise is None else noise[:, m],
-                                 None if force is None else force[:, m], score_scale)
-            if alpha_out is not None:
-                if a is not None:
-                    alpha_out[:, m] = a
-            else:
-                alphas.append(a if a is not None else x.new_zeros(B, self.cfg.n_states))
-        return self.fc_out(x), (alpha_out if alpha_out is not None else torch.stack(alphas, dim=1))
+            x, a = block(x, temperature, None if noise is None else noise[:, m],
+                         None if force is None else force[:, m], score_scale)
+            alphas.append(a if a is not None else x.new_zeros(B, self.cfg.n_states))
+        return self.fc_out(x), torch.stack(alphas, dim=1)
 
     def rollout(self, audio: torch.Tensor, words: torch.Tensor, past: torch.Tensor, n_frames: int,
                 temperature: float, generator: torch.Generator | None = None,
@@ -126,7 +119,6 @@ class Generator(nn.Module):
         w_win = words.unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 32)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
-        P, D = cfg.past_frames, cfg.pose_dim
         n_speech = cfg.future_frames * (cfg.audio_dim + cfg.word_dim)
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
         speech = torch.cat([a_win.reshape(B, n_frames, -1), w_win.reshape(B, n_frames, -1)], dim=2)
@@ -134,22 +126,13 @@ class Generator(nn.Module):
         w_past_t = w_past.t()
         if gumbel is not None:
             gumbel = hold_noise(gumbel, cfg.noise_hold)
-        # Inference (no autograd): every pose fed back goes into one preallocated sequence, the past
-        # window of frame t is the view fed_seq[:, t:t + P] (no copy per frame) and poses and alphas
-        # are written in place. With autograd (training) in-place writes would invalidate saved
-        # views, so the window is rebuilt each frame and the outputs stacked at the end.
-        inplace = not torch.is_grad_enabled()
-        plain = teacher is None and past_noise is None  # what is fed back is the prediction itself
-        if inplace and plain and past_mask is None and cfg.use_states and cfg.srrfc_form == "paper":
+        # Sampling (no autograd, only the prediction fed back, the paper's SRRFC) takes the fast path;
+        # everything else (training, teacher forcing, the ablations) the module-by-module loop.
+        if (not torch.is_grad_enabled() and teacher is None and past_noise is None and past_mask is None
+                and cfg.use_states and cfg.srrfc_form == "paper"):
             return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, generator, force,
                                       gumbel, score_scale)
-        if inplace:
-            fed_seq = past.new_empty(B, P + n_frames, D)
-            fed_seq[:, :P] = past
-            poses = fed_seq[:, P:] if plain else past.new_empty(B, n_frames, D)
-            alphas = past.new_zeros(B, n_frames, cfg.n_modules, cfg.n_states)
-        else:
-            pose_list, alpha_list = [], []
+        poses, alphas = [], []
         g = None
         for t in range(n_frames):  # autoregressive: inherently sequential over frames
             if gumbel is not None:
@@ -159,34 +142,28 @@ class Generator(nn.Module):
                     g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
             else:
                 g = None
-            hist = fed_seq[:, t:t + P].reshape(B, P * D) if inplace else past.reshape(B, -1)
+            hist = past.reshape(B, -1)
             if past_mask is not None:
                 hist = hist.masked_fill(past_mask[:, t, None], 0.0)
             x = torch.tanh(speech_proj[:, t] + hist @ w_past_t)
-            pose, alpha = self._trunk(x, temperature, g, None if force is None else force[:, t], score_scale,
-                                      alpha_out=alphas[:, t] if inplace else None)
+            pose, alpha = self._trunk(x, temperature, g, None if force is None else force[:, t], score_scale)
+            poses.append(pose)
+            alphas.append(alpha)
             fed = pose
             if teacher is not None:
                 fed = torch.where(teacher[:, t, None], target[:, t], pose)
             if past_noise is not None:
                 fed = fed + past_noise[:, t]
-            if inplace:
-                if not plain:
-                    poses[:, t] = pose
-                fed_seq[:, P + t] = fed
-            else:
-                pose_list.append(pose)
-                alpha_list.append(alpha)
-                past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
-        if not inplace:
-            return torch.stack(pose_list, dim=1), torch.stack(alpha_list, dim=1)
-        return poses, alphas
+            past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
+        return torch.stack(poses, dim=1), torch.stack(alphas, dim=1)
 
     def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel,
                       score_scale):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC): the same operations in the same order, so the same numbers bit for bit (tested),
-        with every weight looked up once instead of through the modules each frame (~25 % faster)."""
+        with every weight looked up once instead of through the modules each frame, and every pose
+        written into one preallocated sequence whose view [t, t + P) is frame t's past window
+        (measured: rollout of 56 s x 4 samples 0.73 -> ~0.58 s)."""
         cfg = self.cfg
         B = past.shape[0]
         P, D = cfg.past_frames, cfg.pose_dim

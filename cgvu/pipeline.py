@@ -25,6 +25,7 @@ positions and renders stay at 20 fps, the model's own rate.
 """
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -353,23 +354,18 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
-_WARM: list = []
-
-
+@functools.cache
 def _warm_librosa() -> None:
     """Import librosa's feature and effects modules in a thread (once per process): ~1-2 s of
     imports (scipy.signal, numba) that would otherwise sit on the critical path of the first
     request; meanwhile the main thread loads the models and decodes the audio, mostly in C."""
-    if not _WARM:
-        import threading
+    import threading
 
-        def work():
-            import librosa.effects  # noqa: F401
-            import librosa.feature  # noqa: F401
+    def work():
+        import librosa.effects  # noqa: F401
+        import librosa.feature  # noqa: F401
 
-        th = threading.Thread(target=work, name="cgvu-warm-librosa", daemon=True)
-        th.start()
-        _WARM.append(th)
+    threading.Thread(target=work, name="cgvu-warm-librosa", daemon=True).start()
 
 
 def _timed(fn, *args):

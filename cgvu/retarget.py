@@ -68,8 +68,8 @@ class RetargetError(ValueError):
 # ----------------------------------------------------------------------------------------------
 # Conventions: part -> name patterns (matched against the name without namespace, case-insensitive)
 # ----------------------------------------------------------------------------------------------
-def _side_names(side: str) -> tuple[str, str, str]:
-    return ("Left", "L", "l") if side == "l" else ("Right", "R", "r")
+def _side_name(side: str) -> str:
+    return "Left" if side == "l" else "Right"
 
 
 def _seg(part: str) -> list[str]:
@@ -79,7 +79,7 @@ def _seg(part: str) -> list[str]:
     if part in fixed:
         return fixed[part]
     side, rest = part.split("_", 1)
-    S = _side_names(side)[0]
+    S = _side_name(side)
     simple = {"clavicle": "Collar", "upper_arm": "Shoulder", "forearm": "Elbow", "hand": "Wrist",
               "thigh": "Hip", "shin": "Knee", "foot": "Ankle", "toe": "Toe"}
     if rest in simple:
@@ -96,7 +96,7 @@ def _standard(part: str) -> list[str]:
     if part in fixed:
         return fixed[part]
     side, rest = part.split("_", 1)
-    S = _side_names(side)[0]
+    S = _side_name(side)
     simple = {"clavicle": ["Shoulder", "Clavicle", "Collar"], "upper_arm": ["Arm", "UpperArm"],
               "forearm": ["ForeArm", "LowerArm"], "hand": ["Hand"], "thigh": ["UpLeg", "UpperLeg", "Thigh"],
               "shin": ["Leg", "LowerLeg", "Shin"], "foot": ["Foot"], "toe": ["ToeBase", "Toe", "Toes"]}
@@ -203,13 +203,13 @@ def map_joints(sk: Skeleton, overrides: dict[str, str | None] | None = None, sou
     scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
     _, _, conv, parts = scored[0]
     parts = dict(parts)
+    names = {n: j for j, n in enumerate(sk.names)}
     for part, name in (overrides or {}).items():
         if part not in PARTS:
             raise RetargetError(f"joint map: unknown part {part!r}; parts are {', '.join(PARTS)}")
         if name is None:
             parts.pop(part, None)
             continue
-        names = {n: j for j, n in enumerate(sk.names)}
         if name not in names:
             raise RetargetError(f"joint map: {source} has no joint {name!r} (for {part})")
         parts[part] = names[name]
@@ -322,45 +322,32 @@ class Retargeter:
         self.up_s, self.up_t = Bs[:, 1], Bt[:, 1]
         self.scale = _hips_height(self.tgt, self.up_t) / max(_hips_height(self.src, self.up_s), 1e-9)
         self.source_floor = source_floor  # a point on the source's floor (world), set by ``fit_floor``
+        self.rest_t = rest_positions(target)
+        p = self.src.parts
+        self.chain_s = [p["hips"], *self.src.spine, p.get("neck", p["head"])]  # the source spine
+        self.shares_s = _arc(rest_positions(source)[self.chain_s])
         self.pairs = self._pairs()
 
-    def _pairs(self) -> list[tuple[int, int, int | None, int | None]]:
-        """(target joint, source joint, target aim joint, source aim joint) for every driven joint,
-        in target hierarchy order."""
+    def _pairs(self) -> list[tuple[int, int, int | None, int | None, tuple[float, float] | None]]:
+        """(target joint, source joint whose turn it takes, target joint it aims at, source joint it
+        aims at, spine shares) for every driven joint, in target hierarchy order. A limb aims along
+        its source bone; a target spine joint, whose bone spans the share a0..a1 of the target
+        spine's rest length (hips to neck), along the source spine between the same shares, and
+        takes the turn of the source spine joint below share a0."""
         src_parts, tgt_parts = self.src.parts, self.tgt.parts
-        drive: dict[int, tuple[int, int | None, int | None]] = {}
+        drive: dict[int, tuple] = {}
         for part, tj in tgt_parts.items():
-            if part not in src_parts:
-                continue
-            aim = self._aim(part, src_parts, tgt_parts)
-            drive[tj] = (src_parts[part], tgt_parts.get(aim) if aim else None, src_parts.get(aim) if aim else None)
-        # the spine: each target spine joint aims where the source spine is at the same share of
-        # its length (``_spine_plan``); it turns with the source joint below that point
-        for tj, sj, _, _, _ in self._spine_plan():
-            drive[tj] = (sj, None, None)
-        drive[tgt_parts["hips"]] = (src_parts["hips"], None, None)  # turns as a whole; its children aim
-        order = [j for j in range(self.target.n_joints) if j in drive]
-        return [(j, *drive[j]) for j in order]
-
-    def _spine_plan(self) -> list[tuple[int, int, int, float, float]]:
-        """(target joint, source joint whose turn it takes, target joint it aims at, a0, a1) per
-        target spine joint: its bone spans the share a0..a1 of the target spine's rest length
-        (hips to neck), and aims along the source spine between the same shares."""
-        tgt_parts = self.tgt.parts
+            if part in src_parts:
+                aim = self._aim(part, src_parts, tgt_parts)
+                drive[tj] = (src_parts[part], tgt_parts.get(aim), src_parts.get(aim), None)
         chain_t = [tgt_parts["hips"], *self.tgt.spine, tgt_parts.get("neck", tgt_parts["head"])]
-        chain_s = self._chain_s()
-        ct = _arc(rest_positions(self.target)[chain_t])
-        cs = _arc(rest_positions(self.source)[chain_s])
-        plan = []
+        shares_t = _arc(self.rest_t[chain_t])
         for k in range(1, len(chain_t) - 1):
-            a0, a1 = ct[k], ct[k + 1]
-            i = int(np.clip(np.searchsorted(cs, a0, side="right") - 1, 0, len(chain_s) - 2))
-            plan.append((chain_t[k], chain_s[i], chain_t[k + 1], a0, a1))
-        return plan
-
-    def _chain_s(self) -> list[int]:
-        p = self.src.parts
-        return [p["hips"], *self.src.spine, p.get("neck", p["head"])]
+            a0, a1 = shares_t[k], shares_t[k + 1]
+            i = int(np.clip(np.searchsorted(self.shares_s, a0, side="right") - 1, 0, len(self.chain_s) - 2))
+            drive[chain_t[k]] = (self.chain_s[i], chain_t[k + 1], None, (a0, a1))
+        drive[tgt_parts["hips"]] = (src_parts["hips"], None, None, None)  # turns as a whole; its children aim
+        return [(j, *drive[j]) for j in range(self.target.n_joints) if j in drive]
 
     @staticmethod
     def _aim(part: str, src_parts: dict, tgt_parts: dict) -> str | None:
@@ -387,25 +374,21 @@ class Retargeter:
         M = self.M
         Gs = _global(self.source, rot)
         ps = forward_kinematics(self.source, root, rot)
-        pt_rest = rest_positions(self.target)
+        pt_rest = self.rest_t
         Gt = np.broadcast_to(np.eye(3), (T, self.target.n_joints, 3, 3)).copy()
         driven = np.zeros(self.target.n_joints, bool)
-        spine = {tj: (t_aim, a0, a1) for tj, _, t_aim, a0, a1 in self._spine_plan()}
-        chain_s = self._chain_s()
-        cs = _arc(rest_positions(self.source)[chain_s])
-        for tj, sj, t_aim, s_aim in self.pairs:
+        for tj, sj, t_aim, s_aim, shares in self.pairs:
             G = M @ Gs[:, sj] @ M.T  # the source's turn from rest, in the target frame
             want = None
-            if tj in spine:
-                t_aim, a0, a1 = spine[tj]
-                want = (_along(ps[:, chain_s], cs, a1) - _along(ps[:, chain_s], cs, a0)) @ M.T
+            if shares is not None:  # a spine joint (see _pairs)
+                chain = ps[:, self.chain_s]
+                want = (_along(chain, self.shares_s, shares[1]) - _along(chain, self.shares_s, shares[0])) @ M.T
             elif t_aim is not None and s_aim is not None:
                 want = (ps[:, s_aim] - ps[:, sj]) @ M.T  # (T, 3) source bone direction, target frame
             if want is not None:
                 rest_dir = pt_rest[t_aim] - pt_rest[tj]
                 if np.linalg.norm(rest_dir) > 1e-9 and np.all(np.linalg.norm(want, axis=-1) > 1e-9):
-                    have = G @ rest_dir
-                    G = rotation_between(have, want) @ G
+                    G = rotation_between(G @ rest_dir, want) @ G
             Gt[:, tj] = G
             driven[tj] = True
         # undriven joints keep their rest rotation relative to their parent

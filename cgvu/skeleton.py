@@ -138,10 +138,7 @@ def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out:
     if not (fps_in > 0 and fps_out > 0):
         raise ValueError(f"frame rates must be positive, got fps_in={fps_in}, fps_out={fps_out}")
     fps_in, fps_out = _nominal_fps(fps_in), _nominal_fps(fps_out)
-    ratio = fps_in / fps_out
-    m = round(ratio)
-    whole = m >= 1 and abs(ratio - m) < 1e-3 * m  # 0.016667 s is 60 fps to printed precision
-    n_phase = m if whole else max(1, int(np.ceil(ratio - 1e-9)))
+    m, whole, n_phase = _ratio(fps_in, fps_out)
     if not 0 <= phase < n_phase:
         raise ValueError(f"phase must be in [0, {n_phase}) for {fps_in:g} -> {fps_out:g} fps, got {phase}")
     if whole and n_out is None:
@@ -156,13 +153,19 @@ def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out:
     return _interpolate(root_pos, rot, t_out * fps_in)
 
 
+def _ratio(fps_in: float, fps_out: float) -> tuple[int, bool, int]:
+    """(m, whole, number of phases): m = round(fps_in / fps_out); whole when the ratio is m (to
+    printed precision: 0.016667 s is 60 fps); phases: m when whole, else ceil(ratio)."""
+    ratio = fps_in / fps_out
+    m = round(ratio)
+    whole = m >= 1 and abs(ratio - m) < 1e-3 * m
+    return m, whole, m if whole else max(1, int(np.ceil(ratio - 1e-9)))
+
+
 def phases(fps_in: float, fps_out: float, n: int) -> list[int]:
     """Up to ``n`` phases of ``resample_pose`` for augmentation, spread evenly over one output frame:
     60 -> 20 fps, n 3: [0, 1, 2]; 120 -> 20: [0, 2, 4]; 30 -> 20: [0, 1] (0 and 33 ms); 20 -> 20: [0]."""
-    fps_in, fps_out = _nominal_fps(fps_in), _nominal_fps(fps_out)
-    ratio = fps_in / fps_out
-    m = round(ratio)
-    available = m if m >= 1 and abs(ratio - m) < 1e-3 * m else max(1, int(np.ceil(ratio - 1e-9)))
+    _, _, available = _ratio(_nominal_fps(fps_in), _nominal_fps(fps_out))
     k = max(1, min(int(n), available))
     return sorted({int(v) for v in np.floor(np.arange(k) * available / k)})
 

@@ -11,6 +11,7 @@ import pytest
 from cgvu import bvh, paths
 from cgvu.pipeline import GenerationRequest, generate_to_dir
 from cgvu.skeleton import motion_positions
+from tests.test_retarget import RIGS, rig_skeleton
 
 BLENDER_PY = paths.REPO_ROOT / ".venv-blender" / "bin" / "python"
 PROBE = paths.REPO_ROOT / "scripts" / "blender_bvh_probe.py"
@@ -64,16 +65,12 @@ def test_bvh_at_30_and_60_fps_imports_with_the_right_frame_count_and_rate(speech
     assert round(last - first) + 1 == res["bvh_frames"]
 
 
-@pytest.mark.parametrize("rig", ["genea2020", "mixamo_a_pose_metres", "genea2023_z_up"])
+@pytest.mark.parametrize("rig", RIGS)
 def test_retargeted_bvh_imports_with_the_rigs_bones_frames_and_rate(speech_clip, tiny_model, tmp_path, rig):
-    from tests.test_retarget import genea2023_rig, mixamo_a_pose
-
     genea_path = paths.genea_format_dir() / "bvhFile.bvh"
-    if rig != "genea2023_z_up" and not genea_path.is_file():
+    if rig != "genea2023_z_up" and not genea_path.is_file():  # the 2023-style rig is built by hand
         pytest.skip(f"{genea_path} not found")
-    sk = {"genea2020": lambda: bvh.read(genea_path).skeleton,
-          "mixamo_a_pose_metres": lambda: mixamo_a_pose(bvh.read(genea_path).skeleton),
-          "genea2023_z_up": genea2023_rig}[rig]()
+    sk = rig_skeleton(rig, bvh.read(genea_path).skeleton if genea_path.is_file() else None)
     rig_path = tmp_path / "rig.bvh"
     bvh.write(bvh.Motion(sk, np.zeros((1, sk.n_channels)), 1 / 30), rig_path)
     wav, text = speech_clip

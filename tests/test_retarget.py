@@ -10,7 +10,7 @@ import pytest
 from cgvu import bvh, paths
 from cgvu.retarget import ESSENTIAL, Retargeter, RetargetError, body_frame, map_joints, rotation_between
 from cgvu.skeleton import forward_kinematics, motion_to_pose
-from tests.elementary import rx, rz
+from tests.elementary import rz
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +105,21 @@ def mixamo_a_pose(genea: bvh.Skeleton) -> bvh.Skeleton:
     return bake(genea, {"RightArm": rz(-a), "LeftArm": rz(a)}, scale=0.01, rename=lambda n: f"mixamorig:{n}")
 
 
+RIGS = ("genea2020", "mixamo_a_pose_metres", "genea2023_z_up")
+
+
+def rig_skeleton(name: str, genea: bvh.Skeleton) -> bvh.Skeleton:
+    """The three test rigs by name (the GENEA 2020 format sample and two built from it or by hand)."""
+    return {"genea2020": lambda: genea, "mixamo_a_pose_metres": lambda: mixamo_a_pose(genea),
+            "genea2023_z_up": genea2023_rig}[name]()
+
+
+def retargeted(sk_s: bvh.Skeleton, target: bvh.Skeleton, root, rot):
+    r = Retargeter(sk_s, target)
+    r.fit_floor(root.mean(axis=0))
+    return (r, *r(root, rot))
+
+
 def directions(sk: bvh.Skeleton, root, rot, mapping) -> dict[str, np.ndarray]:
     """Limb directions (T, 3) in the character's own body frame (its hips' rest frame, turned as
     the hips turn)."""
@@ -181,14 +196,11 @@ def test_missing_essential_joints_are_named_and_a_joint_map_completes_them(genea
     assert set(ESSENTIAL) <= set(map_joints(genea).parts)
 
 
-@pytest.mark.parametrize("rig", ["genea2020", "mixamo_a_pose_metres", "genea2023_z_up"])
+@pytest.mark.parametrize("rig", RIGS)
 def test_limb_directions_in_the_body_frame_match_the_source(source, genea, rig):
     sk_s, root, rot = source
-    target = {"genea2020": lambda: genea, "mixamo_a_pose_metres": lambda: mixamo_a_pose(genea),
-              "genea2023_z_up": genea2023_rig}[rig]()
-    r = Retargeter(sk_s, target)
-    r.fit_floor(root.mean(axis=0))
-    root_t, rot_t = r(root, rot)
+    target = rig_skeleton(rig, genea)
+    r, root_t, rot_t = retargeted(sk_s, target, root, rot)
     assert root_t.shape == (len(root), 3) and rot_t.shape == (len(root), target.n_joints, 3, 3)
     np.testing.assert_allclose(rot_t @ np.swapaxes(rot_t, -1, -2), np.broadcast_to(np.eye(3), rot_t.shape), atol=1e-9)
     ds, dt = directions(sk_s, root, rot, r.src), directions(target, root_t, rot_t, r.tgt)
@@ -214,14 +226,11 @@ def test_limb_directions_in_the_body_frame_match_the_source(source, genea, rig):
             np.testing.assert_allclose(rot_t[:, j], np.broadcast_to(np.eye(3), rot_t[:, j].shape), atol=1e-12)
 
 
-@pytest.mark.parametrize("rig", ["genea2020", "mixamo_a_pose_metres", "genea2023_z_up"])
+@pytest.mark.parametrize("rig", RIGS)
 def test_feet_on_the_floor_and_hands_at_a_height_for_the_rig(source, genea, rig):
     sk_s, root, rot = source
-    target = {"genea2020": lambda: genea, "mixamo_a_pose_metres": lambda: mixamo_a_pose(genea),
-              "genea2023_z_up": genea2023_rig}[rig]()
-    r = Retargeter(sk_s, target)
-    r.fit_floor(root.mean(axis=0))
-    root_t, rot_t = r(root, rot)
+    target = rig_skeleton(rig, genea)
+    r, root_t, rot_t = retargeted(sk_s, target, root, rot)
     ps, pt = forward_kinematics(sk_s, root, rot), forward_kinematics(target, root_t, rot_t)
     up_s, up_t = r.up_s, r.up_t
     feet_s = [r.src.parts[k] for k in ("l_toe", "r_toe", "l_foot", "r_foot")]
@@ -249,7 +258,6 @@ def test_rotation_between_is_the_smallest_turn():
     x = np.array([[1.0, 0, 0]])
     np.testing.assert_allclose(rotation_between(x, -x)[0] @ x[0], -x[0], atol=1e-12)  # a half turn
     np.testing.assert_allclose(rotation_between(x, x)[0], np.eye(3), atol=1e-12)
-    assert np.allclose(rx(0), np.eye(3))
 
 
 def test_generate_writes_every_sample_on_the_rig(speech_clip, tiny_model, genea, tmp_path):
