@@ -36,7 +36,7 @@ import numpy as np
 
 from cgvu import paths
 from cgvu.config import PRESETS, Config, preset
-from cgvu.words import tokenize
+from cgvu.speech.words import tokenize
 
 log = logging.getLogger(__name__)
 
@@ -346,7 +346,7 @@ def write_core(result, folder: Path) -> dict:
 
 def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Path:
     """State heatmap of sample ``k`` (1-based), as the pipeline draws it."""
-    from cgvu import plots
+    from cgvu.outputs import plots
 
     return plots.state_heatmaps(result.samples[k - 1].alpha, result.words, result.fps,
                                 folder / f"states_sample_{k}.png", title=title or f"state selection, sample {k}")
@@ -355,7 +355,7 @@ def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Pa
 def render_sample_videos(result, folder: Path) -> list[Path]:
     """Every sample's MP4 (sample_k.mp4) and, for several samples, side_by_side.mp4, in one
     rendering pass as the pipeline renders them. Returns the sample videos, then the side-by-side."""
-    from cgvu import render
+    from cgvu.outputs import render
 
     S = len(result.samples)
     with RENDER_LOCK:
@@ -366,7 +366,7 @@ def render_sample_videos(result, folder: Path) -> list[Path]:
 
 
 def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_side.mp4", samples=None) -> Path:
-    from cgvu import render
+    from cgvu.outputs import render
 
     samples = result.samples if samples is None else samples
     with RENDER_LOCK:
@@ -376,7 +376,7 @@ def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_
 
 
 def render_wrists(result, folder: Path) -> Path:
-    from cgvu import plots
+    from cgvu.outputs import plots
 
     return plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), result.model.skeleton.names,
                                     folder / "wrists.png", title="wrist trajectories")
@@ -799,7 +799,7 @@ def loss_table(rows: list[dict]) -> list[list]:
 
 
 def loss_plot(rows: list[dict], path: Path, title: str) -> Path | None:
-    from cgvu import plots
+    from cgvu.outputs import plots
 
     if not rows:
         return None
@@ -915,7 +915,8 @@ def limit_malloc_arenas(n: int = 2) -> bool:
 def warm_up(checkpoint: Path | None) -> float:
     """Load what the first request would otherwise wait for (model, word model, librosa, the aligner,
     the renderer). Returns the seconds it took."""
-    from cgvu import align, audio, render, text
+    from cgvu.outputs import render
+    from cgvu.speech import align, audio, text
 
     t = time.perf_counter()
     if checkpoint is not None and Path(checkpoint).is_file():
@@ -930,7 +931,7 @@ def warm_up(checkpoint: Path | None) -> float:
             with RENDER_LOCK:
                 render.render_frame_png(pos[0], m.skeleton.parents, Path(tmp) / "warm.png")
     text.encode_words(["hello", "world"])
-    from cgvu import tts
+    from cgvu.speech import tts
 
     try:
         y = tts.synthesize("hello world", tts.Voice("en-us"))

@@ -30,7 +30,7 @@ from cgvu.features import FeatureSettings, Normalizer
 from cgvu.io import atomic_path
 from cgvu.model import Generator
 from cgvu.representation import PoseCodec, pose_dim
-from cgvu.text import WordPCA
+from cgvu.speech.text import WordPCA
 
 FORMAT = "cgvu-model"
 FORMAT_VERSION = 2  # 2: the paper's SRRFC and sine layers; version 1 files load through config.migrate

@@ -153,7 +153,7 @@ def cmd_generate(a) -> int:
     from cgvu.pipeline import GenerationRequest, generate_to_dir, parse_force_state
 
     if a.asr_model is not None:
-        from cgvu import asr
+        from cgvu.speech import asr
 
         os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
     req = GenerationRequest(audio=a.audio, text=a.text, transcript=a.transcript, checkpoint=a.checkpoint,
@@ -190,7 +190,7 @@ def _add_evaluate(sub):
 
 
 def cmd_evaluate(a) -> int:
-    from cgvu.evaluate import evaluate
+    from cgvu.eval.evaluate import evaluate
 
     bad = [s for s in a.ablations if "=" not in s]
     if bad:
@@ -213,7 +213,7 @@ def _add_bench(sub):
 
 
 def cmd_bench(a) -> int:
-    from cgvu.bench import run_bench
+    from cgvu.eval.bench import run_bench
 
     run_bench(checkpoint=a.checkpoint, render=not a.no_render, out=a.out)
     return 0

@@ -1,8 +1,8 @@
 """Preprocessing: a GENEA-layout corpus -> cached training features at 20 fps.
 
 Per recording (cached, keyed by the SHA-1 of its files and the feature settings):
-    mel        (T, 27)  log-mel spectrogram (cgvu.audio)
-    word_vecs  (W, H)   contextual BERT vectors of its transcript's words (cgvu.text), before PCA
+    mel        (T, 27)  log-mel spectrogram (cgvu.speech.audio)
+    word_vecs  (W, H)   contextual BERT vectors of its transcript's words (cgvu.speech.text), before PCA
     words      the word timings and how they were obtained (given / aligned / estimated / recognised)
     root, rot  the motion at 20 fps: root position (T, 3) and local rotations (T, J, 3, 3), for each
                phase-shifted copy (60 -> 20 fps keeps every 3rd frame; the training split also uses
@@ -26,16 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import audio, bvh, text
+from cgvu import bvh
 from cgvu.corpus.genea import Corpus, read_corpus
 from cgvu.io import atomic_path
 from cgvu.representation import PoseCodec, motion_to_pose_at, pose_dim
 from cgvu.skeleton import phases as skeleton_phases
-from cgvu.words import Word, read_genea_json
+from cgvu.speech import audio, text
+from cgvu.speech.words import Word, read_genea_json
 
 log = logging.getLogger(__name__)
 
-FEATURE_VERSION = 2  # 2: quiet recordings raised, one-channel speech picked (cgvu.audio), phases at any rate
+FEATURE_VERSION = 2  # 2: quiet recordings raised, one-channel speech picked (cgvu.speech.audio), phases at any rate
 STD_FLOOR_6D = 1e-2  # 6D components that never move (e.g. an unused dummy joint) keep unit-ish scale
 STD_FLOOR_ROOT_CM = 0.5
 
@@ -148,7 +149,7 @@ def _recording_features(rec, settings: FeatureSettings, phases: int, cache: Path
         words = read_genea_json(rec.transcript)
         source, note = "given", ""
     else:
-        from cgvu.align import word_timings
+        from cgvu.speech.align import word_timings
 
         wt = word_timings(y, settings.sample_rate)
         words, source, note = wt.words, wt.source, wt.note

@@ -4,7 +4,7 @@
     generate_to_dir(request, out_dir) -> result dict                 (BVH, states, renders, result.json)
 
 Sampling: all samples are drawn in one batch, autoregressively, for exactly as many frames as the
-speech lasts at 20 fps (``cgvu.audio.n_frames``), starting from the training data's start pose.
+speech lasts at 20 fps (``cgvu.speech.audio.n_frames``), starting from the training data's start pose.
 Sample ``k`` draws its Gumbel noise from its own ``torch.Generator`` seeded with (seed, k), so the
 same inputs and seed give byte-identical files, and sample 1 gets the same noise however many
 samples are asked for (its output still differs slightly: batched float rounding, ~1e-7, grows
@@ -39,14 +39,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cgvu import audio, bvh, paths, text
-from cgvu.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
+from cgvu import bvh, paths
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
+from cgvu.speech import audio, text
+from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
+from cgvu.speech.words import Word, read_transcript, validate
 from cgvu.threads import one_torch_thread
-from cgvu.words import Word, read_transcript, validate
 
 log = logging.getLogger(__name__)
 
@@ -181,7 +182,7 @@ class Pipeline:
         _warm_librosa()
         self.model = load_model(checkpoint)
         text.preload()
-        from cgvu import align
+        from cgvu.speech import align
 
         align.preload()
         self.load_s = time.perf_counter() - t
@@ -428,7 +429,7 @@ def write_outputs(result: GenerationResult, out_dir: str | os.PathLike, render: 
 def render_outputs(result: GenerationResult, folder: Path, progress=None) -> dict:
     """Per-sample MP4s with the speech, a side-by-side MP4, the wrist-trajectory picture and the
     state heatmaps, into ``folder``. Returns their file names."""
-    from cgvu import plots, render
+    from cgvu.outputs import plots, render
 
     say = progress or (lambda f, msg: None)
     sk = result.model.skeleton

@@ -1,11 +1,12 @@
 """Write the app's example speech: assets/examples/<name>.wav (16 kHz mono PCM16) and <name>.txt.
 
-Synthesised offline with espeak-ng (``cgvu.tts``), so the repository ships no third-party audio.
+Synthesised offline with espeak-ng (``cgvu.speech.tts``), so the repository ships no third-party audio.
 Deterministic: the same espeak-ng gives the same files. Usage: .venv/bin/python scripts/make_examples.py
 """
 from __future__ import annotations
 
-from cgvu import audio, paths, tts
+from cgvu import paths
+from cgvu.speech import audio, tts
 
 EXAMPLES = [  # (file name, voice, text): sentences with something to gesture about
     ("big_fish", tts.Voice("en-us+m3", rate_wpm=150, pitch=45),

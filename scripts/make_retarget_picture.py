@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import bvh, paths, render
+from cgvu import bvh, paths
+from cgvu.outputs import render
 from cgvu.pipeline import GenerationRequest, generate_to_dir
 from cgvu.skeleton import motion_positions
 

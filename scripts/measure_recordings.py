@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 
-from cgvu import audio
-from cgvu.tts import TEST_VOICE, synthesize
+from cgvu.speech import audio
+from cgvu.speech.tts import TEST_VOICE, synthesize
 
 SENTENCES = ["Let me show you how big the fish was.", "It was this big, and it was really heavy.",
              "First we go to the left, then we turn around.", "No, no, I said that we should stop right here.",

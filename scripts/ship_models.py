@@ -16,8 +16,9 @@ from pathlib import Path
 
 import torch
 
-from cgvu import checkpoint, paths, plots
+from cgvu import checkpoint, paths
 from cgvu.config import FIG4, PRESETS, Config, preset
+from cgvu.outputs import plots
 
 FIG4_NAMES = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
               "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
@@ -47,11 +48,11 @@ DECISIONS = """\
 """
 
 INPUTS = """## Inputs at inference
-Speech of any common format, rate and channel layout (`cgvu.audio.load_speech`: one channel of a
+Speech of any common format, rate and channel layout (`cgvu.speech.audio.load_speech`: one channel of a
 stereo file when the other is silent, quiet recordings raised to the training level, clipping,
 telephone band and long pauses reported). Words: a timed transcript as given; plain text
 forced-aligned (pocketsphinx), checked against what Whisper hears; no text: recognised by Whisper
-tiny.en (`cgvu.asr`). Word error rate of that recogniser (`scripts/measure_asr.py`, 347 words
+tiny.en (`cgvu.speech.asr`). Word error rate of that recogniser (`scripts/measure_asr.py`, 347 words
 per voice, SeG sentences): 0.02 on piper's neural voice, 0.15 and 0.21 on the two espeak-ng
 training voices, 0.42 on the unseen espeak-ng test voice (pocketsphinx's recogniser: 0.17, 0.58,
 0.80, 0.94). The model was trained on espeak-ng speech only (see Training data): natural speech

@@ -24,7 +24,8 @@ import gradio as gr  # noqa: E402
 
 import app as app_module  # noqa: E402
 from cgvu import app_support as sup  # noqa: E402
-from cgvu import audio, bvh, checkpoint, paths  # noqa: E402
+from cgvu import bvh, checkpoint, paths  # noqa: E402
+from cgvu.speech import audio  # noqa: E402
 
 EXAMPLE = paths.ASSETS / "examples" / "stop_here.wav"
 EXAMPLE_TEXT = (paths.ASSETS / "examples" / "stop_here.txt").read_text().strip() if EXAMPLE.is_file() else ""
@@ -119,7 +120,7 @@ def test_text_that_does_not_match_the_speech_is_estimated_with_a_note(env, gen_a
 
 
 def test_a_textgrid_transcript_gives_given_words(env, gen_args, tiny_corpus, tmp_path):
-    from cgvu import words
+    from cgvu.speech import words
 
     ws = words.read_genea_json(tiny_corpus / "Transcripts" / "Recording_001.json")
     tg = words.write_textgrid(tmp_path / "words.TextGrid", ws, duration_s=5.5)

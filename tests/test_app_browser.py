@@ -118,7 +118,7 @@ def download_bvh(page, name: str, dest: Path):
 
 
 def test_generate_see_videos_and_heatmaps_download_a_bvh(page, speech_clip, tmp_path):
-    from cgvu import audio
+    from cgvu.speech import audio
 
     wav, text = speech_clip
     page.get_by_role("button", name="Generate", exact=True).click()  # no speech yet: a readable error

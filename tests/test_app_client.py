@@ -15,7 +15,8 @@ import pytest
 os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
 os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
 
-from cgvu import audio, bvh, paths  # noqa: E402
+from cgvu import bvh, paths  # noqa: E402
+from cgvu.speech import audio  # noqa: E402
 from tests.app_server import free_port, launched_app  # noqa: E402
 
 EXAMPLES = sorted((paths.ASSETS / "examples").glob("*.wav"))

@@ -9,7 +9,7 @@ import soundfile as sf
 
 from cgvu import bvh
 from cgvu.features import preprocess
-from cgvu.words import Word, write_genea_json
+from cgvu.speech.words import Word, write_genea_json
 from tests.elementary import rz
 
 DURATION_S = 4.0

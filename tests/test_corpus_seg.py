@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from cgvu import bvh, tts
+from cgvu import bvh
 from cgvu.corpus import seg
 from cgvu.corpus.genea import read_corpus
 from cgvu.skeleton import motion_to_pose
-from cgvu.words import read_genea_json, tokenize
+from cgvu.speech import tts
+from cgvu.speech.words import read_genea_json, tokenize
 
 FPS = 60
 SMALL_TAKES = ["ARMS_RAISE_V_SHAPE-1.bvh", "ARMS_RAISE_V_SHAPE-2.bvh", "ARMS_RAISE_V_SHAPE-3.bvh",

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import cgvu.features as features
-from cgvu import audio, text
 from cgvu.features import preprocess
 from cgvu.representation import pose_dim
-from cgvu.words import frame_word_index, read_genea_json
+from cgvu.speech import audio, text
+from cgvu.speech.words import frame_word_index, read_genea_json
 
 
 def test_feature_shapes_and_frame_alignment(tiny_corpus, tiny_features):

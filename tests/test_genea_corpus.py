@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cgvu import audio, bvh
+from cgvu import bvh
 from cgvu.corpus import genea
-from cgvu.words import Word, write_genea_json
+from cgvu.speech import audio
+from cgvu.speech.words import Word, write_genea_json
 from tests.conftest import GOLDEN_BVH
 
 SR = 8000  # small files; the reader takes any rate

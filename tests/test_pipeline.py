@@ -4,10 +4,11 @@ import json
 import numpy as np
 import pytest
 
-from cgvu import audio, bvh
+from cgvu import bvh
 from cgvu.checkpoint import CheckpointError
 from cgvu.pipeline import ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir, parse_force_state, smooth
 from cgvu.skeleton import motion_positions
+from cgvu.speech import audio
 
 
 def req(clip, model, **kw):

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import audio, bvh, words
+from cgvu import bvh
+from cgvu.speech import audio, words
 
 SENTENCES = [
     "I raise my hand high to show you how tall it was",

@@ -3,12 +3,12 @@
 SeG (MOCCA Semantic Gesture Dataset, Zhang et al. 2024) holds 544 isolated motion-capture takes of
 208 semantic gestures (``bvh/<LABEL>-<k>.bvh``, 60 fps, 51 joints) and a sheet (``SeG_list.xlsx``)
 with one row per gesture type and an example sentence. It has no audio. This module pairs every
-take with synthesized speech of its label's example sentence (``cgvu.tts``), word-times the speech
-by forced alignment (``cgvu.align``), and joins the segments into recordings of about a minute::
+take with synthesized speech of its label's example sentence (``cgvu.speech.tts``), word-times the speech
+by forced alignment (``cgvu.speech.align``), and joins the segments into recordings of about a minute::
 
     OUT/Audio/<stem>.wav            16 kHz mono PCM16
     OUT/Motion/<stem>.bvh           60 fps, the SeG 51-joint skeleton unchanged
-    OUT/Transcripts/<stem>.json     word timings, Google STT layout (cgvu.words.write_genea_json)
+    OUT/Transcripts/<stem>.json     word timings, Google STT layout (cgvu.speech.words.write_genea_json)
     OUT/splits.json                 {"train": [...], "val": [...], "test": [...]}
     OUT/manifest.json               one entry per segment (see :func:`build_seg_corpus`)
     OUT/build_report.json           counts, durations, alignment success, unmapped takes, timing
@@ -90,9 +90,9 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import bvh
-from cgvu.audio import SAMPLE_RATE, write_wav
 from cgvu.io import atomic_write_text
-from cgvu.words import Word, write_genea_json
+from cgvu.speech.audio import SAMPLE_RATE, write_wav
+from cgvu.speech.words import Word, write_genea_json
 
 FPS = 60  # SeG takes and GENEA 2020 training motion
 HEADER_ROW = 3  # 1-based row of the sheet's header; data rows follow
@@ -335,7 +335,7 @@ def load_take(path: Path, row: SheetRow) -> Take:
 
 def _speech_job(job: tuple[str, object]) -> tuple[np.ndarray, list[Word], str]:
     """(sentence, voice) -> (16 kHz speech, word timings in it, "aligned" | "estimated")."""
-    from cgvu import align, tts
+    from cgvu.speech import align, tts
 
     sentence, voice = job
     y = tts.synthesize(sentence, voice, sr=SAMPLE_RATE)  # edge silence <= tts.EDGE_SILENCE_S
@@ -585,7 +585,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
     """
     from tqdm import tqdm
 
-    from cgvu import tts
+    from cgvu.speech import tts
 
     t0 = time.time()
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from cgvu import text
+from cgvu.speech import text
 
 TRANSCRIPT = ("So when we talk about the future of this city, we have to think about everyone who lives "
               "here: the people who build it every day, the ones who teach our children in 1999 and "

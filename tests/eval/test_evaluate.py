@@ -1,4 +1,4 @@
-"""cgvu.evaluate on the tiny corpus: report files, reference values of N / M / static, determinism,
+"""cgvu.eval.evaluate on the tiny corpus: report files, reference values of N / M / static, determinism,
 the N == M 'cannot judge' detection, the semantic classifier, missing manifest and bad input."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cgvu import evaluate as E
+from cgvu.eval import evaluate as E
 
 SPLITS = {"train": [f"Recording_{k:03d}" for k in range(1, 7)], "val": [], "test": ["Recording_007", "Recording_008"]}
 MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",

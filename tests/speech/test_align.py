@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from cgvu import align
-from cgvu.align import WordTiming, estimate_timings, force_align, guess_phones, number_readings, recognise, word_timings
-from cgvu.audio import AudioError, voiced_intervals
-from cgvu.tts import TEST_VOICE, TRAIN_VOICES, Voice, synthesize
-from cgvu.words import TranscriptError, Word, tokenize
+from cgvu.speech import align
+from cgvu.speech.align import WordTiming, estimate_timings, force_align, guess_phones, number_readings, recognise, word_timings
+from cgvu.speech.audio import AudioError, voiced_intervals
+from cgvu.speech.tts import TEST_VOICE, TRAIN_VOICES, Voice, synthesize
+from cgvu.speech.words import TranscriptError, Word, tokenize
 
 SR = 16000
 PHRASE_A = "The weather is lovely today,"
@@ -163,7 +163,7 @@ def test_parse_maps_multiword_readings_back_to_tokens():
 
 def test_alignment_does_not_depend_on_what_was_aligned_before():
     """One decoder per process: its feature state must not carry over between utterances."""
-    from cgvu import align, tts
+    from cgvu.speech import align, tts
 
     a_text, b_text = "the weather is lovely today", "seven green bottles hanging on the wall"
     a = tts.synthesize(a_text, tts.TRAIN_VOICES[0])

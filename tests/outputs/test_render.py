@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from cgvu import bvh, paths, render
+from cgvu import bvh, paths
+from cgvu.outputs import render
 from cgvu.skeleton import motion_positions
 
 FPS = 20

@@ -1,4 +1,4 @@
-"""Tests of cgvu.metrics: analytic values, invariances, determinism, real skeletons."""
+"""Tests of cgvu.eval.metrics: analytic values, invariances, determinism, real skeletons."""
 from __future__ import annotations
 
 import json
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from cgvu import bvh, paths, skeleton
-from cgvu import metrics as M
+from cgvu.eval import metrics as M
 
 FPS = 20
 

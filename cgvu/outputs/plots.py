@@ -5,7 +5,7 @@ Matplotlib through its object API on the Agg canvas (``matplotlib.figure.Figure`
 writes one PNG atomically and returns its path.
 
 Coordinates are those of ``cgvu.skeleton.motion_positions``: Y up, and the character faces +Z in
-SeG and GENEA 2020 data (see ``cgvu.render.facing_direction``), so the front view plots X
+SeG and GENEA 2020 data (see ``cgvu.outputs.render.facing_direction``), so the front view plots X
 (the character's left is to the right of the plot, as when facing them) against Y, and the top
 view X against Z with +Z (the front) at the bottom of the panel.
 """
@@ -22,7 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cgvu.io import atomic_path
-from cgvu.words import Word
+from cgvu.speech.words import Word
 
 # (left, right) wrist joint names, tried in this order; exact matches only (no substrings: in
 # GENEA "LeftHand" would also match "LeftHandThumb1").

@@ -24,7 +24,7 @@ Conditions (rows of the report; GENEA 2020's practice):
 Every metric is computed per *draw* (one clip per recording: N, M have one draw, the model
 conditions ``samples``) and averaged over the draws (``std`` over draws in report.json), so each
 condition's value rests on the same number of clips, frames and windows as N's. Metrics, on
-hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.metrics.upper_body_positions`):
+hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.eval.metrics.upper_body_positions`):
 
 - jerk, acceleration (cm/s^3, cm/s^2), pooled over all frames of the draw, and their ratio to N;
 - Hellinger distance of speed histograms to N's: the wrists, and all upper-body joints but the
@@ -70,17 +70,19 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from cgvu import audio, metrics, paths
+from cgvu import paths
+from cgvu.eval import metrics
 from cgvu.io import atomic_path, atomic_write_text
 from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
+from cgvu.speech import audio
 
 log = logging.getLogger(__name__)
 
 FPS = metrics.FPS  # 20 fps, GENEA 2020 / the paper
 REPORT_VERSION = 1
 FGD_WINDOWS = (30, 60)  # frames (1.5 s, 3 s): the field's windows (genea_numerical_evaluations)
-FGD_EPOCHS = 60  # autoencoder epochs (cgvu.metrics.train_fgd_autoencoder's default)
+FGD_EPOCHS = 60  # autoencoder epochs (cgvu.eval.metrics.train_fgd_autoencoder's default)
 QUICK_FGD_EPOCHS = 2
 QUICK_MAX_RECORDINGS = 2
 AUX_SEED = 0  # FGD encoders and the classifier: fixed, see the module docstring

@@ -1,6 +1,6 @@
 """``python -m cgvu bench``: the speed of every pipeline stage, as real-time factors.
 
-For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.tts``) and 1 and 4 samples it times
+For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.speech.tts``) and 1 and 4 samples it times
 feature extraction, forced alignment (with the recogniser's check that the text matches the speech),
 generation, BVH writing (20 fps, and resampled to 60 fps) and rendering, each run once after a
 warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster than real time).
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import audio
 from cgvu.pipeline import GenerationRequest, Pipeline, motion_at_rate, render_outputs, write_outputs
+from cgvu.speech import audio
 
 PARAGRAPH = ("so when we talk about the future of this city we have to think about everyone who lives here "
              "the people who build it every day the ones who teach our children and the ones who keep us safe "
@@ -28,7 +28,7 @@ PARAGRAPH = ("so when we talk about the future of this city we have to think abo
 
 def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
     """A WAV of exactly ``duration_s`` seconds of espeak-ng speech and its text."""
-    from cgvu.tts import TRAIN_VOICES, synthesize
+    from cgvu.speech.tts import TRAIN_VOICES, synthesize
 
     words = PARAGRAPH.split()
     text, y = [], np.zeros(0, np.float32)
@@ -56,8 +56,8 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
         warm = pipe.generate(GenerationRequest(audio=clips[durations[0]][0], text=clips[durations[0]][1], samples=1))
         if render:
             render_outputs(warm, tmp / "warm")
-        from cgvu import asr
-        from cgvu.align import check_text, force_align
+        from cgvu.speech import asr
+        from cgvu.speech.align import check_text, force_align
 
         for d in durations:
             wav, text = clips[d]

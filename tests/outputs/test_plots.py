@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cgvu import plots
-from cgvu.words import Word
+from cgvu.outputs import plots
+from cgvu.speech.words import Word
 
 SEG_ARM = ["Hips", "Chest", "LeftShoulder", "LeftElbow", "LeftWrist", "RightShoulder", "RightElbow",
            "RightWrist"]

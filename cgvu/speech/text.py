@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cgvu.words import Word, frame_word_index
+from cgvu.speech.words import Word, frame_word_index
 
 PCA_DIMS = 32  # paper sec. 3.1
 MAX_TOKENS = 256  # sub-word tokens per chunk (the model allows 512; 256 keeps attention cheap)

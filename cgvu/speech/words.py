@@ -1,7 +1,7 @@
 """Word-timed transcripts: the GENEA 2020 JSON layout, plain text and Praat TextGrid.
 
 This is the one place that maps seconds to frames. Frame ``i`` (20 fps) stands for time
-``i / 20`` s (see ``cgvu.audio``); a word *covers* frame ``i`` when ``start_s <= i / 20 < end_s``.
+``i / 20`` s (see ``cgvu.speech.audio``); a word *covers* frame ``i`` when ``start_s <= i / 20 < end_s``.
 Worked example: the word "deep" from 0.40 s to 0.80 s covers frames 8..15 (0.40, 0.45, ..., 0.75);
 frame 16 (0.80 s) belongs to the next word if one starts there, otherwise to no word.
 """

@@ -4,8 +4,8 @@ import itertools
 import numpy as np
 import pytest
 
-from cgvu import tts
-from cgvu.tts import TEST_VOICE, TRAIN_VOICES, TTSError, Voice, synthesize
+from cgvu.speech import tts
+from cgvu.speech.tts import TEST_VOICE, TRAIN_VOICES, TTSError, Voice, synthesize
 
 TEXT = "The weather is lovely today, let us go outside."
 OTHER_TEXT = "Something else entirely is said here now."

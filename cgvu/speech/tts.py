@@ -10,7 +10,7 @@ words per minute (espeak-ng ``-s``) and a pitch (espeak-ng ``-p``, 0..99, 50 is 
 ``espeak-ng --voices=en`` and ``espeak-ng --voices=variant`` list what is installed; voices whose
 file lies under ``mb/`` need MBROLA and are not used here.
 
-Output convention: mono float32 in [-1, 1] at ``sr`` Hz (default 16 kHz, ``cgvu.audio.SAMPLE_RATE``);
+Output convention: mono float32 in [-1, 1] at ``sr`` Hz (default 16 kHz, ``cgvu.speech.audio.SAMPLE_RATE``);
 espeak-ng renders at 22050 Hz and we resample with librosa (soxr, deterministic). Leading and
 trailing silence is trimmed to at most ``EDGE_SILENCE_S`` (50 ms), so word timings of a synthesised
 phrase start near 0.
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cgvu.audio import SAMPLE_RATE
+from cgvu.speech.audio import SAMPLE_RATE
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""cgvu.audio: any common speech file loads as mono float32 at 16 kHz; log-mel frames follow the
+"""cgvu.speech.audio: any common speech file loads as mono float32 at 16 kHz; log-mel frames follow the
 n_frames = n_samples * 20 // sr rule; silent, empty and missing audio fail loudly."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from cgvu import audio
+from cgvu.speech import audio
 
 DURATION_S = 1.3  # seconds of test tone
 

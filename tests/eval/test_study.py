@@ -1,8 +1,9 @@
-"""cgvu.study: information measures with their chance level, kinematics, manifest annotations."""
+"""cgvu.eval.study: information measures with their chance level, kinematics, manifest annotations."""
 import numpy as np
 import pytest
 
-from cgvu import audio, study
+from cgvu.eval import study
+from cgvu.speech import audio
 
 
 def test_entropy_and_mutual_information_by_hand():

@@ -1,12 +1,12 @@
 """Word timings for speech: given, forced-aligned to a transcript, estimated, or recognised.
 
 ``word_timings`` is the one entry point; it says where the timings came from (``WordTiming.source``,
-one of ``cgvu.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall back:
+one of ``cgvu.speech.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall back:
 
 1. ``given``: timed words the caller already has (a GENEA JSON / TextGrid), checked against the audio.
 2. ``aligned``: forced alignment of a plain transcript with pocketsphinx (en-us acoustic model and
    CMU dictionary bundled in its wheel; nothing is downloaded).
-   The recogniser (Whisper, ``cgvu.asr``) then listens to up to ``CHECK_WINDOWS`` stretches of about
+   The recogniser (Whisper, ``cgvu.speech.asr``) then listens to up to ``CHECK_WINDOWS`` stretches of about
    ``CHECK_WINDOW_S`` seconds and compares what it hears with the aligned words there; when more
    than ``MISMATCH_WER`` of them differ, the note says that the text does not match the speech
    (the timings are still used: the user's text is the user's choice).
@@ -16,14 +16,14 @@ one of ``cgvu.words.WORDS_SOURCES``) and, in ``note``, why when it had to fall b
    (``MIN_MATCHED_FRACTION``), the text is not what was said: ``estimated``, the words are spread
    over the voiced stretches of the audio in proportion to their lengths. Always available for
    non-silent audio.
-4. ``recognised``: no text at all: Whisper tiny.en (``cgvu.asr``; word error rates in the README).
+4. ``recognised``: no text at all: Whisper tiny.en (``cgvu.speech.asr``; word error rates in the README).
    pocketsphinx's own recogniser (``recognise_pocketsphinx``, word error rate ~0.76 on synthetic
    speech) is kept only for comparison.
 
 Conventions. Times are seconds from the start of the audio. pocketsphinx works at 16 kHz and 100
 frames/s: frame ``k`` starts at ``k / 100`` s, and a word over frames ``a..b`` (inclusive) becomes
 ``Word(start_s=a/100, end_s=(b+1)/100)``. Returned words follow the text's tokens
-(``cgvu.words.tokenize``) one to one, in order, with the text's own spelling ("Hello," -> "Hello").
+(``cgvu.speech.words.tokenize``) one to one, in order, with the text's own spelling ("Hello," -> "Hello").
 
 How the transcript becomes a grammar. Each token gets one or more *readings*, each a sequence of
 dictionary words: "hello" -> [hello]; "42" -> [forty two]; "1999" -> [nineteen ninety nine],
@@ -63,9 +63,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cgvu import asr
-from cgvu.audio import SAMPLE_RATE, AudioError, check_not_silent, duration_s, resample, voiced_intervals
-from cgvu.words import WORDS_SOURCES, Word, tokenize, validate
+from cgvu.speech import asr
+from cgvu.speech.audio import SAMPLE_RATE, AudioError, check_not_silent, duration_s, resample, voiced_intervals
+from cgvu.speech.words import WORDS_SOURCES, Word, tokenize, validate
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +104,7 @@ MIN_MATCHED_FRACTION = 0.5  # alignment fallback: at least half the tokens must 
 
 @dataclass
 class WordTiming:
-    """Timed words plus where they came from (``source`` in ``cgvu.words.WORDS_SOURCES``) and a
+    """Timed words plus where they came from (``source`` in ``cgvu.speech.words.WORDS_SOURCES``) and a
     human-readable ``note`` (e.g. why they had to be estimated)."""
 
     words: list[Word]
@@ -558,7 +558,7 @@ def estimate_timings(y: np.ndarray, sr: int, text: str) -> list[Word]:
 # Recognition
 # ----------------------------------------------------------------------------------------------
 def recognise(y: np.ndarray, sr: int) -> list[Word]:
-    """Speech recognition without text: Whisper (``cgvu.asr.recognise``, the model it names)."""
+    """Speech recognition without text: Whisper (``cgvu.speech.asr.recognise``, the model it names)."""
     return asr.recognise(y, sr)
 
 

@@ -11,7 +11,7 @@ a 60 s clip, ~4x on 3 s sentences, each padded to Whisper's 30 s window), temper
 chance, and results must be reproducible), int8 weights, word timestamps, no VAD filter (Whisper's
 own segmentation handles pauses; the VAD pulls in a second network).
 
-Words come back in the project's word convention (``cgvu.words.tokenize``): Whisper's " well-known,"
+Words come back in the project's word convention (``cgvu.speech.words.tokenize``): Whisper's " well-known,"
 becomes the tokens "well" and "known", which share the word's time in proportion to their letters.
 Measured word error rates are in the README (``scripts/measure_asr.py``).
 """
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.audio import SAMPLE_RATE, check_not_silent, resample
-from cgvu.words import Word, tokenize
+from cgvu.speech.audio import SAMPLE_RATE, check_not_silent, resample
+from cgvu.speech.words import Word, tokenize
 
 log = logging.getLogger(__name__)
 

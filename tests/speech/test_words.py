@@ -1,4 +1,4 @@
-"""cgvu.words: GENEA JSON and Praat TextGrid transcripts, validation, and the word-to-frame rule."""
+"""cgvu.speech.words: GENEA JSON and Praat TextGrid transcripts, validation, and the word-to-frame rule."""
 from __future__ import annotations
 
 import json
@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from cgvu import words as W
-from cgvu.words import Word
+from cgvu.speech import words as W
+from cgvu.speech.words import Word
 
 SHORT_TEXTGRID = '''File type = "ooTextFile"
 Object class = "TextGrid"

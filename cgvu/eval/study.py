@@ -1,7 +1,7 @@
 """Analysis helpers for the state study (``notebooks/state_study.ipynb``): what the SRRFC states
 select, measured against the motion, the speech and the words.
 
-Conventions: per-frame series at 20 fps, frame ``i`` is time ``i / fps`` s (``cgvu.audio``); joint
+Conventions: per-frame series at 20 fps, frame ``i`` is time ``i / fps`` s (``cgvu.speech.audio``); joint
 positions ``(T, J, 3)`` in cm with Y up (``cgvu.skeleton.forward_kinematics``). Discrete series are
 integer arrays ``(T,)``; any integer values are allowed (they are relabelled internally).
 
@@ -23,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-from cgvu import audio, metrics
+from cgvu.eval import metrics
+from cgvu.speech import audio
 
 FPS = audio.FPS
 PHASES = ("pause", "hold", "active")  # frame_annotations: between segments / in a segment / active part
@@ -141,7 +142,7 @@ def wrist_speed_height(positions: np.ndarray, joint_names: Sequence[str], fps: f
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Hand speed (T,) in cm/s and hand height (T,) in cm of a motion ``(T, J, 3)``.
 
-    Both are hip-centric (``cgvu.metrics.hip_centric``), so walking or swaying of the whole body does
+    Both are hip-centric (``cgvu.eval.metrics.hip_centric``), so walking or swaying of the whole body does
     not count: speed is the mean of the two wrists' speeds |p[t] - p[t-1]| * fps (frame 0 repeats
     frame 1's value), height the mean of the two wrists' Y above the Hips.
     """
@@ -211,6 +212,6 @@ def frame_annotations(manifest: Sequence[dict], recording: str, n_frames: int, f
 
 def speech_energy_db(y: np.ndarray, sr: int = audio.SAMPLE_RATE) -> np.ndarray:
     """Frame energy (n_frames,) in dB of speech samples: 10 log10 of the summed 27-band mel power
-    of ``cgvu.audio.log_mel`` (same frames and frame-count rule)."""
+    of ``cgvu.speech.audio.log_mel`` (same frames and frame-count rule)."""
     mel = audio.log_mel(y, sr)  # (T, 27) natural log of power
     return (10.0 * np.log10(np.exp(mel.astype(np.float64)).sum(axis=1))).astype(np.float64)

@@ -3,10 +3,10 @@ switch, word error rates; and how word_timings uses it for given text (check, fa
 import numpy as np
 import pytest
 
-from cgvu import align, asr
-from cgvu.align import check_text, timings_from_recognition, word_timings
-from cgvu.tts import TEST_VOICE, TRAIN_VOICES, synthesize
-from cgvu.words import Word, tokenize
+from cgvu.speech import align, asr
+from cgvu.speech.align import check_text, timings_from_recognition, word_timings
+from cgvu.speech.tts import TEST_VOICE, TRAIN_VOICES, synthesize
+from cgvu.speech.words import Word, tokenize
 
 SR = 16000
 SENTENCES = ["Let me show you how big the fish was, it was really heavy.",
