@@ -2,9 +2,10 @@
 
     python app.py          # http://127.0.0.1:7860, on the shipped default model
 
-Gradio only: widgets <-> cgvu.pipeline / cgvu.train; every non-Gradio helper lives in
-cgvu.app_support (settings from CGVU_* environment variables are documented there and in the
-README's "The app" section). ``demo`` is built at import; it launches only under ``__main__``.
+Widgets and wiring only: every handler checks its inputs with cgvu.app (settings from CGVU_*
+environment variables in cgvu.app.settings and the README's "The app" section), runs cgvu.pipeline
+or a training job (cgvu.app.jobs), and writes files with cgvu.outputs, the same calls the CLI makes.
+``demo`` is built at import; it launches only under ``__main__``.
 
 Endpoints (gradio_client): /generate, /steer, /new_seed, /start_training, /stop_training; see
 the README for their arguments.
@@ -15,22 +16,22 @@ import contextlib
 import logging
 import os
 import random
-import shutil
 import time
-from pathlib import Path
 
 os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"  # before gradio is imported: no telemetry
 
 import gradio as gr  # noqa: E402
-import numpy as np  # noqa: E402
 
-from cgvu import app_support as sup  # noqa: E402
 from cgvu import paths  # noqa: E402
-from cgvu.pipeline import MAX_SAMPLES, ForceState, Pipeline, load_model  # noqa: E402
+from cgvu.app import cards, inputs, jobs, registry, safety, workdir  # noqa: E402
+from cgvu.app.settings import AppSettings, limit_malloc_arenas, warm_up  # noqa: E402
+from cgvu.config import PRESETS  # noqa: E402
+from cgvu.eval.diagnostics import steering_effect  # noqa: E402
+from cgvu.outputs import write as outputs  # noqa: E402
+from cgvu.pipeline import MAX_SAMPLES, Pipeline, load_model  # noqa: E402
 
 EXAMPLES_DIR = paths.ASSETS / "examples"
-SOURCES = ("GENEA-layout folder under the data root", "uploaded zip of a GENEA-layout corpus",
-           "SeG folder under the data root (builds a corpus first)")
+SOURCES = jobs.SOURCES
 CSS = ".sample-row {align-items: flex-start}"
 
 
@@ -54,13 +55,13 @@ def _examples() -> list[list[str]]:
 class CgvuApp:
     """The handlers. Each takes the widgets' values and returns theirs, so tests call them directly."""
 
-    def __init__(self, settings: sup.AppSettings):
+    def __init__(self, settings: AppSettings):
         self.settings = settings
-        self.trainer = sup.TrainingManager()
+        self.trainer = jobs.TrainingManager()
 
     # -- models --------------------------------------------------------------------------------
     def model_labels(self) -> list[str]:
-        return [e.label for e in sup.list_models(self.settings)]
+        return [e.label for e in registry.list_models(self.settings)]
 
     def model_update(self, current: str | None = None):
         labels = self.model_labels()
@@ -70,11 +71,11 @@ class CgvuApp:
     def model_info(self, label: str | None):
         """Steering choices (modules, states) and the temperature default of the picked model."""
         try:
-            m = load_model(sup.model_path(self.settings, label))
+            m = load_model(registry.model_path(self.settings, label))
         except ValueError as e:
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), f"*{e}*", gr.skip()
         mc = m.config.model
-        temp = gr.update(value=m.config.train.temp_end, info=sup.temperature_info(mc, m.config.train.temp_end))
+        temp = gr.update(value=m.config.train.temp_end, info=inputs.temperature_info(mc, m.config.train.temp_end))
         if not mc.use_states:
             note = "*This model was trained without states (ablation): there is no state to force.*"
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, temp
@@ -85,8 +86,8 @@ class CgvuApp:
 
     def card(self, label: str | None):
         try:
-            folder = sup.new_request_dir(self.settings, "card")
-            md, curve, figures = sup.model_card(self.settings, label, folder)
+            folder = workdir.new_request_dir(self.settings, "card")
+            md, curve, figures = cards.model_card(self.settings, label, folder)
         except ValueError as e:
             return f"*{e}*", None, gr.update(value=[], visible=False)
         return md, (str(curve) if curve else None), gr.update(value=figures, visible=bool(figures))
@@ -105,25 +106,18 @@ class CgvuApp:
         video, wrists picture, 8 videos, 8 heatmaps, then the 8 sample rows' visibility (not in the API)."""
         t_click = time.perf_counter()
         with user_errors():
-            req = sup.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature,
+            req = inputs.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature,
                                    bvh_fps=bvh_fps, target_skeleton=target_skeleton, joint_map=joint_map)
             progress(0.0, desc="loading the model")
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
-            folder = sup.new_request_dir(self.settings) / "result"
-            summary = sup.write_core(result, folder)
+            folder = workdir.new_request_dir(self.settings) / "result"
+            summary = outputs.write_core(result, folder)
         S = len(result.samples)
         if result.words_source == "estimated":
             gr.Warning(result.words_note)
         bvhs = [str(folder / n) for n in summary["samples"]]
-        note = f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, " \
-               f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}; " \
-               f"BVH at {result.bvh_fps:g} fps."
-        if result.retarget:
-            note += (f" **Rig:** written on {result.retarget['target_skeleton']} ({result.retarget['joints']} joints, "
-                     f"{result.retarget['convention']} names, {len(result.retarget['parts'])} body parts mapped).")
-        if result.audio and result.audio.notes:
-            note += " **Audio:** " + "; ".join(result.audio.notes) + "."
+        note = inputs.result_note(result)
         videos = [None] * MAX_SAMPLES
         heatmaps = [None] * MAX_SAMPLES
         rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
@@ -131,7 +125,7 @@ class CgvuApp:
                "wrists": gr.update(value=None, visible=bool(render))}
 
         def emit():
-            return (bvhs, out["zip"], summary, sup.words_rows(result), note, sup.timing_rows(result.timings_s),
+            return (bvhs, out["zip"], summary, inputs.words_rows(result), note, inputs.timing_rows(result.timings_s),
                     out["sbs"], out["wrists"], *videos, *heatmaps, *rows)
 
         result.timings_s["first_result"] = time.perf_counter() - t_click
@@ -141,27 +135,25 @@ class CgvuApp:
         if render:
             renders = {"videos": [], "heatmaps": []}
             for k in range(1, S + 1):  # the heatmaps are cheap: show them first
-                heatmaps[k - 1] = str(sup.render_heatmap(result, k, folder))
+                heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
                 renders["heatmaps"].append(f"states_sample_{k}.png")
             yield emit()
             # every sample's video and the side-by-side come from one rendering pass (about half the
             # time of rendering them one by one), so they appear together
             progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
-            paths = sup.render_sample_videos(result, folder)
+            rendered = outputs.render_sample_videos(result, folder)
             for k in range(1, S + 1):
-                videos[k - 1] = str(paths[k - 1])
+                videos[k - 1] = str(rendered[k - 1])
                 renders["videos"].append(f"sample_{k}.mp4")
             result.timings_s["first_video"] = time.perf_counter() - t_click
             if S > 1:
-                out["sbs"] = gr.update(value=str(paths[-1]), visible=True)
+                out["sbs"] = gr.update(value=str(rendered[-1]), visible=True)
                 renders["side_by_side"] = "side_by_side.mp4"
-            out["wrists"] = gr.update(value=str(sup.render_wrists(result, folder)), visible=True)
+            out["wrists"] = gr.update(value=str(outputs.render_wrists(result, folder)), visible=True)
             renders["trajectories"] = "wrists.png"
-        zip_path = sup.finish_outputs(result, folder, summary, renders, time.perf_counter() - t_render)
+        render_s = time.perf_counter() - t_render
         result.timings_s["total"] = time.perf_counter() - t_click
-        summary = {**summary, "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()}}
-        if renders:
-            summary["renders"] = renders
+        zip_path, summary = outputs.finish_outputs(result, folder, summary, renders, render_s)
         out["zip"] = str(zip_path)
         yield emit()
 
@@ -170,96 +162,48 @@ class CgvuApp:
         """Sample 1 with and without a forced state, same seed: a side-by-side video (unforced left,
         forced right), both heatmaps, the forced BVH and a note on how much the motion changed."""
         with user_errors():
-            if not module or not state:
-                raise sup.AppError("pick the module and the state to force (the model needs states)")
-            try:
-                mod, st = int(module), int(state)
-            except (TypeError, ValueError):
-                raise sup.AppError(f"module and state are whole numbers counted from 1, got {module!r}, {state!r}") from None
-            if mod < 1 or st < 1:
-                raise sup.AppError(f"module and state are counted from 1, got {mod}, {st}")
-            try:
-                force = ForceState(mod - 1, st - 1, float(start_s), float(end_s))
-            except (TypeError, ValueError):
-                raise sup.AppError("the forced range needs a start and an end time in seconds") from None
-            req = sup.make_request(self.settings, audio, text, transcript, model, seed, 1, temperature)
+            force = inputs.parse_force(module, state, start_s, end_s)
+            req = inputs.make_request(self.settings, audio, text, transcript, model, seed, 1, temperature)
             pipe = Pipeline(req.checkpoint)
             progress(0.05, desc="sampling without forcing")
             plain = pipe.generate(req)
             progress(0.25, desc=f"sampling with module {module} forced to state {state}")
             req.force = [force]
             forced = pipe.generate(req)
-            root = sup.new_request_dir(self.settings, "steer")
-            sup.write_core(plain, root / "unforced")
-            sup.write_core(forced, root / "forced")
+            root = workdir.new_request_dir(self.settings, "steer")
+            outputs.write_core(plain, root / "unforced")
+            outputs.write_core(forced, root / "forced")
         progress(0.45, desc="rendering the comparison")
-        video = sup.render_side_by_side(plain, root, labels=["unforced", f"forced M{module} S{state}"],
+        video = outputs.render_side_by_side(plain, root, labels=["unforced", f"forced M{module} S{state}"],
                                         name="unforced_vs_forced.mp4", samples=[plain.samples[0], forced.samples[0]])
-        h0 = sup.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
-        h1 = sup.render_heatmap(forced, 1, root / "forced",
+        h0 = outputs.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
+        h1 = outputs.render_heatmap(forced, 1, root / "forced",
                                 title=f"state selection, sample 1, module {module} forced to state {state}")
-        d = np.linalg.norm(plain.samples[0].positions - forced.samples[0].positions, axis=-1).mean(-1)  # (T,) cm
-        changed = np.flatnonzero(d > 1e-3)
-        a = forced.samples[0].alpha[force.module]  # (T, K)
-        f0, f1 = int(np.ceil(force.start_s * forced.fps - 1e-9)), int(np.ceil(force.end_s * forced.fps - 1e-9))
-        share = float(a[f0:f1, force.state].mean()) if f1 > f0 else float("nan")
-        note = (f"Forced module {module} to state {state} from {force.start_s:g} to {force.end_s:g} s (seed {plain.seed}). "
-                f"State {state} holds {share:.0%} of module {module}'s selection there. " +
-                (f"The motion differs from {changed[0] / forced.fps:.2f} s on: mean joint distance "
-                 f"{d[changed].mean():.1f} cm, at most {d.max():.1f} cm." if changed.size else
-                 "The motion did not change (the forced state was already selected)."))
+        note = inputs.steer_note(force, plain.seed, steering_effect(plain.samples[0], forced.samples[0], force, forced.fps))
         return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
 
     # -- training ------------------------------------------------------------------------------
     def corpus_updates(self):
         root = self.settings.data_root
-        return gr.update(choices=sup.list_corpora(root)), gr.update(choices=sup.list_seg_folders(root))
+        return gr.update(choices=safety.list_corpora(root)), gr.update(choices=safety.list_seg_folders(root))
 
     def start_training(self, source, corpus_folder, zip_file, seg_folder, epochs, batch_size, lr_g, lr_d, seed,
                        activation, use_states, residual, use_gan, hidden, steps_per_epoch, rollout, run_name,
                        configuration="default", progress=gr.Progress()):
         s = self.settings
         with user_errors():
-            cfg = sup.training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual,
+            cfg = jobs.training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual,
                                       use_gan, hidden, steps_per_epoch, rollout, configuration=configuration)
             self.trainer.ensure_idle()
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            out_dir = s.models_dir / f"{sup.safe_name(run_name)}-{stamp}"
-            if source == SOURCES[0]:
-                corpus = sup.resolve_in_root(s.data_root, corpus_folder, "corpus folder")
-                desc = sup.check_corpus(corpus)
-                plan = sup.TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"{corpus_folder}: {desc}")
-            elif source == SOURCES[1]:
-                if not zip_file:
-                    raise sup.AppError("upload a zip of a GENEA-layout corpus first")
-                progress(0.1, desc="extracting the zip")
-                uploads = s.data_root / "uploads"
-                uploads.mkdir(parents=True, exist_ok=True)
-                dest = sup.extract_zip(Path(zip_file), uploads / f"{sup.safe_name(Path(zip_file).stem, 'corpus')}-{stamp}",
-                                       s.zip_max_bytes, s.zip_max_files)
-                try:
-                    corpus = sup.corpus_in(dest)
-                    desc = sup.check_corpus(corpus)
-                except ValueError:
-                    shutil.rmtree(dest, ignore_errors=True)  # a refused upload leaves nothing behind
-                    raise
-                plan = sup.TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"uploaded, in uploads/{dest.name}: {desc}")
-            elif source == SOURCES[2]:
-                seg = sup.resolve_in_root(s.data_root, seg_folder, "SeG folder")
-                if not sup.is_seg_folder(seg):
-                    raise sup.AppError(f"{seg_folder!r} is not a SeG release (needs bvh/ and SeG_list.xlsx)")
-                built = seg.parent / f"{seg.name}_corpus"
-                plan = sup.TrainPlan(out_dir, cfg, seg_dir=seg, seg_corpus_dir=built,
-                                     corpus_label=f"built from SeG folder {seg_folder} into {built.name}")
-            else:
-                raise sup.AppError(f"choose where the corpus comes from, one of {SOURCES}")
+            plan = jobs.plan_training(s, source, cfg, run_name, corpus_folder=corpus_folder, zip_file=zip_file,
+                                      seg_folder=seg_folder, progress=progress)
             st = self.trainer.start(plan)
-        return sup.status_markdown(st)
+        return jobs.status_markdown(st)
 
     def stop_training(self):
         if not self.trainer.stop():
             return "No training job is running."
-        return sup.status_markdown(self.trainer.snapshot())
+        return jobs.status_markdown(self.trainer.snapshot())
 
     def poll(self, last_version, known_models, current_model):
         """Timer tick: status, curves, table and (when a model appeared) the model picker."""
@@ -269,10 +213,10 @@ class CgvuApp:
         plot = None
         if st.rows:  # drawn once per finished epoch, whatever the number of sessions polling
             path = self.settings.work_dir / "training" / st.run / f"curves_{len(st.rows)}.png"
-            plot = str(path if path.is_file() else sup.loss_plot(st.rows, path, f"{st.run}: training curves"))
+            plot = str(path if path.is_file() else jobs.loss_plot(st.rows, path, f"{st.run}: training curves"))
         labels = self.model_labels()
         picker = gr.skip() if labels == known_models else self.model_update(current_model)
-        return (sup.status_markdown(st), plot if plot else gr.skip(), sup.loss_table(st.rows), picker,
+        return (jobs.status_markdown(st), plot if plot else gr.skip(), jobs.loss_table(st.rows), picker,
                 gr.update(interactive=not st.running), gr.update(interactive=st.running), st.version, labels)
 
     def on_load(self, current_model):
@@ -280,8 +224,8 @@ class CgvuApp:
         return self.model_update(current_model), corpora, segs, self.model_labels()
 
 
-def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
-    settings = settings or sup.AppSettings.from_env()
+def build_app(settings: AppSettings | None = None) -> gr.Blocks:
+    settings = settings or AppSettings.from_env()
     app = CgvuApp(settings)
     labels = app.model_labels()
     with gr.Blocks(title="cgvu: speech to gesture", analytics_enabled=False,
@@ -309,7 +253,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                                                 height=110, elem_id="joint-map")
                         with gr.Row():
                             # custom values pass gradio's check so that API callers can name a model trained
-                            # after launch; the handlers accept only names in the registry (sup.model_path)
+                            # after launch; the handlers accept only names in the registry (registry.model_path)
                             model = gr.Dropdown(labels, value=labels[0] if labels else None, label="Model",
                                                 scale=4, elem_id="model-picker", allow_custom_value=True)
                             refresh = gr.Button("Refresh", size="sm", scale=1)
@@ -378,17 +322,17 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                             f"go to `{settings.models_dir}` and appear in the Generate tab's model picker.")
                 source = gr.Radio(list(SOURCES), value=SOURCES[0], label="Corpus", elem_id="source")
                 with gr.Row(equal_height=True):
-                    corpus_folder = gr.Dropdown(sup.list_corpora(settings.data_root), label="Corpus folder "
+                    corpus_folder = gr.Dropdown(safety.list_corpora(settings.data_root), label="Corpus folder "
                                                 "(relative to the data root)", allow_custom_value=True,
                                                 elem_id="corpus-folder", scale=3)
-                    seg_folder = gr.Dropdown(sup.list_seg_folders(settings.data_root), label="SeG folder (with bvh/ and "
+                    seg_folder = gr.Dropdown(safety.list_seg_folders(settings.data_root), label="SeG folder (with bvh/ and "
                                              "SeG_list.xlsx)", allow_custom_value=True, visible=False, elem_id="seg-folder",
                                              scale=3)
                     corpus_zip = gr.File(label="Corpus zip (Audio/, Motion/, Transcripts/, splits.json)",
                                          file_types=[".zip"], type="filepath", visible=False, height=120,
                                          elem_id="corpus-zip", scale=3)
                     refresh_corpora = gr.Button("Refresh folders", size="sm", scale=1)
-                configuration = gr.Dropdown(list(sup.PRESETS), value="default", elem_id="configuration",
+                configuration = gr.Dropdown(list(PRESETS), value="default", elem_id="configuration",
                                             label="Configuration: the shipped default's recipe, the paper as printed, "
                                                   "or a Fig. 4 ablation (the settings below apply on top)")
                 with gr.Row():
@@ -413,10 +357,10 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
                 with gr.Row():
                     start = gr.Button("Start training", variant="primary")
                     stop = gr.Button("Stop", variant="stop", interactive=False)
-                train_status = gr.Markdown(sup.status_markdown(app.trainer.snapshot()), label="Training status",
+                train_status = gr.Markdown(jobs.status_markdown(app.trainer.snapshot()), label="Training status",
                                            elem_id="train-status")
                 loss_img = gr.Image(label="Training curves", type="filepath", elem_id="loss-plot")
-                loss_df = gr.Dataframe(headers=list(sup.LOSS_COLUMNS), label="Losses per epoch", interactive=False)
+                loss_df = gr.Dataframe(headers=list(jobs.LOSS_COLUMNS), label="Losses per epoch", interactive=False)
                 timer = gr.Timer(1.0)
                 version = gr.State(-1)
                 known = gr.State(labels)
@@ -457,7 +401,7 @@ def build_app(settings: sup.AppSettings | None = None) -> gr.Blocks:
     return demo
 
 
-def launch_options(settings: sup.AppSettings) -> dict:
+def launch_options(settings: AppSettings) -> dict:
     """launch() arguments: local only, no share link, an upload limit, nothing extra served
     (outputs are returned from the app's own work folder; the data and models are blocked)."""
     return dict(server_name="127.0.0.1", share=False, max_file_size=f"{settings.max_upload_mb}mb", allowed_paths=[],
@@ -471,7 +415,7 @@ if __name__ == "__main__":
     import threading
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    sup.limit_malloc_arenas(2)  # before the worker threads start (see its docstring)
+    limit_malloc_arenas(2)  # before the worker threads start (see its docstring)
     _settings = demo.cgvu.settings
-    threading.Thread(target=sup.warm_up, args=(_settings.checkpoint,), daemon=True).start()
+    threading.Thread(target=warm_up, args=(_settings.checkpoint,), daemon=True).start()
     demo.launch(**launch_options(_settings))

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import bvh
+from cgvu import bvh, timeline
 from cgvu.corpus.genea import Corpus, read_corpus
 from cgvu.io import atomic_path
 from cgvu.representation import PoseCodec, motion_to_pose_at, pose_dim
@@ -43,7 +43,7 @@ STD_FLOOR_ROOT_CM = 0.5
 
 @dataclass(frozen=True)
 class FeatureSettings:
-    fps: int = audio.FPS
+    fps: int = timeline.FPS
     sample_rate: int = audio.SAMPLE_RATE
     n_mels: int = audio.N_MELS
     n_fft: int = audio.N_FFT

@@ -1,10 +1,14 @@
 """Speech (+ words) -> several sampled gestures: the one pipeline the CLI, the app and the notebook call.
 
-    Pipeline(checkpoint).generate(request) -> GenerationResult      (in memory)
-    generate_to_dir(request, out_dir) -> result dict                 (BVH, states, renders, result.json)
+    Pipeline(checkpoint).generate(request) -> GenerationResult      (in memory, nothing written)
+
+Inference only: speech comes in as a file or as an array (``GenerationRequest.audio``, with
+``sample_rate``), words as text, a transcript file or a list of ``Word``; the result stays in memory.
+Files are read here at the edge (speech, transcript, rig) and written elsewhere: ``cgvu.outputs``
+(``write_outputs`` for BVH, states, renders and result.json; ``generate_to_dir`` for the CLI).
 
 Sampling: all samples are drawn in one batch, autoregressively, for exactly as many frames as the
-speech lasts at 20 fps (``cgvu.speech.audio.n_frames``), starting from the training data's start pose.
+speech lasts at 20 fps (``cgvu.timeline.n_frames``), starting from the training data's start pose.
 Sample ``k`` draws its Gumbel noise from its own ``torch.Generator`` seeded with (seed, k), so the
 same inputs and seed give byte-identical files, and sample 1 gets the same noise however many
 samples are asked for (its output still differs slightly: batched float rounding, ~1e-7, grows
@@ -26,11 +30,9 @@ positions and renders stay at 20 fps, the model's own rate.
 from __future__ import annotations
 
 import functools
-import json
 import logging
 import os
 import re
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -39,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cgvu import bvh, paths
+from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import SMOOTHING_MODES
 from cgvu.model import selection_args
@@ -48,6 +50,7 @@ from cgvu.speech import audio, text
 from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
 from cgvu.speech.words import Word, read_transcript, validate
 from cgvu.threads import one_torch_thread
+from cgvu.timeline import FPS
 
 log = logging.getLogger(__name__)
 
@@ -84,19 +87,20 @@ def parse_force_state(spec: str) -> ForceState:
 
 @dataclass
 class GenerationRequest:
-    audio: str | os.PathLike
+    audio: str | os.PathLike | np.ndarray  # a speech file, or samples (n,) or (n, channels) at sample_rate
     text: str | None = None
-    transcript: str | os.PathLike | None = None
+    transcript: str | os.PathLike | list[Word] | None = None  # GENEA JSON / TextGrid file, or timed words
     checkpoint: str | os.PathLike | None = None
     samples: int = 3
     seed: int = 0
     temperature: float | None = None
     force: list[ForceState] = field(default_factory=list)
     render: bool = False
-    fps: float = audio.FPS  # frame rate of the written BVH files (the model runs at 20 fps)
-    target_skeleton: str | os.PathLike | None = None  # a BVH rig: the samples are written on it (cgvu.retarget)
-    joint_map: str | os.PathLike | None = None  # JSON {part: joint name} completing the rig's mapping
+    fps: float = FPS  # frame rate of the written BVH files (the model runs at 20 fps)
+    target_skeleton: str | os.PathLike | bvh.Skeleton | None = None  # a rig (BVH file or Skeleton) to write on
+    joint_map: str | os.PathLike | dict | None = None  # {part: joint name} (JSON file or dict) completing the rig's mapping
     check_text: bool = True  # listen to the speech and say when the given text does not match it
+    sample_rate: int | None = None  # of ``audio`` when it is an array
 
 
 @dataclass
@@ -119,12 +123,13 @@ class GenerationResult:
     seed: int
     temperature: float
     timings_s: dict
-    audio_path: Path
+    audio_path: Path | None  # the speech file (None when the speech came as an array)
     model: LoadedModel
     force: list[ForceState]
-    bvh_fps: float = audio.FPS
+    bvh_fps: float = FPS
     audio: audio.AudioReport | None = None  # what was done to the recording (channel, gain, notes)
     retarget: dict | None = None  # the rig written on and its joint mapping, when retargeted
+    speech: np.ndarray | None = None  # (n,) float32 at 16 kHz: what the model heard (renders mux it in)
 
     def summary(self) -> dict:
         return {
@@ -190,6 +195,9 @@ class Pipeline:
     # -- inputs --------------------------------------------------------------------------------
     def _words(self, y: np.ndarray, req: GenerationRequest) -> WordTiming:
         sr = audio.SAMPLE_RATE
+        if isinstance(req.transcript, (list, tuple)):
+            words = validate(list(req.transcript), "the given words", duration_s=audio.duration_s(y, sr))
+            return WordTiming(words, "given", f"{len(words)} timed words given")
         if req.transcript is not None:
             words = read_transcript(req.transcript)
             validate(words, str(req.transcript), duration_s=audio.duration_s(y, sr))
@@ -205,10 +213,8 @@ class Pipeline:
             vecs = m.pca.transform(text.encode_words([w.word for w in words]))
         else:
             vecs = np.zeros((0, m.pca.components.shape[0]), np.float32)
-        wf = text.frame_features(vecs, words, n_frames, audio.FPS)
-        mel = np.concatenate([mel, np.repeat(m.norm.silence_mel[None], Fw - 1, 0)]).astype(np.float32)
-        wf = np.concatenate([wf, np.zeros((Fw - 1, wf.shape[1]), np.float32)])
-        return mel, wf
+        wf = text.frame_features(vecs, words, n_frames, FPS)
+        return timeline.pad_speech(mel, wf, Fw, m.norm.silence_mel)
 
     def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:
         if not force:
@@ -224,11 +230,11 @@ class Pipeline:
                 raise GenerationError(f"state {f.state + 1} does not exist: each module has states 1-{mc.n_states}")
             if not f.end_s > f.start_s:
                 raise GenerationError(f"forced state range {f.start_s}-{f.end_s} s is empty")
-            a = max(0, int(np.ceil(f.start_s * audio.FPS - 1e-9)))
-            b = min(n_frames, int(np.ceil(f.end_s * audio.FPS - 1e-9)))
+            a, b = timeline.frame_span(f.start_s, f.end_s)
+            a, b = max(0, a), min(n_frames, b)
             if a >= n_frames:
                 raise GenerationError(f"forced state range starts at {f.start_s} s, after the speech ends "
-                                      f"({n_frames / audio.FPS:.2f} s)")
+                                      f"({timeline.duration_s(n_frames):.2f} s)")
             out[:, a:b, f.module] = f.state
         return out
 
@@ -241,13 +247,19 @@ class Pipeline:
             return None
         from cgvu.retarget import Retargeter, RetargetError, read_joint_map
 
-        path = Path(req.target_skeleton)
-        if not path.is_file():
-            raise GenerationError(f"target skeleton not found: {path}")
+        if isinstance(req.target_skeleton, bvh.Skeleton):
+            rig, name = req.target_skeleton, "the given skeleton"
+        else:
+            path = Path(req.target_skeleton)
+            if not path.is_file():
+                raise GenerationError(f"target skeleton not found: {path}")
+            rig, name = None, path.name
         try:
-            rig = bvh.read(path).skeleton
-            jm = read_joint_map(req.joint_map) if req.joint_map is not None else None
-            r = Retargeter(self.model.skeleton, rig, jm, target_name=path.name)
+            rig = rig if rig is not None else bvh.read(path).skeleton
+            jm = req.joint_map
+            if jm is not None and not isinstance(jm, dict):
+                jm = read_joint_map(jm)
+            r = Retargeter(self.model.skeleton, rig, jm, target_name=name)
         except RetargetError as e:
             raise GenerationError(str(e)) from None
         r.fit_floor(self.model.codec.root_mean)
@@ -271,15 +283,15 @@ class Pipeline:
         timings = {"load": self.load_s}
         say(0.02, "reading audio")
         t = time.perf_counter()
-        y, audio_report = audio.load_speech(req.audio, audio.SAMPLE_RATE)
+        y, audio_report = self._speech(req)
         dur = audio.duration_s(y)
-        min_s = mc.future_frames / audio.FPS
+        min_s = timeline.duration_s(mc.future_frames)
         if dur < min_s:
             raise GenerationError(f"the speech lasts {dur:.2f} s; give at least {min_s:.1f} s (the model's window)")
         if dur > MAX_DURATION_S:
             raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {MAX_DURATION_S:.0f} s "
                                   "(split longer recordings)")
-        n_frames = audio.n_frames(len(y))
+        n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
         t = time.perf_counter()
@@ -318,8 +330,8 @@ class Pipeline:
             positions.append(forward_kinematics(m.skeleton, root, rot))
             if retarget:
                 root, rot = retarget(root, rot)
-            if bvh_fps == audio.FPS:
-                motions.append(bvh.Motion(out_sk, pose_channels(out_sk, root, rot), 1.0 / audio.FPS, decimals=6))
+            if bvh_fps == FPS:
+                motions.append(bvh.Motion(out_sk, pose_channels(out_sk, root, rot), 1.0 / FPS, decimals=6))
             else:
                 motions.append(motion_at_rate(out_sk, root, rot, bvh_fps))
             del root, rot
@@ -335,22 +347,33 @@ class Pipeline:
                 log.warning("text check failed: %s", e)
                 wt.note += f"; the text was not checked against the speech ({e})"
             timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
-        return GenerationResult(samples, wt.words, wt.source, wt.note, audio.FPS, n_frames, n_frames / audio.FPS,
-                                int(req.seed), temperature, timings, Path(req.audio), m, list(req.force),
+        return GenerationResult(samples, wt.words, wt.source, wt.note, FPS, n_frames, timeline.duration_s(n_frames),
+                                int(req.seed), temperature, timings,
+                                None if isinstance(req.audio, np.ndarray) else Path(req.audio), m, list(req.force),
                                 bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report,
                                 retarget=None if retarget is None else {
-                                    "target_skeleton": Path(req.target_skeleton).name,
+                                    "target_skeleton": retarget.target_name,
                                     "convention": retarget.tgt.convention,
                                     "joints": retarget.target.n_joints,
-                                    "parts": retarget.tgt.describe()})
+                                    "parts": retarget.tgt.describe()},
+                                speech=y)
+
+    @staticmethod
+    def _speech(req: GenerationRequest) -> tuple[np.ndarray, audio.AudioReport]:
+        """The request's speech as mono float32 at 16 kHz, prepared (cgvu.speech.audio), and its report."""
+        if isinstance(req.audio, np.ndarray):
+            if not req.sample_rate:
+                raise GenerationError("speech given as an array needs its sample_rate (samples per second)")
+            return audio.prepare_speech(req.audio, int(req.sample_rate), audio.SAMPLE_RATE, source="the given speech")
+        return audio.load_speech(req.audio, audio.SAMPLE_RATE)
 
 
 def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fps: float) -> bvh.Motion:
     """A 20 fps pose (T, 3), (T, J, 3, 3) as a Motion at ``fps`` lasting as long (module docstring)."""
     from cgvu.skeleton import pose_to_motion, resample_pose
 
-    n_out = max(1, int(round(len(rot) * fps / audio.FPS)))
-    root, rot = resample_pose(root, rot, audio.FPS, fps, n_out=n_out)
+    n_out = max(1, int(round(len(rot) * fps / FPS)))
+    root, rot = resample_pose(root, rot, FPS, fps, n_out=n_out)
     return pose_to_motion(skeleton, root, rot, 1.0 / fps, decimals=6)
 
 
@@ -381,80 +404,14 @@ def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:
     return gumbel_noise((n_frames, mc.n_modules, mc.n_states), g)
 
 
-def write_outputs(result: GenerationResult, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
-    """Write BVH, states.npz, (renders) and result.json into ``out_dir``.
-
-    Everything is written into a temporary sibling folder first and moved into place at the end, so
-    a failure never leaves a half-written ``out_dir``. An existing ``out_dir`` must be empty or hold
-    a previous cgvu result (which is replaced)."""
-    say = progress or (lambda f, msg: None)
-    out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / "result.json").is_file():
-        raise FileExistsError(f"{out_dir} is not empty and holds no cgvu result; choose another --out")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{time.monotonic_ns()}"
-    tmp.mkdir()
-    try:
-        summary = result.summary()
-        t = time.perf_counter()
-        names = []
-        for k, s in enumerate(result.samples, 1):
-            name = f"sample_{k}.bvh"
-            bvh.write(s.motion, tmp / name, decimals=6)
-            names.append(name)
-        alpha = np.stack([s.alpha for s in result.samples])  # (S, M, T, K)
-        np.savez_compressed(tmp / "states.npz", alpha=alpha, fps=np.array(result.fps),
-                            words=np.array(json.dumps(summary["words"])))
-        summary["samples"] = names
-        summary["states"] = "states.npz"
-        result.timings_s["export"] = time.perf_counter() - t
-        if render:
-            say(0.6, "rendering")
-            t = time.perf_counter()
-            summary["renders"] = render_outputs(result, tmp, progress=say)
-            result.timings_s["render"] = time.perf_counter() - t
-        else:
-            result.timings_s["render"] = 0.0
-        summary["timings_s"] = {k: round(v, 4) for k, v in result.timings_s.items()}
-        (tmp / "result.json").write_text(json.dumps(summary, indent=2))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return summary
+# write_outputs, render_outputs and generate_to_dir live in cgvu.outputs (files are written there);
+# the names stay importable from here, as the README showed them before the outputs module existed.
+_MOVED_TO_OUTPUTS = ("write_outputs", "render_outputs", "generate_to_dir")
 
 
-def render_outputs(result: GenerationResult, folder: Path, progress=None) -> dict:
-    """Per-sample MP4s with the speech, a side-by-side MP4, the wrist-trajectory picture and the
-    state heatmaps, into ``folder``. Returns their file names."""
-    from cgvu.outputs import plots, render
+def __getattr__(name: str):
+    if name in _MOVED_TO_OUTPUTS:
+        from cgvu.outputs import write
 
-    say = progress or (lambda f, msg: None)
-    sk = result.model.skeleton
-    out = {"videos": [], "heatmaps": []}
-    S = len(result.samples)
-    say(0.6, f"rendering {S} sample video(s)")
-    names = [f"sample_{k}.mp4" for k in range(1, S + 1)]
-    render.render_samples([s.positions for s in result.samples], sk.parents, [folder / n for n in names],
-                          side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
-                          fps=result.fps, audio_path=result.audio_path)
-    out["videos"] = names
-    if S > 1:
-        out["side_by_side"] = "side_by_side.mp4"
-    say(0.9, "drawing state heatmaps")
-    for k, s in enumerate(result.samples, 1):
-        hm = f"states_sample_{k}.png"
-        plots.state_heatmaps(s.alpha, result.words, result.fps, folder / hm, title=f"state selection, sample {k}")
-        out["heatmaps"].append(hm)
-    plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), sk.names, folder / "wrists.png",
-                             title="wrist trajectories")
-    out["trajectories"] = "wrists.png"
-    return out
-
-
-def generate_to_dir(req: GenerationRequest, out_dir: str | os.PathLike, progress=None) -> dict:
-    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs)."""
-    result = Pipeline(req.checkpoint).generate(req, progress)
-    return write_outputs(result, out_dir, render=req.render, progress=progress)
+        return getattr(write, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -316,7 +316,7 @@ class Retargeter:
                  source_floor: np.ndarray | None = None, target_name: str = "rig"):
         self.src = map_joints(source, source="the model's skeleton")
         self.tgt = map_joints(target, joint_map, source=target_name)
-        self.source, self.target = source, target
+        self.source, self.target, self.target_name = source, target, target_name
         Bs, Bt = body_frame(self.src), body_frame(self.tgt)
         self.M = Bt @ Bs.T  # source world -> target world
         self.up_s, self.up_t = Bs[:, 1], Bt[:, 1]

@@ -47,6 +47,7 @@ from cgvu.features import FeatureSet, preprocess
 from cgvu.io import atomic_path
 from cgvu.model import Discriminator, Generator
 from cgvu.representation import pose_dim
+from cgvu.timeline import pad_speech, speech_padding
 
 log = logging.getLogger(__name__)
 
@@ -100,14 +101,14 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
     audio, words, pose, a0, p0, ws, wt = [], [], [], [], [], [], []
     na = npose = 0
     for k, s in enumerate(seqs):
-        mel = fs.norm.mel(s.mel)
-        audio.append(np.concatenate([mel, np.repeat(sil[None], Fw - 1, 0)]))
-        words.append(np.concatenate([s.word_feats, np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)]))
+        mel, wf = pad_speech(fs.norm.mel(s.mel), s.word_feats, Fw, sil)
+        audio.append(mel)
+        words.append(wf)
         pn = fs.norm.pose(s.pose)
         pose.append(np.concatenate([np.repeat(pn[:1], P, 0), pn]))
         a0.append(na)
         p0.append(npose)
-        na += s.n_frames + Fw - 1
+        na += s.n_frames + speech_padding(Fw)
         npose += s.n_frames + P
         n_win = s.n_frames - L + 1
         ws.append(np.full(n_win, k))

@@ -18,12 +18,13 @@ fi
 
 PY=${PYTHON:-python3}
 [[ -x .venv/bin/python ]] || "$PY" -m venv .venv
-stamp=.venv/.cgvu-setup-$(cat requirements.txt pyproject.toml | sha1sum | cut -c1-12)
+stamp=.venv/.cgvu-setup-$(cat constraints.txt pyproject.toml | sha1sum | cut -c1-12)
 if [[ ! -f $stamp ]]; then
   .venv/bin/pip install -q --upgrade pip
-  .venv/bin/pip install -q torch==2.13.0
-  .venv/bin/pip install -q -r requirements.txt
-  .venv/bin/pip install -q --no-deps -e .
+  # torch first (the CPU wheel, ../shared/docs/STACK.md), then the package with the app and test
+  # extras; every version as constraints.txt holds it (what the tests passed with)
+  .venv/bin/pip install -q -c constraints.txt torch==2.13.0
+  .venv/bin/pip install -q -c constraints.txt -e ".[app,test]"
   rm -f .venv/.cgvu-setup-*
   touch "$stamp"
 fi

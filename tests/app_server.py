@@ -16,9 +16,9 @@ def free_port() -> int:
 def launched_app(base: Path, checkpoint: Path):
     """The app with its models, data root and outputs under ``base``; yields (url, demo)."""
     import app as app_module
-    from cgvu import app_support as sup
+    from cgvu.app.settings import AppSettings
 
-    settings = sup.AppSettings.from_env(checkpoint=checkpoint, models_dir=base / "models", data_root=base / "data",
+    settings = AppSettings.from_env(checkpoint=checkpoint, models_dir=base / "models", data_root=base / "data",
                                         work_dir=base / "work")
     demo = app_module.build_app(settings)
     port = free_port()

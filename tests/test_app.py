@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cgvu import timeline
 from cgvu.config import preset
 
 # Module-level app: never let it scan the repository's runs/ or data/ during tests.
@@ -23,8 +24,9 @@ os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-
 import gradio as gr  # noqa: E402
 
 import app as app_module  # noqa: E402
-from cgvu import app_support as sup  # noqa: E402
 from cgvu import bvh, checkpoint, paths  # noqa: E402
+from cgvu.app import inputs, jobs, registry, safety, workdir  # noqa: E402
+from cgvu.app.settings import AppError, AppSettings, limit_malloc_arenas, warm_up  # noqa: E402
 from cgvu.speech import audio  # noqa: E402
 
 EXAMPLE = paths.ASSETS / "examples" / "stop_here.wav"
@@ -43,7 +45,7 @@ def env(tmp_path_factory, tiny_model, tiny_corpus):
     base = tmp_path_factory.mktemp("app")
     data = base / "data"
     shutil.copytree(tiny_corpus, data / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
-    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=data,
+    settings = AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=data,
                                         work_dir=base / "work")
     return app_module.CgvuApp(settings)
 
@@ -51,7 +53,7 @@ def env(tmp_path_factory, tiny_model, tiny_corpus):
 @pytest.fixture
 def gen_args(speech_clip):
     wav, text = speech_clip
-    return dict(audio=str(wav), text=text, transcript=None, model=sup.DEFAULT_LABEL, seed=3, samples=2,
+    return dict(audio=str(wav), text=text, transcript=None, model=registry.DEFAULT_LABEL, seed=3, samples=2,
                 temperature=0.5)
 
 
@@ -71,7 +73,7 @@ def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip)
     middle = outputs(ys[1])
     assert all(middle["heatmaps"][:2]) and list(middle["videos"]) == [None] * 8
     assert [r["visible"] for r in first["rows"]] == [True, True] + [False] * 6
-    n = audio.n_frames(len(audio.load(speech_clip[0])))
+    n = timeline.n_frames(len(audio.load(speech_clip[0])), audio.SAMPLE_RATE)
     assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
     for p in last["bvh"]:
         assert bvh.read(p).n_frames == n
@@ -129,8 +131,8 @@ def test_a_textgrid_transcript_gives_given_words(env, gen_args, tiny_corpus, tmp
 
 
 def test_without_any_model_generation_says_so(tmp_path, gen_args, monkeypatch):
-    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
-    none = app_module.CgvuApp(sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m",
+    monkeypatch.setattr(paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
+    none = app_module.CgvuApp(AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m",
                                                         data_root=tmp_path / "d", work_dir=tmp_path / "w"))
     assert none.model_labels() == []
     with pytest.raises(gr.Error, match="no model is available"):
@@ -139,13 +141,13 @@ def test_without_any_model_generation_says_so(tmp_path, gen_args, monkeypatch):
 
 
 def test_warm_up_loads_what_the_first_request_needs(env):
-    assert sup.warm_up(env.settings.checkpoint) > 0
+    assert warm_up(env.settings.checkpoint) > 0
 
 
 def test_malloc_arenas_can_be_capped():
     import platform
 
-    assert sup.limit_malloc_arenas(2) is (platform.libc_ver()[0] == "glibc")
+    assert limit_malloc_arenas(2) is (platform.libc_ver()[0] == "glibc")
 
 
 def test_new_seed_is_a_valid_seed(env):
@@ -195,7 +197,7 @@ def test_bad_input_is_a_readable_error(env, gen_args, bad_files, change, message
 
 
 def test_too_long_speech_is_refused_and_the_app_stays_usable(env, gen_args):
-    strict = app_module.CgvuApp(sup.AppSettings.from_env(**{**env.settings.__dict__, "max_speech_s": 3.0}))
+    strict = app_module.CgvuApp(AppSettings.from_env(**{**env.settings.__dict__, "max_speech_s": 3.0}))
     with pytest.raises(gr.Error, match="at most 3 s"):
         drain(strict.generate(**gen_args, render=False))
     assert outputs(drain(env.generate(**gen_args, render=False))[-1])["bvh"]
@@ -205,7 +207,7 @@ def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
     results = {}
 
     def one(seed):
-        results[seed] = outputs(drain(env.generate(str(speech_clip[0]), speech_clip[1], None, sup.DEFAULT_LABEL,
+        results[seed] = outputs(drain(env.generate(str(speech_clip[0]), speech_clip[1], None, registry.DEFAULT_LABEL,
                                                    seed, 1, 0.5, render=False))[-1])
 
     threads = [threading.Thread(target=one, args=(s,)) for s in (11, 12, 13)]
@@ -221,7 +223,7 @@ def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
 
 # ---------------------------------------------------------------------------------------------- steering
 def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
-    video, h0, h1, forced_bvh, note = env.steer(gen_args["audio"], gen_args["text"], None, sup.DEFAULT_LABEL, 3,
+    video, h0, h1, forced_bvh, note = env.steer(gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 3,
                                                 0.5, "2", "3", 1.0, 3.0)
     assert Path(video).stat().st_size > 1000 and Path(h0).is_file() and Path(h1).is_file() and h0 != h1
     forced = bvh.read(forced_bvh)
@@ -246,15 +248,15 @@ def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
 ])
 def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, message):
     with pytest.raises(gr.Error, match=message):
-        env.steer(gen_args["audio"], gen_args["text"], None, sup.DEFAULT_LABEL, 0, 0.5, module, state, a, b)
+        env.steer(gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 0, 0.5, module, state, a, b)
 
 
 def test_model_info_gives_the_steering_choices(env):
-    mods, states, note, temp = env.model_info(sup.DEFAULT_LABEL)
+    mods, states, note, temp = env.model_info(registry.DEFAULT_LABEL)
     assert mods["choices"][0] in ("1", ("1", "1")) and len(mods["choices"]) == 5 and len(states["choices"]) == 5
     assert temp["value"] == 0.5 and "Gumbel" in temp["info"]  # the env's tiny model samples as the paper
     cfg = preset("default").model
-    assert "varied" in sup.temperature_info(cfg, 0.5) and "no states" in sup.temperature_info(preset("fc_sine").model, 0.5)
+    assert "varied" in inputs.temperature_info(cfg, 0.5) and "no states" in inputs.temperature_info(preset("fc_sine").model, 0.5)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -262,25 +264,25 @@ def test_model_info_gives_the_steering_choices(env):
                                   "The café on Zorblax street opened in 1999",
                                   "no no no that is not what I said at all", "hello", "!!!", ""])
 def test_english_text_passes(text):
-    sup.check_english(text)
+    inputs.check_english(text)
 
 
 @pytest.mark.parametrize("text", ["El perro come la comida en la casa grande", "Questo è il mio amico che abita a Roma",
                                   "Eu gosto muito de café com leite", "Het is vandaag mooi weer in Amsterdam",
                                   "こんにちは、元気ですか", "مرحبا كيف حالك"])
 def test_other_languages_are_refused(text):
-    with pytest.raises(sup.AppError):
-        sup.check_english(text)
+    with pytest.raises(AppError):
+        inputs.check_english(text)
 
 
 def test_request_folders_are_fresh_and_old_ones_are_cleaned_up(tmp_path):
-    s = sup.AppSettings.from_env(checkpoint=tmp_path / "none.pt", models_dir=tmp_path / "m", data_root=tmp_path / "d",
+    s = AppSettings.from_env(checkpoint=tmp_path / "none.pt", models_dir=tmp_path / "m", data_root=tmp_path / "d",
                                  work_dir=tmp_path / "w", output_max_age_s=60)
-    a, b = sup.new_request_dir(s), sup.new_request_dir(s)
+    a, b = workdir.new_request_dir(s), workdir.new_request_dir(s)
     assert a != b and a.parent == b.parent == tmp_path / "w" / "outputs"
     old = time.time() - 120
     os.utime(a, (old, old))
-    c = sup.new_request_dir(s)
+    c = workdir.new_request_dir(s)
     assert not a.exists() and b.exists() and c.exists()
 
 
@@ -290,30 +292,30 @@ def test_model_registry(tmp_path, tiny_model, monkeypatch):
     shutil.copyfile(tiny_model, paper)
     card = paper.parent / "PAPER_MODEL_CARD.md"
     card.write_text("# paper card")
-    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", paper)
-    monkeypatch.setattr(sup.paths, "MODEL_CARDS", {paper: card})
+    monkeypatch.setattr(paths, "PAPER_CHECKPOINT", paper)
+    monkeypatch.setattr(paths, "MODEL_CARDS", {paper: card})
     models = tmp_path / "models"
     for rel in ("run-a/model.pt", "group/run-b/model.pt", ".run-c.partial/model.pt", "loose.pt", "run-a/checkpoint.pt"):
         (models / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(tiny_model, models / rel)
-    s = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=models, data_root=tmp_path, work_dir=tmp_path / "w")
-    labels = [e.label for e in sup.list_models(s)]
-    assert labels[:2] == [sup.DEFAULT_LABEL, sup.PAPER_LABEL]
+    s = AppSettings.from_env(checkpoint=tiny_model, models_dir=models, data_root=tmp_path, work_dir=tmp_path / "w")
+    labels = [e.label for e in registry.list_models(s)]
+    assert labels[:2] == [registry.DEFAULT_LABEL, registry.PAPER_LABEL]
     assert sorted(labels[2:]) == ["group/run-b", "loose.pt", "run-a"]
-    assert sup.model_path(s, "run-a") == models / "run-a" / "model.pt"
-    assert sup.model_path(s, sup.PAPER_LABEL) == paper
-    assert sup.model_card_path(paper) == card  # each shipped model has its own card
-    assert sup.model_card_path(models / "run-a" / "model.pt") is None
+    assert registry.model_path(s, "run-a") == models / "run-a" / "model.pt"
+    assert registry.model_path(s, registry.PAPER_LABEL) == paper
+    assert registry.model_card_path(paper) == card  # each shipped model has its own card
+    assert registry.model_card_path(models / "run-a" / "model.pt") is None
     card.unlink()
-    assert sup.model_card_path(paper) is None  # never another model's card
+    assert registry.model_card_path(paper) is None  # never another model's card
     for bad in ("/etc/passwd", "../x", ".run-c.partial", str(tiny_model)):
-        with pytest.raises(sup.AppError, match="unknown model"):
-            sup.model_path(s, bad)
-    monkeypatch.setattr(sup.paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
-    none = sup.AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty",
+        with pytest.raises(AppError, match="unknown model"):
+            registry.model_path(s, bad)
+    monkeypatch.setattr(paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
+    none = AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty",
                                     data_root=tmp_path, work_dir=tmp_path / "w")
-    with pytest.raises(sup.AppError, match="no model is available"):
-        sup.model_path(none, None)
+    with pytest.raises(AppError, match="no model is available"):
+        registry.model_path(none, None)
 
 
 def test_paths_under_the_data_root_never_escape(tmp_path):
@@ -326,17 +328,17 @@ def test_paths_under_the_data_root_never_escape(tmp_path):
     (root / "link_out").symlink_to(outside)
     (root / "inner").mkdir()
     (root / "inner" / "link_in").symlink_to(root / "corpus")
-    assert sup.resolve_in_root(root, "corpus") == (root / "corpus").resolve()
-    assert sup.resolve_in_root(root, "inner") == (root / "inner").resolve()  # a link inside the root is fine
+    assert safety.resolve_in_root(root, "corpus") == (root / "corpus").resolve()
+    assert safety.resolve_in_root(root, "inner") == (root / "inner").resolve()  # a link inside the root is fine
     for bad in ("..", "../outside", str(outside), "link_out", "corpus/../../outside", "/etc"):
-        with pytest.raises(sup.AppError, match="outside the data root"):
-            sup.resolve_in_root(root, bad)
-    with pytest.raises(sup.AppError, match="no corpus folder"):
-        sup.resolve_in_root(root, "missing", "corpus folder")
+        with pytest.raises(AppError, match="outside the data root"):
+            safety.resolve_in_root(root, bad)
+    with pytest.raises(AppError, match="no corpus folder"):
+        safety.resolve_in_root(root, "missing", "corpus folder")
     (root / "corpus" / "Audio" / "a.wav").symlink_to(outside / "secret.wav")
-    with pytest.raises(sup.AppError, match="link to outside"):
-        sup.resolve_in_root(root, "corpus")
-    assert sup.list_corpora(root) == ["corpus", "inner/link_in"]  # link_out is not offered
+    with pytest.raises(AppError, match="link to outside"):
+        safety.resolve_in_root(root, "corpus")
+    assert safety.list_corpora(root) == ["corpus", "inner/link_in"]  # link_out is not offered
 
 
 def _zip(path: Path, members: list[tuple], symlink: str | None = None) -> Path:
@@ -364,8 +366,8 @@ def test_unsafe_zips_are_refused_and_leave_nothing(tmp_path, members, symlink, m
     z = _zip(tmp_path / "c.zip", members, symlink)
     dest = tmp_path / "out" / "c"
     dest.parent.mkdir()
-    with pytest.raises(sup.AppError, match=message):
-        sup.extract_zip(z, dest, max_bytes=4000, max_files=10)
+    with pytest.raises(AppError, match=message):
+        safety.extract_zip(z, dest, max_bytes=4000, max_files=10)
     assert list(dest.parent.iterdir()) == [] and not (tmp_path / "evil.txt").exists()
 
 
@@ -380,8 +382,8 @@ def test_a_lying_zip_header_does_not_help(tmp_path, monkeypatch):
         return infos
 
     monkeypatch.setattr(zipfile.ZipFile, "infolist", lying)
-    with pytest.raises(sup.AppError):
-        sup.extract_zip(z, tmp_path / "out", max_bytes=4000, max_files=10)
+    with pytest.raises(AppError):
+        safety.extract_zip(z, tmp_path / "out", max_bytes=4000, max_files=10)
     assert not (tmp_path / "out").exists()
 
 
@@ -389,31 +391,31 @@ def test_a_corpus_zip_extracts_to_its_corpus(tmp_path, tiny_corpus):
     src = tmp_path / "zipme"
     shutil.copytree(tiny_corpus, src / "mycorpus", ignore=shutil.ignore_patterns(".cgvu_cache"))
     z = shutil.make_archive(str(tmp_path / "corpus"), "zip", src)
-    dest = sup.extract_zip(Path(z), tmp_path / "x", 1 << 30, 1000)
-    corpus = sup.corpus_in(dest)
-    assert corpus == dest / "mycorpus" and "8 recordings" in sup.check_corpus(corpus)
-    with pytest.raises(sup.AppError, match="GENEA-layout"):
-        sup.corpus_in(tmp_path / "zipme" / "mycorpus" / "Audio")
+    dest = safety.extract_zip(Path(z), tmp_path / "x", 1 << 30, 1000)
+    corpus = safety.corpus_in(dest)
+    assert corpus == dest / "mycorpus" and "8 recordings" in safety.check_corpus(corpus)
+    with pytest.raises(AppError, match="GENEA-layout"):
+        safety.corpus_in(tmp_path / "zipme" / "mycorpus" / "Audio")
 
 
 def test_training_settings_become_a_config():
-    cfg = sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, False, False, 64, 7, 12)
+    cfg = jobs.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, False, False, 64, 7, 12)
     assert (cfg.train.epochs, cfg.train.batch_size, cfg.train.lr_g, cfg.train.lr_d, cfg.train.seed) == (3, 32, 1e-4, 2e-5, 5)
     assert (cfg.model.activation, cfg.model.use_states, cfg.model.residual, cfg.train.use_gan) == ("relu", False, False, False)
     assert (cfg.model.hidden, cfg.train.steps_per_epoch, cfg.train.rollout) == (64, 7, 12)
-    paper = sup.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True, configuration="paper")
-    default = sup.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True)
+    paper = jobs.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True, configuration="paper")
+    default = jobs.training_config(3, 32, 1e-4, 2e-5, 5, "sine", True, True, True)
     assert paper.train.entropy == "per_alpha" and paper.model.noise_hold == 1  # the paper as printed
     assert default.model == preset("default").model  # the Train tab's default is the shipped recipe
-    cfg = sup.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu")
+    cfg = jobs.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu")
     assert cfg.model.activation == "relu"
     for bad, msg in [(dict(epochs=0), "epochs"), (dict(batch_size=2.5), "batch size"), (dict(lr_g=0), "learning rate"),
                      (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10"),
                      (dict(configuration="mine"), "configuration")]:
         args = dict(epochs=1, batch_size=8, lr_g=1e-4, lr_d=1e-5, seed=0, activation="sine", use_states=True,
                     residual=True, use_gan=True, rollout=20)
-        with pytest.raises(sup.AppError, match=msg):
-            sup.training_config(**{**args, **bad})
+        with pytest.raises(AppError, match=msg):
+            jobs.training_config(**{**args, **bad})
 
 
 # ---------------------------------------------------------------------------------------------- training
@@ -435,16 +437,16 @@ def test_training_runs_in_the_background_one_at_a_time_and_the_model_appears(env
     assert "tiny-" in status
     with pytest.raises(gr.Error, match="already running"):
         _start(env)
-    polled = env.poll(-1, before, sup.DEFAULT_LABEL)
+    polled = env.poll(-1, before, registry.DEFAULT_LABEL)
     assert "tiny-" in polled[0]
     st = _wait(env)
     assert st.phase == "finished" and st.epoch == 2 and len(st.rows) == 2 and st.steps_per_epoch == 3
-    status, plot, table, picker, start_btn, stop_btn, version, labels = env.poll(polled[6], before, sup.DEFAULT_LABEL)
+    status, plot, table, picker, start_btn, stop_btn, version, labels = env.poll(polled[6], before, registry.DEFAULT_LABEL)
     assert "finished 2 epochs" in status and Path(plot).is_file() and len(table) == 2
     new = [lab for lab in labels if lab not in before]
     assert len(new) == 1 and new[0].startswith("tiny-") and new[0] in picker["choices"]
     assert start_btn["interactive"] is True and stop_btn["interactive"] is False
-    m = checkpoint.load(sup.model_path(env.settings, new[0]))
+    m = checkpoint.load(registry.model_path(env.settings, new[0]))
     assert m.info["epochs_trained"] == 2 and m.config.model.hidden == 32
     out = outputs(drain(env.generate(**{**gen_args, "model": new[0]}, render=False))[-1])
     assert out["summary"]["checkpoint"].endswith("model.pt") and new[0] in out["summary"]["checkpoint"]
@@ -453,7 +455,7 @@ def test_training_runs_in_the_background_one_at_a_time_and_the_model_appears(env
 def test_a_repeat_poll_sends_nothing(env):
     st = env.trainer.snapshot()
     labels = env.model_labels()
-    assert all(x == gr.skip() for x in env.poll(st.version, labels, sup.DEFAULT_LABEL))
+    assert all(x == gr.skip() for x in env.poll(st.version, labels, registry.DEFAULT_LABEL))
 
 
 def test_stop_keeps_the_last_finished_epoch(env):
@@ -521,17 +523,17 @@ def test_training_from_a_seg_folder_builds_the_corpus_first(env, seg_dir):
     shutil.copyfile(seg_dir / "SeG_list.xlsx", seg / "SeG_list.xlsx")
     for name in ("ARMS_AKIMBO-1.bvh", "ARMS_AKIMBO-2.bvh", "ARMS_AKIMBO-3.bvh"):
         shutil.copyfile(seg_dir / "bvh" / name, seg / "bvh" / name)
-    assert "seg_small" in sup.list_seg_folders(env.settings.data_root)
+    assert "seg_small" in safety.list_seg_folders(env.settings.data_root)
     _start(env, source=app_module.SOURCES[2], seg_folder="seg_small", epochs=1, run_name="fromseg")
     st = _wait(env, timeout=600)
     assert st.phase == "finished", st.message
     built = env.settings.data_root / "seg_small_corpus"
-    assert (built / "build_report.json").is_file() and sup.is_corpus_folder(built)
+    assert (built / "build_report.json").is_file() and safety.is_corpus_folder(built)
 
 
 # ---------------------------------------------------------------------------------------------- model card
 def test_model_card_from_the_checkpoint_and_a_card_file(env, tmp_path, tiny_model):
-    md, curve, figures = env.card(sup.DEFAULT_LABEL)
+    md, curve, figures = env.card(registry.DEFAULT_LABEL)
     assert "Training data" in md and "model.hidden" in md and "License" in md and "Decisions where" in md
     assert "batch-mean" in md  # the decisions of cgvu.train, for a model without a card file
     assert Path(curve).is_file() and figures == {"__type__": "update", "value": [], "visible": False}

@@ -118,6 +118,7 @@ def download_bvh(page, name: str, dest: Path):
 
 
 def test_generate_see_videos_and_heatmaps_download_a_bvh(page, speech_clip, tmp_path):
+    from cgvu import timeline
     from cgvu.speech import audio
 
     wav, text = speech_clip
@@ -134,7 +135,7 @@ def test_generate_see_videos_and_heatmaps_download_a_bvh(page, speech_clip, tmp_
     assert sbs["w"] > sbs["h"]  # two views next to each other
     image_ready(page, "#wrists")
     page.locator("#zip-file a[download='cgvu_result.zip']").wait_for()
-    n = audio.n_frames(len(audio.load(wav)))
+    n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
     motion = download_bvh(page, "sample_2.bvh", tmp_path)
     assert motion.n_frames == n and abs(motion.frame_time - 0.05) < 1e-9
     words = page.locator("text=aligned").first
@@ -166,8 +167,8 @@ def test_force_a_state_and_see_a_different_sample(page, speech_clip, tmp_path):
 
 def test_train_a_tiny_model_watch_it_and_generate_with_it(page, server, speech_clip, tmp_path):
     from app import SOURCES
-    from cgvu import app_support as sup
     from cgvu import checkpoint
+    from cgvu.app import registry
 
     page.get_by_role("tab", name="Train").click()
     page.get_by_label(SOURCES[1]).check()  # the zip upload replaces the folder picker ...
@@ -203,7 +204,7 @@ def test_train_a_tiny_model_watch_it_and_generate_with_it(page, server, speech_c
     app = server[1].cgvu
     newest = max((app.settings.work_dir / "outputs").glob("*-gen-*/result/result.json"), key=lambda p: p.stat().st_mtime)
     used = json.loads(newest.read_text())["checkpoint"]
-    assert used == str(sup.model_path(app.settings, name)) and name in used
+    assert used == str(registry.model_path(app.settings, name)) and name in used
     assert checkpoint.load(used).config.model.hidden == 32
     page.get_by_role("tab", name="Model").click()
     page.locator("#model-card").get_by_text(name).first.wait_for()

@@ -15,7 +15,7 @@ import pytest
 os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
 os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
 
-from cgvu import bvh, paths  # noqa: E402
+from cgvu import bvh, paths, timeline  # noqa: E402
 from cgvu.speech import audio  # noqa: E402
 from tests.app_server import free_port, launched_app  # noqa: E402
 
@@ -58,7 +58,7 @@ def test_generate_returns_the_bvh_files(url, speech_clip):
     out = call_generate(client(url), wav, text, seed=2, samples=2, render=True)
     bvhs, zip_path, summary = out[0], out[1], out[2]
     assert [Path(p).name for p in bvhs] == ["sample_1.bvh", "sample_2.bvh"]
-    n = audio.n_frames(len(audio.load(wav)))
+    n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
     assert all(bvh.read(p).n_frames == n for p in bvhs)
     assert summary["seed"] == 2 and summary["n_frames"] == n and summary["words_source"] == "aligned"
     assert Path(out[8]).suffix == ".mp4" and Path(out[16]).suffix == ".png"  # sample 1's video and heatmap
@@ -73,7 +73,7 @@ def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
     out = client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
                               samples=1, temperature=0.5, render=False, bvh_fps=30, api_name="/generate")
     m = bvh.read(out[0][0])
-    n = audio.n_frames(len(audio.load(wav)))
+    n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
     assert m.fps == pytest.approx(30, rel=1e-4) and m.n_frames == round(n * 1.5)
     assert out[2]["bvh_fps"] == 30 and out[2]["n_frames"] == n
 
@@ -159,7 +159,7 @@ def test_three_clients_at_once_each_get_their_own_result(url):
     contents = set()
     for wav, text, seed in jobs:
         bvhs, zip_path, summary = results[seed][:3]
-        n = audio.n_frames(len(audio.load(wav)))
+        n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
         assert summary["seed"] == seed and summary["n_frames"] == n
         assert [w["word"] for w in summary["words"]][:3] == text.replace(",", "").split()[:3]
         for p in bvhs:
@@ -168,7 +168,7 @@ def test_three_clients_at_once_each_get_their_own_result(url):
         with zipfile.ZipFile(zip_path) as z:
             inside = json.loads(z.read("result.json"))
         assert inside["seed"] == seed and inside["n_frames"] == n
-    assert len({audio.n_frames(len(audio.load(w))) for w, _, _ in jobs}) == 3  # the clips differ in length
+    assert len({timeline.n_frames(len(audio.load(w)), audio.SAMPLE_RATE) for w, _, _ in jobs}) == 3  # the clips differ in length
     assert len(contents) == 6  # 3 requests x 2 samples, all different files
 
 
@@ -190,9 +190,9 @@ def test_uploads_over_the_limit_are_refused(tmp_path, tiny_model):
     import urllib.request
 
     import app as app_module
-    from cgvu import app_support as sup
+    from cgvu.app.settings import AppSettings
 
-    settings = sup.AppSettings.from_env(checkpoint=tiny_model, models_dir=tmp_path / "m", data_root=tmp_path / "d",
+    settings = AppSettings.from_env(checkpoint=tiny_model, models_dir=tmp_path / "m", data_root=tmp_path / "d",
                                         work_dir=tmp_path / "w", max_upload_mb=1)
     demo = app_module.build_app(settings)
     port = free_port()

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import cgvu.features as features
+from cgvu import timeline
 from cgvu.features import preprocess
 from cgvu.representation import pose_dim
 from cgvu.speech import audio, text
@@ -19,7 +20,7 @@ def test_feature_shapes_and_frame_alignment(tiny_corpus, tiny_features):
         assert s.mel.shape == (T, 27) and s.word_feats.shape == (T, 32) and s.pose.shape == (T, pose_dim(fs.skeleton))
         if s.phase == 0:
             y = audio.load(tiny_corpus / "Audio" / f"{s.stem}.wav")
-            assert T <= audio.n_frames(len(y)) and T >= audio.n_frames(len(y)) - 1
+            assert T <= timeline.n_frames(len(y), audio.SAMPLE_RATE) and T >= timeline.n_frames(len(y), audio.SAMPLE_RATE) - 1
         words = read_genea_json(tiny_corpus / "Transcripts" / f"{s.stem}.json")
         uncovered = frame_word_index(words, T) < 0
         assert np.all(s.word_feats[uncovered] == 0) and np.all(np.abs(s.word_feats[~uncovered]).sum(1) > 0)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from cgvu import bvh
+from cgvu import bvh, timeline
 from cgvu.checkpoint import CheckpointError
 from cgvu.pipeline import ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir, parse_force_state, smooth
 from cgvu.skeleton import motion_positions
@@ -26,7 +26,7 @@ def test_outputs_files_keys_and_lengths(speech_clip, tiny_model, tmp_path):
         assert key in res["timings_s"], key
     assert res == summary
     y = audio.load(speech_clip[0])
-    assert res["fps"] == 20 and res["n_frames"] == audio.n_frames(len(y))
+    assert res["fps"] == 20 and res["n_frames"] == timeline.n_frames(len(y), audio.SAMPLE_RATE)
     assert res["samples"] == ["sample_1.bvh", "sample_2.bvh", "sample_3.bvh"]
     assert res["words_source"] == "aligned" and [w["word"] for w in res["words"]] == speech_clip[1].split()
     from cgvu.checkpoint import load

@@ -94,7 +94,7 @@ from cgvu.io import atomic_write_text
 from cgvu.speech.audio import SAMPLE_RATE, write_wav
 from cgvu.speech.words import Word, write_genea_json
 
-FPS = 60  # SeG takes and GENEA 2020 training motion
+SEG_FPS = 60  # SeG takes and GENEA 2020 training motion
 HEADER_ROW = 3  # 1-based row of the sheet's header; data rows follow
 SHEET_COLUMNS = ("Semantics-Aware Index", "Copyright Source", "Label", "Description", "Contextual Meaning",
                  "Example")
@@ -326,8 +326,8 @@ def active_part(motion: bvh.Motion) -> tuple[int, int]:
 
 def load_take(path: Path, row: SheetRow) -> Take:
     m = bvh.read(path)
-    if abs(m.fps - FPS) > 0.01:
-        raise ValueError(f"{path}: {m.fps:.3f} fps, expected {FPS}")
+    if abs(m.fps - SEG_FPS) > 0.01:
+        raise ValueError(f"{path}: {m.fps:.3f} fps, expected {SEG_FPS}")
     return Take(path.name, row, parse_take_name(path.name)[1], m, active_part(m))
 
 
@@ -383,12 +383,12 @@ class Segment:
 
 def place_speech(n_take_frames: int, active: tuple[int, int], speech_s: float) -> tuple[int, int, float]:
     """-> (pad_before, pad_after, speech start in the padded segment, s). Module docstring: timing."""
-    take_s = n_take_frames / FPS
-    centre = (active[0] + active[1] + 1) / 2 / FPS  # the active part's centre, s into the take
-    extra = max(0, math.ceil((speech_s - take_s) * FPS - 1e-9))
-    before = int(np.clip(round((speech_s / 2 - centre) * FPS), 0, extra))
-    seg_s = (n_take_frames + extra) / FPS
-    start = float(np.clip(before / FPS + centre - speech_s / 2, 0.0, max(0.0, seg_s - speech_s)))
+    take_s = n_take_frames / SEG_FPS
+    centre = (active[0] + active[1] + 1) / 2 / SEG_FPS  # the active part's centre, s into the take
+    extra = max(0, math.ceil((speech_s - take_s) * SEG_FPS - 1e-9))
+    before = int(np.clip(round((speech_s / 2 - centre) * SEG_FPS), 0, extra))
+    seg_s = (n_take_frames + extra) / SEG_FPS
+    start = float(np.clip(before / SEG_FPS + centre - speech_s / 2, 0.0, max(0.0, seg_s - speech_s)))
     return before, extra - before, start
 
 
@@ -456,7 +456,7 @@ def chunk_recordings(segments: list[Segment], pauses_s: list[float], recording_s
     cur: list[int] = []
     cur_s = 0.0
     for i, seg in enumerate(segments):
-        d = seg.n_frames / FPS
+        d = seg.n_frames / SEG_FPS
         if cur and cur_s + pauses_s[i] + d / 2 > recording_s:
             groups.append(cur)
             cur, cur_s = [], 0.0
@@ -484,7 +484,7 @@ def render_recording(rec: RecordingPlan, sk: bvh.Skeleton) -> tuple[bvh.Motion, 
         vals = _segment_values(seg).copy()
         vals[:, hcols] += running - vals[0, hcols]
         if k:
-            n_gap = int(round(rec.pauses_s[k] * FPS))
+            n_gap = int(round(rec.pauses_s[k] * SEG_FPS))
             gap = transition(prev_last, vals[0], n_gap, sk)
             blocks.append(gap)
             frame += n_gap
@@ -495,11 +495,11 @@ def render_recording(rec: RecordingPlan, sk: bvh.Skeleton) -> tuple[bvh.Motion, 
         prev_last = vals[-1]
     values = np.concatenate(blocks)
     rec.start_frames, rec.n_frames = starts, len(values)
-    n_samples = int(round(len(values) / FPS * SAMPLE_RATE))
+    n_samples = int(round(len(values) / SEG_FPS * SAMPLE_RATE))
     y = np.zeros(n_samples, dtype=np.float32)
     words: list[Word] = []
     for seg, f0 in zip(rec.segments, starts):
-        a = int(round((f0 / FPS + seg.speech_offset_s) * SAMPLE_RATE))
+        a = int(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE))
         clip = seg.audio[: max(0, n_samples - a)]
         y[a:a + len(clip)] = clip
         off = a / SAMPLE_RATE
@@ -643,7 +643,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             if not ordered:
                 continue
             pauses = np.random.default_rng([seed, split_ids[split], 1000]).uniform(*PAUSE_RANGE_S, len(ordered))
-            pauses = np.round(pauses * FPS) / FPS  # whole frames
+            pauses = np.round(pauses * SEG_FPS) / SEG_FPS  # whole frames
             pauses[0] = 0.0
             for g in chunk_recordings(ordered, list(pauses), recording_s):
                 recordings.append(RecordingPlan("", split, [ordered[i] for i in g],
@@ -667,20 +667,20 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             write_wav(tmp / "Audio" / f"{rec.stem}.wav", y, SAMPLE_RATE)
             bvh.write(motion, tmp / "Motion" / f"{rec.stem}.bvh")
             write_genea_json(tmp / "Transcripts" / f"{rec.stem}.json", words)
-            max_mismatch = max(max_mismatch, abs(motion.n_frames / FPS - len(y) / SAMPLE_RATE))
+            max_mismatch = max(max_mismatch, abs(motion.n_frames / SEG_FPS - len(y) / SAMPLE_RATE))
             for k, (seg, f0) in enumerate(zip(rec.segments, rec.start_frames)):
-                t_take = (f0 + seg.pad_before) / FPS
-                sp0 = round(round((f0 / FPS + seg.speech_offset_s) * SAMPLE_RATE) / SAMPLE_RATE, 4)
+                t_take = (f0 + seg.pad_before) / SEG_FPS
+                sp0 = round(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE) / SAMPLE_RATE, 4)
                 manifest.append({
                     "recording": rec.stem, "split": rec.split, "pass": seg.pass_index,
-                    "start_s": round(f0 / FPS, 4), "end_s": round((f0 + seg.n_frames) / FPS, 4),
+                    "start_s": round(f0 / SEG_FPS, 4), "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
                     "speech_start_s": sp0, "speech_end_s": round(sp0 + seg.speech_s, 4),
                     "take": seg.take.name, "label": seg.take.row.label, "sheet_row": seg.take.row.row,
                     "semantic_index": seg.take.row.index, "sentence": seg.take.row.sentence,
                     "voice": seg.voice.name, "rate_wpm": seg.voice.rate_wpm, "pitch": seg.voice.pitch,
                     "alignment": seg.alignment,
-                    "active_start_s": round(t_take + seg.take.active[0] / FPS, 4),
-                    "active_end_s": round(t_take + (seg.take.active[1] + 1) / FPS, 4),
+                    "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
+                    "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
                     "pad_before": seg.pad_before, "pad_after": seg.pad_after,
                     "pause_before_s": round(rec.pauses_s[k], 4),
                 })
@@ -697,8 +697,8 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
         for s in SPLIT_NAMES:
             recs = [r for r in recordings if r.split == s]
             counts[s] = {"takes": len(splits[s]), "segments": sum(len(r.segments) for r in recs),
-                         "recordings": len(recs), "duration_s": round(sum(r.n_frames for r in recs) / FPS, 2)}
-        total_s = sum(r.n_frames for r in recordings) / FPS
+                         "recordings": len(recs), "duration_s": round(sum(r.n_frames for r in recs) / SEG_FPS, 2)}
+        total_s = sum(r.n_frames for r in recordings) / SEG_FPS
         all_segs = [sg for r in recordings for sg in r.segments]
         speech_s = sum(sg.speech_s for sg in all_segs)
         report = {
@@ -715,7 +715,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
             "test_voice": _voice_dict(tts.TEST_VOICE),
             "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
-            "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / FPS, 2),
+            "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
             "max_audio_motion_mismatch_s": round(max_mismatch, 6),
             "max_bone_offset_difference_cm": round(max_offset_diff, 6),
             "workers": n_workers,

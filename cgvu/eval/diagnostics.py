@@ -13,6 +13,7 @@ from cgvu.checkpoint import LoadedModel
 from cgvu.features import FeatureSet
 from cgvu.layers import gumbel_noise
 from cgvu.skeleton import forward_kinematics
+from cgvu.timeline import FPS, frame_span, pad_speech
 
 
 def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon: int = 200,
@@ -32,10 +33,10 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
     sil = model.norm.silence_mel
     # every window of `horizon` frames starting at a multiple of `stride` frames in each recording
     wins = [(s, t0) for s in seqs for t0 in range(0, s.n_frames - horizon + 1, stride)]
-    a = np.stack([np.concatenate([model.norm.mel(s.mel[t0:t0 + horizon]), np.repeat(sil[None], Fw - 1, 0)])
-                  for s, t0 in wins])
-    w = np.stack([np.concatenate([s.word_feats[t0:t0 + horizon], np.zeros((Fw - 1, s.word_feats.shape[1]), np.float32)])
-                  for s, t0 in wins])
+    padded = [pad_speech(model.norm.mel(s.mel[t0:t0 + horizon]), s.word_feats[t0:t0 + horizon], Fw, sil)
+              for s, t0 in wins]
+    a = np.stack([p[0] for p in padded])
+    w = np.stack([p[1] for p in padded])
     nat = np.stack([model.norm.pose(s.pose[t0:t0 + horizon]) for s, t0 in wins])  # (B, T, D)
     past = np.stack([model.norm.pose(s.pose[max(0, t0 - P):t0]) if t0 >= P else np.repeat(nat[k, :1], P, axis=0)
                      for k, (s, t0) in enumerate(wins)])
@@ -56,3 +57,21 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
     return {"recordings": len(seqs), "windows": len(wins), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
             "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1]),
             "hold_mse_first_20": float(hold[:, :20].mean()), "hold_mse_horizon": float(hold.mean())}
+
+
+def steering_effect(plain, forced, force, fps: float = FPS) -> dict:
+    """How much forcing a state changed one sample: ``plain`` and ``forced`` are the same sample
+    (same seed) without and with ``force`` (a ForceState), each a pipeline Sample.
+
+    Returns ``share`` (the forced state's mean alpha in its module over the forced frames),
+    ``changed_from_s`` (first frame whose mean joint distance exceeds 1e-3 cm, None when none does),
+    ``mean_cm`` (mean joint distance over the changed frames) and ``max_cm``."""
+    d = np.linalg.norm(plain.positions - forced.positions, axis=-1).mean(-1)  # (T,) cm
+    changed = np.flatnonzero(d > 1e-3)
+    a = forced.alpha[force.module]  # (T, K)
+    f0, f1 = frame_span(force.start_s, force.end_s, fps)
+    share = float(a[f0:f1, force.state].mean()) if f1 > f0 else float("nan")
+    return {"share": share,
+            "changed_from_s": float(changed[0] / fps) if changed.size else None,
+            "mean_cm": float(d[changed].mean()) if changed.size else 0.0,
+            "max_cm": float(d.max())}

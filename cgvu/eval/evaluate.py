@@ -70,16 +70,16 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from cgvu import paths
+from cgvu import paths, timeline
 from cgvu.eval import metrics
 from cgvu.io import atomic_path, atomic_write_text
 from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
 from cgvu.speech import audio
+from cgvu.timeline import FPS
 
 log = logging.getLogger(__name__)
 
-FPS = metrics.FPS  # 20 fps, GENEA 2020 / the paper
 REPORT_VERSION = 1
 FGD_WINDOWS = (30, 60)  # frames (1.5 s, 3 s): the field's windows (genea_numerical_evaluations)
 FGD_EPOCHS = 60  # autoencoder epochs (cgvu.eval.metrics.train_fgd_autoencoder's default)
@@ -177,7 +177,7 @@ def _segments_of(manifest: list[dict], stem: str) -> list[tuple[int, int, str]]:
     for m in manifest:
         if m.get("recording") != stem:
             continue
-        a, b = int(round(float(m["start_s"]) * FPS)), int(round(float(m["end_s"]) * FPS))
+        a, b = timeline.frame_span(float(m["start_s"]), float(m["end_s"]))  # the frames the gesture covers
         if b - a >= CLF_MIN_FRAMES:
             out.append((a, b, str(m["label"])))
     return out
@@ -542,7 +542,7 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     for r in recs:
         y = audio.load(r.audio, audio.SAMPLE_RATE)
         speech.append(Speech(r.stem, metrics.audio_onsets(y, audio.SAMPLE_RATE),
-                             audio.n_frames(len(y)), _segments_of(manifest, r.stem) if manifest else []))
+                             timeline.n_frames(len(y), audio.SAMPLE_RATE), _segments_of(manifest, r.stem) if manifest else []))
     timings["data"] = time.perf_counter() - t
 
     # -- conditions ----------------------------------------------------------------------------

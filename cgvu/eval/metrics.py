@@ -37,8 +37,7 @@ from torch import nn
 
 from cgvu.io import atomic_path
 from cgvu.threads import one_torch_thread
-
-FPS = 20  # GENEA 2020 / the paper: all motion at 20 fps
+from cgvu.timeline import FPS, last_frame_at
 
 # ---------------------------------------------------------------------------------------------
 # Joint sets
@@ -543,7 +542,7 @@ def beat_alignment(onset_times_s: np.ndarray, beats: np.ndarray, fps: float = FP
     prev = np.maximum.accumulate(np.where(beats, idx, -1), axis=0)  # (T, J) last beat <= i, -1 none
     nxt = np.minimum.accumulate(np.where(beats, idx, T)[::-1], axis=0)[::-1]  # first beat >= i, T none
     nxt = np.concatenate([nxt, np.full((1, beats.shape[1]), T)])  # row T: no beat after the end
-    f = np.clip(np.floor(a * fps + 1e-9).astype(np.int64), 0, T - 1)  # frame at or before each onset
+    f = np.clip(last_frame_at(a, fps), 0, T - 1)  # frame at or before each onset
     p, n = prev[f], nxt[f + 1]  # (K, J)
     d_prev = np.where(p >= 0, a[:, None] - p / fps, np.inf)
     d_next = np.where(n < T, n / fps - a[:, None], np.inf)

@@ -23,10 +23,11 @@ from typing import Sequence
 
 import numpy as np
 
+from cgvu import timeline
 from cgvu.eval import metrics
 from cgvu.speech import audio
 
-FPS = audio.FPS
+FPS = timeline.FPS
 PHASES = ("pause", "hold", "active")  # frame_annotations: between segments / in a segment / active part
 NO_LABEL = "(pause)"  # label of frames between segments
 

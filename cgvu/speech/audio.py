@@ -9,10 +9,9 @@ Recordings as they come (``load_speech``; decisions, each reported in ``AudioRep
 * clipping (more than 0.1 % of samples at full scale), narrow-band recordings (telephone, 8 kHz:
   nothing above 4 kHz reaches the upper mel bands) and long pauses are used as they are, with a note.
 
-Frame-count rule (so mel frames and motion frames line up exactly for any duration):
-a clip of ``n`` samples at ``sr`` Hz has ``n_frames = n * FPS // sr`` frames (whole 50 ms frames;
-a trailing partial frame is dropped). Frame ``i`` stands for time ``i / FPS`` seconds: its mel window
-is centred there (librosa ``center=True``), exactly like motion frame ``i`` of a 20 fps BVH.
+Frames follow ``cgvu.timeline`` (so mel frames and motion frames line up exactly for any duration):
+a clip of ``n`` samples has ``n * FPS // sr`` frames, and the mel window of frame ``i`` is centred on
+its time ``i / FPS`` (librosa ``center=True``), exactly like motion frame ``i`` of a 20 fps BVH.
 """
 from __future__ import annotations
 
@@ -26,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 
-FPS = 20  # paper sec. 3.1: all features at 20 fps
+from cgvu.timeline import FPS, n_frames
+
 SAMPLE_RATE = 16000  # internal rate: speech content is below 8 kHz (fmax), 16 kHz keeps hop = 800
 N_MELS = 27  # paper sec. 3.1
 N_FFT = 2048  # StyleGestures front-end (matches the paper's description)
@@ -106,6 +106,24 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     Raises AudioError for unreadable, empty or silent audio."""
     path = Path(path)
     y2, file_sr = _read(path)
+    return prepare_speech(y2, file_sr, sr, source=str(path))
+
+
+def prepare_speech(y: np.ndarray, file_sr: int, sr: int = SAMPLE_RATE, source: str = "audio"
+                   ) -> tuple[np.ndarray, AudioReport]:
+    """Speech samples (n,) or (n, channels) at ``file_sr`` Hz -> mono float32 at ``sr`` Hz, prepared
+    as the module docstring says (channel choice, resampling, quiet gain), with its report: what
+    ``load_speech`` does after decoding a file, for speech already in memory."""
+    y2 = np.asarray(y, dtype=np.float32)
+    if y2.ndim == 1:
+        y2 = y2[:, None]
+    if y2.ndim != 2 or y2.shape[0] == 0:
+        raise AudioError(f"{source}: expected samples as (n,) or (n, channels) with n > 0, got shape {np.shape(y)}")
+    if not np.isfinite(y2).all():
+        raise AudioError(f"{source}: the samples hold NaN or infinite values")
+    file_sr = int(file_sr)
+    if file_sr <= 0:
+        raise AudioError(f"{source}: the sample rate must be a positive number of samples per second, got {file_sr}")
     n_ch = y2.shape[1]
     rep = AudioReport(int(file_sr), int(n_ch), y2.shape[0] / file_sr, "only channel" if n_ch == 1 else "mix")
     # clipping in the file's own samples (mixing and resampling would hide flat tops)
@@ -126,7 +144,7 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     del y2
     if file_sr != sr:
         y = resample(y, file_sr, sr)
-    check_not_silent(y, str(path))
+    check_not_silent(y, source)
     a = np.abs(y)
     peak = float(a.max())
     rep.peak_dbfs = _dbfs(peak)
@@ -203,11 +221,6 @@ def check_not_silent(y: np.ndarray, source: str = "audio") -> None:
             f"{source}: the audio is silent (peak {20 * np.log10(peak + 1e-12):.0f} dBFS); "
             "give a recording with speech in it"
         )
-
-
-def n_frames(n_samples: int, sr: int = SAMPLE_RATE) -> int:
-    """Number of 20 fps frames of a clip (the rule in the module docstring)."""
-    return n_samples * FPS // sr
 
 
 def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:

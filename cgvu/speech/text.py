@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cgvu.speech.words import Word, frame_word_index
+from cgvu.timeline import FPS
 
 PCA_DIMS = 32  # paper sec. 3.1
 MAX_TOKENS = 256  # sub-word tokens per chunk (the model allows 512; 256 keeps attention cheap)
@@ -219,7 +220,7 @@ class WordPCA:
         return ((vectors - self.mean) @ self.components.T).astype(np.float32)
 
 
-def frame_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: int = 20) -> np.ndarray:
+def frame_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
     """(W, D) per-word vectors -> (n_frames, D): the covering word's vector, zeros where no word."""
     idx = frame_word_index(words, n_frames, fps)
     out = np.zeros((n_frames, word_vecs.shape[1]), dtype=np.float32)

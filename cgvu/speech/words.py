@@ -1,9 +1,8 @@
 """Word-timed transcripts: the GENEA 2020 JSON layout, plain text and Praat TextGrid.
 
-This is the one place that maps seconds to frames. Frame ``i`` (20 fps) stands for time
-``i / 20`` s (see ``cgvu.speech.audio``); a word *covers* frame ``i`` when ``start_s <= i / 20 < end_s``.
-Worked example: the word "deep" from 0.40 s to 0.80 s covers frames 8..15 (0.40, 0.45, ..., 0.75);
-frame 16 (0.80 s) belongs to the next word if one starts there, otherwise to no word.
+A word *covers* the frames of its span ``[start_s, end_s)`` by ``cgvu.timeline``'s rule: the word
+"deep" from 0.40 s to 0.80 s covers frames 8..15; frame 16 (0.80 s) belongs to the next word if one
+starts there, otherwise to no word (``frame_word_index``).
 """
 from __future__ import annotations
 
@@ -14,6 +13,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from cgvu.timeline import FPS
 
 WORDS_SOURCES = ("given", "aligned", "estimated", "recognised")
 
@@ -212,7 +213,7 @@ def validate(words: list[Word], source: str, duration_s: float | None = None, to
     return words
 
 
-def frame_word_index(words: list[Word], n_frames: int, fps: int = 20) -> np.ndarray:
+def frame_word_index(words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
     """(n_frames,) index of the word covering each frame, -1 where none does (vectorised)."""
     t = np.arange(n_frames) / fps
     if not words:

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from cgvu import timeline
 from cgvu.eval import study
 from cgvu.speech import audio
 
@@ -126,5 +127,5 @@ def test_speech_energy_follows_loudness():
     t = np.arange(sr) / sr
     y = np.where(t < 0.5, 0.5, 0.05) * np.sin(2 * np.pi * 440 * t)
     e = study.speech_energy_db(y.astype(np.float32), sr)
-    assert e.shape == (audio.n_frames(len(y), sr),)
+    assert e.shape == (timeline.n_frames(len(y), sr),)
     assert e[2:8].mean() - e[12:18].mean() == pytest.approx(20.0, abs=1.0)  # 10x amplitude = 20 dB

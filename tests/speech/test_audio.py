@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
+from cgvu import timeline
 from cgvu.speech import audio
 
 DURATION_S = 1.3  # seconds of test tone
@@ -80,7 +81,7 @@ def test_clipping_narrow_band_and_long_pauses_are_reported(tmp_path):
     text = " | ".join(rep.notes)
     assert "clipped" in text and "narrow-band" in text and "4 kHz" in text and "long pauses" in text
     assert 6.5 < rep.longest_pause_s < 7.5
-    assert audio.log_mel(y).shape[0] == audio.n_frames(len(y))  # and it still gives features
+    assert audio.log_mel(y).shape[0] == timeline.n_frames(len(y), audio.SAMPLE_RATE)  # and it still gives features
 
 
 def test_ten_minutes_load_in_bounded_memory(tmp_path):
@@ -135,7 +136,7 @@ def test_log_mel_frame_count_16k(n):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # librosa warns that n_fft exceeds very short inputs
         mel = audio.log_mel(y)
-    assert mel.shape == (n * 20 // 16000, 27) == (audio.n_frames(n), audio.N_MELS)
+    assert mel.shape == (n * 20 // 16000, 27) == (timeline.n_frames(n, audio.SAMPLE_RATE), audio.N_MELS)
     assert mel.dtype == np.float32 and np.isfinite(mel).all()
 
 
@@ -173,9 +174,7 @@ def test_log_mel_content_and_timing():
     assert mel[18].max() < mel[20].max() < mel[22].max()
 
 
-def test_frame_rule():
-    assert audio.n_frames(16000) == 20 and audio.n_frames(15999) == 19 and audio.n_frames(44100, 44100) == 20
-    assert audio.n_frames(44099, 44100) == 19 and audio.n_frames(0) == 0
+def test_duration():
     assert audio.duration_s(np.zeros(24000)) == 1.5
 
 

@@ -1,0 +1,173 @@
+"""One generation's files: BVH per sample, states.npz, result.json, and the renders (videos with the
+speech, state heatmaps, wrist trajectories). The CLI writes them in one call (``write_outputs``);
+the app streams them piece by piece with the same functions (``write_core``, then ``render_heatmap``,
+``render_sample_videos``, ``render_wrists``, ``finish_outputs``), so both give the same files.
+
+    out_dir/sample_<k>.bvh       the sampled motion, at the requested frame rate (on the rig, if any)
+    out_dir/states.npz           alpha (S, M, T, K), fps, words (JSON)
+    out_dir/result.json          GenerationResult.summary() + file names, renders and timings
+    out_dir/sample_<k>.mp4       (renders) each sample with the speech muxed in
+    out_dir/side_by_side.mp4     (renders, several samples) all samples in one video
+    out_dir/states_sample_<k>.png, wrists.png   (renders) heatmaps and wrist trajectories
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from cgvu import bvh
+from cgvu.io import atomic_write_text
+
+ZIP_NAME = "cgvu_result.zip"
+RENDER_LOCK = threading.Lock()  # one offscreen VTK render at a time in this process
+
+
+def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
+    """Write BVH, states.npz, (renders) and result.json into ``out_dir``; returns result.json's content.
+
+    Everything is written into a temporary sibling folder first and moved into place at the end, so
+    a failure never leaves a half-written ``out_dir``. An existing ``out_dir`` must be empty or hold
+    a previous cgvu result (which is replaced)."""
+    say = progress or (lambda f, msg: None)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / "result.json").is_file():
+        raise FileExistsError(f"{out_dir} is not empty and holds no cgvu result; choose another --out")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{time.monotonic_ns()}"
+    tmp.mkdir()
+    try:
+        summary = result.summary()
+        t = time.perf_counter()
+        names = []
+        for k, s in enumerate(result.samples, 1):
+            name = f"sample_{k}.bvh"
+            bvh.write(s.motion, tmp / name, decimals=6)
+            names.append(name)
+        alpha = np.stack([s.alpha for s in result.samples])  # (S, M, T, K)
+        np.savez_compressed(tmp / "states.npz", alpha=alpha, fps=np.array(result.fps),
+                            words=np.array(json.dumps(summary["words"])))
+        summary["samples"] = names
+        summary["states"] = "states.npz"
+        result.timings_s["export"] = time.perf_counter() - t
+        if render:
+            say(0.6, "rendering")
+            t = time.perf_counter()
+            summary["renders"] = render_outputs(result, tmp, progress=say)
+            result.timings_s["render"] = time.perf_counter() - t
+        else:
+            result.timings_s["render"] = 0.0
+        summary["timings_s"] = {k: round(v, 4) for k, v in result.timings_s.items()}
+        (tmp / "result.json").write_text(json.dumps(summary, indent=2))
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def write_core(result, folder: Path) -> dict:
+    """BVH per sample, states.npz and result.json (no renders) into ``folder``: the app's first step."""
+    return write_outputs(result, folder, render=False)
+
+
+def render_outputs(result, folder: Path, progress=None) -> dict:
+    """Per-sample MP4s with the speech, a side-by-side MP4 (several samples), the state heatmaps and
+    the wrist-trajectory picture, into ``folder``. Returns their file names (result.json's "renders")."""
+    say = progress or (lambda f, msg: None)
+    S = len(result.samples)
+    say(0.6, f"rendering {S} sample video(s)")
+    videos = render_sample_videos(result, folder)
+    out = {"videos": [p.name for p in videos[:S]], "heatmaps": []}
+    if S > 1:
+        out["side_by_side"] = videos[-1].name
+    say(0.9, "drawing state heatmaps")
+    out["heatmaps"] = [render_heatmap(result, k, folder).name for k in range(1, S + 1)]
+    out["trajectories"] = render_wrists(result, folder).name
+    return out
+
+
+def speech_file(result, folder: Path) -> Path:
+    """The speech to mux into the videos: the user's file, or (speech given as an array) a 16 kHz WAV
+    of it written into ``folder``."""
+    if result.audio_path is not None:
+        return Path(result.audio_path)
+    from cgvu.speech import audio
+
+    p = folder / "speech.wav"
+    if not p.is_file():
+        audio.write_wav(p, result.speech, audio.SAMPLE_RATE)
+    return p
+
+
+def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Path:
+    """State heatmap of sample ``k`` (1-based): ``states_sample_<k>.png``."""
+    from cgvu.outputs import plots
+
+    return plots.state_heatmaps(result.samples[k - 1].alpha, result.words, result.fps,
+                                folder / f"states_sample_{k}.png", title=title or f"state selection, sample {k}")
+
+
+def render_sample_videos(result, folder: Path) -> list[Path]:
+    """Every sample's MP4 (sample_k.mp4) and, for several samples, side_by_side.mp4, in one rendering
+    pass (about half the time of rendering them one by one). Returns the sample videos, then the
+    side-by-side."""
+    from cgvu.outputs import render
+
+    S = len(result.samples)
+    with RENDER_LOCK:
+        return render.render_samples([s.positions for s in result.samples], result.model.skeleton.parents,
+                                     [folder / f"sample_{k}.mp4" for k in range(1, S + 1)],
+                                     side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
+                                     fps=result.fps, audio_path=speech_file(result, folder))
+
+
+def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_side.mp4", samples=None) -> Path:
+    """``samples`` (default: all of ``result``'s) side by side in one MP4 with the speech."""
+    from cgvu.outputs import render
+
+    samples = result.samples if samples is None else samples
+    with RENDER_LOCK:
+        return render.render_side_by_side([s.positions for s in samples], result.model.skeleton.parents,
+                                          folder / name, fps=result.fps, audio_path=speech_file(result, folder),
+                                          labels=labels)
+
+
+def render_wrists(result, folder: Path) -> Path:
+    """Both wrists' trajectories of every sample: ``wrists.png``."""
+    from cgvu.outputs import plots
+
+    return plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), result.model.skeleton.names,
+                                    folder / "wrists.png", title="wrist trajectories")
+
+
+def finish_outputs(result, folder: Path, summary: dict, renders: dict, render_s: float) -> tuple[Path, dict]:
+    """Rewrite result.json with the renders and final timings and zip the whole folder (beside it,
+    ``ZIP_NAME``). Returns the zip and the final result.json content."""
+    result.timings_s["render"] = render_s
+    summary = {**summary, "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()}}
+    if renders:
+        summary["renders"] = renders
+    atomic_write_text(folder / "result.json", json.dumps(summary, indent=2))
+    zip_path = folder.parent / ZIP_NAME
+    with zipfile.ZipFile(zip_path, "w", zipfile.ZIP_DEFLATED) as z:
+        for p in sorted(folder.iterdir()):
+            if p.is_file() and not p.name.startswith("."):
+                z.write(p, p.name)
+    return zip_path, summary
+
+
+def generate_to_dir(req, out_dir: str | os.PathLike, progress=None) -> dict:
+    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs)."""
+    from cgvu.pipeline import Pipeline
+
+    result = Pipeline(req.checkpoint).generate(req, progress)
+    return write_outputs(result, out_dir, render=req.render, progress=progress)
