@@ -147,7 +147,13 @@ PRESETS: dict[str, list[str]] = {
                 "train.rollout=20", "train.sched_sampling_max=0.5", "train.past_noise_std=0.3",
                 "train.past_dropout=0.1", "train.lambda_velocity=1.0", "train.epochs=40"],
 }
-FIG4 = ("fc_relu", "fc_sine", "sr_no_residual", "srrfc", "srrfc_gan")
+# The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that
+# scripts/train_ablations.sh trains, scripts/ship_models.py ships and the notebook plots.
+FIG4_LABELS = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
+               "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
+               "sr_no_residual": "SR without residual: x_i+1 = phi(s_new), no GAN",
+               "srrfc": "SRRFC, no GAN", "srrfc_gan": "SRRFC + GAN (the paper's configuration)"}
+FIG4 = tuple(FIG4_LABELS)
 
 
 def preset(name: str) -> Config:

@@ -2,9 +2,13 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)  # read the process umask once (os.umask can only read it by setting it)
@@ -41,3 +45,15 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+def content_hash(arrays, *extra) -> str:
+    """A short key (16 hex digits) of the arrays' shapes and float32 bytes and of ``extra``: names a
+    cache entry by its content."""
+    h = hashlib.sha1()
+    for c in arrays:
+        a = np.ascontiguousarray(c, dtype=np.float32)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps([str(e) for e in extra]).encode())
+    return h.hexdigest()[:16]

@@ -100,3 +100,11 @@ def euler_to_6d(angles_rad: np.ndarray, order: str) -> np.ndarray:
 def sixd_to_euler(d6: np.ndarray, order: str) -> np.ndarray:
     """(..., 6) -> (..., 3) Euler angles (radians) in ``order``."""
     return matrix_to_euler(sixd_to_matrix(np.asarray(d6, dtype=np.float64)), order)
+
+
+def slerp(m0: np.ndarray, m1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(3, 3) rotations ``m0``, ``m1`` and weights (n,) -> (n, 3, 3): the rotation ``w`` of the way
+    from ``m0`` to ``m1`` along the shorter arc (0 gives ``m0``, 1 gives ``m1``)."""
+    r0, r1 = Rotation.from_matrix(np.asarray(m0, dtype=np.float64)), Rotation.from_matrix(np.asarray(m1, dtype=np.float64))
+    delta = (r0.inv() * r1).as_rotvec()
+    return (r0 * Rotation.from_rotvec(np.asarray(w, dtype=np.float64)[:, None] * delta[None])).as_matrix()

@@ -17,13 +17,8 @@ from pathlib import Path
 import torch
 
 from cgvu import checkpoint, paths
-from cgvu.config import FIG4, PRESETS, Config, preset
+from cgvu.config import FIG4, FIG4_LABELS, PRESETS, Config, preset
 from cgvu.outputs import plots
-
-FIG4_NAMES = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
-              "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
-              "sr_no_residual": "SR without residual: x_i+1 = phi(s_new), no GAN",
-              "srrfc": "SRRFC, no GAN", "srrfc_gan": "SRRFC + GAN (the paper's configuration)"}
 
 DECISIONS = """\
 | where | the paper | our decision |
@@ -202,7 +197,7 @@ The default model at other sampling temperatures:
 {val_part}
 {_findings(kind)}
 ## Fig. 4 ablations (as the paper defines them)
-{chr(10).join(f"- `{n}`: {FIG4_NAMES[n]}" for n in FIG4)}
+{chr(10).join(f"- `{n}`: {FIG4_LABELS[n]}" for n in FIG4)}
 
 All five were trained with one budget ({_epochs(work / 'runs' / 'ablations')} epochs each, same data,
 seed and everything else; `scripts/train_ablations.sh`). Their curves:

@@ -164,3 +164,19 @@ def speech_clip(tiny_corpus) -> tuple[Path, str]:
     from tests.tiny_corpus import SENTENCES
 
     return tiny_corpus / "Audio" / "Recording_001.wav", SENTENCES[0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Test tiers. `pytest -m "not slow"` is the fast tier: no data folder (SeG, GENEA files), no
+# trained tiny model, no Chromium, no Blender; tiny random models, synthetic motion and sine-wave
+# speech only (tests/test_fast_pipeline.py). `make test` runs everything.
+# ----------------------------------------------------------------------------------------------
+DATA_FIXTURES = {"shared_data", "seg_dir", "seg_bvh_files", "genea_format", "genea_bvh", "genea_bvh_files",
+                 "tiny_corpus", "tiny_features", "tiny_model", "speech_clip"}
+SLOW_FILES = {"test_blender.py", "test_app_browser.py", "test_app_client.py", "test_notebook.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if DATA_FIXTURES & set(getattr(item, "fixturenames", ())) or item.path.name in SLOW_FILES:
+            item.add_marker(pytest.mark.slow)

@@ -26,7 +26,7 @@ import gradio as gr  # noqa: E402
 import app as app_module  # noqa: E402
 from cgvu import bvh, checkpoint, paths  # noqa: E402
 from cgvu.app import inputs, jobs, registry, safety, workdir  # noqa: E402
-from cgvu.app.settings import AppError, AppSettings, limit_malloc_arenas, warm_up  # noqa: E402
+from cgvu.app.settings import AppError, AppSettings, limit_malloc_arenas  # noqa: E402
 from cgvu.speech import audio  # noqa: E402
 
 EXAMPLE = paths.ASSETS / "examples" / "stop_here.wav"
@@ -141,7 +141,25 @@ def test_without_any_model_generation_says_so(tmp_path, gen_args, monkeypatch):
 
 
 def test_warm_up_loads_what_the_first_request_needs(env):
-    assert warm_up(env.settings.checkpoint) > 0
+    # in a fresh process (this one has loaded everything already): after warm_up the model, the word
+    # model, the aligner and the renderer are loaded, and a request finds them cached
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+from pathlib import Path
+from cgvu.app.settings import warm_up
+ckpt = Path({str(env.settings.checkpoint)!r})
+seconds = warm_up(ckpt)
+from cgvu import pipeline
+from cgvu.speech import align, text
+print(seconds, ckpt.resolve().as_posix() in [k[0] for k in pipeline._MODELS], text._load.cache_info().currsize,
+      align._aligner.cache_info().currsize, "vtkmodules" in sys.modules)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    seconds, model, words, aligner, renderer = out.stdout.split()
+    assert float(seconds) > 0 and model == "True" and int(words) == 1 and int(aligner) == 1 and renderer == "True"
 
 
 def test_malloc_arenas_can_be_capped():

@@ -272,6 +272,7 @@ def test_bad_config_and_inputs_raise():
         G.rollout(a, w, past, 9, 1.0)
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_a_tiny_batch():
     cfg = tiny_cfg(hidden=64)
     torch.manual_seed(0)

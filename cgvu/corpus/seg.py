@@ -89,9 +89,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu import bvh
+from cgvu import bvh, rotations
 from cgvu.io import atomic_write_text
+from cgvu.joints import SEG_WRISTS
 from cgvu.speech.audio import SAMPLE_RATE, write_wav
+from cgvu.speech.readings import number_text
 from cgvu.speech.words import Word, write_genea_json
 
 SEG_FPS = 60  # SeG takes and GENEA 2020 training motion
@@ -101,7 +103,7 @@ SHEET_COLUMNS = ("Semantics-Aware Index", "Copyright Source", "Label", "Descript
 TAKE_EXCEPTIONS: dict[str, str] = {}  # file key -> label key, for names the normalisation cannot match
 SPLIT_NAMES = ("train", "val", "test")
 TRAIN_PASSES = 2  # every train take appears this many times, each with another voice
-ENERGY_JOINTS = ("LeftWrist", "RightWrist")
+ENERGY_JOINTS = SEG_WRISTS
 ENERGY_SMOOTH_S = 0.2  # moving-average window of the wrist speed; removes mocap jitter, keeps strokes
 ENERGY_FRACTION = 0.2  # active = smoothed speed >= this fraction of its peak
 PAUSE_RANGE_S = (0.3, 1.0)  # pause between consecutive sentences (and motion transition length)
@@ -151,20 +153,6 @@ def parse_take_name(name: str) -> tuple[str, int]:
     return TAKE_EXCEPTIONS.get(key, key), variant
 
 
-_ONES = ("zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen fifteen "
-         "sixteen seventeen eighteen nineteen").split()
-_TENS = "_ _ twenty thirty forty fifty sixty seventy eighty ninety".split()
-
-
-def _number_words(n: int) -> str:
-    if n < 20:
-        return _ONES[n]
-    if n < 100:
-        return _TENS[n // 10] + ("" if n % 10 == 0 else "-" + _ONES[n % 10])
-    rest = n % 100
-    return _ONES[n // 100] + " hundred" + ("" if rest == 0 else " and " + _number_words(rest))
-
-
 def clean_sentence(example: str) -> str:
     """The sheet's Example cell -> one plain sentence (see the module docstring)."""
     text = str(example).replace("\u2019", "'").replace("\u2018", "'").replace("\u201c", '"').replace("\u201d", '"')
@@ -175,7 +163,7 @@ def clean_sentence(example: str) -> str:
     first = re.sub(r"\[\s*\d+(?:\s*[,-]\s*\d+)*\s*\]", "", first)  # citation marks
     first = first.replace('"', " ")
     first = re.sub(r"(?<![A-Za-z])'|'(?![A-Za-z])", " ", first)  # quote marks, not inner apostrophes
-    first = re.sub(r"(?<![\w.])(\d{1,3})(?![\w.,]?\d)", lambda m: _number_words(int(m.group(1))), first)
+    first = re.sub(r"(?<![\w.])(\d{1,3})(?![\w.,]?\d)", lambda m: number_text(int(m.group(1))), first)
     first = re.sub(r"\s+([,.;:!?])", r"\1", " ".join(first.split()))
     if not re.search(r"[A-Za-z]", first):
         raise ValueError(f"example sentence has no words: {example!r}")
@@ -421,21 +409,15 @@ def transition(prev: np.ndarray, nxt: np.ndarray, n: int, sk: bvh.Skeleton) -> n
     """``n`` frames of channel values from frame ``prev`` to frame ``nxt`` (both excluded): per joint a
     quaternion slerp with smoothstep weights; positions blended with the same weights. Euler angles
     of the new frames are unwrapped against ``prev`` so no channel jumps by 360 degrees."""
-    from scipy.spatial.transform import Rotation
-
     if n <= 0:
         return np.zeros((0, prev.shape[0]))
     t = np.arange(1, n + 1) / (n + 1)
     w = t * t * (3 - 2 * t)  # smoothstep: the blend leaves and reaches the two poses with zero speed
     out = prev[None] + w[:, None] * (nxt - prev)[None]  # positions (and a placeholder for rotations)
     for _, cols, order in _rotation_channels(sk):
-        r0 = Rotation.from_euler(order, prev[cols], degrees=True)
-        r1 = Rotation.from_euler(order, nxt[cols], degrees=True)
-        delta = (r0.inv() * r1).as_rotvec()
-        rots = r0 * Rotation.from_rotvec(w[:, None] * delta[None])
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Gimbal lock detected")
-            ang = rots.as_euler(order, degrees=True)
+        m0 = rotations.euler_to_matrix(np.deg2rad(prev[cols]), order)
+        m1 = rotations.euler_to_matrix(np.deg2rad(nxt[cols]), order)
+        ang = np.rad2deg(rotations.matrix_to_euler(rotations.slerp(m0, m1, w), order))
         out[:, cols] = np.unwrap(np.concatenate([prev[None, cols], ang]), period=360.0, axis=0)[1:]
     return out
 

@@ -57,7 +57,6 @@ Decisions (the field leaves them open):
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -70,9 +69,12 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from cgvu import paths, timeline
-from cgvu.eval import metrics
-from cgvu.io import atomic_path, atomic_write_text
+from cgvu import joints, paths, timeline
+from cgvu.eval import fgd, metrics
+from cgvu.eval.classifier import GestureClassifier, gesture_classifier
+from cgvu.eval.report import plot_metrics, plot_speed_histograms, render_markdown
+from cgvu.eval.spec import BUILTIN, METRIC_KEYS, METRICS, Condition, Speech
+from cgvu.io import atomic_write_text, content_hash
 from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
 from cgvu.speech import audio
@@ -82,79 +84,20 @@ log = logging.getLogger(__name__)
 
 REPORT_VERSION = 1
 FGD_WINDOWS = (30, 60)  # frames (1.5 s, 3 s): the field's windows (genea_numerical_evaluations)
-FGD_EPOCHS = 60  # autoencoder epochs (cgvu.eval.metrics.train_fgd_autoencoder's default)
+FGD_EPOCHS = 60  # autoencoder epochs (cgvu.eval.fgd.train_fgd_autoencoder's default)
 QUICK_FGD_EPOCHS = 2
 QUICK_MAX_RECORDINGS = 2
 AUX_SEED = 0  # FGD encoders and the classifier: fixed, see the module docstring
 TOP_K = 5
-CLF_FRAMES = 16  # classifier: segments resampled to this many frames (~0.25 s apart for a 4 s segment)
-CLF_C = 1.0  # inverse L2 strength of the logistic regression (chosen on the SeG validation split)
 CLF_MIN_FRAMES = 4  # shorter segments (< 0.2 s) are dropped
 SEGMENT_END_TOLERANCE = 2  # frames: a segment ending this little after its clip is cut at the clip's end
 #                           (the manifest's end times are rounded to frames and a natural clip is
 #                           min(audio, motion) frames long: 24 SeG-built segments overshoot by 1 frame)
-CLF_FORMAT = "cgvu-gesture-clf-1"
 EQUAL_RTOL = 1e-9  # N and M values this close are "equal" (M's motion-only metrics are N's exactly)
-
-BUILTIN = ("N", "M", "static")
-
-
-@dataclass(frozen=True)
-class MetricSpec:
-    key: str
-    header: str
-    fmt: str
-    better: str
-
-
-METRICS: tuple[MetricSpec, ...] = (
-    MetricSpec("jerk", "jerk (cm/s³)", "{:.0f}", "close to N"),
-    MetricSpec("jerk_ratio", "jerk / N", "{:.3f}", "close to 1"),
-    MetricSpec("acceleration", "accel. (cm/s²)", "{:.1f}", "close to N"),
-    MetricSpec("acceleration_ratio", "accel. / N", "{:.3f}", "close to 1"),
-    MetricSpec("hellinger_wrists", "H wrists", "{:.3f}", "lower"),
-    MetricSpec("hellinger_upper_body", "H upper body", "{:.3f}", "lower"),
-    MetricSpec("fgd_w30", "FGD 30", "{:.2f}", "lower"),
-    MetricSpec("fgd_w60", "FGD 60", "{:.2f}", "lower"),
-    MetricSpec("beat_consistency", "beat cons.", "{:.3f}", "close to N"),
-    MetricSpec("motion_beat_rate", "motion beats/s", "{:.2f}", "close to N"),
-    MetricSpec("pairwise_diversity", "div. pairs (cm)", "{:.2f}", "higher (0 = deterministic)"),
-    MetricSpec("label_variety", "label var.", "{:.3f}", "higher (0 = one gesture)"),
-    MetricSpec("l1_diversity", "L1 div. (cm)", "{:.2f}", "close to N"),
-    MetricSpec("semantic_top1", "sem. top-1", "{:.3f}", "higher (N = ceiling)"),
-    MetricSpec("semantic_top5", "sem. top-5", "{:.3f}", "higher (N = ceiling)"),
-)
-METRIC_KEYS = tuple(m.key for m in METRICS)
-# metrics that look at the motion alone, never at the speech it is paired with: N == M by construction
-MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
-               "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "pairwise_diversity",
-               "label_variety", "l1_diversity")
-
 
 # ---------------------------------------------------------------------------------------------
 # Data for the evaluation
 # ---------------------------------------------------------------------------------------------
-
-@dataclass
-class Speech:
-    """One recording's speech side: audio onsets (s), its length in frames, its labelled segments."""
-
-    stem: str
-    onsets_s: np.ndarray  # (K,)
-    n_frames: int  # 20 fps frames of the audio
-    segments: list[tuple[int, int, str]] = field(default_factory=list)  # (first frame, end frame, label)
-
-
-@dataclass
-class Condition:
-    name: str
-    kind: str  # natural | mismatched | static | model
-    description: str
-    draws: list[list[np.ndarray]]  # draws[d][i]: clip i (T_i, K, 3), hip-centric upper body, cm
-    speech: list[int]  # clip i is paired with the speech of recording speech[i]
-    checkpoint: str | None = None
-    info: dict = field(default_factory=dict)
-
 
 def derangement(n: int, seed: int) -> np.ndarray:
     """A permutation (n,) of range(n) without fixed points, drawn with ``np.random.default_rng(seed)``
@@ -202,109 +145,18 @@ def _read_manifest(corpus_dir: Path) -> list[dict] | None:
 # Cached trained helpers: FGD encoders, gesture classifier
 # ---------------------------------------------------------------------------------------------
 
-def _hash_clips(clips: Sequence[np.ndarray], *extra) -> str:
-    h = hashlib.sha1()
-    for c in clips:
-        a = np.ascontiguousarray(c, dtype=np.float32)
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    h.update(json.dumps([str(e) for e in extra]).encode())
-    return h.hexdigest()[:16]
-
-
 def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int,
-                cache_dir: Path) -> tuple[metrics.FGDEncoder, Path, bool]:
+                cache_dir: Path) -> tuple[fgd.FGDEncoder, Path, bool]:
     """The FGD encoder for ``window``, trained on train_clips (list of (T, K, 3)) or loaded from
     ``cache_dir/fgd_w{window}-<key>.pt``. Returns (encoder, path, loaded_from_cache)."""
-    key = _hash_clips(train_clips, metrics.FGD_FORMAT, window, epochs, AUX_SEED)
+    key = content_hash(train_clips, fgd.FGD_FORMAT, window, epochs, AUX_SEED)
     path = Path(cache_dir) / f"fgd_w{window}-{key}.pt"
     if path.is_file():
-        return metrics.FGDEncoder.load(path), path, True
+        return fgd.FGDEncoder.load(path), path, True
     log.info("training the FGD autoencoder (window %d, %d epochs)", window, epochs)
-    enc = metrics.train_fgd_autoencoder(list(train_clips), window, epochs=epochs, seed=AUX_SEED)
+    enc = fgd.train_fgd_autoencoder(list(train_clips), window, epochs=epochs, seed=AUX_SEED)
     enc.save(path)
-    return metrics.FGDEncoder.load(path), path, False
-
-
-def clip_features(clip: np.ndarray, n_frames: int = CLF_FRAMES) -> np.ndarray:
-    """Classifier features (F,) of a segment (T, K, 3), T >= 2: the clip linearly resampled to
-    ``n_frames`` frames (n_frames * 3K values), then per coordinate mean, std, min, max of the
-    positions and mean |v|, std of the velocity (cm/s): F = 3K (n_frames + 6)."""
-    clip = np.asarray(clip, dtype=np.float64)
-    if clip.ndim != 3 or clip.shape[0] < 2:
-        raise ValueError(f"segment must be (T >= 2, K, 3), got shape {clip.shape}")
-    flat = clip.reshape(len(clip), -1)  # (T, 3K)
-    t = np.linspace(0.0, len(flat) - 1, n_frames)
-    i0 = np.minimum(np.floor(t).astype(np.int64), len(flat) - 2)
-    w = (t - i0)[:, None]
-    resampled = flat[i0] * (1 - w) + flat[i0 + 1] * w  # (n_frames, 3K)
-    v = np.diff(flat, axis=0) * FPS  # (T-1, 3K)
-    return np.concatenate([resampled.ravel(), flat.mean(0), flat.std(0), flat.min(0), flat.max(0),
-                           np.abs(v).mean(0), v.std(0)])
-
-
-@dataclass
-class GestureClassifier:
-    """Linear softmax classifier on standardised :func:`clip_features` (see the module docstring)."""
-
-    labels: list[str]
-    mean: np.ndarray  # (F,)
-    scale: np.ndarray  # (F,)
-    coef: np.ndarray  # (C, F)
-    intercept: np.ndarray  # (C,)
-
-    def scores(self, segments: Sequence[np.ndarray]) -> np.ndarray:
-        """Class scores (N, C) of segments, each (T, K, 3)."""
-        x = (np.stack([clip_features(s) for s in segments]) - self.mean) / self.scale
-        return x @ self.coef.T + self.intercept
-
-    def ranked(self, segments: Sequence[np.ndarray]) -> np.ndarray:
-        """Label indices (N, C), best first (ties: the lower index first)."""
-        return np.argsort(-self.scores(segments), axis=1, kind="stable")
-
-    def save(self, path: Path) -> Path:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, format=np.array(CLF_FORMAT), labels=np.array(json.dumps(self.labels)), mean=self.mean,
-                         scale=self.scale, coef=self.coef, intercept=self.intercept)
-        return path
-
-    @classmethod
-    def load(cls, path: Path) -> "GestureClassifier":
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["format"]) != CLF_FORMAT:
-                raise ValueError(f"{path}: not a {CLF_FORMAT} file")
-            return cls(json.loads(str(z["labels"])), z["mean"], z["scale"], z["coef"], z["intercept"])
-
-
-def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str],
-                       cache_dir: Path) -> tuple[GestureClassifier, Path, bool]:
-    """Train (or load from ``cache_dir/semantic_clf-<key>.npz``) the classifier on natural training
-    segments (list of (T, K, 3)) and their labels. Deterministic (lbfgs, no random init)."""
-    from sklearn.linear_model import LogisticRegression
-
-    if len(set(labels)) < 2:
-        raise ValueError(f"the classifier needs at least 2 labels in the training segments, got {sorted(set(labels))}")
-    key = _hash_clips(segments, CLF_FORMAT, CLF_FRAMES, CLF_C, *labels)
-    path = Path(cache_dir) / f"semantic_clf-{key}.npz"
-    if path.is_file():
-        return GestureClassifier.load(path), path, True
-    names = sorted(set(labels))
-    index = {n: i for i, n in enumerate(names)}
-    x = np.stack([clip_features(s) for s in segments])  # (N, F)
-    mean = x.mean(0)
-    scale = x.std(0)
-    scale = np.where(scale > 1e-6, scale, 1.0)  # constant features (e.g. the Hips) stay as they are
-    y = np.array([index[lab] for lab in labels])
-    log.info("training the gesture classifier (%d segments, %d labels)", len(x), len(names))
-    lr = LogisticRegression(C=CLF_C, max_iter=2000).fit((x - mean) / scale, y)
-    coef, intercept = lr.coef_, lr.intercept_
-    if len(names) == 2:  # binary problems come back as one row: expand to two classes
-        coef = np.concatenate([-coef / 2, coef / 2])
-        intercept = np.array([-intercept[0] / 2, intercept[0] / 2])
-    clf = GestureClassifier(names, mean, scale, np.asarray(coef, np.float64), np.asarray(intercept, np.float64))
-    clf.save(path)
-    return GestureClassifier.load(path), path, False
+    return fgd.FGDEncoder.load(path), path, False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -382,7 +234,7 @@ def _label_variety(draws: list[list[np.ndarray]], speech_of: list[int], speech: 
     return float(np.mean(fractions)) if fractions else None
 
 
-def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndarray) -> float | None:
+def _fgd(encoder: fgd.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndarray) -> float | None:
     clips = [c for c in draw if len(c) >= encoder.window]
     if not clips:
         return None
@@ -391,7 +243,7 @@ def _fgd(encoder: metrics.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndar
         return None
     with warnings.catch_warnings():  # a static pose has a singular covariance: frechet_distance copes
         warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
-        d = metrics.frechet_distance(feats, nat_feats)
+        d = fgd.frechet_distance(feats, nat_feats)
     return max(d, 0.0)  # a distance: negative values are round-off (N against itself gives ~ -1e-9)
 
 
@@ -402,7 +254,7 @@ class _Reference:
     nat_clips: list[np.ndarray]
     wrists: np.ndarray  # (2,) indices into the upper-body joints
     speed_joints: np.ndarray  # (K-1,) upper-body joints without the Hips
-    encoders: dict[int, metrics.FGDEncoder]
+    encoders: dict[int, fgd.FGDEncoder]
     speech: list[Speech]
     clf: GestureClassifier | None
     nat_feats: dict[int, np.ndarray] = field(default_factory=dict)
@@ -534,7 +386,7 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     names = list(fs.skeleton.names)
     ub_names = [names[j] for j in metrics.upper_body_indices(names)]
     speed_joints = metrics.upper_body_indices(ub_names, include_hips=False)  # indices into the upper body
-    wrists = metrics.wrist_indices(ub_names)
+    wrists = joints.wrist_indices(ub_names)
     nat = _natural_clips(fs, [r.stem for r in recs])
     train_nat = _natural_clips(fs, [r.stem for r in train_recs])
     manifest = _read_manifest(corpus_dir)
@@ -584,8 +436,8 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         encoders[w] = enc
         from_cache[path.name] = cached
         fgd_info[str(w)] = {"encoder": path.name, "epochs": epochs,
-                            "train_windows": int(sum(len(metrics.clip_windows(c, w)) for c in train_list)),
-                            "test_windows": int(sum(len(metrics.clip_windows(c, w)) for c in nat_clips))}
+                            "train_windows": int(sum(len(fgd.clip_windows(c, w)) for c in train_list)),
+                            "test_windows": int(sum(len(fgd.clip_windows(c, w)) for c in nat_clips))}
     timings["fgd_encoders"] = time.perf_counter() - t
     t = time.perf_counter()
     clf, semantic_info = None, {}
@@ -657,165 +509,10 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
     atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": {k: round(v, 3) for k, v in timings.items()},
                                                             "from_cache": from_cache}, indent=1))
-    _plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
-    _plot_metrics(report, out_dir / "metrics.png")
+    plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
+    plot_metrics(report, out_dir / "metrics.png")
     atomic_write_text(out_dir / "report.md", render_markdown(report, timings, from_cache))
     return report
 
 
 # ---------------------------------------------------------------------------------------------
-# Report and plots
-# ---------------------------------------------------------------------------------------------
-
-def _fmt(v, fmt: str) -> str:
-    return "n/a" if v is None else fmt.format(v)
-
-
-def render_markdown(report: dict, timings: dict | None = None, from_cache: dict | None = None) -> str:
-    """report.md from a report.json dict (plus run times and which helpers came from the cache)."""
-    c = report["counts"]
-    eq = set(report["n_equals_m"])
-    lines = [f"# Objective evaluation: {report['corpus']}, split {report['split']}", "",
-             f"{c['recordings']} recordings, {c['frames']} frames ({c['duration_s']:.1f} s) at {report['fps']} fps; "
-             f"{c['onsets']} audio onsets; {c['segments']} labelled segments; "
-             + ", ".join(f"{n} FGD windows of {w} frames" for w, n in c["fgd_windows"].items())
-             + f"; {c['upper_body_joints']} upper-body joints (hip-centric). Model conditions: "
-             f"{report['samples']} sample(s) per recording, seed {report['seed']}"
-             + (" (quick mode)" if report["quick"] else "") + ".", ""]
-    head = ["condition", "draws"] + [m["header"] + (" †" if m["key"] in eq else "") for m in report["metrics"]]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    fmts = {m.key: m.fmt for m in METRICS}
-    for cond in report["conditions"]:
-        cells = [cond["name"], str(cond["draws"])] + [_fmt(cond["metrics"][m["key"]], fmts[m["key"]])
-                                                      for m in report["metrics"]]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Better: " + "; ".join(f"{m['header']}: {m['better']}" for m in report["metrics"]) + ".", ""]
-    lines += ["## Conditions", ""]
-    for cond in report["conditions"]:
-        extra = f" ({cond['checkpoint']}; {cond['info']})" if cond["checkpoint"] else ""
-        lines.append(f"- **{cond['name']}**: {cond['description']}{extra}; {cond['onsets']} onsets and "
-                     f"{cond['segments']} segments inside its clips.")
-    lines += ["", "## What can judge appropriateness (N vs M)", ""]
-    if "M" not in {cond["name"] for cond in report["conditions"]}:
-        lines.append("No M condition (fewer than 2 recordings): appropriateness cannot be checked.")
-    else:
-        header = {m["key"]: m["header"] for m in report["metrics"]}
-        if eq:
-            motion_only = [header[k] for k in report["n_equals_m"] if k in MOTION_ONLY]
-            other = [header[k] for k in report["n_equals_m"] if k not in MOTION_ONLY]
-            lines.append("† **Cannot judge appropriateness**: N and M are equal for "
-                         + ", ".join(header[k] for k in report["n_equals_m"])
-                         + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
-                         "about appropriateness.")
-            if motion_only:
-                lines += ["", f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
-                             "speech it is paired with (M is N's motion paired with other speech): motion quality, "
-                             "not appropriateness."]
-            if other:
-                lines += ["", f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
-                             "(saturated, or too few recordings / segments to tell)."]
-        diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
-        if diff:
-            lines.append("")
-            lines.append("N and M differ for " + ", ".join(diff) + ": only these see the pairing with the speech.")
-        if report["undefined_for_n_or_m"]:
-            lines.append("")
-            lines.append("Not defined for N or M: " + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
-                         + " (one natural take per speech).")
-    sem = report.get("semantic")
-    if sem:
-        lines += ["", "## Semantic classifier", "",
-                  f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
-                  f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
-                  f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
-                  f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
-                  "the classifier's accuracy on real motion of that gesture."]
-    if report["fgd"]:
-        lines += ["", "## FGD encoders", ""]
-        for w, info in report["fgd"].items():
-            how = {True: "from the cache", False: "trained now"}.get((from_cache or {}).get(info["encoder"]), "")
-            lines.append(f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
-                         f"{info['epochs']} epochs, {info['train_windows']} training windows, "
-                         f"{info['test_windows']} {report['split']} windows)")
-    if report["notes"]:
-        lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
-    lines += ["", "Plots: speed_histograms.png (speed distributions per condition), metrics.png."]
-    if timings:
-        lines += ["", "Run time: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + "."]
-    return "\n".join(lines) + "\n"
-
-
-_MODEL_COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9")  # tab10 without its grey (C7)
-
-
-def _color(names: list[str], name: str) -> str:
-    """N black, M and static grey, the models the tab10 colours in their order."""
-    if name == "N":
-        return "black"
-    if name in ("M", "static"):
-        return "grey"
-    models = [n for n in names if n not in BUILTIN]
-    return _MODEL_COLORS[models.index(name) % len(_MODEL_COLORS)]
-
-
-def _save_png(fig, path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    return path
-
-
-def _pooled_histogram(clips: Sequence[np.ndarray], joints: np.ndarray) -> np.ndarray:
-    edges = metrics.SPEED_BIN_EDGES_CM_S
-    sp = np.concatenate([metrics.joint_speeds(c)[:, joints].ravel() for c in clips])
-    counts, _ = np.histogram(np.clip(sp, edges[0], edges[-1] - 1e-9), bins=edges)
-    return counts / counts.sum()
-
-
-def _plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_joints, path: Path) -> Path:
-    from matplotlib.figure import Figure
-
-    edges = metrics.SPEED_BIN_EDGES_CM_S
-    centres = (edges[:-1] + edges[1:]) / 2
-    fig = Figure(figsize=(11, 4.2))
-    for ax, joints, title in ((fig.add_subplot(1, 2, 1), wrists, "wrists"),
-                              (fig.add_subplot(1, 2, 2), speed_joints, "upper body (no Hips)")):
-        names = [c.name for c in conditions]
-        for cond in conditions:
-            if cond.name == "M":
-                continue  # M's motion is N's: the same histogram
-            h = _pooled_histogram([c for d in cond.draws for c in d], joints)
-            style = "-" if cond.kind != "static" else ":"
-            ax.step(centres, np.maximum(h, 1e-5), where="mid", linestyle=style, lw=2.2 if cond.name == "N" else 1.3,
-                    color=_color(names, cond.name), label=cond.name)
-        ax.set_yscale("log")
-        ax.set_ylim(1e-5, 1.0)
-        ax.set_xlabel("speed (cm/s); the last bin holds all faster frames")
-        ax.set_ylabel("fraction of frames")
-        ax.set_title(f"joint speed, {title}")
-        ax.legend(fontsize=8)
-    fig.suptitle("speed histograms per condition (M = N's motion, not drawn)")
-    fig.tight_layout()
-    return _save_png(fig, path)
-
-
-def _plot_metrics(report: dict, path: Path) -> Path:
-    from matplotlib.figure import Figure
-
-    keys = [k for k in ("jerk_ratio", "hellinger_wrists", "fgd_w60", "beat_consistency", "l1_diversity",
-                        "semantic_top1") if any(c["metrics"].get(k) is not None for c in report["conditions"])]
-    header = {m["key"]: m["header"] for m in report["metrics"]}
-    names = [c["name"] for c in report["conditions"]]
-    fig = Figure(figsize=(3.2 * max(1, len(keys)), 3.6))
-    for i, key in enumerate(keys):
-        ax = fig.add_subplot(1, len(keys), i + 1)
-        vals = [c["metrics"].get(key) for c in report["conditions"]]
-        ax.bar(range(len(names)), [np.nan if v is None else v for v in vals],
-               color=[_color(names, n) for n in names])
-        ax.set_xticks(range(len(names)))
-        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=8)
-        ax.set_title(header[key], fontsize=10)
-    fig.tight_layout()
-    return _save_png(fig, path)

@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cgvu import timeline
+from cgvu import joints, timeline
 from cgvu.eval import metrics
 from cgvu.speech import audio
 
@@ -150,7 +150,7 @@ def wrist_speed_height(positions: np.ndarray, joint_names: Sequence[str], fps: f
     rel = metrics.hip_centric(positions, joint_names)
     if rel.shape[0] < 2:
         raise ValueError(f"need at least 2 frames, got {rel.shape[0]}")
-    w = metrics.wrist_indices(joint_names)
+    w = joints.wrist_indices(joint_names)
     sp = metrics.joint_speeds(rel[:, w], fps).mean(axis=1)  # (T-1,)
     return np.concatenate([sp[:1], sp]), rel[:, w, 1].mean(axis=1)
 

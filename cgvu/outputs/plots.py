@@ -22,18 +22,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cgvu.io import atomic_path
+from cgvu.joints import find_wrists
 from cgvu.speech.words import Word
 
-# (left, right) wrist joint names, tried in this order; exact matches only (no substrings: in
-# GENEA "LeftHand" would also match "LeftHandThumb1").
-WRIST_NAMES: tuple[tuple[str, str], ...] = (
-    ("LeftWrist", "RightWrist"),        # SeG (MOCCA)
-    ("LeftHand", "RightHand"),          # GENEA 2020, Mixamo, CMU
-    ("mixamorig:LeftHand", "mixamorig:RightHand"),
-    ("left_wrist", "right_wrist"),      # SMPL
-    ("L_Wrist", "R_Wrist"),
-    ("LeftWrist_1", "RightWrist_1"),
-)
 _DPI = 110
 
 
@@ -45,16 +36,6 @@ def _save(fig: Figure, path) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=_DPI)
     return path
-
-
-def find_wrists(joint_names: Sequence[str]) -> tuple[int, int]:
-    """(left, right) wrist joint indices, by exact name (see ``WRIST_NAMES``)."""
-    names = list(joint_names)
-    for left, right in WRIST_NAMES:
-        if left in names and right in names:
-            return names.index(left), names.index(right)
-    tried = ", ".join(f"{a}/{b}" for a, b in WRIST_NAMES)
-    raise ValueError(f"no wrist joints found among {len(names)} joint names; tried {tried}")
 
 
 def wrist_trajectories(positions: np.ndarray, joint_names: Sequence[str], path,

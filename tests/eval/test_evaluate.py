@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cgvu.eval import classifier, spec
 from cgvu.eval import evaluate as E
 
 SPLITS = {"train": [f"Recording_{k:03d}" for k in range(1, 7)], "val": [], "test": ["Recording_007", "Recording_008"]}
@@ -68,8 +69,8 @@ def test_report_files_conditions_metrics_and_counts(run1):
     assert [c["name"] for c in report["conditions"]] == ["N", "M", "static", "model", "same_model"]
     assert [c["draws"] for c in report["conditions"]] == [1, 1, 2, 2, 2]
     for cond in report["conditions"]:
-        assert set(cond["metrics"]) == set(E.METRIC_KEYS)
-        defined = [k for k in E.METRIC_KEYS if k not in ("pairwise_diversity", "label_variety")]  # need 2 draws
+        assert set(cond["metrics"]) == set(spec.METRIC_KEYS)
+        defined = [k for k in spec.METRIC_KEYS if k not in ("pairwise_diversity", "label_variety")]  # need 2 draws
         assert all(cond["metrics"][k] is not None for k in defined), cond["name"]
     c = report["counts"]
     assert c["recordings"] == 2 and report["recordings"] == ["Recording_007", "Recording_008"]
@@ -78,7 +79,7 @@ def test_report_files_conditions_metrics_and_counts(run1):
     md = (out / "report.md").read_text()
     table = [ln for ln in md.splitlines() if ln.startswith("| ")]
     assert len(table) == 1 + 5  # header + one row per condition
-    for m in E.METRICS:
+    for m in spec.METRICS:
         assert m.header in table[0]
     assert f"{c['recordings']} recordings, {c['frames']} frames" in md
     assert "4 labelled segments" in md
@@ -195,11 +196,11 @@ def test_classifier_separates_and_round_trips(tmp_path):
 
     labels = ["slow", "fast"] * 10
     train = [clip(k) for k in labels]
-    clf, path, cached = E.gesture_classifier(train, labels, tmp_path)
+    clf, path, cached = classifier.gesture_classifier(train, labels, tmp_path)
     assert not cached and path.is_file() and clf.labels == ["fast", "slow"]
     test = [clip(k) for k in ("slow", "fast", "fast")]
     assert [clf.labels[r[0]] for r in clf.ranked(test)] == ["slow", "fast", "fast"]
-    again, path2, cached = E.gesture_classifier(train, labels, tmp_path)
+    again, path2, cached = classifier.gesture_classifier(train, labels, tmp_path)
     assert cached and path2 == path
     np.testing.assert_array_equal(again.scores(test), clf.scores(test))
 
@@ -224,7 +225,7 @@ class _HeightClassifier:
 
 
 def test_label_variety_counts_pairs_that_make_different_gestures():
-    segs = [E.Speech("r", np.zeros(0), 40, [(0, 20, "a"), (20, 40, "b")])]
+    segs = [spec.Speech("r", np.zeros(0), 40, [(0, 20, "a"), (20, 40, "b")])]
     low, high = np.full((40, 3, 3), -1.0), np.full((40, 3, 3), 1.0)
     jitter = low + 0.01 * np.random.default_rng(0).normal(size=low.shape)
     clf = _HeightClassifier()

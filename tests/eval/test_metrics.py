@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from cgvu import bvh, paths, skeleton
+from cgvu import bvh, joints, paths, skeleton
+from cgvu.eval import fgd as F
 from cgvu.eval import metrics as M
 
 FPS = 20
@@ -49,40 +50,40 @@ def _genea_file() -> bvh.Motion:
 def test_upper_body_seg_names():
     names = _seg_take("ARMS_AKIMBO-1.bvh").skeleton.names
     assert len(names) == 51
-    got = [names[i] for i in M.upper_body_indices(names)]
+    got = [names[i] for i in joints.upper_body_indices(names)]
     assert got == ["Hips", "Chest", "Chest2", "Neck", "Head",
                    "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
                    "RightCollar", "RightShoulder", "RightElbow", "RightWrist"]
-    assert [names[i] for i in M.upper_body_indices(names, include_hips=False)] == got[1:]
-    assert [names[i] for i in M.wrist_indices(names)] == ["LeftWrist", "RightWrist"]
+    assert [names[i] for i in joints.upper_body_indices(names, include_hips=False)] == got[1:]
+    assert [names[i] for i in joints.wrist_indices(names)] == ["LeftWrist", "RightWrist"]
 
 
 def test_upper_body_genea_names():
     names = _genea_file().skeleton.names
     assert len(names) == 57
-    got = [names[i] for i in M.upper_body_indices(names)]
+    got = [names[i] for i in joints.upper_body_indices(names)]
     assert got == ["Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head",
                    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
                    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"]
     assert not any("Thumb" in n or "Index" in n or "Leg" in n or n == "pCube4" for n in got)
-    assert [names[i] for i in M.wrist_indices(names)] == ["LeftHand", "RightHand"]
+    assert [names[i] for i in joints.wrist_indices(names)] == ["LeftHand", "RightHand"]
 
 
 def test_upper_body_exact_names_not_substrings():
-    genea = list(M.GENEA_UPPER_BODY)
+    genea = list(joints.GENEA_UPPER_BODY)
     # "Spine1" present but "Spine" missing: a substring match would accept this skeleton
     broken = [n for n in genea if n != "Spine"] + ["SpineX"]
     with pytest.raises(ValueError, match="missing"):
-        M.upper_body_indices(broken)
+        joints.upper_body_indices(broken)
     with pytest.raises(ValueError):
-        M.wrist_indices(["Hips", "Head"])
+        joints.wrist_indices(["Hips", "Head"])
     # extra joints with look-alike names are not picked up
     names = genea + ["LeftHandThumb1", "Spine1_end", "LeftArmRoll"]
-    assert len(M.upper_body_indices(names)) == len(genea)
+    assert len(joints.upper_body_indices(names)) == len(genea)
 
 
 def test_hip_centric_and_upper_body_positions():
-    names = list(M.SEG_UPPER_BODY) + ["LeftHip", "LeftFinger0"]
+    names = list(joints.SEG_UPPER_BODY) + ["LeftHip", "LeftFinger0"]
     pos = np.random.default_rng(0).normal(0, 50, (7, len(names), 3))
     hc = M.hip_centric(pos, names)
     np.testing.assert_allclose(hc[:, 0], 0.0)
@@ -191,20 +192,20 @@ def test_hellinger_speed_pools_clips():
 def test_frechet_distance_analytic():
     rng = np.random.default_rng(3)
     f = rng.normal(0, 1, (400, 6)) @ rng.normal(0, 1, (6, 6))
-    assert M.frechet_distance(f, f) == pytest.approx(0.0, abs=1e-6)
+    assert F.frechet_distance(f, f) == pytest.approx(0.0, abs=1e-6)
     v = np.array([1.0, -2.0, 0.5, 0.0, 3.0, 1.0])
-    assert M.frechet_distance(f, f + v) == pytest.approx(v @ v, rel=1e-6)  # same covariance
+    assert F.frechet_distance(f, f + v) == pytest.approx(v @ v, rel=1e-6)  # same covariance
     # f2 = 2 (f - mean): S2 = 4 S1 -> Tr(S + 4S - 2 * 2S) = Tr(S)
     fc = f - f.mean(0)
     expected = np.sum(f.mean(0) ** 2) + np.trace(np.cov(f, rowvar=False))
-    assert M.frechet_distance(f, 2 * fc) == pytest.approx(expected, rel=1e-6)
+    assert F.frechet_distance(f, 2 * fc) == pytest.approx(expected, rel=1e-6)
     # fewer samples than dimensions: singular covariances still give a finite, real distance
     small = rng.normal(0, 1, (5, 32))
-    assert np.isfinite(M.frechet_distance(small, small + 1.0))
+    assert np.isfinite(F.frechet_distance(small, small + 1.0))
     with pytest.raises(ValueError):
-        M.frechet_distance(f, f[:, :5])
+        F.frechet_distance(f, f[:, :5])
     with pytest.raises(ValueError):
-        M.frechet_distance(f[:1], f)
+        F.frechet_distance(f[:1], f)
 
 
 @pytest.fixture(scope="module")
@@ -213,7 +214,7 @@ def fgd_setup():
     test = _smooth_clips(24, 90, 4, seed=5)
     rng_state = torch.get_rng_state()
     threads = torch.get_num_threads()
-    enc = M.train_fgd_autoencoder(train, window=30, epochs=4, seed=7)
+    enc = F.train_fgd_autoencoder(train, window=30, epochs=4, seed=7)
     assert torch.equal(torch.get_rng_state(), rng_state), "training touched the global torch RNG"
     assert torch.get_num_threads() == threads
     return enc, train, test
@@ -221,26 +222,26 @@ def fgd_setup():
 
 def test_fgd_self_zero_and_perturbations_larger(fgd_setup):
     enc, train, test = fgd_setup
-    assert enc.encode(M.clip_windows(test[0], 30)).shape == (5, 32)  # 90 frames, stride 15
-    self_d = M.fgd(enc, test, test)
+    assert enc.encode(F.clip_windows(test[0], 30)).shape == (5, 32)  # 90 frames, stride 15
+    self_d = F.fgd(enc, test, test)
     assert abs(self_d) < 1e-6
     rng = np.random.default_rng(6)
-    shifted = [M.fgd(enc, [c + np.array([d, 0, 0]) for c in test], test) for d in (1.0, 3.0, 10.0)]
-    noisy = [M.fgd(enc, [c + rng.normal(0, sd, c.shape) for c in test], test) for sd in (1.0, 3.0, 10.0)]
+    shifted = [F.fgd(enc, [c + np.array([d, 0, 0]) for c in test], test) for d in (1.0, 3.0, 10.0)]
+    noisy = [F.fgd(enc, [c + rng.normal(0, sd, c.shape) for c in test], test) for sd in (1.0, 3.0, 10.0)]
     # grows with the size of the perturbation, from ~0 for the set itself
     assert self_d + 1e-5 < shifted[0] < shifted[1] < shifted[2]
     assert self_d + 1e-5 < noisy[0] < noisy[1] < noisy[2]
-    assert M.fgd(enc, test, train) > 100 * noisy[0]  # other motion is farther than 1 cm jitter
+    assert F.fgd(enc, test, train) > 100 * noisy[0]  # other motion is farther than 1 cm jitter
 
 
 def test_fgd_deterministic_with_seed(fgd_setup):
     enc, train, test = fgd_setup
-    again = M.train_fgd_autoencoder(train, window=30, epochs=4, seed=7)
-    other = M.train_fgd_autoencoder(train, window=30, epochs=4, seed=8)
+    again = F.train_fgd_autoencoder(train, window=30, epochs=4, seed=7)
+    other = F.train_fgd_autoencoder(train, window=30, epochs=4, seed=8)
     for k, v in enc.state_dict().items():
         assert torch.equal(v, again.state_dict()[k]), k
     assert not torch.equal(enc.to_latent.weight, other.to_latent.weight)
-    assert M.fgd(enc, test, train) == M.fgd(again, test, train)
+    assert F.fgd(enc, test, train) == F.fgd(again, test, train)
 
 
 def test_fgd_save_load_weights_only(fgd_setup, tmp_path):
@@ -249,17 +250,17 @@ def test_fgd_save_load_weights_only(fgd_setup, tmp_path):
     ckpt = torch.load(path, weights_only=True)
     json.dumps(ckpt["config"])  # config is JSON-able
     assert all(isinstance(v, torch.Tensor) for v in ckpt["state_dict"].values())
-    loaded = M.FGDEncoder.load(path)
+    loaded = F.FGDEncoder.load(path)
     np.testing.assert_array_equal(loaded.features(test), enc.features(test))
     np.testing.assert_array_equal(loaded.std.numpy(), enc.std.numpy())
     torch.save({"config": {"format": "other"}, "state_dict": {}}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="checkpoint"):
-        M.FGDEncoder.load(tmp_path / "bad.pt")
+        F.FGDEncoder.load(tmp_path / "bad.pt")
 
 
 def test_fgd_window_60_and_bad_input(fgd_setup):
     enc, train, _ = fgd_setup
-    enc60 = M.train_fgd_autoencoder(train[:6], window=60, epochs=1, seed=0)
+    enc60 = F.train_fgd_autoencoder(train[:6], window=60, epochs=1, seed=0)
     assert enc60.features(train[:2]).shape == (4, 32)  # 90 frames: windows at 0 and 30
     with pytest.raises(ValueError, match="features"):
         enc.features([np.zeros((40, 5, 3))])  # wrong joint count for this encoder
@@ -268,7 +269,7 @@ def test_fgd_window_60_and_bad_input(fgd_setup):
     with pytest.raises(ValueError, match="T, J, 3"):
         enc.features([np.zeros((40, 12))])
     with pytest.raises(ValueError):
-        M.train_fgd_autoencoder(train, window=4)
+        F.train_fgd_autoencoder(train, window=4)
 
 
 # --------------------------------------------------------------------------- beat consistency
@@ -389,11 +390,11 @@ def test_metrics_on_real_seg_takes():
     rng = np.random.default_rng(12)
     noisy = [c + rng.normal(0, 1.0, c.shape) for c in clips]
     assert np.mean([M.average_jerk(c) for c in noisy]) > 5 * jerk
-    wr = M.wrist_indices(names)
+    wr = joints.wrist_indices(names)
     assert np.all(M.hellinger_speed(fulls, fulls, wr) < 1e-7)
     assert np.all(M.hellinger_speed([f + rng.normal(0, 1.0, f.shape) for f in fulls], fulls, wr) > 0.1)
-    enc = M.train_fgd_autoencoder(clips, window=30, epochs=3, seed=0)
-    assert abs(M.fgd(enc, clips, clips)) < 1e-6
-    assert M.fgd(enc, [c + rng.normal(0, 3.0, c.shape) for c in clips], clips) > 1e-3
+    enc = F.train_fgd_autoencoder(clips, window=30, epochs=3, seed=0)
+    assert abs(F.fgd(enc, clips, clips)) < 1e-6
+    assert F.fgd(enc, [c + rng.normal(0, 3.0, c.shape) for c in clips], clips) > 1e-3
     samples = np.stack([clips[0], clips[0] + rng.normal(0, 1.0, clips[0].shape)])
     assert M.pairwise_diversity(samples) > 0 and M.l1_diversity(clips) > 0

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from cgvu import joints
 from cgvu.outputs import plots
 from cgvu.speech.words import Word
 
@@ -35,10 +36,10 @@ def random_positions(S, T, names, seed=0):
 
 
 def test_wrists_are_found_by_exact_name_in_seg_and_genea():
-    assert plots.find_wrists(SEG_ARM) == (4, 7)
-    assert plots.find_wrists(GENEA_ARM) == (4, 8)
+    assert joints.find_wrists(SEG_ARM) == (4, 7)
+    assert joints.find_wrists(GENEA_ARM) == (4, 8)
     with pytest.raises(ValueError, match="no wrist joints"):
-        plots.find_wrists(["Hips", "LeftHandThumb1", "RightHandThumb1"])  # no substring matches
+        joints.find_wrists(["Hips", "LeftHandThumb1", "RightHandThumb1"])  # no substring matches
 
 
 def test_wrist_trajectories_png(tmp_path):

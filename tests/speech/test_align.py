@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 
 from cgvu.speech import align
-from cgvu.speech.align import WordTiming, estimate_timings, force_align, guess_phones, number_readings, recognise, word_timings
+from cgvu.speech.align import WordTiming, estimate_timings, force_align, recognise, word_timings
 from cgvu.speech.audio import AudioError, voiced_intervals
+from cgvu.speech.readings import guess_phones
 from cgvu.speech.tts import TEST_VOICE, TRAIN_VOICES, Voice, synthesize
 from cgvu.speech.words import TranscriptError, Word, tokenize
 
@@ -80,11 +81,6 @@ def test_out_of_dictionary_word_is_guessed():
 
 
 def test_numbers_and_punctuation():
-    assert ["nineteen", "ninety", "nine"] in number_readings("1999")
-    assert ["one", "thousand", "nine", "hundred", "ninety", "nine"] in number_readings("1999")
-    assert number_readings("105") == [["one", "hundred", "five"], ["one", "hundred", "and", "five"]]
-    assert number_readings("22", ordinal=True) == [["twenty", "second"]]
-    assert number_readings("007")[0] == ["zero", "zero", "seven"]
     text = "I paid 105 dollars in 1999 -- didn't I?"
     y = synthesize(text, Voice("en-us", 170, 50))  # espeak-ng says "nineteen hundred ninety nine"
     wt = word_timings(y, SR, text)

@@ -84,6 +84,7 @@ def test_clipping_narrow_band_and_long_pauses_are_reported(tmp_path):
     assert audio.log_mel(y).shape[0] == timeline.n_frames(len(y), audio.SAMPLE_RATE)  # and it still gives features
 
 
+@pytest.mark.slow
 def test_ten_minutes_load_in_bounded_memory(tmp_path):
     """10 min of 44.1 kHz stereo: decoding and preparing it stays within a few copies of the result."""
     import tracemalloc

@@ -1,0 +1,108 @@
+"""The whole pipeline on a tiny random model and sine-wave speech (the fast tier: no data folder, no
+training): determinism bit for bit, a golden slice of poses and alpha, arrays and files giving the
+same result, timed words given as a list, and the written outputs read back."""
+import json
+
+import numpy as np
+import pytest
+
+from cgvu import bvh, timeline
+from cgvu.outputs import write_outputs
+from cgvu.pipeline import GenerationError, GenerationRequest, Pipeline
+from cgvu.speech import audio
+from cgvu.speech.words import Word
+from tests.random_model import random_checkpoint, sine_speech
+
+# sample 1's raw pose (frames 0, 10, 59; first 6 dims) and sample 2's alpha (modules 1 and 5,
+# frame 30) for seed 3, two samples, 3 s of sine_speech(): recorded from this code; a change in the
+# rollout, the noise streams, the features or the smoothing shows up here
+GOLDEN_POSE = np.array([[0.046764, -0.052288, 0.120866, 0.175571, 0.240129, 0.139433],
+                        [0.252577, 0.049226, 0.036805, 0.104016, 0.210707, 0.239798],
+                        [0.189618, 0.079309, 0.007996, -0.015401, 0.169786, 0.196658]])
+GOLDEN_ALPHA = np.array([[3.315e-03, 1.4327e-02, 6.68945e-01, 1.85623e-01, 1.27791e-01],
+                         [1.6336e-02, 1.4e-05, 9.5e-05, 1.365e-03, 9.8219e-01]])
+
+
+@pytest.fixture(scope="module")
+def pipe(tmp_path_factory):
+    return Pipeline(random_checkpoint(tmp_path_factory.mktemp("random") / "model.pt"))
+
+
+@pytest.fixture(scope="module")
+def speech():
+    return sine_speech(3.0)
+
+
+def request(y, **kw):
+    kw.setdefault("transcript", [])
+    return GenerationRequest(audio=y, sample_rate=audio.SAMPLE_RATE, samples=kw.pop("samples", 2),
+                             seed=kw.pop("seed", 3), **kw)
+
+
+def test_shapes_and_golden_slice(pipe, speech):
+    r = pipe.generate(request(speech))
+    T = timeline.n_frames(len(speech), audio.SAMPLE_RATE)
+    assert r.n_frames == T == 60 and r.fps == timeline.FPS and r.words_source == "given"
+    mc = pipe.model.config.model
+    for s in r.samples:
+        assert s.pose.shape == (T, mc.pose_dim) and s.alpha.shape == (mc.n_modules, T, mc.n_states)
+        assert s.positions.shape == (T, 4, 3) and s.motion.n_frames == T
+        np.testing.assert_allclose(s.alpha.sum(-1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(r.samples[0].pose[[0, 10, 59], :6], GOLDEN_POSE, atol=1e-5)
+    np.testing.assert_allclose(r.samples[1].alpha[[0, 4], 30], GOLDEN_ALPHA, atol=1e-5)
+    assert r.audio_path is None and r.speech is not None
+
+
+def test_same_seed_same_bits_other_seed_other_motion(pipe, speech):
+    a, b = pipe.generate(request(speech)), pipe.generate(request(speech))
+    c = pipe.generate(request(speech, seed=4))
+    for sa, sb in zip(a.samples, b.samples):
+        assert np.array_equal(sa.pose, sb.pose) and np.array_equal(sa.alpha, sb.alpha)
+    assert not np.allclose(a.samples[0].pose, c.samples[0].pose)
+    assert not np.allclose(a.samples[0].pose, a.samples[1].pose)  # samples differ from each other
+
+
+def test_array_and_file_give_the_same_result(pipe, speech, tmp_path):
+    wav = audio.write_wav(tmp_path / "speech.wav", speech)
+    from_file = pipe.generate(GenerationRequest(audio=wav, transcript=[], samples=2, seed=3))
+    y = audio.load(wav)  # the file's samples, as the pipeline reads them
+    from_array = pipe.generate(request(y))
+    for a, b in zip(from_file.samples, from_array.samples):
+        assert np.array_equal(a.pose, b.pose) and np.array_equal(a.alpha, b.alpha)
+    assert from_file.audio_path == wav and from_array.audio_path is None
+    # the same speech at 48 kHz stereo, as an array: resampled and mixed like a file would be
+    y48 = audio.resample(y, audio.SAMPLE_RATE, 48000)
+    r48 = pipe.generate(GenerationRequest(audio=np.stack([y48, y48], 1), sample_rate=48000, transcript=[], samples=1))
+    assert r48.n_frames == from_array.n_frames and r48.audio.channels == 2
+
+
+def test_array_input_errors_are_readable(pipe, speech):
+    with pytest.raises(GenerationError, match="sample_rate"):
+        pipe.generate(GenerationRequest(audio=speech, transcript=[]))
+    with pytest.raises(audio.AudioError, match="NaN"):
+        pipe.generate(request(np.full(48000, np.nan, np.float32)))
+    with pytest.raises(audio.AudioError, match="silent"):
+        pipe.generate(request(np.zeros(48000, np.float32)))
+
+
+def test_timed_words_as_a_list(pipe, speech):
+    words = [Word("hello", 0.2, 0.6), Word("there", 0.8, 1.4)]
+    r = pipe.generate(request(speech, transcript=words, samples=1))
+    assert r.words_source == "given" and [w.word for w in r.words] == ["hello", "there"]
+    plain = pipe.generate(request(speech, samples=1))
+    assert not np.array_equal(r.samples[0].pose, plain.samples[0].pose)  # the words reach the model
+    with pytest.raises(ValueError, match="past the end"):
+        pipe.generate(request(speech, transcript=[Word("late", 2.0, 9.0)]))
+
+
+def test_outputs_written_and_read_back(pipe, speech, tmp_path):
+    r = pipe.generate(request(speech, fps=30))
+    summary = write_outputs(r, tmp_path / "out")
+    out = tmp_path / "out"
+    assert summary["samples"] == ["sample_1.bvh", "sample_2.bvh"] and summary["bvh_fps"] == 30
+    m = bvh.read(out / "sample_1.bvh")
+    assert m.n_frames == round(60 * 30 / 20) == r.samples[0].motion.n_frames and abs(m.frame_time - 1 / 30) < 1e-6
+    np.testing.assert_allclose(m.values, r.samples[0].motion.values, atol=1e-6)
+    st = np.load(out / "states.npz")
+    assert st["alpha"].shape == (2, 5, 60, 5) and int(st["fps"]) == 20
+    assert json.loads((out / "result.json").read_text())["n_frames"] == 60
