@@ -10,6 +10,7 @@ or a training job (cgvu.app.jobs), and writes files with cgvu.outputs, the same 
 Endpoints (gradio_client): /generate, /steer, /new_seed, /start_training, /stop_training; see
 the README for their arguments.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -81,8 +82,12 @@ class CgvuApp:
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, temp
         mods = [str(i) for i in range(1, mc.n_modules + 1)]
         states = [str(i) for i in range(1, mc.n_states + 1)]
-        return (gr.update(choices=mods, value=mods[0]), gr.update(choices=states, value=states[0]),
-                f"{mc.n_modules} modules with {mc.n_states} states each.", temp)
+        return (
+            gr.update(choices=mods, value=mods[0]),
+            gr.update(choices=states, value=states[0]),
+            f"{mc.n_modules} modules with {mc.n_states} states each.",
+            temp,
+        )
 
     def card(self, label: str | None):
         try:
@@ -97,17 +102,40 @@ class CgvuApp:
     def new_seed() -> int:
         return random.SystemRandom().randrange(2**31)
 
-    def generate(self, audio, text, transcript, model, seed, samples, temperature, render=True, bvh_fps=20,
-                 target_skeleton=None, joint_map=None,
-                 progress=gr.Progress()):
+    def generate(
+        self,
+        audio,
+        text,
+        transcript,
+        model,
+        seed,
+        samples,
+        temperature,
+        render=True,
+        bvh_fps=20,
+        target_skeleton=None,
+        joint_map=None,
+        progress=gr.Progress(),
+    ):
         """Generate; yields the BVH files and words first, then each rendered video as it is done.
 
         Outputs: BVH files, zip, result.json, words table, words note, timings table, side-by-side
         video, wrists picture, 8 videos, 8 heatmaps, then the 8 sample rows' visibility (not in the API)."""
         t_click = time.perf_counter()
         with user_errors():
-            req = inputs.make_request(self.settings, audio, text, transcript, model, seed, samples, temperature,
-                                   bvh_fps=bvh_fps, target_skeleton=target_skeleton, joint_map=joint_map)
+            req = inputs.make_request(
+                self.settings,
+                audio,
+                text,
+                transcript,
+                model,
+                seed,
+                samples,
+                temperature,
+                bvh_fps=bvh_fps,
+                target_skeleton=target_skeleton,
+                joint_map=joint_map,
+            )
             progress(0.0, desc="loading the model")
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
@@ -121,12 +149,26 @@ class CgvuApp:
         videos = [None] * MAX_SAMPLES
         heatmaps = [None] * MAX_SAMPLES
         rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
-        out = {"zip": None, "sbs": gr.update(value=None, visible=bool(render) and S > 1),
-               "wrists": gr.update(value=None, visible=bool(render))}
+        out = {
+            "zip": None,
+            "sbs": gr.update(value=None, visible=bool(render) and S > 1),
+            "wrists": gr.update(value=None, visible=bool(render)),
+        }
 
         def emit():
-            return (bvhs, out["zip"], summary, inputs.words_rows(result), note, inputs.timing_rows(result.timings_s),
-                    out["sbs"], out["wrists"], *videos, *heatmaps, *rows)
+            return (
+                bvhs,
+                out["zip"],
+                summary,
+                inputs.words_rows(result),
+                note,
+                inputs.timing_rows(result.timings_s),
+                out["sbs"],
+                out["wrists"],
+                *videos,
+                *heatmaps,
+                *rows,
+            )
 
         result.timings_s["first_result"] = time.perf_counter() - t_click
         yield emit()
@@ -157,8 +199,7 @@ class CgvuApp:
         out["zip"] = str(zip_path)
         yield emit()
 
-    def steer(self, audio, text, transcript, model, seed, temperature, module, state, start_s, end_s,
-              progress=gr.Progress()):
+    def steer(self, audio, text, transcript, model, seed, temperature, module, state, start_s, end_s, progress=gr.Progress()):
         """Sample 1 with and without a forced state, same seed: a side-by-side video (unforced left,
         forced right), both heatmaps, the forced BVH and a note on how much the motion changed."""
         with user_errors():
@@ -174,11 +215,17 @@ class CgvuApp:
             outputs.write_core(plain, root / "unforced")
             outputs.write_core(forced, root / "forced")
         progress(0.45, desc="rendering the comparison")
-        video = outputs.render_side_by_side(plain, root, labels=["unforced", f"forced M{module} S{state}"],
-                                        name="unforced_vs_forced.mp4", samples=[plain.samples[0], forced.samples[0]])
+        video = outputs.render_side_by_side(
+            plain,
+            root,
+            labels=["unforced", f"forced M{module} S{state}"],
+            name="unforced_vs_forced.mp4",
+            samples=[plain.samples[0], forced.samples[0]],
+        )
         h0 = outputs.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
-        h1 = outputs.render_heatmap(forced, 1, root / "forced",
-                                title=f"state selection, sample 1, module {module} forced to state {state}")
+        h1 = outputs.render_heatmap(
+            forced, 1, root / "forced", title=f"state selection, sample 1, module {module} forced to state {state}"
+        )
         note = inputs.steer_note(force, plain.seed, steering_effect(plain.samples[0], forced.samples[0], force, forced.fps))
         return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
 
@@ -187,16 +234,49 @@ class CgvuApp:
         root = self.settings.data_root
         return gr.update(choices=safety.list_corpora(root)), gr.update(choices=safety.list_seg_folders(root))
 
-    def start_training(self, source, corpus_folder, zip_file, seg_folder, epochs, batch_size, lr_g, lr_d, seed,
-                       activation, use_states, residual, use_gan, hidden, steps_per_epoch, rollout, run_name,
-                       configuration="default", progress=gr.Progress()):
+    def start_training(
+        self,
+        source,
+        corpus_folder,
+        zip_file,
+        seg_folder,
+        epochs,
+        batch_size,
+        lr_g,
+        lr_d,
+        seed,
+        activation,
+        use_states,
+        residual,
+        use_gan,
+        hidden,
+        steps_per_epoch,
+        rollout,
+        run_name,
+        configuration="default",
+        progress=gr.Progress(),
+    ):
         s = self.settings
         with user_errors():
-            cfg = jobs.training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual,
-                                      use_gan, hidden, steps_per_epoch, rollout, configuration=configuration)
+            cfg = jobs.training_config(
+                epochs,
+                batch_size,
+                lr_g,
+                lr_d,
+                seed,
+                activation,
+                use_states,
+                residual,
+                use_gan,
+                hidden,
+                steps_per_epoch,
+                rollout,
+                configuration=configuration,
+            )
             self.trainer.ensure_idle()
-            plan = jobs.plan_training(s, source, cfg, run_name, corpus_folder=corpus_folder, zip_file=zip_file,
-                                      seg_folder=seg_folder, progress=progress)
+            plan = jobs.plan_training(
+                s, source, cfg, run_name, corpus_folder=corpus_folder, zip_file=zip_file, seg_folder=seg_folder, progress=progress
+            )
             st = self.trainer.start(plan)
         return jobs.status_markdown(st)
 
@@ -216,8 +296,16 @@ class CgvuApp:
             plot = str(path if path.is_file() else jobs.loss_plot(st.rows, path, f"{st.run}: training curves"))
         labels = self.model_labels()
         picker = gr.skip() if labels == known_models else self.model_update(current_model)
-        return (jobs.status_markdown(st), plot if plot else gr.skip(), jobs.loss_table(st.rows), picker,
-                gr.update(interactive=not st.running), gr.update(interactive=st.running), st.version, labels)
+        return (
+            jobs.status_markdown(st),
+            plot if plot else gr.skip(),
+            jobs.loss_table(st.rows),
+            picker,
+            gr.update(interactive=not st.running),
+            gr.update(interactive=st.running),
+            st.version,
+            labels,
+        )
 
     def on_load(self, current_model):
         corpora, segs = self.corpus_updates()
@@ -228,75 +316,115 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
     settings = settings or AppSettings.from_env()
     app = CgvuApp(settings)
     labels = app.model_labels()
-    with gr.Blocks(title="cgvu: speech to gesture", analytics_enabled=False,
-                   delete_cache=(1800, int(settings.output_max_age_s))) as demo:
+    with gr.Blocks(
+        title="cgvu: speech to gesture", analytics_enabled=False, delete_cache=(1800, int(settings.output_max_age_s))
+    ) as demo:
         demo.cgvu = app  # the handlers, for tests and scripts
-        gr.Markdown("# cgvu: speech to 3D gesture\nCGVU (Pang et al., GENEA 2020): speech and its words in, "
-                    "several sampled gestures out, as BVH and videos. English speech only.")
+        gr.Markdown(
+            "# cgvu: speech to 3D gesture\nCGVU (Pang et al., GENEA 2020): speech and its words in, "
+            "several sampled gestures out, as BVH and videos. English speech only."
+        )
         with gr.Tabs():
             with gr.Tab("Generate", id="generate"):
                 with gr.Row():
                     with gr.Column(scale=1, min_width=320):
                         audio = gr.Audio(sources=["upload", "microphone"], type="filepath", label="Speech", elem_id="speech")
-                        text = gr.Textbox(label="Words spoken (optional: aligned to the speech)", lines=2,
-                                          placeholder="leave empty to use a transcript file or speech recognition",
-                                          elem_id="text")
-                        transcript = gr.File(label="...or a timed transcript (GENEA JSON or TextGrid)",
-                                             file_types=[".json", ".TextGrid", ".textgrid"], type="filepath",
-                                             height=140, elem_id="transcript")
-                        with gr.Accordion("Your rig (optional): write the samples on your own BVH skeleton",
-                                          open=False):
-                            rig = gr.File(label="Rig (BVH: hierarchy, names, channels, rest pose)",
-                                          file_types=[".bvh"], type="filepath", height=110, elem_id="rig")
-                            joint_map = gr.File(label="Joint map (JSON {part: joint name}, only if automatic "
-                                                "mapping misses joints)", file_types=[".json"], type="filepath",
-                                                height=110, elem_id="joint-map")
+                        text = gr.Textbox(
+                            label="Words spoken (optional: aligned to the speech)",
+                            lines=2,
+                            placeholder="leave empty to use a transcript file or speech recognition",
+                            elem_id="text",
+                        )
+                        transcript = gr.File(
+                            label="...or a timed transcript (GENEA JSON or TextGrid)",
+                            file_types=[".json", ".TextGrid", ".textgrid"],
+                            type="filepath",
+                            height=140,
+                            elem_id="transcript",
+                        )
+                        with gr.Accordion("Your rig (optional): write the samples on your own BVH skeleton", open=False):
+                            rig = gr.File(
+                                label="Rig (BVH: hierarchy, names, channels, rest pose)",
+                                file_types=[".bvh"],
+                                type="filepath",
+                                height=110,
+                                elem_id="rig",
+                            )
+                            joint_map = gr.File(
+                                label="Joint map (JSON {part: joint name}, only if automatic mapping misses joints)",
+                                file_types=[".json"],
+                                type="filepath",
+                                height=110,
+                                elem_id="joint-map",
+                            )
                         with gr.Row():
                             # custom values pass gradio's check so that API callers can name a model trained
                             # after launch; the handlers accept only names in the registry (registry.model_path)
-                            model = gr.Dropdown(labels, value=labels[0] if labels else None, label="Model",
-                                                scale=4, elem_id="model-picker", allow_custom_value=True)
+                            model = gr.Dropdown(
+                                labels,
+                                value=labels[0] if labels else None,
+                                label="Model",
+                                scale=4,
+                                elem_id="model-picker",
+                                allow_custom_value=True,
+                            )
                             refresh = gr.Button("Refresh", size="sm", scale=1)
-                        temperature = gr.Slider(0.1, 3.0, value=0.5, step=0.05, label="Temperature",
-                                                info="state sampling temperature "
-                                                     "(the model's own meaning is shown once it loads)",
-                                                elem_id="temperature")
+                        temperature = gr.Slider(
+                            0.1,
+                            3.0,
+                            value=0.5,
+                            step=0.05,
+                            label="Temperature",
+                            info="state sampling temperature (the model's own meaning is shown once it loads)",
+                            elem_id="temperature",
+                        )
                         with gr.Row():
                             seed = gr.Number(0, precision=0, minimum=0, label="Seed", scale=3, elem_id="seed")
                             new_seed = gr.Button("New seed", size="sm", scale=1)
                         samples = gr.Slider(1, MAX_SAMPLES, value=3, step=1, label="Number of samples", elem_id="samples")
                         with gr.Row():
                             render = gr.Checkbox(True, label="Render videos and pictures", elem_id="render")
-                            bvh_fps = gr.Dropdown([20, 24, 25, 30, 60], value=20, label="BVH frame rate (fps)",
-                                                  info="the model runs at 20 fps; other rates are resampled (slerp)",
-                                                  elem_id="bvh-fps")
+                            bvh_fps = gr.Dropdown(
+                                [20, 24, 25, 30, 60],
+                                value=20,
+                                label="BVH frame rate (fps)",
+                                info="the model runs at 20 fps; other rates are resampled (slerp)",
+                                elem_id="bvh-fps",
+                            )
                         go = gr.Button("Generate", variant="primary")
                         examples = _examples()
                         if examples:
-                            gr.Examples(examples, inputs=[audio, text], label="Example speech (espeak-ng)",
-                                        cache_examples=False)
+                            gr.Examples(examples, inputs=[audio, text], label="Example speech (espeak-ng)", cache_examples=False)
                     with gr.Column(scale=2):
                         words_note = gr.Markdown("", label="Words note", elem_id="words-note")
                         with gr.Row():
-                            bvh_files = gr.File(label="BVH per sample", file_count="multiple", elem_id="bvh-files",
-                                                interactive=False, scale=2)
-                            zip_file = gr.File(label="Everything (zip)", elem_id="zip-file", interactive=False,
-                                               scale=1)
+                            bvh_files = gr.File(
+                                label="BVH per sample", file_count="multiple", elem_id="bvh-files", interactive=False, scale=2
+                            )
+                            zip_file = gr.File(label="Everything (zip)", elem_id="zip-file", interactive=False, scale=1)
                         sbs = gr.Video(label="All samples side by side", visible=False, elem_id="side-by-side")
                         videos, heatmaps, sample_rows = [], [], []
                         for k in range(MAX_SAMPLES):
                             with gr.Row(elem_classes="sample-row", visible=False) as row:
                                 videos.append(gr.Video(label=f"Sample {k + 1}", scale=1, elem_id=f"video-{k + 1}"))
-                                heatmaps.append(gr.Image(label=f"States, sample {k + 1}", scale=2, type="filepath",
-                                                         elem_id=f"heatmap-{k + 1}"))
+                                heatmaps.append(
+                                    gr.Image(
+                                        label=f"States, sample {k + 1}", scale=2, type="filepath", elem_id=f"heatmap-{k + 1}"
+                                    )
+                                )
                             sample_rows.append(row)
-                        wrists = gr.Image(label="Wrist trajectories", visible=False, type="filepath",
-                                          elem_id="wrists")
+                        wrists = gr.Image(label="Wrist trajectories", visible=False, type="filepath", elem_id="wrists")
                         with gr.Row():
-                            words = gr.Dataframe(headers=["word", "start (s)", "end (s)"], label="Words",
-                                                 interactive=False, max_height=300, elem_id="words")
-                            timings = gr.Dataframe(headers=["stage", "seconds"], label="Time per stage",
-                                                   interactive=False, elem_id="timings")
+                            words = gr.Dataframe(
+                                headers=["word", "start (s)", "end (s)"],
+                                label="Words",
+                                interactive=False,
+                                max_height=300,
+                                elem_id="words",
+                            )
+                            timings = gr.Dataframe(
+                                headers=["stage", "seconds"], label="Time per stage", interactive=False, elem_id="timings"
+                            )
                         with gr.Accordion("result.json", open=False):
                             summary = gr.JSON(label="result.json")
                 with gr.Accordion("Steer a state: force it and regenerate sample 1 with the same seed", open=False):
@@ -318,23 +446,44 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                     steer_note = gr.Markdown("", label="Steering note", elem_id="steer-note")
 
             with gr.Tab("Train", id="train"):
-                gr.Markdown(f"Corpora are read from the data root `{settings.data_root}` only. Trained models "
-                            f"go to `{settings.models_dir}` and appear in the Generate tab's model picker.")
+                gr.Markdown(
+                    f"Corpora are read from the data root `{settings.data_root}` only. Trained models "
+                    f"go to `{settings.models_dir}` and appear in the Generate tab's model picker."
+                )
                 source = gr.Radio(list(SOURCES), value=SOURCES[0], label="Corpus", elem_id="source")
                 with gr.Row(equal_height=True):
-                    corpus_folder = gr.Dropdown(safety.list_corpora(settings.data_root), label="Corpus folder "
-                                                "(relative to the data root)", allow_custom_value=True,
-                                                elem_id="corpus-folder", scale=3)
-                    seg_folder = gr.Dropdown(safety.list_seg_folders(settings.data_root), label="SeG folder (with bvh/ and "
-                                             "SeG_list.xlsx)", allow_custom_value=True, visible=False, elem_id="seg-folder",
-                                             scale=3)
-                    corpus_zip = gr.File(label="Corpus zip (Audio/, Motion/, Transcripts/, splits.json)",
-                                         file_types=[".zip"], type="filepath", visible=False, height=120,
-                                         elem_id="corpus-zip", scale=3)
+                    corpus_folder = gr.Dropdown(
+                        safety.list_corpora(settings.data_root),
+                        label="Corpus folder (relative to the data root)",
+                        allow_custom_value=True,
+                        elem_id="corpus-folder",
+                        scale=3,
+                    )
+                    seg_folder = gr.Dropdown(
+                        safety.list_seg_folders(settings.data_root),
+                        label="SeG folder (with bvh/ and SeG_list.xlsx)",
+                        allow_custom_value=True,
+                        visible=False,
+                        elem_id="seg-folder",
+                        scale=3,
+                    )
+                    corpus_zip = gr.File(
+                        label="Corpus zip (Audio/, Motion/, Transcripts/, splits.json)",
+                        file_types=[".zip"],
+                        type="filepath",
+                        visible=False,
+                        height=120,
+                        elem_id="corpus-zip",
+                        scale=3,
+                    )
                     refresh_corpora = gr.Button("Refresh folders", size="sm", scale=1)
-                configuration = gr.Dropdown(list(PRESETS), value="default", elem_id="configuration",
-                                            label="Configuration: the shipped default's recipe, the paper as printed, "
-                                                  "or a Fig. 4 ablation (the settings below apply on top)")
+                configuration = gr.Dropdown(
+                    list(PRESETS),
+                    value="default",
+                    elem_id="configuration",
+                    label="Configuration: the shipped default's recipe, the paper as printed, "
+                    "or a Fig. 4 ablation (the settings below apply on top)",
+                )
                 with gr.Row():
                     epochs = gr.Number(10, precision=0, minimum=1, label="Epochs", elem_id="epochs")
                     batch_size = gr.Number(64, precision=0, minimum=1, label="Batch size", elem_id="batch-size")
@@ -349,16 +498,17 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                 with gr.Accordion("Advanced", open=False):
                     with gr.Row():
                         hidden = gr.Number(256, precision=0, minimum=8, label="Hidden size", elem_id="hidden")
-                        steps = gr.Number(0, precision=0, minimum=0, label="Steps per epoch (0: one pass over the data)",
-                                          elem_id="steps")
-                        rollout = gr.Number(10, precision=0, minimum=10, label="Rollout frames per window",
-                                            elem_id="rollout")
+                        steps = gr.Number(
+                            0, precision=0, minimum=0, label="Steps per epoch (0: one pass over the data)", elem_id="steps"
+                        )
+                        rollout = gr.Number(10, precision=0, minimum=10, label="Rollout frames per window", elem_id="rollout")
                         run_name = gr.Textbox("run", label="Run name", elem_id="run-name")
                 with gr.Row():
                     start = gr.Button("Start training", variant="primary")
                     stop = gr.Button("Stop", variant="stop", interactive=False)
-                train_status = gr.Markdown(jobs.status_markdown(app.trainer.snapshot()), label="Training status",
-                                           elem_id="train-status")
+                train_status = gr.Markdown(
+                    jobs.status_markdown(app.trainer.snapshot()), label="Training status", elem_id="train-status"
+                )
                 loss_img = gr.Image(label="Training curves", type="filepath", elem_id="loss-plot")
                 loss_df = gr.Dataframe(headers=list(jobs.LOSS_COLUMNS), label="Losses per epoch", interactive=False)
                 timer = gr.Timer(1.0)
@@ -366,34 +516,82 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                 known = gr.State(labels)
 
             with gr.Tab("Model", id="model"):
-                card_curve = gr.Image(label="Training curves (from the checkpoint)", type="filepath",
-                                      elem_id="card-curve")
+                card_curve = gr.Image(label="Training curves (from the checkpoint)", type="filepath", elem_id="card-curve")
                 card_md = gr.Markdown("", elem_id="model-card")
-                card_figs = gr.Gallery(label="Figures of the model card", columns=1, height="auto", object_fit="contain",
-                                       visible=False, elem_id="card-figures")
+                card_figs = gr.Gallery(
+                    label="Figures of the model card",
+                    columns=1,
+                    height="auto",
+                    object_fit="contain",
+                    visible=False,
+                    elem_id="card-figures",
+                )
 
         gen_inputs = [audio, text, transcript, model, seed, samples, temperature, render, bvh_fps, rig, joint_map]
-        gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps,
-                       *sample_rows]
-        go.click(app.generate, gen_inputs, gen_outputs, api_name="generate", concurrency_limit=settings.generate_concurrency,
-                 concurrency_id="generate")
+        gen_outputs = [bvh_files, zip_file, summary, words, words_note, timings, sbs, wrists, *videos, *heatmaps, *sample_rows]
+        go.click(
+            app.generate,
+            gen_inputs,
+            gen_outputs,
+            api_name="generate",
+            concurrency_limit=settings.generate_concurrency,
+            concurrency_id="generate",
+        )
         new_seed.click(app.new_seed, None, seed, api_name="new_seed", queue=False)
-        steer_go.click(app.steer, [audio, text, transcript, model, seed, temperature, module, state, start_s, end_s],
-                       [compare, heat_plain, heat_forced, forced_bvh, steer_note], api_name="steer",
-                       # a concurrency group takes its lowest limit
-                       concurrency_limit=settings.generate_concurrency, concurrency_id="generate")
+        steer_go.click(
+            app.steer,
+            [audio, text, transcript, model, seed, temperature, module, state, start_s, end_s],
+            [compare, heat_plain, heat_forced, forced_bvh, steer_note],
+            api_name="steer",
+            # a concurrency group takes its lowest limit
+            concurrency_limit=settings.generate_concurrency,
+            concurrency_id="generate",
+        )
         refresh.click(app.model_update, model, model, api_visibility="private", queue=False)
         model.change(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
         model.change(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")
         refresh_corpora.click(app.corpus_updates, None, [corpus_folder, seg_folder], api_visibility="private")
-        source.change(lambda src: [gr.update(visible=src == s) for s in SOURCES], source,
-                      [corpus_folder, corpus_zip, seg_folder], api_visibility="private", queue=False)
-        start.click(app.start_training, [source, corpus_folder, corpus_zip, seg_folder, epochs, batch_size, lr_g, lr_d,
-                                         train_seed, activation, use_states, residual, use_gan, hidden, steps, rollout,
-                                         run_name, configuration], train_status, api_name="start_training")
+        source.change(
+            lambda src: [gr.update(visible=src == s) for s in SOURCES],
+            source,
+            [corpus_folder, corpus_zip, seg_folder],
+            api_visibility="private",
+            queue=False,
+        )
+        start.click(
+            app.start_training,
+            [
+                source,
+                corpus_folder,
+                corpus_zip,
+                seg_folder,
+                epochs,
+                batch_size,
+                lr_g,
+                lr_d,
+                train_seed,
+                activation,
+                use_states,
+                residual,
+                use_gan,
+                hidden,
+                steps,
+                rollout,
+                run_name,
+                configuration,
+            ],
+            train_status,
+            api_name="start_training",
+        )
         stop.click(app.stop_training, None, train_status, api_name="stop_training", queue=False)
-        timer.tick(app.poll, [version, known, model], [train_status, loss_img, loss_df, model, start, stop, version, known],
-                   show_progress="hidden", api_visibility="private", concurrency_limit=None)
+        timer.tick(
+            app.poll,
+            [version, known, model],
+            [train_status, loss_img, loss_df, model, start, stop, version, known],
+            show_progress="hidden",
+            api_visibility="private",
+            concurrency_limit=None,
+        )
         demo.load(app.on_load, model, [model, corpus_folder, seg_folder, known], api_visibility="private")
         demo.load(app.model_info, model, [module, state, steer_info, temperature], api_visibility="private")
         demo.load(app.card, model, [card_md, card_curve, card_figs], api_visibility="private")
@@ -404,9 +602,16 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
 def launch_options(settings: AppSettings) -> dict:
     """launch() arguments: local only, no share link, an upload limit, nothing extra served
     (outputs are returned from the app's own work folder; the data and models are blocked)."""
-    return dict(server_name="127.0.0.1", share=False, max_file_size=f"{settings.max_upload_mb}mb", allowed_paths=[],
-                blocked_paths=[str(settings.data_root.resolve()), str(settings.models_dir.resolve())],
-                show_error=True, css=CSS, footer_links=["api"])
+    return dict(
+        server_name="127.0.0.1",
+        share=False,
+        max_file_size=f"{settings.max_upload_mb}mb",
+        allowed_paths=[],
+        blocked_paths=[str(settings.data_root.resolve()), str(settings.models_dir.resolve())],
+        show_error=True,
+        css=CSS,
+        footer_links=["api"],
+    )
 
 
 demo = build_app()

@@ -10,6 +10,7 @@ the same hierarchy and the same channel values.
 No torch and no rotations here: see ``cgvu.skeleton`` for forward kinematics and
 ``cgvu.representation`` for the pose representation.
 """
+
 from __future__ import annotations
 
 import os
@@ -137,9 +138,7 @@ class Motion:
     def __post_init__(self):
         self.values = np.asarray(self.values, dtype=np.float64)
         if self.values.ndim != 2 or self.values.shape[1] != self.skeleton.n_channels:
-            raise ValueError(
-                f"motion values must be (frames, {self.skeleton.n_channels}), got {self.values.shape}"
-            )
+            raise ValueError(f"motion values must be (frames, {self.skeleton.n_channels}), got {self.values.shape}")
         if not self.frame_time > 0:
             raise ValueError(f"frame time must be positive, got {self.frame_time}")
 

@@ -14,6 +14,7 @@ A model file is a dict of tensors, numbers and JSON strings, loadable with
 A training checkpoint (for --resume) adds the discriminator, both optimisers, the RNG state and the
 loss history.
 """
+
 from __future__ import annotations
 
 import json
@@ -59,8 +60,17 @@ def _t(x) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x, dtype=np.float32))
 
 
-def model_payload(generator: Generator, config: Config, settings: FeatureSettings, skeleton: Skeleton,
-                  codec: PoseCodec, norm: Normalizer, pca: WordPCA, start_pose: np.ndarray, info: dict) -> dict:
+def model_payload(
+    generator: Generator,
+    config: Config,
+    settings: FeatureSettings,
+    skeleton: Skeleton,
+    codec: PoseCodec,
+    norm: Normalizer,
+    pca: WordPCA,
+    start_pose: np.ndarray,
+    info: dict,
+) -> dict:
     stats = {k: _t(v) for k, v in norm.to_arrays().items()}
     stats["root_mean"] = torch.as_tensor(np.asarray(codec.root_mean, dtype=np.float64))
     stats["start_pose"] = _t(start_pose)
@@ -95,8 +105,10 @@ def read_payload(path: str | os.PathLike) -> dict:
     if not isinstance(payload, dict) or payload.get("format") not in (FORMAT, "cgvu-train"):
         raise CheckpointError(f"{path}: not a cgvu checkpoint (no 'format': '{FORMAT}' entry)")
     if payload.get("format_version") not in READABLE_VERSIONS:
-        raise CheckpointError(f"{path}: checkpoint format version {payload.get('format_version')}, "
-                              f"this code reads version {FORMAT_VERSION}; retrain or use a matching cgvu")
+        raise CheckpointError(
+            f"{path}: checkpoint format version {payload.get('format_version')}, "
+            f"this code reads version {FORMAT_VERSION}; retrain or use a matching cgvu"
+        )
     return payload
 
 
@@ -123,5 +135,6 @@ def load(path: str | os.PathLike) -> LoadedModel:
     norm = Normalizer.from_arrays({k: stats[k].numpy() for k in ("mel_mean", "mel_std", "pose_mean", "pose_std")})
     codec = PoseCodec(skeleton, stats["root_mean"].numpy().astype(np.float64))
     pca = WordPCA(payload["pca"]["mean"].numpy(), payload["pca"]["components"].numpy())
-    return LoadedModel(gen, config, settings, skeleton, codec, norm, pca, stats["start_pose"].numpy(),
-                       json.loads(payload["info"]), Path(path))
+    return LoadedModel(
+        gen, config, settings, skeleton, codec, norm, pca, stats["start_pose"].numpy(), json.loads(payload["info"]), Path(path)
+    )

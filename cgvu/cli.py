@@ -3,6 +3,7 @@
 Each command's ``--help`` lists its options. Errors a user can fix are printed as one line
 ("error: ...") with exit status 2; no traceback.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,10 +15,13 @@ from pathlib import Path
 
 
 def _add_build_corpus(sub):
-    p = sub.add_parser("build-corpus", help="build a GENEA-layout speech+motion corpus",
-                       description="Build a GENEA 2020-layout corpus (Audio/, Motion/, Transcripts/, splits.json, "
-                                   "manifest.json) from a source dataset. Sources: 'seg' (the official MOCCA SeG "
-                                   "release: SRC/bvh/*.bvh and SRC/SeG_list.xlsx), paired with synthesized speech.")
+    p = sub.add_parser(
+        "build-corpus",
+        help="build a GENEA-layout speech+motion corpus",
+        description="Build a GENEA 2020-layout corpus (Audio/, Motion/, Transcripts/, splits.json, "
+        "manifest.json) from a source dataset. Sources: 'seg' (the official MOCCA SeG "
+        "release: SRC/bvh/*.bvh and SRC/SeG_list.xlsx), paired with synthesized speech.",
+    )
     p.add_argument("source", choices=["seg"], help="source dataset kind")
     p.add_argument("src", type=Path, help="source folder (SeG: the folder holding bvh/ and SeG_list.xlsx)")
     p.add_argument("out", type=Path, help="output corpus folder (must not exist or be empty)")
@@ -36,9 +40,12 @@ def cmd_build_corpus(a) -> int:
 
 
 def _add_preprocess(sub):
-    p = sub.add_parser("preprocess", help="compute and cache every training feature of a corpus",
-                       description="Compute (or reuse) the cached features of a GENEA-layout corpus: log-mel, "
-                                   "word features, 6D motion at 20 fps, normalisation statistics, the word PCA.")
+    p = sub.add_parser(
+        "preprocess",
+        help="compute and cache every training feature of a corpus",
+        description="Compute (or reuse) the cached features of a GENEA-layout corpus: log-mel, "
+        "word features, 6D motion at 20 fps, normalisation statistics, the word PCA.",
+    )
     p.add_argument("corpus", type=Path)
     p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (default CORPUS/.cgvu_cache)")
     p.set_defaults(func=cmd_preprocess)
@@ -54,24 +61,40 @@ def cmd_preprocess(a) -> int:
     dt = time.perf_counter() - t
     minutes = sum(s.n_frames for s in fs.sequences if s.phase == 0) / fs.settings.fps / 60
     summary = {name: len([s for s in fs.split(name) if s.phase == 0]) for name in ("train", "val", "test")}
-    print(json.dumps({"recordings": summary, "minutes": round(minutes, 2), "seconds": round(dt, 2),
-                      "pose_dim": int(fs.start_pose.shape[0]), "joints": fs.skeleton.n_joints}, indent=2))
+    print(
+        json.dumps(
+            {
+                "recordings": summary,
+                "minutes": round(minutes, 2),
+                "seconds": round(dt, 2),
+                "pose_dim": int(fs.start_pose.shape[0]),
+                "joints": fs.skeleton.n_joints,
+            },
+            indent=2,
+        )
+    )
     return 0
 
 
 def _add_train(sub):
-    p = sub.add_parser("train", help="train a model on a GENEA-layout corpus",
-                       description="Train the CGVU generator (and discriminator) on a corpus; preprocesses it first "
-                                   "when its cache is missing. Writes OUT/model.pt, checkpoint.pt, losses.csv, "
-                                   "config.json. Settings: --config NAME (a named configuration: 'default', the shipped model's, "
-                                   "or 'paper', the paper as printed) or FILE (JSON like config.json), then --set "
-                                   "section.key=value (e.g. --set model.activation=relu train.use_gan=false).")
+    p = sub.add_parser(
+        "train",
+        help="train a model on a GENEA-layout corpus",
+        description="Train the CGVU generator (and discriminator) on a corpus; preprocesses it first "
+        "when its cache is missing. Writes OUT/model.pt, checkpoint.pt, losses.csv, "
+        "config.json. Settings: --config NAME (a named configuration: 'default', the shipped model's, "
+        "or 'paper', the paper as printed) or FILE (JSON like config.json), then --set "
+        "section.key=value (e.g. --set model.activation=relu train.use_gan=false).",
+    )
     p.add_argument("corpus", type=Path)
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--epochs", type=int, default=None, help="number of epochs (train.epochs)")
-    p.add_argument("--config", default="default", metavar="NAME|FILE",
-                   help="named configuration (default, paper, or a Fig. 4 ablation) or a JSON config file "
-                        "(default: default)")
+    p.add_argument(
+        "--config",
+        default="default",
+        metavar="NAME|FILE",
+        help="named configuration (default, paper, or a Fig. 4 ablation) or a JSON config file (default: default)",
+    )
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override settings")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--cache-dir", type=Path, default=None)
@@ -118,9 +141,12 @@ def cmd_train(a) -> int:
 
 
 def _add_generate(sub):
-    p = sub.add_parser("generate", help="speech -> sampled gestures (BVH, states, renders)",
-                       description="Generate N sampled gestures for a speech file. Words: --text (forced-aligned "
-                                   "to the audio), --transcript (GENEA JSON or TextGrid), or neither (recognised).")
+    p = sub.add_parser(
+        "generate",
+        help="speech -> sampled gestures (BVH, states, renders)",
+        description="Generate N sampled gestures for a speech file. Words: --text (forced-aligned "
+        "to the audio), --transcript (GENEA JSON or TextGrid), or neither (recognised).",
+    )
     p.add_argument("audio", type=Path, help="speech file (wav, flac, ogg, mp3, m4a)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--text", default=None, help="the words spoken (plain text)")
@@ -128,63 +154,121 @@ def _add_generate(sub):
     p.add_argument("--checkpoint", type=Path, default=None, help="model file (default: the shipped model)")
     p.add_argument("--samples", type=int, default=3, help="number of samples, 1-8 (default 3)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--temperature", type=float, default=None, help="Gumbel temperature at sampling time "
-                   "(default: the model's final training temperature)")
-    p.add_argument("--force-state", action="append", default=[], metavar="MODULE:STATE:START_S-END_S",
-                   help="force state STATE (1-based) of SRRFC module MODULE (1-based) from START_S to END_S seconds")
+    p.add_argument(
+        "--temperature",
+        type=float,
+        default=None,
+        help="Gumbel temperature at sampling time (default: the model's final training temperature)",
+    )
+    p.add_argument(
+        "--force-state",
+        action="append",
+        default=[],
+        metavar="MODULE:STATE:START_S-END_S",
+        help="force state STATE (1-based) of SRRFC module MODULE (1-based) from START_S to END_S seconds",
+    )
     p.add_argument("--render", action="store_true", help="also write videos and pictures")
-    p.add_argument("--fps", type=float, default=20, help="frame rate of the BVH files, e.g. 30 or 60 (slerp "
-                   "from the model's 20 fps; states and renders stay at 20 fps; default 20)")
-    p.add_argument("--target-skeleton", type=Path, default=None, metavar="RIG.bvh",
-                   help="write every sample on this humanoid BVH rig (its hierarchy, names, channels, rest pose; "
-                   "joints mapped by name: SeG, GENEA 2020/Trinity, Mixamo, CMU, BEAT, GENEA 2023)")
-    p.add_argument("--joint-map", type=Path, default=None, metavar="MAP.json",
-                   help='JSON {part: joint name or null} overriding or completing the automatic mapping, '
-                   'e.g. {"l_hand": "hand_L"}; parts: see cgvu.retarget.PARTS')
-    p.add_argument("--no-text-check", action="store_true", help="do not listen to the speech to check that "
-                   "--text matches it (saves the recognition time)")
-    p.add_argument("--asr-model", type=Path, default=None, metavar="DIR", help="CTranslate2 Whisper model folder "
-                   "for recognition (default: $CGVU_ASR_MODEL, else the bundled tiny.en)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=20,
+        help="frame rate of the BVH files, e.g. 30 or 60 (slerp "
+        "from the model's 20 fps; states and renders stay at 20 fps; default 20)",
+    )
+    p.add_argument(
+        "--target-skeleton",
+        type=Path,
+        default=None,
+        metavar="RIG.bvh",
+        help="write every sample on this humanoid BVH rig (its hierarchy, names, channels, rest pose; "
+        "joints mapped by name: SeG, GENEA 2020/Trinity, Mixamo, CMU, BEAT, GENEA 2023)",
+    )
+    p.add_argument(
+        "--joint-map",
+        type=Path,
+        default=None,
+        metavar="MAP.json",
+        help="JSON {part: joint name or null} overriding or completing the automatic mapping, "
+        'e.g. {"l_hand": "hand_L"}; parts: see cgvu.retarget.PARTS',
+    )
+    p.add_argument(
+        "--no-text-check",
+        action="store_true",
+        help="do not listen to the speech to check that --text matches it (saves the recognition time)",
+    )
+    p.add_argument(
+        "--asr-model",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="CTranslate2 Whisper model folder for recognition (default: $CGVU_ASR_MODEL, else the bundled tiny.en)",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=cmd_generate)
 
 
 def cmd_generate(a) -> int:
-    from cgvu.pipeline import GenerationRequest, generate_to_dir, parse_force_state
+    from cgvu.outputs import generate_to_dir
+    from cgvu.pipeline import GenerationRequest, parse_force_state
 
     if a.asr_model is not None:
         from cgvu.speech import asr
 
         os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
-    req = GenerationRequest(audio=a.audio, text=a.text, transcript=a.transcript, checkpoint=a.checkpoint,
-                            samples=a.samples, seed=a.seed, temperature=a.temperature,
-                            force=[parse_force_state(s) for s in a.force_state], render=a.render,
-                            fps=a.fps, check_text=not a.no_text_check, target_skeleton=a.target_skeleton,
-                            joint_map=a.joint_map)
+    req = GenerationRequest(
+        audio=a.audio,
+        text=a.text,
+        transcript=a.transcript,
+        checkpoint=a.checkpoint,
+        samples=a.samples,
+        seed=a.seed,
+        temperature=a.temperature,
+        force=[parse_force_state(s) for s in a.force_state],
+        render=a.render,
+        fps=a.fps,
+        check_text=not a.no_text_check,
+        target_skeleton=a.target_skeleton,
+        joint_map=a.joint_map,
+    )
     result = generate_to_dir(req, a.out)
-    shown = {k: result[k] for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples",
-                                    "words_source", "words_note", "timings_s")}
+    shown = {
+        k: result[k]
+        for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples", "words_source", "words_note", "timings_s")
+    }
     shown["audio_notes"] = (result.get("audio") or {}).get("notes", [])
     print(json.dumps(shown, indent=2))
     return 0
 
 
 def _add_evaluate(sub):
-    p = sub.add_parser("evaluate", help="objective metrics against natural motion and baselines",
-                       description="Evaluate a checkpoint on a corpus split with the field's metrics "
-                                   "(jerk, acceleration, speed-histogram Hellinger distance, FGD, beat consistency, "
-                                   "diversity, semantic appropriateness); writes report.json, report.md and plots.")
+    p = sub.add_parser(
+        "evaluate",
+        help="objective metrics against natural motion and baselines",
+        description="Evaluate a checkpoint on a corpus split with the field's metrics "
+        "(jerk, acceleration, speed-histogram Hellinger distance, FGD, beat consistency, "
+        "diversity, semantic appropriateness); writes report.json, report.md and plots.",
+    )
     p.add_argument("corpus", type=Path)
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--ablations", nargs="*", default=[], metavar="NAME=CKPT", help="extra models to compare")
     p.add_argument("--samples", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--cache-dir", type=Path, default=None,
-                   help="feature/FGD/classifier cache (default CORPUS/.cgvu_cache; use for read-only corpora)")
+    p.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="feature/FGD/classifier cache (default CORPUS/.cgvu_cache; use for read-only corpora)",
+    )
     p.add_argument("--quick", action="store_true", help="at most 2 recordings and short FGD training (smoke test)")
-    p.add_argument("--temperatures", nargs="*", type=float, default=[], metavar="T",
-                   help="also evaluate the model at these sampling temperatures (e.g. 0.25 0.5 1 2)")
+    p.add_argument(
+        "--temperatures",
+        nargs="*",
+        type=float,
+        default=[],
+        metavar="T",
+        help="also evaluate the model at these sampling temperatures (e.g. 0.25 0.5 1 2)",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_evaluate)
 
@@ -195,17 +279,29 @@ def cmd_evaluate(a) -> int:
     bad = [s for s in a.ablations if "=" not in s]
     if bad:
         raise ValueError(f"--ablations takes NAME=CHECKPOINT, got {bad[0]!r}")
-    evaluate(a.corpus, a.out, checkpoint=a.checkpoint, split=a.split, samples=a.samples, seed=a.seed,
-             ablations=dict(s.split("=", 1) for s in a.ablations), quick=a.quick, cache_dir=a.cache_dir,
-             temperatures=a.temperatures)
+    evaluate(
+        a.corpus,
+        a.out,
+        checkpoint=a.checkpoint,
+        split=a.split,
+        samples=a.samples,
+        seed=a.seed,
+        ablations=dict(s.split("=", 1) for s in a.ablations),
+        quick=a.quick,
+        cache_dir=a.cache_dir,
+        temperatures=a.temperatures,
+    )
     print((Path(a.out) / "report.md").read_text())
     return 0
 
 
 def _add_bench(sub):
-    p = sub.add_parser("bench", help="measure the speed of every pipeline stage",
-                       description="Measure feature extraction, alignment, generation, BVH writing and rendering "
-                                   "for 10 s and 60 s of speech and 1 and 4 samples; prints real-time factors.")
+    p = sub.add_parser(
+        "bench",
+        help="measure the speed of every pipeline stage",
+        description="Measure feature extraction, alignment, generation, BVH writing and rendering "
+        "for 10 s and 60 s of speech and 1 and 4 samples; prints real-time factors.",
+    )
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--no-render", action="store_true", help="skip rendering")
     p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")

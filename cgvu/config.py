@@ -1,6 +1,7 @@
 """Configuration: frozen dataclasses, one per concern. Every default cites the paper (Pang et al.,
 GENEA 2020) or says why it was chosen where the paper is silent. ``--set key=value`` on the CLI
 overrides any field by name (``model.hidden=256``, ``train.epochs=10``)."""
+
 from __future__ import annotations
 
 import json
@@ -93,8 +94,7 @@ class Config:
             if not name:
                 section, name = _section_of(key), key
             if section not in d or name not in d[section]:
-                raise ValueError(f"unknown setting {key!r}; known: " + ", ".join(
-                    f"{s}.{n}" for s in d for n in d[s]))
+                raise ValueError(f"unknown setting {key!r}; known: " + ", ".join(f"{s}.{n}" for s in d for n in d[s]))
             d[section][name] = _parse(value, type(d[section][name]), key)
         return Config.from_dict(d)
 
@@ -143,16 +143,27 @@ PRESETS: dict[str, list[str]] = {
     # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first
     # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss). 40 epochs: longer
     # training lowered the training and validation MSE but raised the validation FGD (model card).
-    "default": ["model.noise_hold=10", "model.temperature_mode=categorical", "train.entropy=marginal",
-                "train.rollout=20", "train.sched_sampling_max=0.5", "train.past_noise_std=0.3",
-                "train.past_dropout=0.1", "train.lambda_velocity=1.0", "train.epochs=40"],
+    "default": [
+        "model.noise_hold=10",
+        "model.temperature_mode=categorical",
+        "train.entropy=marginal",
+        "train.rollout=20",
+        "train.sched_sampling_max=0.5",
+        "train.past_noise_std=0.3",
+        "train.past_dropout=0.1",
+        "train.lambda_velocity=1.0",
+        "train.epochs=40",
+    ],
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that
 # scripts/train_ablations.sh trains, scripts/ship_models.py ships and the notebook plots.
-FIG4_LABELS = {"fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
-               "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
-               "sr_no_residual": "SR without residual: x_i+1 = phi(s_new), no GAN",
-               "srrfc": "SRRFC, no GAN", "srrfc_gan": "SRRFC + GAN (the paper's configuration)"}
+FIG4_LABELS = {
+    "fc_relu": "FC-ReLU: plain FC stack, ReLU, no states, no GAN",
+    "fc_sine": "FC-sine: plain FC stack, sine, no states, no GAN",
+    "sr_no_residual": "SR without residual: x_i+1 = phi(s_new), no GAN",
+    "srrfc": "SRRFC, no GAN",
+    "srrfc_gan": "SRRFC + GAN (the paper's configuration)",
+}
 FIG4 = tuple(FIG4_LABELS)
 
 

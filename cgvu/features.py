@@ -15,6 +15,7 @@ pose (the mean first frame of the training recordings) from which generation sta
 
 ``T`` is the common length: min(audio frames, motion frames), both counted at 20 fps.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -134,8 +135,9 @@ def _sha1_files(paths: list[Path]) -> str:
 
 def _recording_features(rec, settings: FeatureSettings, phases: int, cache: Path) -> dict:
     files = [rec.audio, rec.motion] + ([rec.transcript] if rec.transcript else [])
-    key = hashlib.sha1((_sha1_files(files) + json.dumps(settings.to_dict(), sort_keys=True)
-                        + str(phases)).encode()).hexdigest()[:16]
+    key = hashlib.sha1((_sha1_files(files) + json.dumps(settings.to_dict(), sort_keys=True) + str(phases)).encode()).hexdigest()[
+        :16
+    ]
     path = cache / "recordings" / f"{rec.stem}-{key}.npz"
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
@@ -154,9 +156,12 @@ def _recording_features(rec, settings: FeatureSettings, phases: int, cache: Path
         wt = word_timings(y, settings.sample_rate)
         words, source, note = wt.words, wt.source, wt.note
     vecs = text.encode_words([w.word for w in words])
-    out = {"mel": mel, "word_vecs": vecs,
-           "words_json": np.array(json.dumps({"words": [w.to_dict() for w in words], "source": source, "note": note})),
-           "skeleton_json": np.array(json.dumps(motion.skeleton.signature()))}
+    out = {
+        "mel": mel,
+        "word_vecs": vecs,
+        "words_json": np.array(json.dumps({"words": [w.to_dict() for w in words], "source": source, "note": note})),
+        "skeleton_json": np.array(json.dumps(motion.skeleton.signature())),
+    }
     for ph in skeleton_phases(motion.fps, settings.fps, phases):
         root, rot = motion_to_pose_at(motion, settings.fps, ph)
         out[f"root_{ph}"] = root.astype(np.float32)
@@ -168,8 +173,12 @@ def _recording_features(rec, settings: FeatureSettings, phases: int, cache: Path
     return out
 
 
-def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | None = None,
-               settings: FeatureSettings | None = None, progress: bool = True) -> FeatureSet:
+def preprocess(
+    corpus_dir: str | os.PathLike,
+    cache_dir: str | os.PathLike | None = None,
+    settings: FeatureSettings | None = None,
+    progress: bool = True,
+) -> FeatureSet:
     """Compute (or load from cache) every feature of a corpus. See the module docstring."""
     from tqdm.auto import tqdm
 
@@ -220,8 +229,9 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
             # offset is below one 20 fps frame (at most 42 ms, 24 fps), so the speech is not shifted.
             T = min(len(pose), len(d["mel"]))
             wf = text.frame_features(wf_all, words, T, settings.fps)
-            sequences.append(Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T],
-                                      wf, pose[:T], words, wj["source"]))
+            sequences.append(
+                Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"])
+            )
     tr = [s for s in sequences if s.split == "train"]
     if cached is not None:
         norm = Normalizer.from_arrays(cached)
@@ -236,9 +246,17 @@ def preprocess(corpus_dir: str | os.PathLike, cache_dir: str | os.PathLike | Non
         start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
         with atomic_path(stats_path) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, pca_mean=pca.mean, pca_components=pca.components, root_mean=codec.root_mean,
-                         start_pose=start_pose, **norm.to_arrays())
+                np.savez(
+                    f,
+                    pca_mean=pca.mean,
+                    pca_components=pca.components,
+                    root_mean=codec.root_mean,
+                    start_pose=start_pose,
+                    **norm.to_arrays(),
+                )
     if start_pose.shape != (pose_dim(skeleton),):  # a stale or foreign corpus cache
-        raise ValueError(f"{stats_path}: start pose of shape {start_pose.shape}, the skeleton needs "
-                         f"({pose_dim(skeleton)},); delete the cache folder {cache} and preprocess again")
+        raise ValueError(
+            f"{stats_path}: start pose of shape {start_pose.shape}, the skeleton needs "
+            f"({pose_dim(skeleton)},); delete the cache folder {cache} and preprocess again"
+        )
     return FeatureSet(settings, skeleton, codec, pca, norm, start_pose, sequences)

@@ -1,4 +1,5 @@
 """Small file helpers: atomic writes, so a crash never leaves a half-written file behind."""
+
 from __future__ import annotations
 
 import contextlib

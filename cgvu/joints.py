@@ -3,6 +3,7 @@ skeleton conventions the project meets (SeG, GENEA 2020 / Trinity, Mixamo, CMU, 
 only, never substrings ("Spine" must not match "Spine1", "LeftHand" not "LeftHandThumb1").
 Retargeting maps whole body parts by convention in ``cgvu.retarget``.
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -15,16 +16,39 @@ import numpy as np
 
 # SeG mocap (51 joints): Collar = clavicle, Shoulder = upper-arm joint, Elbow, Wrist = hand root.
 SEG_UPPER_BODY = (
-    "Hips", "Chest", "Chest2", "Neck", "Head",
-    "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
-    "RightCollar", "RightShoulder", "RightElbow", "RightWrist",
+    "Hips",
+    "Chest",
+    "Chest2",
+    "Neck",
+    "Head",
+    "LeftCollar",
+    "LeftShoulder",
+    "LeftElbow",
+    "LeftWrist",
+    "RightCollar",
+    "RightShoulder",
+    "RightElbow",
+    "RightWrist",
 )
 SEG_WRISTS = ("LeftWrist", "RightWrist")
 # GENEA 2020 / Trinity (57 joints): Shoulder = clavicle, Arm = upper arm, ForeArm, Hand = wrist.
 GENEA_UPPER_BODY = (
-    "Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head",
-    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+    "Hips",
+    "Spine",
+    "Spine1",
+    "Spine2",
+    "Spine3",
+    "Neck",
+    "Neck1",
+    "Head",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
 )
 GENEA_WRISTS = ("LeftHand", "RightHand")
 
@@ -37,8 +61,9 @@ def _convention(joint_names: Sequence[str]) -> str:
     found = [k for k, (upper, _) in _CONVENTIONS.items() if set(upper) <= names]
     if len(found) != 1:
         missing = {k: sorted(set(upper) - names) for k, (upper, _) in _CONVENTIONS.items()}
-        raise ValueError(f"joint names match no single known skeleton convention "
-                         f"(found {found}); missing per convention: {missing}")
+        raise ValueError(
+            f"joint names match no single known skeleton convention (found {found}); missing per convention: {missing}"
+        )
     return found[0]
 
 
@@ -63,10 +88,10 @@ def wrist_indices(joint_names: Sequence[str]) -> np.ndarray:
 # (left, right) wrist joint names, tried in this order; exact matches only (no substrings: in
 # GENEA "LeftHand" would also match "LeftHandThumb1").
 WRIST_NAMES: tuple[tuple[str, str], ...] = (
-    ("LeftWrist", "RightWrist"),        # SeG (MOCCA)
-    ("LeftHand", "RightHand"),          # GENEA 2020, Mixamo, CMU
+    ("LeftWrist", "RightWrist"),  # SeG (MOCCA)
+    ("LeftHand", "RightHand"),  # GENEA 2020, Mixamo, CMU
     ("mixamorig:LeftHand", "mixamorig:RightHand"),
-    ("left_wrist", "right_wrist"),      # SMPL
+    ("left_wrist", "right_wrist"),  # SMPL
     ("L_Wrist", "R_Wrist"),
     ("LeftWrist_1", "RightWrist_1"),
 )

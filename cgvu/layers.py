@@ -26,6 +26,7 @@ The Gumbel noise g is drawn by the caller from a ``torch.Generator`` (``F.gumbel
 none), so sampling is reproducible. A forced state (index k >= 0 per row) replaces alpha with the
 one-hot e_k.
 """
+
 from __future__ import annotations
 
 import math
@@ -41,8 +42,7 @@ class SineLayer(nn.Module):
     """sin(omega_0 (W x + b)) (eq. 2). ``init="torch"``: nn.Linear's default (the paper);
     ``init="siren"``: Sitzmann et al. 2020 sec. 3.2 (weights only; biases keep the default)."""
 
-    def __init__(self, in_features: int, out_features: int, omega_0: float = 1.0, is_first: bool = False,
-                 init: str = "torch"):
+    def __init__(self, in_features: int, out_features: int, omega_0: float = 1.0, is_first: bool = False, init: str = "torch"):
         super().__init__()
         if init not in SINE_INITS:
             raise ValueError(f"sine_init must be one of {SINE_INITS}, got {init!r}")
@@ -58,8 +58,9 @@ class SineLayer(nn.Module):
         return torch.sin(u if self.omega_0 == 1.0 else self.omega_0 * u)
 
 
-def dense(in_features: int, out_features: int, activation: str, omega_0: float = 1.0, is_first: bool = False,
-          init: str = "torch") -> nn.Module:
+def dense(
+    in_features: int, out_features: int, activation: str, omega_0: float = 1.0, is_first: bool = False, init: str = "torch"
+) -> nn.Module:
     """A hidden FC layer with the configured activation."""
     if activation == "sine":
         return SineLayer(in_features, out_features, omega_0, is_first, init)
@@ -74,8 +75,14 @@ def gumbel_noise(shape, generator: torch.Generator | None, device=None) -> torch
     return -torch.log(-torch.log(u.clamp(1e-10, 1.0 - 1e-7)))
 
 
-def select_state(x: torch.Tensor, states: torch.Tensor, temperature: float, noise: torch.Tensor | None,
-                 force: torch.Tensor | None, score_scale: float = 1.0) -> torch.Tensor:
+def select_state(
+    x: torch.Tensor,
+    states: torch.Tensor,
+    temperature: float,
+    noise: torch.Tensor | None,
+    force: torch.Tensor | None,
+    score_scale: float = 1.0,
+) -> torch.Tensor:
     """alpha (B, K) = softmax((score_scale x . s_k + g) / T) (eqs. 3-4), one-hot e_k where force >= 0."""
     scores = x @ states.t()
     if score_scale != 1.0:
@@ -91,9 +98,19 @@ def select_state(x: torch.Tensor, states: torch.Tensor, temperature: float, nois
     return alpha
 
 
-def srrfc_step(x: torch.Tensor, states: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, sine: bool,
-               omega_0: float, residual: bool, temperature: float, noise: torch.Tensor | None,
-               force: torch.Tensor | None, score_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def srrfc_step(
+    x: torch.Tensor,
+    states: torch.Tensor,
+    weight: torch.Tensor,
+    bias: torch.Tensor,
+    sine: bool,
+    omega_0: float,
+    residual: bool,
+    temperature: float,
+    noise: torch.Tensor | None,
+    force: torch.Tensor | None,
+    score_scale: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One SRRFC module as the paper prints it (eqs. 3-6): (x_next, alpha). The one place this
     arithmetic lives: ``SRRFC.forward`` and the rollout's fast path both call it."""
     alpha = select_state(x, states, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
@@ -107,9 +124,19 @@ def srrfc_step(x: torch.Tensor, states: torch.Tensor, weight: torch.Tensor, bias
 class SRRFC(nn.Module):
     """State-regularised residual FC module (see the module docstring for the equations)."""
 
-    def __init__(self, hidden: int, n_states: int = 5, activation: str = "sine", omega_0: float = 1.0,
-                 is_first: bool = False, use_states: bool = True, residual: bool = True, state_init: float = 0.5,
-                 init: str = "torch", form: str = "paper"):
+    def __init__(
+        self,
+        hidden: int,
+        n_states: int = 5,
+        activation: str = "sine",
+        omega_0: float = 1.0,
+        is_first: bool = False,
+        use_states: bool = True,
+        residual: bool = True,
+        state_init: float = 0.5,
+        init: str = "torch",
+        form: str = "paper",
+    ):
         super().__init__()
         if form not in SRRFC_FORMS:
             raise ValueError(f"srrfc_form must be one of {SRRFC_FORMS}, got {form!r}")
@@ -124,8 +151,14 @@ class SRRFC(nn.Module):
         if not use_states:
             self.states.requires_grad_(False)
 
-    def select(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None,
-               force: torch.Tensor | None, score_scale: float = 1.0) -> torch.Tensor:
+    def select(
+        self,
+        x: torch.Tensor,
+        temperature: float,
+        noise: torch.Tensor | None,
+        force: torch.Tensor | None,
+        score_scale: float = 1.0,
+    ) -> torch.Tensor:
         """alpha (B, K): Gumbel-softmax over x . s_k (eqs. 3-4), one-hot where forced.
         ``score_scale`` multiplies the scores before the noise is added (sampling temperature; see
         ``cgvu.model.selection_args``)."""
@@ -138,8 +171,14 @@ class SRRFC(nn.Module):
         omega = self.fc.omega_0 if isinstance(self.fc, SineLayer) else 1.0
         return self.states, lin.weight, lin.bias, self.activation == "sine", omega, self.residual
 
-    def forward(self, x: torch.Tensor, temperature: float, noise: torch.Tensor | None = None,
-                force: torch.Tensor | None = None, score_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def forward(
+        self,
+        x: torch.Tensor,
+        temperature: float,
+        noise: torch.Tensor | None = None,
+        force: torch.Tensor | None = None,
+        score_scale: float = 1.0,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """x (..., H); noise (..., K) Gumbel samples or None (plain softmax); force (...,) state
         index or -1. Returns x_next (..., H) and alpha (..., K) (None when states are off)."""
         if not self.use_states:

@@ -7,6 +7,7 @@ All inputs and outputs are normalised (see ``cgvu.features.Normalizer``). The au
 the pose at frame t covers frames t .. t+F-1 (current and future speech), the past poses frames
 t-P .. t-1: frame t never sees speech beyond t+F-1 or any pose at or after t (causality; tested).
 """
+
 from __future__ import annotations
 
 import torch
@@ -61,16 +62,33 @@ class Generator(nn.Module):
         in_dim = cfg.future_frames * (cfg.audio_dim + cfg.word_dim) + cfg.past_frames * cfg.pose_dim
         self.fc_in = nn.Linear(in_dim, cfg.hidden)  # tanh FC (paper sec. 3.3)
         self.blocks = nn.ModuleList(
-            SRRFC(cfg.hidden, cfg.n_states, cfg.activation, cfg.omega_0, is_first=(m == 0),
-                  use_states=cfg.use_states, residual=cfg.residual, state_init=cfg.state_init,
-                  init=cfg.sine_init, form=cfg.srrfc_form)
-            for m in range(cfg.n_modules))
+            SRRFC(
+                cfg.hidden,
+                cfg.n_states,
+                cfg.activation,
+                cfg.omega_0,
+                is_first=(m == 0),
+                use_states=cfg.use_states,
+                residual=cfg.residual,
+                state_init=cfg.state_init,
+                init=cfg.sine_init,
+                form=cfg.srrfc_form,
+            )
+            for m in range(cfg.n_modules)
+        )
         # Decision: the output FC is linear. A sine output could not reach poses more than one
         # standard deviation from the mean (the poses are normalised), and the paper gives none.
         self.fc_out = nn.Linear(cfg.hidden, cfg.pose_dim)
 
-    def step(self, audio_win: torch.Tensor, word_win: torch.Tensor, past: torch.Tensor, temperature: float,
-             noise: torch.Tensor | None = None, force: torch.Tensor | None = None):
+    def step(
+        self,
+        audio_win: torch.Tensor,
+        word_win: torch.Tensor,
+        past: torch.Tensor,
+        temperature: float,
+        noise: torch.Tensor | None = None,
+        force: torch.Tensor | None = None,
+    ):
         """One pose. audio_win (B, F, 27), word_win (B, F, 32), past (B, P, D); noise (B, M, K)
         Gumbel samples or None; force (B, M) state index per module, -1 where unforced.
         Returns pose (B, D) and alpha (B, M, K) (zeros when states are off)."""
@@ -83,17 +101,28 @@ class Generator(nn.Module):
         B = x.shape[0]
         alphas = []
         for m, block in enumerate(self.blocks):
-            x, a = block(x, temperature, None if noise is None else noise[:, m],
-                         None if force is None else force[:, m], score_scale)
+            x, a = block(
+                x, temperature, None if noise is None else noise[:, m], None if force is None else force[:, m], score_scale
+            )
             alphas.append(a if a is not None else x.new_zeros(B, self.cfg.n_states))
         return self.fc_out(x), torch.stack(alphas, dim=1)
 
-    def rollout(self, audio: torch.Tensor, words: torch.Tensor, past: torch.Tensor, n_frames: int,
-                temperature: float, generator: torch.Generator | None = None,
-                force: torch.Tensor | None = None, target: torch.Tensor | None = None,
-                teacher: torch.Tensor | None = None, past_noise: torch.Tensor | None = None,
-                gumbel: torch.Tensor | None = None, past_mask: torch.Tensor | None = None,
-                score_scale: float = 1.0):
+    def rollout(
+        self,
+        audio: torch.Tensor,
+        words: torch.Tensor,
+        past: torch.Tensor,
+        n_frames: int,
+        temperature: float,
+        generator: torch.Generator | None = None,
+        force: torch.Tensor | None = None,
+        target: torch.Tensor | None = None,
+        teacher: torch.Tensor | None = None,
+        past_noise: torch.Tensor | None = None,
+        gumbel: torch.Tensor | None = None,
+        past_mask: torch.Tensor | None = None,
+        score_scale: float = 1.0,
+    ):
         """Autoregressive generation of ``n_frames`` poses.
 
         audio (B, n_frames + F - 1, 27) and words (B, n_frames + F - 1, 32): padded speech features;
@@ -111,8 +140,9 @@ class Generator(nn.Module):
         B = past.shape[0]
         need = n_frames + cfg.future_frames - 1
         if audio.shape[1] < need or words.shape[1] < need:
-            raise ValueError(f"speech features must cover n_frames + F - 1 = {need} frames, "
-                             f"got audio {audio.shape[1]}, words {words.shape[1]}")
+            raise ValueError(
+                f"speech features must cover n_frames + F - 1 = {need} frames, got audio {audio.shape[1]}, words {words.shape[1]}"
+            )
         if past.shape[1:] != (cfg.past_frames, cfg.pose_dim):
             raise ValueError(f"past poses must be (B, {cfg.past_frames}, {cfg.pose_dim}), got {tuple(past.shape)}")
         a_win = audio.unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 27)
@@ -128,10 +158,15 @@ class Generator(nn.Module):
             gumbel = hold_noise(gumbel, cfg.noise_hold)
         # Sampling (no autograd, only the prediction fed back, the paper's SRRFC) takes the fast path;
         # everything else (training, teacher forcing, the ablations) the module-by-module loop.
-        if (not torch.is_grad_enabled() and teacher is None and past_noise is None and past_mask is None
-                and cfg.use_states and cfg.srrfc_form == "paper"):
-            return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, generator, force,
-                                      gumbel, score_scale)
+        if (
+            not torch.is_grad_enabled()
+            and teacher is None
+            and past_noise is None
+            and past_mask is None
+            and cfg.use_states
+            and cfg.srrfc_form == "paper"
+        ):
+            return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale)
         poses, alphas = [], []
         g = None
         for t in range(n_frames):  # autoregressive: inherently sequential over frames
@@ -157,8 +192,7 @@ class Generator(nn.Module):
             past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
         return torch.stack(poses, dim=1), torch.stack(alphas, dim=1)
 
-    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel,
-                      score_scale):
+    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC): the same operations in the same order, so the same numbers bit for bit (tested),
         with every weight looked up once instead of through the modules each frame, and every pose
@@ -180,16 +214,25 @@ class Generator(nn.Module):
             elif generator is not None and t % max(1, cfg.noise_hold) == 0:
                 g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
             f = force[:, t] if forced_at is not None and forced_at[t] else None
-            x = torch.tanh(speech_proj[:, t] + fed_seq[:, t:t + P].reshape(B, P * D) @ w_past_t)
+            x = torch.tanh(speech_proj[:, t] + fed_seq[:, t : t + P].reshape(B, P * D) @ w_past_t)
             for m, prm in enumerate(params):
-                x, alphas[:, t, m] = srrfc_step(x, *prm, temperature, None if g is None else g[:, m],
-                                                None if f is None else f[:, m], score_scale)
+                x, alphas[:, t, m] = srrfc_step(
+                    x, *prm, temperature, None if g is None else g[:, m], None if f is None else f[:, m], score_scale
+                )
             fed_seq[:, P + t] = nn.functional.linear(x, out_w, out_b)
         return fed_seq[:, P:], alphas
 
-    def teacher_forced(self, audio: torch.Tensor, words: torch.Tensor, past: torch.Tensor, target: torch.Tensor,
-                       temperature: float, gumbel: torch.Tensor | None = None,
-                       past_noise: torch.Tensor | None = None, past_mask: torch.Tensor | None = None):
+    def teacher_forced(
+        self,
+        audio: torch.Tensor,
+        words: torch.Tensor,
+        past: torch.Tensor,
+        target: torch.Tensor,
+        temperature: float,
+        gumbel: torch.Tensor | None = None,
+        past_noise: torch.Tensor | None = None,
+        past_mask: torch.Tensor | None = None,
+    ):
         """What ``rollout`` computes with ``teacher`` all True, for all frames at once.
 
         With teacher forcing every frame's past poses are known in advance (the true poses, plus
@@ -204,8 +247,8 @@ class Generator(nn.Module):
         hist = hist.reshape(B, L, P * D)
         if past_mask is not None:
             hist = hist.masked_fill(past_mask[..., None], 0.0)
-        a_win = audio[:, :L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
-        w_win = words[:, :L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+        a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+        w_win = words[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
         x = torch.tanh(self.fc_in(torch.cat([a_win, w_win, hist], dim=2)))  # (B, L, H)
         g = None
         if gumbel is not None:
@@ -223,8 +266,7 @@ class Discriminator(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.net = nn.Sequential(
-            SineLayer(cfg.disc_frames * cfg.pose_dim, cfg.disc_hidden, cfg.omega_0, is_first=True,
-                      init=cfg.sine_init),
+            SineLayer(cfg.disc_frames * cfg.pose_dim, cfg.disc_hidden, cfg.omega_0, is_first=True, init=cfg.sine_init),
             SineLayer(cfg.disc_hidden, cfg.disc_hidden, cfg.omega_0, init=cfg.sine_init),
             nn.Linear(cfg.disc_hidden, 1),
         )

@@ -4,6 +4,7 @@ local cache, and the shipped assets.
 ``CGVU_SHARED_DATA`` overrides the shared data folder (default ``<repo>/../shared/data``);
 ``CGVU_CACHE`` the cache folder (default ``<repo>/.cache``, git-ignored).
 """
+
 from __future__ import annotations
 
 import os
@@ -41,8 +42,7 @@ def seg_dir() -> Path:
         return root
     archive = shared_data_dir() / "SeG_dataset.tar.xz"
     if not archive.is_file():
-        raise FileNotFoundError(
-            f"SeG archive not found at {archive}; set CGVU_SHARED_DATA to the folder that holds it")
+        raise FileNotFoundError(f"SeG archive not found at {archive}; set CGVU_SHARED_DATA to the folder that holds it")
     tmp = target.with_name("seg.partial")
     subprocess.run(["rm", "-rf", str(tmp)], check=True)
     tmp.mkdir(parents=True)

@@ -27,6 +27,7 @@ per-joint quaternion slerp (root linearly, ``cgvu.skeleton.resample_pose``) to
 ``round(n_frames * fps / 20)`` frames, so the file lasts as long as the speech. States, heatmaps,
 positions and renders stay at 20 fps, the model's own rate.
 """
+
 from __future__ import annotations
 
 import functools
@@ -133,11 +134,17 @@ class GenerationResult:
 
     def summary(self) -> dict:
         return {
-            "fps": self.fps, "n_frames": self.n_frames, "duration_s": round(self.duration_s, 4),
-            "bvh_fps": self.bvh_fps, "bvh_frames": self.samples[0].motion.n_frames if self.samples else 0,
+            "fps": self.fps,
+            "n_frames": self.n_frames,
+            "duration_s": round(self.duration_s, 4),
+            "bvh_fps": self.bvh_fps,
+            "bvh_frames": self.samples[0].motion.n_frames if self.samples else 0,
             "words": [{"word": w.word, "start_s": round(w.start_s, 3), "end_s": round(w.end_s, 3)} for w in self.words],
-            "words_source": self.words_source, "words_note": self.words_note, "seed": self.seed,
-            "temperature": self.temperature, "n_samples": len(self.samples),
+            "words_source": self.words_source,
+            "words_note": self.words_note,
+            "seed": self.seed,
+            "temperature": self.temperature,
+            "n_samples": len(self.samples),
             "force": [f.__dict__ for f in self.force],
             "audio": self.audio.to_dict() if self.audio else None,
             "retarget": self.retarget,
@@ -233,8 +240,9 @@ class Pipeline:
             a, b = timeline.frame_span(f.start_s, f.end_s)
             a, b = max(0, a), min(n_frames, b)
             if a >= n_frames:
-                raise GenerationError(f"forced state range starts at {f.start_s} s, after the speech ends "
-                                      f"({timeline.duration_s(n_frames):.2f} s)")
+                raise GenerationError(
+                    f"forced state range starts at {f.start_s} s, after the speech ends ({timeline.duration_s(n_frames):.2f} s)"
+                )
             out[:, a:b, f.module] = f.state
         return out
 
@@ -289,8 +297,7 @@ class Pipeline:
         if dur < min_s:
             raise GenerationError(f"the speech lasts {dur:.2f} s; give at least {min_s:.1f} s (the model's window)")
         if dur > MAX_DURATION_S:
-            raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {MAX_DURATION_S:.0f} s "
-                                  "(split longer recordings)")
+            raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {MAX_DURATION_S:.0f} s (split longer recordings)")
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
@@ -316,9 +323,16 @@ class Pipeline:
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
         t_gumbel, scale = selection_args(mc, temperature, m.config.train.temp_end)
         with torch.inference_mode(), one_torch_thread():
-            poses, alphas = m.generator.rollout(a_t, w_t, past.contiguous(), n_frames, t_gumbel,
-                                                gumbel=gumbel if mc.use_states else None, force=force,
-                                                score_scale=scale)
+            poses, alphas = m.generator.rollout(
+                a_t,
+                w_t,
+                past.contiguous(),
+                n_frames,
+                t_gumbel,
+                gumbel=gumbel if mc.use_states else None,
+                force=force,
+                score_scale=scale,
+            )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing)
         # one sample at a time (memory stays bounded for 10 minutes x 8 samples); within a sample
@@ -347,16 +361,32 @@ class Pipeline:
                 log.warning("text check failed: %s", e)
                 wt.note += f"; the text was not checked against the speech ({e})"
             timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
-        return GenerationResult(samples, wt.words, wt.source, wt.note, FPS, n_frames, timeline.duration_s(n_frames),
-                                int(req.seed), temperature, timings,
-                                None if isinstance(req.audio, np.ndarray) else Path(req.audio), m, list(req.force),
-                                bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps, audio=audio_report,
-                                retarget=None if retarget is None else {
-                                    "target_skeleton": retarget.target_name,
-                                    "convention": retarget.tgt.convention,
-                                    "joints": retarget.target.n_joints,
-                                    "parts": retarget.tgt.describe()},
-                                speech=y)
+        return GenerationResult(
+            samples,
+            wt.words,
+            wt.source,
+            wt.note,
+            FPS,
+            n_frames,
+            timeline.duration_s(n_frames),
+            int(req.seed),
+            temperature,
+            timings,
+            None if isinstance(req.audio, np.ndarray) else Path(req.audio),
+            m,
+            list(req.force),
+            bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps,
+            audio=audio_report,
+            retarget=None
+            if retarget is None
+            else {
+                "target_skeleton": retarget.target_name,
+                "convention": retarget.tgt.convention,
+                "joints": retarget.target.n_joints,
+                "parts": retarget.tgt.describe(),
+            },
+            speech=y,
+        )
 
     @staticmethod
     def _speech(req: GenerationRequest) -> tuple[np.ndarray, audio.AudioReport]:
@@ -378,6 +408,8 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
+
+
 @functools.cache
 def _warm_librosa() -> None:
     """Import librosa's feature and effects modules in a thread (once per process): ~1-2 s of

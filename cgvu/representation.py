@@ -9,6 +9,7 @@ A pose vector (D,) = [root offset (3), 6D rotation of every joint (J x 6)], D = 
   Speakers in GENEA 2020 and SeG stand in place (SeG: about 1.6 cm drift per take), so an absolute
   offset cannot drift away the way integrated velocities can.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

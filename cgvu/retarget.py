@@ -29,6 +29,7 @@ The method (decisions; the rest pose of a BVH skeleton is its OFFSETs with every
    is the plane through its origin perpendicular to its up axis, so the feet stand on it.
 All of it is vectorised over frames; the loops run over joints only.
 """
+
 from __future__ import annotations
 
 import json
@@ -80,8 +81,16 @@ def _seg(part: str) -> list[str]:
         return fixed[part]
     side, rest = part.split("_", 1)
     S = _side_name(side)
-    simple = {"clavicle": "Collar", "upper_arm": "Shoulder", "forearm": "Elbow", "hand": "Wrist",
-              "thigh": "Hip", "shin": "Knee", "foot": "Ankle", "toe": "Toe"}
+    simple = {
+        "clavicle": "Collar",
+        "upper_arm": "Shoulder",
+        "forearm": "Elbow",
+        "hand": "Wrist",
+        "thigh": "Hip",
+        "shin": "Knee",
+        "foot": "Ankle",
+        "toe": "Toe",
+    }
     if rest in simple:
         return [S + simple[rest]]
     finger, k = rest.rsplit("_", 1)
@@ -97,9 +106,16 @@ def _standard(part: str) -> list[str]:
         return fixed[part]
     side, rest = part.split("_", 1)
     S = _side_name(side)
-    simple = {"clavicle": ["Shoulder", "Clavicle", "Collar"], "upper_arm": ["Arm", "UpperArm"],
-              "forearm": ["ForeArm", "LowerArm"], "hand": ["Hand"], "thigh": ["UpLeg", "UpperLeg", "Thigh"],
-              "shin": ["Leg", "LowerLeg", "Shin"], "foot": ["Foot"], "toe": ["ToeBase", "Toe", "Toes"]}
+    simple = {
+        "clavicle": ["Shoulder", "Clavicle", "Collar"],
+        "upper_arm": ["Arm", "UpperArm"],
+        "forearm": ["ForeArm", "LowerArm"],
+        "hand": ["Hand"],
+        "thigh": ["UpLeg", "UpperLeg", "Thigh"],
+        "shin": ["Leg", "LowerLeg", "Shin"],
+        "foot": ["Foot"],
+        "toe": ["ToeBase", "Toe", "Toes"],
+    }
     if rest in simple:
         return [S + n for n in simple[rest]]
     finger, k = rest.rsplit("_", 1)
@@ -115,8 +131,16 @@ def _genea2023(part: str) -> list[str]:
     if part in fixed:
         return fixed[part]
     side, rest = part.split("_", 1)
-    simple = {"clavicle": "shoulder", "upper_arm": "arm", "forearm": "forearm", "hand": "wrist",
-              "thigh": "upleg", "shin": "leg", "foot": "foot", "toe": "toe"}
+    simple = {
+        "clavicle": "shoulder",
+        "upper_arm": "arm",
+        "forearm": "forearm",
+        "hand": "wrist",
+        "thigh": "upleg",
+        "shin": "leg",
+        "foot": "foot",
+        "toe": "toe",
+    }
     if rest in simple:
         return [f"b_{side}_{simple[rest]}"] + ([f"b_{side}_toe0", f"b_{side}_toes"] if rest == "toe" else [])
     finger, k = rest.rsplit("_", 1)
@@ -218,7 +242,8 @@ def map_joints(sk: Skeleton, overrides: dict[str, str | None] | None = None, sou
         raise RetargetError(
             f"{source}: cannot find the joints for {', '.join(missing)} (looked for SeG, GENEA 2020 / "
             f"Mixamo / CMU / BEAT and GENEA 2023 names); name them in a joint map file "
-            f"(--joint-map, JSON {{\"{missing[0]}\": \"YourJointName\"}})")
+            f'(--joint-map, JSON {{"{missing[0]}": "YourJointName"}})'
+        )
     return Mapping(sk, parts, conv)
 
 
@@ -230,8 +255,7 @@ def read_joint_map(path: str | os.PathLike) -> dict[str, str | None]:
         raise RetargetError(f"joint map not found: {path}") from None
     except json.JSONDecodeError as e:
         raise RetargetError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    if not isinstance(data, dict) or not all(isinstance(k, str) and (v is None or isinstance(v, str))
-                                             for k, v in data.items()):
+    if not isinstance(data, dict) or not all(isinstance(k, str) and (v is None or isinstance(v, str)) for k, v in data.items()):
         raise RetargetError(f"{path}: expected a JSON object {{part: joint name or null}}")
     return data
 
@@ -312,8 +336,14 @@ def _hips_height(m: Mapping, up: np.ndarray) -> float:
 class Retargeter:
     """Drives ``target`` with motion of ``source`` (both Skeletons); see the module docstring."""
 
-    def __init__(self, source: Skeleton, target: Skeleton, joint_map: dict | None = None,
-                 source_floor: np.ndarray | None = None, target_name: str = "rig"):
+    def __init__(
+        self,
+        source: Skeleton,
+        target: Skeleton,
+        joint_map: dict | None = None,
+        source_floor: np.ndarray | None = None,
+        target_name: str = "rig",
+    ):
         self.src = map_joints(source, source="the model's skeleton")
         self.tgt = map_joints(target, joint_map, source=target_name)
         self.source, self.target, self.target_name = source, target, target_name
@@ -355,7 +385,7 @@ class Retargeter:
         (the hand, last of the arm chain, aims at the middle finger)."""
         for chain in CHAINS:
             if part in chain[:-1]:
-                for nxt in chain[chain.index(part) + 1:]:
+                for nxt in chain[chain.index(part) + 1 :]:
                     if nxt in src_parts and nxt in tgt_parts:
                         return nxt
         return None

@@ -13,6 +13,7 @@ Conventions (written once here, pinned by tests/test_rotations.py):
   the first two *columns* instead; mixing the two silently transposes every rotation.
   Back to a matrix by Gram-Schmidt on the two rows; the third row is their cross product.
 """
+
 from __future__ import annotations
 
 import numpy as np

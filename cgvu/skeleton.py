@@ -5,6 +5,7 @@ follow the BVH rule: ``p_j = p_parent + G_parent @ offset_j`` and ``G_j = G_pare
 root placed at its position channels (plus its OFFSET). Vectorised over frames; the only Python
 loop is over joints (tens), never over frames.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,8 +38,9 @@ def motion_to_pose(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     return root_pos, rot
 
 
-def pose_to_motion(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, frame_time: float,
-                   decimals: int | None = 6) -> Motion:
+def pose_to_motion(
+    skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, frame_time: float, decimals: int | None = 6
+) -> Motion:
     """Inverse of :func:`motion_to_pose`: (T, 3), (T, J, 3, 3) -> Motion in the skeleton's layout.
 
     Position channels of non-root joints (rare) are filled with the joint's OFFSET, their rest value.
@@ -77,12 +79,10 @@ def _check_pose(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> No
     if rot.ndim != 4 or rot.shape[1:] != (J, 3, 3):
         raise ValueError(f"rotations must be (T, {J}, 3, 3), got {tuple(rot.shape)}")
     if root_pos.shape != (rot.shape[0], 3):
-        raise ValueError(f"root positions must be ({rot.shape[0]}, 3) to match the rotations, "
-                         f"got {tuple(root_pos.shape)}")
+        raise ValueError(f"root positions must be ({rot.shape[0]}, 3) to match the rotations, got {tuple(root_pos.shape)}")
 
 
-def forward_kinematics(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray,
-                       end_sites: bool = False) -> np.ndarray:
+def forward_kinematics(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, end_sites: bool = False) -> np.ndarray:
     """Global joint positions (T, J, 3) (file units; cm for our data).
 
     With ``end_sites=True`` the End Site positions are appended after the J joints, in joint order
@@ -117,8 +117,9 @@ def motion_positions(motion: Motion) -> np.ndarray:
     return forward_kinematics(motion.skeleton, *motion_to_pose(motion))
 
 
-def resample_pose(root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out: float,
-                  phase: int = 0, n_out: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+def resample_pose(
+    root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out: float, phase: int = 0, n_out: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Resample a pose sequence from ``fps_in`` to ``fps_out``.
 
     Method (documented choice): when ``fps_in`` is an integer multiple ``m`` of ``fps_out`` (60 -> 20,

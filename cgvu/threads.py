@@ -1,4 +1,5 @@
 """Thread control for small torch workloads."""
+
 from __future__ import annotations
 
 import contextlib

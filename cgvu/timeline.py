@@ -14,6 +14,7 @@ The generator looks ``F`` frames ahead (ModelConfig.future_frames), so predictin
 ``T`` frames needs speech features up to frame ``T + F - 2``: the features are padded with
 ``F - 1`` frames of silence (the corpus' silence mel, no word) at the end (``pad_speech``).
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -25,6 +25,7 @@ Data parallel: under ``torchrun`` every rank draws the same global batch and com
 gradients are averaged with ``all_reduce`` (gloo on CPU, nccl on GPU), so N processes compute what
 one process computes on the whole batch.
 """
+
 from __future__ import annotations
 
 import csv
@@ -52,8 +53,19 @@ from cgvu.timeline import pad_speech, speech_padding
 log = logging.getLogger(__name__)
 
 TRAIN_FORMAT = "cgvu-train"
-CSV_FIELDS = ["epoch", "train_loss", "train_mse", "entropy", "g_adv", "d_loss", "val_mse",
-              "temperature", "sched_sampling", "frames_per_s", "seconds"]
+CSV_FIELDS = [
+    "epoch",
+    "train_loss",
+    "train_mse",
+    "entropy",
+    "g_adv",
+    "d_loss",
+    "val_mse",
+    "temperature",
+    "sched_sampling",
+    "frames_per_s",
+    "seconds",
+]
 
 
 def temperature_at(epoch: int, cfg) -> float:
@@ -115,8 +127,16 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
         wt.append(np.arange(n_win))
     T = lambda x: torch.as_tensor(np.concatenate(x), dtype=torch.float32)  # noqa: E731
     Ix = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.long)  # noqa: E731
-    return Windows(T(audio), T(words), T(pose), Ix(a0), Ix(p0), torch.as_tensor(np.concatenate(ws)),
-                   torch.as_tensor(np.concatenate(wt)), sum(s.n_frames for s in seqs if s.phase == 0))
+    return Windows(
+        T(audio),
+        T(words),
+        T(pose),
+        Ix(a0),
+        Ix(p0),
+        torch.as_tensor(np.concatenate(ws)),
+        torch.as_tensor(np.concatenate(wt)),
+        sum(s.n_frames for s in seqs if s.phase == 0),
+    )
 
 
 def _dist():
@@ -198,7 +218,7 @@ class Trainer:
 
     def _slice(self, x: torch.Tensor) -> torch.Tensor:
         n = x.shape[0] // self.world
-        return x[self.rank * n:(self.rank + 1) * n].to(self.device)
+        return x[self.rank * n : (self.rank + 1) * n].to(self.device)
 
     # -- one step -----------------------------------------------------------------------------
     def step(self, temperature: float, p_ss: float) -> dict:
@@ -215,11 +235,29 @@ class Trainer:
         gumbel = gumbel if mc.use_states else None
         self.G.train()
         if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
-            pred, alpha = self.G.teacher_forced(audio, words, past, target, temperature, gumbel=gumbel,
-                                                past_noise=noise if tc.past_noise_std > 0 else None, past_mask=mask)
+            pred, alpha = self.G.teacher_forced(
+                audio,
+                words,
+                past,
+                target,
+                temperature,
+                gumbel=gumbel,
+                past_noise=noise if tc.past_noise_std > 0 else None,
+                past_mask=mask,
+            )
         else:
-            pred, alpha = self.G.rollout(audio, words, past, L, temperature, gumbel=gumbel, target=target,
-                                         teacher=teacher, past_noise=noise, past_mask=mask)
+            pred, alpha = self.G.rollout(
+                audio,
+                words,
+                past,
+                L,
+                temperature,
+                gumbel=gumbel,
+                target=target,
+                teacher=teacher,
+                past_noise=noise,
+                past_mask=mask,
+            )
         mse = F.mse_loss(pred, target)
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
         out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
@@ -229,10 +267,11 @@ class Trainer:
             vel = F.mse_loss(torch.diff(torch.cat([last, pred], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
             g_loss = g_loss + tc.lambda_velocity * vel
         if tc.use_gan:
-            real, fake = target[:, -mc.disc_frames:], pred[:, -mc.disc_frames:]
+            real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
             d_real, d_fake = self.D(real), self.D(fake.detach())
-            d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + \
-                F.binary_cross_entropy_with_logits(d_fake, torch.zeros_like(d_fake))
+            d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + F.binary_cross_entropy_with_logits(
+                d_fake, torch.zeros_like(d_fake)
+            )
             self.opt_d.zero_grad(set_to_none=True)
             d_loss.backward()
             self._reduce_grads(self.D)
@@ -264,25 +303,30 @@ class Trainer:
         self.G.eval()
         audio, words, past, target = self.val_w.gather(self.val_idx, L, mc.past_frames, mc.future_frames)
         dev = self.device
-        pred, _ = self.G.rollout(audio.to(dev), words.to(dev), past.to(dev), L, temperature,
-                                 gumbel=self.val_gumbel.to(dev) if mc.use_states else None)
+        pred, _ = self.G.rollout(
+            audio.to(dev), words.to(dev), past.to(dev), L, temperature, gumbel=self.val_gumbel.to(dev) if mc.use_states else None
+        )
         return F.mse_loss(pred, target.to(dev)).item()
 
     # -- checkpoints --------------------------------------------------------------------------
     def model_payload(self, extra_info: dict | None = None) -> dict:
         fs = self.fs
         info = {**self.info, "epochs_trained": self.epoch, "history": self.history, **(extra_info or {})}
-        return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca,
-                                  fs.start_pose, info)
+        return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca, fs.start_pose, info)
 
     def save(self):
         if self.rank != 0:
             return
         payload = self.model_payload()
         ckpt.save(payload, self.out_dir / "model.pt")
-        payload.update(format=TRAIN_FORMAT, epoch=self.epoch, discriminator=self.D.state_dict(),
-                       opt_g=self.opt_g.state_dict(), opt_d=self.opt_d.state_dict(),
-                       rng=self.rng.get_state())
+        payload.update(
+            format=TRAIN_FORMAT,
+            epoch=self.epoch,
+            discriminator=self.D.state_dict(),
+            opt_g=self.opt_g.state_dict(),
+            opt_d=self.opt_d.state_dict(),
+            rng=self.rng.get_state(),
+        )
         ckpt.save(payload, self.out_dir / "checkpoint.pt")
 
     def restore(self, path: Path):
@@ -311,8 +355,9 @@ class Trainer:
                     w.writerow({k: row.get(k) for k in CSV_FIELDS})
 
     # -- the loop -----------------------------------------------------------------------------
-    def run(self, progress: bool = True, on_epoch: Callable[[dict], None] | None = None,
-            should_stop: Callable[[], bool] | None = None) -> str:
+    def run(
+        self, progress: bool = True, on_epoch: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None
+    ) -> str:
         """Train until ``train.epochs``. Returns "finished" or "stopped"."""
         from tqdm.auto import tqdm
 
@@ -322,8 +367,9 @@ class Trainer:
             temp, p_ss = temperature_at(self.epoch, tc), sched_sampling_at(self.epoch, tc)
             t_start = time.perf_counter()
             sums: dict[str, float] = {}
-            bar = tqdm(range(n_steps), desc=f"epoch {self.epoch + 1}/{tc.epochs}", leave=False,
-                       disable=not progress or self.rank != 0)
+            bar = tqdm(
+                range(n_steps), desc=f"epoch {self.epoch + 1}/{tc.epochs}", leave=False, disable=not progress or self.rank != 0
+            )
             for _ in bar:
                 if should_stop is not None and should_stop():
                     self._save_stopped()
@@ -334,18 +380,33 @@ class Trainer:
                 bar.set_postfix(loss=f"{out['loss']:.4f}", mse=f"{out['mse']:.4f}")
             seconds = time.perf_counter() - t_start
             self.epoch += 1
-            row = {"epoch": self.epoch, "train_loss": sums["loss"] / n_steps, "train_mse": sums["mse"] / n_steps,
-                   "entropy": sums["entropy"] / n_steps, "g_adv": sums["g_adv"] / n_steps,
-                   "d_loss": sums["d_loss"] / n_steps, "val_mse": self.validate(temp), "temperature": temp,
-                   "sched_sampling": p_ss, "frames_per_s": n_steps * tc.batch_size * tc.rollout / seconds,
-                   "seconds": seconds}
+            row = {
+                "epoch": self.epoch,
+                "train_loss": sums["loss"] / n_steps,
+                "train_mse": sums["mse"] / n_steps,
+                "entropy": sums["entropy"] / n_steps,
+                "g_adv": sums["g_adv"] / n_steps,
+                "d_loss": sums["d_loss"] / n_steps,
+                "val_mse": self.validate(temp),
+                "temperature": temp,
+                "sched_sampling": p_ss,
+                "frames_per_s": n_steps * tc.batch_size * tc.rollout / seconds,
+                "seconds": seconds,
+            }
             self.history.append(row)
             if self.epoch % tc.checkpoint_every == 0 or self.epoch == tc.epochs:
                 self.save()
                 self.write_csv()
             if self.rank == 0:
-                log.info("epoch %d: loss %.4f mse %.4f val %.4f T %.2f (%.0f frames/s)", self.epoch,
-                         row["train_loss"], row["train_mse"], row["val_mse"], temp, row["frames_per_s"])
+                log.info(
+                    "epoch %d: loss %.4f mse %.4f val %.4f T %.2f (%.0f frames/s)",
+                    self.epoch,
+                    row["train_loss"],
+                    row["train_mse"],
+                    row["val_mse"],
+                    temp,
+                    row["frames_per_s"],
+                )
             if on_epoch is not None:
                 on_epoch(row)
         return "finished"
@@ -365,15 +426,23 @@ def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:
     info = {"corpus": corpus_dir.name, "splits": by_split}
     report = corpus_dir / "build_report.json"  # written by the corpus builders
     if report.is_file():
-        info["corpus_build"] = {k: v for k, v in json.loads(report.read_text()).items()
-                                if not isinstance(v, (list, dict)) or k == "splits"}
+        info["corpus_build"] = {
+            k: v for k, v in json.loads(report.read_text()).items() if not isinstance(v, (list, dict)) or k == "splits"
+        }
     return info
 
 
-def train(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, config: Config | None = None,
-          resume: bool = False, progress: bool = True, cache_dir: str | os.PathLike | None = None,
-          on_epoch: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
-          features: FeatureSet | None = None) -> Path:
+def train(
+    corpus_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    config: Config | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    on_epoch: Callable[[dict], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    features: FeatureSet | None = None,
+) -> Path:
     """Train on a GENEA-layout corpus (preprocessing it first when its cache is missing).
     Writes ``out_dir``/model.pt, checkpoint.pt, losses.csv, config.json. Returns model.pt's path."""
     config = config or Config()
@@ -382,8 +451,7 @@ def train(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, config: Con
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         if not resume and (out_dir / "checkpoint.pt").exists():
-            raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it "
-                                  "or choose another --out")
+            raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it or choose another --out")
     if features is None:
         if rank == 0:
             features = preprocess(corpus_dir, cache_dir, progress=progress)

@@ -5,6 +5,7 @@ Run with the Blender venv: ``.venv-blender/bin/python scripts/blender_bvh_probe.
 position of every bone's head at the given frames, in Blender's axes (Z up): the importer maps BVH
 (x, y, z) with Y up to Blender (x, -z, y) (axis_forward='-Z', axis_up='Y', its defaults).
 """
+
 import json
 import sys
 
@@ -13,9 +14,17 @@ import bpy
 
 def main(path: str, out: str, frames: list[int]) -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.import_anim.bvh(filepath=path, global_scale=1.0, frame_start=1, use_fps_scale=False,
-                            update_scene_fps=True, update_scene_duration=True, rotate_mode="NATIVE",
-                            axis_forward="-Z", axis_up="Y")
+    bpy.ops.import_anim.bvh(
+        filepath=path,
+        global_scale=1.0,
+        frame_start=1,
+        use_fps_scale=False,
+        update_scene_fps=True,
+        update_scene_duration=True,
+        rotate_mode="NATIVE",
+        axis_forward="-Z",
+        axis_up="Y",
+    )
     arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
     scene = bpy.context.scene
     positions = {}

@@ -4,6 +4,7 @@ side by side, as ``python -m cgvu generate --target-skeleton`` writes it.
 
     .venv/bin/python scripts/make_retarget_picture.py [OUT.png]   (default assets/retarget.png)
 """
+
 from __future__ import annotations
 
 import sys
@@ -13,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import bvh, paths
-from cgvu.outputs import render
-from cgvu.pipeline import GenerationRequest, generate_to_dir
+from cgvu.outputs import generate_to_dir, render
+from cgvu.pipeline import GenerationRequest
 from cgvu.skeleton import motion_positions
 
 
@@ -27,18 +28,25 @@ def main(out: Path) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         generate_to_dir(GenerationRequest(audio=wav, text=text, samples=1, seed=0, check_text=False), tmp / "src")
-        generate_to_dir(GenerationRequest(audio=wav, text=text, samples=1, seed=0, check_text=False,
-                                          target_skeleton=rig), tmp / "rig")
+        generate_to_dir(
+            GenerationRequest(audio=wav, text=text, samples=1, seed=0, check_text=False, target_skeleton=rig), tmp / "rig"
+        )
         src, tgt = bvh.read(tmp / "src" / "sample_1.bvh"), bvh.read(tmp / "rig" / "sample_1.bvh")
         ps, pt = motion_positions(src), motion_positions(tgt)
         # the frame where the hands are highest above the hips: a visible gesture
         hips = ps[:, 0, 1]
         wrists = [src.skeleton.index(n) for n in ("LeftWrist", "RightWrist")]
         f = int(np.argmax(ps[:, wrists, 1].max(axis=1) - hips))
-        a = render.render_frame_png(ps[f], src.skeleton.parents, tmp / "a.png", size=(420, 480),
-                                    title=f"model skeleton (SeG, {src.skeleton.n_joints} joints)")
-        b = render.render_frame_png(pt[f], tgt.skeleton.parents, tmp / "b.png", size=(420, 480),
-                                    title=f"GENEA 2020 rig ({tgt.skeleton.n_joints} joints)")
+        a = render.render_frame_png(
+            ps[f],
+            src.skeleton.parents,
+            tmp / "a.png",
+            size=(420, 480),
+            title=f"model skeleton (SeG, {src.skeleton.n_joints} joints)",
+        )
+        b = render.render_frame_png(
+            pt[f], tgt.skeleton.parents, tmp / "b.png", size=(420, 480), title=f"GENEA 2020 rig ({tgt.skeleton.n_joints} joints)"
+        )
         img = np.concatenate([iio.imread(a), iio.imread(b)], axis=1)
     iio.imwrite(out, img)
     print(f"wrote {out} (frame {f}, {f / 20:.2f} s)")

@@ -12,6 +12,7 @@ Speech measured:
   for certain (a film line); few words, so an indication, not a benchmark.
 Prints one table row per source and writes the figures as JSON with ``--out``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,8 +77,12 @@ def measure(clips: list[tuple[np.ndarray, int, str]]) -> dict:
             errors += asr.edit_distance([asr.normalise(w) for w in ref], [asr.normalise(w) for w in hyp])
             words += len(ref)
             speech_s += len(y) / sr
-        out[name] = {"wer": errors / max(1, words), "words": words, "speech_s": round(speech_s, 1),
-                     "x_real_time": round(speech_s / (time.perf_counter() - t), 1)}
+        out[name] = {
+            "wer": errors / max(1, words),
+            "words": words,
+            "speech_s": round(speech_s, 1),
+            "x_real_time": round(speech_s / (time.perf_counter() - t), 1),
+        }
     return out
 
 
@@ -90,8 +95,11 @@ def main(argv=None) -> int:
 
     sentences = seg_sentences(a.sentences)
     sources = {}
-    for label, voice in (("espeak-ng training voice 1", TRAIN_VOICES[0]),
-                         ("espeak-ng training voice 2", TRAIN_VOICES[-1]), ("espeak-ng unseen test voice", TEST_VOICE)):
+    for label, voice in (
+        ("espeak-ng training voice 1", TRAIN_VOICES[0]),
+        ("espeak-ng training voice 2", TRAIN_VOICES[-1]),
+        ("espeak-ng unseen test voice", TEST_VOICE),
+    ):
         sources[label] = [(synthesize(s, voice), audio.SAMPLE_RATE, s) for s in sentences]
     pv = piper_voice()
     if pv is not None:
@@ -106,8 +114,10 @@ def main(argv=None) -> int:
     print(f"{'speech':42s} {'words':>6s} {'Whisper WER':>12s} {'pocketsphinx WER':>17s} {'Whisper x RT':>13s}")
     for label, clips in sources.items():
         r = results[label] = measure(clips)
-        print(f"{label:42s} {r['whisper']['words']:6d} {r['whisper']['wer']:12.3f} "
-              f"{r['pocketsphinx']['wer']:17.3f} {r['whisper']['x_real_time']:13.1f}")
+        print(
+            f"{label:42s} {r['whisper']['words']:6d} {r['whisper']['wer']:12.3f} "
+            f"{r['pocketsphinx']['wer']:17.3f} {r['whisper']['x_real_time']:13.1f}"
+        )
     if a.out:
         a.out.write_text(json.dumps(results, indent=2))
     return 0

@@ -7,6 +7,7 @@ Each recording is built here from espeak-ng speech of SeG-style sentences: telep
 clipped, very quiet (-45 dBFS), long internal silences, stereo with speech on one channel, the
 container formats MP3 / M4A / OGG / FLAC / WAV, and one of ``--minutes`` minutes (with its text).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,9 +25,14 @@ import soundfile as sf
 from cgvu.speech import audio
 from cgvu.speech.tts import TEST_VOICE, synthesize
 
-SENTENCES = ["Let me show you how big the fish was.", "It was this big, and it was really heavy.",
-             "First we go to the left, then we turn around.", "No, no, I said that we should stop right here.",
-             "Look over there at the small house on the hill.", "Come closer and let me tell you a secret."]
+SENTENCES = [
+    "Let me show you how big the fish was.",
+    "It was this big, and it was really heavy.",
+    "First we go to the left, then we turn around.",
+    "No, no, I said that we should stop right here.",
+    "Look over there at the small house on the hill.",
+    "Come closer and let me tell you a secret.",
+]
 
 
 def speech(sentences, pause_s=0.4) -> tuple[np.ndarray, str]:
@@ -49,8 +55,12 @@ def build(folder: Path, minutes: float) -> list[tuple[str, Path, str]]:
     wav = folder / "plain.wav"
     sf.write(wav, y, sr)
     out.append(("WAV 16 kHz", wav, text))
-    for ext, args in (("mp3", ["-b:a", "64k"]), ("m4a", ["-c:a", "aac", "-b:a", "64k"]), ("ogg", ["-c:a", "libvorbis"]),
-                      ("flac", [])):
+    for ext, args in (
+        ("mp3", ["-b:a", "64k"]),
+        ("m4a", ["-c:a", "aac", "-b:a", "64k"]),
+        ("ogg", ["-c:a", "libvorbis"]),
+        ("flac", []),
+    ):
         p = folder / f"speech.{ext}"
         ffmpeg(wav, p, "-ar", "44100", *args)
         out.append((ext.upper() + " 44.1 kHz", p, text))
@@ -85,19 +95,42 @@ def build(folder: Path, minutes: float) -> list[tuple[str, Path, str]]:
 
 
 def run(label: str, path: Path, text: str, out: Path) -> dict:
-    cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "cgvu", "generate", str(path), "--text", text,
-           "--samples", "4", "--out", str(out)]
+    cmd = [
+        "/usr/bin/time",
+        "-v",
+        sys.executable,
+        "-m",
+        "cgvu",
+        "generate",
+        str(path),
+        "--text",
+        text,
+        "--samples",
+        "4",
+        "--out",
+        str(out),
+    ]
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t
     rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
-    row = {"recording": label, "rc": proc.returncode, "wall_s": round(wall, 1),
-           "peak_rss_mb": round(int(rss.group(1)) / 1024) if rss else None}
+    row = {
+        "recording": label,
+        "rc": proc.returncode,
+        "wall_s": round(wall, 1),
+        "peak_rss_mb": round(int(rss.group(1)) / 1024) if rss else None,
+    }
     if proc.returncode == 0:
         res = json.loads((out / "result.json").read_text())
-        row.update(words_source=res["words_source"], words_note=res["words_note"],
-                   audio_notes=res["audio"]["notes"], channel=res["audio"]["channel_used"],
-                   gain_db=res["audio"]["gain_db"], duration_s=res["duration_s"], timings_s=res["timings_s"])
+        row.update(
+            words_source=res["words_source"],
+            words_note=res["words_note"],
+            audio_notes=res["audio"]["notes"],
+            channel=res["audio"]["channel_used"],
+            gain_db=res["audio"]["gain_db"],
+            duration_s=res["duration_s"],
+            timings_s=res["timings_s"],
+        )
     else:
         row["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ""
     return row
@@ -129,8 +162,10 @@ def markdown(rows: list[dict]) -> str:
             out.append(f"| {r['recording']} | error: {r.get('error', '')} | | {r['wall_s']} s | {r['peak_rss_mb']} MB |")
             continue
         notes = "; ".join(r["audio_notes"]) or "as it is"
-        out.append(f"| {r['recording']} | {r['duration_s']:.0f} s, words {r['words_source']} | {notes} | "
-                   f"{r['wall_s']} s | {r['peak_rss_mb']} MB |")
+        out.append(
+            f"| {r['recording']} | {r['duration_s']:.0f} s, words {r['words_source']} | {notes} | "
+            f"{r['wall_s']} s | {r['peak_rss_mb']} MB |"
+        )
     return "\n".join(out)
 
 

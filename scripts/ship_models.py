@@ -6,6 +6,7 @@ with every condition; see the README) and of the validation run used to choose (
 
 Usage: .venv/bin/python scripts/ship_models.py WORK   (WORK as in scripts/train_default.sh)
 """
+
 from __future__ import annotations
 
 import csv
@@ -56,34 +57,40 @@ is outside what it has heard.
 
 SWITCHES = {  # the default configuration's departures from the paper: what each does and why
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
-                        "gesture phase instead of flickering per frame",
+    "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
-                              "from softmax(e / T)); at T = 0.5 it is exactly the paper's sampling, above it "
-                              "the states are drawn more uniformly (`cgvu.model.selection_args`)",
+    "from softmax(e / T)); at T = 0.5 it is exactly the paper's sampling, above it "
+    "the states are drawn more uniformly (`cgvu.model.selection_args`)",
     "train.entropy": "entropy of the batch-mean alpha (keeps every state in use) instead of each alpha's",
     "train.past_noise_std": "Gaussian noise on the fed-back past poses (normalised units): the model cannot "
-                            "copy its past and must use the speech",
+    "copy its past and must use the speech",
     "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
-                                "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
+    "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
     "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0",
     "train.epochs": "training length (chosen on the validation FGD; see the switch measurements)",
 }
 
-TABLE_KEYS = [("jerk_ratio", "jerk / N", "{:.2f}"), ("acceleration_ratio", "accel. / N", "{:.2f}"),
-              ("hellinger_wrists", "H wrists", "{:.3f}"), ("fgd_w30", "FGD 30", "{:.1f}"),
-              ("fgd_w60", "FGD 60", "{:.1f}"), ("beat_consistency", "beat cons.", "{:.3f}"),
-              ("pairwise_diversity", "div. pairs (cm)", "{:.2f}"), ("label_variety", "label var.", "{:.3f}"),
-              ("semantic_top1", "sem. top-1", "{:.3f}"), ("semantic_top5", "sem. top-5", "{:.3f}")]
+TABLE_KEYS = [
+    ("jerk_ratio", "jerk / N", "{:.2f}"),
+    ("acceleration_ratio", "accel. / N", "{:.2f}"),
+    ("hellinger_wrists", "H wrists", "{:.3f}"),
+    ("fgd_w30", "FGD 30", "{:.1f}"),
+    ("fgd_w60", "FGD 60", "{:.1f}"),
+    ("beat_consistency", "beat cons.", "{:.3f}"),
+    ("pairwise_diversity", "div. pairs (cm)", "{:.2f}"),
+    ("label_variety", "label var.", "{:.3f}"),
+    ("semantic_top1", "sem. top-1", "{:.3f}"),
+    ("semantic_top5", "sem. top-5", "{:.3f}"),
+]
 
 
 def report_table(report: dict, names: list[str] | None = None) -> str:
     rows = [c for c in report["conditions"] if names is None or c["name"] in names]
-    out = ["| condition | draws | " + " | ".join(h for _, h, _ in TABLE_KEYS) + " |",
-           "|---|---|" + "---|" * len(TABLE_KEYS)]
+    out = ["| condition | draws | " + " | ".join(h for _, h, _ in TABLE_KEYS) + " |", "|---|---|" + "---|" * len(TABLE_KEYS)]
     for c in rows:
         vals = [("n/a" if c["metrics"].get(k) is None else f.format(c["metrics"][k])) for k, _, f in TABLE_KEYS]
         out.append(f"| {c['name']} | {c['draws']} | " + " | ".join(vals) + " |")
@@ -103,9 +110,11 @@ def switches_table(cfg: Config) -> str:
 
 def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
     sel = [r for r in rows if int(r["epoch"]) in marks or r is rows[-1]]
-    return "\n".join(f"| {r['epoch']} | {float(r['train_mse']):.4f} | {float(r['val_mse']):.4f} | "
-                     f"{float(r['entropy']):.3f} | {float(r['d_loss']):.3f} | {float(r['temperature']):.2f} |"
-                     for r in sel)
+    return "\n".join(
+        f"| {r['epoch']} | {float(r['train_mse']):.4f} | {float(r['val_mse']):.4f} | "
+        f"{float(r['entropy']):.3f} | {float(r['d_loss']):.3f} | {float(r['temperature']):.2f} |"
+        for r in sel
+    )
 
 
 def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped: Path) -> str:
@@ -117,22 +126,28 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
     splits = info.get("splits", {})
     build = info.get("corpus_build", {})
     asset = "default_model" if kind == "default" else "paper_model"
-    title = ("cgvu default model" if kind == "default" else "cgvu paper model: the paper's configuration as printed")
-    what = ("the configuration `default` (`cgvu.config.PRESETS`): the paper's network and losses with the "
-            "switches below, chosen on the validation split" if kind == "default" else
-            "the configuration `paper` (`cgvu.config.PRESETS`): every choice the paper's text makes, "
-            "followed to the letter; the decisions below fill what it leaves open")
+    title = "cgvu default model" if kind == "default" else "cgvu paper model: the paper's configuration as printed"
+    what = (
+        "the configuration `default` (`cgvu.config.PRESETS`): the paper's network and losses with the "
+        "switches below, chosen on the validation split"
+        if kind == "default"
+        else "the configuration `paper` (`cgvu.config.PRESETS`): every choice the paper's text makes, "
+        "followed to the letter; the decisions below fill what it leaves open"
+    )
     names = ["N", "M", "static", "model", "paper", *FIG4]
     sweep = [c["name"] for c in test["conditions"] if c["name"].startswith("model T=")]
     val_part = ""
     if val is not None:
-        val_part = ("\n### Validation split (what the default was chosen on)\n\n" + report_table(val) + "\n")
+        val_part = "\n### Validation split (what the default was chosen on)\n\n" + report_table(val) + "\n"
     sw = work / "eval_switches" / "report.json"
     if kind == "default" and sw.is_file():
-        val_part += ("\n### Each switch measured (validation split)\nThe default model with one "
-                     "inference-time switch set back to the paper's value (same weights), and the "
-                     "training-recipe candidates at an equal budget; see the issue notes for the runs.\n\n"
-                     + report_table(json.loads(sw.read_text())) + "\n")
+        val_part += (
+            "\n### Each switch measured (validation split)\nThe default model with one "
+            "inference-time switch set back to the paper's value (same weights), and the "
+            "training-recipe candidates at an equal budget; see the issue notes for the runs.\n\n"
+            + report_table(json.loads(sw.read_text()))
+            + "\n"
+        )
     return f"""# Model card: {title} (`assets/{asset}.pt`)
 
 **License: non-commercial research use only.** The weights were trained on motion capture from the
@@ -156,12 +171,12 @@ Output: the SeG skeleton (51 joints, fingers and legs), per-joint 6D rotations p
 A corpus built from SeG by `python -m cgvu build-corpus seg` (`cgvu/corpus/seg.py`): each of the
 544 takes (208 semantic gesture labels, one male performer) paired with espeak-ng speech of its
 label's example sentence, joined into recordings of about a minute with pauses and blends.
-Training split: {splits.get('train', {}).get('recordings')} recordings, {splits.get('train', {}).get('minutes')} min
-(every training take twice, with two different voices); validation {splits.get('val', {}).get('recordings')}
-recordings ({splits.get('val', {}).get('minutes')} min); test {splits.get('test', {}).get('recordings')} recordings
-({splits.get('test', {}).get('minutes')} min, held-out takes and a voice never used in training).
+Training split: {splits.get("train", {}).get("recordings")} recordings, {splits.get("train", {}).get("minutes")} min
+(every training take twice, with two different voices); validation {splits.get("val", {}).get("recordings")}
+recordings ({splits.get("val", {}).get("minutes")} min); test {splits.get("test", {}).get("recordings")} recordings
+({splits.get("test", {}).get("minutes")} min, held-out takes and a voice never used in training).
 Word timings by forced alignment (pocketsphinx) of every synthesized clip; alignment success
-{build.get('alignment_success_rate', 'n/a')}.
+{build.get("alignment_success_rate", "n/a")}.
 
 Limits this data implies: the speech is synthetic and each sentence accompanies one isolated
 semantic gesture, so the model can learn "a sentence about X goes with gesture X", not natural
@@ -183,7 +198,7 @@ Throughput: median {fps[len(fps) // 2]:.0f} training frames per second.
 Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts from the true past on
 held-out takes, normalised pose units.
 
-## Scores (`python -m cgvu evaluate`, test split, {test['counts']['recordings']} recordings, {test['counts']['duration_s']:.0f} s, {test['samples']} samples, seed {test['seed']})
+## Scores (`python -m cgvu evaluate`, test split, {test["counts"]["recordings"]} recordings, {test["counts"]["duration_s"]:.0f} s, {test["samples"]} samples, seed {test["seed"]})
 One evaluation run with every condition (the README says how to reproduce it). N: natural test
 motion; M: the same motion with another recording's speech; static: the mean pose; model: the
 default model; paper: the paper model; the Fig. 4 ablations (same budget as one another, below).
@@ -199,7 +214,7 @@ The default model at other sampling temperatures:
 ## Fig. 4 ablations (as the paper defines them)
 {chr(10).join(f"- `{n}`: {FIG4_LABELS[n]}" for n in FIG4)}
 
-All five were trained with one budget ({_epochs(work / 'runs' / 'ablations')} epochs each, same data,
+All five were trained with one budget ({_epochs(work / "runs" / "ablations")} epochs each, same data,
 seed and everything else; `scripts/train_ablations.sh`). Their curves:
 
 ![ablation curves](ablation_curves.png)
@@ -235,7 +250,7 @@ def update_readme(report_md: str) -> None:
     readme = paths.REPO_ROOT / "README.md"
     text = readme.read_text()
     a, b = text.index(README_START), text.index(README_END)
-    readme.write_text(text[:a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
+    readme.write_text(text[: a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
 
 
 INFERENCE_ONLY = ("smoothing",)  # model fields training never reads (cgvu.pipeline applies them)
@@ -275,10 +290,16 @@ def main(work: Path) -> None:
         src = runs / "ablations" / name / "losses.csv"
         shutil.copyfile(src, assets / "ablations" / f"{name}.csv")
         curves[name] = src
-    plots.loss_curves_compare(curves, assets / "ablation_curves.png", column="val_mse",
-                              title="Fig. 4: validation MSE (free-running rollout) per condition")
-    for kind, dest, card_path in (("default", paths.DEFAULT_CHECKPOINT, assets / "MODEL_CARD.md"),
-                                  ("paper", paths.PAPER_CHECKPOINT, assets / "PAPER_MODEL_CARD.md")):
+    plots.loss_curves_compare(
+        curves,
+        assets / "ablation_curves.png",
+        column="val_mse",
+        title="Fig. 4: validation MSE (free-running rollout) per condition",
+    )
+    for kind, dest, card_path in (
+        ("default", paths.DEFAULT_CHECKPOINT, assets / "MODEL_CARD.md"),
+        ("paper", paths.PAPER_CHECKPOINT, assets / "PAPER_MODEL_CARD.md"),
+    ):
         run = runs / kind
         assert kind in PRESETS
         ship(run, kind, dest)
@@ -288,14 +309,14 @@ def main(work: Path) -> None:
             w = csv.DictWriter(f, fieldnames=list(hist[0]))
             w.writeheader()
             w.writerows(hist)
-        plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png",
-                              title=f"{kind} model: training curves")
+        plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         card_path.write_text(card(kind, run, work, test, val if kind == "default" else None, dest))
         print(f"wrote {dest} and {card_path}")
     update_readme((work / "eval_test" / "report.md").read_text())
     (assets / "ablations" / "README.md").write_text(
         "Per-epoch losses (`losses.csv` of `cgvu train`) of the Fig. 4 ablation runs in the model cards; "
-        "the notebook plots them (the ablation weights are not shipped).\n")
+        "the notebook plots them (the ablation weights are not shipped).\n"
+    )
 
 
 if __name__ == "__main__":

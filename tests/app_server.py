@@ -1,4 +1,5 @@
 """Launch the app on a free local port for the browser and client tests."""
+
 from __future__ import annotations
 
 import contextlib
@@ -18,8 +19,9 @@ def launched_app(base: Path, checkpoint: Path):
     import app as app_module
     from cgvu.app.settings import AppSettings
 
-    settings = AppSettings.from_env(checkpoint=checkpoint, models_dir=base / "models", data_root=base / "data",
-                                        work_dir=base / "work")
+    settings = AppSettings.from_env(
+        checkpoint=checkpoint, models_dir=base / "models", data_root=base / "data", work_dir=base / "work"
+    )
     demo = app_module.build_app(settings)
     port = free_port()
     demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))

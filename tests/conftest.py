@@ -6,6 +6,7 @@ rotation order is XYZ (not ZXY), a ZYX joint, an ``End Site`` and an ``End site`
 a non-zero root OFFSET, and ramp values (frame k, channel c holds ``1.5 k + 0.25 c``) so a swapped
 or shifted channel shows up as a wrong number.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -151,11 +152,18 @@ def tiny_model(tiny_corpus, tiny_features, tmp_path_factory) -> Path:
     from cgvu.config import Config
     from cgvu.train import train
 
-    cfg = Config().with_overrides(["model.hidden=48", "model.disc_frames=4", "train.batch_size=8",
-                                   "train.rollout=6", "train.steps_per_epoch=4", "train.epochs=2",
-                                   "train.val_windows=8"])
-    return train(tiny_corpus, tmp_path_factory.mktemp("tiny_model") / "run", cfg, progress=False,
-                 features=tiny_features)
+    cfg = Config().with_overrides(
+        [
+            "model.hidden=48",
+            "model.disc_frames=4",
+            "train.batch_size=8",
+            "train.rollout=6",
+            "train.steps_per_epoch=4",
+            "train.epochs=2",
+            "train.val_windows=8",
+        ]
+    )
+    return train(tiny_corpus, tmp_path_factory.mktemp("tiny_model") / "run", cfg, progress=False, features=tiny_features)
 
 
 @pytest.fixture(scope="session")
@@ -171,8 +179,18 @@ def speech_clip(tiny_corpus) -> tuple[Path, str]:
 # trained tiny model, no Chromium, no Blender; tiny random models, synthetic motion and sine-wave
 # speech only (tests/test_fast_pipeline.py). `make test` runs everything.
 # ----------------------------------------------------------------------------------------------
-DATA_FIXTURES = {"shared_data", "seg_dir", "seg_bvh_files", "genea_format", "genea_bvh", "genea_bvh_files",
-                 "tiny_corpus", "tiny_features", "tiny_model", "speech_clip"}
+DATA_FIXTURES = {
+    "shared_data",
+    "seg_dir",
+    "seg_bvh_files",
+    "genea_format",
+    "genea_bvh",
+    "genea_bvh_files",
+    "tiny_corpus",
+    "tiny_features",
+    "tiny_model",
+    "speech_clip",
+}
 SLOW_FILES = {"test_blender.py", "test_app_browser.py", "test_app_client.py", "test_notebook.py"}
 
 

@@ -1,5 +1,6 @@
 """Elementary rotation matrices written out by hand (column-vector convention), the reference the
 rotation and skeleton tests compare against."""
+
 import numpy as np
 
 

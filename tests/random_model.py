@@ -2,6 +2,7 @@
 of width 16 with PyTorch's seeded default initialisation, unit normalisation and a random word PCA,
 saved as a real checkpoint (cgvu.checkpoint), so the whole pipeline runs on it in milliseconds
 without any data folder or training."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -42,12 +43,16 @@ def random_checkpoint(path: Path, seed: int = 0, hidden: int = 16, **model_overr
     torch.manual_seed(seed)
     G = Generator(cfg.model)
     rng = np.random.default_rng(seed)
-    norm = Normalizer(mel_mean=np.full(audio.N_MELS, -5.0, np.float32), mel_std=np.full(audio.N_MELS, 3.0, np.float32),
-                      pose_mean=np.zeros(D, np.float32), pose_std=np.ones(D, np.float32))
-    pca = WordPCA(mean=np.zeros(BERT_DIM, np.float32),
-                  components=rng.normal(0, 0.05, (PCA_DIMS, BERT_DIM)).astype(np.float32))
+    norm = Normalizer(
+        mel_mean=np.full(audio.N_MELS, -5.0, np.float32),
+        mel_std=np.full(audio.N_MELS, 3.0, np.float32),
+        pose_mean=np.zeros(D, np.float32),
+        pose_std=np.ones(D, np.float32),
+    )
+    pca = WordPCA(mean=np.zeros(BERT_DIM, np.float32), components=rng.normal(0, 0.05, (PCA_DIMS, BERT_DIM)).astype(np.float32))
     codec = PoseCodec(sk, np.array([0.0, 90.0, 0.0]))
     start = codec.encode(np.array([[0.0, 90.0, 0.0]]), np.eye(3)[None, None].repeat(sk.n_joints, 1))[0]
-    payload = checkpoint.model_payload(G, cfg, FeatureSettings(), sk, codec, norm, pca, start,
-                                       {"corpus": "none (random weights, for tests)"})
+    payload = checkpoint.model_payload(
+        G, cfg, FeatureSettings(), sk, codec, norm, pca, start, {"corpus": "none (random weights, for tests)"}
+    )
     return checkpoint.save(payload, path)

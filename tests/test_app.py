@@ -1,5 +1,6 @@
 """The app's handlers and helpers, without a browser: generation, steering, bad input, paths under the
 data root, zip extraction, the training job (finish, stop, crash, one at a time), model cards."""
+
 from __future__ import annotations
 
 import json
@@ -31,8 +32,21 @@ from cgvu.speech import audio  # noqa: E402
 
 EXAMPLE = paths.ASSETS / "examples" / "stop_here.wav"
 EXAMPLE_TEXT = (paths.ASSETS / "examples" / "stop_here.txt").read_text().strip() if EXAMPLE.is_file() else ""
-TINY_TRAIN = dict(epochs=2, batch_size=8, lr_g=5e-4, lr_d=1e-4, seed=0, activation="sine", use_states=True,
-                  residual=True, use_gan=True, hidden=32, steps_per_epoch=3, rollout=10, run_name="tiny")
+TINY_TRAIN = dict(
+    epochs=2,
+    batch_size=8,
+    lr_g=5e-4,
+    lr_d=1e-4,
+    seed=0,
+    activation="sine",
+    use_states=True,
+    residual=True,
+    use_gan=True,
+    hidden=32,
+    steps_per_epoch=3,
+    rollout=10,
+    run_name="tiny",
+)
 
 
 def drain(gen) -> list:
@@ -45,16 +59,14 @@ def env(tmp_path_factory, tiny_model, tiny_corpus):
     base = tmp_path_factory.mktemp("app")
     data = base / "data"
     shutil.copytree(tiny_corpus, data / "tiny", ignore=shutil.ignore_patterns(".cgvu_cache"))
-    settings = AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=data,
-                                        work_dir=base / "work")
+    settings = AppSettings.from_env(checkpoint=tiny_model, models_dir=base / "models", data_root=data, work_dir=base / "work")
     return app_module.CgvuApp(settings)
 
 
 @pytest.fixture
 def gen_args(speech_clip):
     wav, text = speech_clip
-    return dict(audio=str(wav), text=text, transcript=None, model=registry.DEFAULT_LABEL, seed=3, samples=2,
-                temperature=0.5)
+    return dict(audio=str(wav), text=text, transcript=None, model=registry.DEFAULT_LABEL, seed=3, samples=2, temperature=0.5)
 
 
 def outputs(yielded) -> dict:
@@ -89,8 +101,16 @@ def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip)
     assert "word timings" in stages and "rendering" in stages
     with zipfile.ZipFile(last["zip"]) as z:
         names = set(z.namelist())
-    assert {"sample_1.bvh", "sample_2.bvh", "sample_1.mp4", "side_by_side.mp4", "wrists.png", "states.npz",
-            "result.json", "states_sample_1.png"} <= names
+    assert {
+        "sample_1.bvh",
+        "sample_2.bvh",
+        "sample_1.mp4",
+        "side_by_side.mp4",
+        "wrists.png",
+        "states.npz",
+        "result.json",
+        "states_sample_1.png",
+    } <= names
     folder = Path(last["bvh"][0]).parent
     assert folder.is_relative_to(env.settings.work_dir)  # only the app's own files are returned
     assert json.loads((folder / "result.json").read_text())["renders"]["videos"] == ["sample_1.mp4", "sample_2.mp4"]
@@ -115,8 +135,7 @@ def test_words_from_a_transcript_and_from_nothing(env, gen_args, tiny_corpus):
 
 
 def test_text_that_does_not_match_the_speech_is_estimated_with_a_note(env, gen_args):
-    out = outputs(drain(env.generate(**{**gen_args, "text": "the weather will be sunny tomorrow afternoon"},
-                                     render=False))[-1])
+    out = outputs(drain(env.generate(**{**gen_args, "text": "the weather will be sunny tomorrow afternoon"}, render=False))[-1])
     assert out["summary"]["words_source"] == "estimated" and "alignment failed" in out["note"]
     assert [w[0] for w in out["words"]][:2] == ["the", "weather"]
 
@@ -132,8 +151,11 @@ def test_a_textgrid_transcript_gives_given_words(env, gen_args, tiny_corpus, tmp
 
 def test_without_any_model_generation_says_so(tmp_path, gen_args, monkeypatch):
     monkeypatch.setattr(paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
-    none = app_module.CgvuApp(AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m",
-                                                        data_root=tmp_path / "d", work_dir=tmp_path / "w"))
+    none = app_module.CgvuApp(
+        AppSettings.from_env(
+            checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "m", data_root=tmp_path / "d", work_dir=tmp_path / "w"
+        )
+    )
     assert none.model_labels() == []
     with pytest.raises(gr.Error, match="no model is available"):
         drain(none.generate(**{**gen_args, "model": None}, render=False))
@@ -188,26 +210,29 @@ def bad_files(tmp_path):
     return {"silent": silent, "junk": junk, "short": short, "bad_json": bad_json, "txt": txt}
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"audio": None}, "no speech given"),
-    ({"audio": "silent"}, "silent"),
-    ({"audio": "junk"}, "cannot decode"),
-    ({"audio": "short"}, "at least"),
-    ({"text": "je suis très content de vous voir aujourd'hui"}, "French"),
-    ({"text": "Ich habe heute keine Zeit für dich, mein Freund"}, "German"),
-    ({"text": "我今天很高兴见到你"}, "not in English"),
-    ({"text": "Привет, как у тебя дела"}, "not in English"),
-    ({"transcript": "bad_json"}, "not both"),
-    ({"text": "", "transcript": "bad_json"}, "bad.json"),
-    ({"text": "", "transcript": "txt"}, "TextGrid"),
-    ({"seed": -1}, "seed"),
-    ({"seed": 1.5}, "seed"),
-    ({"seed": None}, "seed"),
-    ({"samples": 0}, "1-8"),
-    ({"samples": 9}, "1-8"),
-    ({"temperature": 50}, "temperature"),
-    ({"model": "no such model"}, "unknown model"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"audio": None}, "no speech given"),
+        ({"audio": "silent"}, "silent"),
+        ({"audio": "junk"}, "cannot decode"),
+        ({"audio": "short"}, "at least"),
+        ({"text": "je suis très content de vous voir aujourd'hui"}, "French"),
+        ({"text": "Ich habe heute keine Zeit für dich, mein Freund"}, "German"),
+        ({"text": "我今天很高兴见到你"}, "not in English"),
+        ({"text": "Привет, как у тебя дела"}, "not in English"),
+        ({"transcript": "bad_json"}, "not both"),
+        ({"text": "", "transcript": "bad_json"}, "bad.json"),
+        ({"text": "", "transcript": "txt"}, "TextGrid"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 1.5}, "seed"),
+        ({"seed": None}, "seed"),
+        ({"samples": 0}, "1-8"),
+        ({"samples": 9}, "1-8"),
+        ({"temperature": 50}, "temperature"),
+        ({"model": "no such model"}, "unknown model"),
+    ],
+)
 def test_bad_input_is_a_readable_error(env, gen_args, bad_files, change, message):
     args = {**gen_args, **{k: str(bad_files[v]) if v in bad_files else v for k, v in change.items()}}
     with pytest.raises(gr.Error, match=message):
@@ -225,8 +250,9 @@ def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
     results = {}
 
     def one(seed):
-        results[seed] = outputs(drain(env.generate(str(speech_clip[0]), speech_clip[1], None, registry.DEFAULT_LABEL,
-                                                   seed, 1, 0.5, render=False))[-1])
+        results[seed] = outputs(
+            drain(env.generate(str(speech_clip[0]), speech_clip[1], None, registry.DEFAULT_LABEL, seed, 1, 0.5, render=False))[-1]
+        )
 
     threads = [threading.Thread(target=one, args=(s,)) for s in (11, 12, 13)]
     for t in threads:
@@ -241,8 +267,9 @@ def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
 
 # ---------------------------------------------------------------------------------------------- steering
 def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
-    video, h0, h1, forced_bvh, note = env.steer(gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 3,
-                                                0.5, "2", "3", 1.0, 3.0)
+    video, h0, h1, forced_bvh, note = env.steer(
+        gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 3, 0.5, "2", "3", 1.0, 3.0
+    )
     assert Path(video).stat().st_size > 1000 and Path(h0).is_file() and Path(h1).is_file() and h0 != h1
     forced = bvh.read(forced_bvh)
     plain = bvh.read(Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh")
@@ -254,16 +281,19 @@ def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
     assert Path(g["bvh"][0]).read_bytes() == (Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh").read_bytes()
 
 
-@pytest.mark.parametrize("module, state, a, b, message", [
-    (None, "1", 0.5, 1.0, "pick the module"),
-    ("9", "1", 0.5, 1.0, "module 9 does not exist"),
-    ("1", "9", 0.5, 1.0, "state 9 does not exist"),
-    ("1", "1", 2.0, 1.0, "empty"),
-    ("1", "1", 60.0, 61.0, "after the speech ends"),
-    ("1", "1", None, 1.0, "start and an end"),
-    ("x", "1", 0.5, 1.0, "whole numbers"),
-    ("0", "1", 0.5, 1.0, "counted from 1"),
-])
+@pytest.mark.parametrize(
+    "module, state, a, b, message",
+    [
+        (None, "1", 0.5, 1.0, "pick the module"),
+        ("9", "1", 0.5, 1.0, "module 9 does not exist"),
+        ("1", "9", 0.5, 1.0, "state 9 does not exist"),
+        ("1", "1", 2.0, 1.0, "empty"),
+        ("1", "1", 60.0, 61.0, "after the speech ends"),
+        ("1", "1", None, 1.0, "start and an end"),
+        ("x", "1", 0.5, 1.0, "whole numbers"),
+        ("0", "1", 0.5, 1.0, "counted from 1"),
+    ],
+)
 def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, message):
     with pytest.raises(gr.Error, match=message):
         env.steer(gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 0, 0.5, module, state, a, b)
@@ -278,24 +308,45 @@ def test_model_info_gives_the_steering_choices(env):
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-@pytest.mark.parametrize("text", ["I raise my hand high to show you how tall it was",
-                                  "The café on Zorblax street opened in 1999",
-                                  "no no no that is not what I said at all", "hello", "!!!", ""])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "I raise my hand high to show you how tall it was",
+        "The café on Zorblax street opened in 1999",
+        "no no no that is not what I said at all",
+        "hello",
+        "!!!",
+        "",
+    ],
+)
 def test_english_text_passes(text):
     inputs.check_english(text)
 
 
-@pytest.mark.parametrize("text", ["El perro come la comida en la casa grande", "Questo è il mio amico che abita a Roma",
-                                  "Eu gosto muito de café com leite", "Het is vandaag mooi weer in Amsterdam",
-                                  "こんにちは、元気ですか", "مرحبا كيف حالك"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "El perro come la comida en la casa grande",
+        "Questo è il mio amico che abita a Roma",
+        "Eu gosto muito de café com leite",
+        "Het is vandaag mooi weer in Amsterdam",
+        "こんにちは、元気ですか",
+        "مرحبا كيف حالك",
+    ],
+)
 def test_other_languages_are_refused(text):
     with pytest.raises(AppError):
         inputs.check_english(text)
 
 
 def test_request_folders_are_fresh_and_old_ones_are_cleaned_up(tmp_path):
-    s = AppSettings.from_env(checkpoint=tmp_path / "none.pt", models_dir=tmp_path / "m", data_root=tmp_path / "d",
-                                 work_dir=tmp_path / "w", output_max_age_s=60)
+    s = AppSettings.from_env(
+        checkpoint=tmp_path / "none.pt",
+        models_dir=tmp_path / "m",
+        data_root=tmp_path / "d",
+        work_dir=tmp_path / "w",
+        output_max_age_s=60,
+    )
     a, b = workdir.new_request_dir(s), workdir.new_request_dir(s)
     assert a != b and a.parent == b.parent == tmp_path / "w" / "outputs"
     old = time.time() - 120
@@ -330,8 +381,9 @@ def test_model_registry(tmp_path, tiny_model, monkeypatch):
         with pytest.raises(AppError, match="unknown model"):
             registry.model_path(s, bad)
     monkeypatch.setattr(paths, "PAPER_CHECKPOINT", tmp_path / "no_paper.pt")
-    none = AppSettings.from_env(checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty",
-                                    data_root=tmp_path, work_dir=tmp_path / "w")
+    none = AppSettings.from_env(
+        checkpoint=tmp_path / "missing.pt", models_dir=tmp_path / "empty", data_root=tmp_path, work_dir=tmp_path / "w"
+    )
     with pytest.raises(AppError, match="no model is available"):
         registry.model_path(none, None)
 
@@ -365,21 +417,24 @@ def _zip(path: Path, members: list[tuple], symlink: str | None = None) -> Path:
             z.writestr(name, data)
         if symlink:
             info = zipfile.ZipInfo(symlink)
-            info.external_attr = (0o120777 << 16)
+            info.external_attr = 0o120777 << 16
             z.writestr(info, "/etc/passwd")
     return path
 
 
-@pytest.mark.parametrize("members, symlink, message", [
-    ([("../evil.txt", "x")], None, "out of its folder"),
-    ([("c/../../evil.txt", "x")], None, "out of its folder"),
-    ([("/abs/evil.txt", "x")], None, "absolute"),
-    ([("C:/evil.txt", "x")], None, "absolute"),
-    ([("c\\evil.txt", "x")], None, "absolute"),
-    ([("c/Audio/a.wav", "x")], "c/Motion/link.bvh", "symbolic link"),
-    ([(f"c/f{i}.txt", "x") for i in range(11)], None, "11 files"),
-    ([("c/big.bin", b"\0" * 5000)], None, "unpacks to more"),
-])
+@pytest.mark.parametrize(
+    "members, symlink, message",
+    [
+        ([("../evil.txt", "x")], None, "out of its folder"),
+        ([("c/../../evil.txt", "x")], None, "out of its folder"),
+        ([("/abs/evil.txt", "x")], None, "absolute"),
+        ([("C:/evil.txt", "x")], None, "absolute"),
+        ([("c\\evil.txt", "x")], None, "absolute"),
+        ([("c/Audio/a.wav", "x")], "c/Motion/link.bvh", "symbolic link"),
+        ([(f"c/f{i}.txt", "x") for i in range(11)], None, "11 files"),
+        ([("c/big.bin", b"\0" * 5000)], None, "unpacks to more"),
+    ],
+)
 def test_unsafe_zips_are_refused_and_leave_nothing(tmp_path, members, symlink, message):
     z = _zip(tmp_path / "c.zip", members, symlink)
     dest = tmp_path / "out" / "c"
@@ -427,19 +482,33 @@ def test_training_settings_become_a_config():
     assert default.model == preset("default").model  # the Train tab's default is the shipped recipe
     cfg = jobs.training_config(3, 32, 1e-4, 2e-5, 5, "relu", False, True, False, configuration="fc_relu")
     assert cfg.model.activation == "relu"
-    for bad, msg in [(dict(epochs=0), "epochs"), (dict(batch_size=2.5), "batch size"), (dict(lr_g=0), "learning rate"),
-                     (dict(activation="tanh"), "activation"), (dict(rollout=4), "at least 10"),
-                     (dict(configuration="mine"), "configuration")]:
-        args = dict(epochs=1, batch_size=8, lr_g=1e-4, lr_d=1e-5, seed=0, activation="sine", use_states=True,
-                    residual=True, use_gan=True, rollout=20)
+    for bad, msg in [
+        (dict(epochs=0), "epochs"),
+        (dict(batch_size=2.5), "batch size"),
+        (dict(lr_g=0), "learning rate"),
+        (dict(activation="tanh"), "activation"),
+        (dict(rollout=4), "at least 10"),
+        (dict(configuration="mine"), "configuration"),
+    ]:
+        args = dict(
+            epochs=1,
+            batch_size=8,
+            lr_g=1e-4,
+            lr_d=1e-5,
+            seed=0,
+            activation="sine",
+            use_states=True,
+            residual=True,
+            use_gan=True,
+            rollout=20,
+        )
         with pytest.raises(AppError, match=msg):
             jobs.training_config(**{**args, **bad})
 
 
 # ---------------------------------------------------------------------------------------------- training
 def _start(app, **kw):
-    args = {**TINY_TRAIN, "source": app_module.SOURCES[0], "corpus_folder": "tiny", "zip_file": None,
-            "seg_folder": None, **kw}
+    args = {**TINY_TRAIN, "source": app_module.SOURCES[0], "corpus_folder": "tiny", "zip_file": None, "seg_folder": None, **kw}
     return app.start_training(**args)
 
 
@@ -507,14 +576,17 @@ def test_a_crash_is_reported_and_leaves_a_loadable_model(env, monkeypatch):
     assert checkpoint.load(st.model).info["epochs_trained"] == 1
 
 
-@pytest.mark.parametrize("kw, message", [
-    (dict(corpus_folder="../"), "outside the data root"),
-    (dict(corpus_folder="nope"), "no corpus folder"),
-    (dict(corpus_folder=""), "choose a corpus folder"),
-    (dict(source=app_module.SOURCES[1]), "upload a zip"),
-    (dict(source=app_module.SOURCES[2], seg_folder="tiny"), "not a SeG release"),
-    (dict(epochs=0), "epochs"),
-])
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(corpus_folder="../"), "outside the data root"),
+        (dict(corpus_folder="nope"), "no corpus folder"),
+        (dict(corpus_folder=""), "choose a corpus folder"),
+        (dict(source=app_module.SOURCES[1]), "upload a zip"),
+        (dict(source=app_module.SOURCES[2], seg_folder="tiny"), "not a SeG release"),
+        (dict(epochs=0), "epochs"),
+    ],
+)
 def test_bad_training_requests_are_readable_errors(env, kw, message):
     with pytest.raises(gr.Error, match=message):
         _start(env, **kw)

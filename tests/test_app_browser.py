@@ -1,6 +1,7 @@
 """The app in a real headless Chromium (Playwright + Debian's /usr/bin/chromium): generate from an
 uploaded speech file, see the videos and heatmaps, download a BVH, steer a state, train a tiny model
 and generate with it. Screenshots go to test-artifacts/ (git-ignored)."""
+
 from __future__ import annotations
 
 import json
@@ -17,8 +18,15 @@ os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-
 pytestmark = pytest.mark.browser
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--no-first-run", "--disable-sync", "--disable-quic"]
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+    "--disable-quic",
+]
 from tests.app_server import launched_app  # noqa: E402
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -83,15 +91,21 @@ def pick(page, elem_id: str, option: str) -> None:
 
 def video_ready(page, selector: str, timeout_ms: float = 180_000) -> dict:
     """Wait until the <video> under ``selector`` has loaded its metadata; return its size and length."""
-    page.wait_for_function(f"""() => {{ const v = document.querySelector({selector!r} + ' video');
-                                       return v && v.readyState >= 1 && v.duration > 0; }}""", timeout=timeout_ms)
+    page.wait_for_function(
+        f"""() => {{ const v = document.querySelector({selector!r} + ' video');
+                                       return v && v.readyState >= 1 && v.duration > 0; }}""",
+        timeout=timeout_ms,
+    )
     return page.evaluate(f"""() => {{ const v = document.querySelector({selector!r} + ' video');
                                      return {{w: v.videoWidth, h: v.videoHeight, d: v.duration, src: v.currentSrc}}; }}""")
 
 
 def image_ready(page, selector: str, timeout_ms: float = 180_000) -> dict:
-    page.wait_for_function(f"""() => {{ const i = document.querySelector({selector!r} + ' img');
-                                       return i && i.complete && i.naturalWidth > 0; }}""", timeout=timeout_ms)
+    page.wait_for_function(
+        f"""() => {{ const i = document.querySelector({selector!r} + ' img');
+                                       return i && i.complete && i.naturalWidth > 0; }}""",
+        timeout=timeout_ms,
+    )
     return page.evaluate(f"""() => {{ const i = document.querySelector({selector!r} + ' img');
                                      return {{w: i.naturalWidth, h: i.naturalHeight}}; }}""")
 

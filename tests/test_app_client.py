@@ -1,5 +1,6 @@
 """The app's API through gradio_client: /generate returns the BVH files, errors come back as
 readable messages, and three clients at once each get their own, correct result."""
+
 from __future__ import annotations
 
 import json
@@ -39,16 +40,36 @@ def client(url):
 def call_generate(c, wav: Path, text: str, seed: int, samples: int, render: bool = False):
     from gradio_client import handle_file
 
-    return c.predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=seed,
-                     samples=samples, temperature=0.5, render=render, api_name="/generate")
+    return c.predict(
+        audio=handle_file(str(wav)),
+        text=text,
+        transcript=None,
+        model="default model",
+        seed=seed,
+        samples=samples,
+        temperature=0.5,
+        render=render,
+        api_name="/generate",
+    )
 
 
 def test_the_api_lists_every_endpoint_with_its_arguments(url):
     api = client(url).view_api(return_format="dict", print_info=False)["named_endpoints"]
     assert {"/generate", "/steer", "/new_seed", "/start_training", "/stop_training"} <= set(api)
     params = [p["parameter_name"] for p in api["/generate"]["parameters"]]
-    assert params == ["audio", "text", "transcript", "model", "seed", "samples", "temperature", "render", "bvh_fps",
-                      "target_skeleton", "joint_map"]
+    assert params == [
+        "audio",
+        "text",
+        "transcript",
+        "model",
+        "seed",
+        "samples",
+        "temperature",
+        "render",
+        "bvh_fps",
+        "target_skeleton",
+        "joint_map",
+    ]
     assert api["/generate"]["returns"][0]["component"] == "File"
     assert [p["parameter_name"] for p in api["/steer"]["parameters"]][-4:] == ["module", "state", "start_s", "end_s"]
 
@@ -70,8 +91,18 @@ def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
     from gradio_client import handle_file
 
     wav, text = speech_clip
-    out = client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
-                              samples=1, temperature=0.5, render=False, bvh_fps=30, api_name="/generate")
+    out = client(url).predict(
+        audio=handle_file(str(wav)),
+        text=text,
+        transcript=None,
+        model="default model",
+        seed=1,
+        samples=1,
+        temperature=0.5,
+        render=False,
+        bvh_fps=30,
+        api_name="/generate",
+    )
     m = bvh.read(out[0][0])
     n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
     assert m.fps == pytest.approx(30, rel=1e-4) and m.n_frames == round(n * 1.5)
@@ -87,17 +118,39 @@ def test_generate_writes_on_an_uploaded_rig(url, speech_clip, tmp_path):
     if not rig.is_file():
         pytest.skip(f"{rig} not found")
     wav, text = speech_clip
-    out = client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
-                              samples=1, temperature=0.5, render=False, bvh_fps=30, target_skeleton=handle_file(str(rig)),
-                              joint_map=None, api_name="/generate")
+    out = client(url).predict(
+        audio=handle_file(str(wav)),
+        text=text,
+        transcript=None,
+        model="default model",
+        seed=1,
+        samples=1,
+        temperature=0.5,
+        render=False,
+        bvh_fps=30,
+        target_skeleton=handle_file(str(rig)),
+        joint_map=None,
+        api_name="/generate",
+    )
     m = bvh.read(out[0][0])
     assert m.skeleton.same_as(bvh.read(rig).skeleton) and m.fps == pytest.approx(30, rel=1e-4)
     assert out[2]["retarget"]["convention"] == "standard" and "Rig:" in out[4]
     (tmp_path / "map.json").write_text('{"l_hand": "NoSuchJoint"}')
     with pytest.raises(Exception, match="no joint 'NoSuchJoint'"):
-        client(url).predict(audio=handle_file(str(wav)), text=text, transcript=None, model="default model", seed=1,
-                            samples=1, temperature=0.5, render=False, bvh_fps=20, target_skeleton=handle_file(str(rig)),
-                            joint_map=handle_file(str(tmp_path / "map.json")), api_name="/generate")
+        client(url).predict(
+            audio=handle_file(str(wav)),
+            text=text,
+            transcript=None,
+            model="default model",
+            seed=1,
+            samples=1,
+            temperature=0.5,
+            render=False,
+            bvh_fps=20,
+            target_skeleton=handle_file(str(rig)),
+            joint_map=handle_file(str(tmp_path / "map.json")),
+            api_name="/generate",
+        )
 
 
 def test_api_errors_are_readable_and_the_app_stays_usable(url, speech_clip):
@@ -105,13 +158,31 @@ def test_api_errors_are_readable_and_the_app_stays_usable(url, speech_clip):
 
     c = client(url)
     with pytest.raises(Exception, match="no speech given"):
-        c.predict(audio=None, text="hello", transcript=None, model="default model", seed=0, samples=1,
-                  temperature=0.5, render=False, api_name="/generate")
+        c.predict(
+            audio=None,
+            text="hello",
+            transcript=None,
+            model="default model",
+            seed=0,
+            samples=1,
+            temperature=0.5,
+            render=False,
+            api_name="/generate",
+        )
     with pytest.raises(Exception, match="French"):
         call_generate(c, speech_clip[0], "je suis très content de vous voir", 0, 1)
     with pytest.raises(Exception, match="unknown model"):
-        c.predict(audio=handle_file(str(speech_clip[0])), text="", transcript=None, model="/etc/passwd", seed=0,
-                  samples=1, temperature=0.5, render=False, api_name="/generate")
+        c.predict(
+            audio=handle_file(str(speech_clip[0])),
+            text="",
+            transcript=None,
+            model="/etc/passwd",
+            seed=0,
+            samples=1,
+            temperature=0.5,
+            render=False,
+            api_name="/generate",
+        )
     assert call_generate(c, *speech_clip, 0, 1)[0]
 
 
@@ -121,8 +192,17 @@ def test_a_model_trained_after_launch_is_usable_through_the_api(url, speech_clip
     run = Path(os.environ["CGVU_TEST_CLIENT_MODELS"]) / "late-run"
     run.mkdir(parents=True)
     shutil.copyfile(tiny_model, run / "model.pt")
-    out = client(url).predict(audio=handle_file(str(speech_clip[0])), text=speech_clip[1], transcript=None,
-                              model="late-run", seed=0, samples=1, temperature=0.5, render=False, api_name="/generate")
+    out = client(url).predict(
+        audio=handle_file(str(speech_clip[0])),
+        text=speech_clip[1],
+        transcript=None,
+        model="late-run",
+        seed=0,
+        samples=1,
+        temperature=0.5,
+        render=False,
+        api_name="/generate",
+    )
     assert out[2]["checkpoint"] == str(run / "model.pt")
 
 
@@ -132,9 +212,19 @@ def test_steer_and_new_seed_endpoints(url, speech_clip):
     c = client(url)
     seed = c.predict(api_name="/new_seed")
     assert isinstance(seed, (int, float)) and 0 <= seed < 2**31
-    video, h0, h1, forced, note = c.predict(audio=handle_file(str(speech_clip[0])), text=speech_clip[1], transcript=None,
-                                            model="default model", seed=1, temperature=0.5, module="1", state="2",
-                                            start_s=1.0, end_s=2.0, api_name="/steer")
+    video, h0, h1, forced, note = c.predict(
+        audio=handle_file(str(speech_clip[0])),
+        text=speech_clip[1],
+        transcript=None,
+        model="default model",
+        seed=1,
+        temperature=0.5,
+        module="1",
+        state="2",
+        start_s=1.0,
+        end_s=2.0,
+        api_name="/steer",
+    )
     assert Path(video["video"] if isinstance(video, dict) else video).suffix == ".mp4"
     assert bvh.read(forced).n_frames > 0 and "Forced module 1 to state 2" in note
 
@@ -192,18 +282,30 @@ def test_uploads_over_the_limit_are_refused(tmp_path, tiny_model):
     import app as app_module
     from cgvu.app.settings import AppSettings
 
-    settings = AppSettings.from_env(checkpoint=tiny_model, models_dir=tmp_path / "m", data_root=tmp_path / "d",
-                                        work_dir=tmp_path / "w", max_upload_mb=1)
+    settings = AppSettings.from_env(
+        checkpoint=tiny_model, models_dir=tmp_path / "m", data_root=tmp_path / "d", work_dir=tmp_path / "w", max_upload_mb=1
+    )
     demo = app_module.build_app(settings)
     port = free_port()
     demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
     try:
+
         def upload(n_bytes):
             boundary = "cgvuboundary"
-            body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"files\"; filename=\"a.wav\"\r\n"
-                    f"Content-Type: audio/wav\r\n\r\n").encode() + b"\0" * n_bytes + f"\r\n--{boundary}--\r\n".encode()
-            req = urllib.request.Request(f"http://127.0.0.1:{port}/gradio_api/upload", data=body, method="POST",
-                                         headers={"Content-Type": f"multipart/form-data; boundary={boundary}"})
+            body = (
+                (
+                    f'--{boundary}\r\nContent-Disposition: form-data; name="files"; filename="a.wav"\r\n'
+                    f"Content-Type: audio/wav\r\n\r\n"
+                ).encode()
+                + b"\0" * n_bytes
+                + f"\r\n--{boundary}--\r\n".encode()
+            )
+            req = urllib.request.Request(
+                f"http://127.0.0.1:{port}/gradio_api/upload",
+                data=body,
+                method="POST",
+                headers={"Content-Type": f"multipart/form-data; boundary={boundary}"},
+            )
             return urllib.request.urlopen(req)
 
         assert upload(1000).status == 200

@@ -1,6 +1,7 @@
 """Our BVH output opened by the reference client: Blender's own BVH importer (PyPI bpy 4.5, run in
 .venv-blender by scripts/blender_bvh_probe.py). Bone count, frame count, frame rate and joint
 positions must match what cgvu computes."""
+
 import json
 import subprocess
 from pathlib import Path
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 from cgvu import bvh, paths
-from cgvu.pipeline import GenerationRequest, generate_to_dir
+from cgvu.outputs import generate_to_dir
+from cgvu.pipeline import GenerationRequest
 from cgvu.skeleton import motion_positions
 from tests.test_retarget import RIGS, rig_skeleton
 
@@ -22,8 +24,9 @@ def blender_view(path: Path, tmp_path: Path) -> dict:
     if not BLENDER_PY.is_file():
         pytest.fail(f"{BLENDER_PY} missing: run scripts/setup.sh (it installs bpy into .venv-blender)")
     out = tmp_path / "blender.json"
-    proc = subprocess.run([str(BLENDER_PY), str(PROBE), str(path), str(out), *map(str, FRAMES)],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [str(BLENDER_PY), str(PROBE), str(path), str(out), *map(str, FRAMES)], capture_output=True, text=True, timeout=300
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(out.read_text())
 
@@ -54,8 +57,10 @@ def test_generated_bvh_imports_into_blender_with_matching_joints(speech_clip, ti
 @pytest.mark.parametrize("fps", [30, 60])
 def test_bvh_at_30_and_60_fps_imports_with_the_right_frame_count_and_rate(speech_clip, tiny_model, tmp_path, fps):
     wav, text = speech_clip
-    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2,
-                                            fps=fps, check_text=False), tmp_path / "g")
+    res = generate_to_dir(
+        GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2, fps=fps, check_text=False),
+        tmp_path / "g",
+    )
     path = tmp_path / "g" / "sample_1.bvh"
     assert res["bvh_fps"] == fps and res["bvh_frames"] == round(res["n_frames"] * fps / 20)
     view = blender_view(path, tmp_path)
@@ -74,8 +79,12 @@ def test_retargeted_bvh_imports_with_the_rigs_bones_frames_and_rate(speech_clip,
     rig_path = tmp_path / "rig.bvh"
     bvh.write(bvh.Motion(sk, np.zeros((1, sk.n_channels)), 1 / 30), rig_path)
     wav, text = speech_clip
-    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2, fps=30,
-                                            target_skeleton=rig_path, check_text=False), tmp_path / "g")
+    res = generate_to_dir(
+        GenerationRequest(
+            audio=wav, text=text, checkpoint=tiny_model, samples=1, seed=2, fps=30, target_skeleton=rig_path, check_text=False
+        ),
+        tmp_path / "g",
+    )
     path = tmp_path / "g" / "sample_1.bvh"
     view = blender_view(path, tmp_path)
     check_against_ours(path, view)  # bone count and names, frame count, rate, joint positions

@@ -1,5 +1,6 @@
 """cgvu.bvh: the golden file parses to exact values; read -> write -> read is lossless (golden, SeG,
 GENEA); malformed files raise BVHError naming the line; writes are atomic."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -51,6 +52,7 @@ def round_trip(motion: bvh.Motion, tmp_path: Path) -> bvh.Motion:
 
 
 # --- the golden file -------------------------------------------------------------------------------
+
 
 def test_golden_parses_to_exact_values(golden_bvh):
     m = bvh.read(golden_bvh)
@@ -143,6 +145,7 @@ def test_zero_frames_round_trip():
 
 # --- real files ---------------------------------------------------------------------------------
 
+
 def test_seg_takes_round_trip(seg_bvh_files, tmp_path):
     sample = seg_bvh_files[::SEG_SAMPLE_STEP]
     t0 = time.perf_counter()
@@ -176,6 +179,7 @@ def test_genea_files_round_trip_exactly(genea_bvh_files, tmp_path):
 
 # --- malformed input -----------------------------------------------------------------------------
 
+
 def _lines():
     return GOLDEN_BVH.splitlines()
 
@@ -203,31 +207,48 @@ MALFORMED = {
     "truncated": ("\n".join(_lines()[:-1]) + "\n", len(_lines()) - 1, "truncated.*3 frames, found 2"),
     "cut in hierarchy": ("\n".join(_lines()[:12]) + "\n", 12, "unbalanced braces"),
     "missing MOTION": (_replace_line(_line_of("MOTION"), None), _line_of("MOTION"), "MOTION"),
-    "not a number": (_replace_line(FIRST_FRAME + 1, _lines()[FIRST_FRAME].replace("2.00", "abc")),
-                     FIRST_FRAME + 1, "not a number"),
-    "nan": (_replace_line(FIRST_FRAME, _lines()[FIRST_FRAME - 1].replace("1.00", "nan")),
-            FIRST_FRAME, "non-finite"),
-    "too few values": (_replace_line(FIRST_FRAME + 1, _lines()[FIRST_FRAME].rsplit(" ", 1)[0]),
-                       FIRST_FRAME + 1, "14 values, expected 15"),
-    "too many values": (_replace_line(FIRST_FRAME, _lines()[FIRST_FRAME - 1] + " 9.99"),
-                        FIRST_FRAME, "16 values, expected 15"),
+    "not a number": (
+        _replace_line(FIRST_FRAME + 1, _lines()[FIRST_FRAME].replace("2.00", "abc")),
+        FIRST_FRAME + 1,
+        "not a number",
+    ),
+    "nan": (_replace_line(FIRST_FRAME, _lines()[FIRST_FRAME - 1].replace("1.00", "nan")), FIRST_FRAME, "non-finite"),
+    "too few values": (
+        _replace_line(FIRST_FRAME + 1, _lines()[FIRST_FRAME].rsplit(" ", 1)[0]),
+        FIRST_FRAME + 1,
+        "14 values, expected 15",
+    ),
+    "too many values": (_replace_line(FIRST_FRAME, _lines()[FIRST_FRAME - 1] + " 9.99"), FIRST_FRAME, "16 values, expected 15"),
     "extra frame line": (GOLDEN_BVH + _lines()[-1] + "\n", len(_lines()) + 1, "header says 3 frames"),
     "missing closing brace": (_replace_line(len(_lines()) - 4 - 3, None), None, "unbalanced"),
     "extra closing brace": (_replace_line(_line_of("MOTION"), "}\nMOTION"), _line_of("MOTION"), "unbalanced '}'"),
-    "bad channel name": (GOLDEN_BVH.replace("CHANNELS 3 Zrotation Yrotation Xrotation",
-                                            "CHANNELS 3 Zrotation Yrotaton Xrotation"),
-                         _line_of("CHANNELS", 3), "Yrotaton"),
-    "channel count": (GOLDEN_BVH.replace("CHANNELS 3 Zrotation Yrotation", "CHANNELS 4 Zrotation Yrotation"),
-                      _line_of("CHANNELS", 3), "says 4 channels but lists 3"),
-    "bad offset": (GOLDEN_BVH.replace("OFFSET 0.000000 5.000000 0.000000", "OFFSET 0.0 five 0.0"),
-                   _line_of("OFFSET", 2), "OFFSET values must be numbers"),
-    "missing brace after JOINT": (_replace_line(_line_of("JOINT Head") + 1, ""), _line_of("JOINT Head") + 2,
-                                  "expected '{' to open joint 'Head'"),
+    "bad channel name": (
+        GOLDEN_BVH.replace("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 3 Zrotation Yrotaton Xrotation"),
+        _line_of("CHANNELS", 3),
+        "Yrotaton",
+    ),
+    "channel count": (
+        GOLDEN_BVH.replace("CHANNELS 3 Zrotation Yrotation", "CHANNELS 4 Zrotation Yrotation"),
+        _line_of("CHANNELS", 3),
+        "says 4 channels but lists 3",
+    ),
+    "bad offset": (
+        GOLDEN_BVH.replace("OFFSET 0.000000 5.000000 0.000000", "OFFSET 0.0 five 0.0"),
+        _line_of("OFFSET", 2),
+        "OFFSET values must be numbers",
+    ),
+    "missing brace after JOINT": (
+        _replace_line(_line_of("JOINT Head") + 1, ""),
+        _line_of("JOINT Head") + 2,
+        "expected '{' to open joint 'Head'",
+    ),
     "no Frames line": (_replace_line(_line_of("Frames"), "Frames: three"), _line_of("Frames"), "Frames"),
-    "zero frame time": (GOLDEN_BVH.replace("Frame Time: 0.016667", "Frame Time: 0"), _line_of("Frame Time"),
-                        "positive"),
-    "end site without offset": (_replace_line(_line_of("OFFSET 4.0"), ""), _line_of("OFFSET 4.0") + 1,
-                                "End Site of joint 'LeftArm' has no OFFSET"),
+    "zero frame time": (GOLDEN_BVH.replace("Frame Time: 0.016667", "Frame Time: 0"), _line_of("Frame Time"), "positive"),
+    "end site without offset": (
+        _replace_line(_line_of("OFFSET 4.0"), ""),
+        _line_of("OFFSET 4.0") + 1,
+        "End Site of joint 'LeftArm' has no OFFSET",
+    ),
 }
 
 
@@ -287,6 +308,7 @@ def test_motion_validates_its_values(golden_bvh):
 
 
 # --- atomic writes ---------------------------------------------------------------------------------
+
 
 def test_write_is_atomic(golden_bvh, tmp_path, monkeypatch):
     m = bvh.read(golden_bvh)

@@ -1,4 +1,5 @@
 """The command line: every command has --help, and user errors exit 2 with one readable line."""
+
 import subprocess
 import sys
 

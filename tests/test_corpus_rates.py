@@ -1,6 +1,7 @@
 """Corpora as users have them: BVH at 24-120 fps (whole ratio to 20 fps or not), any joint count,
 3 or 6 channels per joint, any root name. Small synthetic GENEA-layout corpora with an analytic
 motion, checked frame by frame at 20 fps after preprocessing, and trained on."""
+
 import json
 
 import numpy as np
@@ -29,11 +30,14 @@ def skeleton_text(root: str, n_joints: int, six_channels: bool) -> str:
     """A chain ``root`` -> j1 -> ... ; every joint has 6 channels when ``six_channels`` (the GENEA
     2022/2023 shape), else only the root."""
     rot = "Zrotation Xrotation Yrotation"
-    lines = ["HIERARCHY", f"ROOT {root}", "{", "OFFSET 0.0 90.0 0.0",
-             f"CHANNELS 6 Xposition Yposition Zposition {rot}"]
+    lines = ["HIERARCHY", f"ROOT {root}", "{", "OFFSET 0.0 90.0 0.0", f"CHANNELS 6 Xposition Yposition Zposition {rot}"]
     for j in range(1, n_joints):
-        lines += [f"JOINT j{j}", "{", "OFFSET 0.0 7.5 0.0",
-                  f"CHANNELS 6 Xposition Yposition Zposition {rot}" if six_channels else f"CHANNELS 3 {rot}"]
+        lines += [
+            f"JOINT j{j}",
+            "{",
+            "OFFSET 0.0 7.5 0.0",
+            f"CHANNELS 6 Xposition Yposition Zposition {rot}" if six_channels else f"CHANNELS 3 {rot}",
+        ]
     lines += ["End Site", "{", "OFFSET 0.0 5.0 0.0", "}"] + ["}"] * n_joints
     return "\n".join(lines) + "\n"
 
@@ -48,8 +52,7 @@ def write_motion(path, fps: int, root: str, n_joints: int, six_channels: bool):
         cols += (pos if (j == 0 or six_channels) else []) + rotc
     values = np.stack(cols, axis=1)
     body = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in values)
-    path.write_text(skeleton_text(root, n_joints, six_channels)
-                    + f"MOTION\nFrames: {n}\nFrame Time: {1 / fps:.6f}\n{body}\n")
+    path.write_text(skeleton_text(root, n_joints, six_channels) + f"MOTION\nFrames: {n}\nFrame Time: {1 / fps:.6f}\n{body}\n")
 
 
 def make_rate_corpus(root_dir, fps: int, root: str = "Hips", n_joints: int = 4, six_channels: bool = False):
@@ -61,8 +64,10 @@ def make_rate_corpus(root_dir, fps: int, root: str = "Hips", n_joints: int = 4, 
         tone = 0.3 * np.sin(2 * np.pi * (180 + 40 * k) * t) * (0.6 + 0.4 * np.sin(2 * np.pi * 3 * t))
         sf.write(root_dir / "Audio" / f"{stem}.wav", tone.astype(np.float32), AUDIO_SR)
         write_motion(root_dir / "Motion" / f"{stem}.bvh", fps, root, n_joints, six_channels)
-        write_genea_json(root_dir / "Transcripts" / f"{stem}.json",  # 18 words: PCA to 32 needs 32 in training
-                         [Word(w, 0.2 * i, 0.2 * i + 0.15) for i, w in enumerate(WORDS.split())])
+        write_genea_json(
+            root_dir / "Transcripts" / f"{stem}.json",  # 18 words: PCA to 32 needs 32 in training
+            [Word(w, 0.2 * i, 0.2 * i + 0.15) for i, w in enumerate(WORDS.split())],
+        )
     (root_dir / "splits.json").write_text(json.dumps({"train": stems[:2], "val": stems[2:], "test": []}))
     return root_dir
 
@@ -95,8 +100,7 @@ def test_any_root_name_joint_count_and_channel_layout(tmp_path, root, n_joints, 
     assert fs.skeleton.n_channels == (6 * n_joints if six else 6 + 3 * (n_joints - 1))
     s = fs.split("val")[0]
     _, rot = fs.codec.decode(s.pose)
-    np.testing.assert_allclose(rot[:, 1], np.stack([rz(np.deg2rad(angle_deg(x))) for x in np.arange(s.n_frames) / 20]),
-                               atol=3e-3)
+    np.testing.assert_allclose(rot[:, 1], np.stack([rz(np.deg2rad(angle_deg(x))) for x in np.arange(s.n_frames) / 20]), atol=3e-3)
     # back to BVH in the corpus' own layout: non-root position channels hold their offsets
     m = fs.codec.to_motion(s.pose)
     assert m.skeleton.same_as(fs.skeleton)
@@ -113,9 +117,19 @@ def test_training_on_a_30_fps_corpus_with_six_channels_everywhere(tmp_path):
     from cgvu.train import train
 
     corpus = make_rate_corpus(tmp_path / "c", 30, root="b_root", n_joints=5, six_channels=True)
-    cfg = Config().with_overrides(["model.hidden=32", "model.past_frames=4", "model.future_frames=6",
-                                   "model.disc_frames=4", "train.batch_size=4", "train.rollout=6",
-                                   "train.steps_per_epoch=2", "train.val_windows=4", "train.epochs=1"])
+    cfg = Config().with_overrides(
+        [
+            "model.hidden=32",
+            "model.past_frames=4",
+            "model.future_frames=6",
+            "model.disc_frames=4",
+            "train.batch_size=4",
+            "train.rollout=6",
+            "train.steps_per_epoch=2",
+            "train.val_windows=4",
+            "train.epochs=1",
+        ]
+    )
     path = train(corpus, tmp_path / "run", cfg, progress=False, cache_dir=tmp_path / "cache")
     m = ckpt.load(path)
     assert m.skeleton.n_joints == 5 and m.skeleton.names[0] == "b_root"

@@ -3,6 +3,7 @@
 Reads the SeG release by path (conftest ``seg_dir``; skipped when the shared data is not there). The
 small build uses 6 real takes, the real espeak-ng voices and the real aligner.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,8 +22,14 @@ from cgvu.speech import tts
 from cgvu.speech.words import read_genea_json, tokenize
 
 FPS = 60
-SMALL_TAKES = ["ARMS_RAISE_V_SHAPE-1.bvh", "ARMS_RAISE_V_SHAPE-2.bvh", "ARMS_RAISE_V_SHAPE-3.bvh",
-               "ARMS_RAISE_V_SHAPE-4.bvh", "ARMS_FOLD-1.bvh", "FOREFINGER_RAISE.bvh"]
+SMALL_TAKES = [
+    "ARMS_RAISE_V_SHAPE-1.bvh",
+    "ARMS_RAISE_V_SHAPE-2.bvh",
+    "ARMS_RAISE_V_SHAPE-3.bvh",
+    "ARMS_RAISE_V_SHAPE-4.bvh",
+    "ARMS_FOLD-1.bvh",
+    "FOREFINGER_RAISE.bvh",
+]
 
 
 @pytest.fixture(scope="module")
@@ -49,12 +56,14 @@ def mapping(all_takes, sheet):
 
 # ---------------------------------------------------------------- names and sheet
 
+
 def test_take_names_and_label_keys():
     assert seg.parse_take_name("ARM_RAISE_HIGH_LEVEL-2.bvh") == ("ARMRAISEHIGHLEVEL", 2)
     assert seg.label_key("ARM RAISE HIGH-LEVEL [1]") == "ARMRAISEHIGHLEVEL"
     assert seg.parse_take_name("FOREFINGER_RAISE.bvh") == ("FOREFINGERRAISE", 0)
-    assert seg.parse_take_name("FOREFINGER_AND_MIDDLE_FINGERSMOKE-1.bvh")[0] == \
-        seg.label_key("FOREFINGER-AND-MIDDLE-FINGER'SMOKE' [1]")
+    assert seg.parse_take_name("FOREFINGER_AND_MIDDLE_FINGERSMOKE-1.bvh")[0] == seg.label_key(
+        "FOREFINGER-AND-MIDDLE-FINGER'SMOKE' [1]"
+    )
     assert seg.parse_take_name("HAND_V_SIGN-12")[1] == 12
 
 
@@ -93,6 +102,7 @@ def test_all_544_takes_map_to_their_row(all_takes, mapping, sheet):
 
 
 # ---------------------------------------------------------------- split and voices
+
 
 def test_split_rule(mapping):
     sp = seg.split_takes(mapping)
@@ -134,6 +144,7 @@ def test_voice_plan(mapping):
 
 # ---------------------------------------------------------------- timing and transitions
 
+
 def test_place_speech():
     # 240-frame take (4 s), active part frames 60..179 (centre 2.0 s): a 1 s sentence is centred
     assert seg.place_speech(240, (60, 179), 1.0) == (0, 0, pytest.approx(1.5))
@@ -170,13 +181,13 @@ def test_transition_is_a_smooth_slerp(seg_root):
     _, rot = motion_to_pose(mm)
     rel = np.einsum("tjba,tjbc->tjac", rot[:-1], rot[1:])
     steps = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=2, axis2=3) - 1) / 2, -1, 1)))
-    total = np.degrees(np.linalg.norm(
-        (Rotation.from_matrix(rot[0]).inv() * Rotation.from_matrix(rot[-1])).as_rotvec(), axis=-1))
+    total = np.degrees(np.linalg.norm((Rotation.from_matrix(rot[0]).inv() * Rotation.from_matrix(rot[-1])).as_rotvec(), axis=-1))
     assert np.all(steps.sum(axis=0) <= total + 1e-6 + 1e-3 * total)  # a geodesic: no detour
     assert np.all(steps.max(axis=0) <= 1.6 * total / 25 + 1e-6)  # smoothstep peak speed = 1.5 x mean
 
 
 # ---------------------------------------------------------------- a small real build
+
 
 def _rotation_steps(motion: bvh.Motion) -> np.ndarray:
     _, rot = motion_to_pose(motion)
@@ -242,8 +253,7 @@ def test_small_build_manifest_matches_files(small):
         n_words = sum(len(tokenize(e["sentence"])) for e in entries)
         assert len(words) == n_words
         for w in words:  # each word lies inside some sentence's speech window
-            assert any(e["speech_start_s"] - 0.02 <= w.start_s and w.end_s <= e["speech_end_s"] + 0.02
-                       for e in entries)
+            assert any(e["speech_start_s"] - 0.02 <= w.start_s and w.end_s <= e["speech_end_s"] + 0.02 for e in entries)
     assert report["clips"] >= 1 and 0.0 <= report["alignment_success_rate"] <= 1.0
     assert report["segments_aligned"] + report["segments_estimated"] == len(manifest)
 
@@ -257,7 +267,7 @@ def test_small_build_transitions_are_smooth(small):
         entries = [e for e in manifest if e["recording"] == path.stem]
         inside = np.zeros(len(steps), bool)
         for e in entries:
-            inside[round(e["start_s"] * FPS): round(e["end_s"] * FPS) - 1] = True
+            inside[round(e["start_s"] * FPS) : round(e["end_s"] * FPS) - 1] = True
         if inside.all():
             continue
         within = np.percentile(steps[inside], 99)
@@ -290,8 +300,9 @@ def test_pool_gives_the_same_corpus(seg_root, tmp_path):
     r1 = seg.build_seg_corpus(seg_root, tmp_path / "one", workers=1, **kw)
     r2 = seg.build_seg_corpus(seg_root, tmp_path / "two", workers=2, **kw)
     assert r1["clips"] >= 8
-    for rel in ["manifest.json", "splits.json"] + [f"{d}/{p.name}" for d in ("Audio", "Motion", "Transcripts")
-                                                   for p in sorted((tmp_path / "one" / d).iterdir())]:
+    for rel in ["manifest.json", "splits.json"] + [
+        f"{d}/{p.name}" for d in ("Audio", "Motion", "Transcripts") for p in sorted((tmp_path / "one" / d).iterdir())
+    ]:
         assert (tmp_path / "one" / rel).read_bytes() == (tmp_path / "two" / rel).read_bytes(), rel
     drop = ("out_dir", "build_time_s", "workers")
     assert {k: v for k, v in r1.items() if k not in drop} == {k: v for k, v in r2.items() if k not in drop}

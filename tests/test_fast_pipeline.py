@@ -1,6 +1,7 @@
 """The whole pipeline on a tiny random model and sine-wave speech (the fast tier: no data folder, no
 training): determinism bit for bit, a golden slice of poses and alpha, arrays and files giving the
 same result, timed words given as a list, and the written outputs read back."""
+
 import json
 
 import numpy as np
@@ -16,11 +17,16 @@ from tests.random_model import random_checkpoint, sine_speech
 # sample 1's raw pose (frames 0, 10, 59; first 6 dims) and sample 2's alpha (modules 1 and 5,
 # frame 30) for seed 3, two samples, 3 s of sine_speech(): recorded from this code; a change in the
 # rollout, the noise streams, the features or the smoothing shows up here
-GOLDEN_POSE = np.array([[0.046764, -0.052288, 0.120866, 0.175571, 0.240129, 0.139433],
-                        [0.252577, 0.049226, 0.036805, 0.104016, 0.210707, 0.239798],
-                        [0.189618, 0.079309, 0.007996, -0.015401, 0.169786, 0.196658]])
-GOLDEN_ALPHA = np.array([[3.315e-03, 1.4327e-02, 6.68945e-01, 1.85623e-01, 1.27791e-01],
-                         [1.6336e-02, 1.4e-05, 9.5e-05, 1.365e-03, 9.8219e-01]])
+GOLDEN_POSE = np.array(
+    [
+        [0.046764, -0.052288, 0.120866, 0.175571, 0.240129, 0.139433],
+        [0.252577, 0.049226, 0.036805, 0.104016, 0.210707, 0.239798],
+        [0.189618, 0.079309, 0.007996, -0.015401, 0.169786, 0.196658],
+    ]
+)
+GOLDEN_ALPHA = np.array(
+    [[3.315e-03, 1.4327e-02, 6.68945e-01, 1.85623e-01, 1.27791e-01], [1.6336e-02, 1.4e-05, 9.5e-05, 1.365e-03, 9.8219e-01]]
+)
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +41,7 @@ def speech():
 
 def request(y, **kw):
     kw.setdefault("transcript", [])
-    return GenerationRequest(audio=y, sample_rate=audio.SAMPLE_RATE, samples=kw.pop("samples", 2),
-                             seed=kw.pop("seed", 3), **kw)
+    return GenerationRequest(audio=y, sample_rate=audio.SAMPLE_RATE, samples=kw.pop("samples", 2), seed=kw.pop("seed", 3), **kw)
 
 
 def test_shapes_and_golden_slice(pipe, speech):
@@ -106,3 +111,12 @@ def test_outputs_written_and_read_back(pipe, speech, tmp_path):
     st = np.load(out / "states.npz")
     assert st["alpha"].shape == (2, 5, 60, 5) and int(st["fps"]) == 20
     assert json.loads((out / "result.json").read_text())["n_frames"] == 60
+
+
+def test_the_readme_import_of_write_outputs_still_works():
+    from cgvu import outputs, pipeline
+    from cgvu.pipeline import write_outputs as legacy
+
+    assert legacy is outputs.write_outputs and pipeline.generate_to_dir is outputs.generate_to_dir
+    with pytest.raises(AttributeError):
+        pipeline.no_such_name  # noqa: B018

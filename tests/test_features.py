@@ -1,4 +1,5 @@
 """Preprocessing: feature shapes and alignment of modalities, the cache and its invalidation."""
+
 import json
 
 import numpy as np

@@ -1,5 +1,6 @@
 """cgvu.corpus.genea: tiny GENEA-layout corpora in tmp folders; read_corpus accepts a good one and
 names every problem of a bad one precisely."""
+
 from __future__ import annotations
 
 import json
@@ -140,14 +141,19 @@ def test_splits_json(good):
     assert genea.read_corpus(good).splits == {"train": ["Recording_002"], "val": [], "test": []}
 
 
-@pytest.mark.parametrize("content, pattern", [
-    ({"train": ["Recording_001", "Recording_077"], "test": ["Nope"]},
-     r"names 2 stem\(s\) that are not in the corpus: \['Nope', 'Recording_077'\]"),
-    ({"train": ["Recording_001"], "dev": []}, r"unknown split name\(s\) \['dev'\]"),
-    ({"train": ["Recording_001"], "test": ["Recording_001"]}, "'Recording_001' is in both 'train' and 'test'"),
-    ({"train": "Recording_001"}, "expected"),
-    (["Recording_001"], "expected"),
-])
+@pytest.mark.parametrize(
+    "content, pattern",
+    [
+        (
+            {"train": ["Recording_001", "Recording_077"], "test": ["Nope"]},
+            r"names 2 stem\(s\) that are not in the corpus: \['Nope', 'Recording_077'\]",
+        ),
+        ({"train": ["Recording_001"], "dev": []}, r"unknown split name\(s\) \['dev'\]"),
+        ({"train": ["Recording_001"], "test": ["Recording_001"]}, "'Recording_001' is in both 'train' and 'test'"),
+        ({"train": "Recording_001"}, "expected"),
+        (["Recording_001"], "expected"),
+    ],
+)
 def test_bad_splits_json(good, content, pattern):
     (good / "splits.json").write_text(json.dumps(content))
     with pytest.raises(genea.CorpusError, match=pattern) as e:

@@ -1,4 +1,5 @@
 """The generator and discriminator: shapes, causality, determinism, forcing, ablations, overfitting."""
+
 import math
 
 import pytest
@@ -20,8 +21,11 @@ def tiny_cfg(**kw) -> ModelConfig:
 def inputs(cfg, B=2, T=12, seed=0):
     g = torch.Generator().manual_seed(seed)
     n = T + cfg.future_frames - 1
-    return (torch.randn(B, n, cfg.audio_dim, generator=g), torch.randn(B, n, cfg.word_dim, generator=g),
-            torch.randn(B, cfg.past_frames, cfg.pose_dim, generator=g))
+    return (
+        torch.randn(B, n, cfg.audio_dim, generator=g),
+        torch.randn(B, n, cfg.word_dim, generator=g),
+        torch.randn(B, cfg.past_frames, cfg.pose_dim, generator=g),
+    )
 
 
 def make(cfg, seed=0):
@@ -37,7 +41,7 @@ def test_shapes_and_alpha_is_a_distribution():
     assert poses.shape == (3, 7, D)
     assert alpha.shape == (3, 7, cfg.n_modules, cfg.n_states)
     assert torch.allclose(alpha.sum(-1), torch.ones(3, 7, cfg.n_modules), atol=1e-5)
-    pose, al = G.step(a[:, :cfg.future_frames], w[:, :cfg.future_frames], past, 1.0)
+    pose, al = G.step(a[:, : cfg.future_frames], w[:, : cfg.future_frames], past, 1.0)
     assert pose.shape == (3, D) and al.shape == (3, cfg.n_modules, cfg.n_states)
     logits = Discriminator(cfg)(torch.randn(5, cfg.disc_frames, D))
     assert logits.shape == (5,)
@@ -53,14 +57,15 @@ def test_rollout_equals_stepwise_generation():
         poses, alphas = G.rollout(a, w, past, 9, 0.7, gumbel=gum)
         p = past
         for t in range(9):
-            pose, al = G.step(a[:, t:t + cfg.future_frames], w[:, t:t + cfg.future_frames], p, 0.7, gum[:, t])
+            pose, al = G.step(a[:, t : t + cfg.future_frames], w[:, t : t + cfg.future_frames], p, 0.7, gum[:, t])
             assert torch.allclose(pose, poses[:, t], atol=1e-5)
             assert torch.allclose(al, alphas[:, t], atol=1e-6)
             p = torch.cat([p[:, 1:], pose[:, None]], 1)
 
 
-@pytest.mark.parametrize("kw", [{}, {"activation": "relu"}, {"residual": False}, {"omega_0": 30.0, "sine_init": "siren"},
-                                {"noise_hold": 3}])
+@pytest.mark.parametrize(
+    "kw", [{}, {"activation": "relu"}, {"residual": False}, {"omega_0": 30.0, "sine_init": "siren"}, {"noise_hold": 3}]
+)
 def test_sampling_fast_path_gives_the_training_loop_numbers_bit_for_bit(kw):
     """Without autograd the rollout takes its fast path (weights looked up once, outputs written in
     place); with autograd the module-by-module loop. Same operations: identical bits, with noise
@@ -195,8 +200,7 @@ def test_states_off_gives_the_plain_fc_stack():
     cfg = tiny_cfg(use_states=False)
     G = make(cfg)
     a, w, past = inputs(cfg, B=2, T=1)
-    x = torch.cat([a[:, :cfg.future_frames].reshape(2, -1), w[:, :cfg.future_frames].reshape(2, -1),
-                   past.reshape(2, -1)], 1)
+    x = torch.cat([a[:, : cfg.future_frames].reshape(2, -1), w[:, : cfg.future_frames].reshape(2, -1), past.reshape(2, -1)], 1)
     h = torch.tanh(G.fc_in(x))
     for block in G.blocks:
         h = torch.sin(block.fc.linear(h))
@@ -214,8 +218,18 @@ def test_teacher_forced_batch_equals_the_sequential_rollout():
     mask = torch.rand(3, 8, generator=torch.Generator().manual_seed(6)) < 0.3
     gum = gumbel_noise((3, 8, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(7))
     with torch.no_grad():
-        p1, a1 = G.rollout(a, w, past, 8, 0.8, gumbel=gum, target=target, teacher=torch.ones(3, 8, dtype=torch.bool),
-                           past_noise=noise, past_mask=mask)
+        p1, a1 = G.rollout(
+            a,
+            w,
+            past,
+            8,
+            0.8,
+            gumbel=gum,
+            target=target,
+            teacher=torch.ones(3, 8, dtype=torch.bool),
+            past_noise=noise,
+            past_mask=mask,
+        )
         p2, a2 = G.teacher_forced(a, w, past, target, 0.8, gumbel=gum, past_noise=noise, past_mask=mask)
     assert torch.allclose(p1, p2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-6)
 
@@ -236,8 +250,15 @@ def test_noise_hold_keeps_each_draw_for_n_frames():
     assert torch.isfinite(p3).all()
 
 
-@pytest.mark.parametrize("kw", [dict(activation="relu"), dict(use_states=False), dict(residual=False),
-                                dict(srrfc_form="outer", sine_init="siren", omega_0=30.0)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(activation="relu"),
+        dict(use_states=False),
+        dict(residual=False),
+        dict(srrfc_form="outer", sine_init="siren", omega_0=30.0),
+    ],
+)
 def test_ablation_switches_build_and_run(kw):
     cfg = tiny_cfg(**kw)
     G = make(cfg)

@@ -1,5 +1,6 @@
 """notebooks/state_study.ipynb: committed with the outputs of a full run, and still runs headless
 (quick mode, in a temporary copy; the committed file is never touched)."""
+
 import re
 import shutil
 import sys
@@ -30,8 +31,13 @@ def _figures_per_part(nb) -> dict[str, int]:
 
 
 def _stdout(nb) -> str:
-    return "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-                     if o.get("output_type") == "stream")
+    return "\n".join(
+        o.get("text", "")
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "stream"
+    )
 
 
 def _check_executed(nb) -> None:
@@ -91,8 +97,9 @@ def test_notebook_runs_headless_in_quick_mode(tmp_path, monkeypatch, seg_dir):
             cell.outputs, cell.execution_count = [], None
     monkeypatch.setenv("CGVU_QUICK", "1")  # the kernel inherits the environment
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    NotebookClient(nb, kernel_name="python3", timeout=600,
-                   resources={"metadata": {"path": str(tmp_path)}}).execute()  # raises on a failing cell
+    NotebookClient(
+        nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()  # raises on a failing cell
     nbformat.write(nb, tmp_path / "executed.ipynb")
     _check_executed(nb)
     assert "mode: quick" in _stdout(nb)

@@ -1,4 +1,5 @@
 """The generation pipeline: files and keys, frame counts, determinism, forcing, bad input."""
+
 import json
 
 import numpy as np
@@ -6,7 +7,8 @@ import pytest
 
 from cgvu import bvh, timeline
 from cgvu.checkpoint import CheckpointError
-from cgvu.pipeline import ForceState, GenerationError, GenerationRequest, Pipeline, generate_to_dir, parse_force_state, smooth
+from cgvu.outputs import generate_to_dir
+from cgvu.pipeline import ForceState, GenerationError, GenerationRequest, Pipeline, parse_force_state, smooth
 from cgvu.skeleton import motion_positions
 from cgvu.speech import audio
 
@@ -90,16 +92,16 @@ def test_parse_force_state_is_one_based_and_strict():
 
 def test_words_from_a_transcript_and_from_nothing(speech_clip, tiny_model, tmp_path):
     transcript = speech_clip[0].parent.parent / "Transcripts" / "Recording_001.json"
-    r = Pipeline(tiny_model).generate(GenerationRequest(audio=speech_clip[0], transcript=transcript,
-                                                        checkpoint=tiny_model, samples=1))
+    r = Pipeline(tiny_model).generate(
+        GenerationRequest(audio=speech_clip[0], transcript=transcript, checkpoint=tiny_model, samples=1)
+    )
     assert r.words_source == "given" and len(r.words) == len(speech_clip[1].split())
     r = Pipeline(tiny_model).generate(GenerationRequest(audio=speech_clip[0], checkpoint=tiny_model, samples=1))
     assert r.words_source == "recognised"
 
 
 def test_text_that_does_not_match_the_audio_is_estimated_not_fatal(speech_clip, tiny_model):
-    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1,
-                                          text="completely different words about elephants"))
+    r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1, text="completely different words about elephants"))
     assert r.words_source in ("estimated", "aligned")
     assert "does not match what is heard" in r.words_note  # the recogniser tells the user
     assert len(r.words) == 5
@@ -108,13 +110,13 @@ def test_text_that_does_not_match_the_audio_is_estimated_not_fatal(speech_clip, 
 def test_the_text_check_runs_beside_generation_and_its_note_arrives(speech_clip, tiny_model, monkeypatch):
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
     assert r.words_source == "aligned" and "text_check" in r.timings_s and "does not match" not in r.words_note
-    fake = {"wer": 0.9, "heard": "something else entirely", "expected": "the text", "window_s": [0.0, 2.0],
-            "matches": False}
+    fake = {"wer": 0.9, "heard": "something else entirely", "expected": "the text", "window_s": [0.0, 2.0], "matches": False}
     monkeypatch.setattr("cgvu.pipeline.check_text", lambda y, sr, words: fake)
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
     assert "does not match what is heard" in r.words_note and "something else entirely" in r.words_note
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1, check_text=False))
     assert "text_check" not in r.timings_s and "does not match" not in r.words_note
+
     # a recogniser that cannot load does not stop the generation: the note says the check did not run
     def broken(y, sr, words):
         raise RuntimeError("ctranslate2 failed in the middle of a decode")  # any failure, not only loading
@@ -160,7 +162,7 @@ def test_bad_input_gives_a_clear_error_and_writes_nothing(case, speech_clip, tin
         wav = tmp_path / "silent.wav"
     elif case == "short":
         y = audio.load(speech_clip[0])
-        audio.write_wav(tmp_path / "short.wav", y[len(y) // 2 - 4000:len(y) // 2 + 4000])
+        audio.write_wav(tmp_path / "short.wav", y[len(y) // 2 - 4000 : len(y) // 2 + 4000])
         wav = tmp_path / "short.wav"
     elif case == "long":
         monkeypatch.setattr("cgvu.pipeline.MAX_DURATION_S", 2.0)
@@ -172,8 +174,15 @@ def test_bad_input_gives_a_clear_error_and_writes_nothing(case, speech_clip, tin
         kw["force"] = [ForceState(7, 0, 0, 1)]
     elif case == "state":
         kw["force"] = [ForceState(0, 5, 0, 1)]
-    expected = {"silent": "silent", "short": "at least", "long": "limit", "samples": "1-8",
-                "temperature": "temperature", "module": "module 8", "state": "state 6"}[case]
+    expected = {
+        "silent": "silent",
+        "short": "at least",
+        "long": "limit",
+        "samples": "1-8",
+        "temperature": "temperature",
+        "module": "module 8",
+        "state": "state 6",
+    }[case]
     with pytest.raises(ValueError, match=expected):
         generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, **kw), tmp_path / "out")
     assert not (tmp_path / "out").exists()
@@ -241,9 +250,24 @@ def test_cli_generate(speech_clip, tiny_model, tmp_path, capsys):
     from cgvu.cli import main
 
     wav, text = speech_clip
-    code = main(["generate", str(wav), "--text", text, "--checkpoint", str(tiny_model), "--samples", "2",
-                 "--seed", "5", "--force-state", "1:2:0.5-1.5", "--out", str(tmp_path / "o")])
+    code = main(
+        [
+            "generate",
+            str(wav),
+            "--text",
+            text,
+            "--checkpoint",
+            str(tiny_model),
+            "--samples",
+            "2",
+            "--seed",
+            "5",
+            "--force-state",
+            "1:2:0.5-1.5",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert code == 0 and (tmp_path / "o" / "sample_2.bvh").is_file()
-    assert main(["generate", str(tmp_path / "missing.wav"), "--checkpoint", str(tiny_model), "--out",
-                 str(tmp_path / "p")]) == 2
+    assert main(["generate", str(tmp_path / "missing.wav"), "--checkpoint", str(tiny_model), "--out", str(tmp_path / "p")]) == 2
     assert "not found" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 refusals, and the same limb directions in the character's own body frame on a GENEA 2020 rig, a
 Mixamo-named A-pose rig in metres, and a GENEA 2023-style Z-up rig with twist, helper and face
 joints (built here). Real SeG motion drives them."""
+
 import json
 
 import numpy as np
@@ -28,8 +29,14 @@ def genea():
     return bvh.read(path).skeleton
 
 
-def bake(sk: bvh.Skeleton, local: dict[str, np.ndarray], scale: float = 1.0, world: np.ndarray = np.eye(3),
-         rename=lambda n: n, channels=None) -> bvh.Skeleton:
+def bake(
+    sk: bvh.Skeleton,
+    local: dict[str, np.ndarray],
+    scale: float = 1.0,
+    world: np.ndarray = np.eye(3),
+    rename=lambda n: n,
+    channels=None,
+) -> bvh.Skeleton:
     """A new rig whose rest pose is ``sk`` posed with ``local`` rotations (by joint name), scaled,
     turned by ``world`` (another up/forward axis), renamed and with other channels."""
     rot = np.broadcast_to(np.eye(3), (sk.n_joints, 3, 3)).copy()
@@ -40,8 +47,13 @@ def bake(sk: bvh.Skeleton, local: dict[str, np.ndarray], scale: float = 1.0, wor
         glob[j] = rot[j] if p < 0 else glob[p] @ rot[j]
     offs = np.stack([sk.offsets[j] if p < 0 else glob[p] @ sk.offsets[j] for j, p in enumerate(sk.parents)])
     ends = [None if e is None else glob[j] @ e for j, e in enumerate(sk.end_sites)]
-    return bvh.Skeleton([rename(n) for n in sk.names], sk.parents.copy(), (offs @ world.T) * scale,
-                        channels or list(sk.channels), [None if e is None else world @ e * scale for e in ends])
+    return bvh.Skeleton(
+        [rename(n) for n in sk.names],
+        sk.parents.copy(),
+        (offs @ world.T) * scale,
+        channels or list(sk.channels),
+        [None if e is None else world @ e * scale for e in ends],
+    )
 
 
 def genea2023_rig() -> bvh.Skeleton:
@@ -74,8 +86,11 @@ def genea2023_rig() -> bvh.Skeleton:
             add(f"b_{side}_thumb{k}", f"b_{side}_thumb{k - 1}", [sx * 3, 0, 1])
         for f, z in (("index", 2), ("middle", 0.5), ("ring", -1), ("pinky", -2.5)):
             for k in (1, 2, 3):
-                add(f"b_{side}_{f}{k}", f"b_{side}_wrist" if k == 1 else f"b_{side}_{f}{k - 1}",
-                    [sx * (8 if k == 1 else 3), 0, z if k == 1 else 0])
+                add(
+                    f"b_{side}_{f}{k}",
+                    f"b_{side}_wrist" if k == 1 else f"b_{side}_{f}{k - 1}",
+                    [sx * (8 if k == 1 else 3), 0, z if k == 1 else 0],
+                )
         add(f"b_{side}_upleg", "b_root", [sx * 9, -3, 0])
         add(f"b_{side}_leg", f"b_{side}_upleg", [0, -42, 0])
         add(f"b_{side}_foot_twist", f"b_{side}_leg", [0, -20, 0])
@@ -95,8 +110,13 @@ def genea2023_rig() -> bvh.Skeleton:
     offs = np.stack([J[i][2] for i in order]) @ to_z_up.T * 0.01
     chans = tuple("Xposition Yposition Zposition Xrotation Yrotation Zrotation".split())
     leaf = [not children[i] for i in order]
-    return bvh.Skeleton([names[i] for i in order], [-1 if parents[i] < 0 else new[parents[i]] for i in order],
-                        offs, [chans] * len(order), [np.array([0, 0, 0.03]) if lf else None for lf in leaf])
+    return bvh.Skeleton(
+        [names[i] for i in order],
+        [-1 if parents[i] < 0 else new[parents[i]] for i in order],
+        offs,
+        [chans] * len(order),
+        [np.array([0, 0, 0.03]) if lf else None for lf in leaf],
+    )
 
 
 def mixamo_a_pose(genea: bvh.Skeleton) -> bvh.Skeleton:
@@ -110,8 +130,9 @@ RIGS = ("genea2020", "mixamo_a_pose_metres", "genea2023_z_up")
 
 def rig_skeleton(name: str, genea: bvh.Skeleton) -> bvh.Skeleton:
     """The three test rigs by name (the GENEA 2020 format sample and two built from it or by hand)."""
-    return {"genea2020": lambda: genea, "mixamo_a_pose_metres": lambda: mixamo_a_pose(genea),
-            "genea2023_z_up": genea2023_rig}[name]()
+    return {"genea2020": lambda: genea, "mixamo_a_pose_metres": lambda: mixamo_a_pose(genea), "genea2023_z_up": genea2023_rig}[
+        name
+    ]()
 
 
 def retargeted(sk_s: bvh.Skeleton, target: bvh.Skeleton, root, rot):
@@ -129,8 +150,11 @@ def directions(sk: bvh.Skeleton, root, rot, mapping) -> dict[str, np.ndarray]:
         glob[:, j] = rot[:, j] if p < 0 else glob[:, p] @ rot[:, j]
     B = glob[:, mapping.parts["hips"]] @ body_frame(mapping)  # (T, 3, 3)
     P = mapping.parts
-    limbs = {f"{s}_{a}": (P[f"{s}_{a}"], P[f"{s}_{b}"]) for s in "lr"
-             for a, b in (("upper_arm", "forearm"), ("forearm", "hand"), ("thigh", "shin"))}
+    limbs = {
+        f"{s}_{a}": (P[f"{s}_{a}"], P[f"{s}_{b}"])
+        for s in "lr"
+        for a, b in (("upper_arm", "forearm"), ("forearm", "hand"), ("thigh", "shin"))
+    }
     limbs.update({f"{s}_hand": (P[f"{s}_hand"], P[f"{s}_middle_1"]) for s in "lr"})  # the hand aims too
     limbs["head"] = (P["neck"], P["head"])
     top = P["neck"]
@@ -170,8 +194,17 @@ def test_conventions_are_recognised_from_the_whole_set_of_names(source, genea):
 
 
 def test_cmu_and_beat_names_are_the_standard_family(genea):
-    cmu = bake(genea, {}, rename=lambda n: {"Spine": "LowerBack", "Spine1": "Spine", "Spine2": "Spine1",
-                                            "LeftHandThumb1": "LThumb", "RightHandThumb1": "RThumb"}.get(n, n))
+    cmu = bake(
+        genea,
+        {},
+        rename=lambda n: {
+            "Spine": "LowerBack",
+            "Spine1": "Spine",
+            "Spine2": "Spine1",
+            "LeftHandThumb1": "LThumb",
+            "RightHandThumb1": "RThumb",
+        }.get(n, n),
+    )
     m = map_joints(cmu)
     assert m.convention == "standard" and m.describe()["l_thumb_1"] == "LThumb"
     assert [cmu.names[j] for j in m.spine] == ["LowerBack", "Spine", "Spine1", "Spine3"]
@@ -239,7 +272,7 @@ def test_feet_on_the_floor_and_hands_at_a_height_for_the_rig(source, genea, rig)
     low_s = (ps[:, feet_s] @ up_s).min(axis=1) - floor_s  # (T,) lowest foot joint above the floor
     low_t = (pt[:, feet_t] @ up_t).min(axis=1)  # the target's floor passes through its origin
     np.testing.assert_allclose(low_t, low_s * r.scale, atol=0.05 * r.scale * 90)  # within 5 % of the hips' height
-    head_s = (ps[:, r.src.parts["head"]] @ up_s - floor_s)
+    head_s = ps[:, r.src.parts["head"]] @ up_s - floor_s
     head_t = pt[:, r.tgt.parts["head"]] @ up_t
     for s in "lr":
         hand_s = (ps[:, r.src.parts[f"{s}_hand"]] @ up_s - floor_s) / head_s
@@ -252,8 +285,11 @@ def test_rotation_between_is_the_smallest_turn():
     a = rng.normal(size=(50, 3))
     b = rng.normal(size=(50, 3))
     R = rotation_between(a, b)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", R, a / np.linalg.norm(a, axis=1, keepdims=True)),
-                               b / np.linalg.norm(b, axis=1, keepdims=True), atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("nij,nj->ni", R, a / np.linalg.norm(a, axis=1, keepdims=True)),
+        b / np.linalg.norm(b, axis=1, keepdims=True),
+        atol=1e-12,
+    )
     np.testing.assert_allclose(np.linalg.det(R), 1, atol=1e-12)
     x = np.array([[1.0, 0, 0]])
     np.testing.assert_allclose(rotation_between(x, -x)[0] @ x[0], -x[0], atol=1e-12)  # a half turn
@@ -261,14 +297,19 @@ def test_rotation_between_is_the_smallest_turn():
 
 
 def test_generate_writes_every_sample_on_the_rig(speech_clip, tiny_model, genea, tmp_path):
-    from cgvu.pipeline import GenerationError, GenerationRequest, generate_to_dir
+    from cgvu.outputs import generate_to_dir
+    from cgvu.pipeline import GenerationError, GenerationRequest
 
     wav, text = speech_clip
     rig = tmp_path / "rig.bvh"
     g23 = genea2023_rig()
     bvh.write(bvh.Motion(g23, np.zeros((1, g23.n_channels)), 1 / 30), rig)
-    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=2, seed=1, fps=30,
-                                            target_skeleton=rig, check_text=False), tmp_path / "out")
+    res = generate_to_dir(
+        GenerationRequest(
+            audio=wav, text=text, checkpoint=tiny_model, samples=2, seed=1, fps=30, target_skeleton=rig, check_text=False
+        ),
+        tmp_path / "out",
+    )
     assert res["retarget"]["convention"] == "genea2023" and res["retarget"]["joints"] == g23.n_joints
     for name in res["samples"]:
         m = bvh.read(tmp_path / "out" / name)
@@ -277,11 +318,22 @@ def test_generate_writes_every_sample_on_the_rig(speech_clip, tiny_model, genea,
     bad = bake(genea, {}, rename=lambda n: n.replace("Hand", "Paw"))
     bvh.write(bvh.Motion(bad, np.zeros((1, bad.n_channels)), 1 / 30), tmp_path / "bad.bvh")
     with pytest.raises(GenerationError, match="l_hand, r_hand"):
-        generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, target_skeleton=tmp_path / "bad.bvh"),
-                        tmp_path / "out2")
+        generate_to_dir(
+            GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, target_skeleton=tmp_path / "bad.bvh"),
+            tmp_path / "out2",
+        )
     assert not (tmp_path / "out2").exists()
     (tmp_path / "map.json").write_text(json.dumps({"l_hand": "LeftPaw", "r_hand": "RightPaw"}))
-    res = generate_to_dir(GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=1, check_text=False,
-                                            target_skeleton=tmp_path / "bad.bvh", joint_map=tmp_path / "map.json"),
-                          tmp_path / "out3")
+    res = generate_to_dir(
+        GenerationRequest(
+            audio=wav,
+            text=text,
+            checkpoint=tiny_model,
+            samples=1,
+            check_text=False,
+            target_skeleton=tmp_path / "bad.bvh",
+            joint_map=tmp_path / "map.json",
+        ),
+        tmp_path / "out3",
+    )
     assert res["retarget"]["parts"]["l_hand"] == "LeftPaw"

@@ -1,4 +1,5 @@
 """cgvu.rotations: Euler / matrix / 6D conversions and the conventions its docstring pins."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -97,8 +98,7 @@ def test_gram_schmidt_gives_proper_rotation_for_noisy_input():
     np.testing.assert_allclose(m @ np.swapaxes(m, -1, -2), np.broadcast_to(np.eye(3), m.shape), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(m), 1.0, atol=1e-12)
     # Gram-Schmidt keeps the direction of the first row exactly
-    np.testing.assert_allclose(m[:, 0], noisy[:, :3] / np.linalg.norm(noisy[:, :3], axis=-1, keepdims=True),
-                               atol=1e-12)
+    np.testing.assert_allclose(m[:, 0], noisy[:, :3] / np.linalg.norm(noisy[:, :3], axis=-1, keepdims=True), atol=1e-12)
     mt = R.sixd_to_matrix(torch.tensor(noisy))
     np.testing.assert_allclose(torch.linalg.det(mt).numpy(), 1.0, atol=1e-12)
 
@@ -122,29 +122,36 @@ def test_torch_path_gradients():
     d6 = torch.tensor(np.random.default_rng(5).standard_normal((3, 6)), dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(R.sixd_to_matrix, (d6,), eps=1e-6, atol=1e-6)
     # corner cases: the identity, rows already orthonormal, a 180-degree rotation, a tiny first row
-    corners = torch.tensor([
-        [1.0, 0, 0, 0, 1, 0],
-        [-1.0, 0, 0, 0, -1, 0],
-        [1e-3, 0, 0, 0, 1, 0],
-        [1.0, 1.0, 0, 1, 1, 1e-3],  # nearly parallel rows
-    ], dtype=torch.float64, requires_grad=True)
+    corners = torch.tensor(
+        [
+            [1.0, 0, 0, 0, 1, 0],
+            [-1.0, 0, 0, 0, -1, 0],
+            [1e-3, 0, 0, 0, 1, 0],
+            [1.0, 1.0, 0, 1, 1, 1e-3],  # nearly parallel rows
+        ],
+        dtype=torch.float64,
+        requires_grad=True,
+    )
     out = R.sixd_to_matrix(corners)
     (out * torch.arange(9, dtype=torch.float64).reshape(3, 3)).sum().backward()
     assert torch.isfinite(corners.grad).all()
     assert torch.autograd.gradcheck(R.sixd_to_matrix, (corners[:3].detach().requires_grad_(),), eps=1e-7, atol=1e-5)
 
 
-@pytest.mark.parametrize("call, arg", [
-    (lambda a: R.euler_to_matrix(a, "ZXY"), np.zeros((5, 4))),
-    (lambda a: R.euler_to_matrix(a, "ZXY"), np.zeros(2)),
-    (lambda a: R.matrix_to_euler(a, "ZXY"), np.zeros((5, 3, 4))),
-    (lambda a: R.matrix_to_euler(a, "ZXY"), np.zeros(9)),
-    (R.matrix_to_6d, np.zeros((5, 2, 3))),
-    (R.matrix_to_6d, torch.zeros(5, 3, 2)),
-    (R.sixd_to_matrix, np.zeros((5, 5))),
-    (R.sixd_to_matrix, torch.zeros(5, 9)),
-    (lambda a: R.sixd_to_euler(a, "ZXY"), np.zeros(3)),
-])
+@pytest.mark.parametrize(
+    "call, arg",
+    [
+        (lambda a: R.euler_to_matrix(a, "ZXY"), np.zeros((5, 4))),
+        (lambda a: R.euler_to_matrix(a, "ZXY"), np.zeros(2)),
+        (lambda a: R.matrix_to_euler(a, "ZXY"), np.zeros((5, 3, 4))),
+        (lambda a: R.matrix_to_euler(a, "ZXY"), np.zeros(9)),
+        (R.matrix_to_6d, np.zeros((5, 2, 3))),
+        (R.matrix_to_6d, torch.zeros(5, 3, 2)),
+        (R.sixd_to_matrix, np.zeros((5, 5))),
+        (R.sixd_to_matrix, torch.zeros(5, 9)),
+        (lambda a: R.sixd_to_euler(a, "ZXY"), np.zeros(3)),
+    ],
+)
 def test_bad_shapes_raise_value_error(call, arg):
     with pytest.raises(ValueError, match="shape"):
         call(arg)

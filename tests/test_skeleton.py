@@ -1,4 +1,5 @@
 """cgvu.skeleton: forward kinematics, the pose round trip and frame-rate resampling."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,19 +14,17 @@ from tests.elementary import rx, ry, rz
 SEG_FK_STEP = 136  # every 136th sorted SeG take: 4 takes (about 1 s)
 
 
-
-
 @pytest.fixture
 def golden():
     return bvh.parse(GOLDEN_BVH, "golden.bvh")
 
 
 def with_values(m: bvh.Motion, values, frame_time=None) -> bvh.Motion:
-    return bvh.Motion(m.skeleton, np.atleast_2d(np.asarray(values, dtype=float)),
-                      frame_time or m.frame_time, m.decimals)
+    return bvh.Motion(m.skeleton, np.atleast_2d(np.asarray(values, dtype=float)), frame_time or m.frame_time, m.decimals)
 
 
 # --- forward kinematics ----------------------------------------------------------------------------
+
 
 def test_fk_golden_hand_computed(golden):
     """Root at (10, 0, 0) turned 90 deg about Z (channels X Y Z rotation = 0 0 90), Spine 90 deg about
@@ -65,10 +64,12 @@ def test_fk_golden_ramp_matches_explicit_matrices(golden):
         np.testing.assert_allclose(pos[t], [p_hips, p_spine, p_head, p_arm], atol=1e-12)
         # the leaf rotations show in the End Sites: Head's (0, 2, 0) and LeftArm's (4, 0, 0)
         r_head = rz(d[9]) @ rx(d[10]) @ ry(d[11])  # ZXY
-        ends = skeleton.forward_kinematics(golden.skeleton, *[x[t:t + 1] for x in skeleton.motion_to_pose(golden)],
-                                           end_sites=True)[0, 4:]
-        np.testing.assert_allclose(ends, [p_head + r_hips @ r_spine @ r_head @ [0, 2, 0],
-                                          p_arm + r_hips @ r_arm @ [4, 0, 0]], atol=1e-12)
+        ends = skeleton.forward_kinematics(
+            golden.skeleton, *[x[t : t + 1] for x in skeleton.motion_to_pose(golden)], end_sites=True
+        )[0, 4:]
+        np.testing.assert_allclose(
+            ends, [p_head + r_hips @ r_spine @ r_head @ [0, 2, 0], p_arm + r_hips @ r_arm @ [4, 0, 0]], atol=1e-12
+        )
 
 
 def test_motion_to_pose_matches_channels(golden):
@@ -89,8 +90,9 @@ def test_fk_is_vectorised_over_frames(golden, T):
     assert skeleton.forward_kinematics(golden.skeleton, root, rot, end_sites=True).shape == (T, 6, 3)
     # frame k alone gives the same answer as frame k inside the batch
     k = T // 2
-    np.testing.assert_allclose(skeleton.forward_kinematics(golden.skeleton, root[k:k + 1], rot[k:k + 1])[0],
-                               pos[k], atol=1e-12)
+    np.testing.assert_allclose(
+        skeleton.forward_kinematics(golden.skeleton, root[k : k + 1], rot[k : k + 1])[0], pos[k], atol=1e-12
+    )
 
 
 def test_fk_rejects_bad_shapes(golden):
@@ -104,6 +106,7 @@ def test_fk_rejects_bad_shapes(golden):
 
 
 # --- pose round trip on real files ------------------------------------------------------------------
+
 
 def assert_pose_round_trip(m: bvh.Motion):
     root, rot = skeleton.motion_to_pose(m)
@@ -144,6 +147,7 @@ def test_seg_positions_are_plausible(seg_bvh_files):
 
 
 # --- resampling ------------------------------------------------------------------------------------
+
 
 def ramp_motion(golden, T, frame_time):
     """Root moves linearly in x (1 cm per frame); Spine turns about Z at 0.5 deg per frame."""
@@ -214,8 +218,9 @@ def test_slerp_takes_the_shorter_arc(golden):
     np.testing.assert_allclose(q2[1, 1], rz(np.deg2rad(180)), atol=1e-9)
 
 
-@pytest.mark.parametrize("fps_in, fps_out, T", [(60, 25, 301), (30, 20, 300), (30, 20, 301), (20, 30, 40),
-                                                (60, 25, 2), (1 / 0.016667, 25, 120)])
+@pytest.mark.parametrize(
+    "fps_in, fps_out, T", [(60, 25, 301), (30, 20, 300), (30, 20, 301), (20, 30, 40), (60, 25, 2), (1 / 0.016667, 25, 120)]
+)
 def test_non_integer_ratio_interpolates(golden, fps_in, fps_out, T):
     m = ramp_motion(golden, T, 1 / fps_in)
     root, rot = skeleton.motion_to_pose(m)

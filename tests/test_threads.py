@@ -3,6 +3,7 @@
 torch's thread count is a process-wide default that each thread picks up when it first runs torch
 work (then keeps its own): so what the last caller leaves behind is what every new worker thread
 gets."""
+
 import threading
 
 import torch

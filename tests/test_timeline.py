@@ -1,5 +1,6 @@
 """cgvu.timeline: the one frame rule (frame i is time i / 20 s; a span [a, b) covers the frames whose
 time lies in it), the sample-to-frame count, and the look-ahead padding of the speech features."""
+
 import numpy as np
 import pytest
 
@@ -15,8 +16,10 @@ def test_sample_count_rule():
     assert timeline.n_frames(0, 16000) == 0
 
 
-@pytest.mark.parametrize("t, first, last", [(0.0, 0, 0), (0.05, 1, 1), (0.051, 2, 1), (0.8, 16, 16),
-                                             (0.7999999999, 16, 15), (0.8 - 1e-15, 16, 16), (1.02, 21, 20)])
+@pytest.mark.parametrize(
+    "t, first, last",
+    [(0.0, 0, 0), (0.05, 1, 1), (0.051, 2, 1), (0.8, 16, 16), (0.7999999999, 16, 15), (0.8 - 1e-15, 16, 16), (1.02, 21, 20)],
+)
 def test_frames_at_a_time(t, first, last):
     assert timeline.first_frame_at(t) == first and timeline.last_frame_at(t) == last
     assert isinstance(timeline.first_frame_at(t), int)

@@ -1,5 +1,6 @@
 """Training on real cached features: finite losses, loadable checkpoints, determinism, resume,
 the temperature schedule, and data-parallel equivalence (2 CPU processes with gloo)."""
+
 import csv
 import json
 import math
@@ -14,8 +15,16 @@ from cgvu import checkpoint as ckpt
 from cgvu.config import Config
 from cgvu.train import temperature_at, train
 
-FAST = ["model.hidden=32", "model.past_frames=4", "model.future_frames=6", "model.disc_frames=4",
-        "train.batch_size=8", "train.rollout=6", "train.steps_per_epoch=3", "train.val_windows=8"]
+FAST = [
+    "model.hidden=32",
+    "model.past_frames=4",
+    "model.future_frames=6",
+    "model.disc_frames=4",
+    "train.batch_size=8",
+    "train.rollout=6",
+    "train.steps_per_epoch=3",
+    "train.val_windows=8",
+]
 
 
 def fast_cfg(*extra) -> Config:
@@ -46,8 +55,7 @@ def test_two_epochs_give_finite_losses_and_a_loadable_self_contained_checkpoint(
 def test_same_seed_same_weights_and_other_seed_differs(tiny_corpus, tiny_features, tmp_path):
     a = train(tiny_corpus, tmp_path / "a", fast_cfg("train.epochs=1"), progress=False, features=tiny_features)
     b = train(tiny_corpus, tmp_path / "b", fast_cfg("train.epochs=1"), progress=False, features=tiny_features)
-    c = train(tiny_corpus, tmp_path / "c", fast_cfg("train.epochs=1", "train.seed=1"), progress=False,
-              features=tiny_features)
+    c = train(tiny_corpus, tmp_path / "c", fast_cfg("train.epochs=1", "train.seed=1"), progress=False, features=tiny_features)
     wa, wb, wc = weights(a), weights(b), weights(c)
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
@@ -63,8 +71,7 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tiny_corpus, tiny_features,
         return calls["n"] > 3 + 1  # 3 steps of epoch 1, then one step into epoch 2
 
     part = tmp_path / "part"
-    train(tiny_corpus, part, fast_cfg("train.epochs=3"), progress=False, features=tiny_features,
-          should_stop=stop_in_epoch_2)
+    train(tiny_corpus, part, fast_cfg("train.epochs=3"), progress=False, features=tiny_features, should_stop=stop_in_epoch_2)
     assert torch.load(part / "checkpoint.pt", weights_only=True)["epoch"] == 1
     resumed = train(tiny_corpus, part, fast_cfg("train.epochs=3"), resume=True, progress=False, features=tiny_features)
     wf, wr = weights(full), weights(resumed)
@@ -156,9 +163,18 @@ def test_teacher_forced_step_matches_the_sequential_rollout(tiny_corpus, tiny_fe
     finally:
         model_mod.Generator.teacher_forced = orig
     assert calls["n"] == 3
-    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None: \
-        b.G.rollout(audio, words, past, target.shape[1], T, gumbel=gumbel, target=target,
-                    teacher=torch.ones(target.shape[:2], dtype=torch.bool), past_noise=past_noise, past_mask=past_mask)
+    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None: b.G.rollout(
+        audio,
+        words,
+        past,
+        target.shape[1],
+        T,
+        gumbel=gumbel,
+        target=target,
+        teacher=torch.ones(target.shape[:2], dtype=torch.bool),
+        past_noise=past_noise,
+        past_mask=past_mask,
+    )
     for _ in range(3):
         b.step(1.0, 0.0)
     wa, wb = a.G.state_dict(), b.G.state_dict()
@@ -190,12 +206,29 @@ def test_cli_train_with_set_overrides(tiny_corpus, tmp_path):
 
 def test_data_parallel_two_processes_match_single_process(tiny_corpus, tiny_features, tmp_path):
     """torchrun --nproc_per_node 2 (gloo) computes what one process computes on the whole batch."""
-    single = train(tiny_corpus, tmp_path / "single", fast_cfg("train.epochs=1"), progress=False,
-                   features=tiny_features)
+    single = train(tiny_corpus, tmp_path / "single", fast_cfg("train.epochs=1"), progress=False, features=tiny_features)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-           "-m", "cgvu", "train", str(tiny_corpus), "--out", str(tmp_path / "ddp"), "--config", "paper", "--set", *FAST,
-           "train.epochs=1", "train.device=cpu"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        "29517",
+        "-m",
+        "cgvu",
+        "train",
+        str(tiny_corpus),
+        "--out",
+        str(tmp_path / "ddp"),
+        "--config",
+        "paper",
+        "--set",
+        *FAST,
+        "train.epochs=1",
+        "train.device=cpu",
+    ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     ws, wd = weights(single), weights(tmp_path / "ddp" / "model.pt")

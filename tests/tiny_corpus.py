@@ -3,6 +3,7 @@
 Not the SeG builder (tests/test_corpus_seg.py covers that): a direct, minimal pairing so the model
 and training tests depend only on the corpus layout.
 """
+
 from __future__ import annotations
 
 import json
@@ -58,8 +59,9 @@ def make_tiny_corpus(root: Path, seg_dir: Path, n_takes: int = 8) -> Path:
         voiced = audio.voiced_intervals(y)
         a, b = (voiced[0, 0], voiced[-1, 1]) if len(voiced) else (0.0, dur)
         step = (b - a) / len(ws)
-        words.write_genea_json(root / "Transcripts" / f"{stem}.json",
-                               [words.Word(w, a + i * step, a + (i + 1) * step) for i, w in enumerate(ws)])
+        words.write_genea_json(
+            root / "Transcripts" / f"{stem}.json", [words.Word(w, a + i * step, a + (i + 1) * step) for i, w in enumerate(ws)]
+        )
         split = "test" if k == n_takes - 1 else "val" if k == n_takes - 2 else "train"
         splits[split].append(stem)
     (root / "splits.json").write_text(json.dumps(splits))

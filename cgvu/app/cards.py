@@ -1,4 +1,5 @@
 """Model cards: what the app shows for a picked model, from its checkpoint and MODEL_CARD.md."""
+
 from __future__ import annotations
 
 import re
@@ -41,15 +42,20 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
     info, cfg = m.info, m.config
     out_dir.mkdir(parents=True, exist_ok=True)
     hist = info.get("history") or []
-    lines = [f"## {label}", f"File `{path.name}` ({path.stat().st_size / 1e6:.1f} MB), "
-             f"{info.get('epochs_trained', len(hist))} epochs trained, "
-             f"{sum(v.numel() for v in m.generator.parameters()) / 1e6:.2f} M generator parameters, "
-             f"skeleton of {m.skeleton.n_joints} joints."]
+    lines = [
+        f"## {label}",
+        f"File `{path.name}` ({path.stat().st_size / 1e6:.1f} MB), "
+        f"{info.get('epochs_trained', len(hist))} epochs trained, "
+        f"{sum(v.numel() for v in m.generator.parameters()) / 1e6:.2f} M generator parameters, "
+        f"skeleton of {m.skeleton.n_joints} joints.",
+    ]
     lic = info.get("license")
     build = info.get("corpus_build") or {}
     if not lic and "seg_dir" in build:
-        lic = ("non-commercial research use only: trained on data built from the MOCCA SeG dataset, "
-               "whose license forbids commercial use and redistribution")
+        lic = (
+            "non-commercial research use only: trained on data built from the MOCCA SeG dataset, "
+            "whose license forbids commercial use and redistribution"
+        )
     lines += ["", f"**License:** {lic or 'not recorded in the checkpoint; the training data license applies'}"]
     lines += ["", "### Training data", f"Corpus `{info.get('corpus', '?')}`."]
     splits = info.get("splits") or {}
@@ -62,8 +68,12 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
             lines += ["", "Corpus build:", "", _table(keep)]
     if hist:
         last = hist[-1]
-        lines += ["", "### Curves", f"Last epoch {last.get('epoch')}: train MSE {last.get('train_mse', float('nan')):.4f}, "
-                  f"validation MSE {last.get('val_mse', float('nan')):.4f} (the curves are drawn above)."]
+        lines += [
+            "",
+            "### Curves",
+            f"Last epoch {last.get('epoch')}: train MSE {last.get('train_mse', float('nan')):.4f}, "
+            f"validation MSE {last.get('val_mse', float('nan')):.4f} (the curves are drawn above).",
+        ]
     lines += ["", "### Config", "", _two_tables(cfg.model.__dict__, cfg.train.__dict__)]
     figures = []
     card = model_card_path(path)

@@ -1,5 +1,6 @@
 """Checking what a user sends (speech, words, seed, samples, rig) and building the GenerationRequest;
 the tables and note the app shows for a result."""
+
 from __future__ import annotations
 
 import unicodedata
@@ -16,25 +17,25 @@ from cgvu.speech.words import tokenize
 # most frequent words, and text in a common European language nearly always holds several of its
 # own (words spelled the same in English are left out of those lists). Text in a non-Latin script
 # is refused by script alone. Other Latin-script languages pass and are aligned or estimated.
-_ENGLISH = frozenset("""a about after all also an and any are as at back be because been but by can
+_ENGLISH = frozenset(
+    """a about after all also an and any are as at back be because been but by can
 could day do does don't even first for from get give go good had has have he her here him his how i
 i'm if in into is it it's its just know like look make me more my new no not now of on one only or
 other our out over said say see she so some take than that the their them then there these they
 think this time to two up us use very want was way we well were what when which who will with
-would year you your""".split())
+would year you your""".split()
+)
 _FOREIGN = {
     "French": "le la les des du une est et je tu il nous vous ils elle sont avec pour pas mais sur dans "
-              "qui que très bien suis être avoir fait cette ces mon ma mes votre aujourd'hui bonjour merci oui",
+    "qui que très bien suis être avoir fait cette ces mon ma mes votre aujourd'hui bonjour merci oui",
     "German": "der die das und ist ich du er sie wir ihr nicht ein eine einer mit für auf dem den des "
-              "von zu ist sind habe haben heute keine kein mein dein dich mich auch noch nur schon wie",
+    "von zu ist sind habe haben heute keine kein mein dein dich mich auch noch nur schon wie",
     "Spanish": "el los las del y es un una con por para pero muy como está estoy soy tengo hola gracias "
-               "sí yo él ella nosotros que qué en la casa",
-    "Italian": "il lo gli della di che è sono ho hai con per non una questo questa mio mia ciao grazie "
-               "molto anche come sempre",
-    "Portuguese": "o os as da do das dos e é um uma com não para muito eu ele ela você obrigado sim "
-                  "está estou são",
+    "sí yo él ella nosotros que qué en la casa",
+    "Italian": "il lo gli della di che è sono ho hai con per non una questo questa mio mia ciao grazie molto anche come sempre",
+    "Portuguese": "o os as da do das dos e é um uma com não para muito eu ele ela você obrigado sim está estou são",
     "Dutch": "de het een en niet ik je jij hij zij wij met voor op van dat dit ook maar vandaag "
-             "goed heel mooi weer heb hebben zijn geen naar waar wat",
+    "goed heel mooi weer heb hebben zijn geen naar waar wat",
 }
 _FOREIGN_WORDS = {lang: frozenset(w for w in ws.split() if w not in _ENGLISH) for lang, ws in _FOREIGN.items()}
 
@@ -46,18 +47,22 @@ def check_english(text: str) -> None:
         return
     latin = sum(unicodedata.name(c, "").startswith("LATIN") for c in letters)
     if latin < 0.8 * len(letters):
-        scripts = sorted({unicodedata.name(c, "?").split(" ")[0].title() for c in letters
-                          if not unicodedata.name(c, "").startswith("LATIN")})
-        raise AppError(f"the text is not in English (it is written in {', '.join(scripts[:3])} script); "
-                       "the aligner and the word model know English only: give the English words spoken, "
-                       "or leave the text empty")
+        scripts = sorted(
+            {unicodedata.name(c, "?").split(" ")[0].title() for c in letters if not unicodedata.name(c, "").startswith("LATIN")}
+        )
+        raise AppError(
+            f"the text is not in English (it is written in {', '.join(scripts[:3])} script); "
+            "the aligner and the word model know English only: give the English words spoken, "
+            "or leave the text empty"
+        )
     toks = [t.lower().replace("’", "'") for t in tokenize(text)]
     english = sum(t in _ENGLISH for t in toks)
-    lang, hits = max(((lang, sum(t in ws for t in toks)) for lang, ws in _FOREIGN_WORDS.items()),
-                     key=lambda x: x[1])
+    lang, hits = max(((lang, sum(t in ws for t in toks)) for lang, ws in _FOREIGN_WORDS.items()), key=lambda x: x[1])
     if hits >= 2 and hits > english:
-        raise AppError(f"the text looks like {lang}, not English; the aligner and the word model know English "
-                       "only: give the English words spoken, or leave the text empty")
+        raise AppError(
+            f"the text looks like {lang}, not English; the aligner and the word model know English "
+            "only: give the English words spoken, or leave the text empty"
+        )
 
 
 def speech_duration_s(path: Path) -> float | None:
@@ -111,13 +116,27 @@ def temperature_info(mc, trained: float) -> str:
     if not mc.use_states:
         return "this model has no states: the temperature changes nothing"
     if mc.temperature_mode == "categorical":
-        return (f"how varied the samples are: higher draws the states more uniformly; {trained:g} samples as "
-                "the model was trained (the paper's sampling)")
+        return (
+            f"how varied the samples are: higher draws the states more uniformly; {trained:g} samples as "
+            "the model was trained (the paper's sampling)"
+        )
     return f"Gumbel-softmax temperature of the state selection (lower: sharper); trained down to {trained:g}"
 
 
-def make_request(settings: AppSettings, audio, text, transcript, model_label, seed, samples, temperature,
-                 force=(), bvh_fps=20, target_skeleton=None, joint_map=None):
+def make_request(
+    settings: AppSettings,
+    audio,
+    text,
+    transcript,
+    model_label,
+    seed,
+    samples,
+    temperature,
+    force=(),
+    bvh_fps=20,
+    target_skeleton=None,
+    joint_map=None,
+):
     """Check every input and build the GenerationRequest (AppError for anything wrong)."""
     from cgvu.pipeline import GenerationRequest
 
@@ -129,8 +148,9 @@ def make_request(settings: AppSettings, audio, text, transcript, model_label, se
     if text:
         check_english(text)
     if transcript is not None and transcript.suffix.lower() not in (".json", ".textgrid"):
-        raise AppError(f"the transcript must be a GENEA JSON (.json) or a Praat TextGrid (.TextGrid) file, "
-                       f"got {transcript.name!r}")
+        raise AppError(
+            f"the transcript must be a GENEA JSON (.json) or a Praat TextGrid (.TextGrid) file, got {transcript.name!r}"
+        )
     try:
         temp = None if temperature is None else float(temperature)
     except (TypeError, ValueError):
@@ -149,10 +169,19 @@ def make_request(settings: AppSettings, audio, text, transcript, model_label, se
         raise AppError("a joint map goes with a rig: upload the rig's BVH file too")
     if jmap is not None and jmap.suffix.lower() != ".json":
         raise AppError(f"the joint map must be a JSON file (.json), got {jmap.name!r}")
-    return GenerationRequest(audio=wav, text=text, transcript=transcript,
-                             checkpoint=model_path(settings, model_label), samples=parse_samples(samples),
-                             seed=parse_seed(seed), temperature=temp, force=list(force), fps=fps,
-                             target_skeleton=rig, joint_map=jmap)
+    return GenerationRequest(
+        audio=wav,
+        text=text,
+        transcript=transcript,
+        checkpoint=model_path(settings, model_label),
+        samples=parse_samples(samples),
+        seed=parse_seed(seed),
+        temperature=temp,
+        force=list(force),
+        fps=fps,
+        target_skeleton=rig,
+        joint_map=jmap,
+    )
 
 
 def words_rows(result) -> list[list]:
@@ -160,9 +189,17 @@ def words_rows(result) -> list[list]:
 
 
 def timing_rows(timings: dict) -> list[list]:
-    names = {"load": "load model", "alignment": "word timings", "features": "speech features",
-             "generation": "sampling", "export": "BVH export", "render": "rendering",
-             "first_result": "click to first result", "first_video": "click to first video", "total": "total"}
+    names = {
+        "load": "load model",
+        "alignment": "word timings",
+        "features": "speech features",
+        "generation": "sampling",
+        "export": "BVH export",
+        "render": "rendering",
+        "first_result": "click to first result",
+        "first_video": "click to first video",
+        "total": "total",
+    }
     return [[names.get(k, k), round(float(v), 3)] for k, v in timings.items()]
 
 
@@ -186,12 +223,16 @@ def parse_force(module, state, start_s, end_s):
 
 def result_note(result) -> str:
     """The line the app shows above a result: where the words came from, length, seed, rate, rig, audio."""
-    note = (f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, "
-            f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}; "
-            f"BVH at {result.bvh_fps:g} fps.")
+    note = (
+        f"**Words: {result.words_source}** ({result.words_note}); {result.duration_s:.2f} s of speech, "
+        f"{result.n_frames} frames, seed {result.seed}, temperature {result.temperature:g}; "
+        f"BVH at {result.bvh_fps:g} fps."
+    )
     if result.retarget:
-        note += (f" **Rig:** written on {result.retarget['target_skeleton']} ({result.retarget['joints']} joints, "
-                 f"{result.retarget['convention']} names, {len(result.retarget['parts'])} body parts mapped).")
+        note += (
+            f" **Rig:** written on {result.retarget['target_skeleton']} ({result.retarget['joints']} joints, "
+            f"{result.retarget['convention']} names, {len(result.retarget['parts'])} body parts mapped)."
+        )
     if result.audio and result.audio.notes:
         note += " **Audio:** " + "; ".join(result.audio.notes) + "."
     return note
@@ -200,9 +241,13 @@ def result_note(result) -> str:
 def steer_note(force, seed: int, effect: dict) -> str:
     """What forcing did (cgvu.eval.diagnostics.steering_effect), in words."""
     module, state = force.module + 1, force.state + 1
-    note = (f"Forced module {module} to state {state} from {force.start_s:g} to {force.end_s:g} s (seed {seed}). "
-            f"State {state} holds {effect['share']:.0%} of module {module}'s selection there. ")
+    note = (
+        f"Forced module {module} to state {state} from {force.start_s:g} to {force.end_s:g} s (seed {seed}). "
+        f"State {state} holds {effect['share']:.0%} of module {module}'s selection there. "
+    )
     if effect["changed_from_s"] is None:
         return note + "The motion did not change (the forced state was already selected)."
-    return note + (f"The motion differs from {effect['changed_from_s']:.2f} s on: mean joint distance "
-                   f"{effect['mean_cm']:.1f} cm, at most {effect['max_cm']:.1f} cm.")
+    return note + (
+        f"The motion differs from {effect['changed_from_s']:.2f} s on: mean joint distance "
+        f"{effect['mean_cm']:.1f} cm, at most {effect['max_cm']:.1f} cm."
+    )

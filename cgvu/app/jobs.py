@@ -1,5 +1,6 @@
 """Training from the app: the Train tab's settings as a Config, the corpus source, and the one
 background training job (TrainingManager) with its status, table and curves."""
+
 from __future__ import annotations
 
 import logging
@@ -16,14 +17,30 @@ from cgvu.app.settings import AppError
 from cgvu.config import PRESETS, Config, preset
 
 log = logging.getLogger(__name__)
+
+
 # ----------------------------------------------------------------------------------------------
 # Training settings
 # ----------------------------------------------------------------------------------------------
-def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states, residual, use_gan,
-                    hidden=None, steps_per_epoch=None, rollout=None, configuration="default") -> Config:
+def training_config(
+    epochs,
+    batch_size,
+    lr_g,
+    lr_d,
+    seed,
+    activation,
+    use_states,
+    residual,
+    use_gan,
+    hidden=None,
+    steps_per_epoch=None,
+    rollout=None,
+    configuration="default",
+) -> Config:
     """The Train tab's settings on top of a named configuration, as a Config (AppError naming the bad value)."""
     if configuration not in PRESETS:
         raise AppError(f"configuration must be one of {', '.join(PRESETS)}, got {configuration!r}")
+
     def whole(name, v, lo, hi):
         try:
             f = float(v)
@@ -44,13 +61,17 @@ def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states
 
     if activation not in ("sine", "relu"):
         raise AppError(f"activation must be sine or relu, got {activation!r}")
-    sets = [f"train.epochs={whole('epochs', epochs, 1, 10000)}",
-            f"train.batch_size={whole('batch size', batch_size, 1, 4096)}",
-            f"train.lr_g={rate('generator learning rate', lr_g)!r}",
-            f"train.lr_d={rate('discriminator learning rate', lr_d)!r}",
-            f"train.seed={whole('seed', seed, 0, 2**31 - 1)}",
-            f"model.activation={activation}", f"model.use_states={str(bool(use_states)).lower()}",
-            f"model.residual={str(bool(residual)).lower()}", f"train.use_gan={str(bool(use_gan)).lower()}"]
+    sets = [
+        f"train.epochs={whole('epochs', epochs, 1, 10000)}",
+        f"train.batch_size={whole('batch size', batch_size, 1, 4096)}",
+        f"train.lr_g={rate('generator learning rate', lr_g)!r}",
+        f"train.lr_d={rate('discriminator learning rate', lr_d)!r}",
+        f"train.seed={whole('seed', seed, 0, 2**31 - 1)}",
+        f"model.activation={activation}",
+        f"model.use_states={str(bool(use_states)).lower()}",
+        f"model.residual={str(bool(residual)).lower()}",
+        f"train.use_gan={str(bool(use_gan)).lower()}",
+    ]
     if hidden not in (None, ""):
         sets.append(f"model.hidden={whole('hidden size', hidden, 8, 4096)}")
     if steps_per_epoch not in (None, ""):
@@ -59,8 +80,9 @@ def training_config(epochs, batch_size, lr_g, lr_d, seed, activation, use_states
         sets.append(f"train.rollout={whole('rollout frames', rollout, 1, 1000)}")
     cfg = preset(configuration).with_overrides(sets)
     if cfg.train.rollout < cfg.model.disc_frames:
-        raise AppError(f"rollout frames must be at least {cfg.model.disc_frames} (the discriminator's window), "
-                       f"got {cfg.train.rollout}")
+        raise AppError(
+            f"rollout frames must be at least {cfg.model.disc_frames} (the discriminator's window), got {cfg.train.rollout}"
+        )
     return cfg
 
 
@@ -124,9 +146,11 @@ class TrainingManager:
     def _refuse_if_running(self):
         s = self._state
         if s.running:
-            raise AppError(f"a training job is already running ({s.run}: {s.phase}"
-                           f"{f', epoch {s.epoch + 1}/{s.epochs}' if s.phase == 'training' else ''}); "
-                           "wait for it to finish or stop it first")
+            raise AppError(
+                f"a training job is already running ({s.run}: {s.phase}"
+                f"{f', epoch {s.epoch + 1}/{s.epochs}' if s.phase == 'training' else ''}); "
+                "wait for it to finish or stop it first"
+            )
 
     def ensure_idle(self) -> None:
         """AppError when a job is running (checked again, atomically, by ``start``)."""
@@ -137,11 +161,15 @@ class TrainingManager:
         with self._lock:
             self._refuse_if_running()
             self._stop.clear()
-            self._state = JobState(run=plan.out_dir.name, phase="starting", epochs=plan.config.train.epochs,
-                                   started=time.time(), version=self._state.version + 1,
-                                   message=f"corpus: {plan.corpus_label}")
-            self._thread = threading.Thread(target=self._run, args=(plan,), name=f"train-{plan.out_dir.name}",
-                                            daemon=True)
+            self._state = JobState(
+                run=plan.out_dir.name,
+                phase="starting",
+                epochs=plan.config.train.epochs,
+                started=time.time(),
+                version=self._state.version + 1,
+                message=f"corpus: {plan.corpus_label}",
+            )
+            self._thread = threading.Thread(target=self._run, args=(plan,), name=f"train-{plan.out_dir.name}", daemon=True)
             self._thread.start()
             return replace(self._state, rows=[])
 
@@ -197,28 +225,42 @@ class TrainingManager:
                 else:
                     from cgvu.corpus.seg import build_seg_corpus
 
-                    self._update(phase="building corpus", message=f"building {corpus.name} from {plan.seg_dir.name} "
-                                 "(speech synthesis and alignment of every take: minutes)")
+                    self._update(
+                        phase="building corpus",
+                        message=f"building {corpus.name} from {plan.seg_dir.name} "
+                        "(speech synthesis and alignment of every take: minutes)",
+                    )
                     # workers=1: worker processes would re-import the app's main module
                     build_seg_corpus(plan.seg_dir, corpus, progress=False, workers=1)
                 if self._stop.is_set():
                     self._update(phase="stopped", message="stopped before training started", finished=time.time())
                     return
             self._update(phase="preprocessing", message="computing the corpus features (cached for later runs)")
-            train(corpus, plan.out_dir, plan.config, progress=False, on_epoch=self._on_epoch,
-                  should_stop=self._should_stop)
+            train(corpus, plan.out_dir, plan.config, progress=False, on_epoch=self._on_epoch, should_stop=self._should_stop)
             st = self.snapshot()
             stopped = self._stop.is_set()
-            msg = (f"stopped; the model of epoch {st.epoch} is kept" if stopped and st.epoch else
-                   "stopped before the first epoch finished: no model was saved" if stopped else
-                   f"finished {st.epoch} epochs")
-            self._update(phase="stopped" if stopped else "finished", message=msg, finished=time.time(),
-                         model=str(model) if model.is_file() else None)
+            msg = (
+                f"stopped; the model of epoch {st.epoch} is kept"
+                if stopped and st.epoch
+                else "stopped before the first epoch finished: no model was saved"
+                if stopped
+                else f"finished {st.epoch} epochs"
+            )
+            self._update(
+                phase="stopped" if stopped else "finished",
+                message=msg,
+                finished=time.time(),
+                model=str(model) if model.is_file() else None,
+            )
         except Exception as e:  # noqa: BLE001 - the thread's outcome must reach the user, whatever it is
             log.exception("training job %s failed", plan.out_dir.name)
             kept = f"; the model of epoch {self.snapshot().epoch} is kept" if model.is_file() else ""
-            self._update(phase="failed", message=f"{type(e).__name__}: {e}{kept}", finished=time.time(),
-                         model=str(model) if model.is_file() else None)
+            self._update(
+                phase="failed",
+                message=f"{type(e).__name__}: {e}{kept}",
+                finished=time.time(),
+                model=str(model) if model.is_file() else None,
+            )
 
 
 def status_markdown(st: JobState) -> str:
@@ -259,12 +301,16 @@ def loss_plot(rows: list[dict], path: Path, title: str) -> Path | None:
     return plots.training_curves(rows, path, title=title)
 
 
-SOURCES = ("GENEA-layout folder under the data root", "uploaded zip of a GENEA-layout corpus",
-           "SeG folder under the data root (builds a corpus first)")
+SOURCES = (
+    "GENEA-layout folder under the data root",
+    "uploaded zip of a GENEA-layout corpus",
+    "SeG folder under the data root (builds a corpus first)",
+)
 
 
-def plan_training(settings, source: str, cfg: Config, run_name: str, corpus_folder=None, zip_file=None,
-                  seg_folder=None, progress=None) -> TrainPlan:
+def plan_training(
+    settings, source: str, cfg: Config, run_name: str, corpus_folder=None, zip_file=None, seg_folder=None, progress=None
+) -> TrainPlan:
     """The Train tab's corpus choice (one of ``SOURCES``) checked and turned into a TrainPlan: a
     folder under the data root, an uploaded zip (extracted under ``uploads/``; removed again when it
     is refused) or a SeG release (built into ``<folder>_corpus`` beside it when the job starts)."""
@@ -284,8 +330,9 @@ def plan_training(settings, source: str, cfg: Config, run_name: str, corpus_fold
             progress(0.1, desc="extracting the zip")
         uploads = s.data_root / "uploads"
         uploads.mkdir(parents=True, exist_ok=True)
-        dest = extract_zip(Path(zip_file), uploads / f"{safe_name(Path(zip_file).stem, 'corpus')}-{stamp}",
-                           s.zip_max_bytes, s.zip_max_files)
+        dest = extract_zip(
+            Path(zip_file), uploads / f"{safe_name(Path(zip_file).stem, 'corpus')}-{stamp}", s.zip_max_bytes, s.zip_max_files
+        )
         try:
             corpus = corpus_in(dest)
             desc = check_corpus(corpus)
@@ -298,6 +345,7 @@ def plan_training(settings, source: str, cfg: Config, run_name: str, corpus_fold
         if not is_seg_folder(seg):
             raise AppError(f"{seg_folder!r} is not a SeG release (needs bvh/ and SeG_list.xlsx)")
         built = seg.parent / f"{seg.name}_corpus"
-        return TrainPlan(out_dir, cfg, seg_dir=seg, seg_corpus_dir=built,
-                         corpus_label=f"built from SeG folder {seg_folder} into {built.name}")
+        return TrainPlan(
+            out_dir, cfg, seg_dir=seg, seg_corpus_dir=built, corpus_label=f"built from SeG folder {seg_folder} into {built.name}"
+        )
     raise AppError(f"choose where the corpus comes from, one of {SOURCES}")

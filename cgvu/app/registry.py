@@ -1,4 +1,5 @@
 """The models the app offers: the shipped ones, then every model trained into the models folder."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -9,6 +10,8 @@ from cgvu.app.settings import AppError, AppSettings
 
 DEFAULT_LABEL = "default model"
 PAPER_LABEL = "paper model"  # the shipped model of the paper's configuration (cgvu.paths.PAPER_CHECKPOINT)
+
+
 # ----------------------------------------------------------------------------------------------
 # Models
 # ----------------------------------------------------------------------------------------------
@@ -53,8 +56,10 @@ def model_path(settings: AppSettings, label: str | None) -> Path:
     app never opens a path a user typed)."""
     models = list_models(settings)
     if not models:
-        raise AppError("no model is available: the shipped default model is missing and no model has been "
-                       "trained yet (train one in the Train tab)")
+        raise AppError(
+            "no model is available: the shipped default model is missing and no model has been "
+            "trained yet (train one in the Train tab)"
+        )
     if not label:
         return models[0].path
     for e in models:

@@ -1,4 +1,5 @@
 """The data root: corpora and SeG folders found under it, paths never leaving it, safe zip extraction."""
+
 from __future__ import annotations
 
 import os
@@ -11,6 +12,8 @@ from pathlib import Path, PurePosixPath
 from cgvu.app.settings import AppError
 
 MAX_SEARCH_DEPTH = 3  # folders below the data root searched for corpora (each level lists one folder)
+
+
 # ----------------------------------------------------------------------------------------------
 # Data root: corpora and SeG folders, never outside the root
 # ----------------------------------------------------------------------------------------------
@@ -155,8 +158,10 @@ def corpus_in(folder: Path) -> Path:
     subs = [p for p in folder.iterdir() if p.is_dir() and not p.name.startswith((".", "__MACOSX"))]
     if len(subs) == 1 and is_corpus_folder(subs[0]):
         return subs[0]
-    raise AppError("the zip does not hold a GENEA-layout corpus: expected Audio/ and Motion/ (and optionally "
-                   "Transcripts/, splits.json) at its top level or in its one top folder")
+    raise AppError(
+        "the zip does not hold a GENEA-layout corpus: expected Audio/ and Motion/ (and optionally "
+        "Transcripts/, splits.json) at its top level or in its one top folder"
+    )
 
 
 def safe_name(text: str, default: str = "run") -> str:

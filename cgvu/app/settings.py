@@ -9,6 +9,7 @@ Folders (each from an environment variable, so tests and deployments point them 
 Limits: CGVU_MAX_SPEECH_S (speech length, default 120 s), CGVU_MAX_UPLOAD_MB (any upload, 200),
 CGVU_OUTPUT_MAX_AGE_S (request folders older than this are deleted, 3600 s).
 """
+
 from __future__ import annotations
 
 import atexit
@@ -25,6 +26,8 @@ import numpy as np
 from cgvu import paths
 
 log = logging.getLogger(__name__)
+
+
 class AppError(ValueError):
     """A request the app refuses; the message says what to change."""
 
@@ -61,8 +64,9 @@ class AppSettings:
             max_upload_mb=int(env("CGVU_MAX_UPLOAD_MB") or cls.max_upload_mb),
             output_max_age_s=float(env("CGVU_OUTPUT_MAX_AGE_S") or cls.output_max_age_s),
         )
-        values.update({k: Path(v) if k in ("checkpoint", "models_dir", "data_root", "work_dir") else v
-                       for k, v in overrides.items()})
+        values.update(
+            {k: Path(v) if k in ("checkpoint", "models_dir", "data_root", "work_dir") else v for k, v in overrides.items()}
+        )
         s = cls(**values)
         s.work_dir.mkdir(parents=True, exist_ok=True)
         return s

@@ -1,4 +1,5 @@
 """Per-request output folders under the app's work folder, and their clean-up."""
+
 from __future__ import annotations
 
 import shutil

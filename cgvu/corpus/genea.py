@@ -10,6 +10,7 @@
 Without ``splits.json`` the split is deterministic: stems sorted, every 10th (index 9, 19, ...) is
 validation, GENEA's ``TestSeq*`` stems are test, the rest train.
 """
+
 from __future__ import annotations
 
 import json
@@ -133,8 +134,7 @@ def read_corpus(root: str | os.PathLike) -> Corpus:
             problems.append(f"{motion[s]}: unreadable BVH ({e})")
             continue
         if a_dur is not None and abs(a_dur - m_dur) > LENGTH_TOLERANCE_S:
-            problems.append(f"{s}: audio lasts {a_dur:.2f} s but motion {m_dur:.2f} s "
-                            f"(tolerance {LENGTH_TOLERANCE_S} s)")
+            problems.append(f"{s}: audio lasts {a_dur:.2f} s but motion {m_dur:.2f} s (tolerance {LENGTH_TOLERANCE_S} s)")
             continue
         recordings.append(Recording(s, audio[s], motion[s], trans.get(s), min(a_dur or m_dur, m_dur)))
     if not recordings and not problems:
@@ -148,16 +148,16 @@ def read_corpus(root: str | os.PathLike) -> Corpus:
             splits = json.loads(split_file.read_text())
         except json.JSONDecodeError as e:
             raise CorpusError(f"{split_file}: not valid JSON ({e.msg})") from None
-        if not (isinstance(splits, dict)
-                and all(isinstance(v, list) and all(isinstance(x, str) for x in v) for v in splits.values())):
+        if not (
+            isinstance(splits, dict) and all(isinstance(v, list) and all(isinstance(x, str) for x in v) for v in splits.values())
+        ):
             raise CorpusError(f'{split_file}: expected {{"train": [stems], "val": [...], "test": [...]}}')
         bad = sorted(set(splits) - set(SPLITS))
         if bad:
             raise CorpusError(f"{split_file}: unknown split name(s) {bad}; expected {SPLITS}")
         unknown = sorted({s for v in splits.values() for s in v} - set(stems))
         if unknown:
-            raise CorpusError(f"{split_file}: names {len(unknown)} stem(s) that are not in the corpus: "
-                              f"{unknown[:5]}")
+            raise CorpusError(f"{split_file}: names {len(unknown)} stem(s) that are not in the corpus: {unknown[:5]}")
         seen: dict[str, str] = {}
         for name in SPLITS:
             for s in splits.get(name, []):

@@ -70,6 +70,7 @@ length; a last recording shorter than ``recording_s / 2`` joins the one before. 
 when alignment fails the words are estimated (``align.estimate_timings``) and the segment says
 ``"estimated"``. Word times are offset to the clip's place in the recording.
 """
+
 from __future__ import annotations
 
 import json
@@ -98,8 +99,7 @@ from cgvu.speech.words import Word, write_genea_json
 
 SEG_FPS = 60  # SeG takes and GENEA 2020 training motion
 HEADER_ROW = 3  # 1-based row of the sheet's header; data rows follow
-SHEET_COLUMNS = ("Semantics-Aware Index", "Copyright Source", "Label", "Description", "Contextual Meaning",
-                 "Example")
+SHEET_COLUMNS = ("Semantics-Aware Index", "Copyright Source", "Label", "Description", "Contextual Meaning", "Example")
 TAKE_EXCEPTIONS: dict[str, str] = {}  # file key -> label key, for names the normalisation cannot match
 SPLIT_NAMES = ("train", "val", "test")
 TRAIN_PASSES = 2  # every train take appears this many times, each with another voice
@@ -112,6 +112,7 @@ MIN_RECORDING_FRACTION = 0.5  # a last recording shorter than this x recording_s
 
 
 # ---------------------------------------------------------------- sheet and take names
+
 
 @dataclass(frozen=True)
 class SheetRow:
@@ -190,15 +191,25 @@ def read_sheet(path: str | os.PathLike) -> list[SheetRow]:
         col[name] = header.index(name)
     out = []
     for r, cells in enumerate(rows[HEADER_ROW:], start=HEADER_ROW + 1):
+
         def get(name):
             v = cells[col[name]] if col[name] < len(cells) else None
             return "" if v is None else str(v).strip()
+
         if not get("Label"):
             continue
-        out.append(SheetRow(row=r, index=get("Semantics-Aware Index"), source=get("Copyright Source"),
-                            label=get("Label"), description=get("Description"),
-                            meaning=get("Contextual Meaning"), example=get("Example"),
-                            sentence=clean_sentence(get("Example"))))
+        out.append(
+            SheetRow(
+                row=r,
+                index=get("Semantics-Aware Index"),
+                source=get("Copyright Source"),
+                label=get("Label"),
+                description=get("Description"),
+                meaning=get("Contextual Meaning"),
+                example=get("Example"),
+                sentence=clean_sentence(get("Example")),
+            )
+        )
     keys = {}
     for row in out:
         if row.key in keys:
@@ -221,6 +232,7 @@ def map_takes(take_names: list[str], rows: list[SheetRow]) -> tuple[dict[str, Sh
 
 
 # ---------------------------------------------------------------- split and voices
+
 
 def split_takes(mapping: dict[str, SheetRow]) -> dict[str, list[str]]:
     """Per label: sorted by (variant, name); >= 3 takes: last -> test; >= 4: second-to-last -> val."""
@@ -260,8 +272,9 @@ def choose_voices(take: str, voices: tuple, n: int, seed: int) -> list:
     return chosen
 
 
-def plan_voices(splits: dict[str, list[str]], train_voices: tuple, test_voice, *, seed: int = 0,
-                train_passes: int = TRAIN_PASSES) -> list[tuple[str, str, int, object]]:
+def plan_voices(
+    splits: dict[str, list[str]], train_voices: tuple, test_voice, *, seed: int = 0, train_passes: int = TRAIN_PASSES
+) -> list[tuple[str, str, int, object]]:
     """-> [(split, take, pass, voice)] for every segment of the corpus."""
     if any(_voice_key(test_voice) == _voice_key(v) or test_voice.name == v.name for v in train_voices):
         raise ValueError(f"the test voice {test_voice} must not be one of the train voices")
@@ -279,6 +292,7 @@ def plan_voices(splits: dict[str, list[str]], train_voices: tuple, test_voice, *
 
 
 # ---------------------------------------------------------------- motion
+
 
 @dataclass
 class Take:
@@ -321,6 +335,7 @@ def load_take(path: Path, row: SheetRow) -> Take:
 
 # ---------------------------------------------------------------- speech (runs in worker processes)
 
+
 def _speech_job(job: tuple[str, object]) -> tuple[np.ndarray, list[Word], str]:
     """(sentence, voice) -> (16 kHz speech, word timings in it, "aligned" | "estimated")."""
     from cgvu.speech import align, tts
@@ -346,6 +361,7 @@ def _run_speech_jobs(jobs: list, workers: int, progress: bool) -> list:
 
 
 # ---------------------------------------------------------------- segments and recordings
+
 
 @dataclass
 class Segment:
@@ -483,7 +499,7 @@ def render_recording(rec: RecordingPlan, sk: bvh.Skeleton) -> tuple[bvh.Motion, 
     for seg, f0 in zip(rec.segments, starts):
         a = int(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE))
         clip = seg.audio[: max(0, n_samples - a)]
-        y[a:a + len(clip)] = clip
+        y[a : a + len(clip)] = clip
         off = a / SAMPLE_RATE
         words.extend(Word(w.word, round(w.start_s + off, 4), round(w.end_s + off, 4)) for w in seg.words)
     motion = bvh.Motion(sk, values, first.frame_time, decimals=first.decimals, frame_time_text=first.frame_time_text)
@@ -491,6 +507,7 @@ def render_recording(rec: RecordingPlan, sk: bvh.Skeleton) -> tuple[bvh.Motion, 
 
 
 # ---------------------------------------------------------------- the build
+
 
 def _list_takes(seg_dir: Path, takes: list[str] | None) -> list[str]:
     bdir = seg_dir / "bvh"
@@ -544,10 +561,18 @@ def _finish_out(tmp: Path, out_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, seed: int = 0,
-                     takes: list[str] | None = None, recording_s: float = 60.0, progress: bool = True,
-                     overwrite: bool = False, train_passes: int = TRAIN_PASSES,
-                     workers: int | None = None) -> dict:
+def build_seg_corpus(
+    seg_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    seed: int = 0,
+    takes: list[str] | None = None,
+    recording_s: float = 60.0,
+    progress: bool = True,
+    overwrite: bool = False,
+    train_passes: int = TRAIN_PASSES,
+    workers: int | None = None,
+) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
     seg_dir:      the unpacked release (``bvh/``, ``SeG_list.xlsx``), e.g. ``cgvu.paths.seg_dir()``
@@ -576,8 +601,10 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if n_workers > 1 and multiprocessing.parent_process() is not None:
         # a spawned worker re-runs an unguarded main script: fail at once instead of building again
-        raise RuntimeError("build_seg_corpus with workers > 1 was called inside a worker process; call it "
-                           "under `if __name__ == '__main__':` in scripts, or pass workers=1")
+        raise RuntimeError(
+            "build_seg_corpus with workers > 1 was called inside a worker process; call it "
+            "under `if __name__ == '__main__':` in scripts, or pass workers=1"
+        )
     names = _list_takes(seg_dir, takes)
     rows = read_sheet(seg_dir / "SeG_list.xlsx")
     mapping, unmapped = map_takes(names, rows)
@@ -587,8 +614,10 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
     plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), tts.TEST_VOICE, seed=seed, train_passes=train_passes)
     tmp = _prepare_out(out_dir, overwrite)
     try:
-        loaded = {n: load_take(seg_dir / "bvh" / n, mapping[n])
-                  for n in tqdm(sorted(mapping), desc="takes", disable=not progress, file=sys.stderr)}
+        loaded = {
+            n: load_take(seg_dir / "bvh" / n, mapping[n])
+            for n in tqdm(sorted(mapping), desc="takes", disable=not progress, file=sys.stderr)
+        }
         sk0 = loaded[min(loaded)].motion.skeleton  # one skeleton for the whole corpus
         max_offset_diff = 0.0
         for t in loaded.values():
@@ -597,8 +626,9 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
                 raise ValueError(f"{t.name}: joint hierarchy differs from {min(loaded)}")
             max_offset_diff = max(max_offset_diff, float(np.abs(sk.offsets - sk0.offsets).max()))
         if max_offset_diff > SKELETON_OFFSET_TOL_CM:
-            raise ValueError(f"bone offsets differ between takes by up to {max_offset_diff:.3f} cm "
-                             f"(tolerance {SKELETON_OFFSET_TOL_CM} cm)")
+            raise ValueError(
+                f"bone offsets differ between takes by up to {max_offset_diff:.3f} cm (tolerance {SKELETON_OFFSET_TOL_CM} cm)"
+            )
 
         jobs = sorted({(mapping[take].sentence, v) for _, take, _, v in plan}, key=lambda j: (j[0], _voice_key(j[1])))
         results = dict(zip(jobs, _run_speech_jobs(jobs, n_workers, progress)))
@@ -607,8 +637,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
         for split, take, p, v in plan:
             y, words, status = results[(mapping[take].sentence, v)]
             seg = Segment(split, loaded[take], p, v, y, words, status)
-            seg.pad_before, seg.pad_after, seg.speech_offset_s = place_speech(
-                seg.take.n_frames, seg.take.active, seg.speech_s)
+            seg.pad_before, seg.pad_after, seg.speech_offset_s = place_speech(seg.take.n_frames, seg.take.active, seg.speech_s)
             passes = per_split[split]
             while len(passes) <= p:
                 passes.append([])
@@ -628,8 +657,7 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             pauses = np.round(pauses * SEG_FPS) / SEG_FPS  # whole frames
             pauses[0] = 0.0
             for g in chunk_recordings(ordered, list(pauses), recording_s):
-                recordings.append(RecordingPlan("", split, [ordered[i] for i in g],
-                                            [0.0] + [float(pauses[i]) for i in g[1:]]))
+                recordings.append(RecordingPlan("", split, [ordered[i] for i in g], [0.0] + [float(pauses[i]) for i in g[1:]]))
         n_rec = 0
         n_test = 0
         for rec in recordings:
@@ -653,19 +681,31 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
             for k, (seg, f0) in enumerate(zip(rec.segments, rec.start_frames)):
                 t_take = (f0 + seg.pad_before) / SEG_FPS
                 sp0 = round(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE) / SAMPLE_RATE, 4)
-                manifest.append({
-                    "recording": rec.stem, "split": rec.split, "pass": seg.pass_index,
-                    "start_s": round(f0 / SEG_FPS, 4), "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
-                    "speech_start_s": sp0, "speech_end_s": round(sp0 + seg.speech_s, 4),
-                    "take": seg.take.name, "label": seg.take.row.label, "sheet_row": seg.take.row.row,
-                    "semantic_index": seg.take.row.index, "sentence": seg.take.row.sentence,
-                    "voice": seg.voice.name, "rate_wpm": seg.voice.rate_wpm, "pitch": seg.voice.pitch,
-                    "alignment": seg.alignment,
-                    "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
-                    "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
-                    "pad_before": seg.pad_before, "pad_after": seg.pad_after,
-                    "pause_before_s": round(rec.pauses_s[k], 4),
-                })
+                manifest.append(
+                    {
+                        "recording": rec.stem,
+                        "split": rec.split,
+                        "pass": seg.pass_index,
+                        "start_s": round(f0 / SEG_FPS, 4),
+                        "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
+                        "speech_start_s": sp0,
+                        "speech_end_s": round(sp0 + seg.speech_s, 4),
+                        "take": seg.take.name,
+                        "label": seg.take.row.label,
+                        "sheet_row": seg.take.row.row,
+                        "semantic_index": seg.take.row.index,
+                        "sentence": seg.take.row.sentence,
+                        "voice": seg.voice.name,
+                        "rate_wpm": seg.voice.rate_wpm,
+                        "pitch": seg.voice.pitch,
+                        "alignment": seg.alignment,
+                        "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
+                        "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
+                        "pad_before": seg.pad_before,
+                        "pad_after": seg.pad_after,
+                        "pause_before_s": round(rec.pauses_s[k], 4),
+                    }
+                )
 
         split_stems = {s: [r.stem for r in recordings if r.split == s] for s in SPLIT_NAMES}
         atomic_write_text(tmp / "splits.json", json.dumps(split_stems, indent=1))
@@ -673,25 +713,38 @@ def build_seg_corpus(seg_dir: str | os.PathLike, out_dir: str | os.PathLike, *, 
 
         n_aligned_clips = sum(r[2] == "aligned" for r in results.values())
         seg_status = [m["alignment"] for m in manifest]
-        pair_ok = all(len({_voice_key(v) for v in _voices_of(plan, t)}) >= min(2, train_passes)
-                      for t in splits["train"])
+        pair_ok = all(len({_voice_key(v) for v in _voices_of(plan, t)}) >= min(2, train_passes) for t in splits["train"])
         counts = {}
         for s in SPLIT_NAMES:
             recs = [r for r in recordings if r.split == s]
-            counts[s] = {"takes": len(splits[s]), "segments": sum(len(r.segments) for r in recs),
-                         "recordings": len(recs), "duration_s": round(sum(r.n_frames for r in recs) / SEG_FPS, 2)}
+            counts[s] = {
+                "takes": len(splits[s]),
+                "segments": sum(len(r.segments) for r in recs),
+                "recordings": len(recs),
+                "duration_s": round(sum(r.n_frames for r in recs) / SEG_FPS, 2),
+            }
         total_s = sum(r.n_frames for r in recordings) / SEG_FPS
         all_segs = [sg for r in recordings for sg in r.segments]
         speech_s = sum(sg.speech_s for sg in all_segs)
         report = {
-            "seg_dir": str(seg_dir), "out_dir": str(out_dir), "seed": seed, "recording_s": recording_s,
-            "train_passes": train_passes, "takes_found": len(names), "takes_mapped": len(mapping),
-            "unmapped_takes": unmapped, "labels": len({r.key for r in mapping.values()}),
-            "splits": counts, "total_duration_s": round(total_s, 2), "total_hours": round(total_s / 3600, 4),
+            "seg_dir": str(seg_dir),
+            "out_dir": str(out_dir),
+            "seed": seed,
+            "recording_s": recording_s,
+            "train_passes": train_passes,
+            "takes_found": len(names),
+            "takes_mapped": len(mapping),
+            "unmapped_takes": unmapped,
+            "labels": len({r.key for r in mapping.values()}),
+            "splits": counts,
+            "total_duration_s": round(total_s, 2),
+            "total_hours": round(total_s / 3600, 4),
             "speech_fraction": round(speech_s / total_s, 4) if total_s else 0.0,
-            "clips": len(results), "clips_aligned": n_aligned_clips,
+            "clips": len(results),
+            "clips_aligned": n_aligned_clips,
             "alignment_success_rate": round(n_aligned_clips / len(results), 4) if results else None,
-            "segments_aligned": seg_status.count("aligned"), "segments_estimated": seg_status.count("estimated"),
+            "segments_aligned": seg_status.count("aligned"),
+            "segments_estimated": seg_status.count("estimated"),
             "estimated_clips": sorted({f"{s} | {v.name}" for (s, v), r in results.items() if r[2] != "aligned"}),
             "train_takes_with_distinct_voices": pair_ok,
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],

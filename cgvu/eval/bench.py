@@ -8,6 +8,7 @@ Generation's RTF counts the whole autoregressive rollout, smoothing and forward 
 Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
 and the text check alone.
 """
+
 from __future__ import annotations
 
 import json
@@ -18,12 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.pipeline import GenerationRequest, Pipeline, motion_at_rate, render_outputs, write_outputs
+from cgvu.outputs import render_outputs, write_outputs
+from cgvu.pipeline import GenerationRequest, Pipeline, motion_at_rate
 from cgvu.speech import audio
 
-PARAGRAPH = ("so when we talk about the future of this city we have to think about everyone who lives here "
-             "the people who build it every day the ones who teach our children and the ones who keep us safe "
-             "I want you to imagine a place where every street is open and every voice is heard ")
+PARAGRAPH = (
+    "so when we talk about the future of this city we have to think about everyone who lives here "
+    "the people who build it every day the ones who teach our children and the ones who keep us safe "
+    "I want you to imagine a place where every street is open and every voice is heard "
+)
 
 
 def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
@@ -34,7 +38,7 @@ def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
     text, y = [], np.zeros(0, np.float32)
     k = 0
     while len(y) < duration_s * audio.SAMPLE_RATE:
-        sentence = " ".join(words[(k * 12) % len(words):(k * 12) % len(words) + 12])
+        sentence = " ".join(words[(k * 12) % len(words) : (k * 12) % len(words) + 12])
         y = np.concatenate([y, synthesize(sentence, TRAIN_VOICES[0]), np.zeros(audio.SAMPLE_RATE // 4, np.float32)])
         text.append(sentence)
         k += 1
@@ -45,8 +49,9 @@ def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
     return path, " ".join(text[:-1]) if len(text) > 1 else text[0]
 
 
-def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
-              durations=(10.0, 60.0), sample_counts=(1, 4)) -> list[dict]:
+def run_bench(
+    checkpoint=None, render: bool = True, out: Path | None = None, durations=(10.0, 60.0), sample_counts=(1, 4)
+) -> list[dict]:
     rows = []
     pipe = Pipeline(checkpoint)
     with tempfile.TemporaryDirectory() as tmp:
@@ -84,15 +89,23 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None,
                     (tmp / f"r_{d}_{n}").mkdir()
                     render_outputs(res, tmp / f"r_{d}_{n}")
                     t["render"] = time.perf_counter() - r0
-                row = {"speech_s": d, "samples": n, "words_source": res.words_source,
-                       **{f"{k}_s": round(v, 3) for k, v in t.items()},
-                       **{f"{k}_rtf": round(d / v, 1) if v > 0 else None for k, v in t.items() if k != "load"}}
+                row = {
+                    "speech_s": d,
+                    "samples": n,
+                    "words_source": res.words_source,
+                    **{f"{k}_s": round(v, 3) for k, v in t.items()},
+                    **{f"{k}_rtf": round(d / v, 1) if v > 0 else None for k, v in t.items() if k != "load"},
+                }
                 # what the user waits for: the text check runs beside the other stages (only its wait
                 # counts), the 60 fps resampling is an extra figure, rendering has its own column
                 total = sum(v for k, v in t.items() if k not in ("load", "render", "text_check", "resample_60fps"))
                 row["total_without_render_rtf"] = round(d / total, 1)
-                row.update(recognition_s=round(recognition_s, 3), recognition_rtf=round(d / recognition_s, 1),
-                           recognition_wer=round(wer, 3), text_check_s=round(check_s, 3))
+                row.update(
+                    recognition_s=round(recognition_s, 3),
+                    recognition_rtf=round(d / recognition_s, 1),
+                    recognition_wer=round(wer, 3),
+                    text_check_s=round(check_s, 3),
+                )
                 rows.append(row)
                 print(_line(row), flush=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}

@@ -1,6 +1,7 @@
 """The gesture classifier behind the semantic accuracy: logistic regression on hip-centric upper-body
 segments resampled to CLF_FRAMES frames, trained on natural motion of the training split and cached
 by content (cgvu.eval.evaluate)."""
+
 from __future__ import annotations
 
 import json
@@ -34,8 +35,7 @@ def clip_features(clip: np.ndarray, n_frames: int = CLF_FRAMES) -> np.ndarray:
     w = (t - i0)[:, None]
     resampled = flat[i0] * (1 - w) + flat[i0 + 1] * w  # (n_frames, 3K)
     v = np.diff(flat, axis=0) * FPS  # (T-1, 3K)
-    return np.concatenate([resampled.ravel(), flat.mean(0), flat.std(0), flat.min(0), flat.max(0),
-                           np.abs(v).mean(0), v.std(0)])
+    return np.concatenate([resampled.ravel(), flat.mean(0), flat.std(0), flat.min(0), flat.max(0), np.abs(v).mean(0), v.std(0)])
 
 
 @dataclass
@@ -60,8 +60,15 @@ class GestureClassifier:
     def save(self, path: Path) -> Path:
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, format=np.array(CLF_FORMAT), labels=np.array(json.dumps(self.labels)), mean=self.mean,
-                         scale=self.scale, coef=self.coef, intercept=self.intercept)
+                np.savez(
+                    f,
+                    format=np.array(CLF_FORMAT),
+                    labels=np.array(json.dumps(self.labels)),
+                    mean=self.mean,
+                    scale=self.scale,
+                    coef=self.coef,
+                    intercept=self.intercept,
+                )
         return path
 
     @classmethod
@@ -72,8 +79,9 @@ class GestureClassifier:
             return cls(json.loads(str(z["labels"])), z["mean"], z["scale"], z["coef"], z["intercept"])
 
 
-def gesture_classifier(segments: Sequence[np.ndarray], labels: Sequence[str],
-                       cache_dir: Path) -> tuple[GestureClassifier, Path, bool]:
+def gesture_classifier(
+    segments: Sequence[np.ndarray], labels: Sequence[str], cache_dir: Path
+) -> tuple[GestureClassifier, Path, bool]:
     """Train (or load from ``cache_dir/semantic_clf-<key>.npz``) the classifier on natural training
     segments (list of (T, K, 3)) and their labels. Deterministic (lbfgs, no random init)."""
     from sklearn.linear_model import LogisticRegression

@@ -4,6 +4,7 @@ rollouts drift from the natural motion, and whether they freeze or jitter.
 Used by the model card to show that the anti-drift training (scheduled sampling + noise on the
 fed-back poses, see ``cgvu.train``) helps compared with pure teacher forcing.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,8 +17,9 @@ from cgvu.skeleton import forward_kinematics
 from cgvu.timeline import FPS, frame_span, pad_speech
 
 
-def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon: int = 200,
-                 seed: int = 0, stride: int = 100) -> dict:
+def free_running(
+    model: LoadedModel, fs: FeatureSet, split: str = "val", horizon: int = 200, seed: int = 0, stride: int = 100
+) -> dict:
     """Roll the model out for ``horizon`` frames (10 s) from the true past poses at every
     ``stride``-th frame of every ``split`` recording (phase 0), with the recording's own speech.
 
@@ -33,18 +35,26 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
     sil = model.norm.silence_mel
     # every window of `horizon` frames starting at a multiple of `stride` frames in each recording
     wins = [(s, t0) for s in seqs for t0 in range(0, s.n_frames - horizon + 1, stride)]
-    padded = [pad_speech(model.norm.mel(s.mel[t0:t0 + horizon]), s.word_feats[t0:t0 + horizon], Fw, sil)
-              for s, t0 in wins]
+    padded = [pad_speech(model.norm.mel(s.mel[t0 : t0 + horizon]), s.word_feats[t0 : t0 + horizon], Fw, sil) for s, t0 in wins]
     a = np.stack([p[0] for p in padded])
     w = np.stack([p[1] for p in padded])
-    nat = np.stack([model.norm.pose(s.pose[t0:t0 + horizon]) for s, t0 in wins])  # (B, T, D)
-    past = np.stack([model.norm.pose(s.pose[max(0, t0 - P):t0]) if t0 >= P else np.repeat(nat[k, :1], P, axis=0)
-                     for k, (s, t0) in enumerate(wins)])
+    nat = np.stack([model.norm.pose(s.pose[t0 : t0 + horizon]) for s, t0 in wins])  # (B, T, D)
+    past = np.stack(
+        [
+            model.norm.pose(s.pose[max(0, t0 - P) : t0]) if t0 >= P else np.repeat(nat[k, :1], P, axis=0)
+            for k, (s, t0) in enumerate(wins)
+        ]
+    )
     gum = gumbel_noise((len(wins), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
     with torch.inference_mode():
-        pred, _ = model.generator.rollout(torch.as_tensor(a, dtype=torch.float32), torch.as_tensor(w, dtype=torch.float32),
-                                          torch.as_tensor(past, dtype=torch.float32), horizon,
-                                          model.config.train.temp_end, gumbel=gum if mc.use_states else None)
+        pred, _ = model.generator.rollout(
+            torch.as_tensor(a, dtype=torch.float32),
+            torch.as_tensor(w, dtype=torch.float32),
+            torch.as_tensor(past, dtype=torch.float32),
+            horizon,
+            model.config.train.temp_end,
+            gumbel=gum if mc.use_states else None,
+        )
     pred = pred.numpy()
     err = (pred - nat) ** 2
     speeds = []
@@ -54,9 +64,16 @@ def free_running(model: LoadedModel, fs: FeatureSet, split: str = "val", horizon
         pos = np.stack([forward_kinematics(model.skeleton, root[b], rot[b]) for b in range(len(wins))])
         speeds.append(np.linalg.norm(np.diff(pos, axis=1), axis=-1).mean())
     hold = (nat - past[:, -1:]) ** 2  # baseline: hold the last true pose for the whole horizon
-    return {"recordings": len(seqs), "windows": len(wins), "horizon_frames": horizon, "mse_first_20": float(err[:, :20].mean()),
-            "mse_horizon": float(err.mean()), "speed_ratio": float(speeds[0] / speeds[1]),
-            "hold_mse_first_20": float(hold[:, :20].mean()), "hold_mse_horizon": float(hold.mean())}
+    return {
+        "recordings": len(seqs),
+        "windows": len(wins),
+        "horizon_frames": horizon,
+        "mse_first_20": float(err[:, :20].mean()),
+        "mse_horizon": float(err.mean()),
+        "speed_ratio": float(speeds[0] / speeds[1]),
+        "hold_mse_first_20": float(hold[:, :20].mean()),
+        "hold_mse_horizon": float(hold.mean()),
+    }
 
 
 def steering_effect(plain, forced, force, fps: float = FPS) -> dict:
@@ -71,7 +88,9 @@ def steering_effect(plain, forced, force, fps: float = FPS) -> dict:
     a = forced.alpha[force.module]  # (T, K)
     f0, f1 = frame_span(force.start_s, force.end_s, fps)
     share = float(a[f0:f1, force.state].mean()) if f1 > f0 else float("nan")
-    return {"share": share,
-            "changed_from_s": float(changed[0] / fps) if changed.size else None,
-            "mean_cm": float(d[changed].mean()) if changed.size else 0.0,
-            "max_cm": float(d.max())}
+    return {
+        "share": share,
+        "changed_from_s": float(changed[0] / fps) if changed.size else None,
+        "mean_cm": float(d[changed].mean()) if changed.size else 0.0,
+        "max_cm": float(d.max()),
+    }

@@ -55,6 +55,7 @@ Decisions (the field leaves them open):
 - Timings are not in report.json (two runs with one seed give identical report.json files);
   they go to timings.json and report.md.
 """
+
 from __future__ import annotations
 
 import json
@@ -98,6 +99,7 @@ EQUAL_RTOL = 1e-9  # N and M values this close are "equal" (M's motion-only metr
 # ---------------------------------------------------------------------------------------------
 # Data for the evaluation
 # ---------------------------------------------------------------------------------------------
+
 
 def derangement(n: int, seed: int) -> np.ndarray:
     """A permutation (n,) of range(n) without fixed points, drawn with ``np.random.default_rng(seed)``
@@ -145,8 +147,10 @@ def _read_manifest(corpus_dir: Path) -> list[dict] | None:
 # Cached trained helpers: FGD encoders, gesture classifier
 # ---------------------------------------------------------------------------------------------
 
-def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int,
-                cache_dir: Path) -> tuple[fgd.FGDEncoder, Path, bool]:
+
+def fgd_encoder(
+    train_clips: Sequence[np.ndarray], window: int, epochs: int, cache_dir: Path
+) -> tuple[fgd.FGDEncoder, Path, bool]:
     """The FGD encoder for ``window``, trained on train_clips (list of (T, K, 3)) or loaded from
     ``cache_dir/fgd_w{window}-<key>.pt``. Returns (encoder, path, loaded_from_cache)."""
     key = content_hash(train_clips, fgd.FGD_FORMAT, window, epochs, AUX_SEED)
@@ -162,6 +166,7 @@ def fgd_encoder(train_clips: Sequence[np.ndarray], window: int, epochs: int,
 # ---------------------------------------------------------------------------------------------
 # Metrics of one draw
 # ---------------------------------------------------------------------------------------------
+
 
 def _pooled(values: list[float], weights: list[int]) -> float:
     w = np.asarray(weights, dtype=np.float64)
@@ -197,8 +202,9 @@ def _cut(clip: np.ndarray, a: int, b: int) -> np.ndarray | None:
     return clip[a:b]
 
 
-def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech],
-              clf: GestureClassifier) -> tuple[float | None, float | None, int]:
+def _semantic(
+    draw: list[np.ndarray], speech_of: list[int], speech: list[Speech], clf: GestureClassifier
+) -> tuple[float | None, float | None, int]:
     """Top-1 / top-K accuracy of the classifier on the speech's labelled segments cut from the
     clips (see :func:`_cut` for the segments dropped); (top1, topk, n_segments)."""
     cuts, labels = [], []
@@ -217,8 +223,9 @@ def _semantic(draw: list[np.ndarray], speech_of: list[int], speech: list[Speech]
     return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean()), len(cuts)
 
 
-def _label_variety(draws: list[list[np.ndarray]], speech_of: list[int], speech: list[Speech],
-                   clf: GestureClassifier) -> float | None:
+def _label_variety(
+    draws: list[list[np.ndarray]], speech_of: list[int], speech: list[Speech], clf: GestureClassifier
+) -> float | None:
     """How often two samples for the same speech make different gestures: over every labelled
     segment, the fraction of sample pairs whose classified top-1 labels differ (0: every sample
     shows the same gesture; jitter alone does not change a label)."""
@@ -303,6 +310,7 @@ def _condition_result(cond: Condition, ref: _Reference) -> dict:
 # The evaluation
 # ---------------------------------------------------------------------------------------------
 
+
 def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
     names = fs.skeleton.names
     out = {}
@@ -316,33 +324,63 @@ def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
     return out
 
 
-def _model_condition(name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool,
-                     temperature: float | None = None) -> Condition:
+def _model_condition(
+    name: str, ckpt: Path, recs, fs, samples: int, seed: int, progress: bool, temperature: float | None = None
+) -> Condition:
     from tqdm.auto import tqdm
 
     pipe = Pipeline(ckpt)
     sk = pipe.model.skeleton
     if list(sk.names) != list(fs.skeleton.names):
-        raise ValueError(f"{ckpt}: the model's skeleton ({sk.n_joints} joints) is not the corpus skeleton "
-                         f"({fs.skeleton.n_joints} joints); evaluate a model on the corpus it was trained for")
+        raise ValueError(
+            f"{ckpt}: the model's skeleton ({sk.n_joints} joints) is not the corpus skeleton "
+            f"({fs.skeleton.n_joints} joints); evaluate a model on the corpus it was trained for"
+        )
     draws: list[list[np.ndarray]] = [[] for _ in range(samples)]
     for i, rec in enumerate(tqdm(recs, desc=f"generate {name}", unit="rec", disable=not progress)):
-        req = GenerationRequest(audio=rec.audio, transcript=rec.transcript, checkpoint=ckpt, samples=samples,
-                                seed=_recording_seed(seed, i), temperature=temperature)
+        req = GenerationRequest(
+            audio=rec.audio,
+            transcript=rec.transcript,
+            checkpoint=ckpt,
+            samples=samples,
+            seed=_recording_seed(seed, i),
+            temperature=temperature,
+        )
         result = pipe.generate(req)
         for k, smp in enumerate(result.samples):
             draws[k].append(metrics.upper_body_positions(smp.positions, sk.names))
-    info = {"epochs_trained": pipe.model.info.get("epochs_trained"), "corpus": pipe.model.info.get("corpus"),
-            "activation": pipe.model.config.model.activation, "use_states": pipe.model.config.model.use_states}
+    info = {
+        "epochs_trained": pipe.model.info.get("epochs_trained"),
+        "corpus": pipe.model.info.get("corpus"),
+        "activation": pipe.model.config.model.activation,
+        "use_states": pipe.model.config.model.use_states,
+    }
     at = "" if temperature is None else f", temperature {temperature:g}"
-    return Condition(name, "model", f"checkpoint {Path(ckpt).name}, {samples} sample(s) per recording{at}", draws,
-                     list(range(len(recs))), str(ckpt), info)
+    return Condition(
+        name,
+        "model",
+        f"checkpoint {Path(ckpt).name}, {samples} sample(s) per recording{at}",
+        draws,
+        list(range(len(recs))),
+        str(ckpt),
+        info,
+    )
 
 
-def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoint: str | os.PathLike | None = None,
-             split: str = "test", samples: int = 3, seed: int = 0, ablations: dict[str, str | os.PathLike] | None = None,
-             fgd_epochs: int = FGD_EPOCHS, progress: bool = True, quick: bool = False,
-             cache_dir: str | os.PathLike | None = None, temperatures: Sequence[float] = ()) -> dict:
+def evaluate(
+    corpus_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    checkpoint: str | os.PathLike | None = None,
+    split: str = "test",
+    samples: int = 3,
+    seed: int = 0,
+    ablations: dict[str, str | os.PathLike] | None = None,
+    fgd_epochs: int = FGD_EPOCHS,
+    progress: bool = True,
+    quick: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    temperatures: Sequence[float] = (),
+) -> dict:
     """Evaluate ``checkpoint`` (default :data:`cgvu.paths.DEFAULT_CHECKPOINT`) and ``ablations``
     (name -> checkpoint) on ``split`` of a GENEA-layout corpus; see the module docstring.
 
@@ -384,8 +422,8 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     train_recs = corpus.split("train")
     fs = preprocess(corpus_dir, cache_dir=cache, progress=progress)
     names = list(fs.skeleton.names)
-    ub_names = [names[j] for j in metrics.upper_body_indices(names)]
-    speed_joints = metrics.upper_body_indices(ub_names, include_hips=False)  # indices into the upper body
+    ub_names = [names[j] for j in joints.upper_body_indices(names)]
+    speed_joints = joints.upper_body_indices(ub_names, include_hips=False)  # indices into the upper body
     wrists = joints.wrist_indices(ub_names)
     nat = _natural_clips(fs, [r.stem for r in recs])
     train_nat = _natural_clips(fs, [r.stem for r in train_recs])
@@ -393,8 +431,14 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     speech = []
     for r in recs:
         y = audio.load(r.audio, audio.SAMPLE_RATE)
-        speech.append(Speech(r.stem, metrics.audio_onsets(y, audio.SAMPLE_RATE),
-                             timeline.n_frames(len(y), audio.SAMPLE_RATE), _segments_of(manifest, r.stem) if manifest else []))
+        speech.append(
+            Speech(
+                r.stem,
+                metrics.audio_onsets(y, audio.SAMPLE_RATE),
+                timeline.n_frames(len(y), audio.SAMPLE_RATE),
+                _segments_of(manifest, r.stem) if manifest else [],
+            )
+        )
     timings["data"] = time.perf_counter() - t
 
     # -- conditions ----------------------------------------------------------------------------
@@ -403,15 +447,23 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
     conditions = [Condition("N", "natural", "natural motion, its own speech", [nat_clips], list(range(n_rec)))]
     if n_rec >= 2:
         perm = derangement(n_rec, seed)
-        conditions.append(Condition("M", "mismatched", "natural motion, another recording's speech "
-                                    f"(derangement, seed {seed})", [nat_clips], [int(p) for p in perm]))
+        conditions.append(
+            Condition(
+                "M",
+                "mismatched",
+                f"natural motion, another recording's speech (derangement, seed {seed})",
+                [nat_clips],
+                [int(p) for p in perm],
+            )
+        )
     else:
         notes.append(f"M (mismatched) needs at least 2 recordings; split {split!r} has {n_rec}: M omitted.")
     root, rot = fs.codec.decode(fs.norm.pose_mean[None].astype(np.float64))  # (1, 3), (1, J, 3, 3)
     mean_pose = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), names)  # (1, K, 3)
     static = [np.repeat(mean_pose, len(c), axis=0) for c in nat_clips]
-    conditions.append(Condition("static", "static", "training mean pose held for every frame",
-                                [static] * samples, list(range(n_rec))))
+    conditions.append(
+        Condition("static", "static", "training mean pose held for every frame", [static] * samples, list(range(n_rec)))
+    )
     t = time.perf_counter()
     for name, ck in [("model", checkpoint)] + list(ablations.items()):
         t0 = time.perf_counter()
@@ -419,8 +471,9 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         timings[f"generate_{name}"] = time.perf_counter() - t0
     for temp in temperatures:  # the temperature sweep of the main model: does it control variety?
         t0 = time.perf_counter()
-        conditions.append(_model_condition(f"model T={temp:g}", Path(checkpoint), recs, fs, samples, seed, progress,
-                                           temperature=float(temp)))
+        conditions.append(
+            _model_condition(f"model T={temp:g}", Path(checkpoint), recs, fs, samples, seed, progress, temperature=float(temp))
+        )
         timings[f"generate_model_T{temp:g}"] = time.perf_counter() - t0
     timings["generation"] = time.perf_counter() - t
 
@@ -435,9 +488,12 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
         enc, path, cached = fgd_encoder(train_list, w, epochs, cache)
         encoders[w] = enc
         from_cache[path.name] = cached
-        fgd_info[str(w)] = {"encoder": path.name, "epochs": epochs,
-                            "train_windows": int(sum(len(fgd.clip_windows(c, w)) for c in train_list)),
-                            "test_windows": int(sum(len(fgd.clip_windows(c, w)) for c in nat_clips))}
+        fgd_info[str(w)] = {
+            "encoder": path.name,
+            "epochs": epochs,
+            "train_windows": int(sum(len(fgd.clip_windows(c, w)) for c in train_list)),
+            "test_windows": int(sum(len(fgd.clip_windows(c, w)) for c in nat_clips)),
+        }
     timings["fgd_encoders"] = time.perf_counter() - t
     t = time.perf_counter()
     clf, semantic_info = None, {}
@@ -453,16 +509,22 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
                     labels.append(label)
         test_labels = [lab for s in speech for _, _, lab in s.segments]
         if len(set(labels)) < 2 or not test_labels:
-            notes.append(f"semantic appropriateness skipped: {len(set(labels))} training label(s), "
-                         f"{len(test_labels)} {split} segment(s).")
+            notes.append(
+                f"semantic appropriateness skipped: {len(set(labels))} training label(s), {len(test_labels)} {split} segment(s)."
+            )
         else:
             clf, path, cached = gesture_classifier(cuts, labels, cache)
             unseen = sum(lab not in set(clf.labels) for lab in test_labels)
             from_cache[path.name] = cached
-            semantic_info = {"classifier": path.name, "classes": len(clf.labels),
-                             "train_segments": len(cuts), "test_segments": len(test_labels),
-                             "test_segments_unseen_label": unseen, "chance_top1": 1.0 / len(clf.labels),
-                             "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels)}
+            semantic_info = {
+                "classifier": path.name,
+                "classes": len(clf.labels),
+                "train_segments": len(cuts),
+                "test_segments": len(test_labels),
+                "test_segments_unseen_label": unseen,
+                "chance_top1": 1.0 / len(clf.labels),
+                "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels),
+            }
     timings["classifier"] = time.perf_counter() - t
 
     # -- metrics -------------------------------------------------------------------------------
@@ -487,28 +549,55 @@ def evaluate(corpus_dir: str | os.PathLike, out_dir: str | os.PathLike, checkpoi
             elif np.isclose(a, b, rtol=EQUAL_RTOL, atol=1e-12):
                 n_equals_m.append(key)
 
-    counts = {"recordings": n_rec, "frames": int(sum(len(c) for c in nat_clips)),
-              "duration_s": round(sum(len(c) for c in nat_clips) / FPS, 3),
-              "onsets": results["N"]["onsets"], "segments": results["N"]["segments"],
-              "train_recordings": len(train_recs), "upper_body_joints": len(ub_names),
-              "fgd_windows": {w: info["test_windows"] for w, info in fgd_info.items()},
-              "fgd_train_windows": {w: info["train_windows"] for w, info in fgd_info.items()}}
+    counts = {
+        "recordings": n_rec,
+        "frames": int(sum(len(c) for c in nat_clips)),
+        "duration_s": round(sum(len(c) for c in nat_clips) / FPS, 3),
+        "onsets": results["N"]["onsets"],
+        "segments": results["N"]["segments"],
+        "train_recordings": len(train_recs),
+        "upper_body_joints": len(ub_names),
+        "fgd_windows": {w: info["test_windows"] for w, info in fgd_info.items()},
+        "fgd_train_windows": {w: info["train_windows"] for w, info in fgd_info.items()},
+    }
     report = {
-        "version": REPORT_VERSION, "corpus": corpus_dir.name, "split": split, "seed": int(seed),
-        "samples": int(samples), "quick": bool(quick), "fps": FPS, "recordings": [r.stem for r in recs],
+        "version": REPORT_VERSION,
+        "corpus": corpus_dir.name,
+        "split": split,
+        "seed": int(seed),
+        "samples": int(samples),
+        "quick": bool(quick),
+        "fps": FPS,
+        "recordings": [r.stem for r in recs],
         "counts": counts,
         "metrics": [{"key": m.key, "header": m.header, "better": m.better} for m in METRICS],
-        "conditions": [{"name": c.name, "kind": c.kind, "description": c.description, "draws": len(c.draws),
-                        "checkpoint": c.checkpoint, "info": c.info,
-                        "speech_of": [recs[i].stem for i in c.speech], **results[c.name]} for c in conditions],
-        "n_equals_m": n_equals_m, "undefined_for_n_or_m": undefined,
-        "fgd": fgd_info, "semantic": semantic_info or None, "upper_body": ub_names, "notes": notes,
+        "conditions": [
+            {
+                "name": c.name,
+                "kind": c.kind,
+                "description": c.description,
+                "draws": len(c.draws),
+                "checkpoint": c.checkpoint,
+                "info": c.info,
+                "speech_of": [recs[i].stem for i in c.speech],
+                **results[c.name],
+            }
+            for c in conditions
+        ],
+        "n_equals_m": n_equals_m,
+        "undefined_for_n_or_m": undefined,
+        "fgd": fgd_info,
+        "semantic": semantic_info or None,
+        "upper_body": ub_names,
+        "notes": notes,
     }
     timings["total"] = time.perf_counter() - t_start
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
-    atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": {k: round(v, 3) for k, v in timings.items()},
-                                                            "from_cache": from_cache}, indent=1))
+    atomic_write_text(
+        out_dir / "timings.json",
+        json.dumps({"timings_s": {k: round(v, 3) for k, v in timings.items()}, "from_cache": from_cache}, indent=1),
+    )
     plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
     plot_metrics(report, out_dir / "metrics.png")
     atomic_write_text(out_dir / "report.md", render_markdown(report, timings, from_cache))

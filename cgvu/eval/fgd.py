@@ -4,6 +4,7 @@ the Frechet distance between the two sets of latent vectors is the score (lower:
 Decisions and the network are documented beside the code below; ``cgvu.eval.evaluate`` trains one
 encoder per window length on the training split (cached by content) and scores the test split.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,26 +60,42 @@ class FGDEncoder(nn.Module):
     on its batch.
     """
 
-    def __init__(self, n_features: int, window: int, latent_dim: int = FGD_LATENT_DIM, hidden: int = 64,
-                 generator: torch.Generator | None = None):
+    def __init__(
+        self,
+        n_features: int,
+        window: int,
+        latent_dim: int = FGD_LATENT_DIM,
+        hidden: int = 64,
+        generator: torch.Generator | None = None,
+    ):
         super().__init__()
         if window < 8:
             raise ValueError(f"window must be >= 8 frames, got {window}")
         if n_features < 1 or latent_dim < 1 or hidden < 1:
             raise ValueError("n_features, latent_dim and hidden must be positive")
-        self.config = {"format": FGD_FORMAT, "n_features": int(n_features), "window": int(window),
-                       "latent_dim": int(latent_dim), "hidden": int(hidden)}
+        self.config = {
+            "format": FGD_FORMAT,
+            "n_features": int(n_features),
+            "window": int(window),
+            "latent_dim": int(latent_dim),
+            "hidden": int(hidden),
+        }
         self.reduced = window // 4  # length after two stride-2 convs (k=4, p=1 halves, floor)
         with torch.random.fork_rng(devices=[]):  # default inits draw from the global RNG: undo that
             self.enc = nn.Sequential(
-                nn.Conv1d(n_features, hidden, 3, padding=1), nn.LeakyReLU(0.2),
-                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(0.2),
-                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(0.2),
+                nn.Conv1d(n_features, hidden, 3, padding=1),
+                nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1),
+                nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, hidden, 4, stride=2, padding=1),
+                nn.LeakyReLU(0.2),
             )
             self.to_latent = nn.Linear(hidden * self.reduced, latent_dim)
             self.from_latent = nn.Linear(latent_dim, hidden * self.reduced)
             self.dec = nn.Sequential(
-                nn.LeakyReLU(0.2), nn.Conv1d(hidden, hidden, 3, padding=1), nn.LeakyReLU(0.2),
+                nn.LeakyReLU(0.2),
+                nn.Conv1d(hidden, hidden, 3, padding=1),
+                nn.LeakyReLU(0.2),
                 nn.Conv1d(hidden, n_features, 3, padding=1),
             )
         self.register_buffer("mean", torch.zeros(n_features))
@@ -126,8 +143,7 @@ class FGDEncoder(nn.Module):
         was_training = self.training
         self.eval()
         with one_torch_thread():
-            out = [self.encode_normalised(self.normalise(x[i:i + batch_size]))
-                   for i in range(0, len(x), batch_size)]
+            out = [self.encode_normalised(self.normalise(x[i : i + batch_size])) for i in range(0, len(x), batch_size)]
         self.train(was_training)
         return torch.cat(out).double().numpy() if out else np.zeros((0, self.config["latent_dim"]))
 
@@ -160,17 +176,25 @@ def _windows_of(clips: Sequence[np.ndarray], window: int, n_features: int | None
     wins = [clip_windows(c, window) for c in clips]
     dims = {w.shape[1] for w in wins}
     if len(dims) != 1 or (n_features is not None and dims != {n_features}):
-        raise ValueError(f"clips have 3*J = {sorted(dims)} features; expected one value"
-                         + (f" equal to {n_features}" if n_features is not None else ""))
+        raise ValueError(
+            f"clips have 3*J = {sorted(dims)} features; expected one value"
+            + (f" equal to {n_features}" if n_features is not None else "")
+        )
     out = np.concatenate(wins)
     if len(out) == 0:
-        raise ValueError(f"no clip has the {window} frames a window needs "
-                         f"(longest: {max(len(c) for c in clips)} frames)")
+        raise ValueError(f"no clip has the {window} frames a window needs (longest: {max(len(c) for c in clips)} frames)")
     return out
 
 
-def train_fgd_autoencoder(clips: Sequence[np.ndarray], window: int, epochs: int = 60, seed: int = 0,
-                          batch_size: int = 64, lr: float = 1e-3, hidden: int = 64) -> FGDEncoder:
+def train_fgd_autoencoder(
+    clips: Sequence[np.ndarray],
+    window: int,
+    epochs: int = 60,
+    seed: int = 0,
+    batch_size: int = 64,
+    lr: float = 1e-3,
+    hidden: int = 64,
+) -> FGDEncoder:
     """Train the FGD autoencoder on natural clips, list of (T_i, J', 3) hip-centric upper-body
     positions in cm (:func:`upper_body_positions`), windows of ``window`` frames (the field uses
     30 and 60) with stride window // 2.
@@ -193,12 +217,13 @@ def train_fgd_autoencoder(clips: Sequence[np.ndarray], window: int, epochs: int 
     return model.eval()
 
 
-def _fit(model: FGDEncoder, opt: torch.optim.Optimizer, x_all: torch.Tensor, epochs: int,
-         batch_size: int, gen: torch.Generator) -> None:
+def _fit(
+    model: FGDEncoder, opt: torch.optim.Optimizer, x_all: torch.Tensor, epochs: int, batch_size: int, gen: torch.Generator
+) -> None:
     for _ in range(epochs):
         perm = torch.randperm(len(x_all), generator=gen)
         for i in range(0, len(perm), batch_size):
-            x = x_all[perm[i:i + batch_size]]
+            x = x_all[perm[i : i + batch_size]]
             recon, _ = model(x)
             loss = nn.functional.mse_loss(recon, x)
             opt.zero_grad(set_to_none=True)

@@ -19,6 +19,7 @@ Metrics:
 No per-frame Python loops: everything is vectorised over frames (loops run over joints, clips or
 training batches only).
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -33,6 +34,7 @@ from cgvu.timeline import FPS, last_frame_at
 # ---------------------------------------------------------------------------------------------
 # Input checks and basic kinematics
 # ---------------------------------------------------------------------------------------------
+
 
 def _check_positions(pos, min_frames: int = 1, name: str = "pos") -> np.ndarray:
     pos = np.asarray(pos, dtype=np.float64)
@@ -62,7 +64,7 @@ def hip_centric(pos: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
     if "Hips" not in names:
         raise ValueError("no joint named 'Hips'")
     h = names.index("Hips")
-    return pos - pos[:, h:h + 1]
+    return pos - pos[:, h : h + 1]
 
 
 def upper_body_positions(pos: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
@@ -78,7 +80,7 @@ def average_jerk(pos: np.ndarray, fps: float = FPS) -> float:
     the T-3 frames and the J joints, times fps^3. Needs T >= 4."""
     pos = _check_positions(pos, 4)
     fps = _check_fps(fps)
-    return float(np.linalg.norm(np.diff(pos, n=3, axis=0), axis=-1).mean() * fps ** 3)
+    return float(np.linalg.norm(np.diff(pos, n=3, axis=0), axis=-1).mean() * fps**3)
 
 
 def average_acceleration(pos: np.ndarray, fps: float = FPS) -> float:
@@ -86,7 +88,7 @@ def average_acceleration(pos: np.ndarray, fps: float = FPS) -> float:
     T-2 frames and J joints, times fps^2. Needs T >= 3."""
     pos = _check_positions(pos, 3)
     fps = _check_fps(fps)
-    return float(np.linalg.norm(np.diff(pos, n=2, axis=0), axis=-1).mean() * fps ** 2)
+    return float(np.linalg.norm(np.diff(pos, n=2, axis=0), axis=-1).mean() * fps**2)
 
 
 def joint_speeds(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
@@ -151,8 +153,9 @@ def hellinger(p: np.ndarray, q: np.ndarray) -> np.ndarray | float:
     return float(h) if h.ndim == 0 else h
 
 
-def hellinger_speed(gen_pos_list: Sequence[np.ndarray], nat_pos_list: Sequence[np.ndarray],
-                    joint_idx, fps: float = FPS, bins=None) -> np.ndarray:
+def hellinger_speed(
+    gen_pos_list: Sequence[np.ndarray], nat_pos_list: Sequence[np.ndarray], joint_idx, fps: float = FPS, bins=None
+) -> np.ndarray:
     """Per-joint Hellinger distances (K,) between the speed histograms of generated and natural
     motion, each pooled over the frames of all its clips (speeds never span two clips).
 
@@ -222,8 +225,8 @@ def motion_beats(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
     s = smoothed_speeds(pos, fps)  # (T, J)
     r, o = BEAT_RISE_FRAMES, BEAT_MIN_ORDER
     win = sliding_window_view(np.pad(s, ((r, r), (0, 0)), mode="edge"), 2 * r + 1, axis=0)  # (T, J, 2r+1)
-    centre, left, right = win[..., r], win[..., :r], win[..., r + 1:]
-    is_min = centre < np.minimum(left[..., r - o:].min(-1), right[..., :o].min(-1))
+    centre, left, right = win[..., r], win[..., :r], win[..., r + 1 :]
+    is_min = centre < np.minimum(left[..., r - o :].min(-1), right[..., :o].min(-1))
     thresh = np.maximum(BEAT_MIN_RISE_CM_S, BEAT_REL_RISE * np.percentile(s, 95, axis=0))  # (J,)
     rise = np.minimum(left.max(-1), right.max(-1)) - centre
     beats = is_min & (rise >= thresh[None, :])
@@ -231,8 +234,7 @@ def motion_beats(pos: np.ndarray, fps: float = FPS) -> np.ndarray:
     return beats
 
 
-def beat_alignment(onset_times_s: np.ndarray, beats: np.ndarray, fps: float = FPS,
-                   sigma_s: float = BEAT_SIGMA_S) -> np.ndarray:
+def beat_alignment(onset_times_s: np.ndarray, beats: np.ndarray, fps: float = FPS, sigma_s: float = BEAT_SIGMA_S) -> np.ndarray:
     """Per-joint scores (J,): mean over audio onsets of exp(-d^2 / (2 sigma^2)), d (s) the distance
     from the onset to the joint's nearest motion beat (beats: (T, J) bool mask at times i / fps).
 
@@ -257,11 +259,12 @@ def beat_alignment(onset_times_s: np.ndarray, beats: np.ndarray, fps: float = FP
     d_prev = np.where(p >= 0, a[:, None] - p / fps, np.inf)
     d_next = np.where(n < T, n / fps - a[:, None], np.inf)
     d = np.minimum(d_prev, d_next)
-    return np.exp(-d ** 2 / (2 * sigma_s ** 2)).mean(0)
+    return np.exp(-(d**2) / (2 * sigma_s**2)).mean(0)
 
 
-def beat_consistency(y: np.ndarray, sr: int, pos: np.ndarray, fps: float = FPS, joint_idx=None,
-                     sigma_s: float = BEAT_SIGMA_S) -> float:
+def beat_consistency(
+    y: np.ndarray, sr: int, pos: np.ndarray, fps: float = FPS, joint_idx=None, sigma_s: float = BEAT_SIGMA_S
+) -> float:
     """BEAT beat-consistency score in [0, 1] (higher = motion beats closer to speech onsets).
 
     y: mono audio (n,) at sr Hz, starting at motion frame 0; pos: (T, J, 3) positions in cm,
@@ -279,6 +282,7 @@ def beat_consistency(y: np.ndarray, sr: int, pos: np.ndarray, fps: float = FPS, 
 # ---------------------------------------------------------------------------------------------
 # Diversity
 # ---------------------------------------------------------------------------------------------
+
 
 def pairwise_diversity(samples: np.ndarray) -> float:
     """Mean over the S(S-1)/2 sample pairs of the mean per-frame, per-joint L2 distance (cm).

@@ -1,5 +1,6 @@
 """The evaluation report: report.md (tables of every condition and metric) and its pictures (speed
 histograms, metrics per condition)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -20,26 +21,32 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
     """report.md from a report.json dict (plus run times and which helpers came from the cache)."""
     c = report["counts"]
     eq = set(report["n_equals_m"])
-    lines = [f"# Objective evaluation: {report['corpus']}, split {report['split']}", "",
-             f"{c['recordings']} recordings, {c['frames']} frames ({c['duration_s']:.1f} s) at {report['fps']} fps; "
-             f"{c['onsets']} audio onsets; {c['segments']} labelled segments; "
-             + ", ".join(f"{n} FGD windows of {w} frames" for w, n in c["fgd_windows"].items())
-             + f"; {c['upper_body_joints']} upper-body joints (hip-centric). Model conditions: "
-             f"{report['samples']} sample(s) per recording, seed {report['seed']}"
-             + (" (quick mode)" if report["quick"] else "") + ".", ""]
+    lines = [
+        f"# Objective evaluation: {report['corpus']}, split {report['split']}",
+        "",
+        f"{c['recordings']} recordings, {c['frames']} frames ({c['duration_s']:.1f} s) at {report['fps']} fps; "
+        f"{c['onsets']} audio onsets; {c['segments']} labelled segments; "
+        + ", ".join(f"{n} FGD windows of {w} frames" for w, n in c["fgd_windows"].items())
+        + f"; {c['upper_body_joints']} upper-body joints (hip-centric). Model conditions: "
+        f"{report['samples']} sample(s) per recording, seed {report['seed']}"
+        + (" (quick mode)" if report["quick"] else "")
+        + ".",
+        "",
+    ]
     head = ["condition", "draws"] + [m["header"] + (" †" if m["key"] in eq else "") for m in report["metrics"]]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     fmts = {m.key: m.fmt for m in METRICS}
     for cond in report["conditions"]:
-        cells = [cond["name"], str(cond["draws"])] + [_fmt(cond["metrics"][m["key"]], fmts[m["key"]])
-                                                      for m in report["metrics"]]
+        cells = [cond["name"], str(cond["draws"])] + [_fmt(cond["metrics"][m["key"]], fmts[m["key"]]) for m in report["metrics"]]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Better: " + "; ".join(f"{m['header']}: {m['better']}" for m in report["metrics"]) + ".", ""]
     lines += ["## Conditions", ""]
     for cond in report["conditions"]:
         extra = f" ({cond['checkpoint']}; {cond['info']})" if cond["checkpoint"] else ""
-        lines.append(f"- **{cond['name']}**: {cond['description']}{extra}; {cond['onsets']} onsets and "
-                     f"{cond['segments']} segments inside its clips.")
+        lines.append(
+            f"- **{cond['name']}**: {cond['description']}{extra}; {cond['onsets']} onsets and "
+            f"{cond['segments']} segments inside its clips."
+        )
     lines += ["", "## What can judge appropriateness (N vs M)", ""]
     if "M" not in {cond["name"] for cond in report["conditions"]}:
         lines.append("No M condition (fewer than 2 recordings): appropriateness cannot be checked.")
@@ -48,40 +55,57 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
         if eq:
             motion_only = [header[k] for k in report["n_equals_m"] if k in MOTION_ONLY]
             other = [header[k] for k in report["n_equals_m"] if k not in MOTION_ONLY]
-            lines.append("† **Cannot judge appropriateness**: N and M are equal for "
-                         + ", ".join(header[k] for k in report["n_equals_m"])
-                         + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
-                         "about appropriateness.")
+            lines.append(
+                "† **Cannot judge appropriateness**: N and M are equal for "
+                + ", ".join(header[k] for k in report["n_equals_m"])
+                + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
+                "about appropriateness."
+            )
             if motion_only:
-                lines += ["", f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
-                             "speech it is paired with (M is N's motion paired with other speech): motion quality, "
-                             "not appropriateness."]
+                lines += [
+                    "",
+                    f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
+                    "speech it is paired with (M is N's motion paired with other speech): motion quality, "
+                    "not appropriateness.",
+                ]
             if other:
-                lines += ["", f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
-                             "(saturated, or too few recordings / segments to tell)."]
+                lines += [
+                    "",
+                    f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
+                    "(saturated, or too few recordings / segments to tell).",
+                ]
         diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
         if diff:
             lines.append("")
             lines.append("N and M differ for " + ", ".join(diff) + ": only these see the pairing with the speech.")
         if report["undefined_for_n_or_m"]:
             lines.append("")
-            lines.append("Not defined for N or M: " + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
-                         + " (one natural take per speech).")
+            lines.append(
+                "Not defined for N or M: "
+                + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
+                + " (one natural take per speech)."
+            )
     sem = report.get("semantic")
     if sem:
-        lines += ["", "## Semantic classifier", "",
-                  f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
-                  f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
-                  f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
-                  f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
-                  "the classifier's accuracy on real motion of that gesture."]
+        lines += [
+            "",
+            "## Semantic classifier",
+            "",
+            f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
+            f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
+            f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
+            f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
+            "the classifier's accuracy on real motion of that gesture.",
+        ]
     if report["fgd"]:
         lines += ["", "## FGD encoders", ""]
         for w, info in report["fgd"].items():
             how = {True: "from the cache", False: "trained now"}.get((from_cache or {}).get(info["encoder"]), "")
-            lines.append(f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
-                         f"{info['epochs']} epochs, {info['train_windows']} training windows, "
-                         f"{info['test_windows']} {report['split']} windows)")
+            lines.append(
+                f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
+                f"{info['epochs']} epochs, {info['train_windows']} training windows, "
+                f"{info['test_windows']} {report['split']} windows)"
+            )
     if report["notes"]:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
     lines += ["", "Plots: speed_histograms.png (speed distributions per condition), metrics.png."]
@@ -125,16 +149,25 @@ def plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_j
     edges = metrics.SPEED_BIN_EDGES_CM_S
     centres = (edges[:-1] + edges[1:]) / 2
     fig = Figure(figsize=(11, 4.2))
-    for ax, joint_set, title in ((fig.add_subplot(1, 2, 1), wrists, "wrists"),
-                              (fig.add_subplot(1, 2, 2), speed_joints, "upper body (no Hips)")):
+    for ax, joint_set, title in (
+        (fig.add_subplot(1, 2, 1), wrists, "wrists"),
+        (fig.add_subplot(1, 2, 2), speed_joints, "upper body (no Hips)"),
+    ):
         names = [c.name for c in conditions]
         for cond in conditions:
             if cond.name == "M":
                 continue  # M's motion is N's: the same histogram
             h = _pooled_histogram([c for d in cond.draws for c in d], joint_set)
             style = "-" if cond.kind != "static" else ":"
-            ax.step(centres, np.maximum(h, 1e-5), where="mid", linestyle=style, lw=2.2 if cond.name == "N" else 1.3,
-                    color=_color(names, cond.name), label=cond.name)
+            ax.step(
+                centres,
+                np.maximum(h, 1e-5),
+                where="mid",
+                linestyle=style,
+                lw=2.2 if cond.name == "N" else 1.3,
+                color=_color(names, cond.name),
+                label=cond.name,
+            )
         ax.set_yscale("log")
         ax.set_ylim(1e-5, 1.0)
         ax.set_xlabel("speed (cm/s); the last bin holds all faster frames")
@@ -149,16 +182,18 @@ def plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_j
 def plot_metrics(report: dict, path: Path) -> Path:
     from matplotlib.figure import Figure
 
-    keys = [k for k in ("jerk_ratio", "hellinger_wrists", "fgd_w60", "beat_consistency", "l1_diversity",
-                        "semantic_top1") if any(c["metrics"].get(k) is not None for c in report["conditions"])]
+    keys = [
+        k
+        for k in ("jerk_ratio", "hellinger_wrists", "fgd_w60", "beat_consistency", "l1_diversity", "semantic_top1")
+        if any(c["metrics"].get(k) is not None for c in report["conditions"])
+    ]
     header = {m["key"]: m["header"] for m in report["metrics"]}
     names = [c["name"] for c in report["conditions"]]
     fig = Figure(figsize=(3.2 * max(1, len(keys)), 3.6))
     for i, key in enumerate(keys):
         ax = fig.add_subplot(1, len(keys), i + 1)
         vals = [c["metrics"].get(key) for c in report["conditions"]]
-        ax.bar(range(len(names)), [np.nan if v is None else v for v in vals],
-               color=[_color(names, n) for n in names])
+        ax.bar(range(len(names)), [np.nan if v is None else v for v in vals], color=[_color(names, n) for n in names])
         ax.set_xticks(range(len(names)))
         ax.set_xticklabels(names, rotation=60, ha="right", fontsize=8)
         ax.set_title(header[key], fontsize=10)

@@ -1,5 +1,6 @@
 """What the evaluation measures and compares: the metrics (key, header, format, which way is better)
 and the conditions (natural N, mismatched M, static, models), each a set of motion clips paired with speech."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -36,10 +37,20 @@ METRICS: tuple[MetricSpec, ...] = (
 )
 METRIC_KEYS = tuple(m.key for m in METRICS)
 # metrics that look at the motion alone, never at the speech it is paired with: N == M by construction
-MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
-               "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "pairwise_diversity",
-               "label_variety", "l1_diversity")
-
+MOTION_ONLY = (
+    "jerk",
+    "jerk_ratio",
+    "acceleration",
+    "acceleration_ratio",
+    "hellinger_wrists",
+    "hellinger_upper_body",
+    "fgd_w30",
+    "fgd_w60",
+    "motion_beat_rate",
+    "pairwise_diversity",
+    "label_variety",
+    "l1_diversity",
+)
 
 
 @dataclass

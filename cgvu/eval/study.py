@@ -16,6 +16,7 @@ integer arrays ``(T,)``; any integer values are allowed (they are relabelled int
   SeG-built corpus, from its ``manifest.json`` (``cgvu.corpus.seg``).
 - :func:`speech_energy_db`: frame energy of speech from the 27-band log-mel.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -86,8 +87,9 @@ class MIResult:
         return self.mi_bits - self.null_mean_bits
 
 
-def mi_against_shifts(states: Sequence[np.ndarray], features: Sequence[np.ndarray], n_shifts: int = 200,
-                      min_shift_frames: int = 100, seed: int = 0) -> MIResult:
+def mi_against_shifts(
+    states: Sequence[np.ndarray], features: Sequence[np.ndarray], n_shifts: int = 200, min_shift_frames: int = 100, seed: int = 0
+) -> MIResult:
     """MI between states and a feature pooled over several sequences, against a shifted-time baseline.
 
     states, features: lists of discrete sequences, pair ``i`` of equal length ``T_i`` (one pair per
@@ -98,8 +100,7 @@ def mi_against_shifts(states: Sequence[np.ndarray], features: Sequence[np.ndarra
     than ``2 * min_shift_frames + 1`` frames.
     """
     if len(states) != len(features) or not states:
-        raise ValueError(f"need the same, non-zero number of state and feature sequences, "
-                         f"got {len(states)} and {len(features)}")
+        raise ValueError(f"need the same, non-zero number of state and feature sequences, got {len(states)} and {len(features)}")
     if n_shifts < 1 or min_shift_frames < 1:
         raise ValueError(f"n_shifts and min_shift_frames must be >= 1, got {n_shifts}, {min_shift_frames}")
     lengths = [len(s) for s in states]
@@ -107,23 +108,29 @@ def mi_against_shifts(states: Sequence[np.ndarray], features: Sequence[np.ndarra
         if len(s) != len(f):
             raise ValueError(f"pair {i}: states have {len(s)} frames, the feature {len(f)}")
         if len(s) < 2 * min_shift_frames + 1:
-            raise ValueError(f"pair {i}: {len(s)} frames is too short for shifts of at least "
-                             f"{min_shift_frames} frames; lower min_shift_frames")
+            raise ValueError(
+                f"pair {i}: {len(s)} frames is too short for shifts of at least {min_shift_frames} frames; lower min_shift_frames"
+            )
     a_all = _as_codes(np.concatenate([np.asarray(s) for s in states]), "states")
     b_all = _as_codes(np.concatenate([np.asarray(f) for f in features]), "features")
     na, nb = a_all.max() + 1, b_all.max() + 1
     bounds = np.cumsum([0] + lengths)
-    a_parts = [a_all[bounds[i]:bounds[i + 1]] for i in range(len(lengths))]
+    a_parts = [a_all[bounds[i] : bounds[i + 1]] for i in range(len(lengths))]
     observed = _mi_codes(a_all, b_all, na, nb)
     rng = np.random.default_rng(seed)
     null = np.empty(n_shifts)
     for k in range(n_shifts):  # loops over shifts and sequences; each MI is vectorised over frames
-        shifted = np.concatenate([np.roll(p, rng.integers(min_shift_frames, len(p) - min_shift_frames + 1))
-                                  for p in a_parts])
+        shifted = np.concatenate([np.roll(p, rng.integers(min_shift_frames, len(p) - min_shift_frames + 1)) for p in a_parts])
         null[k] = _mi_codes(shifted, b_all, na, nb)
-    return MIResult(observed, float(null.mean()), float(np.quantile(null, 0.95)),
-                    float((1 + (null >= observed - 1e-12).sum()) / (1 + n_shifts)), int(len(a_all)),
-                    int(n_shifts), entropy_bits(b_all))
+    return MIResult(
+        observed,
+        float(null.mean()),
+        float(np.quantile(null, 0.95)),
+        float((1 + (null >= observed - 1e-12).sum()) / (1 + n_shifts)),
+        int(len(a_all)),
+        int(n_shifts),
+        entropy_bits(b_all),
+    )
 
 
 def quantile_bins(values, n_bins: int, reference=None) -> np.ndarray:
@@ -139,8 +146,7 @@ def quantile_bins(values, n_bins: int, reference=None) -> np.ndarray:
     return np.searchsorted(edges, v, side="right").astype(np.int64)
 
 
-def wrist_speed_height(positions: np.ndarray, joint_names: Sequence[str], fps: float = FPS
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def wrist_speed_height(positions: np.ndarray, joint_names: Sequence[str], fps: float = FPS) -> tuple[np.ndarray, np.ndarray]:
     """Hand speed (T,) in cm/s and hand height (T,) in cm of a motion ``(T, J, 3)``.
 
     Both are hip-centric (``cgvu.eval.metrics.hip_centric``), so walking or swaying of the whole body does
@@ -186,8 +192,7 @@ class FrameAnnotations:
     labels: list[str]
 
 
-def frame_annotations(manifest: Sequence[dict], recording: str, n_frames: int, fps: float = FPS
-                      ) -> FrameAnnotations:
+def frame_annotations(manifest: Sequence[dict], recording: str, n_frames: int, fps: float = FPS) -> FrameAnnotations:
     """Speech on/off, gesture phase and gesture label per frame of ``recording`` (see the class).
 
     manifest: the entries of the corpus's ``manifest.json`` (``cgvu.corpus.seg.build_seg_corpus``);

@@ -9,6 +9,7 @@ SeG and GENEA 2020 data (see ``cgvu.outputs.render.facing_direction``), so the f
 (the character's left is to the right of the plot, as when facing them) against Y, and the top
 view X against Z with +Z (the front) at the bottom of the panel.
 """
+
 from __future__ import annotations
 
 import csv
@@ -38,8 +39,7 @@ def _save(fig: Figure, path) -> Path:
     return path
 
 
-def wrist_trajectories(positions: np.ndarray, joint_names: Sequence[str], path,
-                       title: str | None = None) -> Path:
+def wrist_trajectories(positions: np.ndarray, joint_names: Sequence[str], path, title: str | None = None) -> Path:
     """Both wrists' paths for every sample: front view (X, Y) and top view (X, Z).
 
     positions: (S, T, J, 3) joint positions (cm), S samples of the same speech; joint_names: (J,).
@@ -93,8 +93,7 @@ def _line(color, style: str, label: str):
     return Line2D([], [], color=color, linestyle=style, lw=1.5, label=label)
 
 
-def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
-                   title: str | None = None) -> Path:
+def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path, title: str | None = None) -> Path:
     """α, the state-selection probabilities of each SRRFC module, over time.
 
     alpha: (M, T, K): M modules, T frames at ``fps``, K states; frame i is time i / fps.
@@ -121,8 +120,7 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
     row_in = float(np.clip(width_in / 12, 1.15, 2.0)) * (1.0 if K <= 16 else 1.4)
     words_in = 0.1 + 0.045 * max((len(w.word) for w in shown), default=0)  # room for upright labels
     fig = Figure(figsize=(width_in, 0.9 + M * row_in + min(words_in, 1.3)))
-    axes = fig.subplots(M + 1, 1, sharex=True,
-                        gridspec_kw={"height_ratios": [row_in] * M + [min(words_in, 1.3)]})
+    axes = fig.subplots(M + 1, 1, sharex=True, gridspec_kw={"height_ratios": [row_in] * M + [min(words_in, 1.3)]})
     heat_axes, word_ax = axes[:M], axes[M]
     vmax = 1.0 if a.max() <= 1.0 + 1e-6 and a.min() >= -1e-6 else None  # probabilities: 0..1
     # Word-start lines: faint, and fainter still when speech is dense (they would stripe the map).
@@ -130,15 +128,21 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path,
     line_alpha = 0.35 if len(shown) < 2 or np.median(np.diff([w.start_s for w in shown])) * pt_per_s > 12 else 0.18
     image = None
     for m, ax in enumerate(heat_axes):
-        image = ax.imshow(a[m].T, aspect="auto", origin="lower", interpolation="nearest",
-                          extent=(t0, t1, 0.5, K + 0.5), cmap="viridis",  # states counted from 1, as in --force-state
-                          vmin=0.0 if vmax else None, vmax=vmax)
+        image = ax.imshow(
+            a[m].T,
+            aspect="auto",
+            origin="lower",
+            interpolation="nearest",
+            extent=(t0, t1, 0.5, K + 0.5),
+            cmap="viridis",  # states counted from 1, as in --force-state
+            vmin=0.0 if vmax else None,
+            vmax=vmax,
+        )
         ax.set_ylabel(f"module {m + 1}\nstate")
         ax.yaxis.set_major_locator(_int_locator(K))
         for w in shown:
             ax.axvline(w.start_s, color="white", lw=0.6, alpha=line_alpha)
-    fig.colorbar(image, ax=list(heat_axes), label="\u03b1 (state-selection probability)",
-                 fraction=0.025, pad=0.01)
+    fig.colorbar(image, ax=list(heat_axes), label="\u03b1 (state-selection probability)", fraction=0.025, pad=0.01)
     _word_row(word_ax, shown, t0, t1, width_in)
     word_ax.set_xlabel("time (s)")
     word_ax.set_xlim(t0, t1)
@@ -179,12 +183,27 @@ def _word_row(ax, words: Sequence[Word], t0: float, t1: float, width_in: float) 
         ax.axvline(w.start_s, ymin=0.0, ymax=1.0, color="0.6", lw=0.5, alpha=0.5)
     for i in keep:
         w = words[i]
-        ax.text(centres[i], 0.95 if not flat_fits else 0.5, w.word, fontsize=fontsize,
-                ha="center", va="top" if not flat_fits else "center",
-                rotation=0 if flat_fits else 90, clip_on=True)
+        ax.text(
+            centres[i],
+            0.95 if not flat_fits else 0.5,
+            w.word,
+            fontsize=fontsize,
+            ha="center",
+            va="top" if not flat_fits else "center",
+            rotation=0 if flat_fits else 90,
+            clip_on=True,
+        )
     if len(keep) < len(words):
-        ax.text(1.0, -0.02, f"{len(keep)} of {len(words)} words labelled", transform=ax.transAxes,
-                ha="right", va="top", fontsize=7, color="0.4")
+        ax.text(
+            1.0,
+            -0.02,
+            f"{len(keep)} of {len(words)} words labelled",
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            fontsize=7,
+            color="0.4",
+        )
 
 
 def _read_rows(rows) -> list[dict]:
@@ -207,8 +226,12 @@ def training_curves(rows, path, title: str | None = None) -> Path:
     def col(name):
         return np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan for r in table])
 
-    panels = [("MSE (normalised pose units)", ["train_mse", "val_mse"], True), ("entropy of mean selection", ["entropy"], False),
-              ("GAN", ["d_loss", "g_adv"], False), ("schedules", ["temperature", "sched_sampling"], False)]
+    panels = [
+        ("MSE (normalised pose units)", ["train_mse", "val_mse"], True),
+        ("entropy of mean selection", ["entropy"], False),
+        ("GAN", ["d_loss", "g_adv"], False),
+        ("schedules", ["temperature", "sched_sampling"], False),
+    ]
     fig = Figure(figsize=(13, 3.6))
     axes = fig.subplots(1, len(panels))
     for ax, (label, names, log) in zip(axes, panels):

@@ -19,6 +19,7 @@ length), so clip length is bounded only by disk, and the MP4 appears atomically.
 One VTK pipeline per sample (points -> tube filter / sphere glyphs) is built once; per frame only
 the point coordinates are overwritten in place, then the window is rendered and read back.
 """
+
 from __future__ import annotations
 
 import copy
@@ -37,14 +38,14 @@ from cgvu.io import atomic_path
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 MAX_SAMPLES = 8
-_ELEVATION_DEG = 12.0    # camera slightly above the body centre, so the floor reads as a floor
-_VIEW_ANGLE_DEG = 30.0   # VTK's default vertical field of view
-_MARGIN = 1.08           # framing slack around the all-frame bounding box
-_BONE_R = 0.0085         # bone tube radius / body height (1.4 cm for a 1.65 m body)
-_HAND_R = 0.0030         # finger tube radius / body height
-_SPHERE_SCALE = 1.6      # joint sphere radius / tube radius at that joint
-_HEAD_SCALE = 3.0        # the head joint's sphere, relative to a body joint sphere
-_SIDE_TOL = 0.02         # lateral offset / height a left or right limb must exceed
+_ELEVATION_DEG = 12.0  # camera slightly above the body centre, so the floor reads as a floor
+_VIEW_ANGLE_DEG = 30.0  # VTK's default vertical field of view
+_MARGIN = 1.08  # framing slack around the all-frame bounding box
+_BONE_R = 0.0085  # bone tube radius / body height (1.4 cm for a 1.65 m body)
+_HAND_R = 0.0030  # finger tube radius / body height
+_SPHERE_SCALE = 1.6  # joint sphere radius / tube radius at that joint
+_HEAD_SCALE = 3.0  # the head joint's sphere, relative to a body joint sphere
+_SIDE_TOL = 0.02  # lateral offset / height a left or right limb must exceed
 _BACKGROUND = (0.97, 0.97, 0.97)
 _FLOOR_COLOR = (0.84, 0.84, 0.86)
 _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/right)
@@ -52,14 +53,15 @@ _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/ri
     0: (0.30, 0.32, 0.36),
     1: (0.20, 0.44, 0.82),
 }
-_SUPERSAMPLE = 1.5       # render this much larger per axis, then shrink (anti-aliasing) ...
+_SUPERSAMPLE = 1.5  # render this much larger per axis, then shrink (anti-aliasing) ...
 _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than this (one 480x480 view
-                             # is supersampled; several views are not, so N samples cost about one)
+# is supersampled; several views are not, so N samples cost about one)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
-_CRF_QUALITY = 6         # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
+_CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
 
 
 # ----------------------------------------------------------------------------- input checks
+
 
 def _check_positions(positions, name: str = "positions", ndim: int = 3) -> np.ndarray:
     arr = np.asarray(positions, dtype=np.float64)
@@ -96,13 +98,14 @@ def _check_fps(fps) -> float:
 
 # ----------------------------------------------------------------------------- skeleton analysis
 
+
 @dataclass(frozen=True)
 class _Style:
     """Per-joint drawing attributes, fixed for the whole clip."""
 
-    tube_r: np.ndarray   # (J,) tube radius at each joint (the bone ends taper between them)
+    tube_r: np.ndarray  # (J,) tube radius at each joint (the bone ends taper between them)
     sphere_r: np.ndarray  # (J,) joint sphere radius
-    rgb: np.ndarray       # (J, 3) uint8
+    rgb: np.ndarray  # (J, 3) uint8
 
 
 def _children(parents: np.ndarray) -> list[list[int]]:
@@ -176,7 +179,7 @@ def _style(pos: np.ndarray, par: np.ndarray, forward: np.ndarray) -> _Style:
         signal = []
         for c in kids[b]:
             near = [c] + kids[c]
-            signal.append(float(((pos[:, near] - pos[:, b:b + 1]) @ lateral).mean()))
+            signal.append(float(((pos[:, near] - pos[:, b : b + 1]) @ lateral).mean()))
         lo_i, hi_i = int(np.argmin(signal)), int(np.argmax(signal))
         if signal[lo_i] < -_SIDE_TOL * height and signal[hi_i] > _SIDE_TOL * height:
             side[kids[b][lo_i]], side[kids[b][hi_i]] = -1, 1
@@ -195,6 +198,7 @@ def _style(pos: np.ndarray, par: np.ndarray, forward: np.ndarray) -> _Style:
 
 # ----------------------------------------------------------------------------- camera
 
+
 @dataclass(frozen=True)
 class _Camera:
     position: np.ndarray
@@ -205,8 +209,7 @@ class _Camera:
     floor_size: float
 
 
-def _camera(all_pos: np.ndarray, forward: np.ndarray, aspect: float, pad: float,
-            top_room: float) -> _Camera:
+def _camera(all_pos: np.ndarray, forward: np.ndarray, aspect: float, pad: float, top_room: float) -> _Camera:
     """A fixed perspective camera in front of the body that keeps every point of every frame in
     view. all_pos: (N, 3) all joint positions; aspect = width / height of one view; pad: extra
     room around the body (sphere and tube radii); top_room: free space above the body for text,
@@ -234,12 +237,18 @@ def _camera(all_pos: np.ndarray, forward: np.ndarray, aspect: float, pad: float,
     dist = float(need.max())
     position = centre - view_dir * dist
     extent = float(max(hi[0] - lo[0], hi[2] - lo[2]))
-    return _Camera(position=position, focal_point=centre, view_up=cam_up,
-                   floor_y=floor_y, floor_center=np.array([centre[0], 0.0, centre[2]]),
-                   floor_size=extent + 1.2 * height)
+    return _Camera(
+        position=position,
+        focal_point=centre,
+        view_up=cam_up,
+        floor_y=floor_y,
+        floor_center=np.array([centre[0], 0.0, centre[2]]),
+        floor_size=extent + 1.2 * height,
+    )
 
 
 # ----------------------------------------------------------------------------- the scene
+
 
 def _floor(cam: _Camera, forward: np.ndarray):
     """A square under the feet, its edges square to the facing direction."""
@@ -331,15 +340,22 @@ class _SkeletonActor:
 class _Scene:
     """One off-screen plotter with ``n`` views (one skeleton each) sharing one fixed camera."""
 
-    def __init__(self, samples: list[np.ndarray], parents: np.ndarray, size: tuple[int, int],
-                 shape: tuple[int, int], labels: list[str] | None, title: str | None):
+    def __init__(
+        self,
+        samples: list[np.ndarray],
+        parents: np.ndarray,
+        size: tuple[int, int],
+        shape: tuple[int, int],
+        labels: list[str] | None,
+        title: str | None,
+    ):
         import pyvista as pv
 
         self.size = size
         # Anti-aliasing by supersampling: render 1.5x larger without MSAA, then box-filter down.
         # With llvmpipe (CPU) at 480x480, 4x MSAA costs ~40 ms a frame, 1.5x supersampling ~20 ms
         # and none ~10 ms (CPU time). Pictures too big for it (8 views) are drawn without.
-        ss = _SUPERSAMPLE if size[0] * size[1] * _SUPERSAMPLE ** 2 <= _SUPERSAMPLE_PIXELS else 1.0
+        ss = _SUPERSAMPLE if size[0] * size[1] * _SUPERSAMPLE**2 <= _SUPERSAMPLE_PIXELS else 1.0
         self.render_size = (int(round(size[0] * ss)), int(round(size[1] * ss)))
         rows, cols = shape
         all_pos = np.concatenate([s.reshape(-1, 3) for s in samples])
@@ -347,14 +363,14 @@ class _Scene:
         styles = [_style(s, parents, forward) for s in samples]
         pad = max(float(st.sphere_r.max()) for st in styles)
         top_room = 0.12 if (labels or title) else 0.0
-        cam = _camera(all_pos, forward, aspect=(size[0] / cols) / (size[1] / rows), pad=pad,
-                      top_room=top_room)
+        cam = _camera(all_pos, forward, aspect=(size[0] / cols) / (size[1] / rows), pad=pad, top_room=top_room)
 
         theme = copy.deepcopy(pv.global_theme)
         theme.multi_samples = 1
         theme.anti_aliasing = None
-        self.plotter = pv.Plotter(off_screen=True, window_size=list(self.render_size), shape=shape,
-                                  border=False, lighting=_LIGHTING, theme=theme)
+        self.plotter = pv.Plotter(
+            off_screen=True, window_size=list(self.render_size), shape=shape, border=False, lighting=_LIGHTING, theme=theme
+        )
         self.actors = []
         font = ss * max(10, min(size[0] / cols, size[1] / rows) / 20)
         view_w = self.render_size[0] / cols
@@ -365,8 +381,7 @@ class _Scene:
         for i, (s, st) in enumerate(zip(samples, styles)):
             self.plotter.subplot(i // cols, i % cols)
             self.plotter.set_background(_BACKGROUND)
-            self.plotter.add_mesh(_floor(cam, forward), color=_FLOOR_COLOR, ambient=0.75, diffuse=0.3,
-                                  specular=0.0)
+            self.plotter.add_mesh(_floor(cam, forward), color=_FLOOR_COLOR, ambient=0.75, diffuse=0.3, specular=0.0)
             self.actors.append(_SkeletonActor(self.plotter, s[0], parents, st))
             if labels is not None:
                 _add_text(self.plotter.renderer, labels[i], fit(labels[i]))
@@ -408,12 +423,12 @@ class _Scene:
 
 # ----------------------------------------------------------------------------- public API
 
+
 def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_path) -> Path:
     return _encode_many(scene, samples, [(path, None)], fps, audio_path)[0]
 
 
-def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float,
-                 audio_path) -> list[Path]:
+def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float, audio_path) -> list[Path]:
     """Render every frame once and stream it to several MP4s: ``outputs`` holds (path, box), box
     = (x0, y0, x1, y1) pixels of the picture to keep, or None for all of it. All files appear
     atomically, together."""
@@ -440,24 +455,39 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
             for tmp, (_, box) in zip(tmps, outputs):
                 size = scene.size if box is None else (box[2] - box[0], box[3] - box[1])
                 w = imageio_ffmpeg.write_frames(
-                    str(tmp), size, fps=fps, codec="libx264", quality=_CRF_QUALITY, macro_block_size=2,
+                    str(tmp),
+                    size,
+                    fps=fps,
+                    codec="libx264",
+                    quality=_CRF_QUALITY,
+                    macro_block_size=2,
                     output_params=list(out_params),  # imageio-ffmpeg extends the list it is given
                     audio_path=None if audio_path is None else str(audio_path),
-                    audio_codec="aac" if audio_path is not None else None, ffmpeg_log_level="error")
+                    audio_codec="aac" if audio_path is not None else None,
+                    ffmpeg_log_level="error",
+                )
                 w.send(None)
                 writers.append(w)
             for t in range(T):
                 img = scene.frame([s[t] for s in samples])
                 for w, (_, box) in zip(writers, outputs):
-                    w.send(img if box is None else np.ascontiguousarray(img[box[1]:box[3], box[0]:box[2]]))
+                    w.send(img if box is None else np.ascontiguousarray(img[box[1] : box[3], box[0] : box[2]]))
         finally:
             for w in writers:
                 w.close()
     return paths
 
 
-def render_samples(positions_list, parents: np.ndarray, paths, side_by_side_path=None, fps: float = 20,
-                   audio_path=None, labels: list[str] | None = None, cell_size=(320, 400)) -> list[Path]:
+def render_samples(
+    positions_list,
+    parents: np.ndarray,
+    paths,
+    side_by_side_path=None,
+    fps: float = 20,
+    audio_path=None,
+    labels: list[str] | None = None,
+    cell_size=(320, 400),
+) -> list[Path]:
     """One MP4 per sample (``paths``) and optionally the side-by-side MP4 of all of them, from a
     single rendering pass: every frame is drawn once as the side-by-side picture and each sample's
     video is its cell of it, so N samples cost one N-view render instead of 2N single renders.
@@ -475,8 +505,7 @@ def render_samples(positions_list, parents: np.ndarray, paths, side_by_side_path
         raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
     cw, ch = _check_size(cell_size)
     scene = _Scene(samples, par, (cw * cols, ch * rows), (rows, cols), labels=labels, title=None)
-    outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch))
-               for i, p in enumerate(paths)]
+    outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch)) for i, p in enumerate(paths)]
     if side_by_side_path is not None:
         outputs.append((side_by_side_path, None))
     try:
@@ -485,8 +514,9 @@ def render_samples(positions_list, parents: np.ndarray, paths, side_by_side_path
         scene.close()
 
 
-def render_video(positions: np.ndarray, parents: np.ndarray, path, fps: float = 20,
-                 audio_path=None, title: str | None = None, size=(480, 480)) -> Path:
+def render_video(
+    positions: np.ndarray, parents: np.ndarray, path, fps: float = 20, audio_path=None, title: str | None = None, size=(480, 480)
+) -> Path:
     """MP4 of one skeleton seen from the front, with a fixed camera.
 
     positions: (T, J, 3), Y up (cm in our data); parents: (J,), -1 for the root.
@@ -512,9 +542,15 @@ def side_by_side_layout(n: int) -> tuple[int, int]:
     return rows, math.ceil(n / rows)
 
 
-def render_side_by_side(positions_list, parents: np.ndarray, path, fps: float = 20,
-                        audio_path=None, labels: list[str] | None = None,
-                        cell_size=(320, 400)) -> Path:
+def render_side_by_side(
+    positions_list,
+    parents: np.ndarray,
+    path,
+    fps: float = 20,
+    audio_path=None,
+    labels: list[str] | None = None,
+    cell_size=(320, 400),
+) -> Path:
     """MP4 of several samples of the same speech, one view each, all under one fixed camera.
 
     positions_list: 1..8 arrays (T, J, 3) of the same T and J (or one array (S, T, J, 3));
@@ -534,16 +570,14 @@ def render_side_by_side(positions_list, parents: np.ndarray, path, fps: float = 
         raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
     cw, ch = _check_size(cell_size)
     rows, cols = shape
-    scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels],
-                   title=None)
+    scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels], title=None)
     try:
         return _encode(scene, samples, path, fps, audio_path)
     finally:
         scene.close()
 
 
-def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480),
-                     title: str | None = None) -> Path:
+def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480), title: str | None = None) -> Path:
     """PNG of one pose (J, 3), drawn and framed as one frame of :func:`render_video`."""
     import imageio.v3 as iio
 

@@ -10,6 +10,7 @@ the app streams them piece by piece with the same functions (``write_core``, the
     out_dir/side_by_side.mp4     (renders, several samples) all samples in one video
     out_dir/states_sample_<k>.png, wrists.png   (renders) heatmaps and wrist trajectories
 """
+
 from __future__ import annotations
 
 import json
@@ -51,8 +52,9 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
             bvh.write(s.motion, tmp / name, decimals=6)
             names.append(name)
         alpha = np.stack([s.alpha for s in result.samples])  # (S, M, T, K)
-        np.savez_compressed(tmp / "states.npz", alpha=alpha, fps=np.array(result.fps),
-                            words=np.array(json.dumps(summary["words"])))
+        np.savez_compressed(
+            tmp / "states.npz", alpha=alpha, fps=np.array(result.fps), words=np.array(json.dumps(summary["words"]))
+        )
         summary["samples"] = names
         summary["states"] = "states.npz"
         result.timings_s["export"] = time.perf_counter() - t
@@ -112,8 +114,13 @@ def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Pa
     """State heatmap of sample ``k`` (1-based): ``states_sample_<k>.png``."""
     from cgvu.outputs import plots
 
-    return plots.state_heatmaps(result.samples[k - 1].alpha, result.words, result.fps,
-                                folder / f"states_sample_{k}.png", title=title or f"state selection, sample {k}")
+    return plots.state_heatmaps(
+        result.samples[k - 1].alpha,
+        result.words,
+        result.fps,
+        folder / f"states_sample_{k}.png",
+        title=title or f"state selection, sample {k}",
+    )
 
 
 def render_sample_videos(result, folder: Path) -> list[Path]:
@@ -124,10 +131,14 @@ def render_sample_videos(result, folder: Path) -> list[Path]:
 
     S = len(result.samples)
     with RENDER_LOCK:
-        return render.render_samples([s.positions for s in result.samples], result.model.skeleton.parents,
-                                     [folder / f"sample_{k}.mp4" for k in range(1, S + 1)],
-                                     side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
-                                     fps=result.fps, audio_path=speech_file(result, folder))
+        return render.render_samples(
+            [s.positions for s in result.samples],
+            result.model.skeleton.parents,
+            [folder / f"sample_{k}.mp4" for k in range(1, S + 1)],
+            side_by_side_path=folder / "side_by_side.mp4" if S > 1 else None,
+            fps=result.fps,
+            audio_path=speech_file(result, folder),
+        )
 
 
 def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_side.mp4", samples=None) -> Path:
@@ -136,17 +147,26 @@ def render_side_by_side(result, folder: Path, labels=None, name: str = "side_by_
 
     samples = result.samples if samples is None else samples
     with RENDER_LOCK:
-        return render.render_side_by_side([s.positions for s in samples], result.model.skeleton.parents,
-                                          folder / name, fps=result.fps, audio_path=speech_file(result, folder),
-                                          labels=labels)
+        return render.render_side_by_side(
+            [s.positions for s in samples],
+            result.model.skeleton.parents,
+            folder / name,
+            fps=result.fps,
+            audio_path=speech_file(result, folder),
+            labels=labels,
+        )
 
 
 def render_wrists(result, folder: Path) -> Path:
     """Both wrists' trajectories of every sample: ``wrists.png``."""
     from cgvu.outputs import plots
 
-    return plots.wrist_trajectories(np.stack([s.positions for s in result.samples]), result.model.skeleton.names,
-                                    folder / "wrists.png", title="wrist trajectories")
+    return plots.wrist_trajectories(
+        np.stack([s.positions for s in result.samples]),
+        result.model.skeleton.names,
+        folder / "wrists.png",
+        title="wrist trajectories",
+    )
 
 
 def finish_outputs(result, folder: Path, summary: dict, renders: dict, render_s: float) -> tuple[Path, dict]:

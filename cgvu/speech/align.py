@@ -51,6 +51,7 @@ pocketsphinx and PortAudio: ``from pocketsphinx import Decoder`` works without P
 pocketsphinx 5.1.1); only ``pocketsphinx.AudioFile``/live capture imports ``sounddevice``, which we
 never use. The decoders are built once per process and guarded by locks (they are not thread-safe).
 """
+
 from __future__ import annotations
 
 import functools
@@ -116,7 +117,6 @@ class WordTiming:
             raise ValueError(f"source must be one of {WORDS_SOURCES}, got {self.source!r}")
 
 
-
 # ----------------------------------------------------------------------------------------------
 # pocketsphinx decoders (one of each per process)
 # ----------------------------------------------------------------------------------------------
@@ -176,6 +176,7 @@ def _base(word: str) -> str:
 # Forced alignment
 # ----------------------------------------------------------------------------------------------
 
+
 def _grammar(readings: list[list[tuple[str, ...]]]) -> tuple[list[tuple], int]:
     """FSG transitions (from, to, prob, word): token k spans states S_k -> S_{k+1}, one chain of
     states per reading. Returns (transitions, final state)."""
@@ -205,7 +206,7 @@ def _parse(words: list[str], readings: list[list[tuple[str, ...]]]) -> list[tupl
         nxt = {}
         for pos in reach[-1]:
             for alt in alts:
-                if tuple(words[pos: pos + len(alt)]) == alt:
+                if tuple(words[pos : pos + len(alt)]) == alt:
                     nxt.setdefault(pos + len(alt), pos)
         if not nxt:
             return None
@@ -290,12 +291,13 @@ def _align(y: np.ndarray, sr: int, text: str) -> tuple[list[Word] | None, dict]:
     sil = np.zeros_like(voiced)
     for w, a, b, _ in segs:
         if _is_filler(w):
-            sil[a: b + 1] = True
+            sil[a : b + 1] = True
     info["voiced_silence_fraction"] = float((sil & voiced).sum() / max(voiced.sum(), 1))
     info["match_score"] = info["score_per_frame"] - SILENCE_WEIGHT * info["voiced_silence_fraction"]
     if info["voiced_silence_fraction"] > MAX_VOICED_SILENCE_FRACTION:
-        info["reason"] = (f"the speech does not match the text ({info['voiced_silence_fraction']:.0%} of the "
-                          "speech was left out of the words)")
+        info["reason"] = (
+            f"the speech does not match the text ({info['voiced_silence_fraction']:.0%} of the speech was left out of the words)"
+        )
         return None, info
     if info["match_score"] < MIN_MATCH_SCORE:
         info["reason"] = f"the speech does not match the text (match score {info['match_score']:.0f} < {MIN_MATCH_SCORE:.0f})"
@@ -309,7 +311,7 @@ def _voiced_mask(y: np.ndarray, sr: int, n_samples_16k: int) -> np.ndarray:
     n = n_samples_16k * PS_FPS // PS_SAMPLE_RATE + 1
     mask = np.zeros(n, dtype=bool)
     for a, b in voiced_intervals(y, sr):
-        mask[int(a * PS_FPS): int(np.ceil(b * PS_FPS))] = True
+        mask[int(a * PS_FPS) : int(np.ceil(b * PS_FPS))] = True
     return mask
 
 
@@ -402,8 +404,7 @@ def timings_from_recognition(tokens: list[str], heard: list[Word], duration: flo
     for blk in difflib.SequenceMatcher(None, a, b, autojunk=False).get_matching_blocks():
         for k in range(blk.size):
             match[blk.a + k] = heard[blk.b + k]
-    out: list[Word | None] = [Word(t, match[i].start_s, match[i].end_s) if i in match else None
-                              for i, t in enumerate(tokens)]
+    out: list[Word | None] = [Word(t, match[i].start_s, match[i].end_s) if i in match else None for i, t in enumerate(tokens)]
     i = 0
     while i < len(out):
         if out[i] is not None:
@@ -460,7 +461,7 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
     errors = total = 0
     worst = None
     for lo, hi, expected in _check_windows(words, duration):
-        seg = np.asarray(y)[int(lo * sr):int(np.ceil(hi * sr))]
+        seg = np.asarray(y)[int(lo * sr) : int(np.ceil(hi * sr))]
         try:
             heard = asr.recognise(seg, sr, offset_s=lo, threads=1)  # runs beside sampling: one core each
         except AudioError:  # a silent stretch: nothing is heard there
@@ -471,8 +472,13 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
         if worst is None or e / max(1, len(ref)) > worst[0]:
             worst = (e / max(1, len(ref)), " ".join(w.word for w in heard), " ".join(ref), [round(lo, 2), round(hi, 2)])
     wer = errors / max(1, total)
-    return {"wer": wer, "heard": worst[1] if worst else "", "expected": worst[2] if worst else "",
-            "window_s": worst[3] if worst else [0.0, 0.0], "matches": wer <= MISMATCH_WER}
+    return {
+        "wer": wer,
+        "heard": worst[1] if worst else "",
+        "expected": worst[2] if worst else "",
+        "window_s": worst[3] if worst else [0.0, 0.0],
+        "matches": wer <= MISMATCH_WER,
+    }
 
 
 def add_text_check(wt: WordTiming, check: dict) -> WordTiming:
@@ -493,9 +499,11 @@ def needs_text_check(wt: WordTiming) -> bool:
 def _mismatch_note(check: dict) -> str:
     a, b = check["window_s"]
     heard = check["heard"] or "no words"
-    return (f"the given text does not match what is heard ({check['wer']:.0%} of the checked words differ; "
-            f"at {a:.1f}-{b:.1f} s the speech says \"{_clip(heard)}\", the text \"{_clip(check['expected'])}\"); "
-            "the gestures follow the text as given")
+    return (
+        f"the given text does not match what is heard ({check['wer']:.0%} of the checked words differ; "
+        f'at {a:.1f}-{b:.1f} s the speech says "{_clip(heard)}", the text "{_clip(check["expected"])}"); '
+        "the gestures follow the text as given"
+    )
 
 
 def _clip(s: str, n: int = 80) -> str:
@@ -505,8 +513,9 @@ def _clip(s: str, n: int = 80) -> str:
 # ----------------------------------------------------------------------------------------------
 # Entry point
 # ----------------------------------------------------------------------------------------------
-def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
-                 words: list[Word] | None = None, check: bool = True) -> WordTiming:
+def word_timings(
+    y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None, words: list[Word] | None = None, check: bool = True
+) -> WordTiming:
     """Word timings for the speech ``y`` (n_samples,) at ``sr`` Hz, from the best source available.
 
     ``words`` given -> ``given`` (validated: in order and inside the audio, else TranscriptError).
@@ -542,27 +551,42 @@ def word_timings(y: np.ndarray, sr: int = SAMPLE_RATE, text: str | None = None,
         try:
             heard = asr.recognise(y, sr)
         except asr.RecognitionError as e:
-            return WordTiming(estimate_timings(y, sr, text), "estimated",
-                              f"forced alignment failed ({reason}) and the recogniser is unavailable ({e}); "
-                              "word times estimated from the voiced parts of the audio and word lengths", info)
+            return WordTiming(
+                estimate_timings(y, sr, text),
+                "estimated",
+                f"forced alignment failed ({reason}) and the recogniser is unavailable ({e}); "
+                "word times estimated from the voiced parts of the audio and word lengths",
+                info,
+            )
         timed, matched = timings_from_recognition(tokens, heard, duration_s(np.asarray(y), sr))
         info.update(recognised=" ".join(w.word for w in heard), matched_tokens=matched)
         if heard and matched >= MIN_MATCHED_FRACTION * len(tokens):
-            return WordTiming(timed, "aligned",
-                              f"forced alignment failed ({reason}); {matched} of {len(tokens)} words timed "
-                              "by speech recognition, the others placed between them", info)
+            return WordTiming(
+                timed,
+                "aligned",
+                f"forced alignment failed ({reason}); {matched} of {len(tokens)} words timed "
+                "by speech recognition, the others placed between them",
+                info,
+            )
         heard_s = " ".join(w.word for w in heard) or "no words"
-        return WordTiming(estimate_timings(y, sr, text), "estimated",
-                          f"forced alignment failed ({reason}) and the given text does not match what is "
-                          f"heard ({matched} of {len(tokens)} words found; the speech says \"{_clip(heard_s)}\"); "
-                          "word times estimated from the voiced parts of the audio and word lengths", info)
+        return WordTiming(
+            estimate_timings(y, sr, text),
+            "estimated",
+            f"forced alignment failed ({reason}) and the given text does not match what is "
+            f'heard ({matched} of {len(tokens)} words found; the speech says "{_clip(heard_s)}"); '
+            "word times estimated from the voiced parts of the audio and word lengths",
+            info,
+        )
     try:
         heard = recognise(y, sr)
     except asr.RecognitionError as e:
-        raise asr.RecognitionError(f"no text given and the recogniser is unavailable ({e}); "
-                                   "give the words as text or a timed transcript") from None
+        raise asr.RecognitionError(
+            f"no text given and the recogniser is unavailable ({e}); give the words as text or a timed transcript"
+        ) from None
     if not heard:
         return WordTiming([], "recognised", "no text given and no words were recognised in the speech")
-    return WordTiming(heard, "recognised",
-                      f"no text given: {len(heard)} words recognised by Whisper ({asr.model_label()}); "
-                      "give the text for exact words")
+    return WordTiming(
+        heard,
+        "recognised",
+        f"no text given: {len(heard)} words recognised by Whisper ({asr.model_label()}); give the text for exact words",
+    )

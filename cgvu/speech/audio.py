@@ -13,6 +13,7 @@ Frames follow ``cgvu.timeline`` (so mel frames and motion frames line up exactly
 a clip of ``n`` samples has ``n * FPS // sr`` frames, and the mel window of frame ``i`` is centred on
 its time ``i / FPS`` (librosa ``center=True``), exactly like motion frame ``i`` of a 20 fps BVH.
 """
+
 from __future__ import annotations
 
 import os
@@ -57,7 +58,8 @@ def _decode_with_ffmpeg(path: Path) -> tuple[np.ndarray, int]:
         proc = subprocess.run(
             # the file's own channels and rate (load_speech picks the channel and reports the rate)
             [exe, "-v", "error", "-nostdin", "-i", str(path), "-c:a", "pcm_f32le", str(wav)],
-            capture_output=True, text=True,
+            capture_output=True,
+            text=True,
         )
         if proc.returncode != 0 or not wav.exists():
             raise AudioError(f"{path}: cannot decode audio ({proc.stderr.strip()[:300] or 'ffmpeg failed'})")
@@ -90,7 +92,7 @@ def _read(path: Path) -> tuple[np.ndarray, int]:
     try:
         y, file_sr = sf.read(path, dtype="float32", always_2d=True)
     except (sf.SoundFileError, RuntimeError):  # libsndfile cannot read it (e.g. m4a): ffmpeg tries,
-        y, file_sr = _decode_with_ffmpeg(path)    # and reports its own error
+        y, file_sr = _decode_with_ffmpeg(path)  # and reports its own error
     if y.shape[0] == 0:
         raise AudioError(f"{path}: the audio is empty (0 samples)")
     return y, file_sr
@@ -109,8 +111,7 @@ def load_speech(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> tuple[np.ndar
     return prepare_speech(y2, file_sr, sr, source=str(path))
 
 
-def prepare_speech(y: np.ndarray, file_sr: int, sr: int = SAMPLE_RATE, source: str = "audio"
-                   ) -> tuple[np.ndarray, AudioReport]:
+def prepare_speech(y: np.ndarray, file_sr: int, sr: int = SAMPLE_RATE, source: str = "audio") -> tuple[np.ndarray, AudioReport]:
     """Speech samples (n,) or (n, channels) at ``file_sr`` Hz -> mono float32 at ``sr`` Hz, prepared
     as the module docstring says (channel choice, resampling, quiet gain), with its report: what
     ``load_speech`` does after decoding a file, for speech already in memory."""
@@ -135,8 +136,10 @@ def prepare_speech(y: np.ndarray, file_sr: int, sr: int = SAMPLE_RATE, source: s
         if quiet.any() and rms[loud] > 0:
             y = np.ascontiguousarray(y2[:, loud])
             rep.channel_used = f"channel {loud + 1}"
-            rep.notes.append(f"speech on channel {loud + 1} of {n_ch} only (the others are over "
-                             f"{SINGLE_CHANNEL_DB:.0f} dB quieter): using that channel")
+            rep.notes.append(
+                f"speech on channel {loud + 1} of {n_ch} only (the others are over "
+                f"{SINGLE_CHANNEL_DB:.0f} dB quieter): using that channel"
+            )
         else:
             y = y2.mean(axis=1)
     else:
@@ -149,26 +152,34 @@ def prepare_speech(y: np.ndarray, file_sr: int, sr: int = SAMPLE_RATE, source: s
     peak = float(a.max())
     rep.peak_dbfs = _dbfs(peak)
     if rep.clipped_fraction > CLIP_FRACTION:
-        rep.notes.append(f"clipped: {rep.clipped_fraction:.1%} of the samples are at full scale; "
-                         "the model hears the distorted speech as it is")
+        rep.notes.append(
+            f"clipped: {rep.clipped_fraction:.1%} of the samples are at full scale; the model hears the distorted speech as it is"
+        )
     level = float(np.quantile(a, 0.999))
     if level < QUIET_LEVEL:
         gain = min(TARGET_LEVEL / max(level, 1e-9), CLIP_LEVEL / peak, 10 ** (MAX_GAIN_DB / 20))
         if _dbfs(gain) >= 1.0:
             y = (y * gain).astype(np.float32)
             rep.gain_db = _dbfs(gain)
-            rep.notes.append(f"quiet recording (peak {rep.peak_dbfs:.0f} dBFS): raised by {rep.gain_db:.0f} dB "
-                             "to the level the model was trained on")
+            rep.notes.append(
+                f"quiet recording (peak {rep.peak_dbfs:.0f} dBFS): raised by {rep.gain_db:.0f} dB "
+                "to the level the model was trained on"
+            )
         else:  # a few loud peaks (clicks) leave no headroom: used as it is
-            rep.notes.append(f"quiet speech (99.9 % of it below {_dbfs(level):.0f} dBFS) with loud peaks: "
-                             "not raised; the model hears it quieter than its training speech")
+            rep.notes.append(
+                f"quiet speech (99.9 % of it below {_dbfs(level):.0f} dBFS) with loud peaks: "
+                "not raised; the model hears it quieter than its training speech"
+            )
     if file_sr < NARROW_BAND_SR:
-        rep.notes.append(f"narrow-band recording ({file_sr / 1000:g} kHz, e.g. telephone): nothing above "
-                         f"{file_sr / 2000:g} kHz, so the upper mel bands are empty and the model hears muffled speech")
+        rep.notes.append(
+            f"narrow-band recording ({file_sr / 1000:g} kHz, e.g. telephone): nothing above "
+            f"{file_sr / 2000:g} kHz, so the upper mel bands are empty and the model hears muffled speech"
+        )
     rep.longest_pause_s = longest_pause_s(y, sr)
     if rep.longest_pause_s > LONG_PAUSE_S:
-        rep.notes.append(f"long pauses (the longest {rep.longest_pause_s:.0f} s): the model gets silence "
-                         "there and the gestures come to rest")
+        rep.notes.append(
+            f"long pauses (the longest {rep.longest_pause_s:.0f} s): the model gets silence there and the gestures come to rest"
+        )
     return y, rep
 
 
@@ -218,8 +229,7 @@ def check_not_silent(y: np.ndarray, source: str = "audio") -> None:
     peak = float(np.abs(y).max())
     if peak < SILENCE_PEAK:
         raise AudioError(
-            f"{source}: the audio is silent (peak {20 * np.log10(peak + 1e-12):.0f} dBFS); "
-            "give a recording with speech in it"
+            f"{source}: the audio is silent (peak {20 * np.log10(peak + 1e-12):.0f} dBFS); give a recording with speech in it"
         )
 
 
@@ -240,8 +250,13 @@ def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
     win = 2 * hop  # 100 ms window
     n_fft = max(N_FFT, 1 << (win - 1).bit_length())  # N_FFT at 16 kHz; a power of 2 >= win above ~20 kHz
     mel = librosa.feature.melspectrogram(
-        y=y, sr=sr, n_fft=n_fft, hop_length=hop, win_length=win,
-        n_mels=N_MELS, fmax=FMAX,
+        y=y,
+        sr=sr,
+        n_fft=n_fft,
+        hop_length=hop,
+        win_length=win,
+        n_mels=N_MELS,
+        fmax=FMAX,
     )  # (27, 1 + n // hop)
     return np.log(mel.T[: n_frames(len(y), sr)] + LOG_EPS).astype(np.float32)
 

@@ -8,6 +8,7 @@ sentences to speak (cgvu.corpus.seg).
 * ``token_readings``: every reading of one token as a sequence of dictionary words ("42" ->
   forty two; "GPT" -> g p t or a guessed pronunciation).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -25,6 +26,7 @@ MAX_READINGS = 12  # readings per token kept (a cartesian product of pieces can 
 # small rule set: enough for forced alignment, which only needs roughly the right sounds.
 _V = "aeiouy"
 _C = "bcdfghjklmnpqrstvwxz"
+# fmt: off
 G2P_RULES: tuple[tuple[str, str], ...] = (
     # silent letters and fixed clusters
     (r"^kn", "N"), (r"^wr", "R"), (r"^ps", "S"), (r"^gn", "N"), (r"mb$", "M"), (r"gh(?=t)", ""),
@@ -55,6 +57,7 @@ G2P_RULES: tuple[tuple[str, str], ...] = (
     (r"m", "M"), (r"n", "N"), (r"p", "P"), (r"q", "K"), (r"r", "R"), (r"s", "S"), (r"t", "T"),
     (r"v", "V"), (r"w", "W"), (r"z", "Z"),
 )
+# fmt: on
 _G2P_COMPILED = tuple((re.compile(p), ph) for p, ph in G2P_RULES)
 
 
@@ -86,12 +89,21 @@ def guess_phones(word: str) -> str:
 # ----------------------------------------------------------------------------------------------
 # Numbers as words
 # ----------------------------------------------------------------------------------------------
-_ONES = ("zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen "
-         "fifteen sixteen seventeen eighteen nineteen").split()
+_ONES = (
+    "zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen "
+    "fifteen sixteen seventeen eighteen nineteen"
+).split()
 _TENS = "_ _ twenty thirty forty fifty sixty seventy eighty ninety".split()
 _SCALES = ((10**9, "billion"), (10**6, "million"), (1000, "thousand"))
-_ORDINAL = {"one": "first", "two": "second", "three": "third", "five": "fifth", "eight": "eighth",
-            "nine": "ninth", "twelve": "twelfth"}
+_ORDINAL = {
+    "one": "first",
+    "two": "second",
+    "three": "third",
+    "five": "fifth",
+    "eight": "eighth",
+    "nine": "ninth",
+    "twelve": "twelfth",
+}
 
 
 def _below_1000(n: int, use_and: bool) -> list[str]:
@@ -156,8 +168,11 @@ def number_readings(digits: str, ordinal: bool = False) -> list[list[str]]:
                 readings.append(head + ["hundred"])
             else:
                 tail = _below_1000(lo, False)
-                readings += [head + (["oh"] if lo < 10 else []) + tail, head + ["hundred"] + tail,
-                             head + ["hundred", "and"] + tail]
+                readings += [
+                    head + (["oh"] if lo < 10 else []) + tail,
+                    head + ["hundred"] + tail,
+                    head + ["hundred", "and"] + tail,
+                ]
     if ordinal:
         readings = [_ordinal(r) for r in readings]
     unique = []

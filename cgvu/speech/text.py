@@ -17,6 +17,7 @@ Long transcripts are encoded in overlapping chunks of at most ``MAX_TOKENS`` sub
 (stride half a chunk); each word takes its vector from the chunk where it is most central, so every
 word sees context on both sides where the transcript allows.
 """
+
 from __future__ import annotations
 
 import functools
@@ -59,7 +60,7 @@ class LeanBert:
         self.tokenizer.no_truncation()
         w = load_file(os.path.join(root, "model.safetensors"))
         pre = "" if "embeddings.word_embeddings.weight" in w else "bert."
-        self.w = {k[len(pre):]: v.float() if v.is_floating_point() else v for k, v in w.items() if k.startswith(pre)}
+        self.w = {k[len(pre) :]: v.float() if v.is_floating_point() else v for k, v in w.items() if k.startswith(pre)}
         self.hidden_size = int(cfg["hidden_size"])
         self.n_heads = int(cfg["num_attention_heads"])
         self.n_layers = int(cfg["num_hidden_layers"])
@@ -77,9 +78,12 @@ class LeanBert:
             cfg = json.loads(open(os.path.join(folder, "config.json"), encoding="utf-8").read())
         except (OSError, ValueError):
             return False
-        return (cfg.get("model_type") == "bert" and cfg.get("hidden_act", "gelu") == "gelu"
-                and cfg.get("position_embedding_type", "absolute") == "absolute"
-                and all(os.path.isfile(os.path.join(folder, f)) for f in ("model.safetensors", "tokenizer.json")))
+        return (
+            cfg.get("model_type") == "bert"
+            and cfg.get("hidden_act", "gelu") == "gelu"
+            and cfg.get("position_embedding_type", "absolute") == "absolute"
+            and all(os.path.isfile(os.path.join(folder, f)) for f in ("model.safetensors", "tokenizer.json"))
+        )
 
     def pieces(self, word: str) -> list[int]:
         return self.tokenizer.encode(word, add_special_tokens=False).ids
@@ -88,8 +92,9 @@ class LeanBert:
         return self._torch.nn.functional.linear(x, self.w[name + ".weight"], self.w[name + ".bias"])
 
     def _norm(self, x, name):
-        return self._torch.nn.functional.layer_norm(x, (self.hidden_size,), self.w[name + ".weight"],
-                                                    self.w[name + ".bias"], self.eps)
+        return self._torch.nn.functional.layer_norm(
+            x, (self.hidden_size,), self.w[name + ".weight"], self.w[name + ".bias"], self.eps
+        )
 
     def __call__(self, ids: list[int]):
         """(L,) token ids -> (L, H) last hidden states (inference; as BertModel with an all-ones mask)."""
@@ -102,9 +107,10 @@ class LeanBert:
         x = self._norm(x, "embeddings.LayerNorm")
         for i in range(self.n_layers):
             p = f"encoder.layer.{i}."
-            q, k, v = (self._lin(x, p + f"attention.self.{n}").view(1, L, -1, hd).transpose(1, 2)
-                       for n in ("query", "key", "value"))
-            a = F.scaled_dot_product_attention(q, k, v, attn_mask=None, dropout_p=0.0, scale=hd ** -0.5, is_causal=False)
+            q, k, v = (
+                self._lin(x, p + f"attention.self.{n}").view(1, L, -1, hd).transpose(1, 2) for n in ("query", "key", "value")
+            )
+            a = F.scaled_dot_product_attention(q, k, v, attn_mask=None, dropout_p=0.0, scale=hd**-0.5, is_causal=False)
             a = a.transpose(1, 2).contiguous().reshape(1, L, H).contiguous()
             x = self._norm(self._lin(a, p + "attention.output.dense") + x, p + "attention.output.LayerNorm")
             h = F.gelu(self._lin(x, p + "intermediate.dense"))
@@ -216,7 +222,8 @@ class WordPCA:
         if vectors.shape[-1] != self.mean.shape[0]:
             raise ValueError(
                 f"word vectors have {vectors.shape[-1]} dims but this PCA was fitted on {self.mean.shape[0]} "
-                "(a different BERT model?)")
+                "(a different BERT model?)"
+            )
         return ((vectors - self.mean) @ self.components.T).astype(np.float32)
 
 

@@ -15,6 +15,7 @@ espeak-ng renders at 22050 Hz and we resample with librosa (soxr, deterministic)
 trailing silence is trimmed to at most ``EDGE_SILENCE_S`` (50 ms), so word timings of a synthesised
 phrase start near 0.
 """
+
 from __future__ import annotations
 
 import functools
@@ -124,11 +125,14 @@ def check_voice(voice: Voice) -> None:
     voices, variants = available_voices()
     if voice.language not in voices:
         near = sorted(v for v in voices if v.startswith(voice.language[:2]))[:12]
-        raise TTSError(f"espeak-ng has no voice {voice.language!r} (from {voice.name!r}); "
-                       f"installed voices like it: {near}; see `espeak-ng --voices`")
+        raise TTSError(
+            f"espeak-ng has no voice {voice.language!r} (from {voice.name!r}); "
+            f"installed voices like it: {near}; see `espeak-ng --voices`"
+        )
     if voice.variant is not None and voice.variant not in variants:
-        raise TTSError(f"espeak-ng has no variant {voice.variant!r} (from {voice.name!r}); "
-                       "see `espeak-ng --voices=variant` (e.g. m3, f2)")
+        raise TTSError(
+            f"espeak-ng has no variant {voice.variant!r} (from {voice.name!r}); see `espeak-ng --voices=variant` (e.g. m3, f2)"
+        )
 
 
 def _parse_wav(data: bytes) -> tuple[np.ndarray, int]:
@@ -139,7 +143,7 @@ def _parse_wav(data: bytes) -> tuple[np.ndarray, int]:
     channels, sr, _, _, bits = struct.unpack("<HIIHH", data[22:36])
     if channels != 1 or bits != 16:
         raise TTSError(f"{ESPEAK_EXE} wrote {channels} channel(s) of {bits}-bit audio; expected mono 16-bit")
-    body = data[44: 44 + (len(data) - 44) // 2 * 2]
+    body = data[44 : 44 + (len(data) - 44) // 2 * 2]
     return np.frombuffer(body, dtype="<i2").astype(np.float32) / 32768.0, sr
 
 
@@ -150,7 +154,7 @@ def trim_silence(y: np.ndarray, sr: int, keep_s: float = EDGE_SILENCE_S, top_db:
         return y
     loud = np.flatnonzero(np.abs(y) >= peak * 10 ** (-top_db / 20))
     keep = int(round(keep_s * sr))
-    return y[max(0, loud[0] - keep): loud[-1] + 1 + keep]
+    return y[max(0, loud[0] - keep) : loud[-1] + 1 + keep]
 
 
 def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:

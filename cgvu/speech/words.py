@@ -4,6 +4,7 @@ A word *covers* the frames of its span ``[start_s, end_s)`` by ``cgvu.timeline``
 "deep" from 0.40 s to 0.80 s covers frames 8..15; frame 16 (0.80 s) belongs to the next word if one
 starts there, otherwise to no word (``frame_word_index``).
 """
+
 from __future__ import annotations
 
 import json
@@ -41,7 +42,7 @@ def _seconds(value, where: str) -> float:
         m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*s?\s*", value)
         if m:
             return float(m.group(1))
-    raise TranscriptError(f"{where}: expected a time like \"0.400s\", got {value!r}")
+    raise TranscriptError(f'{where}: expected a time like "0.400s", got {value!r}')
 
 
 def read_genea_json(path: str | os.PathLike) -> list[Word]:
@@ -69,16 +70,23 @@ def read_genea_json(path: str | os.PathLike) -> list[Word]:
             # GENEA 2020 files spell the keys start_time/end_time; Google's REST JSON startTime/endTime
             start = item.get("start_time", item.get("startTime"))
             end = item.get("end_time", item.get("endTime"))
-            words.append(Word(str(item["word"]), _seconds(start, where + " start_time"),
-                              _seconds(end, where + " end_time")))
+            words.append(Word(str(item["word"]), _seconds(start, where + " start_time"), _seconds(end, where + " end_time")))
     return validate(words, str(path))
 
 
 def write_genea_json(path: str | os.PathLike, words: list[Word]) -> Path:
     from cgvu.io import atomic_write_text
 
-    payload = [{"alternatives": [{"transcript": " ".join(w.word for w in words), "words": [
-        {"start_time": f"{w.start_s:.3f}s", "end_time": f"{w.end_s:.3f}s", "word": w.word} for w in words]}]}]
+    payload = [
+        {
+            "alternatives": [
+                {
+                    "transcript": " ".join(w.word for w in words),
+                    "words": [{"start_time": f"{w.start_s:.3f}s", "end_time": f"{w.end_s:.3f}s", "word": w.word} for w in words],
+                }
+            ]
+        }
+    ]
     return atomic_write_text(path, json.dumps(payload, indent=1))
 
 
@@ -96,8 +104,11 @@ def read_textgrid(path: str | os.PathLike, tier: str | None = None) -> list[Word
         raise TranscriptError(f"{path}: not a Praat TextGrid (no 'ooTextFile' header)")
     # Tokens: quoted strings ("" escapes a quote), numbers, <exists>, and the long format's "[k]"
     # indices, which are dropped so that they are not read as numbers.
-    tokens = [t for t in re.findall(r'"(?:[^"]|"")*"|\[\s*\d*\s*\]|[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?|<exists>', text)
-              if not t.startswith("[")]
+    tokens = [
+        t
+        for t in re.findall(r'"(?:[^"]|"")*"|\[\s*\d*\s*\]|[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?|<exists>', text)
+        if not t.startswith("[")
+    ]
     # Walk tokens: after the file header come xmin xmax <exists> ntiers, then per tier:
     # class name xmin xmax n, then n x (xmin xmax text) for an IntervalTier, n x (time mark) for a TextTier.
     starts = [k for k, t in enumerate(tokens) if t in ('"IntervalTier"', '"TextTier"')]
@@ -112,8 +123,9 @@ def read_textgrid(path: str | os.PathLike, tier: str | None = None) -> list[Word
             n = int(float(tokens[i + 4]))
             i += 5
             if cls == "IntervalTier":
-                items = [(float(tokens[i + 3 * k]), float(tokens[i + 3 * k + 1]),
-                          _unquote(tokens[i + 3 * k + 2])) for k in range(n)]
+                items = [
+                    (float(tokens[i + 3 * k]), float(tokens[i + 3 * k + 1]), _unquote(tokens[i + 3 * k + 2])) for k in range(n)
+                ]
                 i += 3 * n
                 tiers.setdefault(name, items)
             else:  # TextTier: points, skip
@@ -152,13 +164,29 @@ def write_textgrid(path: str | os.PathLike, words: list[Word], duration_s: float
         t = w.end_s
     if duration_s > t + 1e-9:
         ivs.append((t, duration_s, ""))
-    lines = ['File type = "ooTextFile"', 'Object class = "TextGrid"', "", "xmin = 0", f"xmax = {duration_s}",
-             "tiers? <exists>", "size = 1", "item []:", "    item [1]:", '        class = "IntervalTier"',
-             '        name = "words"', "        xmin = 0", f"        xmax = {duration_s}",
-             f"        intervals: size = {len(ivs)}"]
+    lines = [
+        'File type = "ooTextFile"',
+        'Object class = "TextGrid"',
+        "",
+        "xmin = 0",
+        f"xmax = {duration_s}",
+        "tiers? <exists>",
+        "size = 1",
+        "item []:",
+        "    item [1]:",
+        '        class = "IntervalTier"',
+        '        name = "words"',
+        "        xmin = 0",
+        f"        xmax = {duration_s}",
+        f"        intervals: size = {len(ivs)}",
+    ]
     for k, (a, b, txt) in enumerate(ivs, 1):
-        lines += [f"        intervals [{k}]:", f"            xmin = {a}", f"            xmax = {b}",
-                  '            text = "{}"'.format(txt.replace('"', '""'))]
+        lines += [
+            f"        intervals [{k}]:",
+            f"            xmin = {a}",
+            f"            xmax = {b}",
+            '            text = "{}"'.format(txt.replace('"', '""')),
+        ]
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -208,8 +236,8 @@ def validate(words: list[Word], source: str, duration_s: float | None = None, to
         prev_start = w.start_s
         if duration_s is not None and w.end_s > duration_s + tolerance_s:
             raise TranscriptError(
-                f"{source}: word {k} ({w.word!r}) ends at {w.end_s:.2f} s, past the end of the audio "
-                f"({duration_s:.2f} s)")
+                f"{source}: word {k} ({w.word!r}) ends at {w.end_s:.2f} s, past the end of the audio ({duration_s:.2f} s)"
+            )
     return words
 
 
@@ -223,4 +251,3 @@ def frame_word_index(words: list[Word], n_frames: int, fps: float = FPS) -> np.n
     k = np.searchsorted(starts, t + 1e-9, side="right") - 1  # last word starting at or before t
     covered = (k >= 0) & (t < ends[np.clip(k, 0, None)] - 1e-9)
     return np.where(covered, k, -1)
-

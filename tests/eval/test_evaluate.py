@@ -1,5 +1,6 @@
 """cgvu.eval.evaluate on the tiny corpus: report files, reference values of N / M / static, determinism,
 the N == M 'cannot judge' detection, the semantic classifier, missing manifest and bad input."""
+
 from __future__ import annotations
 
 import json
@@ -13,8 +14,18 @@ from cgvu.eval import classifier, spec
 from cgvu.eval import evaluate as E
 
 SPLITS = {"train": [f"Recording_{k:03d}" for k in range(1, 7)], "val": [], "test": ["Recording_007", "Recording_008"]}
-MOTION_ONLY = ("jerk", "jerk_ratio", "acceleration", "acceleration_ratio", "hellinger_wrists",
-               "hellinger_upper_body", "fgd_w30", "fgd_w60", "motion_beat_rate", "l1_diversity")
+MOTION_ONLY = (
+    "jerk",
+    "jerk_ratio",
+    "acceleration",
+    "acceleration_ratio",
+    "hellinger_wrists",
+    "hellinger_upper_body",
+    "fgd_w30",
+    "fgd_w60",
+    "motion_beat_rate",
+    "l1_diversity",
+)
 
 
 def _copy_corpus(src: Path, dst: Path, splits: dict | None, manifest: list | None) -> Path:
@@ -35,8 +46,10 @@ def _halves_manifest(corpus: Path) -> list[dict]:
     rows = []
     for wav in sorted((corpus / "Audio").glob("*.wav")):
         d = sf.info(wav).duration
-        rows += [{"recording": wav.stem, "start_s": 0.0, "end_s": d / 2, "label": "first half"},
-                 {"recording": wav.stem, "start_s": d / 2, "end_s": d - 0.1, "label": "second half"}]
+        rows += [
+            {"recording": wav.stem, "start_s": 0.0, "end_s": d / 2, "label": "first half"},
+            {"recording": wav.stem, "start_s": d / 2, "end_s": d - 0.1, "label": "second half"},
+        ]
     return rows
 
 
@@ -153,7 +166,8 @@ def test_evaluation_is_deterministic(run1, eval_corpus, tiny_model, tmp_path):
     cached = json.loads((tmp_path / "run2" / "timings.json").read_text())["from_cache"]
     assert cached and all(cached.values())
     assert sorted(p.name for p in (eval_corpus / ".cgvu_cache").glob("fgd_w*.pt")) == sorted(
-        info["encoder"] for info in report["fgd"].values())
+        info["encoder"] for info in report["fgd"].values()
+    )
 
 
 def test_other_seed_other_derangement_and_samples(run1, eval_corpus, tiny_model, tmp_path):

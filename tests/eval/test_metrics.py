@@ -1,4 +1,5 @@
 """Tests of cgvu.eval.metrics: analytic values, invariances, determinism, real skeletons."""
+
 from __future__ import annotations
 
 import json
@@ -15,6 +16,7 @@ FPS = 20
 
 
 # --------------------------------------------------------------------------- helpers / fixtures
+
 
 def _smooth_clips(n_clips: int, T: int, J: int, seed: int) -> list[np.ndarray]:
     """Random smooth motion (T, J, 3) in cm: a few sinusoids per coordinate, ~10 cm amplitude."""
@@ -47,13 +49,26 @@ def _genea_file() -> bvh.Motion:
 
 # --------------------------------------------------------------------------- joint sets
 
+
 def test_upper_body_seg_names():
     names = _seg_take("ARMS_AKIMBO-1.bvh").skeleton.names
     assert len(names) == 51
     got = [names[i] for i in joints.upper_body_indices(names)]
-    assert got == ["Hips", "Chest", "Chest2", "Neck", "Head",
-                   "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
-                   "RightCollar", "RightShoulder", "RightElbow", "RightWrist"]
+    assert got == [
+        "Hips",
+        "Chest",
+        "Chest2",
+        "Neck",
+        "Head",
+        "LeftCollar",
+        "LeftShoulder",
+        "LeftElbow",
+        "LeftWrist",
+        "RightCollar",
+        "RightShoulder",
+        "RightElbow",
+        "RightWrist",
+    ]
     assert [names[i] for i in joints.upper_body_indices(names, include_hips=False)] == got[1:]
     assert [names[i] for i in joints.wrist_indices(names)] == ["LeftWrist", "RightWrist"]
 
@@ -62,9 +77,24 @@ def test_upper_body_genea_names():
     names = _genea_file().skeleton.names
     assert len(names) == 57
     got = [names[i] for i in joints.upper_body_indices(names)]
-    assert got == ["Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head",
-                   "RightShoulder", "RightArm", "RightForeArm", "RightHand",
-                   "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"]
+    assert got == [
+        "Hips",
+        "Spine",
+        "Spine1",
+        "Spine2",
+        "Spine3",
+        "Neck",
+        "Neck1",
+        "Head",
+        "RightShoulder",
+        "RightArm",
+        "RightForeArm",
+        "RightHand",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+    ]
     assert not any("Thumb" in n or "Index" in n or "Leg" in n or n == "pCube4" for n in got)
     assert [names[i] for i in joints.wrist_indices(names)] == ["LeftHand", "RightHand"]
 
@@ -98,6 +128,7 @@ def test_hip_centric_and_upper_body_positions():
 
 # --------------------------------------------------------------------------- jerk / acceleration
 
+
 def test_constant_velocity_has_zero_jerk_and_acceleration():
     t = np.arange(40)[:, None, None] / FPS
     v = np.array([[10.0, -3.0, 2.0], [0.5, 7.0, -1.0]])  # (J, 3) cm/s
@@ -110,9 +141,9 @@ def test_constant_velocity_has_zero_jerk_and_acceleration():
 def test_polynomial_jerk_and_acceleration_are_analytic(fps):
     t = np.arange(50)[:, None, None] / fps
     c = np.array([[1.0, 2.0, 2.0], [0.0, 3.0, 4.0]])  # (J, 3): |c| = 3 and 5
-    cubic = c[None] * t ** 3 + 7.0 * t  # jerk = 6c everywhere (third difference of t^3 is exact)
+    cubic = c[None] * t**3 + 7.0 * t  # jerk = 6c everywhere (third difference of t^3 is exact)
     assert M.average_jerk(cubic, fps) == pytest.approx(6 * (3 + 5) / 2, rel=1e-6)
-    quad = c[None] * t ** 2 - 2.0 * t  # acceleration = 2c everywhere
+    quad = c[None] * t**2 - 2.0 * t  # acceleration = 2c everywhere
     assert M.average_acceleration(quad, fps) == pytest.approx(2 * (3 + 5) / 2, rel=1e-6)
     assert M.average_jerk(quad, fps) == pytest.approx(0.0, abs=1e-6)
 
@@ -132,10 +163,16 @@ def test_kinematics_reject_bad_shapes():
 
 # --------------------------------------------------------------------------- speed histograms, Hellinger
 
+
 def test_speed_histogram_bins():
     t = np.arange(21)[:, None, None] / FPS
-    pos = np.concatenate([12.0 * t * np.array([1.0, 0, 0]),     # 12 cm/s -> bin [10, 15)
-                          400.0 * t * np.array([0, 1.0, 0])], axis=1)  # above 300 -> last bin
+    pos = np.concatenate(
+        [
+            12.0 * t * np.array([1.0, 0, 0]),  # 12 cm/s -> bin [10, 15)
+            400.0 * t * np.array([0, 1.0, 0]),
+        ],
+        axis=1,
+    )  # above 300 -> last bin
     h = M.speed_histograms(pos)
     assert h.shape == (2, len(M.SPEED_BIN_EDGES_CM_S) - 1)
     np.testing.assert_allclose(h.sum(1), 1.0)
@@ -188,6 +225,7 @@ def test_hellinger_speed_pools_clips():
 
 
 # --------------------------------------------------------------------------- FGD
+
 
 def test_frechet_distance_analytic():
     rng = np.random.default_rng(3)
@@ -328,7 +366,7 @@ def test_beat_alignment_exact():
     # onsets: before the first beat, on a beat, just before a beat, just after one
     scores = M.beat_alignment(np.array([0.5, 1.0, 2.9, 5.15]), beats, FPS, sigma_s=0.3)
     d = np.array([0.5, 0.0, 0.1, 0.15])
-    expected0 = np.exp(-d ** 2 / (2 * 0.3 ** 2)).mean()
+    expected0 = np.exp(-(d**2) / (2 * 0.3**2)).mean()
     np.testing.assert_allclose(scores, [expected0, 0.0])
     with pytest.raises(ValueError, match="onsets"):
         M.beat_alignment(np.array([50.0]), beats, FPS)
@@ -342,6 +380,7 @@ def test_beat_consistency_bad_input():
 
 
 # --------------------------------------------------------------------------- diversity
+
 
 def test_pairwise_diversity():
     one = _smooth_clips(1, 30, 4, seed=10)[0]
@@ -373,10 +412,17 @@ def test_l1_diversity():
 
 # --------------------------------------------------------------------------- real SeG takes
 
+
 @pytest.mark.slow
 def test_metrics_on_real_seg_takes():
-    takes = ["ARMS_AKIMBO-1.bvh", "HANDS_T_SIGN-3.bvh", "NECK_RUB-1.bvh", "PALMS_RUB-2.bvh",
-             "FOREARM_CUT-1.bvh", "HAND_WAG-1.bvh"]
+    takes = [
+        "ARMS_AKIMBO-1.bvh",
+        "HANDS_T_SIGN-3.bvh",
+        "NECK_RUB-1.bvh",
+        "PALMS_RUB-2.bvh",
+        "FOREARM_CUT-1.bvh",
+        "HAND_WAG-1.bvh",
+    ]
     clips, fulls = [], []
     for name in takes:
         m = _seg_take(name)

@@ -1,4 +1,5 @@
 """cgvu.eval.study: information measures with their chance level, kinematics, manifest annotations."""
+
 import numpy as np
 import pytest
 
@@ -54,8 +55,9 @@ def test_shift_baseline_separates_dependence_from_chance():
     assert r_dep.null_p95_bits < r_dep.mi_bits
     assert r_dep.feature_entropy_bits == pytest.approx(study.entropy_bits(np.concatenate(dep)))
     # deterministic given the seed
-    assert study.mi_against_shifts(states, independent, 20, 50, seed=3) == \
-        study.mi_against_shifts(states, independent, 20, 50, seed=3)
+    assert study.mi_against_shifts(states, independent, 20, 50, seed=3) == study.mi_against_shifts(
+        states, independent, 20, 50, seed=3
+    )
 
 
 def test_shift_baseline_rejects_short_or_mismatched_sequences():
@@ -80,8 +82,21 @@ def test_quantile_bins_are_equal_count_and_follow_the_reference():
 
 
 def test_wrist_speed_height_is_hip_centric():
-    names = ["Hips", "Chest", "Chest2", "Neck", "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
-             "RightCollar", "RightShoulder", "RightElbow", "RightWrist"]
+    names = [
+        "Hips",
+        "Chest",
+        "Chest2",
+        "Neck",
+        "Head",
+        "LeftCollar",
+        "LeftShoulder",
+        "LeftElbow",
+        "LeftWrist",
+        "RightCollar",
+        "RightShoulder",
+        "RightElbow",
+        "RightWrist",
+    ]
     T = 5
     pos = np.zeros((T, len(names), 3))
     pos[:, names.index("LeftWrist"), 1] = 10.0
@@ -104,12 +119,36 @@ def test_per_state_means_counts_and_unused_states():
 
 def test_frame_annotations_from_a_hand_written_manifest():
     manifest = [
-        {"recording": "R1", "start_s": 0.0, "end_s": 1.0, "speech_start_s": 0.2, "speech_end_s": 0.6,
-         "active_start_s": 0.1, "active_end_s": 0.5, "label": "WAVE"},
-        {"recording": "R1", "start_s": 1.5, "end_s": 2.0, "speech_start_s": 1.6, "speech_end_s": 1.8,
-         "active_start_s": 1.7, "active_end_s": 1.9, "label": "NOD"},
-        {"recording": "R2", "start_s": 0.0, "end_s": 9.0, "speech_start_s": 0.0, "speech_end_s": 9.0,
-         "active_start_s": 0.0, "active_end_s": 9.0, "label": "OTHER"},
+        {
+            "recording": "R1",
+            "start_s": 0.0,
+            "end_s": 1.0,
+            "speech_start_s": 0.2,
+            "speech_end_s": 0.6,
+            "active_start_s": 0.1,
+            "active_end_s": 0.5,
+            "label": "WAVE",
+        },
+        {
+            "recording": "R1",
+            "start_s": 1.5,
+            "end_s": 2.0,
+            "speech_start_s": 1.6,
+            "speech_end_s": 1.8,
+            "active_start_s": 1.7,
+            "active_end_s": 1.9,
+            "label": "NOD",
+        },
+        {
+            "recording": "R2",
+            "start_s": 0.0,
+            "end_s": 9.0,
+            "speech_start_s": 0.0,
+            "speech_end_s": 9.0,
+            "active_start_s": 0.0,
+            "active_end_s": 9.0,
+            "label": "OTHER",
+        },
     ]
     a = study.frame_annotations(manifest, "R1", n_frames=42, fps=20)
     assert a.labels == [study.NO_LABEL, "WAVE", "NOD"]

@@ -1,4 +1,5 @@
 """Figures: valid PNGs of sane size, wrist lookup by exact name, readable heatmaps, bad input."""
+
 from __future__ import annotations
 
 import csv
@@ -11,12 +12,27 @@ from cgvu import joints
 from cgvu.outputs import plots
 from cgvu.speech.words import Word
 
-SEG_ARM = ["Hips", "Chest", "LeftShoulder", "LeftElbow", "LeftWrist", "RightShoulder", "RightElbow",
-           "RightWrist"]
-GENEA_ARM = ["Hips", "Spine", "LeftArm", "LeftForeArm", "LeftHand", "LeftHandThumb1", "RightArm",
-             "RightForeArm", "RightHand", "RightHandThumb1"]
-WORDS = [Word("deep", 0.4, 0.8), Word("learning", 0.8, 1.3), Word("is", 1.5, 1.7),
-         Word("an", 1.7, 1.9), Word("algorithm", 1.9, 2.5), Word("inspired", 2.5, 2.9)]
+SEG_ARM = ["Hips", "Chest", "LeftShoulder", "LeftElbow", "LeftWrist", "RightShoulder", "RightElbow", "RightWrist"]
+GENEA_ARM = [
+    "Hips",
+    "Spine",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "LeftHandThumb1",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
+    "RightHandThumb1",
+]
+WORDS = [
+    Word("deep", 0.4, 0.8),
+    Word("learning", 0.8, 1.3),
+    Word("is", 1.5, 1.7),
+    Word("an", 1.7, 1.9),
+    Word("algorithm", 1.9, 2.5),
+    Word("inspired", 2.5, 2.9),
+]
 
 
 def check_png(path, min_side=300, max_side=4000) -> Image.Image:
@@ -44,8 +60,9 @@ def test_wrists_are_found_by_exact_name_in_seg_and_genea():
 
 def test_wrist_trajectories_png(tmp_path):
     for names, tag in ((SEG_ARM, "seg"), (GENEA_ARM, "genea")):
-        out = plots.wrist_trajectories(random_positions(3, 60, names), names,
-                                       tmp_path / f"wrists_{tag}.png", title="three samples")
+        out = plots.wrist_trajectories(
+            random_positions(3, 60, names), names, tmp_path / f"wrists_{tag}.png", title="three samples"
+        )
         img = check_png(out)
         assert img.width > img.height  # front and top views side by side
 
@@ -73,8 +90,7 @@ def test_state_heatmaps_10_and_60_seconds(tmp_path):
     fps = 20
     short = plots.state_heatmaps(softmax_alpha(3, 10 * fps, 8), WORDS, fps, tmp_path / "h10.png")
     many = [Word(f"word{i}", 0.35 * i, 0.35 * i + 0.3) for i in range(170)]  # ~3 words a second
-    long = plots.state_heatmaps(softmax_alpha(3, 60 * fps, 8), many, fps, tmp_path / "h60.png",
-                                title="one minute")
+    long = plots.state_heatmaps(softmax_alpha(3, 60 * fps, 8), many, fps, tmp_path / "h60.png", title="one minute")
     a, b = check_png(short), check_png(long)
     assert b.width > a.width  # the long clip gets a wider figure
     # Heatmap colours (viridis) dominate the upper part.
@@ -102,8 +118,19 @@ def test_state_heatmaps_rejects_bad_input(tmp_path):
 
 
 def test_training_curves_and_run_comparison_from_rows_and_csv(tmp_path):
-    rows = [{"epoch": e, "train_mse": 0.9 ** e, "val_mse": 0.92 ** e + 0.2, "entropy": 1.5, "d_loss": 1.2,
-             "g_adv": 0.9, "temperature": 3 * 0.9 ** e, "sched_sampling": 0.01 * e} for e in range(1, 31)]
+    rows = [
+        {
+            "epoch": e,
+            "train_mse": 0.9**e,
+            "val_mse": 0.92**e + 0.2,
+            "entropy": 1.5,
+            "d_loss": 1.2,
+            "g_adv": 0.9,
+            "temperature": 3 * 0.9**e,
+            "sched_sampling": 0.01 * e,
+        }
+        for e in range(1, 31)
+    ]
     check_png(plots.training_curves(rows, tmp_path / "rows.png", title="training"))
     csv_path = tmp_path / "losses.csv"
     with open(csv_path, "w", newline="") as f:

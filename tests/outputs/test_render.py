@@ -1,4 +1,5 @@
 """Offscreen skeleton rendering on real SeG and GENEA motion: files, decoding, audio, framing."""
+
 from __future__ import annotations
 
 import re
@@ -50,15 +51,15 @@ def assert_inside(mask: np.ndarray, min_pixels: int = 300):
     assert mask.sum() > min_pixels, "frame is (nearly) blank"
     ys, xs = np.nonzero(mask)
     h, w = mask.shape
-    assert ys.min() > 2 and xs.min() > 2 and ys.max() < h - 3 and xs.max() < w - 3, \
+    assert ys.min() > 2 and xs.min() > 2 and ys.max() < h - 3 and xs.max() < w - 3, (
         f"skeleton touches the border: rows {ys.min()}..{ys.max()} of {h}, cols {xs.min()}..{xs.max()} of {w}"
+    )
     assert ys.max() - ys.min() > 0.5 * h, "skeleton should fill most of the frame height"
 
 
 def probe(path) -> str:
     """ffmpeg's description of a media file (stream lines, duration)."""
-    out = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)],
-                         capture_output=True, text=True)
+    out = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)], capture_output=True, text=True)
     return out.stderr
 
 
@@ -85,8 +86,7 @@ def test_video_with_audio_decodes_with_the_right_frames_size_and_streams(seg_tak
     sr = 16000
     t = np.arange(int(1.5 * sr)) / sr  # shorter than the motion: padded to the video's length
     sf.write(wav, 0.2 * np.sin(2 * np.pi * 220 * t), sr)
-    out = render.render_video(pos, parents, tmp_path / "clip.mp4", fps=FPS, audio_path=wav,
-                              size=(320, 256))
+    out = render.render_video(pos, parents, tmp_path / "clip.mp4", fps=FPS, audio_path=wav, size=(320, 256))
     assert out == tmp_path / "clip.mp4" and out.stat().st_size > 1000
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp left
 
@@ -136,8 +136,8 @@ def test_frame_png_is_a_front_view_inside_the_picture(seg_take, genea_take, tmp_
         assert_inside(skeleton_mask(img))
         # Seen from the front, the character's left (blue) is on the picture's right.
         rgb = img[..., :3].astype(int)
-        blue = (rgb[..., 2] - rgb[..., 0] > 60)
-        red = (rgb[..., 0] - rgb[..., 2] > 60)
+        blue = rgb[..., 2] - rgb[..., 0] > 60
+        red = rgb[..., 0] - rgb[..., 2] > 60
         assert blue.sum() > 50 and red.sum() > 50
         assert np.nonzero(blue)[1].mean() > np.nonzero(red)[1].mean() + 20
 
@@ -158,15 +158,14 @@ def test_title_is_drawn_above_the_body(seg_take, tmp_path):
 def test_side_by_side_shows_every_sample_in_its_own_view(seg_take, tmp_path):
     pos, parents = seg_take
     samples = [pos[:12], pos[12:24], pos[24:36]]
-    out = render.render_side_by_side(samples, parents, tmp_path / "three.mp4", fps=FPS,
-                                     cell_size=(160, 200))
+    out = render.render_side_by_side(samples, parents, tmp_path / "three.mp4", fps=FPS, cell_size=(160, 200))
     frames = list(imageio_ffmpeg.read_frames(str(out)))
     meta, frames = frames[0], frames[1:]
     assert tuple(meta["size"]) == (480, 200)
     assert abs(len(frames) - 12) <= 1
     img = np.frombuffer(frames[5], np.uint8).reshape(200, 480, 3)
     for c in range(3):
-        cell = skeleton_mask(img[30:, 160 * c:160 * (c + 1)])  # below the "sample i" label
+        cell = skeleton_mask(img[30:, 160 * c : 160 * (c + 1)])  # below the "sample i" label
         assert cell.sum() > 100, f"view {c + 1} is empty"
         xs = np.nonzero(cell)[1]
         assert xs.min() > 2 and xs.max() < 157, f"view {c + 1} spills over its cell"
@@ -199,12 +198,13 @@ def test_layouts_and_bad_inputs(seg_take, tmp_path):
 def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path):
     pos, parents = seg_take
     T = 12
-    samples = [pos[:T], pos[5:5 + T] + np.array([0.0, 0.0, 3.0]), pos[10:10 + T]]
+    samples = [pos[:T], pos[5 : 5 + T] + np.array([0.0, 0.0, 3.0]), pos[10 : 10 + T]]
     wav = tmp_path / "speech.wav"
     sf.write(wav, 0.2 * np.sin(2 * np.pi * 220 * np.arange(16000) / 16000), 16000)
     names = [tmp_path / f"s{k}.mp4" for k in range(3)]
-    render.render_samples(samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS,
-                          audio_path=wav, cell_size=(160, 200))
+    render.render_samples(
+        samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS, audio_path=wav, cell_size=(160, 200)
+    )
     frames = list(imageio_ffmpeg.read_frames(str(tmp_path / "all.mp4")))[1:]
     full = [np.frombuffer(f, np.uint8).reshape(200, 480, 3) for f in frames]
     assert len(full) == T
@@ -214,7 +214,7 @@ def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, t
         frames = list(imageio_ffmpeg.read_frames(str(path)))
         assert tuple(frames[0]["size"]) == (160, 200) and len(frames) - 1 == T
         img = np.frombuffer(frames[1 + T // 2], np.uint8).reshape(200, 160, 3).astype(int)
-        cell = full[T // 2][:, 160 * k:160 * (k + 1)].astype(int)
+        cell = full[T // 2][:, 160 * k : 160 * (k + 1)].astype(int)
         assert np.abs(img - cell).mean() < 6  # the sample's video is its cell (up to encoding)
         assert_inside(skeleton_mask(img.astype(np.uint8)), 100)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -1,4 +1,5 @@
 """Word timings: forced alignment of espeak-ng speech, its fall-backs, estimation and recognition."""
+
 import numpy as np
 import pytest
 
@@ -13,8 +14,7 @@ SR = 16000
 PHRASE_A = "The weather is lovely today,"
 PHRASE_B = "please open the window!"
 GAP_S = 1.0
-CMU_PHONES = set("AA AE AH AO AW AY B CH D DH EH ER EY F G HH IH IY JH K L M N NG OW OY P R S SH T TH "
-                 "UH UW V W Y Z ZH".split())
+CMU_PHONES = set("AA AE AH AO AW AY B CH D DH EH ER EY F G HH IH IY JH K L M N NG OW OY P R S SH T TH UH UW V W Y Z ZH".split())
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """Whisper recognition (faster-whisper + the bundled tiny.en): words, times, determinism, the model
 switch, word error rates; and how word_timings uses it for given text (check, fallback)."""
+
 import numpy as np
 import pytest
 
@@ -9,8 +10,10 @@ from cgvu.speech.tts import TEST_VOICE, TRAIN_VOICES, synthesize
 from cgvu.speech.words import Word, tokenize
 
 SR = 16000
-SENTENCES = ["Let me show you how big the fish was, it was really heavy.",
-             "First we go to the left, then we turn around and walk all the way back."]
+SENTENCES = [
+    "Let me show you how big the fish was, it was really heavy.",
+    "First we go to the left, then we turn around and walk all the way back.",
+]
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +111,9 @@ def test_the_text_check_tells_a_right_text_from_a_wrong_one(clip):
     right = word_timings(y, SR, " ".join(SENTENCES))
     assert right.source == "aligned" and right.details["text_check"]["matches"], right.details
     assert "does not match" not in right.note
-    wrong = [Word(w, a.start_s, a.end_s) for w, a in zip(tokenize("the quick brown fox jumps over the lazy dog " * 3),
-                                                         right.words)]
+    wrong = [
+        Word(w, a.start_s, a.end_s) for w, a in zip(tokenize("the quick brown fox jumps over the lazy dog " * 3), right.words)
+    ]
     check = check_text(y, SR, wrong)
     assert not check["matches"] and check["wer"] > 0.7
     assert "fish" in check["heard"] or "left" in check["heard"]

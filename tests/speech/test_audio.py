@@ -1,5 +1,6 @@
 """cgvu.speech.audio: any common speech file loads as mono float32 at 16 kHz; log-mel frames follow the
 n_frames = n_samples * 20 // sr rule; silent, empty and missing audio fail loudly."""
+
 from __future__ import annotations
 
 import subprocess
@@ -122,8 +123,11 @@ def test_m4a_via_ffmpeg(tmp_path):
     src = tmp_path / "src.wav"
     sf.write(src, tone(48000), 48000)
     m4a = tmp_path / "a.m4a"
-    proc = subprocess.run([audio.ffmpeg_exe(), "-v", "error", "-nostdin", "-y", "-i", str(src), "-c:a", "aac",
-                           "-b:a", "96k", str(m4a)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [audio.ffmpeg_exe(), "-v", "error", "-nostdin", "-y", "-i", str(src), "-c:a", "aac", "-b:a", "96k", str(m4a)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     with pytest.raises(sf.LibsndfileError):
         sf.info(m4a)  # libsndfile cannot read it: the ffmpeg path is what is under test
@@ -223,8 +227,10 @@ def test_voiced_intervals():
     np.testing.assert_allclose(iv[0], [1.0, 2.0], atol=0.05)
 
 
-@pytest.mark.parametrize("sr_in, sr_out, n", [(48000, 16000, 48000 * 3 + 7), (44100, 16000, 44100 * 2 + 1),
-                                              (8000, 16000, 8000 * 2 + 3), (22050, 16000, 22050)])
+@pytest.mark.parametrize(
+    "sr_in, sr_out, n",
+    [(48000, 16000, 48000 * 3 + 7), (44100, 16000, 44100 * 2 + 1), (8000, 16000, 8000 * 2 + 3), (22050, 16000, 22050)],
+)
 def test_resample_is_librosas_soxr_hq_bit_for_bit(sr_in, sr_out, n):
     import librosa
 

@@ -1,4 +1,5 @@
 """cgvu.speech.readings: numbers read aloud and written out, the letter-to-sound guess, token readings."""
+
 import pytest
 
 from cgvu.speech.readings import cardinal_words, guess_phones, number_readings, number_text, token_readings
@@ -14,10 +15,22 @@ def test_number_readings():
         number_readings("12a")
 
 
-@pytest.mark.parametrize("n, text", [(0, "zero"), (7, "seven"), (13, "thirteen"), (20, "twenty"), (21, "twenty-one"),
-                                     (99, "ninety-nine"), (100, "one hundred"), (105, "one hundred and five"),
-                                     (342, "three hundred and forty-two"), (1000, "one thousand"),
-                                     (2021, "two thousand and twenty-one")])
+@pytest.mark.parametrize(
+    "n, text",
+    [
+        (0, "zero"),
+        (7, "seven"),
+        (13, "thirteen"),
+        (20, "twenty"),
+        (21, "twenty-one"),
+        (99, "ninety-nine"),
+        (100, "one hundred"),
+        (105, "one hundred and five"),
+        (342, "three hundred and forty-two"),
+        (1000, "one thousand"),
+        (2021, "two thousand and twenty-one"),
+    ],
+)
 def test_number_text_is_the_written_form(n, text):
     assert number_text(n) == text
     assert number_text(n).replace("-", " ").split() == cardinal_words(n, use_and=True)

@@ -1,5 +1,6 @@
 """The word model: LeanBert (no transformers at run time) gives transformers' BertModel numbers bit
 for bit, tokenises as its fast tokenizer does, and other folders fall back to transformers."""
+
 import shutil
 
 import numpy as np
@@ -8,9 +9,11 @@ import torch
 
 from cgvu.speech import text
 
-TRANSCRIPT = ("So when we talk about the future of this city, we have to think about everyone who lives "
-              "here: the people who build it every day, the ones who teach our children in 1999 and "
-              "the ones who keep us safe. Unbelievably, x-rays aren't what they're cracked up to be!")
+TRANSCRIPT = (
+    "So when we talk about the future of this city, we have to think about everyone who lives "
+    "here: the people who build it every day, the ones who teach our children in 1999 and "
+    "the ones who keep us safe. Unbelievably, x-rays aren't what they're cracked up to be!"
+)
 
 
 @pytest.fixture(scope="module")
@@ -23,8 +26,7 @@ def test_lean_bert_is_transformers_bert_bit_for_bit(folder):
     assert isinstance(lean, text.LeanBert) and isinstance(hf, text._HFBert)
     words = TRANSCRIPT.split()
     assert [lean.pieces(w) for w in words] == [hf.pieces(w) for w in words]
-    assert (lean.cls_token_id, lean.sep_token_id, lean.unk_token_id) == (hf.cls_token_id, hf.sep_token_id,
-                                                                       hf.unk_token_id)
+    assert (lean.cls_token_id, lean.sep_token_id, lean.unk_token_id) == (hf.cls_token_id, hf.sep_token_id, hf.unk_token_id)
     ids = [lean.cls_token_id, *[i for w in words for i in lean.pieces(w)], lean.sep_token_id]
     with torch.inference_mode():
         assert torch.equal(lean(ids), hf(ids))

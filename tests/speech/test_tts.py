@@ -1,4 +1,5 @@
 """espeak-ng speech synthesis: voices, output format, determinism and clear errors."""
+
 import itertools
 
 import numpy as np
@@ -61,8 +62,9 @@ def test_deterministic():
 def test_voices_differ_more_than_texts(speech):
     """Any two voices saying the same sentence differ in spectrum more than one voice saying two
     different sentences does (mean absolute difference of the mean log spectra, dB)."""
-    same_voice = np.abs(mean_log_spectrum_db(speech[TRAIN_VOICES[0]])
-                        - mean_log_spectrum_db(synthesize(OTHER_TEXT, TRAIN_VOICES[0]))).mean()
+    same_voice = np.abs(
+        mean_log_spectrum_db(speech[TRAIN_VOICES[0]]) - mean_log_spectrum_db(synthesize(OTHER_TEXT, TRAIN_VOICES[0]))
+    ).mean()
     for a, b in itertools.combinations(speech, 2):
         between = np.abs(mean_log_spectrum_db(speech[a]) - mean_log_spectrum_db(speech[b])).mean()
         assert between > same_voice, (a.name, b.name, between, same_voice)

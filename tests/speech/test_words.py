@@ -1,4 +1,5 @@
 """cgvu.speech.words: GENEA JSON and Praat TextGrid transcripts, validation, and the word-to-frame rule."""
+
 from __future__ import annotations
 
 import json
@@ -67,23 +68,50 @@ def test_genea_json_round_trip(tmp_path):
 
 def test_genea_json_variants(make_file):
     """The raw Google wrapper {"results": [...]}, camelCase keys, and plain-number times."""
-    payload = {"results": [{"alternatives": [{"words": [
-        {"startTime": "0s", "endTime": "0.5s", "word": "a"}, {"start_time": 0.5, "end_time": 1, "word": "b"}]}]}]}
+    payload = {
+        "results": [
+            {
+                "alternatives": [
+                    {
+                        "words": [
+                            {"startTime": "0s", "endTime": "0.5s", "word": "a"},
+                            {"start_time": 0.5, "end_time": 1, "word": "b"},
+                        ]
+                    }
+                ]
+            }
+        ]
+    }
     assert W.read_genea_json(make_file("g.json", json.dumps(payload))) == [Word("a", 0.0, 0.5), Word("b", 0.5, 1.0)]
 
 
-@pytest.mark.parametrize("payload, field", [
-    ([{"alternatives": [{"words": [{"start_time": "0.1s", "end_time": "0.2s", "word": "a"},
-                                   {"start_time": "abc", "end_time": "0.4s", "word": "b"}]}]}],
-     "result 0, word 1 start_time"),
-    ([{"alternatives": [{"words": [{"start_time": "0.1s", "word": "a"}]}]}], "result 0, word 0 end_time"),
-    ([{"alternatives": [{"words": [{"start_time": "0.1s", "end_time": "0.2s"}]}]}], "result 0, word 0"),
-    ([{"alternatives": [{"words": []}]}, {"nope": []}], "result 1 has no alternatives"),
-    ([{"alternatives": []}], "result 0 has no alternatives"),
-    ({"words": []}, "expected a JSON list"),
-    ([{"alternatives": [{"words": [{"start_time": "-1s", "end_time": "0.2s", "word": "a"}]}]}], "start_time"),
-    ([{"alternatives": [{"words": [{"start_time": True, "end_time": "0.2s", "word": "a"}]}]}], "start_time"),
-])
+@pytest.mark.parametrize(
+    "payload, field",
+    [
+        (
+            [
+                {
+                    "alternatives": [
+                        {
+                            "words": [
+                                {"start_time": "0.1s", "end_time": "0.2s", "word": "a"},
+                                {"start_time": "abc", "end_time": "0.4s", "word": "b"},
+                            ]
+                        }
+                    ]
+                }
+            ],
+            "result 0, word 1 start_time",
+        ),
+        ([{"alternatives": [{"words": [{"start_time": "0.1s", "word": "a"}]}]}], "result 0, word 0 end_time"),
+        ([{"alternatives": [{"words": [{"start_time": "0.1s", "end_time": "0.2s"}]}]}], "result 0, word 0"),
+        ([{"alternatives": [{"words": []}]}, {"nope": []}], "result 1 has no alternatives"),
+        ([{"alternatives": []}], "result 0 has no alternatives"),
+        ({"words": []}, "expected a JSON list"),
+        ([{"alternatives": [{"words": [{"start_time": "-1s", "end_time": "0.2s", "word": "a"}]}]}], "start_time"),
+        ([{"alternatives": [{"words": [{"start_time": True, "end_time": "0.2s", "word": "a"}]}]}], "start_time"),
+    ],
+)
 def test_malformed_json_names_file_and_field(make_file, payload, field):
     path = make_file("bad.json", json.dumps(payload))
     with pytest.raises(W.TranscriptError) as e:
@@ -101,7 +129,7 @@ def test_textgrid_round_trip(tmp_path):
     ws = [Word("hello", 0.25, 0.7), Word('say "hi"', 0.7, 1.125), Word("again", 1.5, 2.0)]
     path = W.write_textgrid(tmp_path / "t.TextGrid", ws, duration_s=2.5)
     text = path.read_text()
-    assert 'intervals [1]:' in text and 'text = "say ""hi"""' in text  # long format, quotes doubled
+    assert "intervals [1]:" in text and 'text = "say ""hi"""' in text  # long format, quotes doubled
     assert W.read_textgrid(path) == ws
     assert W.read_transcript(path) == ws
 
@@ -120,11 +148,14 @@ def test_textgrid_utf16(tmp_path):
     assert W.read_textgrid(path)[0] == Word("héllo", 0.3, 1.25)
 
 
-@pytest.mark.parametrize("text, pattern", [
-    ("just some text\n", "not a Praat TextGrid"),
-    ('File type = "ooTextFile"\nObject class = "TextGrid"\n0\n1\n<exists>\n0\n', "no tiers"),
-    (SHORT_TEXTGRID.split('"Words"')[0] + '"Words"\n0\n2.5\n4\n0\n0.3\n', "malformed"),
-])
+@pytest.mark.parametrize(
+    "text, pattern",
+    [
+        ("just some text\n", "not a Praat TextGrid"),
+        ('File type = "ooTextFile"\nObject class = "TextGrid"\n0\n1\n<exists>\n0\n', "no tiers"),
+        (SHORT_TEXTGRID.split('"Words"')[0] + '"Words"\n0\n2.5\n4\n0\n0.3\n', "malformed"),
+    ],
+)
 def test_textgrid_malformed(make_file, text, pattern):
     path = make_file("bad.TextGrid", text)
     with pytest.raises(W.TranscriptError, match=pattern) as e:
@@ -164,14 +195,17 @@ def test_frame_word_index_on_real_transcript(genea_format):
             assert frames[0] / 20 >= w.start_s - 1e-9 and frames[-1] / 20 < w.end_s
 
 
-@pytest.mark.parametrize("ws, kwargs, pattern", [
-    ([Word("a", 0.0, 0.5), Word("b", 0.5, 1.5)], {"duration_s": 1.0}, "past the end of the audio"),
-    ([Word("a", 0.5, 0.6), Word("b", 0.2, 0.3)], {}, "starts before the previous word"),
-    ([Word("a", -0.1, 0.3)], {}, "start -0.1"),
-    ([Word("a", 0.5, 0.4)], {}, "end 0.4"),
-    ([Word("a", float("nan"), 0.4)], {}, "start nan"),
-    ([Word("", 0.1, 0.4)], {}, "empty"),
-])
+@pytest.mark.parametrize(
+    "ws, kwargs, pattern",
+    [
+        ([Word("a", 0.0, 0.5), Word("b", 0.5, 1.5)], {"duration_s": 1.0}, "past the end of the audio"),
+        ([Word("a", 0.5, 0.6), Word("b", 0.2, 0.3)], {}, "starts before the previous word"),
+        ([Word("a", -0.1, 0.3)], {}, "start -0.1"),
+        ([Word("a", 0.5, 0.4)], {}, "end 0.4"),
+        ([Word("a", float("nan"), 0.4)], {}, "start nan"),
+        ([Word("", 0.1, 0.4)], {}, "empty"),
+    ],
+)
 def test_validate_rejects(ws, kwargs, pattern):
     with pytest.raises(W.TranscriptError, match=pattern) as e:
         W.validate(ws, "src.json", **kwargs)
