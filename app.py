@@ -140,7 +140,7 @@ class CgvuApp:
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
             folder = workdir.new_request_dir(self.settings) / "result"
-            summary = outputs.write_core(result, folder)
+            summary = outputs.write_outputs(result, folder)
         S = len(result.samples)
         if result.words_source == "estimated":
             gr.Warning(result.words_note)
@@ -212,8 +212,8 @@ class CgvuApp:
             req.force = [force]
             forced = pipe.generate(req)
             root = workdir.new_request_dir(self.settings, "steer")
-            outputs.write_core(plain, root / "unforced")
-            outputs.write_core(forced, root / "forced")
+            outputs.write_outputs(plain, root / "unforced")
+            outputs.write_outputs(forced, root / "forced")
         progress(0.45, desc="rendering the comparison")
         video = outputs.render_side_by_side(
             plain,

@@ -37,18 +37,33 @@ def client(url):
     return Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix="cgvu-client-"))
 
 
-def call_generate(c, wav: Path, text: str, seed: int, samples: int, render: bool = False):
+def call_generate(
+    c,
+    wav: Path | None,
+    text: str,
+    seed: int = 1,
+    samples: int = 1,
+    render: bool = False,
+    model: str = "default model",
+    **files_and_rate,
+):
+    """/generate through the API; ``files_and_rate``: bvh_fps, and target_skeleton / joint_map as paths."""
     from gradio_client import handle_file
 
+    extra = {
+        k: handle_file(str(v)) if k in ("target_skeleton", "joint_map") and v is not None else v
+        for k, v in files_and_rate.items()
+    }
     return c.predict(
-        audio=handle_file(str(wav)),
+        audio=None if wav is None else handle_file(str(wav)),
         text=text,
         transcript=None,
-        model="default model",
+        model=model,
         seed=seed,
         samples=samples,
         temperature=0.5,
         render=render,
+        **extra,
         api_name="/generate",
     )
 
@@ -88,21 +103,9 @@ def test_generate_returns_the_bvh_files(url, speech_clip):
 
 
 def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
-    from gradio_client import handle_file
 
     wav, text = speech_clip
-    out = client(url).predict(
-        audio=handle_file(str(wav)),
-        text=text,
-        transcript=None,
-        model="default model",
-        seed=1,
-        samples=1,
-        temperature=0.5,
-        render=False,
-        bvh_fps=30,
-        api_name="/generate",
-    )
+    out = call_generate(client(url), wav, text, bvh_fps=30)
     m = bvh.read(out[0][0])
     n = timeline.n_frames(len(audio.load(wav)), audio.SAMPLE_RATE)
     assert m.fps == pytest.approx(30, rel=1e-4) and m.n_frames == round(n * 1.5)
@@ -110,7 +113,6 @@ def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
 
 
 def test_generate_writes_on_an_uploaded_rig(url, speech_clip, tmp_path):
-    from gradio_client import handle_file
 
     from cgvu import paths
 
@@ -118,91 +120,33 @@ def test_generate_writes_on_an_uploaded_rig(url, speech_clip, tmp_path):
     if not rig.is_file():
         pytest.skip(f"{rig} not found")
     wav, text = speech_clip
-    out = client(url).predict(
-        audio=handle_file(str(wav)),
-        text=text,
-        transcript=None,
-        model="default model",
-        seed=1,
-        samples=1,
-        temperature=0.5,
-        render=False,
-        bvh_fps=30,
-        target_skeleton=handle_file(str(rig)),
-        joint_map=None,
-        api_name="/generate",
-    )
+    out = call_generate(client(url), wav, text, bvh_fps=30, target_skeleton=rig, joint_map=None)
     m = bvh.read(out[0][0])
     assert m.skeleton.same_as(bvh.read(rig).skeleton) and m.fps == pytest.approx(30, rel=1e-4)
     assert out[2]["retarget"]["convention"] == "standard" and "Rig:" in out[4]
     (tmp_path / "map.json").write_text('{"l_hand": "NoSuchJoint"}')
     with pytest.raises(Exception, match="no joint 'NoSuchJoint'"):
-        client(url).predict(
-            audio=handle_file(str(wav)),
-            text=text,
-            transcript=None,
-            model="default model",
-            seed=1,
-            samples=1,
-            temperature=0.5,
-            render=False,
-            bvh_fps=20,
-            target_skeleton=handle_file(str(rig)),
-            joint_map=handle_file(str(tmp_path / "map.json")),
-            api_name="/generate",
-        )
+        call_generate(client(url), wav, text, bvh_fps=20, target_skeleton=rig, joint_map=tmp_path / "map.json")
 
 
 def test_api_errors_are_readable_and_the_app_stays_usable(url, speech_clip):
-    from gradio_client import handle_file
 
     c = client(url)
     with pytest.raises(Exception, match="no speech given"):
-        c.predict(
-            audio=None,
-            text="hello",
-            transcript=None,
-            model="default model",
-            seed=0,
-            samples=1,
-            temperature=0.5,
-            render=False,
-            api_name="/generate",
-        )
+        call_generate(c, None, "hello", 0, 1)
     with pytest.raises(Exception, match="French"):
         call_generate(c, speech_clip[0], "je suis très content de vous voir", 0, 1)
     with pytest.raises(Exception, match="unknown model"):
-        c.predict(
-            audio=handle_file(str(speech_clip[0])),
-            text="",
-            transcript=None,
-            model="/etc/passwd",
-            seed=0,
-            samples=1,
-            temperature=0.5,
-            render=False,
-            api_name="/generate",
-        )
+        call_generate(c, speech_clip[0], "", 0, 1, model="/etc/passwd")
     assert call_generate(c, *speech_clip, 0, 1)[0]
 
 
 def test_a_model_trained_after_launch_is_usable_through_the_api(url, speech_clip, tiny_model):
-    from gradio_client import handle_file
 
     run = Path(os.environ["CGVU_TEST_CLIENT_MODELS"]) / "late-run"
     run.mkdir(parents=True)
     shutil.copyfile(tiny_model, run / "model.pt")
-    out = client(url).predict(
-        audio=handle_file(str(speech_clip[0])),
-        text=speech_clip[1],
-        transcript=None,
-        model="late-run",
-        seed=0,
-        samples=1,
-        temperature=0.5,
-        render=False,
-        api_name="/generate",
-    )
+    out = call_generate(client(url), *speech_clip, 0, 1, model="late-run")
     assert out[2]["checkpoint"] == str(run / "model.pt")
 
 

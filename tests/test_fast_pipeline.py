@@ -119,4 +119,4 @@ def test_the_readme_import_of_write_outputs_still_works():
 
     assert legacy is outputs.write_outputs and pipeline.generate_to_dir is outputs.generate_to_dir
     with pytest.raises(AttributeError):
-        pipeline.no_such_name  # noqa: B018
+        pipeline.no_such_name

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.app.safety import is_corpus_folder
+from cgvu.app.safety import check_corpus, corpus_in, extract_zip, is_corpus_folder, is_seg_folder, resolve_in_root, safe_name
 from cgvu.app.settings import AppError
 from cgvu.config import PRESETS, Config, preset
 
@@ -314,8 +314,6 @@ def plan_training(
     """The Train tab's corpus choice (one of ``SOURCES``) checked and turned into a TrainPlan: a
     folder under the data root, an uploaded zip (extracted under ``uploads/``; removed again when it
     is refused) or a SeG release (built into ``<folder>_corpus`` beside it when the job starts)."""
-    from cgvu.app.safety import check_corpus, corpus_in, extract_zip, is_seg_folder, resolve_in_root, safe_name
-
     s = settings
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out_dir = s.models_dir / f"{safe_name(run_name)}-{stamp}"

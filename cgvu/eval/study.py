@@ -200,7 +200,7 @@ def frame_annotations(manifest: Sequence[dict], recording: str, n_frames: int, f
     entries = [e for e in manifest if e["recording"] == recording]
     if not entries:
         raise ValueError(f"the manifest has no segment of recording {recording!r}")
-    t = np.arange(n_frames) / fps
+    t = timeline.frame_times(n_frames, fps)
     speech = np.zeros(n_frames, bool)
     phase = np.zeros(n_frames, np.int64)
     label = np.zeros(n_frames, np.int64)

@@ -1,7 +1,8 @@
 """One generation's files: BVH per sample, states.npz, result.json, and the renders (videos with the
 speech, state heatmaps, wrist trajectories). The CLI writes them in one call (``write_outputs``);
-the app streams them piece by piece with the same functions (``write_core``, then ``render_heatmap``,
-``render_sample_videos``, ``render_wrists``, ``finish_outputs``), so both give the same files.
+the app streams them piece by piece with the same functions (``write_outputs`` without renders,
+then ``render_heatmap``, ``render_sample_videos``, ``render_wrists``, ``finish_outputs``), so both
+give the same files.
 
     out_dir/sample_<k>.bvh       the sampled motion, at the requested frame rate (on the rig, if any)
     out_dir/states.npz           alpha (S, M, T, K), fps, words (JSON)
@@ -74,11 +75,6 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return summary
-
-
-def write_core(result, folder: Path) -> dict:
-    """BVH per sample, states.npz and result.json (no renders) into ``folder``: the app's first step."""
-    return write_outputs(result, folder, render=False)
 
 
 def render_outputs(result, folder: Path, progress=None) -> dict:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.timeline import FPS
+from cgvu.timeline import FPS, frame_times
 
 WORDS_SOURCES = ("given", "aligned", "estimated", "recognised")
 
@@ -243,7 +243,7 @@ def validate(words: list[Word], source: str, duration_s: float | None = None, to
 
 def frame_word_index(words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
     """(n_frames,) index of the word covering each frame, -1 where none does (vectorised)."""
-    t = np.arange(n_frames) / fps
+    t = frame_times(n_frames, fps)
     if not words:
         return np.full(n_frames, -1, dtype=np.int64)
     starts = np.array([w.start_s for w in words])
