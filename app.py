@@ -91,8 +91,8 @@ class CgvuApp:
 
     def card(self, label: str | None):
         try:
-            folder = workdir.new_request_dir(self.settings, "card")
-            md, curve, figures = cards.model_card(self.settings, label, folder)
+            with workdir.request_dir(self.settings, "card") as folder:
+                md, curve, figures = cards.model_card(self.settings, label, folder)
         except ValueError as e:
             return f"*{e}*", None, gr.update(value=[], visible=False)
         return md, (str(curve) if curve else None), gr.update(value=figures, visible=bool(figures))
@@ -139,65 +139,70 @@ class CgvuApp:
             progress(0.0, desc="loading the model")
             pipe = Pipeline(req.checkpoint)
             result = pipe.generate(req, progress=lambda f, msg: progress(0.5 * f, desc=msg))
-            folder = workdir.new_request_dir(self.settings) / "result"
-            summary = outputs.write_outputs(result, folder)
-        S = len(result.samples)
-        if result.words_source == "estimated":
-            gr.Warning(result.words_note)
-        bvhs = [str(folder / n) for n in summary["samples"]]
-        note = inputs.result_note(result)
-        videos = [None] * MAX_SAMPLES
-        heatmaps = [None] * MAX_SAMPLES
-        rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
-        out = {
-            "zip": None,
-            "sbs": gr.update(value=None, visible=bool(render) and S > 1),
-            "wrists": gr.update(value=None, visible=bool(render)),
-        }
+            root = workdir.claim_request_dir(self.settings)
+        try:  # the folder is this request's until the last output is sent (workdir)
+            folder = root / "result"
+            with user_errors():
+                summary = outputs.write_outputs(result, folder)
+            S = len(result.samples)
+            if result.words_source == "estimated":
+                gr.Warning(result.words_note)
+            bvhs = [str(folder / n) for n in summary["samples"]]
+            note = inputs.result_note(result)
+            videos = [None] * MAX_SAMPLES
+            heatmaps = [None] * MAX_SAMPLES
+            rows = [gr.update(visible=k < S and bool(render)) for k in range(MAX_SAMPLES)]
+            out = {
+                "zip": None,
+                "sbs": gr.update(value=None, visible=bool(render) and S > 1),
+                "wrists": gr.update(value=None, visible=bool(render)),
+            }
 
-        def emit():
-            return (
-                bvhs,
-                out["zip"],
-                summary,
-                inputs.words_rows(result),
-                note,
-                inputs.timing_rows(result.timings_s),
-                out["sbs"],
-                out["wrists"],
-                *videos,
-                *heatmaps,
-                *rows,
-            )
+            def emit():
+                return (
+                    bvhs,
+                    out["zip"],
+                    summary,
+                    inputs.words_rows(result),
+                    note,
+                    inputs.timing_rows(result.timings_s),
+                    out["sbs"],
+                    out["wrists"],
+                    *videos,
+                    *heatmaps,
+                    *rows,
+                )
 
-        result.timings_s["first_result"] = time.perf_counter() - t_click
-        yield emit()
-        renders: dict = {}
-        t_render = time.perf_counter()
-        if render:
-            renders = {"videos": [], "heatmaps": []}
-            for k in range(1, S + 1):  # the heatmaps are cheap: show them first
-                heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
-                renders["heatmaps"].append(f"states_sample_{k}.png")
+            result.timings_s["first_result"] = time.perf_counter() - t_click
             yield emit()
-            # every sample's video and the side-by-side come from one rendering pass (about half the
-            # time of rendering them one by one), so they appear together
-            progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
-            rendered = outputs.render_sample_videos(result, folder)
-            for k in range(1, S + 1):
-                videos[k - 1] = str(rendered[k - 1])
-                renders["videos"].append(f"sample_{k}.mp4")
-            result.timings_s["first_video"] = time.perf_counter() - t_click
-            if S > 1:
-                out["sbs"] = gr.update(value=str(rendered[-1]), visible=True)
-                renders["side_by_side"] = "side_by_side.mp4"
-            out["wrists"] = gr.update(value=str(outputs.render_wrists(result, folder)), visible=True)
-            renders["trajectories"] = "wrists.png"
-        render_s = time.perf_counter() - t_render
-        result.timings_s["total"] = time.perf_counter() - t_click
-        zip_path, summary = outputs.finish_outputs(result, folder, summary, renders, render_s)
-        out["zip"] = str(zip_path)
-        yield emit()
+            renders: dict = {}
+            t_render = time.perf_counter()
+            if render:
+                renders = {"videos": [], "heatmaps": []}
+                for k in range(1, S + 1):  # the heatmaps are cheap: show them first
+                    heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
+                    renders["heatmaps"].append(f"states_sample_{k}.png")
+                yield emit()
+                # every sample's video and the side-by-side come from one rendering pass (about half the
+                # time of rendering them one by one), so they appear together
+                progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
+                rendered = outputs.render_sample_videos(result, folder)
+                for k in range(1, S + 1):
+                    videos[k - 1] = str(rendered[k - 1])
+                    renders["videos"].append(f"sample_{k}.mp4")
+                result.timings_s["first_video"] = time.perf_counter() - t_click
+                if S > 1:
+                    out["sbs"] = gr.update(value=str(rendered[-1]), visible=True)
+                    renders["side_by_side"] = "side_by_side.mp4"
+                out["wrists"] = gr.update(value=str(outputs.render_wrists(result, folder)), visible=True)
+                renders["trajectories"] = "wrists.png"
+            render_s = time.perf_counter() - t_render
+            result.timings_s["total"] = time.perf_counter() - t_click
+            zip_path, summary = outputs.finish_outputs(result, folder, summary, renders, render_s)
+            out["zip"] = str(zip_path)
+            yield emit()
+        finally:
+            workdir.release_request_dir(root)
 
     def steer(self, audio, text, transcript, model, seed, temperature, module, state, start_s, end_s, progress=gr.Progress()):
         """Sample 1 with and without a forced state, same seed: a side-by-side video (unforced left,
@@ -211,23 +216,27 @@ class CgvuApp:
             progress(0.25, desc=f"sampling with module {module} forced to state {state}")
             req.force = [force]
             forced = pipe.generate(req)
-            root = workdir.new_request_dir(self.settings, "steer")
-            outputs.write_outputs(plain, root / "unforced")
-            outputs.write_outputs(forced, root / "forced")
-        progress(0.45, desc="rendering the comparison")
-        video = outputs.render_side_by_side(
-            plain,
-            root,
-            labels=["unforced", f"forced M{module} S{state}"],
-            name="unforced_vs_forced.mp4",
-            samples=[plain.samples[0], forced.samples[0]],
-        )
-        h0 = outputs.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
-        h1 = outputs.render_heatmap(
-            forced, 1, root / "forced", title=f"state selection, sample 1, module {module} forced to state {state}"
-        )
-        note = inputs.steer_note(force, plain.seed, steering_effect(plain.samples[0], forced.samples[0], force, forced.fps))
-        return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
+            root = workdir.claim_request_dir(self.settings, "steer")
+        try:  # the folder is this request's until it is answered (workdir)
+            with user_errors():
+                outputs.write_outputs(plain, root / "unforced")
+                outputs.write_outputs(forced, root / "forced")
+            progress(0.45, desc="rendering the comparison")
+            video = outputs.render_side_by_side(
+                plain,
+                root,
+                labels=["unforced", f"forced M{module} S{state}"],
+                name="unforced_vs_forced.mp4",
+                samples=[plain.samples[0], forced.samples[0]],
+            )
+            h0 = outputs.render_heatmap(plain, 1, root / "unforced", title="state selection, sample 1, unforced")
+            h1 = outputs.render_heatmap(
+                forced, 1, root / "forced", title=f"state selection, sample 1, module {module} forced to state {state}"
+            )
+            note = inputs.steer_note(force, plain.seed, steering_effect(plain.samples[0], forced.samples[0], force, forced.fps))
+            return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
+        finally:
+            workdir.release_request_dir(root)
 
     # -- training ------------------------------------------------------------------------------
     def corpus_updates(self):

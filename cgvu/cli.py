@@ -305,10 +305,23 @@ def _add_bench(sub):
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--no-render", action="store_true", help="skip rendering")
     p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    p.add_argument(
+        "--load",
+        action="store_true",
+        help="instead: the app under load (3 clients x 10 requests of 10-20 s speech, render on every "
+        "other one): latency p50/p95, resident memory, request folders left (cgvu.eval.load)",
+    )
+    p.add_argument("--clients", type=int, default=3, help="with --load: clients at once (default 3)")
+    p.add_argument("--requests", type=int, default=10, help="with --load: requests per client (default 10)")
     p.set_defaults(func=cmd_bench)
 
 
 def cmd_bench(a) -> int:
+    if a.load:
+        from cgvu.eval.bench import run_load_bench
+
+        run_load_bench(checkpoint=a.checkpoint, clients=a.clients, requests=a.requests, out=a.out)
+        return 0
     from cgvu.eval.bench import run_bench
 
     run_bench(checkpoint=a.checkpoint, render=not a.no_render, out=a.out)

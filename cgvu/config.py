@@ -19,6 +19,7 @@ class ModelConfig:
     # Windows (paper: "future audio + future words + past poses"; lengths not given; decision):
     past_frames: int = 10  # P: previous poses fed back, 0.5 s at 20 fps
     future_frames: int = 20  # F: audio/word frames t .. t+F-1, 1 s lookahead (gestures lead speech)
+    word_context: int = 0  # C: word frames t-C .. t-1 seen as well (0: future words only, as printed)
     hidden: int = 256  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
     n_modules: int = 5  # SRRFC modules (paper sec. 3.2)
     n_states: int = 5  # K learnable states per module (paper sec. 3.2)

@@ -6,6 +6,10 @@ Generator, one autoregressive step (shapes for batch B):
 All inputs and outputs are normalised (see ``cgvu.features.Normalizer``). The audio/word window of
 the pose at frame t covers frames t .. t+F-1 (current and future speech), the past poses frames
 t-P .. t-1: frame t never sees speech beyond t+F-1 or any pose at or after t (causality; tested).
+With ``word_context`` C > 0 (a switch; the paper feeds future words only) the word window also
+covers the C frames before t, t-C .. t+F-1, so a frame in the middle of a gesture still sees the
+words that started it; before the first frame there are no words (zero vectors, the paper's
+"no word" value) unless the caller passes ``words_before``.
 """
 
 from __future__ import annotations
@@ -59,7 +63,9 @@ class Generator(nn.Module):
         if cfg.noise_hold < 1:
             raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
         self.cfg = cfg
-        in_dim = cfg.future_frames * (cfg.audio_dim + cfg.word_dim) + cfg.past_frames * cfg.pose_dim
+        if cfg.word_context < 0:
+            raise ValueError(f"word_context must be >= 0 frames, got {cfg.word_context}")
+        in_dim = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_dim + cfg.past_frames * cfg.pose_dim
         self.fc_in = nn.Linear(in_dim, cfg.hidden)  # tanh FC (paper sec. 3.3)
         self.blocks = nn.ModuleList(
             SRRFC(
@@ -80,6 +86,23 @@ class Generator(nn.Module):
         # standard deviation from the mean (the poses are normalised), and the paper gives none.
         self.fc_out = nn.Linear(cfg.hidden, cfg.pose_dim)
 
+    @property
+    def word_frames(self) -> int:
+        """Frames in one word window: the context C before t plus the F from t on."""
+        return self.cfg.word_context + self.cfg.future_frames
+
+    def _with_context(self, words: torch.Tensor, words_before: torch.Tensor | None) -> torch.Tensor:
+        """words (B, n + F - 1, W) -> (B, C + n + F - 1, W): ``words_before`` (B, C, W), or zeros (no
+        word before the first frame), in front. Unchanged when C = 0."""
+        C = self.cfg.word_context
+        if C == 0:
+            return words
+        if words_before is None:
+            words_before = words.new_zeros(words.shape[0], C, words.shape[2])
+        if words_before.shape[1] != C:
+            raise ValueError(f"words_before must hold word_context = {C} frames, got {words_before.shape[1]}")
+        return torch.cat([words_before.to(words.dtype), words], dim=1)
+
     def step(
         self,
         audio_win: torch.Tensor,
@@ -89,7 +112,7 @@ class Generator(nn.Module):
         noise: torch.Tensor | None = None,
         force: torch.Tensor | None = None,
     ):
-        """One pose. audio_win (B, F, 27), word_win (B, F, 32), past (B, P, D); noise (B, M, K)
+        """One pose. audio_win (B, F, 27), word_win (B, C + F, 32), past (B, P, D); noise (B, M, K)
         Gumbel samples or None; force (B, M) state index per module, -1 where unforced.
         Returns pose (B, D) and alpha (B, M, K) (zeros when states are off)."""
         B = past.shape[0]
@@ -122,11 +145,13 @@ class Generator(nn.Module):
         gumbel: torch.Tensor | None = None,
         past_mask: torch.Tensor | None = None,
         score_scale: float = 1.0,
+        words_before: torch.Tensor | None = None,
     ):
         """Autoregressive generation of ``n_frames`` poses.
 
         audio (B, n_frames + F - 1, 27) and words (B, n_frames + F - 1, 32): padded speech features;
-        past (B, P, D): the poses before the first frame.
+        past (B, P, D): the poses before the first frame; words_before (B, C, 32): the word features
+        of the ``word_context`` frames before the first (zeros when None).
         Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` frame by
         frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames.
         force (B, n_frames, M): forced state per module and frame, -1 where free.
@@ -145,11 +170,12 @@ class Generator(nn.Module):
             )
         if past.shape[1:] != (cfg.past_frames, cfg.pose_dim):
             raise ValueError(f"past poses must be (B, {cfg.past_frames}, {cfg.pose_dim}), got {tuple(past.shape)}")
-        a_win = audio.unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 27)
-        w_win = words.unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 32)
+        a_win = audio[:, :need].unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 27)
+        words = self._with_context(words[:, :need], words_before)
+        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (B, n_frames, C + F, 32)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
-        n_speech = cfg.future_frames * (cfg.audio_dim + cfg.word_dim)
+        n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_dim
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
         speech = torch.cat([a_win.reshape(B, n_frames, -1), w_win.reshape(B, n_frames, -1)], dim=2)
         speech_proj = speech @ w_speech.t() + self.fc_in.bias  # (B, n_frames, H)
@@ -232,6 +258,7 @@ class Generator(nn.Module):
         gumbel: torch.Tensor | None = None,
         past_noise: torch.Tensor | None = None,
         past_mask: torch.Tensor | None = None,
+        words_before: torch.Tensor | None = None,
     ):
         """What ``rollout`` computes with ``teacher`` all True, for all frames at once.
 
@@ -248,7 +275,8 @@ class Generator(nn.Module):
         if past_mask is not None:
             hist = hist.masked_fill(past_mask[..., None], 0.0)
         a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
-        w_win = words[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+        words = self._with_context(words[:, : L + Fw - 1], words_before)
+        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
         x = torch.tanh(self.fc_in(torch.cat([a_win, w_win, hist], dim=2)))  # (B, L, H)
         g = None
         if gumbel is not None:

@@ -217,7 +217,12 @@ class Pipeline:
         Fw = m.config.model.future_frames
         mel = m.norm.mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames])
         if words:
-            vecs = m.pca.transform(text.encode_words([w.word for w in words]))
+            # One torch thread here too, always: one_torch_thread is process-wide, and another
+            # request entering it changed torch's thread count in the middle of this forward pass,
+            # which changed the word features in the last bits and the poses by up to 4e-5 (found by
+            # cgvu.eval.load: 2 of 4 app answers differed from the library's; tests/test_fast_pipeline).
+            with one_torch_thread():
+                vecs = m.pca.transform(text.encode_words([w.word for w in words]))
         else:
             vecs = np.zeros((0, m.pca.components.shape[0]), np.float32)
         wf = text.frame_features(vecs, words, n_frames, FPS)

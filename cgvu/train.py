@@ -82,45 +82,53 @@ def sched_sampling_at(epoch: int, cfg) -> float:
 class Windows:
     """Training sequences as flat, padded, normalised tensors, gathered by index arithmetic.
 
-    audio/words: per sequence its T frames then F-1 padding frames (silence / no word)
+    audio/words: per sequence C frames of no word (words only: ModelConfig.word_context), its T
+                 frames, then F-1 padding frames (silence / no word)
     pose:        per sequence P copies of its first pose, then its T frames
     """
 
     audio: torch.Tensor  # (N_a, 27)
-    words: torch.Tensor  # (N_a, 32)
+    words: torch.Tensor  # (N_w, 32)
     pose: torch.Tensor  # (N_p, D)
     seq_audio_start: torch.Tensor  # (S,)
     seq_pose_start: torch.Tensor  # (S,)
     win_seq: torch.Tensor  # (W,) sequence of each valid window start
     win_t0: torch.Tensor  # (W,) first predicted frame of each window
     frames_phase0: int
+    seq_word_start: torch.Tensor | None = None  # (S,); None: as seq_audio_start (no word context)
+    word_context: int = 0
 
     def gather(self, idx: torch.Tensor, L: int, P: int, Fw: int):
-        """Window indices (B,) -> audio (B, L+F-1, 27), words, past (B, P, D), target (B, L, D)."""
+        """Window indices (B,) -> audio (B, L+F-1, 27), words (B, C+L+F-1, 32: the C context frames
+        first), past (B, P, D), target (B, L, D)."""
         s, t0 = self.win_seq[idx], self.win_t0[idx]
         a_idx = (self.seq_audio_start[s] + t0)[:, None] + torch.arange(L + Fw - 1)
+        w0 = self.seq_audio_start if self.seq_word_start is None else self.seq_word_start
+        w_idx = (w0[s] + t0)[:, None] + torch.arange(self.word_context + L + Fw - 1)
         p_idx = (self.seq_pose_start[s] + t0)[:, None] + torch.arange(P + L)
         poses = self.pose[p_idx]
-        return self.audio[a_idx], self.words[a_idx], poses[:, :P], poses[:, P:]
+        return self.audio[a_idx], self.words[w_idx], poses[:, :P], poses[:, P:]
 
 
 def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Windows:
     seqs = [s for s in fs.split(split) if s.n_frames >= L]
     if not seqs:
         raise ValueError(f"no {split} sequence has at least {L} frames (the rollout length)")
-    P, Fw = mcfg.past_frames, mcfg.future_frames
+    P, Fw, C = mcfg.past_frames, mcfg.future_frames, mcfg.word_context
     sil = fs.norm.silence_mel
-    audio, words, pose, a0, p0, ws, wt = [], [], [], [], [], [], []
-    na = npose = 0
+    audio, words, pose, a0, w0, p0, ws, wt = [], [], [], [], [], [], [], []
+    na = nw = npose = 0
     for k, s in enumerate(seqs):
         mel, wf = pad_speech(fs.norm.mel(s.mel), s.word_feats, Fw, sil)
         audio.append(mel)
-        words.append(wf)
+        words.append(np.concatenate([np.zeros((C, wf.shape[1]), wf.dtype), wf]))  # no word before the start
         pn = fs.norm.pose(s.pose)
         pose.append(np.concatenate([np.repeat(pn[:1], P, 0), pn]))
         a0.append(na)
+        w0.append(nw)
         p0.append(npose)
         na += s.n_frames + speech_padding(Fw)
+        nw += C + s.n_frames + speech_padding(Fw)
         npose += s.n_frames + P
         n_win = s.n_frames - L + 1
         ws.append(np.full(n_win, k))
@@ -136,6 +144,8 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
         torch.as_tensor(np.concatenate(ws)),
         torch.as_tensor(np.concatenate(wt)),
         sum(s.n_frames for s in seqs if s.phase == 0),
+        Ix(w0),
+        C,
     )
 
 
@@ -230,6 +240,7 @@ class Trainer:
         teacher = torch.rand((B, L), generator=self.rng) >= p_ss
         mask = torch.rand((B, L), generator=self.rng) < tc.past_dropout if tc.past_dropout > 0 else None
         audio, words, past, target = (self._slice(x) for x in self.train_w.gather(idx, L, mc.past_frames, mc.future_frames))
+        before, words = words[:, : mc.word_context], words[:, mc.word_context :]
         gumbel, noise, teacher = self._slice(gumbel), self._slice(noise), self._slice(teacher)
         mask = None if mask is None else self._slice(mask)
         gumbel = gumbel if mc.use_states else None
@@ -244,6 +255,7 @@ class Trainer:
                 gumbel=gumbel,
                 past_noise=noise if tc.past_noise_std > 0 else None,
                 past_mask=mask,
+                words_before=before,
             )
         else:
             pred, alpha = self.G.rollout(
@@ -257,6 +269,7 @@ class Trainer:
                 teacher=teacher,
                 past_noise=noise,
                 past_mask=mask,
+                words_before=before,
             )
         mse = F.mse_loss(pred, target)
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
@@ -302,9 +315,15 @@ class Trainer:
         mc, L = self.cfg.model, self.cfg.train.rollout
         self.G.eval()
         audio, words, past, target = self.val_w.gather(self.val_idx, L, mc.past_frames, mc.future_frames)
-        dev = self.device
+        dev, C = self.device, mc.word_context
         pred, _ = self.G.rollout(
-            audio.to(dev), words.to(dev), past.to(dev), L, temperature, gumbel=self.val_gumbel.to(dev) if mc.use_states else None
+            audio.to(dev),
+            words[:, C:].to(dev),
+            past.to(dev),
+            L,
+            temperature,
+            gumbel=self.val_gumbel.to(dev) if mc.use_states else None,
+            words_before=words[:, :C].to(dev),
         )
         return F.mse_loss(pred, target.to(dev)).item()
 

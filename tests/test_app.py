@@ -347,12 +347,22 @@ def test_request_folders_are_fresh_and_old_ones_are_cleaned_up(tmp_path):
         work_dir=tmp_path / "w",
         output_max_age_s=60,
     )
-    a, b = workdir.new_request_dir(s), workdir.new_request_dir(s)
-    assert a != b and a.parent == b.parent == tmp_path / "w" / "outputs"
+    with workdir.request_dir(s) as a, workdir.request_dir(s) as b:
+        assert a != b and a.parent == b.parent == tmp_path / "w" / "outputs"
     old = time.time() - 120
     os.utime(a, (old, old))
-    c = workdir.new_request_dir(s)
-    assert not a.exists() and b.exists() and c.exists()
+    with workdir.request_dir(s) as c:
+        assert not a.exists() and b.exists() and c.exists()
+    # a request still running keeps its folder however old it is; released, it ages from then on
+    running = workdir.claim_request_dir(s)
+    os.utime(running, (old, old))
+    workdir.claim_request_dir(s)
+    assert running.exists()
+    workdir.release_request_dir(running)
+    assert time.time() - running.stat().st_mtime < 5
+    os.utime(running, (old, old))
+    workdir.claim_request_dir(s)
+    assert not running.exists()
 
 
 def test_model_registry(tmp_path, tiny_model, monkeypatch):

@@ -120,3 +120,32 @@ def test_the_readme_import_of_write_outputs_still_works():
     assert legacy is outputs.write_outputs and pipeline.generate_to_dir is outputs.generate_to_dir
     with pytest.raises(AttributeError):
         pipeline.no_such_name
+
+
+def test_requests_at_once_give_what_each_gives_alone(pipe):
+    """Generation in several threads at once (the app runs 3 requests together) gives the poses each
+    request gives alone, bit for bit: every torch step of the pipeline runs on one thread, so one
+    request's one_torch_thread never changes another's arithmetic half-way (it did for the word
+    model: cgvu.eval.load found 2 of 4 app answers off by up to 4e-5)."""
+    import threading
+
+    text = "so when we talk about the future of this city we have to think about everyone who lives here"
+    words = [Word(w, 0.1 + 0.2 * i, 0.28 + 0.2 * i) for i, w in enumerate(text.split())]
+    y = sine_speech(4.0)
+    alone = {s: np.stack([x.pose for x in pipe.generate(request(y, transcript=words, seed=s)).samples]) for s in range(6)}
+    for _ in range(2):
+        got, errors = {}, []
+
+        def run(seed):
+            try:
+                got[seed] = np.stack([x.pose for x in pipe.generate(request(y, transcript=words, seed=seed)).samples])
+            except Exception as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=run, args=(s,)) for s in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        assert [s for s in alone if not np.array_equal(alone[s], got[s])] == []

@@ -335,3 +335,42 @@ def test_categorical_temperature_equals_the_paper_at_t0_and_controls_variety():
             _, al = G.rollout(a, w, past, 6, T, gumbel=gum, score_scale=scale)
             spread.append(al.argmax(-1)[:, 0].float().std(0).mean().item())  # how the first frame's pick varies
     assert spread[0] <= spread[1] <= spread[2] and spread[2] > spread[0]
+
+
+def test_word_context_windows_cover_past_words_and_stay_causal():
+    """word_context C: frame t sees words t-C .. t+F-1. step() with that window gives what rollout
+    gives; words before the first frame come from words_before (zeros when absent); a word at
+    frame j reaches frames j-F+1 .. j+C and no others; teacher forcing agrees with the rollout."""
+    C = 3
+    cfg = tiny_cfg(word_context=C)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=2, T=12)
+    before = torch.randn(2, C, cfg.word_dim, generator=torch.Generator().manual_seed(8))
+    gum = gumbel_noise((2, 12, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        poses, alphas = G.rollout(a, w, past, 12, 0.7, gumbel=gum, words_before=before)
+        full = torch.cat([before, w], 1)
+        p = past
+        for t in range(12):
+            pose, _ = G.step(a[:, t : t + cfg.future_frames], full[:, t : t + C + cfg.future_frames], p, 0.7, gum[:, t])
+            assert torch.allclose(pose, poses[:, t], atol=1e-5)
+            p = torch.cat([p[:, 1:], pose[:, None]], 1)
+        zeros = G.rollout(a, w, past, 12, 0.7, gumbel=gum)[0]
+        assert torch.equal(zeros, G.rollout(a, w, past, 12, 0.7, gumbel=gum, words_before=torch.zeros_like(before))[0])
+        assert not torch.allclose(zeros[:, 0], poses[:, 0])  # the context is seen at the first frame
+        # a word at frame j = 6 first reaches frame 6 - F + 1 = 3 (its future window), and keeps
+        # reaching frames up to 6 + C through the context; frames before 3 never change
+        w2 = w.clone()
+        w2[:, 6] += 5.0
+        moved = G.rollout(a, w2, past, 12, 0.7, gumbel=gum, words_before=before)[0]
+        assert torch.equal(moved[:, :3], poses[:, :3]) and not torch.allclose(moved[:, 3], poses[:, 3])
+        target = torch.randn(2, 12, D, generator=torch.Generator().manual_seed(4))
+        tf = G.teacher_forced(a, w, past, target, 0.7, gumbel=gum, words_before=before)[0]
+        seq = G.rollout(
+            a, w, past, 12, 0.7, gumbel=gum, target=target, teacher=torch.ones(2, 12, dtype=torch.bool), words_before=before
+        )[0]
+        assert torch.allclose(tf, seq, atol=1e-5)
+        with pytest.raises(ValueError, match="word_context"):
+            G.rollout(a, w, past, 12, 0.7, words_before=before[:, :1])
+    # without the switch the input layer is the paper's (future words only)
+    assert make(tiny_cfg()).fc_in.in_features + C * cfg.word_dim == G.fc_in.in_features

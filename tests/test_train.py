@@ -163,17 +163,20 @@ def test_teacher_forced_step_matches_the_sequential_rollout(tiny_corpus, tiny_fe
     finally:
         model_mod.Generator.teacher_forced = orig
     assert calls["n"] == 3
-    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None: b.G.rollout(
-        audio,
-        words,
-        past,
-        target.shape[1],
-        T,
-        gumbel=gumbel,
-        target=target,
-        teacher=torch.ones(target.shape[:2], dtype=torch.bool),
-        past_noise=past_noise,
-        past_mask=past_mask,
+    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None, words_before=None: (
+        b.G.rollout(
+            audio,
+            words,
+            past,
+            target.shape[1],
+            T,
+            gumbel=gumbel,
+            target=target,
+            teacher=torch.ones(target.shape[:2], dtype=torch.bool),
+            past_noise=past_noise,
+            past_mask=past_mask,
+            words_before=words_before,
+        )
     )
     for _ in range(3):
         b.step(1.0, 0.0)
@@ -236,3 +239,33 @@ def test_data_parallel_two_processes_match_single_process(tiny_corpus, tiny_feat
         assert torch.allclose(ws[k], wd[k], atol=1e-5, rtol=1e-4), k
     in_checkpoint = torch.load(tmp_path / "single" / "checkpoint.pt", weights_only=True)["generator"]
     assert all(torch.equal(ws[k], in_checkpoint[k]) for k in ws)  # model.pt holds the checkpoint's weights
+
+
+def test_word_context_windows_hold_the_words_before_each_window(tiny_features):
+    """With model.word_context C the gathered words start C frames before the window: the
+    sequence's own word features, zeros (no word) before its first frame; audio and poses are the
+    same windows as without the switch, and a trainer with the switch trains and validates."""
+    import numpy as np
+
+    from cgvu.config import ModelConfig
+    from cgvu.timeline import pad_speech
+    from cgvu.train import Trainer, build_windows
+
+    C, L, P, Fw = 7, 6, 4, 6
+    plain = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw), L)
+    ctx = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw, word_context=C), L)
+    seqs = [s for s in tiny_features.split("train") if s.n_frames >= L]
+    idx = torch.tensor([0, 3, len(ctx.win_seq) // 2, len(ctx.win_seq) - 1])
+    a0, w0, p0, t0 = plain.gather(idx, L, P, Fw)
+    a1, w1, p1, t1 = ctx.gather(idx, L, P, Fw)
+    assert torch.equal(a0, a1) and torch.equal(p0, p1) and torch.equal(t0, t1)
+    assert w1.shape == (len(idx), C + L + Fw - 1, w0.shape[2]) and torch.equal(w1[:, C:], w0)
+    for k, i in enumerate(idx.tolist()):
+        s, start = seqs[int(ctx.win_seq[i])], int(ctx.win_t0[i])
+        _, wf = pad_speech(tiny_features.norm.mel(s.mel), s.word_feats, Fw, tiny_features.norm.silence_mel)
+        want = np.concatenate([np.zeros((C, wf.shape[1]), np.float32), wf])[start : start + C + L + Fw - 1]
+        assert np.array_equal(w1[k].numpy(), want), (k, start)
+    assert int(ctx.win_t0[0]) == 0 and not w1[0, :C].any()  # the first window: nothing before the start
+    tr = Trainer(tiny_features, fast_cfg("model.word_context=5", "train.epochs=1", "train.sched_sampling_max=0.5"), None, {})
+    out = tr.step(1.0, 0.5)
+    assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))

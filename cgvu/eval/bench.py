@@ -115,6 +115,34 @@ def run_bench(
     return rows
 
 
+def run_load_bench(
+    checkpoint=None, clients: int = 3, requests: int = 10, out: Path | None = None, durations=(10.0, 15.0, 20.0)
+) -> dict:
+    """The app under load (cgvu.eval.load): a real app process, ``clients`` x ``requests``
+    requests of ``durations`` seconds of speech, 2 samples each, render on every other request."""
+    from cgvu import paths
+    from cgvu.eval.load import app_under_load
+
+    checkpoint = Path(checkpoint) if checkpoint is not None else paths.DEFAULT_CHECKPOINT
+    with tempfile.TemporaryDirectory() as tmp:
+        clips = [speech(d, Path(tmp)) for d in durations]
+        res = app_under_load(checkpoint, clips, clients=clients, requests=requests)
+    res["speech_s"] = list(durations)
+    res["meta"] = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(checkpoint)}
+    print(
+        f"app under load: {res['clients']} clients x {res['requests'] // max(res['clients'], 1)} requests, "
+        f"{res['answered']} answered, {len(res['errors'])} errors, {len(res['wrong'])} wrong; latency p50 "
+        f"{res['latency_p50_s']} s, p95 {res['latency_p95_s']} s; resident memory peak {res['rss_peak_mb']} MB "
+        f"(with ffmpeg {res['rss_peak_with_children_mb']} MB); request folders {res['request_folders_made']} made, "
+        f"{res['request_folders_left']} left",
+        flush=True,
+    )
+    print(json.dumps(res))
+    if out is not None:
+        Path(out).write_text(json.dumps(res, indent=2))
+    return res
+
+
 def _line(row: dict) -> str:
     stages = ["features", "alignment", "generation", "export", "resample_60fps", "render", "recognition"]
     parts = [f"{row['speech_s']:>4.0f} s speech, {row['samples']} sample(s):"]

@@ -45,6 +45,11 @@ def free_running(
             for k, (s, t0) in enumerate(wins)
         ]
     )
+    C = mc.word_context
+    before = np.zeros((len(wins), C, w.shape[2]), np.float32)  # the words before each window (none before t = 0)
+    for k, (s, t0) in enumerate(wins):
+        got = s.word_feats[max(0, t0 - C) : t0]
+        before[k, C - len(got) :] = got
     gum = gumbel_noise((len(wins), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
     with torch.inference_mode():
         pred, _ = model.generator.rollout(
@@ -54,6 +59,7 @@ def free_running(
             horizon,
             model.config.train.temp_end,
             gumbel=gum if mc.use_states else None,
+            words_before=torch.as_tensor(before),
         )
     pred = pred.numpy()
     err = (pred - nat) ** 2

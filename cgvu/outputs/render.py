@@ -47,7 +47,9 @@ _SPHERE_SCALE = 1.6  # joint sphere radius / tube radius at that joint
 _HEAD_SCALE = 3.0  # the head joint's sphere, relative to a body joint sphere
 _SIDE_TOL = 0.02  # lateral offset / height a left or right limb must exceed
 _BACKGROUND = (0.97, 0.97, 0.97)
-_FLOOR_COLOR = (0.84, 0.84, 0.86)
+# The floor is drawn unlit in the colour the lit floor had (RGB 212, 212, 217 with three lights,
+# ambient 0.75, diffuse 0.3): the same picture, and 4-5 ms a frame less shading on llvmpipe.
+_FLOOR_COLOR = (212 / 255, 212 / 255, 217 / 255)
 _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/right)
     -1: (0.84, 0.27, 0.23),
     0: (0.30, 0.32, 0.36),
@@ -56,8 +58,17 @@ _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/ri
 _SUPERSAMPLE = 1.5  # render this much larger per axis, then shrink (anti-aliasing) ...
 _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than this (one 480x480 view
 # is supersampled; several views are not, so N samples cost about one)
+# Polygons per tube and sphere, body and fingers apart: llvmpipe's cost is the geometry (tube and
+# glyph filters on the CPU, then vertex work), not the pixels. A finger is 2-4 pixels wide in a
+# 320x400 view, so it needs few sides. Measured (3 views of GENEA's 57 joints, 2 cores):
+# 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms.
+_TUBE_SIDES = {"body": 10, "hand": 5}
+_SPHERE_RES = {"body": (12, 8), "hand": (6, 4)}  # (theta, phi)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
+# x264's "veryfast" preset: half the encoding CPU of its default "medium" at the same CRF, files
+# ~7 % larger (measured: 4 streams of 200 frames, 4.3 -> 2.4 CPU s); "ultrafast" triples the size.
+_X264_PRESET = "veryfast"
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -106,6 +117,7 @@ class _Style:
     tube_r: np.ndarray  # (J,) tube radius at each joint (the bone ends taper between them)
     sphere_r: np.ndarray  # (J,) joint sphere radius
     rgb: np.ndarray  # (J, 3) uint8
+    hand: np.ndarray | None = None  # (J,) bool: finger joints, drawn thin and with fewer polygons
 
 
 def _children(parents: np.ndarray) -> list[list[int]]:
@@ -193,7 +205,7 @@ def _style(pos: np.ndarray, par: np.ndarray, forward: np.ndarray) -> _Style:
         if pos[:, head, 1].mean() > pos[..., 1].min() + 0.7 * height:
             sphere_r[head] = _BONE_R * height * _SPHERE_SCALE * _HEAD_SCALE
     rgb = (np.array([_COLORS[s] for s in side]) * 255).astype(np.uint8)
-    return _Style(tube_r=tube_r, sphere_r=sphere_r, rgb=rgb)
+    return _Style(tube_r=tube_r, sphere_r=sphere_r, rgb=rgb, hand=hand)
 
 
 # ----------------------------------------------------------------------------- camera
@@ -279,62 +291,79 @@ def _add_text(renderer, text: str, font_px: int) -> None:
 
 
 class _SkeletonActor:
-    """Tubes and spheres for one skeleton; ``set_pose`` overwrites the shared points in place."""
+    """Tubes and spheres for one skeleton, the body and the fingers at their own level of detail;
+    ``set_pose`` overwrites the points in place (the tubes of both parts share one point array)."""
 
     def __init__(self, plotter, pose: np.ndarray, parents: np.ndarray, style: _Style):
         import pyvista as pv
         import vtk
 
         J = len(parents)
-        lines = np.column_stack([np.full(J - 1, 2), parents[1:], np.arange(1, J)]).ravel()
-        self.mesh = pv.PolyData(np.array(pose, dtype=np.float64), lines=lines)
-        self.mesh.point_data["tube_r"] = style.tube_r
-        self.mesh.point_data["rgb"] = style.rgb
-        self.mesh.point_data.active_scalars_name = "tube_r"
-        self._points = self.mesh.points  # a numpy view of the VTK point array
-
-        tube = vtk.vtkTubeFilter()
-        tube.SetInputData(self.mesh)
-        tube.SetVaryRadiusToVaryRadiusByAbsoluteScalar()
-        tube.SetNumberOfSides(12)
-        tube.CappingOn()
-
-        spheres_in = pv.PolyData()
-        spheres_in.SetPoints(self.mesh.GetPoints())  # the same points: one in-place update
-        spheres_in.point_data["sphere_r"] = style.sphere_r
-        spheres_in.point_data["rgb"] = style.rgb
-        spheres_in.point_data.active_scalars_name = "sphere_r"
-        src = vtk.vtkSphereSource()
-        src.SetRadius(1.0)
-        src.SetThetaResolution(14)
-        src.SetPhiResolution(10)
-        glyph = vtk.vtkGlyph3D()
-        glyph.SetInputData(spheres_in)
-        glyph.SetSourceConnection(src.GetOutputPort())
-        glyph.SetScaleModeToScaleByScalar()
-        glyph.SetScaleFactor(1.0)
-        glyph.SetColorModeToColorByScalar()
-        glyph.OrientOff()
-
-        for alg in (tube, glyph):
-            mapper = vtk.vtkPolyDataMapper()
-            mapper.SetInputConnection(alg.GetOutputPort())
-            mapper.SetScalarModeToUsePointFieldData()
-            mapper.SelectColorArray("rgb")
-            mapper.SetColorModeToDirectScalars()
-            mapper.ScalarVisibilityOn()
-            actor = vtk.vtkActor()
-            actor.SetMapper(mapper)
-            prop = actor.GetProperty()
-            prop.SetAmbient(0.25)
-            prop.SetDiffuse(0.75)
-            prop.SetSpecular(0.25)
-            prop.SetSpecularPower(20)
-            plotter.renderer.AddActor(actor)
+        hand = np.zeros(J, dtype=bool) if style.hand is None else np.asarray(style.hand, dtype=bool)
+        points = pv.PolyData(np.array(pose, dtype=np.float64)).GetPoints()
+        self._vtk_points = [points]
+        self._points = [(pv.convert_array(points.GetData()), slice(None))]  # numpy views of VTK arrays
+        for part, joints in (("body", ~hand), ("hand", hand)):
+            bones = np.flatnonzero(joints[1:]) + 1  # a bone belongs to the part of its child joint
+            idx = np.flatnonzero(joints)
+            if len(idx) == 0:
+                continue
+            tubes = []
+            if len(bones):
+                mesh = pv.PolyData()
+                mesh.SetPoints(points)
+                mesh.lines = np.column_stack([np.full(len(bones), 2), parents[bones], bones]).ravel()
+                mesh.point_data["tube_r"] = style.tube_r
+                mesh.point_data["rgb"] = style.rgb
+                mesh.point_data.active_scalars_name = "tube_r"
+                tube = vtk.vtkTubeFilter()
+                tube.SetInputData(mesh)
+                tube.SetVaryRadiusToVaryRadiusByAbsoluteScalar()
+                tube.SetNumberOfSides(_TUBE_SIDES[part])
+                tube.CappingOn()
+                tubes.append(tube)
+            balls = pv.PolyData(np.array(pose[idx], dtype=np.float64))
+            balls.point_data["sphere_r"] = style.sphere_r[idx]
+            balls.point_data["rgb"] = style.rgb[idx]
+            balls.point_data.active_scalars_name = "sphere_r"
+            self._vtk_points.append(balls.GetPoints())
+            self._points.append((balls.points, idx))
+            src = vtk.vtkSphereSource()
+            src.SetRadius(1.0)
+            src.SetThetaResolution(_SPHERE_RES[part][0])
+            src.SetPhiResolution(_SPHERE_RES[part][1])
+            # Spheres are instanced by the mapper (vtkGlyph3DMapper): no sphere geometry is rebuilt
+            # on the CPU when the joints move, only the instance positions change.
+            glyphs = vtk.vtkGlyph3DMapper()
+            glyphs.SetInputData(balls)
+            glyphs.SetSourceConnection(src.GetOutputPort())
+            glyphs.SetScaleArray("sphere_r")
+            glyphs.SetScaleModeToScaleByMagnitude()
+            glyphs.SetScaleFactor(1.0)
+            glyphs.OrientOff()
+            mappers = []
+            for tube in tubes:
+                mapper = vtk.vtkPolyDataMapper()
+                mapper.SetInputConnection(tube.GetOutputPort())
+                mappers.append(mapper)
+            for mapper in (*mappers, glyphs):
+                mapper.SetScalarModeToUsePointFieldData()
+                mapper.SelectColorArray("rgb")
+                mapper.SetColorModeToDirectScalars()
+                mapper.ScalarVisibilityOn()
+                actor = vtk.vtkActor()
+                actor.SetMapper(mapper)
+                prop = actor.GetProperty()
+                prop.SetAmbient(0.25)
+                prop.SetDiffuse(0.75)
+                prop.SetSpecular(0.25)
+                prop.SetSpecularPower(20)
+                plotter.renderer.AddActor(actor)
 
     def set_pose(self, pose: np.ndarray) -> None:
-        self._points[:] = pose
-        self.mesh.GetPoints().Modified()
+        for (view, idx), pts in zip(self._points, self._vtk_points):
+            view[:] = pose[idx]
+            pts.Modified()
 
 
 class _Scene:
@@ -381,7 +410,7 @@ class _Scene:
         for i, (s, st) in enumerate(zip(samples, styles)):
             self.plotter.subplot(i // cols, i % cols)
             self.plotter.set_background(_BACKGROUND)
-            self.plotter.add_mesh(_floor(cam, forward), color=_FLOOR_COLOR, ambient=0.75, diffuse=0.3, specular=0.0)
+            self.plotter.add_mesh(_floor(cam, forward), color=_FLOOR_COLOR, lighting=False)
             self.actors.append(_SkeletonActor(self.plotter, s[0], parents, st))
             if labels is not None:
                 _add_text(self.plotter.renderer, labels[i], fit(labels[i]))
@@ -443,7 +472,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     if audio_path is not None and not Path(audio_path).is_file():
         raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
-    out_params = ["-movflags", "+faststart"]
+    out_params = ["-preset", _X264_PRESET, "-movflags", "+faststart"]
     if audio_path is not None:
         # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
         # as the motion (apad with -shortest overshoots by a few hundred ms).

@@ -1,0 +1,286 @@
+"""The app under load: several clients sending /generate requests at once to a real app process.
+
+:func:`launch_app` starts ``python app.py`` in its own process (its own work folder, models folder
+and data root, a free port) and :func:`run_load` sends ``clients`` x ``requests`` requests through
+``gradio_client`` from one thread per client, with render on for every other request. While it runs
+a sampler reads the resident memory of the app process and of its children (ffmpeg) every 0.2 s.
+
+Every answer is checked against the library: the BVH files must be byte for byte what
+``Pipeline.generate`` + ``write_outputs`` give for the same speech, text, seed and sample count,
+the summary must carry the request's seed and frame count, and a rendered request must return its
+videos. After the run the app's request folders are counted (with ``CGVU_OUTPUT_MAX_AGE_S`` small,
+each new request removes the folders older than that, so a long run does not fill the disk).
+
+``python -m cgvu bench --load`` runs the full version (3 clients x 10 requests, 10-20 s of speech);
+``tests/eval/test_load.py`` a bounded one on a tiny model.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cgvu import paths
+
+PAGE = 4096
+
+
+@dataclass
+class LoadReport:
+    clients: int
+    requests: int
+    latencies_s: list[float] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    wrong: list[str] = field(default_factory=list)
+    rss_peak_mb: float = 0.0  # app process
+    rss_peak_with_children_mb: float = 0.0  # app + ffmpeg and any other child
+    rss_start_mb: float = 0.0
+    rss_end_mb: float = 0.0
+    folders_left: int = 0
+    folders_made: int = 0
+    wall_s: float = 0.0
+
+    def summary(self) -> dict:
+        lat = np.asarray(self.latencies_s) if self.latencies_s else np.zeros(1)
+        return {
+            "clients": self.clients,
+            "requests": self.requests,
+            "answered": len(self.latencies_s),
+            "errors": self.errors,
+            "wrong": self.wrong,
+            "latency_p50_s": round(float(np.percentile(lat, 50)), 2),
+            "latency_p95_s": round(float(np.percentile(lat, 95)), 2),
+            "latency_max_s": round(float(lat.max()), 2),
+            "rss_start_mb": round(self.rss_start_mb, 1),
+            "rss_peak_mb": round(self.rss_peak_mb, 1),
+            "rss_peak_with_children_mb": round(self.rss_peak_with_children_mb, 1),
+            "rss_end_mb": round(self.rss_end_mb, 1),
+            "request_folders_made": self.folders_made,
+            "request_folders_left": self.folders_left,
+            "wall_s": round(self.wall_s, 1),
+        }
+
+
+# ---------------------------------------------------------------------------------- the process
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * PAGE / 1e6
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return 0.0
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            kids = [int(x) for x in f.read().split()]
+    except FileNotFoundError:
+        return []
+    return kids + [g for k in kids for g in _children(k)]
+
+
+@contextlib.contextmanager
+def launch_app(checkpoint: Path, base: Path, output_max_age_s: float = 2.0, timeout_s: float = 180.0):
+    """``python app.py`` on a free port with everything under ``base``; yields (url, process).
+    Raises RuntimeError with the app's log when it does not answer within ``timeout_s``."""
+    base.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    env = {
+        **os.environ,
+        "CGVU_CHECKPOINT": str(checkpoint),
+        "CGVU_MODELS_DIR": str(base / "models"),
+        "CGVU_DATA_ROOT": str(base / "data"),
+        "CGVU_APP_WORK_DIR": str(base / "work"),
+        "CGVU_OUTPUT_MAX_AGE_S": str(output_max_age_s),
+        "GRADIO_SERVER_PORT": str(port),
+        "GRADIO_TEMP_DIR": str(base / "gradio"),
+        "GRADIO_ANALYTICS_ENABLED": "False",
+    }
+    log = open(base / "app.log", "wb")
+    proc = subprocess.Popen([sys.executable, str(paths.REPO_ROOT / "app.py")], env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        t0 = time.monotonic()
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the app exited with code {proc.returncode}:\n{(base / 'app.log').read_text()[-3000:]}")
+            with contextlib.suppress(OSError):
+                urllib.request.urlopen(url, timeout=2).close()
+                break
+            if time.monotonic() - t0 > timeout_s:
+                raise RuntimeError(f"the app did not answer within {timeout_s:.0f} s:\n{(base / 'app.log').read_text()[-3000:]}")
+            time.sleep(0.5)
+        yield url, proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+# ---------------------------------------------------------------------------------- the run
+
+
+@dataclass(frozen=True)
+class Job:
+    wav: Path
+    text: str
+    seed: int
+    samples: int
+    render: bool
+
+
+def expected_bvhs(checkpoint: Path, jobs: list[Job], folder: Path) -> dict[tuple, list[bytes]]:
+    """What the library writes for each distinct (speech, text, seed, samples): the reference."""
+    from cgvu.outputs import write_outputs
+    from cgvu.pipeline import GenerationRequest, Pipeline
+
+    pipe = Pipeline(checkpoint)
+    out = {}
+    for j in jobs:
+        key = (str(j.wav), j.text, j.seed, j.samples)
+        if key in out:
+            continue
+        res = pipe.generate(GenerationRequest(audio=j.wav, text=j.text, seed=j.seed, samples=j.samples, temperature=0.5))
+        d = folder / f"ref_{len(out)}"
+        summary = write_outputs(res, d, render=False)
+        out[key] = ([(d / f"sample_{k}.bvh").read_bytes() for k in range(1, j.samples + 1)], summary)
+    return out
+
+
+def run_load(url: str, pid: int, jobs_per_client: list[list[Job]], expected: dict, work_dir: Path) -> LoadReport:
+    """Every client (a thread with its own gradio_client) sends its jobs one after another."""
+    from gradio_client import Client, handle_file
+
+    rep = LoadReport(clients=len(jobs_per_client), requests=sum(len(j) for j in jobs_per_client))
+    lock = threading.Lock()
+    done = threading.Event()
+    rep.rss_start_mb = _rss_mb(pid)
+    made: set[str] = set()
+
+    def sample():
+        while not done.is_set():
+            own = _rss_mb(pid)
+            total = own + sum(_rss_mb(k) for k in _children(pid))
+            outputs = work_dir / "outputs"
+            names = {p.name for p in outputs.iterdir()} if outputs.is_dir() else set()
+            with lock:
+                rep.rss_peak_mb = max(rep.rss_peak_mb, own)
+                rep.rss_peak_with_children_mb = max(rep.rss_peak_with_children_mb, total)
+                made.update(names)
+            time.sleep(0.2)
+
+    def client(k: int, jobs: list[Job]):
+        c = Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix=f"cgvu-load-{k}-"))
+        for i, j in enumerate(jobs):
+            t0 = time.perf_counter()
+            try:
+                out = c.predict(
+                    audio=handle_file(str(j.wav)),
+                    text=j.text,
+                    transcript=None,
+                    model="default model",
+                    seed=j.seed,
+                    samples=j.samples,
+                    temperature=0.5,
+                    render=j.render,
+                    api_name="/generate",
+                )
+            except Exception as e:  # noqa: BLE001 - every failure is reported, none stops the run
+                with lock:
+                    rep.errors.append(f"client {k} request {i}: {type(e).__name__}: {e}")
+                continue
+            dt = time.perf_counter() - t0
+            problems = _check(out, j, expected[(str(j.wav), j.text, j.seed, j.samples)])
+            with lock:
+                rep.latencies_s.append(dt)
+                rep.wrong.extend(f"client {k} request {i}: {p}" for p in problems)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=client, args=(k, jobs)) for k, jobs in enumerate(jobs_per_client)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    rep.wall_s = time.perf_counter() - t0
+    done.set()
+    sampler.join()
+    rep.rss_end_mb = _rss_mb(pid)
+    outputs = work_dir / "outputs"
+    rep.folders_left = sum(1 for p in outputs.iterdir() if p.is_dir()) if outputs.is_dir() else 0
+    rep.folders_made = len(made)
+    return rep
+
+
+def _check(out, job: Job, want: tuple[list[bytes], dict]) -> list[str]:
+    """What is wrong with one /generate answer (empty when it is right); ``want``: the library's
+    BVH files and result.json."""
+    bvhs, summary = out[0], out[2]
+    want_bvhs, want_summary = want
+    problems = []
+    got = [Path(p).read_bytes() for p in bvhs]
+    if got != want_bvhs:
+        fields = ("n_frames", "words_source", "words", "temperature", "checkpoint")
+        differ = [k for k in fields if summary.get(k) != want_summary.get(k)]
+        problems.append(
+            f"BVH files differ from the library's for seed {job.seed} ({len(got)} files; result.json differs in: {differ})"
+        )
+    if summary.get("seed") != job.seed:
+        problems.append(f"summary seed {summary.get('seed')} != {job.seed}")
+    if job.render:
+        videos = [
+            v
+            for v in out[3:]
+            if isinstance(v, (str, dict)) and str(v.get("video") if isinstance(v, dict) else v).endswith(".mp4")
+        ]
+        if len(videos) < job.samples:
+            problems.append(f"{len(videos)} video(s) for {job.samples} sample(s)")
+    return problems
+
+
+def plan_jobs(clips: list[tuple[Path, str]], clients: int, requests: int, samples: int = 2) -> list[list[Job]]:
+    """Per client ``requests`` jobs: clips in turn, render on every other request, a seed per
+    (client, request) pair so every answer differs from the others'."""
+    return [
+        [
+            Job(clips[(k + i) % len(clips)][0], clips[(k + i) % len(clips)][1], 1000 * k + i, samples, render=(i % 2 == 1))
+            for i in range(requests)
+        ]
+        for k in range(clients)
+    ]
+
+
+def app_under_load(
+    checkpoint: Path, clips: list[tuple[Path, str]], clients: int = 3, requests: int = 10, samples: int = 2
+) -> dict:
+    """Launch the app, compute the references, run the load; returns the summary dict."""
+    with tempfile.TemporaryDirectory(prefix="cgvu-load-") as tmp:
+        base = Path(tmp)
+        jobs = plan_jobs(clips, clients, requests, samples)
+        expected = expected_bvhs(checkpoint, [j for js in jobs for j in js], base / "refs")
+        with launch_app(checkpoint, base / "app") as (url, proc):
+            rep = run_load(url, proc.pid, jobs, expected, base / "app" / "work")
+        return rep.summary()

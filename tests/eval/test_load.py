@@ -1,0 +1,37 @@
+"""The app under load, bounded: a real app process, two clients at once, render on and off; every
+answer is the library's result byte for byte, memory is sampled, old request folders are removed."""
+
+from __future__ import annotations
+
+import shutil
+
+from cgvu.eval import load
+
+
+def test_two_clients_get_the_librarys_results_and_old_request_folders_go(tiny_model, speech_clip, tmp_path):
+    wav, text = speech_clip
+    other = tmp_path / "other.wav"
+    shutil.copy(wav, other)
+    clips = [(wav, text), (other, text)]
+    jobs = load.plan_jobs(clips, clients=2, requests=2, samples=2)
+    assert [j.render for j in jobs[0]] == [False, True]
+    assert len({j.seed for js in jobs for j in js}) == 4
+    expected = load.expected_bvhs(tiny_model, [j for js in jobs for j in js], tmp_path / "refs")
+    with load.launch_app(tiny_model, tmp_path / "app", output_max_age_s=0.5) as (url, proc):
+        rep = load.run_load(url, proc.pid, jobs, expected, tmp_path / "app" / "work")
+        assert proc.poll() is None  # the app is still up
+    s = rep.summary()
+    assert s["answered"] == 4 and not s["errors"] and not s["wrong"], s
+    assert 0 < s["latency_p50_s"] <= s["latency_p95_s"] <= s["latency_max_s"]
+    assert 100 < s["rss_start_mb"] <= s["rss_peak_mb"] <= s["rss_peak_with_children_mb"]
+    assert s["request_folders_made"] >= 2 and s["request_folders_left"] < s["request_folders_made"]
+
+
+def test_a_wrong_answer_is_reported(tmp_path):
+    """The check itself can fail: other bytes, another seed, missing videos."""
+    bvh = tmp_path / "sample_1.bvh"
+    bvh.write_bytes(b"HIERARCHY other")
+    job = load.Job(tmp_path / "a.wav", "hello", seed=3, samples=1, render=True)
+    problems = load._check([[str(bvh)], None, {"seed": 4}, None], job, ([b"HIERARCHY right"], {"seed": 3}))
+    assert len(problems) == 3 and "differ" in problems[0] and "seed 4" in problems[1] and "video" in problems[2]
+    assert load._check([[str(bvh)], None, {"seed": 3}, {"video": "x.mp4"}], job, ([b"HIERARCHY other"], {})) == []
