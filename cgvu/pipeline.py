@@ -30,7 +30,6 @@ positions and renders stay at 20 fps, the model's own rate.
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 import re
@@ -191,7 +190,6 @@ class Pipeline:
         """Load the model, the word model (BERT) and the aligner: ``timings_s["load"]`` is all of it
         (once per process: later Pipelines reuse them, and their load is ~0)."""
         t = time.perf_counter()
-        _warm_librosa()
         self.model = load_model(checkpoint)
         text.preload()
         from cgvu.speech import align
@@ -413,20 +411,6 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
-
-
-@functools.cache
-def _warm_librosa() -> None:
-    """Import librosa's feature and effects modules in a thread (once per process): ~1-2 s of
-    imports (scipy.signal, numba) that would otherwise sit on the critical path of the first
-    request; meanwhile the main thread loads the models and decodes the audio, mostly in C."""
-    import threading
-
-    def work():
-        import librosa.effects  # noqa: F401
-        import librosa.feature  # noqa: F401
-
-    threading.Thread(target=work, name="cgvu-warm-librosa", daemon=True).start()
 
 
 def _timed(fn, *args):

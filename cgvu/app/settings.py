@@ -101,7 +101,7 @@ def limit_malloc_arenas(n: int = 2) -> bool:
 # Warm-up
 # ----------------------------------------------------------------------------------------------
 def warm_up(checkpoint: Path | None) -> float:
-    """Load what the first request would otherwise wait for (model, word model, librosa, the aligner,
+    """Load what the first request would otherwise wait for (model, word model, the aligner,
     the renderer). Returns the seconds it took."""
     from cgvu.outputs import render
     from cgvu.outputs.write import RENDER_LOCK

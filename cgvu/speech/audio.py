@@ -16,6 +16,7 @@ its time ``i / FPS`` (librosa ``center=True``), exactly like motion frame ``i`` 
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import subprocess
@@ -233,12 +234,48 @@ def check_not_silent(y: np.ndarray, source: str = "audio") -> None:
         )
 
 
+# The log-mel front end and the silence split are written out in numpy (librosa's own algorithms,
+# checked against librosa in tests/speech/test_audio.py): importing librosa's feature and effects
+# modules costs 1.5-2 s of a cold command (scipy.signal, scikit-learn, numba), more than the work.
+
+
+@functools.lru_cache(maxsize=8)
+def mel_filters(sr: int, n_fft: int, n_mels: int = N_MELS, fmax: float = FMAX) -> np.ndarray:
+    """(n_mels, n_fft // 2 + 1) float32 triangular filters on the Slaney mel scale with Slaney area
+    normalisation: ``librosa.filters.mel(sr=sr, n_fft=n_fft, n_mels=n_mels, fmax=fmax)``."""
+    f_sp, min_log_hz = 200.0 / 3, 1000.0
+    min_log_mel, logstep = min_log_hz / f_sp, np.log(6.4) / 27.0
+
+    def hz_to_mel(f):
+        return f / f_sp if f < min_log_hz else min_log_mel + np.log(f / min_log_hz) / logstep
+
+    mels = np.linspace(hz_to_mel(0.0), hz_to_mel(float(fmax)), n_mels + 2)
+    mel_f = np.where(mels >= min_log_mel, min_log_hz * np.exp(logstep * (mels - min_log_mel)), f_sp * mels)
+    fft_f = np.fft.rfftfreq(n_fft, 1.0 / sr)
+    fdiff = np.diff(mel_f)
+    ramps = np.subtract.outer(mel_f, fft_f)
+    lower = -ramps[:-2] / fdiff[:-1, None]
+    upper = ramps[2:] / fdiff[1:, None]
+    weights = np.maximum(0.0, np.minimum(lower, upper))
+    weights *= (2.0 / (mel_f[2 : n_mels + 2] - mel_f[:n_mels]))[:, None]
+    return weights.astype(np.float32)
+
+
+def _frames(y: np.ndarray, frame_length: int, hop: int) -> np.ndarray:
+    """(n,) -> (1 + (n + 2 (frame_length // 2) - frame_length) // hop, frame_length): centred frames,
+    zero padded at both ends (librosa ``center=True, pad_mode="constant"``); a view, no copy."""
+    pad = frame_length // 2
+    yp = np.pad(y, (pad, pad))
+    return np.lib.stride_tricks.sliding_window_view(yp, frame_length)[::hop]
+
+
 def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
     """(n_samples,) -> (n_frames, 27) float32 log-mel spectrogram at 20 fps.
 
-    Raises AudioError for empty input; a clip shorter than one frame (50 ms) gives (0, 27)."""
-    import librosa
-
+    Power spectrum of a periodic Hann window of 2 hops (100 ms) centred in ``n_fft`` points, mel
+    filters of :func:`mel_filters`, natural log after adding ``LOG_EPS``: what
+    ``librosa.feature.melspectrogram`` gives (float rounding apart). Raises AudioError for empty
+    input; a clip shorter than one frame (50 ms) gives (0, 27)."""
     if sr % FPS:
         raise ValueError(f"sample rate {sr} must be a multiple of {FPS}")
     y = np.asarray(y, dtype=np.float32)
@@ -249,16 +286,16 @@ def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
     hop = sr // FPS
     win = 2 * hop  # 100 ms window
     n_fft = max(N_FFT, 1 << (win - 1).bit_length())  # N_FFT at 16 kHz; a power of 2 >= win above ~20 kHz
-    mel = librosa.feature.melspectrogram(
-        y=y,
-        sr=sr,
-        n_fft=n_fft,
-        hop_length=hop,
-        win_length=win,
-        n_mels=N_MELS,
-        fmax=FMAX,
-    )  # (27, 1 + n // hop)
-    return np.log(mel.T[: n_frames(len(y), sr)] + LOG_EPS).astype(np.float32)
+    n_out = n_frames(len(y), sr)
+    window = np.zeros(n_fft)
+    lead = (n_fft - win) // 2
+    window[lead : lead + win] = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(win) / win)  # periodic Hann
+    frames = _frames(y, n_fft, hop)[:n_out]
+    # as librosa: the FFT in float64, the spectrum stored as complex64, its power in float32
+    spec = np.fft.rfft(frames * window, axis=1).astype(np.complex64)  # (n_out, n_fft // 2 + 1)
+    power = np.abs(spec) ** 2
+    mel = power @ mel_filters(sr, n_fft).T  # (n_out, 27)
+    return np.log(mel + LOG_EPS).astype(np.float32)
 
 
 def duration_s(y: np.ndarray, sr: int = SAMPLE_RATE) -> float:
@@ -266,11 +303,22 @@ def duration_s(y: np.ndarray, sr: int = SAMPLE_RATE) -> float:
 
 
 def voiced_intervals(y: np.ndarray, sr: int = SAMPLE_RATE, top_db: float = 35.0) -> np.ndarray:
-    """(N, 2) start/end seconds of non-silent stretches (librosa.effects.split)."""
-    import librosa
-
-    iv = librosa.effects.split(np.asarray(y, dtype=np.float32), top_db=top_db, frame_length=1024, hop_length=256)
-    return iv.astype(np.float64) / sr
+    """(N, 2) start/end seconds of non-silent stretches: frames of 1024 samples every 256 whose RMS
+    is within ``top_db`` of the loudest frame's (``librosa.effects.split`` with those settings)."""
+    frame_length, hop = 1024, 256
+    y = np.asarray(y, dtype=np.float32)
+    if y.size == 0:
+        return np.zeros((0, 2))
+    power = np.mean(np.square(_frames(y, frame_length, hop), dtype=np.float32), axis=1)
+    db = 10.0 * np.log10(np.maximum(1e-10, power)) - 10.0 * np.log10(max(1e-10, float(power.max())))
+    loud = db > -top_db
+    edges = np.flatnonzero(np.diff(loud.astype(int))) + 1
+    if loud[0]:
+        edges = np.concatenate([[0], edges])
+    if loud[-1]:
+        edges = np.concatenate([edges, [len(loud)]])
+    edges = np.minimum(edges * hop, len(y)).reshape(-1, 2)
+    return edges.astype(np.float64) / sr
 
 
 def write_wav(path: str | os.PathLike, y: np.ndarray, sr: int = SAMPLE_RATE) -> Path:

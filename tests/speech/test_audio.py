@@ -154,6 +154,34 @@ def test_log_mel_frame_count_other_rates(sr, n):
     assert mel.shape == (n * 20 // sr, 27)
 
 
+@pytest.mark.parametrize(
+    "sr, n, kind", [(16000, 33333, "speech"), (16000, 1700, "noise"), (44100, 90000, "noise"), (8000, 24000, "tone")]
+)
+def test_log_mel_and_silence_split_are_librosas(sr, n, kind):
+    """The numpy front end gives librosa's melspectrogram (float32 rounding apart) and exactly
+    librosa's effects.split intervals, on speech-like, noisy, short and tonal input with pauses."""
+    import librosa
+
+    rng = np.random.default_rng(n)
+    t = np.arange(n) / sr
+    y = {
+        "speech": np.sin(2 * np.pi * 180 * t) * (np.sin(2 * np.pi * 1.3 * t) > 0) + 0.01 * rng.standard_normal(n),
+        "noise": rng.standard_normal(n) * 0.1,
+        "tone": np.sin(2 * np.pi * 440 * t) * (t % 1.0 < 0.6),
+    }[kind].astype(np.float32)
+    hop = sr // 20
+    n_fft = max(2048, 1 << (2 * hop - 1).bit_length())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # librosa warns that n_fft exceeds very short inputs
+        ref = librosa.feature.melspectrogram(y=y, sr=sr, n_fft=n_fft, hop_length=hop, win_length=2 * hop, n_mels=27, fmax=8000)
+    want = np.log(ref.T[: n * 20 // sr] + audio.LOG_EPS)
+    np.testing.assert_allclose(audio.log_mel(y, sr), want, atol=2e-5, rtol=0)
+    filters = librosa.filters.mel(sr=sr, n_fft=n_fft, n_mels=27, fmax=8000)
+    np.testing.assert_allclose(audio.mel_filters(sr, n_fft), filters, atol=1e-8)
+    split = librosa.effects.split(y, top_db=35, frame_length=1024, hop_length=256)
+    assert np.array_equal(audio.voiced_intervals(y, sr), split / sr)
+
+
 def test_log_mel_rejects_bad_input():
     with pytest.raises(ValueError, match="multiple of 20"):
         audio.log_mel(np.ones(22050, np.float32), 22050)
