@@ -7,6 +7,11 @@ warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster t
 Generation's RTF counts the whole autoregressive rollout, smoothing and forward kinematics.
 Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
 and the text check alone.
+
+``--load`` (:func:`run_load_bench`) measures the app instead: a real app process, one rendered
+3-sample request of 20 s speech on the idle app (when its videos appear), then 3 clients x 10
+requests at once (``cgvu.eval.load``: latency p50/p95, resident memory, every answer checked
+against the library, request folders left).
 """
 
 from __future__ import annotations
@@ -126,7 +131,7 @@ def run_load_bench(
     checkpoint = Path(checkpoint) if checkpoint is not None else paths.DEFAULT_CHECKPOINT
     with tempfile.TemporaryDirectory() as tmp:
         clips = [speech(d, Path(tmp)) for d in durations]
-        res = app_under_load(checkpoint, clips, clients=clients, requests=requests)
+        res = app_under_load(checkpoint, clips, clients=clients, requests=requests, single=clips[-1])
     res["speech_s"] = list(durations)
     res["meta"] = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(checkpoint)}
     print(
@@ -137,6 +142,13 @@ def run_load_bench(
         f"{res['request_folders_left']} left",
         flush=True,
     )
+    if res.get("one_request_3_samples"):
+        one = res["one_request_3_samples"]
+        print(
+            f"one request alone ({durations[-1]:.0f} s speech, 3 samples, render): BVH files after "
+            f"{one.get('first_result')} s, videos after {one.get('first_video')} s, all done after {one.get('total')} s",
+            flush=True,
+        )
     print(json.dumps(res))
     if out is not None:
         Path(out).write_text(json.dumps(res, indent=2))
