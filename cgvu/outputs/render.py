@@ -66,9 +66,10 @@ _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (12, 8), "hand": (6, 4)}  # (theta, phi)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
-# x264's "veryfast" preset: half the encoding CPU of its default "medium" at the same CRF, files
-# ~7 % larger (measured: 4 streams of 200 frames, 4.3 -> 2.4 CPU s); "ultrafast" triples the size.
-_X264_PRESET = "veryfast"
+# x264's "superfast" preset: about half the encoding CPU of its default "medium" at the same CRF
+# (measured, 4 streams of 200 frames: medium 4.3, veryfast 2.9, superfast 2.0 CPU s), files about
+# 1.9x medium's (~0.5 Mbit/s for a 320x400 sample video); "ultrafast" (no CABAC) triples them.
+_X264_PRESET = "superfast"
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -291,8 +292,11 @@ def _add_text(renderer, text: str, font_px: int) -> None:
 
 
 class _SkeletonActor:
-    """Tubes and spheres for one skeleton, the body and the fingers at their own level of detail;
-    ``set_pose`` overwrites the points in place (the tubes of both parts share one point array)."""
+    """Bones and joints of one skeleton as instanced glyphs (``vtkGlyph3DMapper``): a unit cylinder
+    per bone (placed at the bone's middle, turned along it, scaled to its length and radius) and a
+    sphere per joint, the body and the fingers at their own level of detail. ``set_pose`` only
+    rewrites the instance positions, directions and lengths: no geometry is rebuilt on the CPU per
+    frame (a tube filter did, for ~5 ms of every 17 ms frame of 3 views)."""
 
     def __init__(self, plotter, pose: np.ndarray, parents: np.ndarray, style: _Style):
         import pyvista as pv
@@ -300,70 +304,91 @@ class _SkeletonActor:
 
         J = len(parents)
         hand = np.zeros(J, dtype=bool) if style.hand is None else np.asarray(style.hand, dtype=bool)
-        points = pv.PolyData(np.array(pose, dtype=np.float64)).GetPoints()
-        self._vtk_points = [points]
-        self._points = [(pv.convert_array(points.GetData()), slice(None))]  # numpy views of VTK arrays
+        self._parts = []  # (kind, joint or bone indices, numpy views to update, VTK objects to mark modified)
         for part, joints in (("body", ~hand), ("hand", hand)):
             bones = np.flatnonzero(joints[1:]) + 1  # a bone belongs to the part of its child joint
             idx = np.flatnonzero(joints)
             if len(idx) == 0:
                 continue
-            tubes = []
-            if len(bones):
-                mesh = pv.PolyData()
-                mesh.SetPoints(points)
-                mesh.lines = np.column_stack([np.full(len(bones), 2), parents[bones], bones]).ravel()
-                mesh.point_data["tube_r"] = style.tube_r
-                mesh.point_data["rgb"] = style.rgb
-                mesh.point_data.active_scalars_name = "tube_r"
-                tube = vtk.vtkTubeFilter()
-                tube.SetInputData(mesh)
-                tube.SetVaryRadiusToVaryRadiusByAbsoluteScalar()
-                tube.SetNumberOfSides(_TUBE_SIDES[part])
-                tube.CappingOn()
-                tubes.append(tube)
+            sphere = vtk.vtkSphereSource()
+            sphere.SetRadius(1.0)
+            sphere.SetThetaResolution(_SPHERE_RES[part][0])
+            sphere.SetPhiResolution(_SPHERE_RES[part][1])
             balls = pv.PolyData(np.array(pose[idx], dtype=np.float64))
-            balls.point_data["sphere_r"] = style.sphere_r[idx]
+            balls.point_data["scale"] = style.sphere_r[idx]
             balls.point_data["rgb"] = style.rgb[idx]
-            balls.point_data.active_scalars_name = "sphere_r"
-            self._vtk_points.append(balls.GetPoints())
-            self._points.append((balls.points, idx))
-            src = vtk.vtkSphereSource()
-            src.SetRadius(1.0)
-            src.SetThetaResolution(_SPHERE_RES[part][0])
-            src.SetPhiResolution(_SPHERE_RES[part][1])
-            # Spheres are instanced by the mapper (vtkGlyph3DMapper): no sphere geometry is rebuilt
-            # on the CPU when the joints move, only the instance positions change.
-            glyphs = vtk.vtkGlyph3DMapper()
-            glyphs.SetInputData(balls)
-            glyphs.SetSourceConnection(src.GetOutputPort())
-            glyphs.SetScaleArray("sphere_r")
+            self._parts.append(("joints", idx, None, self._views(balls)))
+            self._add(plotter, balls, sphere, orient=False)
+            if len(bones):
+                cyl = vtk.vtkCylinderSource()  # unit height along y, radius 1 ...
+                cyl.SetResolution(_TUBE_SIDES[part])
+                cyl.SetRadius(1.0)
+                cyl.SetHeight(1.0)
+                cyl.CappingOn()
+                turn = vtk.vtkTransform()
+                turn.RotateZ(-90.0)  # ... turned to lie along x, the axis the glyph mapper orients
+                along_x = vtk.vtkTransformPolyDataFilter()
+                along_x.SetInputConnection(cyl.GetOutputPort())
+                along_x.SetTransform(turn)
+                sticks = pv.PolyData(np.zeros((len(bones), 3)))
+                sticks.point_data["dir"] = np.zeros((len(bones), 3))
+                r = style.tube_r[bones]  # the child's radius: a finger bone is thin from the wrist on
+                sticks.point_data["scale"] = np.column_stack([np.zeros(len(bones)), r, r])
+                sticks.point_data["rgb"] = style.rgb[bones]
+                self._parts.append(("bones", bones, parents[bones], self._views(sticks, "dir", "scale")))
+                self._add(plotter, sticks, along_x, orient=True)
+        self.set_pose(pose)
+
+    @staticmethod
+    def _views(data, *names: str) -> list[tuple[np.ndarray, object]]:
+        """(numpy view, VTK array) of the points and the named point arrays, looked up once: going
+        through pyvista's properties every frame cost more than the drawing of the bones."""
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+
+        arrays = [data.GetPoints().GetData()] + [data.GetPointData().GetArray(n) for n in names]
+        return [(vtk_to_numpy(a), a) for a in arrays]
+
+    @staticmethod
+    def _add(plotter, data, source, orient: bool) -> None:
+        import vtk
+
+        glyphs = vtk.vtkGlyph3DMapper()
+        glyphs.SetInputData(data)
+        glyphs.SetSourceConnection(source.GetOutputPort())
+        glyphs.SetScaleArray("scale")
+        if orient:
+            glyphs.SetScaleModeToScaleByVectorComponents()
+            glyphs.SetOrientationArray("dir")
+            glyphs.SetOrientationModeToDirection()
+        else:
             glyphs.SetScaleModeToScaleByMagnitude()
-            glyphs.SetScaleFactor(1.0)
             glyphs.OrientOff()
-            mappers = []
-            for tube in tubes:
-                mapper = vtk.vtkPolyDataMapper()
-                mapper.SetInputConnection(tube.GetOutputPort())
-                mappers.append(mapper)
-            for mapper in (*mappers, glyphs):
-                mapper.SetScalarModeToUsePointFieldData()
-                mapper.SelectColorArray("rgb")
-                mapper.SetColorModeToDirectScalars()
-                mapper.ScalarVisibilityOn()
-                actor = vtk.vtkActor()
-                actor.SetMapper(mapper)
-                prop = actor.GetProperty()
-                prop.SetAmbient(0.25)
-                prop.SetDiffuse(0.75)
-                prop.SetSpecular(0.25)
-                prop.SetSpecularPower(20)
-                plotter.renderer.AddActor(actor)
+        glyphs.SetScaleFactor(1.0)
+        glyphs.SetScalarModeToUsePointFieldData()
+        glyphs.SelectColorArray("rgb")
+        glyphs.SetColorModeToDirectScalars()
+        glyphs.ScalarVisibilityOn()
+        actor = vtk.vtkActor()
+        actor.SetMapper(glyphs)
+        prop = actor.GetProperty()
+        prop.SetAmbient(0.25)
+        prop.SetDiffuse(0.75)
+        prop.SetSpecular(0.25)
+        prop.SetSpecularPower(20)
+        plotter.renderer.AddActor(actor)
 
     def set_pose(self, pose: np.ndarray) -> None:
-        for (view, idx), pts in zip(self._points, self._vtk_points):
-            view[:] = pose[idx]
-            pts.Modified()
+        for kind, idx, par, views in self._parts:
+            if kind == "joints":
+                views[0][0][:] = pose[idx]
+            else:
+                (points, _), (direction, _), (scale, _) = views
+                d = pose[idx] - pose[par]
+                points[:] = pose[par] + 0.5 * d
+                direction[:] = d
+                scale[:, 0] = np.linalg.norm(d, axis=1)
+            for _, arr in views:
+                arr.Modified()
 
 
 class _Scene:
@@ -497,14 +522,65 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
                 )
                 w.send(None)
                 writers.append(w)
-            for t in range(T):
-                img = scene.frame([s[t] for s in samples])
-                for w, (_, box) in zip(writers, outputs):
-                    w.send(img if box is None else np.ascontiguousarray(img[box[1] : box[3], box[0] : box[2]]))
+            with _Feeders(writers) as feed:
+                for t in range(T):
+                    img = scene.frame([s[t] for s in samples])
+                    feed(
+                        [
+                            img if box is None else np.ascontiguousarray(img[box[1] : box[3], box[0] : box[2]])
+                            for _, box in outputs
+                        ]
+                    )
         finally:
             for w in writers:
                 w.close()
     return paths
+
+
+class _Feeders:
+    """One thread per ffmpeg writer, each with a short queue, so the next frame is drawn while
+    ffmpeg reads the last one: a frame (0.4-1.5 MB) does not fit the 64 KB pipe, and writing it
+    from the drawing thread made drawing and encoding take turns (measured, 4 samples: 39 ms a
+    frame in turns, ~22 ms overlapped). An error in any writer is raised in the drawing thread."""
+
+    def __init__(self, writers, depth: int = 3):
+        import queue
+        import threading
+
+        self._queues = [queue.Queue(maxsize=depth) for _ in writers]
+        self._errors: list[BaseException] = []
+        self._threads = [threading.Thread(target=self._run, args=(w, q), daemon=True) for w, q in zip(writers, self._queues)]
+
+    def _run(self, writer, q) -> None:
+        while True:
+            img = q.get()
+            if img is None:
+                return
+            if self._errors:
+                continue  # drain after a failure elsewhere
+            try:
+                writer.send(img)
+            except BaseException as e:  # noqa: BLE001 - re-raised in the drawing thread
+                self._errors.append(e)
+
+    def __enter__(self):
+        for t in self._threads:
+            t.start()
+        return self
+
+    def __call__(self, images: list[np.ndarray]) -> None:
+        if self._errors:
+            raise self._errors[0]
+        for q, img in zip(self._queues, images):
+            q.put(img)
+
+    def __exit__(self, *exc) -> None:
+        for q in self._queues:
+            q.put(None)
+        for t in self._threads:
+            t.join()
+        if self._errors and exc[0] is None:
+            raise self._errors[0]
 
 
 def render_samples(
