@@ -327,7 +327,7 @@ class _SkeletonActor:
                 cyl.CappingOn()
                 turn = vtk.vtkTransform()
                 turn.RotateZ(-90.0)  # ... turned to lie along x, the axis the glyph mapper orients
-                along_x = vtk.vtkTransformPolyDataFilter()
+                along_x = vtk.vtkTransformFilter()
                 along_x.SetInputConnection(cyl.GetOutputPort())
                 along_x.SetTransform(turn)
                 sticks = pv.PolyData(np.zeros((len(bones), 3)))
