@@ -25,7 +25,7 @@ import gradio as gr  # noqa: E402
 
 from cgvu import paths  # noqa: E402
 from cgvu.app import cards, inputs, jobs, registry, safety, workdir  # noqa: E402
-from cgvu.app.settings import AppSettings, limit_malloc_arenas, warm_up  # noqa: E402
+from cgvu.app.settings import AppSettings, import_request_modules, limit_malloc_arenas, warm_up  # noqa: E402
 from cgvu.config import PRESETS  # noqa: E402
 from cgvu.eval.diagnostics import steering_effect  # noqa: E402
 from cgvu.outputs import write as outputs  # noqa: E402
@@ -179,21 +179,24 @@ class CgvuApp:
             t_render = time.perf_counter()
             if render:
                 renders = {"videos": [], "heatmaps": []}
-                for k in range(1, S + 1):  # the heatmaps are cheap: show them first
-                    heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
-                    renders["heatmaps"].append(f"states_sample_{k}.png")
-                yield emit()
                 # every sample's video and the side-by-side come from one rendering pass (about half the
-                # time of rendering them one by one), so they appear together
+                # time of rendering them one by one), so they appear together, first: the videos are what
+                # the user waits for (20 s of speech, 3 samples: ~10 s after the click); the heatmaps
+                # (~0.6 s each) and the wrist picture follow
                 progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
                 rendered = outputs.render_sample_videos(result, folder)
                 for k in range(1, S + 1):
                     videos[k - 1] = str(rendered[k - 1])
                     renders["videos"].append(f"sample_{k}.mp4")
-                result.timings_s["first_video"] = time.perf_counter() - t_click
                 if S > 1:
                     out["sbs"] = gr.update(value=str(rendered[-1]), visible=True)
                     renders["side_by_side"] = "side_by_side.mp4"
+                result.timings_s["first_video"] = time.perf_counter() - t_click
+                yield emit()
+                progress(0.9, desc="drawing the state heatmaps")
+                for k in range(1, S + 1):
+                    heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
+                    renders["heatmaps"].append(f"states_sample_{k}.png")
                 out["wrists"] = gr.update(value=str(outputs.render_wrists(result, folder)), visible=True)
                 renders["trajectories"] = "wrists.png"
             render_s = time.perf_counter() - t_render
@@ -630,6 +633,7 @@ if __name__ == "__main__":
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     limit_malloc_arenas(2)  # before the worker threads start (see its docstring)
+    import_request_modules()  # before any other thread imports them (see its docstring)
     _settings = demo.cgvu.settings
     threading.Thread(target=warm_up, args=(_settings.checkpoint,), daemon=True).start()
     demo.launch(**launch_options(_settings))

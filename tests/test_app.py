@@ -666,3 +666,15 @@ def test_app_is_built_at_import_with_safe_launch_options(env):
     assert sorted(d.api_name for d in group) == ["generate", "steer"]
     assert all(d.concurrency_limit == env.settings.generate_concurrency == 3 for d in group)  # the group takes its lowest
     assert demo.analytics_enabled is False and isinstance(app_module.demo, gr.Blocks)
+
+
+def test_request_modules_import_before_serving():
+    """Every module a request needs is imported by the main thread before the server starts (two
+    threads importing matplotlib at once made the first request fail)."""
+    import sys
+
+    from cgvu.app.settings import REQUEST_MODULES, import_request_modules
+
+    assert import_request_modules() >= 0
+    assert all(name in sys.modules for name in REQUEST_MODULES)
+    assert "cgvu.outputs.plots" in REQUEST_MODULES and "matplotlib.figure" in REQUEST_MODULES

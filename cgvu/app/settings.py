@@ -100,6 +100,38 @@ def limit_malloc_arenas(n: int = 2) -> bool:
 # ----------------------------------------------------------------------------------------------
 # Warm-up
 # ----------------------------------------------------------------------------------------------
+# Modules a request imports on first use. Imported once in the main thread before the server and
+# the warm-up thread start: two threads importing the same package at once can see it half
+# initialised (measured: the app's first request failed with "module 'matplotlib' has no attribute
+# 'get_data_path'" while the warm-up thread was importing it too; cgvu.eval.load found it).
+REQUEST_MODULES = (
+    "matplotlib.figure",
+    "matplotlib.backends.backend_agg",
+    "pyvista",
+    "vtk",
+    "imageio_ffmpeg",
+    "cgvu.pipeline",
+    "cgvu.outputs.plots",
+    "cgvu.outputs.render",
+    "cgvu.outputs.write",
+    "cgvu.speech.align",
+    "cgvu.speech.asr",
+    "cgvu.speech.tts",
+    "cgvu.retarget",
+    "cgvu.eval.diagnostics",
+)
+
+
+def import_request_modules() -> float:
+    """Import :data:`REQUEST_MODULES` (call from the main thread before serving); returns seconds."""
+    import importlib
+
+    t = time.perf_counter()
+    for name in REQUEST_MODULES:
+        importlib.import_module(name)
+    return time.perf_counter() - t
+
+
 def warm_up(checkpoint: Path | None) -> float:
     """Load what the first request would otherwise wait for (model, word model, the aligner,
     the renderer). Returns the seconds it took."""

@@ -90,11 +90,19 @@ def _rss_mb(pid: int) -> float:
 
 
 def _children(pid: int) -> list[int]:
+    """Every descendant process of ``pid`` (children are listed per thread: ffmpeg is started by
+    the app's worker threads, not its main thread)."""
+    kids = []
     try:
-        with open(f"/proc/{pid}/task/{pid}/children") as f:
-            kids = [int(x) for x in f.read().split()]
+        tasks = os.listdir(f"/proc/{pid}/task")
     except FileNotFoundError:
         return []
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                kids += [int(x) for x in f.read().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            continue
     return kids + [g for k in kids for g in _children(k)]
 
 
@@ -273,14 +281,52 @@ def plan_jobs(clips: list[tuple[Path, str]], clients: int, requests: int, sample
     ]
 
 
+def one_request(url: str, wav: Path, text: str, samples: int = 3, seed: int = 0) -> dict:
+    """One rendered /generate request on an idle app: the app's own timings (seconds from the
+    click: ``first_result`` for the BVH files, ``first_video`` for the videos, ``total``) and the
+    client's wall time."""
+    from gradio_client import Client, handle_file
+
+    c = Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix="cgvu-one-"))
+    t0 = time.perf_counter()
+    out = c.predict(
+        audio=handle_file(str(wav)),
+        text=text,
+        transcript=None,
+        model="default model",
+        seed=seed,
+        samples=samples,
+        temperature=0.5,
+        render=True,
+        api_name="/generate",
+    )
+    wall = time.perf_counter() - t0
+    t = out[2]["timings_s"]
+    got = {k: round(float(t[k]), 2) for k in ("first_result", "first_video", "total", "render") if k in t}
+    return {**got, "client_wall": round(wall, 2)}
+
+
 def app_under_load(
-    checkpoint: Path, clips: list[tuple[Path, str]], clients: int = 3, requests: int = 10, samples: int = 2
+    checkpoint: Path,
+    clips: list[tuple[Path, str]],
+    clients: int = 3,
+    requests: int = 10,
+    samples: int = 2,
+    single: tuple[Path, str] | None = None,
 ) -> dict:
-    """Launch the app, compute the references, run the load; returns the summary dict."""
+    """Launch the app, compute the references, time ``single`` (a rendered 3-sample request on the
+    idle app, after a 1-sample warm-up request) when given, run the load; returns the summary."""
     with tempfile.TemporaryDirectory(prefix="cgvu-load-") as tmp:
         base = Path(tmp)
         jobs = plan_jobs(clips, clients, requests, samples)
         expected = expected_bvhs(checkpoint, [j for js in jobs for j in js], base / "refs")
         with launch_app(checkpoint, base / "app") as (url, proc):
+            alone = None
+            if single is not None:
+                one_request(url, *single, samples=1)  # warm-up: the first request loads the renderer
+                alone = one_request(url, *single, samples=3)
             rep = run_load(url, proc.pid, jobs, expected, base / "app" / "work")
-        return rep.summary()
+        out = rep.summary()
+        if alone is not None:
+            out["one_request_3_samples"] = alone
+        return out

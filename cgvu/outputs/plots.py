@@ -140,8 +140,9 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path, t
         )
         ax.set_ylabel(f"module {m + 1}\nstate")
         ax.yaxis.set_major_locator(_int_locator(K))
-        for w in shown:
-            ax.axvline(w.start_s, color="white", lw=0.6, alpha=line_alpha)
+        if shown:  # one collection per module, not a line artist per word (~3x faster to draw)
+            ax.vlines([w.start_s for w in shown], 0.5, K + 0.5, colors="white", lw=0.6, alpha=line_alpha)
+            ax.set_ylim(0.5, K + 0.5)
     fig.colorbar(image, ax=list(heat_axes), label="\u03b1 (state-selection probability)", fraction=0.025, pad=0.01)
     _word_row(word_ax, shown, t0, t1, width_in)
     word_ax.set_xlabel("time (s)")
