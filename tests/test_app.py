@@ -80,10 +80,12 @@ def outputs(yielded) -> dict:
 def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip):
     ys = drain(env.generate(**gen_args, render=True))
     first, last = outputs(ys[0]), outputs(ys[-1])
-    assert len(ys) == 3  # BVH and words; the heatmaps; the videos (one rendering pass), wrists and zip
+    assert len(ys) == 3  # BVH and words; the videos (one rendering pass); the heatmaps, wrists and zip
     assert first["zip"] is None and list(first["videos"]) == [None] * 8 and list(first["heatmaps"]) == [None] * 8
-    middle = outputs(ys[1])
-    assert all(middle["heatmaps"][:2]) and list(middle["videos"]) == [None] * 8
+    middle = outputs(ys[1])  # the videos come first: they are what the user waits for
+    assert all(middle["videos"][:2]) and list(middle["videos"][2:]) == [None] * 6 and Path(middle["sbs"]["value"]).is_file()
+    assert list(middle["heatmaps"]) == [None] * 8 and middle["zip"] is None
+    assert middle["summary"] == first["summary"]  # result.json is final only with the last yield
     assert [r["visible"] for r in first["rows"]] == [True, True] + [False] * 6
     n = timeline.n_frames(len(audio.load(speech_clip[0])), audio.SAMPLE_RATE)
     assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
