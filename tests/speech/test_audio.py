@@ -176,7 +176,9 @@ def test_log_mel_and_silence_split_are_librosas(sr, n, kind):
         ref = librosa.feature.melspectrogram(y=y, sr=sr, n_fft=n_fft, hop_length=hop, win_length=2 * hop, n_mels=27, fmax=8000)
     want = np.log(ref.T[: n * 20 // sr] + audio.LOG_EPS)
     np.testing.assert_allclose(audio.log_mel(y, sr), want, atol=2e-5, rtol=0)
-    filters = librosa.filters.mel(sr=sr, n_fft=n_fft, n_mels=27, fmax=8000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # at 8 kHz the top bands are empty (fmax = Nyquist), as ours
+        filters = librosa.filters.mel(sr=sr, n_fft=n_fft, n_mels=27, fmax=8000)
     np.testing.assert_allclose(audio.mel_filters(sr, n_fft), filters, atol=1e-8)
     split = librosa.effects.split(y, top_db=35, frame_length=1024, hop_length=256)
     assert np.array_equal(audio.voiced_intervals(y, sr), split / sr)
