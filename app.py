@@ -629,11 +629,13 @@ def launch_options(settings: AppSettings) -> dict:
 demo = build_app()
 
 if __name__ == "__main__":
-    import threading
-
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     limit_malloc_arenas(2)  # before the worker threads start (see its docstring)
-    import_request_modules()  # before any other thread imports them (see its docstring)
     _settings = demo.cgvu.settings
-    threading.Thread(target=warm_up, args=(_settings.checkpoint,), daemon=True).start()
+    # Imports and warm-up finish before the server answers: nothing of it runs beside the first
+    # requests (a warm-up thread importing matplotlib at the same time as a request made that request
+    # fail; cgvu.eval.load found it). The app starts a few seconds later and its first answer is fast.
+    _t = import_request_modules()
+    _t += warm_up(_settings.checkpoint)
+    logging.getLogger("cgvu.app").info("ready after %.1f s of imports and warm-up", _t)
     demo.launch(**launch_options(_settings))
