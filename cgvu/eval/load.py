@@ -177,8 +177,11 @@ def expected_bvhs(checkpoint: Path, jobs: list[Job], folder: Path) -> dict[tuple
     return out
 
 
-def run_load(url: str, pid: int, jobs_per_client: list[list[Job]], expected: dict, work_dir: Path) -> LoadReport:
-    """Every client (a thread with its own gradio_client) sends its jobs one after another."""
+def run_load(
+    url: str, pid: int, jobs_per_client: list[list[Job]], expected: dict, work_dir: Path, atol: float = 0.0
+) -> LoadReport:
+    """Every client (a thread with its own gradio_client) sends its jobs one after another; each
+    answer is checked by :func:`_check` (``atol`` 0: the library's bytes)."""
     from gradio_client import Client, handle_file
 
     rep = LoadReport(clients=len(jobs_per_client), requests=sum(len(j) for j in jobs_per_client))
@@ -220,7 +223,7 @@ def run_load(url: str, pid: int, jobs_per_client: list[list[Job]], expected: dic
                     rep.errors.append(f"client {k} request {i}: {type(e).__name__}: {e}")
                 continue
             dt = time.perf_counter() - t0
-            problems = _check(out, j, expected[(str(j.wav), j.text, j.seed, j.samples)])
+            problems = _check(out, j, expected[(str(j.wav), j.text, j.seed, j.samples)], atol)
             with lock:
                 rep.latencies_s.append(dt)
                 rep.wrong.extend(f"client {k} request {i}: {p}" for p in problems)
@@ -243,19 +246,25 @@ def run_load(url: str, pid: int, jobs_per_client: list[list[Job]], expected: dic
     return rep
 
 
-def _check(out, job: Job, want: tuple[list[bytes], dict]) -> list[str]:
+def _check(out, job: Job, want: tuple[list[bytes], dict], atol: float = 0.0) -> list[str]:
     """What is wrong with one /generate answer (empty when it is right); ``want``: the library's
-    BVH files and result.json."""
+    BVH files and result.json. ``atol`` 0: the BVH files must be the same bytes; above 0: the
+    same frames and channels, values within ``atol`` (a different seed or speech moves them by
+    degrees)."""
     bvhs, summary = out[0], out[2]
     want_bvhs, want_summary = want
     problems = []
     got = [Path(p).read_bytes() for p in bvhs]
     if got != want_bvhs:
-        fields = ("n_frames", "words_source", "words", "temperature", "checkpoint")
-        differ = [k for k in fields if summary.get(k) != want_summary.get(k)]
-        problems.append(
-            f"BVH files differ from the library's for seed {job.seed} ({len(got)} files; result.json differs in: {differ})"
-        )
+        gap = _largest_difference(got, want_bvhs)
+        if atol <= 0 or gap is None or gap > atol:
+            fields = ("n_frames", "words_source", "words", "temperature", "checkpoint")
+            differ = [k for k in fields if summary.get(k) != want_summary.get(k)]
+            size = "other frames or channels" if gap is None else f"by up to {gap:.2g}"
+            problems.append(
+                f"BVH files differ from the library's for seed {job.seed} ({len(got)} files, {size}; "
+                f"result.json differs in: {differ})"
+            )
     if summary.get("seed") != job.seed:
         problems.append(f"summary seed {summary.get('seed')} != {job.seed}")
     if job.render:
@@ -267,6 +276,25 @@ def _check(out, job: Job, want: tuple[list[bytes], dict]) -> list[str]:
         if len(videos) < job.samples:
             problems.append(f"{len(videos)} video(s) for {job.samples} sample(s)")
     return problems
+
+
+def _largest_difference(got: list[bytes], want: list[bytes]) -> float | None:
+    """The largest channel difference between two lists of BVH files; None when they differ in
+    number, hierarchy, frames or channels."""
+    from cgvu import bvh
+
+    if len(got) != len(want):
+        return None
+    gap = 0.0
+    for a, b in zip(got, want):
+        try:
+            ma, mb = bvh.parse(a.decode()), bvh.parse(b.decode())
+        except ValueError:
+            return None
+        if ma.values.shape != mb.values.shape or ma.skeleton.names != mb.skeleton.names:
+            return None
+        gap = max(gap, float(np.abs(ma.values - mb.values).max(initial=0.0)))
+    return gap
 
 
 def plan_jobs(clips: list[tuple[Path, str]], clients: int, requests: int, samples: int = 2) -> list[list[Job]]:
