@@ -159,8 +159,9 @@ class Job:
     render: bool
 
 
-def expected_bvhs(checkpoint: Path, jobs: list[Job], folder: Path) -> dict[tuple, list[bytes]]:
-    """What the library writes for each distinct (speech, text, seed, samples): the reference."""
+def expected_bvhs(checkpoint: Path, jobs: list[Job], folder: Path) -> dict[tuple, tuple[list[bytes], dict]]:
+    """What the library writes for each distinct (speech, text, seed, samples): its BVH files (bytes)
+    and its result.json, the reference every answer is checked against."""
     from cgvu.outputs import write_outputs
     from cgvu.pipeline import GenerationRequest, Pipeline
 
