@@ -30,7 +30,6 @@ positions and renders stay at 20 fps, the model's own rate.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import re
@@ -296,10 +295,6 @@ class Pipeline:
         say(0.02, "reading audio")
         t = time.perf_counter()
         y, audio_report = self._speech(req)
-        if req.check_text and req.text is not None and req.transcript is None:
-            # the check will need the recogniser: load it beside the alignment (its worker runs one
-            # job at a time, so the check queued later finds it loaded; a failure shows there)
-            _CHECKER.submit(_preload_recogniser)
         dur = audio.duration_s(y)
         min_s = timeline.duration_s(mc.future_frames)
         if dur < min_s:
@@ -416,13 +411,6 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
-
-
-def _preload_recogniser() -> None:
-    from cgvu.speech import asr
-
-    with contextlib.suppress(Exception):  # the text check reports a recogniser that cannot load
-        asr.preload(threads=1)
 
 
 def _timed(fn, *args):

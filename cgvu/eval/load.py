@@ -183,7 +183,7 @@ def run_load(
 ) -> LoadReport:
     """Every client (a thread with its own gradio_client) sends its jobs one after another; each
     answer is checked by :func:`_check` (``atol`` 0: the library's bytes)."""
-    from gradio_client import Client, handle_file
+    from gradio_client import Client
 
     rep = LoadReport(clients=len(jobs_per_client), requests=sum(len(j) for j in jobs_per_client))
     lock = threading.Lock()
@@ -208,17 +208,7 @@ def run_load(
         for i, j in enumerate(jobs):
             t0 = time.perf_counter()
             try:
-                out = c.predict(
-                    audio=handle_file(str(j.wav)),
-                    text=j.text,
-                    transcript=None,
-                    model="default model",
-                    seed=j.seed,
-                    samples=j.samples,
-                    temperature=0.5,
-                    render=j.render,
-                    api_name="/generate",
-                )
+                out = _generate(c, j)
             except Exception as e:  # noqa: BLE001 - every failure is reported, none stops the run
                 with lock:
                     rep.errors.append(f"client {k} request {i}: {type(e).__name__}: {e}")
@@ -245,6 +235,23 @@ def run_load(
     rep.folders_left = sum(1 for p in outputs.iterdir() if p.is_dir()) if outputs.is_dir() else 0
     rep.folders_made = len(made)
     return rep
+
+
+def _generate(client, job: Job):
+    """/generate through ``client`` for ``job`` (the default model, temperature 0.5)."""
+    from gradio_client import handle_file
+
+    return client.predict(
+        audio=handle_file(str(job.wav)),
+        text=job.text,
+        transcript=None,
+        model="default model",
+        seed=job.seed,
+        samples=job.samples,
+        temperature=0.5,
+        render=job.render,
+        api_name="/generate",
+    )
 
 
 def _check(out, job: Job, want: tuple[list[bytes], dict], atol: float = 0.0) -> list[str]:
@@ -314,21 +321,11 @@ def one_request(url: str, wav: Path, text: str, samples: int = 3, seed: int = 0)
     """One rendered /generate request on an idle app: the app's own timings (seconds from the
     click: ``first_result`` for the BVH files, ``first_video`` for the videos, ``total``) and the
     client's wall time."""
-    from gradio_client import Client, handle_file
+    from gradio_client import Client
 
     c = Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix="cgvu-one-"))
     t0 = time.perf_counter()
-    out = c.predict(
-        audio=handle_file(str(wav)),
-        text=text,
-        transcript=None,
-        model="default model",
-        seed=seed,
-        samples=samples,
-        temperature=0.5,
-        render=True,
-        api_name="/generate",
-    )
+    out = _generate(c, Job(wav, text, seed, samples, render=True))
     wall = time.perf_counter() - t0
     t = out[2]["timings_s"]
     got = {k: round(float(t[k]), 2) for k in ("first_result", "first_video", "total", "render") if k in t}

@@ -88,12 +88,6 @@ def _model(path: Path, threads: int | None = None):
     return _models[key]
 
 
-def preload(threads: int | None = None, model: str | os.PathLike | None = None) -> None:
-    """Load the recogniser now (cached per process), e.g. in a thread while other work runs."""
-    with _lock:
-        _model(model_dir(model), threads)
-
-
 def _split_word(text: str, start: float, end: float) -> list[Word]:
     """One Whisper word -> our tokens, sharing its time span in proportion to their letters."""
     tokens = tokenize(text)
