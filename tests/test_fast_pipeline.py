@@ -149,3 +149,43 @@ def test_requests_at_once_give_what_each_gives_alone(pipe):
             t.join()
         assert not errors, errors
         assert [s for s in alone if not np.array_equal(alone[s], got[s])] == []
+
+
+_GENERATE_HASH = """
+import hashlib, sys
+import numpy as np
+from cgvu.pipeline import GenerationRequest, Pipeline
+from cgvu.speech import audio
+from cgvu.speech.words import Word
+from tests.random_model import sine_speech
+text = "the same seed gives the same gesture on every machine"
+words = [Word(w, 0.3 + 0.5 * i, 0.7 + 0.5 * i) for i, w in enumerate(text.split())]
+r = Pipeline(sys.argv[1]).generate(
+    GenerationRequest(audio=sine_speech(60.0), sample_rate=audio.SAMPLE_RATE, transcript=words, samples=2, seed=5)
+)
+h = hashlib.sha256()
+for s in r.samples:
+    h.update(s.pose.tobytes()); h.update(s.alpha.tobytes()); h.update(np.asarray(s.motion.values).tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_the_same_seed_gives_the_same_bits_for_every_thread_count(tmp_path):
+    # found by the evaluation: a minute of speech gave other gestures under OMP_NUM_THREADS=1 and 2
+    # (the log-mel's BLAS product split its sums over the threads)
+    import os
+    import subprocess
+    import sys
+
+    from cgvu import paths
+
+    ckpt = random_checkpoint(tmp_path / "model.pt", hidden=64)
+    hashes = {}
+    for n in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+        out = subprocess.run(
+            [sys.executable, "-c", _GENERATE_HASH, str(ckpt)], env=env, capture_output=True, text=True, cwd=paths.REPO_ROOT
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        hashes[n] = out.stdout.strip().splitlines()[-1]
+    assert hashes["1"] == hashes["2"], hashes

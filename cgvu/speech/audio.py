@@ -294,7 +294,10 @@ def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
     # as librosa: the FFT in float64, the spectrum stored as complex64, its power in float32
     spec = np.fft.rfft(frames * window, axis=1).astype(np.complex64)  # (n_out, n_fft // 2 + 1)
     power = np.abs(spec) ** 2
-    mel = power @ mel_filters(sr, n_fft).T  # (n_out, 27)
+    # einsum's own loop, not BLAS: a BLAS matrix product splits the sum over the cores, so the
+    # features (and every pose after them) changed in the last bits with the machine's thread count
+    # (OMP_NUM_THREADS 1 vs 2 gave other gestures for the same seed). 8 ms for a minute of speech.
+    mel = np.einsum("tf,mf->tm", power, mel_filters(sr, n_fft), optimize=False)  # (n_out, 27)
     return np.log(mel + LOG_EPS).astype(np.float32)
 
 

@@ -184,6 +184,28 @@ def test_log_mel_and_silence_split_are_librosas(sr, n, kind):
     assert np.array_equal(audio.voiced_intervals(y, sr), split / sr)
 
 
+_LOG_MEL_HASH = """
+import hashlib, numpy as np
+from cgvu.speech import audio
+y = (0.1 * np.random.default_rng(0).standard_normal(60 * audio.SAMPLE_RATE)).astype(np.float32)
+print(hashlib.sha256(audio.log_mel(y).tobytes()).hexdigest())
+"""
+
+
+def test_log_mel_is_the_same_for_every_thread_count():
+    # a BLAS product splits its sum over the threads: the features, and every pose after them,
+    # changed with OMP_NUM_THREADS (1 vs 2 gave other gestures for the same seed)
+    import os
+    import sys
+
+    hashes = set()
+    for n in ("1", "2", "3"):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+        out = subprocess.run([sys.executable, "-c", _LOG_MEL_HASH], env=env, capture_output=True, text=True, check=True)
+        hashes.add(out.stdout.strip())
+    assert len(hashes) == 1, f"log-mel bits depend on the thread count: {hashes}"
+
+
 def test_log_mel_rejects_bad_input():
     with pytest.raises(ValueError, match="multiple of 20"):
         audio.log_mel(np.ones(22050, np.float32), 22050)
