@@ -224,7 +224,9 @@ class WordPCA:
                 f"word vectors have {vectors.shape[-1]} dims but this PCA was fitted on {self.mean.shape[0]} "
                 "(a different BERT model?)"
             )
-        return ((vectors - self.mean) @ self.components.T).astype(np.float32)
+        # einsum's loop, not BLAS, whose split of the sums over the cores made the bits depend on the
+        # thread count (see cgvu.speech.audio.log_mel)
+        return np.einsum("wh,ch->wc", vectors - self.mean, self.components, optimize=False).astype(np.float32)
 
 
 def frame_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
