@@ -142,9 +142,12 @@ PRESETS: dict[str, list[str]] = {
     # switches (each measured in the model card; chosen on the validation split): state
     # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift
     # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first
-    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss). 40 epochs: longer
-    # training lowered the training and validation MSE but raised the validation FGD (model card).
+    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss), and 2 s of past
+    # words besides the upcoming ones (word_context 40: validation FGD30 22.0 -> 17.7 and 27.8 ->
+    # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse). 40 epochs: longer training
+    # lowered the training and validation MSE but raised the validation FGD (model card).
     "default": [
+        "model.word_context=40",
         "model.noise_hold=10",
         "model.temperature_mode=categorical",
         "train.entropy=marginal",

@@ -56,6 +56,11 @@ is outside what it has heard.
 """
 
 SWITCHES = {  # the default configuration's departures from the paper: what each does and why
+    "model.word_context": "frame t also sees the word features of the C frames before it (t-C .. t-1, zeros "
+    "before the speech starts), not only the upcoming ones: a frame in the middle of a gesture still sees "
+    "the words that started it",
+    "train.lr_g": "generator learning rate (AdamW)",
+    "train.lr_d": "discriminator learning rate (AdamW), kept at the paper's G:D ratio of 5:1",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",
@@ -159,7 +164,7 @@ this repository; `bash scripts/train_default.sh` rebuilds everything from the of
 ## What it is
 The CGVU generator (Pang, Joo, Komura, Shiratori, GENEA Challenge 2020) in {what}. An autoregressive
 network (tanh FC, 5 state-regularised residual FC modules with 5 learnable states each, FC out;
-sin(Wx + b) layers) maps 1 s of upcoming speech (27-band log-mel + 32-d contextual word features)
+sin(Wx + b) layers) maps 1 s of upcoming speech (27-band log-mel + 32-d contextual word features){_context(cfg)}
 and the 10 previous poses to the next pose at 20 fps; loss MSE - 0.01 entropy + 0.01 GAN.
 Output: the SeG skeleton (51 joints, fingers and legs), per-joint 6D rotations plus root offset;
 {n_params / 1e6:.2f} M generator parameters; checkpoint format version {checkpoint.FORMAT_VERSION}.
@@ -222,6 +227,11 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 ## Decisions where the paper is silent or has a typo
 {DECISIONS}
 """
+
+
+def _context(cfg: Config) -> str:
+    C = cfg.model.word_context
+    return f",\nthe word features of the {C} frames ({C / 20:g} s) before the current one" if C else ""
 
 
 def _findings(kind: str) -> str:
