@@ -170,15 +170,21 @@ class Generator(nn.Module):
             )
         if past.shape[1:] != (cfg.past_frames, cfg.pose_dim):
             raise ValueError(f"past poses must be (B, {cfg.past_frames}, {cfg.pose_dim}), got {tuple(past.shape)}")
-        a_win = audio[:, :need].unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (B, n_frames, F, 27)
-        words = self._with_context(words[:, :need], words_before)
-        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (B, n_frames, C + F, 32)
+        # Samples of one speech share it (the pipeline passes expanded views, batch stride 0): its
+        # windows and projection are then computed once and expanded (each row of a matrix product
+        # does not depend on the other rows: the same bits, tested; 56 s x 4 samples: -0.1 s)
+        shared = B > 1 and audio.stride(0) == 0 and words.stride(0) == 0
+        shared = shared and (words_before is None or words_before.stride(0) == 0)
+        Bs = 1 if shared else B
+        a_win = audio[:Bs, :need].unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (Bs, n_frames, F, 27)
+        words = self._with_context(words[:Bs, :need], None if words_before is None else words_before[:Bs])
+        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (Bs, n_frames, C + F, 32)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
         n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_dim
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
-        speech = torch.cat([a_win.reshape(B, n_frames, -1), w_win.reshape(B, n_frames, -1)], dim=2)
-        speech_proj = speech @ w_speech.t() + self.fc_in.bias  # (B, n_frames, H)
+        speech = torch.cat([a_win.reshape(Bs, n_frames, -1), w_win.reshape(Bs, n_frames, -1)], dim=2)
+        speech_proj = (speech @ w_speech.t() + self.fc_in.bias).expand(B, -1, -1)  # (B, n_frames, H)
         w_past_t = w_past.t()
         if gumbel is not None:
             gumbel = hold_noise(gumbel, cfg.noise_hold)

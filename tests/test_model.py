@@ -374,3 +374,26 @@ def test_word_context_windows_cover_past_words_and_stay_causal():
             G.rollout(a, w, past, 12, 0.7, words_before=before[:, :1])
     # without the switch the input layer is the paper's (future words only)
     assert make(tiny_cfg()).fc_in.in_features + C * cfg.word_dim == G.fc_in.in_features
+
+
+@pytest.mark.parametrize("kw", [{}, {"word_context": 6}, {"use_states": False}])
+def test_samples_of_one_speech_share_its_projection_with_the_same_bits(kw):
+    """The pipeline passes one speech expanded to every sample (batch stride 0); the rollout then
+    windows and projects it once. Same poses and alphas, bit for bit, as separate copies."""
+    cfg = tiny_cfg(hidden=64, **kw)
+    G = make(cfg)
+    a, w, _ = inputs(cfg, B=1, T=40)
+    past = torch.randn(4, cfg.past_frames, cfg.pose_dim, generator=torch.Generator().manual_seed(2))
+    gum = gumbel_noise((4, 40, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(3))
+    before = torch.randn(1, cfg.word_context, cfg.word_dim) if cfg.word_context else None
+    runs = []
+    for expand in (True, False):
+        aa, ww = a.expand(4, -1, -1), w.expand(4, -1, -1)
+        bb = None if before is None else before.expand(4, -1, -1)
+        if not expand:
+            aa, ww = aa.contiguous(), ww.contiguous()
+            bb = None if bb is None else bb.contiguous()
+        assert (aa.stride(0) == 0) == expand
+        with torch.inference_mode():
+            runs.append(G.rollout(aa, ww, past, 40, 0.5, gumbel=gum, words_before=bb))
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
