@@ -148,8 +148,9 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
     if kind == "default" and sw.is_file():
         val_part += (
             "\n### Each switch measured (validation split)\nThe default model with one "
-            "inference-time switch set back to the paper's value (same weights), and the "
-            "training-recipe candidates at an equal budget; see the issue notes for the runs.\n\n"
+            "sampling-time switch set back to the paper's value (same weights), and the "
+            "training-recipe candidates at an equal budget, every one with the default's smoothing "
+            "(`bash scripts/measure_switches.sh` trains and evaluates them all).\n\n"
             + report_table(json.loads(sw.read_text()))
             + "\n"
         )

@@ -6,6 +6,8 @@
 #   3. train the Fig. 4 ablations with one shared budget (scripts/train_ablations.sh),
 #   4. evaluate on the validation split and write assets/default_model.pt, assets/paper_model.pt
 #      and their cards (scripts/ship_models.py).
+# The card's table of every switch measured comes from scripts/measure_switches.sh (about 2 more
+# hours); run it before this script's last step, or rerun scripts/ship_models.py after it.
 # Usage: bash scripts/train_default.sh [WORK_DIR]   (default WORK_DIR: $HOME/cgvu-work; it holds the
 # corpus, the feature cache and the runs, outside the work tree so a long run survives a checkout)
 set -euo pipefail

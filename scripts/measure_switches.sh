@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# The default model's switch measurements (the model card's "Each switch measured" table), end to end:
+#   1. train every training-recipe candidate: the `default` configuration with one or two switches
+#      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
+#      core, two at a time, 13 runs: about 2 hours on 2 cores; a run with a model.pt is kept),
+#   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
+#      every candidate the shipped model's smoothing, so only the switch differs,
+#   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
+# Usage: bash scripts/measure_switches.sh [WORK_DIR]   (after scripts/train_default.sh, which trains
+# WORK/runs/default; then `scripts/ship_models.py WORK` puts the table in the card). Set V1=FILE to add
+# a cgvu 0.1 model file as a row (that code is gone: its runs cannot be retrained here).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-$HOME/cgvu-work}
+py=.venv/bin/python
+R=$work/runs
+S=$work/variants
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+mkdir -p "$S"
+train() {  # NAME KEY=VALUE...: the default configuration with these fields changed
+  local name=$1
+  shift
+  [[ -f $R/$name/model.pt ]] && return 0
+  local resume=()
+  [[ -f $R/$name/checkpoint.pt ]] && resume=(--resume)
+  $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
+    > "$R/$name.log" 2>&1
+}
+pairs=(
+  "default_nowctx model.word_context=0"
+  "wctx20 model.word_context=20"
+  "wctx80 model.word_context=80"
+  "wctx40_s1 train.seed=1"
+  "default_s1 model.word_context=0 train.seed=1"
+  "wctx40_free train.rollout=40 train.sched_sampling_max=0.9"
+  "wctx40_lr2e4 train.lr_g=2e-4 train.lr_d=4e-5"
+  "wctx40_lr5e4 train.lr_g=5e-4 train.lr_d=1e-4"
+  "wctx40_h512 model.hidden=512"
+  "wctx40_gan10 train.lambda_gan=0.1"
+  "recipe_a model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.epochs=39"
+  "recipe_b model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.past_noise_std=0.5 train.past_dropout=0.5"
+  "nowctx_e100 model.word_context=0 train.epochs=100 train.sched_sampling_warmup=0.12"
+)
+for ((i = 0; i < ${#pairs[@]}; i += 2)); do
+  # shellcheck disable=SC2086  # each entry is NAME KEY=VALUE...
+  train ${pairs[i]} &
+  if ((i + 1 < ${#pairs[@]})); then train ${pairs[i + 1]} & fi
+  wait
+done
+smooth=$($py -c "import sys; from cgvu.config import preset; print(preset('default').model.smoothing)")
+v() { $py scripts/model_variant.py "$@"; }
+v "$R/default/model.pt" "$S/hold1.pt" model.noise_hold=1
+v "$R/default/model.pt" "$S/every_frame.pt" model.smoothing=every_frame
+for p in "${pairs[@]}"; do
+  n=${p%% *}
+  v "$R/$n/model.pt" "$S/$n.pt" "model.smoothing=$smooth"
+done
+v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" model.smoothing=alternate  # the paper's configuration after 40 epochs
+extra=()
+[[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
+$py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \
+  --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 on every frame=$S/every_frame.pt" \
+  "no word context (previous default)=$S/default_nowctx.pt" "word context 20 frames=$S/wctx20.pt" \
+  "word context 80 frames=$S/wctx80.pt" "this recipe, training seed 1=$S/wctx40_s1.pt" \
+  "no word context, training seed 1=$S/default_s1.pt" "+ 40-frame rollouts, sched. sampling 0.9=$S/wctx40_free.pt" \
+  "lr 2e-4 (G) / 4e-5 (D)=$S/wctx40_lr2e4.pt" "lr 5e-4 (G) / 1e-4 (D)=$S/wctx40_lr5e4.pt" \
+  "hidden 512=$S/wctx40_h512.pt" "GAN weight 0.1=$S/wctx40_gan10.pt" \
+  "teacher forcing + noise (A), no context, 39 ep=$S/recipe_a.pt" "A + dropout .5, noise .5 (B), 40 ep=$S/recipe_b.pt" \
+  "no word context, 100 epochs=$S/nowctx_e100.pt" "paper, 40 ep=$S/paper_e40.pt" "${extra[@]}" \
+  --out "$work/eval_switches"
