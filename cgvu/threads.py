@@ -21,21 +21,26 @@ def one_torch_thread():
     rollout of 60 s x 4 samples 1.6-2.1 s on one thread vs 6.7-7.2 s on two at load average 3;
     FGD training up to 35x slower with two spinning OpenMP threads on an oversubscribed CPU).
 
-    ``torch.set_num_threads`` is process-wide, so concurrent callers (the app's requests) share
-    one setting: the first to enter saves the count and sets 1, the last to leave restores it.
-    Without the count a request finishing early would restore two threads under another still
-    running, or two overlapping requests would "restore" 1 for good.
+    torch's thread count is partly per thread: ``torch.set_num_threads`` sets the calling thread's
+    count and the default that threads pick up when they first run torch work, and a thread keeps
+    its own after that. So every caller sets 1 for itself when it enters, whatever another caller
+    did: a worker thread that once left last (its own count restored to 2) and entered while
+    another request was inside used to keep 2, and gave other bits (tests/test_threads.py). The
+    first caller to enter saves the count and the last to leave restores it; a caller leaving
+    while others are still inside restores its own count (the others have set theirs). Without
+    the count a request finishing early would restore two threads under another still running, or
+    two overlapping requests would "restore" 1 for good.
     """
     global _users, _saved
     with _lock:
+        own = torch.get_num_threads()
         if _users == 0:
-            _saved = torch.get_num_threads()
-            torch.set_num_threads(1)
+            _saved = own
         _users += 1
+        torch.set_num_threads(1)
     try:
         yield
     finally:
         with _lock:
             _users -= 1
-            if _users == 0:
-                torch.set_num_threads(_saved)
+            torch.set_num_threads(_saved if _users == 0 else own)

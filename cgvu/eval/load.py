@@ -106,6 +106,22 @@ def _children(pid: int) -> list[int]:
     return kids + [g for k in kids for g in _children(k)]
 
 
+def _exe(pid: int) -> str | None:
+    try:
+        return os.readlink(f"/proc/{pid}/exe")
+    except OSError:
+        return None
+
+
+def children_rss_mb(pid: int) -> float:
+    """Resident memory of every descendant of ``pid`` that runs its own program (ffmpeg). A child
+    still running the parent's program is one between fork and exec: its pages are the parent's
+    (with vfork its very memory), so counting them would add the whole app once more at the
+    instants a render starts an encoder."""
+    own = _exe(pid)
+    return sum(_rss_mb(k) for k in _children(pid) if _exe(k) != own)
+
+
 @contextlib.contextmanager
 def launch_app(checkpoint: Path, base: Path, output_max_age_s: float = 2.0, timeout_s: float = 180.0):
     """``python app.py`` on a free port with everything under ``base``; yields (url, process).
@@ -194,7 +210,7 @@ def run_load(
     def sample():
         while not done.is_set():
             own = _rss_mb(pid)
-            total = own + sum(_rss_mb(k) for k in _children(pid))
+            total = own + children_rss_mb(pid)
             outputs = work_dir / "outputs"
             names = {p.name for p in outputs.iterdir()} if outputs.is_dir() else set()
             with lock:

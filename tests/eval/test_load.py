@@ -3,6 +3,7 @@ answer is the library's result byte for byte, memory is sampled, old request fol
 
 from __future__ import annotations
 
+import os
 import shutil
 
 from cgvu.eval import load
@@ -60,3 +61,23 @@ def test_the_tolerance_passes_last_digit_noise_only(tmp_path):
         answer = [[str(out)], None, {"seed": 3}]
         assert (load._check(answer, job, ([want], {})) == []) == ok_exact, shift
         assert (load._check(answer, job, ([want], {}), atol=1e-4) == []) == ok_tol, shift
+
+
+def test_child_memory_counts_programs_not_forks_of_the_app():
+    import subprocess
+    import sys
+    import time
+
+    from cgvu.eval import load
+
+    ballast = "import time; x = bytearray(300 * 10**6); time.sleep(30)"  # 300 MB, our own program
+    sleeper = subprocess.Popen(["sleep", "30"])
+    fork = subprocess.Popen([sys.executable, "-c", ballast])
+    try:
+        time.sleep(1.0)
+        counted = load.children_rss_mb(os.getpid())
+        assert load._rss_mb(fork.pid) > 250  # the ballast is resident
+        assert 0 < counted < 50, counted  # sleep's few MB; the process running our program is not counted
+    finally:
+        sleeper.kill()
+        fork.kill()
