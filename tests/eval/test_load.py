@@ -19,10 +19,11 @@ def test_two_clients_get_the_librarys_results_and_old_request_folders_go(tiny_mo
     assert len({j.seed for js in jobs for j in js}) == 4
     expected = load.expected_bvhs(tiny_model, [j for js in jobs for j in js], tmp_path / "refs")
     with load.launch_app(tiny_model, tmp_path / "app", output_max_age_s=0.5) as (url, proc):
-        # Values within 1e-4 (the BVH is written to 6 decimals): one CI run saw a single answer differ
-        # from the library's in the last written digit, cause not found (see issue 11's note); exact
-        # bits under concurrency are asserted in-process by tests/test_fast_pipeline.py, and
-        # `bench --load` reports any byte difference. Another seed moves the values by degrees.
+        # Values within 1e-4 (the BVH is written to 6 decimals). One CI run saw a single answer differ
+        # from the library's in the last digits; the cause, a worker thread running the word model on
+        # 2 threads beside another request, is fixed and tested (tests/test_threads.py), and
+        # `bench --load` then gave 60 of 60 answers byte for byte. The tolerance stays as a margin;
+        # another seed moves the values by degrees.
         rep = load.run_load(url, proc.pid, jobs, expected, tmp_path / "app" / "work", atol=1e-4)
         assert proc.poll() is None  # the app is still up
     s = rep.summary()
