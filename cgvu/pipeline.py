@@ -216,9 +216,10 @@ class Pipeline:
         mel = m.norm.mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames])
         if words:
             # One torch thread here too, always: torch's thread count is shared by the app's request
-            # threads, and another request entering one_torch_thread changed torch's thread count in the middle of this forward pass,
-            # which changed the word features in the last bits and the poses by up to 4e-5 (found by
-            # cgvu.eval.load: 2 of 4 app answers differed from the library's; tests/test_fast_pipeline).
+            # threads, and another request entering one_torch_thread changed it in the middle of
+            # this forward pass, which changed the word features in the last bits and the poses by
+            # up to 4e-5 (found by cgvu.eval.load: 2 of 4 app answers differed from the library's;
+            # tests/test_fast_pipeline).
             with one_torch_thread():
                 vecs = m.pca.transform(text.encode_words([w.word for w in words]))
         else:
