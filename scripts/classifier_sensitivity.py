@@ -33,18 +33,13 @@ def main(work: Path, ckpt: Path) -> None:
     nat = ev._natural_clips(fs, [r.stem for r in recs])
     train_nat = ev._natural_clips(fs, [r.stem for r in train])
     manifest = ev._read_manifest(corpus_dir)
-    cuts, labels = [], []
-    for r in train:
-        for a, b, lab in ev._segments_of(manifest, r.stem):
-            c = ev._cut(train_nat[r.stem], a, b)
-            if c is not None:
-                cuts.append(c)
-                labels.append(lab)
+    cuts, labels = ev.labelled_segments(manifest, [r.stem for r in train], train_nat)
     clf, _, _ = gesture_classifier(cuts, labels, cache)
-    index = {n: i for i, n in enumerate(clf.labels)}
     mean_pose = np.concatenate([train_nat[r.stem] for r in train]).mean(axis=0)
 
     def accuracy(draws, transform=lambda c: c, shift=0):
+        """Top-1/top-5 over every draw, each segment cut ``shift`` frames later (the motion seen as
+        that much early); segments that would start before the clip are left out."""
         segs, ys = [], []
         for draw in draws:
             for clip, r in zip(draw, recs):
@@ -52,10 +47,9 @@ def main(work: Path, ckpt: Path) -> None:
                     c = ev._cut(clip, a + shift, b + shift) if a + shift >= 0 else None
                     if c is not None:
                         segs.append(transform(c))
-                        ys.append(index.get(lab, -1))
-        ranked, y = clf.ranked(segs), np.array(ys)
-        top1, top5 = (ranked[:, 0] == y).mean(), (ranked[:, :5] == y[:, None]).any(1).mean()
-        return f"top-1 {top1:.3f}, top-5 {top5:.3f} ({len(y)} segments)"
+                        ys.append(lab)
+        top1, top5 = ev.top_k_accuracy(clf, segs, ys)
+        return f"top-1 {top1:.3f}, top-5 {top5:.3f} ({len(ys)} segments)"
 
     natural = [[nat[r.stem] for r in recs]]
     print("natural:", accuracy(natural))

@@ -55,7 +55,7 @@ for p in "${pairs[@]}"; do
   n=${p%% *}
   v "$R/$n/model.pt" "$S/$n.pt" "model.smoothing=$smooth"
 done
-v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" model.smoothing=alternate  # the paper's configuration after 40 epochs
+v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "model.smoothing=$smooth"  # the paper's configuration after 40 epochs
 extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \

@@ -59,8 +59,6 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.word_context": "frame t also sees the word features of the C frames before it (t-C .. t-1, zeros "
     "before the speech starts), not only the upcoming ones: a frame in the middle of a gesture still sees "
     "the words that started it",
-    "train.lr_g": "generator learning rate (AdamW)",
-    "train.lr_d": "discriminator learning rate (AdamW), kept at the paper's G:D ratio of 5:1",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",

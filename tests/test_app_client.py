@@ -17,6 +17,7 @@ os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-mode
 os.environ.setdefault("CGVU_DATA_ROOT", tempfile.mkdtemp(prefix="cgvu-test-data-"))
 
 from cgvu import bvh, paths, timeline  # noqa: E402
+from cgvu.eval.load import call_generate  # noqa: E402
 from cgvu.speech import audio  # noqa: E402
 from tests.app_server import free_port, launched_app  # noqa: E402
 
@@ -35,37 +36,6 @@ def client(url):
     from gradio_client import Client
 
     return Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix="cgvu-client-"))
-
-
-def call_generate(
-    c,
-    wav: Path | None,
-    text: str,
-    seed: int = 1,
-    samples: int = 1,
-    render: bool = False,
-    model: str = "default model",
-    **files_and_rate,
-):
-    """/generate through the API; ``files_and_rate``: bvh_fps, and target_skeleton / joint_map as paths."""
-    from gradio_client import handle_file
-
-    extra = {
-        k: handle_file(str(v)) if k in ("target_skeleton", "joint_map") and v is not None else v
-        for k, v in files_and_rate.items()
-    }
-    return c.predict(
-        audio=None if wav is None else handle_file(str(wav)),
-        text=text,
-        transcript=None,
-        model=model,
-        seed=seed,
-        samples=samples,
-        temperature=0.5,
-        render=render,
-        **extra,
-        api_name="/generate",
-    )
 
 
 def test_the_api_lists_every_endpoint_with_its_arguments(url):

@@ -173,19 +173,8 @@ print(h.hexdigest())
 def test_the_same_seed_gives_the_same_bits_for_every_thread_count(tmp_path):
     # found by the evaluation: a minute of speech gave other gestures under OMP_NUM_THREADS=1 and 2
     # (the log-mel's BLAS product split its sums over the threads)
-    import os
-    import subprocess
-    import sys
-
-    from cgvu import paths
+    from tests.thread_counts import output_with_threads
 
     ckpt = random_checkpoint(tmp_path / "model.pt", hidden=64)
-    hashes = {}
-    for n in ("1", "2"):
-        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "MKL_NUM_THREADS": n}
-        out = subprocess.run(
-            [sys.executable, "-c", _GENERATE_HASH, str(ckpt)], env=env, capture_output=True, text=True, cwd=paths.REPO_ROOT
-        )
-        assert out.returncode == 0, out.stderr[-2000:]
-        hashes[n] = out.stdout.strip().splitlines()[-1]
-    assert hashes["1"] == hashes["2"], hashes
+    hashes = {n: output_with_threads(_GENERATE_HASH, n, str(ckpt)) for n in (1, 2)}
+    assert hashes[1] == hashes[2], hashes

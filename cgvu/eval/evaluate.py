@@ -216,11 +216,30 @@ def _semantic(
                 labels.append(label)
     if not cuts:
         return None, None, 0
+    return (*top_k_accuracy(clf, cuts, labels), len(cuts))
+
+
+def top_k_accuracy(clf: GestureClassifier, cuts: list[np.ndarray], labels: list[str]) -> tuple[float, float]:
+    """Top-1 and top-:data:`TOP_K` accuracy of ``clf`` on segments ``cuts`` (each (T, K, 3)) whose
+    true labels are ``labels`` (a label the classifier never saw counts as a miss)."""
     index = {n: i for i, n in enumerate(clf.labels)}
-    y = np.array([index.get(lab, -1) for lab in labels])  # -1: a label the classifier never saw
+    y = np.array([index.get(lab, -1) for lab in labels])
     ranked = clf.ranked(cuts)
     k = min(TOP_K, len(clf.labels))
-    return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean()), len(cuts)
+    return float((ranked[:, 0] == y).mean()), float((ranked[:, :k] == y[:, None]).any(1).mean())
+
+
+def labelled_segments(manifest: list[dict], stems: list[str], clips: dict[str, np.ndarray]) -> tuple[list[np.ndarray], list[str]]:
+    """The labelled segments of the recordings ``stems`` cut from ``clips`` (stem -> (T, K, 3)),
+    and their labels: what the classifier is trained on (see :func:`_cut` for the ones dropped)."""
+    cuts, labels = [], []
+    for stem in stems:
+        for a, b, label in _segments_of(manifest, stem):
+            cut = _cut(clips[stem], a, b)
+            if cut is not None:
+                cuts.append(cut)
+                labels.append(label)
+    return cuts, labels
 
 
 def _label_variety(
@@ -500,13 +519,7 @@ def evaluate(
     if manifest is None:
         notes.append("semantic appropriateness skipped: the corpus has no manifest.json (labelled segments).")
     else:
-        cuts, labels = [], []
-        for r in train_recs:
-            for a, b, label in _segments_of(manifest, r.stem):
-                cut = _cut(train_nat[r.stem], a, b)
-                if cut is not None:
-                    cuts.append(cut)
-                    labels.append(label)
+        cuts, labels = labelled_segments(manifest, [r.stem for r in train_recs], train_nat)
         test_labels = [lab for s in speech for _, _, lab in s.segments]
         if len(set(labels)) < 2 or not test_labels:
             notes.append(

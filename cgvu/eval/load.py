@@ -253,21 +253,42 @@ def run_load(
     return rep
 
 
-def _generate(client, job: Job):
-    """/generate through ``client`` for ``job`` (the default model, temperature 0.5)."""
+def call_generate(
+    client,
+    wav: Path | None,
+    text: str,
+    seed: int = 1,
+    samples: int = 1,
+    render: bool = False,
+    model: str = "default model",
+    **files_and_rate,
+):
+    """The app's /generate through a ``gradio_client.Client`` at temperature 0.5 (the one place that
+    spells its API out; the load test and tests/test_app_client.py call it); ``files_and_rate``:
+    bvh_fps, and target_skeleton / joint_map as paths."""
     from gradio_client import handle_file
 
+    extra = {
+        k: handle_file(str(v)) if k in ("target_skeleton", "joint_map") and v is not None else v
+        for k, v in files_and_rate.items()
+    }
     return client.predict(
-        audio=handle_file(str(job.wav)),
-        text=job.text,
+        audio=None if wav is None else handle_file(str(wav)),
+        text=text,
         transcript=None,
-        model="default model",
-        seed=job.seed,
-        samples=job.samples,
+        model=model,
+        seed=seed,
+        samples=samples,
         temperature=0.5,
-        render=job.render,
+        render=render,
+        **extra,
         api_name="/generate",
     )
+
+
+def _generate(client, job: Job):
+    """/generate through ``client`` for ``job`` (the default model)."""
+    return call_generate(client, job.wav, job.text, seed=job.seed, samples=job.samples, render=job.render)
 
 
 def _check(out, job: Job, want: tuple[list[bytes], dict], atol: float = 0.0) -> list[str]:

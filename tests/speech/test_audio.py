@@ -195,14 +195,9 @@ print(hashlib.sha256(audio.log_mel(y).tobytes()).hexdigest())
 def test_log_mel_is_the_same_for_every_thread_count():
     # a BLAS product splits its sum over the threads: the features, and every pose after them,
     # changed with OMP_NUM_THREADS (1 vs 2 gave other gestures for the same seed)
-    import os
-    import sys
+    from tests.thread_counts import output_with_threads
 
-    hashes = set()
-    for n in ("1", "2", "3"):
-        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "MKL_NUM_THREADS": n}
-        out = subprocess.run([sys.executable, "-c", _LOG_MEL_HASH], env=env, capture_output=True, text=True, check=True)
-        hashes.add(out.stdout.strip())
+    hashes = {output_with_threads(_LOG_MEL_HASH, n) for n in (1, 2, 3)}
     assert len(hashes) == 1, f"log-mel bits depend on the thread count: {hashes}"
 
 
