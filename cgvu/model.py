@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from cgvu.config import SMOOTHING_MODES, ModelConfig
-from cgvu.layers import SRRFC, SineLayer, gumbel_noise, srrfc_step
+from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
 def hold_noise(gumbel: torch.Tensor, hold: int) -> torch.Tensor:
@@ -226,33 +226,66 @@ class Generator(nn.Module):
 
     def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
-        SRRFC): the same operations in the same order, so the same numbers bit for bit (tested),
-        with every weight looked up once instead of through the modules each frame, and every pose
-        written into one preallocated sequence whose view [t, t + P) is frame t's past window
-        (measured: rollout of 56 s x 4 samples 0.73 -> ~0.58 s)."""
+        SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that each
+        frame needs 12 small products and functions instead of ~50 (56 s x 4 samples: 0.59 -> ~0.3 s):
+
+        * per module, one product gives the scores and the affine part together:
+          ``x @ [S^T c | W^T] + [g / T | b]`` with ``c = score_scale / T``, and
+          ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))`` with ``S W^T`` computed once
+          (omega_0 folded into W, b and S W^T; without residual, ``sin(b + alpha (S W^T))``);
+        * the noise is scaled once per held draw, the past-pose weight is stored contiguous
+          (MKL's faster kernel for it), every pose is written into one sequence whose view
+          [t, t + P) is frame t's past window.
+
+        Regrouping changes the rounding: the poses equal the loop's to float precision (tested)
+        but not bit for bit. Results stay bit for bit reproducible for a seed on any thread count
+        (every product is on one thread, tested)."""
         cfg = self.cfg
         B = past.shape[0]
-        P, D = cfg.past_frames, cfg.pose_dim
+        P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
+        hold = max(1, cfg.noise_hold)
+        c = score_scale / temperature
+        s_t, w_t, b_f, sw, relu = [], [], [], [], []
+        for block in self.blocks:
+            states, weight, bias, sine, omega, residual = block.step_params()
+            f = omega if sine else 1.0
+            s_t.append((states.t() * c).contiguous())  # (H, K): scores, scaled and divided by T
+            w_t.append((weight.t() * f).contiguous() if residual else None)  # (H, H)
+            b_f.append(bias * f)
+            sw.append((states @ weight.t() * f).contiguous())  # (K, H): S W^T
+            relu.append(not sine)
+        w_past = w_past_t.contiguous()
+        out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
         fed_seq = past.new_empty(B, P + n_frames, D)
         fed_seq[:, :P] = past
-        alphas = past.new_zeros(B, n_frames, cfg.n_modules, cfg.n_states)
-        params = [b.step_params() for b in self.blocks]
-        out_w, out_b = self.fc_out.weight, self.fc_out.bias
+        alphas = []
         forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
-        g = None
+        onehot = torch.eye(K, dtype=past.dtype)
+        noise = None
+        modules = list(zip(s_t, w_t, [b.expand(B, -1) for b in b_f], sw, relu))
+        # views, looked up once: frame t's speech projection, past window [t, t + P) and pose slot
+        speech_t = speech_proj.unbind(1)
+        windows = fed_seq.as_strided((n_frames, B, P * D), (D, (P + n_frames) * D, 1)).unbind(0)
+        slots = fed_seq[:, P:].unbind(1)
         for t in range(n_frames):
-            if gumbel is not None:
-                g = gumbel[:, t]
-            elif generator is not None and t % max(1, cfg.noise_hold) == 0:
-                g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
+            if t % hold == 0 and (gumbel is not None or generator is not None):
+                g = gumbel[:, t] if gumbel is not None else gumbel_noise((B, M, K), generator, device=past.device)
+                noise = (g / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
+            x = torch.addmm(speech_t[t], windows[t], w_past).tanh_()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
-            x = torch.tanh(speech_proj[:, t] + fed_seq[:, t : t + P].reshape(B, P * D) @ w_past_t)
-            for m, prm in enumerate(params):
-                x, alphas[:, t, m] = srrfc_step(
-                    x, *prm, temperature, None if g is None else g[:, m], None if f is None else f[:, m], score_scale
-                )
-            fed_seq[:, P + t] = nn.functional.linear(x, out_w, out_b)
-        return fed_seq[:, P:], alphas
+            for m, (s_m, w_m, b_m, sw_m, relu_m) in enumerate(modules):
+                scores = x @ s_m  # (an addmm is slower for K columns)
+                if noise is not None:
+                    scores += noise[m]
+                a = torch.softmax(scores, dim=-1)  # eqs. 3-4
+                if f is not None and (f[:, m] >= 0).any():
+                    a = torch.where(f[:, m, None] >= 0, onehot[f[:, m].clamp(min=0)], a)
+                alphas.append(a)
+                u = torch.addmm(b_m if w_m is None else torch.addmm(b_m, x, w_m), a, sw_m)  # eqs. 5-6
+                x = u.relu_() if relu_m else u.sin_()
+            torch.addmm(out_b, x, out_w, out=slots[t])
+        alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)
+        return fed_seq[:, P:], alpha
 
     def teacher_forced(
         self,

@@ -175,13 +175,14 @@ def smooth(pose: np.ndarray, mode: str = "alternate") -> np.ndarray:
         raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
     if mode == "none" or pose.shape[-2] < 3:
         return pose.copy()
-    padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)
+    padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)  # padded[t + 1] = pose[t]
     k = SMOOTHING_KERNEL
-    avg = k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
     if mode == "every_frame":
-        return avg
+        return k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
     out = pose.copy()
-    out[..., 1::2, :] = avg[..., 1::2, :]
+    n = pose.shape[-2] // 2  # the frames 1, 3, 5, ... only (the same numbers, half the work)
+    before, at, after = padded[..., 1 : 2 * n : 2, :], padded[..., 2 : 2 * n + 1 : 2, :], padded[..., 3 : 2 * n + 2 : 2, :]
+    out[..., 1::2, :] = k[0] * before + k[1] * at + k[2] * after
     return out
 
 
@@ -339,20 +340,21 @@ class Pipeline:
             )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing)
-        # one sample at a time (memory stays bounded for 10 minutes x 8 samples); within a sample
-        # Gram-Schmidt, kinematics and the Euler channels run once over all frames and joints
-        positions, motions = [], []
+        # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and
+        # joints; two samples at a time, one per core (numpy releases the GIL; memory stays bounded
+        # for 10 minutes x 8 samples; 56 s x 4 samples: 0.15 -> 0.10 s)
         out_sk = retarget.target if retarget else m.skeleton
-        for k in range(S):
+
+        def kinematics(k: int):
             root, rot = m.codec.decode(raw[k])  # (T, 3), (T, J, 3, 3)
-            positions.append(forward_kinematics(m.skeleton, root, rot))
+            pos = forward_kinematics(m.skeleton, root, rot)
             if retarget:
                 root, rot = retarget(root, rot)
             if bvh_fps == FPS:
-                motions.append(bvh.Motion(out_sk, pose_channels(out_sk, root, rot), 1.0 / FPS, decimals=6))
-            else:
-                motions.append(motion_at_rate(out_sk, root, rot, bvh_fps))
-            del root, rot
+                return pos, bvh.Motion(out_sk, pose_channels(out_sk, root, rot, valid=True), 1.0 / FPS, decimals=6)
+            return pos, motion_at_rate(out_sk, root, rot, bvh_fps)
+
+        positions, motions = zip(*_KINEMATICS.map(kinematics, range(S)))
         alpha = alphas.numpy().transpose(0, 2, 1, 3).astype(np.float32)  # (S, M, T, K)
         samples = [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(S)]
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
@@ -412,6 +414,7 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
+_KINEMATICS = ThreadPoolExecutor(max_workers=2, thread_name_prefix="cgvu-kinematics")
 
 
 def _timed(fn, *args):

@@ -50,10 +50,11 @@ def pose_to_motion(
     return Motion(skeleton, pose_channels(skeleton, root_pos, rot), frame_time, decimals=decimals)
 
 
-def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, valid: bool = False) -> np.ndarray:
     """The BVH channel values (T, C) of a pose (T, 3), (T, J, 3, 3); any leading frame count.
     Joints sharing a rotation order are converted to Euler angles in one call (element by
-    element the same numbers as one joint at a time)."""
+    element the same numbers as one joint at a time). ``valid``: see
+    :func:`cgvu.rotations.matrix_to_euler` (the generator's Gram-Schmidt output is)."""
     T = rot.shape[0]
     values = np.zeros((T, skeleton.n_channels))
     starts = [sl.start for sl in skeleton.channel_slices()]
@@ -68,7 +69,7 @@ def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray) -> 
                 values[:, starts[j] + k] = root_pos[:, axis] if j == 0 else skeleton.offsets[j, axis]
     for order, joints in by_order.items():
         js = [j for j, _ in joints]
-        deg = np.rad2deg(rotations.matrix_to_euler(rot[:, js], order))  # (T, n, 3)
+        deg = np.rad2deg(rotations.matrix_to_euler(rot[:, js], order, valid))  # (T, n, 3)
         cols = np.array([[starts[j] + k for k in idx] for j, idx in joints])  # (n, 3)
         values[:, cols] = deg
     return values

@@ -66,10 +66,11 @@ def test_rollout_equals_stepwise_generation():
 @pytest.mark.parametrize(
     "kw", [{}, {"activation": "relu"}, {"residual": False}, {"omega_0": 30.0, "sine_init": "siren"}, {"noise_hold": 3}]
 )
-def test_sampling_fast_path_gives_the_training_loop_numbers_bit_for_bit(kw):
-    """Without autograd the rollout takes its fast path (weights looked up once, outputs written in
-    place); with autograd the module-by-module loop. Same operations: identical bits, with noise
-    drawn up front or from a generator, and with forced states."""
+def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
+    """Without autograd the rollout takes its fast path (each module's arithmetic regrouped: scores
+    and affine part from stored products, S W^T precomputed, omega_0 folded in); with autograd the
+    module-by-module loop. The same numbers up to float rounding, with noise drawn up front or from a
+    generator, and with forced states; and the fast path gives the same bits every time."""
     cfg = tiny_cfg(**kw)
     G = make(cfg)
     a, w, past = inputs(cfg, B=3, T=15)
@@ -78,13 +79,18 @@ def test_sampling_fast_path_gives_the_training_loop_numbers_bit_for_bit(kw):
     force[1, 5:9, 2] = 3
     for extra in ({"gumbel": gum}, {"gumbel": gum, "force": force}, {"generator": None}):
         runs = []
-        for grad in (False, True):
+        for grad in (False, True, False):
             if "generator" in extra:
                 extra = {"generator": torch.Generator().manual_seed(9)}
             with torch.set_grad_enabled(grad):
                 poses, alphas = G.rollout(a, w, past, 15, 0.6, score_scale=1.3, **extra)
             runs.append((poses.detach(), alphas.detach()))
-        assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1]), (kw, list(extra))
+        (fast_p, fast_a), (loop_p, loop_a), (again_p, again_a) = runs
+        torch.testing.assert_close(fast_p, loop_p, rtol=1e-5, atol=1e-5, msg=lambda m: f"{kw} {list(extra)}: {m}")
+        torch.testing.assert_close(fast_a, loop_a, rtol=1e-5, atol=1e-5, msg=lambda m: f"{kw} {list(extra)}: {m}")
+        assert torch.equal(fast_p, again_p) and torch.equal(fast_a, again_a)
+        if "force" in extra:
+            assert torch.equal(fast_a[1, 5:9, 2], torch.eye(cfg.n_states)[3].expand(4, -1))
 
 
 @pytest.mark.parametrize("changed", [6, 10])

@@ -237,13 +237,14 @@ def test_eq11_smooths_frames_2_4_6_only():
     """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
     average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(2, 9, 3))
-    s = smooth(x, "alternate")
-    assert np.array_equal(s[:, 0::2], x[:, 0::2])
-    pad = np.concatenate([x, x[:, -1:]], axis=1)  # the last frame (t = 9) is odd; t = 8 uses t = 9
-    for t0 in (1, 3, 5, 7):
-        assert np.allclose(s[:, t0], 0.25 * pad[:, t0 - 1] + 0.5 * pad[:, t0] + 0.25 * pad[:, t0 + 1])
-    assert np.array_equal(smooth(x), s)  # the paper's reading is the default
+    for T in (9, 10):  # odd: the last frame is kept; even: the last frame is smoothed with itself
+        x = rng.normal(size=(2, T, 3))
+        s = smooth(x, "alternate")
+        assert np.array_equal(s[:, 0::2], x[:, 0::2])
+        pad = np.concatenate([x, x[:, -1:]], axis=1)  # the frame after the last repeats it
+        for t0 in range(1, T, 2):
+            assert np.allclose(s[:, t0], 0.25 * pad[:, t0 - 1] + 0.5 * pad[:, t0] + 0.25 * pad[:, t0 + 1])
+        assert np.array_equal(smooth(x), s)  # the paper's reading is the default
 
 
 def test_cli_generate(speech_clip, tiny_model, tmp_path, capsys):

@@ -171,3 +171,15 @@ def test_batch_shapes_preserved():
     assert R.euler_to_6d(a, "XYZ").shape == (2, 3, 4, 6)
     assert R.sixd_to_euler(np.tile([1.0, 0, 0, 0, 1, 0], (2, 5, 1)), "ZXY").shape == (2, 5, 3)
     assert R.euler_to_matrix(np.zeros((0, 3)), "ZXY").shape == (0, 3, 3)
+
+
+@pytest.mark.parametrize("order", R.EULER_ORDERS)
+def test_valid_rotations_give_the_same_angles_without_scipys_checks(order):
+    """``valid=True`` (the generator's Gram-Schmidt output, 4x faster) skips scipy's
+    orthogonalisation: on proper rotations the angles are the checked path's, to the last bit or
+    rounding; the rotations they encode are the same."""
+    rng = np.random.default_rng(3)
+    m = R.sixd_to_matrix(rng.standard_normal((2000, 6)))
+    fast, checked = R.matrix_to_euler(m, order, valid=True), R.matrix_to_euler(m, order)
+    np.testing.assert_allclose(fast, checked, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(R.euler_to_matrix(fast, order), m, atol=1e-12)
