@@ -61,9 +61,10 @@ _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than thi
 # Polygons per tube and sphere, body and fingers apart: llvmpipe's cost is the geometry (tube and
 # glyph filters on the CPU, then vertex work), not the pixels. A finger is 2-4 pixels wide in a
 # 320x400 view, so it needs few sides. Measured (3 views of GENEA's 57 joints, 2 cores):
-# 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms.
+# 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms;
+# body spheres 10x6 (a joint is ~5 pixels across; the pictures look the same) 11.5 -> 10.4 ms.
 _TUBE_SIDES = {"body": 10, "hand": 5}
-_SPHERE_RES = {"body": (12, 8), "hand": (6, 4)}  # (theta, phi)
+_SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
 # x264's "superfast" preset: about half the encoding CPU of its default "medium" at the same CRF
