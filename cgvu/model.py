@@ -226,20 +226,21 @@ class Generator(nn.Module):
 
     def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
-        SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that each
-        frame needs 12 small products and functions instead of ~50 (56 s x 4 samples: 0.59 -> ~0.3 s):
+        SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that a frame
+        needs 33 torch operations instead of ~55 (56 s x 4 samples: rollout 0.59 -> 0.37-0.45 s):
 
-        * per module, one product gives the scores and the affine part together:
-          ``x @ [S^T c | W^T] + [g / T | b]`` with ``c = score_scale / T``, and
-          ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))`` with ``S W^T`` computed once
-          (omega_0 folded into W, b and S W^T; without residual, ``sin(b + alpha (S W^T))``);
-        * the noise is scaled once per held draw, the past-pose weight is stored contiguous
-          (MKL's faster kernel for it), every pose is written into one sequence whose view
-          [t, t + P) is frame t's past window.
+        * eqs. 3-4 per module: ``softmax(x @ (S^T c) + g / T)`` with ``c = score_scale / T``
+          folded into the stored S^T (a plain product: an addmm is slower for K = 5 columns);
+        * eqs. 5-6: ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))``, two addmm with ``S W^T``
+          computed once (omega_0 folded into W, b and S W^T; without residual
+          ``sin(b + alpha (S W^T))``);
+        * the noise is scaled once per held draw; the past-pose weight is stored contiguous (MKL's
+          faster kernel for it: 210 -> 135 us a frame); every pose is written into one sequence
+          whose view [t, t + P) is frame t's past window; all views are looked up before the loop.
 
-        Regrouping changes the rounding: the poses equal the loop's to float precision (tested)
-        but not bit for bit. Results stay bit for bit reproducible for a seed on any thread count
-        (every product is on one thread, tested)."""
+        Regrouping changes the rounding: the poses equal the loop's to float precision (tested),
+        not bit for bit. Results stay bit for bit reproducible for a seed on any thread count
+        (every product runs on one thread; tested)."""
         cfg = self.cfg
         B = past.shape[0]
         P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
