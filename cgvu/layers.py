@@ -166,7 +166,7 @@ class SRRFC(nn.Module):
         return select_state(x, self.states, temperature, noise, force, score_scale)
 
     def step_params(self) -> tuple:
-        """What :func:`srrfc_step` needs, looked up once (the rollout's fast path): states, the
+        """What :func:`srrfc_step` and the rollout's fast path need, looked up once: states, the
         affine weight and bias, whether the activation is sine, omega_0, the residual switch."""
         lin = self.fc.linear if isinstance(self.fc, SineLayer) else self.fc[0]
         omega = self.fc.omega_0 if isinstance(self.fc, SineLayer) else 1.0
