@@ -409,8 +409,10 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
     from cgvu.skeleton import pose_to_motion, resample_pose
 
     n_out = max(1, int(round(len(rot) * fps / FPS)))
-    root, rot = resample_pose(root, rot, FPS, fps, n_out=n_out)
-    return pose_to_motion(skeleton, root, rot, 1.0 / fps, decimals=6)
+    # the generator's rotations (Gram-Schmidt) and their slerp are proper rotations: scipy's checks
+    # are skipped (the same angles; 60 s at 60 fps: about half the time)
+    root, rot = resample_pose(root, rot, FPS, fps, n_out=n_out, valid=True)
+    return pose_to_motion(skeleton, root, rot, 1.0 / fps, decimals=6, valid=True)
 
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")

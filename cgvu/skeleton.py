@@ -39,15 +39,16 @@ def motion_to_pose(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pose_to_motion(
-    skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, frame_time: float, decimals: int | None = 6
+    skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, frame_time: float, decimals: int | None = 6, valid: bool = False
 ) -> Motion:
     """Inverse of :func:`motion_to_pose`: (T, 3), (T, J, 3, 3) -> Motion in the skeleton's layout.
 
     Position channels of non-root joints (rare) are filled with the joint's OFFSET, their rest value.
+    ``valid``: see :func:`cgvu.rotations.matrix_to_euler`.
     """
     root_pos, rot = np.asarray(root_pos), np.asarray(rot)
     _check_pose(skeleton, root_pos, rot)
-    return Motion(skeleton, pose_channels(skeleton, root_pos, rot), frame_time, decimals=decimals)
+    return Motion(skeleton, pose_channels(skeleton, root_pos, rot, valid), frame_time, decimals=decimals)
 
 
 def pose_channels(skeleton: Skeleton, root_pos: np.ndarray, rot: np.ndarray, valid: bool = False) -> np.ndarray:
@@ -119,7 +120,13 @@ def motion_positions(motion: Motion) -> np.ndarray:
 
 
 def resample_pose(
-    root_pos: np.ndarray, rot: np.ndarray, fps_in: float, fps_out: float, phase: int = 0, n_out: int | None = None
+    root_pos: np.ndarray,
+    rot: np.ndarray,
+    fps_in: float,
+    fps_out: float,
+    phase: int = 0,
+    n_out: int | None = None,
+    valid: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Resample a pose sequence from ``fps_in`` to ``fps_out``.
 
@@ -133,7 +140,7 @@ def resample_pose(
     ceil(ratio). ``n_out`` asks for exactly that many output frames; times past the last input
     frame hold it (how a 20 fps result becomes a 30 fps file of the same duration). An ``fps_in``
     within 1e-4 of a whole number is taken as that number (a printed ``Frame Time: 0.016667`` is
-    60 fps), so long clips do not drift.
+    60 fps), so long clips do not drift. ``valid``: see :func:`cgvu.rotations.matrix_to_euler`.
     """
     root_pos, rot = np.asarray(root_pos), np.asarray(rot)
     T = rot.shape[0]
@@ -152,7 +159,7 @@ def resample_pose(
     if n_out is None:
         n_out = int(np.floor((t_last - t0) * fps_out + 1e-9)) + 1 if t_last >= t0 else 0
     t_out = t0 + np.arange(n_out) / fps_out
-    return _interpolate(root_pos, rot, t_out * fps_in)
+    return _interpolate(root_pos, rot, t_out * fps_in, valid)
 
 
 def _ratio(fps_in: float, fps_out: float) -> tuple[int, bool, int]:
@@ -172,7 +179,7 @@ def phases(fps_in: float, fps_out: float, n: int) -> list[int]:
     return sorted({int(v) for v in np.floor(np.arange(k) * available / k)})
 
 
-def _interpolate(root_pos: np.ndarray, rot: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _interpolate(root_pos: np.ndarray, rot: np.ndarray, x: np.ndarray, valid: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Pose at fractional input-frame positions ``x`` (n,), clamped to [0, T - 1]: root linearly,
     every joint's rotation by quaternion slerp along the shorter arc, all joints and frames at once."""
     T, J = rot.shape[:2]
@@ -182,7 +189,7 @@ def _interpolate(root_pos: np.ndarray, rot: np.ndarray, x: np.ndarray) -> tuple[
     f = np.clip(x - i0, 0.0, 1.0)
     exact = f < 1e-9
     root = root_pos[i0] + (root_pos[i1] - root_pos[i0]) * f[:, None]
-    q = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(T, J, 4)
+    q = Rotation.from_matrix(rot.reshape(-1, 3, 3), assume_valid=valid).as_quat().reshape(T, J, 4)
     q0, q1 = q[i0], q[i1]  # (n, J, 4)
     dot = np.sum(q0 * q1, axis=-1, keepdims=True)
     q1 = np.where(dot < 0, -q1, q1)

@@ -256,3 +256,17 @@ def test_resample_motion_non_integer_writes_valid_bvh(golden):
     assert out.n_frames == 41 and out.frame_time == 0.05
     back = bvh.parse(bvh.dumps(out))
     np.testing.assert_allclose(back.values[:, 0], np.arange(41) * 1.5, atol=1e-6)
+
+
+@pytest.mark.parametrize("fps_out", [24, 30, 60])
+def test_resampling_valid_rotations_without_scipys_checks_gives_the_same_channels(seg_bvh_files, fps_out):
+    """What ``GenerationRequest(fps=...)`` does (``valid=True``: proper rotations, scipy's
+    orthogonalisation skipped, twice as fast) gives the checked path's BVH channels."""
+    motion = bvh.read(seg_bvh_files[0])
+    root, rot = skeleton.motion_to_pose(motion)
+    root, rot = root[:200], rot[:200]
+    out = {}
+    for valid in (False, True):
+        r, m = skeleton.resample_pose(root, rot, motion.fps, fps_out, n_out=150, valid=valid)
+        out[valid] = skeleton.pose_to_motion(motion.skeleton, r, m, 1.0 / fps_out, valid=valid).values
+    np.testing.assert_allclose(out[True], out[False], rtol=0, atol=1e-9)
