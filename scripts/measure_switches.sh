@@ -2,7 +2,7 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 13 runs: about 2 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 17 runs: about 2.5 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
 #      every candidate the shipped model's smoothing, so only the switch differs,
 #   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
@@ -40,6 +40,10 @@ pairs=(
   "recipe_a model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.epochs=39"
   "recipe_b model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.past_noise_std=0.5 train.past_dropout=0.5"
   "nowctx_e100 model.word_context=0 train.epochs=100 train.sched_sampling_warmup=0.12"
+  "wctx40_f30 model.future_frames=30"
+  "wctx40_f40 model.future_frames=40"
+  "wctx40_drop3 train.past_dropout=0.3"
+  "wctx40_vel2 train.lambda_velocity=2.0"
 )
 for ((i = 0; i < ${#pairs[@]}; i += 2)); do
   # shellcheck disable=SC2086  # each entry is NAME KEY=VALUE...
@@ -66,5 +70,7 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
   "lr 2e-4 (G) / 4e-5 (D)=$S/wctx40_lr2e4.pt" "lr 5e-4 (G) / 1e-4 (D)=$S/wctx40_lr5e4.pt" \
   "hidden 512=$S/wctx40_h512.pt" "GAN weight 0.1=$S/wctx40_gan10.pt" \
   "teacher forcing + noise (A), no context, 39 ep=$S/recipe_a.pt" "A + dropout .5, noise .5 (B), 40 ep=$S/recipe_b.pt" \
-  "no word context, 100 epochs=$S/nowctx_e100.pt" "paper, 40 ep=$S/paper_e40.pt" "${extra[@]}" \
+  "no word context, 100 epochs=$S/nowctx_e100.pt" "future 30 frames (1.5 s)=$S/wctx40_f30.pt" \
+  "future 40 frames (2 s)=$S/wctx40_f40.pt" "past-pose dropout 0.3=$S/wctx40_drop3.pt" \
+  "velocity loss weight 2=$S/wctx40_vel2.pt" "paper, 40 ep=$S/paper_e40.pt" "${extra[@]}" \
   --out "$work/eval_switches"
