@@ -182,7 +182,7 @@ class CgvuApp:
                 # every sample's video and the side-by-side come from one rendering pass (about half the
                 # time of rendering them one by one), so they appear together, first: the videos are what
                 # the user waits for (20 s of speech, 3 samples: ~10 s after the click); the heatmaps
-                # (~0.6 s each) and the wrist picture follow
+                # (~1.2 s for 3) and the wrist picture follow
                 progress(0.6, desc=f"rendering {S} sample video(s)" + (" and the side-by-side video" if S > 1 else ""))
                 rendered = outputs.render_sample_videos(result, folder)
                 for k in range(1, S + 1):
@@ -194,9 +194,9 @@ class CgvuApp:
                 result.timings_s["first_video"] = time.perf_counter() - t_click
                 yield emit()
                 progress(0.9, desc="drawing the state heatmaps")
-                for k in range(1, S + 1):
-                    heatmaps[k - 1] = str(outputs.render_heatmap(result, k, folder))
-                    renders["heatmaps"].append(f"states_sample_{k}.png")
+                for k, path in enumerate(outputs.render_heatmaps(result, folder), 1):
+                    heatmaps[k - 1] = str(path)
+                    renders["heatmaps"].append(path.name)
                 out["wrists"] = gr.update(value=str(outputs.render_wrists(result, folder)), visible=True)
                 renders["trajectories"] = "wrists.png"
             render_s = time.perf_counter() - t_render

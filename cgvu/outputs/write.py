@@ -1,7 +1,7 @@
 """One generation's files: BVH per sample, states.npz, result.json, and the renders (videos with the
 speech, state heatmaps, wrist trajectories). The CLI writes them in one call (``write_outputs``);
 the app streams them piece by piece with the same functions (``write_outputs`` without renders,
-then ``render_heatmap``, ``render_sample_videos``, ``render_wrists``, ``finish_outputs``), so both
+then ``render_sample_videos``, ``render_heatmaps``, ``render_wrists``, ``finish_outputs``), so both
 give the same files.
 
     out_dir/sample_<k>.bvh       the sampled motion, at the requested frame rate (on the rig, if any)
@@ -88,7 +88,7 @@ def render_outputs(result, folder: Path, progress=None) -> dict:
     if S > 1:
         out["side_by_side"] = videos[-1].name
     say(0.9, "drawing state heatmaps")
-    out["heatmaps"] = [render_heatmap(result, k, folder).name for k in range(1, S + 1)]
+    out["heatmaps"] = [p.name for p in render_heatmaps(result, folder)]
     out["trajectories"] = render_wrists(result, folder).name
     return out
 
@@ -116,6 +116,20 @@ def render_heatmap(result, k: int, folder: Path, title: str | None = None) -> Pa
         result.fps,
         folder / f"states_sample_{k}.png",
         title=title or f"state selection, sample {k}",
+    )
+
+
+def render_heatmaps(result, folder: Path) -> list[Path]:
+    """Every sample's state heatmap (``states_sample_<k>.png``), laid out once for all of them."""
+    from cgvu.outputs import plots
+
+    S = len(result.samples)
+    return plots.state_heatmaps_many(
+        [s.alpha for s in result.samples],
+        result.words,
+        result.fps,
+        [folder / f"states_sample_{k}.png" for k in range(1, S + 1)],
+        [f"state selection, sample {k}" for k in range(1, S + 1)],
     )
 
 

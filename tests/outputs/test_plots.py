@@ -145,3 +145,20 @@ def test_training_curves_and_run_comparison_from_rows_and_csv(tmp_path):
         plots.training_curves([], tmp_path / "x.png")
     with pytest.raises(ValueError, match="no column"):
         plots.loss_curves_compare({"a": [{"epoch": 1, "x": 2}]}, tmp_path / "x.png")
+
+
+def test_heatmaps_of_several_samples_are_the_pictures_each_gives_alone(tmp_path):
+    """state_heatmaps_many lays the figure out once and swaps the pictures and the title: the same
+    pixels as drawing each sample on its own, for probabilities and for other values (a new figure)."""
+    fps = 20
+    alphas = [softmax_alpha(5, 8 * fps, 5, seed=k) for k in range(3)]
+    alphas.append(alphas[0] * 3.0)  # not probabilities: its own colour scale, its own figure
+    titles = [f"sample {k}" for k in range(1, 5)]
+    many = plots.state_heatmaps_many(alphas, WORDS, fps, [tmp_path / f"m{k}.png" for k in range(4)], titles)
+    for k, path in enumerate(many):
+        alone = plots.state_heatmaps(alphas[k], WORDS, fps, tmp_path / f"a{k}.png", title=titles[k])
+        a, b = np.asarray(Image.open(path)), np.asarray(Image.open(alone))
+        assert a.shape == b.shape and np.array_equal(a, b), k
+    assert not np.array_equal(np.asarray(Image.open(many[0])), np.asarray(Image.open(many[1])))
+    with pytest.raises(ValueError, match="alphas"):
+        plots.state_heatmaps_many(alphas[:2], WORDS, fps, [tmp_path / "x.png"])
