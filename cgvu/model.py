@@ -246,15 +246,19 @@ class Generator(nn.Module):
         P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
         hold = max(1, cfg.noise_hold)
         c = score_scale / temperature
-        s_t, w_t, b_f, sw, relu = [], [], [], [], []
+        modules = []  # per module: S^T c (H, K), W^T (H, H) or None without residual, b, S W^T (K, H), ReLU?
         for block in self.blocks:
             states, weight, bias, sine, omega, residual = block.step_params()
             f = omega if sine else 1.0
-            s_t.append((states.t() * c).contiguous())  # (H, K): scores, scaled and divided by T
-            w_t.append((weight.t() * f).contiguous() if residual else None)  # (H, H)
-            b_f.append(bias * f)
-            sw.append((states @ weight.t() * f).contiguous())  # (K, H): S W^T
-            relu.append(not sine)
+            modules.append(
+                (
+                    (states.t() * c).contiguous(),
+                    (weight.t() * f).contiguous() if residual else None,
+                    (bias * f).expand(B, -1),
+                    (states @ weight.t() * f).contiguous(),
+                    not sine,
+                )
+            )
         w_past = w_past_t.contiguous()
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
         fed_seq = past.new_empty(B, P + n_frames, D)
@@ -263,7 +267,6 @@ class Generator(nn.Module):
         forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
         onehot = torch.eye(K, dtype=past.dtype)
         noise = None
-        modules = list(zip(s_t, w_t, [b.expand(B, -1) for b in b_f], sw, relu))
         # views, looked up once: frame t's speech projection, past window [t, t + P) and pose slot
         speech_t = speech_proj.unbind(1)
         windows = fed_seq.as_strided((n_frames, B, P * D), (D, (P + n_frames) * D, 1)).unbind(0)

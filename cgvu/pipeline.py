@@ -342,7 +342,7 @@ class Pipeline:
         raw = smooth(raw, mc.smoothing)
         # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and
         # joints; two samples at a time, one per core (numpy releases the GIL; memory stays bounded
-        # for 10 minutes x 8 samples; 56 s x 4 samples: 0.15 -> 0.10 s)
+        # for 10 minutes x 8 samples; 56 s x 4 samples with smoothing: 0.14-0.15 -> 0.10-0.14 s)
         out_sk = retarget.target if retarget else m.skeleton
 
         def kinematics(k: int):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from cgvu import checkpoint, paths
+from cgvu import checkpoint, paths, timeline
 from cgvu.config import FIG4, FIG4_LABELS, PRESETS, Config, preset
 from cgvu.outputs import plots
 
@@ -230,7 +230,7 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 
 def _context(cfg: Config) -> str:
     C = cfg.model.word_context
-    return f",\nthe word features of the {C} frames ({C / 20:g} s) before the current one" if C else ""
+    return f",\nthe word features of the {C} frames ({timeline.duration_s(C):g} s) before the current one" if C else ""
 
 
 def _findings(kind: str) -> str:
