@@ -20,6 +20,9 @@ class ModelConfig:
     past_frames: int = 10  # P: previous poses fed back, 0.5 s at 20 fps
     future_frames: int = 20  # F: audio/word frames t .. t+F-1, 1 s lookahead (gestures lead speech)
     word_context: int = 0  # C: word frames t-C .. t-1 seen as well (0: future words only, as printed)
+    # Not in the paper: each word frame also carries its phrase's mean word vector (a phrase ends at
+    # a pause of >= 0.5 s; cgvu.speech.text.phrase_features), so the sentence is known on every frame
+    phrase_features: bool = False
     hidden: int = 256  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
     n_modules: int = 5  # SRRFC modules (paper sec. 3.2)
     n_states: int = 5  # K learnable states per module (paper sec. 3.2)
@@ -39,6 +42,11 @@ class ModelConfig:
     # Discriminator: 3 sine FC layers on a flattened stack of consecutive poses (paper sec. 3.4)
     disc_frames: int = 10  # poses per stack (0.5 s; paper silent)
     disc_hidden: int = 256
+
+    @property
+    def word_width(self) -> int:
+        """Numbers per word frame: the word's vector, and its phrase's with ``phrase_features``."""
+        return self.word_dim * (2 if self.phrase_features else 1)
 
 
 @dataclass(frozen=True)

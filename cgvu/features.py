@@ -74,10 +74,15 @@ class Sequence:
     pose: np.ndarray  # (T, D)
     words: list[Word]
     words_source: str
+    phrase_feats: np.ndarray  # (T, 32) the phrase's mean word vector; zeros outside phrases
 
     @property
     def n_frames(self) -> int:
         return self.pose.shape[0]
+
+    def words_for(self, mcfg) -> np.ndarray:
+        """The word features a model with ModelConfig ``mcfg`` reads: (T, mcfg.word_width)."""
+        return np.concatenate([self.word_feats, self.phrase_feats], axis=1) if mcfg.phrase_features else self.word_feats
 
 
 @dataclass
@@ -229,8 +234,9 @@ def preprocess(
             # offset is below one 20 fps frame (at most 42 ms, 24 fps), so the speech is not shifted.
             T = min(len(pose), len(d["mel"]))
             wf = text.frame_features(wf_all, words, T, settings.fps)
+            pf = text.phrase_features(wf_all, words, T, settings.fps)
             sequences.append(
-                Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"])
+                Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"], pf)
             )
     tr = [s for s in sequences if s.split == "train"]
     if cached is not None:

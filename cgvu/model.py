@@ -65,7 +65,7 @@ class Generator(nn.Module):
         self.cfg = cfg
         if cfg.word_context < 0:
             raise ValueError(f"word_context must be >= 0 frames, got {cfg.word_context}")
-        in_dim = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_dim + cfg.past_frames * cfg.pose_dim
+        in_dim = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_width + cfg.past_frames * cfg.pose_dim
         self.fc_in = nn.Linear(in_dim, cfg.hidden)  # tanh FC (paper sec. 3.3)
         self.blocks = nn.ModuleList(
             SRRFC(
@@ -181,7 +181,7 @@ class Generator(nn.Module):
         w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (Bs, n_frames, C + F, 32)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
-        n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_dim
+        n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_width
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
         speech = torch.cat([a_win.reshape(Bs, n_frames, -1), w_win.reshape(Bs, n_frames, -1)], dim=2)
         speech_proj = (speech @ w_speech.t() + self.fc_in.bias).expand(B, -1, -1)  # (B, n_frames, H)

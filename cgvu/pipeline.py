@@ -211,7 +211,8 @@ class Pipeline:
         return word_timings(y, sr, text=req.text, check=False)  # the check runs beside the rest (generate)
 
     def speech_features(self, y: np.ndarray, words: list[Word], n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised, padded speech features: mel (n + F - 1, 27) and words (n + F - 1, 32)."""
+        """Normalised, padded speech features: mel (n + F - 1, 27) and words (n + F - 1, 32; 64 with
+        phrase features)."""
         m = self.model
         Fw = m.config.model.future_frames
         mel = m.norm.mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames])
@@ -225,7 +226,7 @@ class Pipeline:
                 vecs = m.pca.transform(text.encode_words([w.word for w in words]))
         else:
             vecs = np.zeros((0, m.pca.components.shape[0]), np.float32)
-        wf = text.frame_features(vecs, words, n_frames, FPS)
+        wf = text.frame_features(vecs, words, n_frames, FPS, phrases=m.config.model.phrase_features)
         return timeline.pad_speech(mel, wf, Fw, m.norm.silence_mel)
 
     def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:

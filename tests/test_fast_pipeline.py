@@ -100,6 +100,20 @@ def test_timed_words_as_a_list(pipe, speech):
         pipe.generate(request(speech, transcript=[Word("late", 2.0, 9.0)]))
 
 
+def test_a_phrase_feature_model_reads_which_phrase_each_word_is_in(speech, tmp_path):
+    """model.phrase_features: the same words, grouped into one phrase or two by a longer pause
+    between them, give other motion (the phrase vectors reach the model) from the first frame on."""
+    pipe = Pipeline(random_checkpoint(tmp_path / "phrases.pt", phrase_features="true"))
+    assert pipe.model.generator.fc_in.in_features == 20 * 27 + 20 * 64 + 10 * pipe.model.config.model.pose_dim
+    one = [Word("hello", 0.2, 0.6), Word("there", 0.9, 1.4)]  # 0.3 s apart: one phrase
+    two = [Word("hello", 0.2, 0.6), Word("there", 1.1, 1.4)]  # 0.5 s apart: two
+    a = pipe.generate(request(speech, transcript=one, samples=1)).samples[0].pose
+    b = pipe.generate(request(speech, transcript=two, samples=1)).samples[0].pose
+    assert not np.array_equal(a[:2], b[:2])  # frame 0 looks 1 s ahead: "hello"'s phrase vector differs
+    again = pipe.generate(request(speech, transcript=one, samples=1)).samples[0].pose
+    assert np.array_equal(a, again)
+
+
 def test_outputs_written_and_read_back(pipe, speech, tmp_path):
     r = pipe.generate(request(speech, fps=30))
     summary = write_outputs(r, tmp_path / "out")

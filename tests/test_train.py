@@ -269,3 +269,33 @@ def test_word_context_windows_hold_the_words_before_each_window(tiny_features):
     tr = Trainer(tiny_features, fast_cfg("model.word_context=5", "train.epochs=1", "train.sched_sampling_max=0.5"), None, {})
     out = tr.step(1.0, 0.5)
     assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))
+
+
+def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_features):
+    """With model.phrase_features each word frame holds the word's vector and then its phrase's:
+    the first half is the plain windows, the second the sequence's phrase features; a trainer with
+    the switch trains and validates."""
+    import numpy as np
+
+    from cgvu.config import ModelConfig
+    from cgvu.representation import pose_dim
+    from cgvu.timeline import pad_speech
+    from cgvu.train import Trainer, build_windows
+
+    L, P, Fw = 6, 4, 6
+    plain = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw), L)
+    phr = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw, phrase_features=True), L)
+    seqs = [s for s in tiny_features.split("train") if s.n_frames >= L]
+    idx = torch.tensor([0, 3, len(phr.win_seq) // 2, len(phr.win_seq) - 1])
+    _, w0, _, _ = plain.gather(idx, L, P, Fw)
+    _, w1, _, _ = phr.gather(idx, L, P, Fw)
+    assert w1.shape == (len(idx), L + Fw - 1, 64) and torch.equal(w1[:, :, :32], w0)
+    assert w1[:, :, 32:].any()
+    for k, i in enumerate(idx.tolist()):
+        s, start = seqs[int(phr.win_seq[i])], int(phr.win_t0[i])
+        _, pf = pad_speech(tiny_features.norm.mel(s.mel), s.phrase_feats, Fw, tiny_features.norm.silence_mel)
+        assert np.array_equal(w1[k, :, 32:].numpy(), pf[start : start + L + Fw - 1]), (k, start)
+    tr = Trainer(tiny_features, fast_cfg("model.phrase_features=true", "model.word_context=5", "train.epochs=1"), None, {})
+    assert tr.G.fc_in.in_features == 6 * 27 + (5 + 6) * 64 + 4 * pose_dim(tiny_features.skeleton)
+    out = tr.step(1.0, 0.5)
+    assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))

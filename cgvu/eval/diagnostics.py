@@ -35,7 +35,8 @@ def free_running(
     sil = model.norm.silence_mel
     # every window of `horizon` frames starting at a multiple of `stride` frames in each recording
     wins = [(s, t0) for s in seqs for t0 in range(0, s.n_frames - horizon + 1, stride)]
-    padded = [pad_speech(model.norm.mel(s.mel[t0 : t0 + horizon]), s.word_feats[t0 : t0 + horizon], Fw, sil) for s, t0 in wins]
+    wf = {id(s): s.words_for(mc) for s in seqs}
+    padded = [pad_speech(model.norm.mel(s.mel[t0 : t0 + horizon]), wf[id(s)][t0 : t0 + horizon], Fw, sil) for s, t0 in wins]
     a = np.stack([p[0] for p in padded])
     w = np.stack([p[1] for p in padded])
     nat = np.stack([model.norm.pose(s.pose[t0 : t0 + horizon]) for s, t0 in wins])  # (B, T, D)
@@ -48,7 +49,7 @@ def free_running(
     C = mc.word_context
     before = np.zeros((len(wins), C, w.shape[2]), np.float32)  # the words before each window (none before t = 0)
     for k, (s, t0) in enumerate(wins):
-        got = s.word_feats[max(0, t0 - C) : t0]
+        got = wf[id(s)][max(0, t0 - C) : t0]
         before[k, C - len(got) :] = got
     gum = gumbel_noise((len(wins), horizon, mc.n_modules, mc.n_states), torch.Generator().manual_seed(seed))
     with torch.inference_mode():

@@ -30,6 +30,11 @@ from cgvu.speech.words import Word, frame_word_index
 from cgvu.timeline import FPS
 
 PCA_DIMS = 32  # paper sec. 3.1
+# Phrase features (``ModelConfig.phrase_features``, not in the paper): a pause of at least this long
+# between two words ends a phrase. Decision: 0.5 s. In the SeG corpus it separates the sentences
+# (pauses between them are 0.3-1 s plus the clips' edges; 800 of 7320 gaps are >= 0.5 s for about
+# 760 sentence boundaries), and in natural speech it is a long pause, not a breath within a clause.
+PHRASE_GAP_S = 0.5
 MAX_TOKENS = 256  # sub-word tokens per chunk (the model allows 512; 256 keeps attention cheap)
 
 
@@ -229,10 +234,51 @@ class WordPCA:
         return np.einsum("wh,ch->wc", vectors - self.mean, self.components, optimize=False).astype(np.float32)
 
 
-def frame_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
-    """(W, D) per-word vectors -> (n_frames, D): the covering word's vector, zeros where no word."""
+def frame_features(
+    word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS, phrases: bool = False
+) -> np.ndarray:
+    """(W, D) per-word vectors -> (n_frames, D): the covering word's vector, zeros where no word.
+
+    ``phrases``: -> (n_frames, 2 D), the word's vector and then its phrase's (``phrase_features``)."""
     idx = frame_word_index(words, n_frames, fps)
     out = np.zeros((n_frames, word_vecs.shape[1]), dtype=np.float32)
     hit = idx >= 0
     out[hit] = word_vecs[idx[hit]]
+    if phrases:
+        out = np.concatenate([out, phrase_features(word_vecs, words, n_frames, fps)], axis=1)
+    return out
+
+
+def phrase_ids(words: list[Word], gap_s: float = PHRASE_GAP_S) -> np.ndarray:
+    """(W,) the phrase of each word: a new phrase starts after a pause of at least ``gap_s``."""
+    if not words:
+        return np.zeros(0, dtype=np.int64)
+    starts = np.array([w.start_s for w in words])
+    ends = np.array([w.end_s for w in words])
+    return np.concatenate([[0], np.cumsum(starts[1:] - ends[:-1] >= gap_s - 1e-9)])
+
+
+def phrase_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:
+    """(W, D) per-word vectors -> (n_frames, D): on every frame from a phrase's first word's start to
+    its last word's end (its short pauses included) the mean of its words' vectors; zeros elsewhere.
+
+    Not in the paper (``ModelConfig.phrase_features``): a per-frame word vector says which word is
+    spoken, this says which sentence, for the whole of it, so the gesture that goes with a sentence
+    can be chosen from its first word on. The mean of contextual token vectors is how sentence
+    embeddings are pooled from this model family (sentence-transformers' mean pooling)."""
+    D = word_vecs.shape[1]
+    if not words:
+        return np.zeros((n_frames, D), dtype=np.float32)
+    pid = phrase_ids(words)
+    n_ph = int(pid[-1]) + 1
+    sums = np.zeros((n_ph, D), dtype=np.float64)
+    np.add.at(sums, pid, word_vecs)
+    means = (sums / np.bincount(pid, minlength=n_ph)[:, None]).astype(np.float32)
+    first = np.searchsorted(pid, np.arange(n_ph), side="left")
+    last = np.searchsorted(pid, np.arange(n_ph), side="right") - 1
+    spans = [Word("", words[a].start_s, words[b].end_s) for a, b in zip(first, last)]
+    idx = frame_word_index(spans, n_frames, fps)
+    out = np.zeros((n_frames, D), dtype=np.float32)
+    hit = idx >= 0
+    out[hit] = means[idx[hit]]
     return out

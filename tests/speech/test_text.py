@@ -49,3 +49,25 @@ def test_a_folder_lean_bert_cannot_run_goes_through_transformers(folder, tmp_pat
     assert not text.LeanBert.usable(str(copy))
     enc = text._load(str(copy))
     assert isinstance(enc, text._HFBert) and enc.pieces("hello") == text._load(folder).pieces("hello")
+
+
+def test_phrase_features_hold_each_phrases_mean_over_its_whole_span():
+    """A pause of >= 0.5 s ends a phrase; each frame from a phrase's first word to its last word's
+    end, short pauses included, holds the mean of its words' vectors; other frames are zero."""
+    from cgvu.speech.words import Word
+
+    words = [Word("a", 0.0, 0.3), Word("b", 0.5, 0.9), Word("c", 1.4, 1.6), Word("d", 2.5, 3.0)]  # gaps .2, .5, .9
+    vecs = np.array([[1.0, 0.0], [3.0, 2.0], [5.0, 5.0], [7.0, 1.0]], np.float32)
+    assert text.phrase_ids(words).tolist() == [0, 0, 1, 2]
+    got = text.phrase_features(vecs, words, 70)
+    want = np.zeros((70, 2), np.float32)
+    want[0:18] = [2.0, 1.0]  # 0.0-0.9 s: "a b", the 0.2 s pause between them included
+    want[28:32] = [5.0, 5.0]  # 1.4-1.6 s
+    want[50:60] = [7.0, 1.0]  # 2.5-3.0 s
+    np.testing.assert_array_equal(got, want)
+    both = text.frame_features(vecs, words, 70, phrases=True)
+    assert both.shape == (70, 4)
+    np.testing.assert_array_equal(both[:, :2], text.frame_features(vecs, words, 70))
+    np.testing.assert_array_equal(both[:, 2:], want)
+    assert not both[6:10, :2].any() and both[6:10, 2:].all()  # the short pause: no word, but the phrase
+    assert text.phrase_features(np.zeros((0, 2), np.float32), [], 5).shape == (5, 2)
