@@ -71,6 +71,10 @@ _CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, sma
 # (measured, 4 streams of 200 frames: medium 4.3, veryfast 2.9, superfast 2.0 CPU s), files about
 # 1.9x medium's (~0.5 Mbit/s for a 320x400 sample video); "ultrafast" (no CABAC) triples them.
 _X264_PRESET = "superfast"
+# One encoding thread per file: a render runs one encoder per video (4 for 3 samples) on 2 cores, so
+# x264's own frame threads only add synchronisation. Measured (4 streams of 400 frames, 320x400):
+# 2.6-3.0 -> 2.3 CPU s and 208 -> 195 MB of encoder memory, files of the same size.
+_X264_THREADS = 1
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -498,7 +502,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     if audio_path is not None and not Path(audio_path).is_file():
         raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
-    out_params = ["-preset", _X264_PRESET, "-movflags", "+faststart"]
+    out_params = ["-preset", _X264_PRESET, "-threads", str(_X264_THREADS), "-movflags", "+faststart"]
     if audio_path is not None:
         # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
         # as the motion (apad with -shortest overshoots by a few hundred ms).

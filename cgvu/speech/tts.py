@@ -11,7 +11,7 @@ words per minute (espeak-ng ``-s``) and a pitch (espeak-ng ``-p``, 0..99, 50 is 
 file lies under ``mb/`` need MBROLA and are not used here.
 
 Output convention: mono float32 in [-1, 1] at ``sr`` Hz (default 16 kHz, ``cgvu.speech.audio.SAMPLE_RATE``);
-espeak-ng renders at 22050 Hz and we resample with librosa (soxr, deterministic). Leading and
+espeak-ng renders at 22050 Hz and we resample with soxr (librosa's default, deterministic). Leading and
 trailing silence is trimmed to at most ``EDGE_SILENCE_S`` (50 ms), so word timings of a synthesised
 phrase start near 0.
 """
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cgvu.speech.audio import SAMPLE_RATE
+from cgvu.speech.audio import SAMPLE_RATE, resample
 
 log = logging.getLogger(__name__)
 
@@ -174,9 +174,9 @@ def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:
     if y.size == 0 or not np.any(y):
         raise TTSError(f"{ESPEAK_EXE} produced no speech for {text[:60]!r} with voice {voice.name!r}")
     if espeak_sr != sr:
-        import librosa
-
-        y = librosa.resample(y, orig_sr=espeak_sr, target_sr=sr)
+        # librosa.resample's numbers (soxr HQ, its default) without importing librosa: the app
+        # synthesises speech at warm-up and for typed text, and librosa cost it 130 MB of memory
+        y = resample(y, espeak_sr, sr)
     y = np.clip(trim_silence(y, sr), -1.0, 1.0)  # resampling can overshoot full scale slightly
     log.debug("synthesised %.2f s with %s: %r", len(y) / sr, voice.name, text[:60])
     return np.ascontiguousarray(y, dtype=np.float32)

@@ -59,6 +59,41 @@ def test_deterministic():
     assert a.shape == b.shape and np.array_equal(a, b)
 
 
+def test_speech_is_librosas_resampling_without_importing_librosa():
+    """espeak-ng's 22050 Hz -> 16 kHz gives librosa.resample's samples bit for bit (the corpus and
+    the app's typed-text speech stay what they were), and synthesising does not import librosa
+    (it cost the app 130 MB of memory)."""
+    import subprocess
+    import sys
+
+    import librosa
+
+    from cgvu.speech import tts
+
+    raw, sr = tts._parse_wav(
+        tts._run(
+            [
+                "-v",
+                TEST_VOICE.name,
+                "-s",
+                str(TEST_VOICE.rate_wpm),
+                "-p",
+                str(TEST_VOICE.pitch),
+                "-b",
+                "1",
+                "--stdin",
+                "--stdout",
+            ],
+            stdin=TEXT.encode(),
+        )
+    )
+    want = np.clip(tts.trim_silence(librosa.resample(raw, orig_sr=sr, target_sr=16000), 16000), -1.0, 1.0)
+    assert sr == 22050 and np.array_equal(synthesize(TEXT, TEST_VOICE), want.astype(np.float32))
+    code = "import sys; from cgvu.speech import tts; tts.synthesize('hello', tts.Voice('en-us')); print('librosa' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_voices_differ_more_than_texts(speech):
     """Any two voices saying the same sentence differ in spectrum more than one voice saying two
     different sentences does (mean absolute difference of the mean log spectra, dB)."""
