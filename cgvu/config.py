@@ -150,12 +150,15 @@ PRESETS: dict[str, list[str]] = {
     # switches (each measured in the model card; chosen on the validation split): state
     # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift
     # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first
-    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss), and 2 s of past
+    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss), 2 s of past
     # words besides the upcoming ones (word_context 40: validation FGD30 22.0 -> 17.7 and 27.8 ->
-    # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse). 40 epochs: longer training
-    # lowered the training and validation MSE but raised the validation FGD (model card).
+    # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse), and each word frame's phrase
+    # vector with 80 epochs (validation, seeds 0 / 1: FGD30 17.7 / 24.2 -> 18.2 / 19.8, semantic
+    # top-5 0.068 / 0.026 -> 0.145 / 0.077; 80 epochs without the phrase vectors: FGD30 26.3, and
+    # the phrase vectors at 40 epochs: 19.2 / 21.6). Model card: every switch measured.
     "default": [
         "model.word_context=40",
+        "model.phrase_features=true",
         "model.noise_hold=10",
         "model.temperature_mode=categorical",
         "train.entropy=marginal",
@@ -164,7 +167,8 @@ PRESETS: dict[str, list[str]] = {
         "train.past_noise_std=0.3",
         "train.past_dropout=0.1",
         "train.lambda_velocity=1.0",
-        "train.epochs=40",
+        "train.epochs=80",
+        "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
     ],
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that

@@ -2,7 +2,7 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 17 runs: about 2.5 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 22 runs: about 3.5 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
 #      every candidate the shipped model's smoothing, so only the switch differs,
 #   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
@@ -26,24 +26,32 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
   $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
     > "$R/$name.log" 2>&1
 }
+# The runs before session 8 were measured against the previous default (40 epochs, no phrase
+# vectors): PREV gives them that recipe, so they stay what they were and their rows say "previous".
+PREV="model.phrase_features=false train.epochs=40 train.sched_sampling_warmup=0.3"
 pairs=(
-  "default_nowctx model.word_context=0"
-  "wctx20 model.word_context=20"
-  "wctx80 model.word_context=80"
-  "wctx40_s1 train.seed=1"
-  "default_s1 model.word_context=0 train.seed=1"
-  "wctx40_free train.rollout=40 train.sched_sampling_max=0.9"
-  "wctx40_lr2e4 train.lr_g=2e-4 train.lr_d=4e-5"
-  "wctx40_lr5e4 train.lr_g=5e-4 train.lr_d=1e-4"
-  "wctx40_h512 model.hidden=512"
-  "wctx40_gan10 train.lambda_gan=0.1"
-  "recipe_a model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.epochs=39"
-  "recipe_b model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.past_noise_std=0.5 train.past_dropout=0.5"
-  "nowctx_e100 model.word_context=0 train.epochs=100 train.sched_sampling_warmup=0.12"
-  "wctx40_f30 model.future_frames=30"
-  "wctx40_f40 model.future_frames=40"
-  "wctx40_drop3 train.past_dropout=0.3"
-  "wctx40_vel2 train.lambda_velocity=2.0"
+  "wctx40_phr_e80_s1 train.seed=1"
+  "wctx40_e80 model.phrase_features=false"
+  "wctx40 $PREV"
+  "wctx40_s1 $PREV train.seed=1"
+  "wctx40_phr train.epochs=40 train.sched_sampling_warmup=0.3"
+  "wctx40_phr_s1 train.epochs=40 train.sched_sampling_warmup=0.3 train.seed=1"
+  "default_nowctx $PREV model.word_context=0"
+  "wctx20 $PREV model.word_context=20"
+  "wctx80 $PREV model.word_context=80"
+  "default_s1 $PREV model.word_context=0 train.seed=1"
+  "wctx40_free $PREV train.rollout=40 train.sched_sampling_max=0.9"
+  "wctx40_lr2e4 $PREV train.lr_g=2e-4 train.lr_d=4e-5"
+  "wctx40_lr5e4 $PREV train.lr_g=5e-4 train.lr_d=1e-4"
+  "wctx40_h512 $PREV model.hidden=512"
+  "wctx40_gan10 $PREV train.lambda_gan=0.1"
+  "recipe_a $PREV model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.epochs=39"
+  "recipe_b $PREV model.word_context=0 train.rollout=10 train.sched_sampling_max=0 train.past_noise_std=0.5 train.past_dropout=0.5"
+  "nowctx_e100 $PREV model.word_context=0 train.epochs=100 train.sched_sampling_warmup=0.12"
+  "wctx40_f30 $PREV model.future_frames=30"
+  "wctx40_f40 $PREV model.future_frames=40"
+  "wctx40_drop3 $PREV train.past_dropout=0.3"
+  "wctx40_vel2 $PREV train.lambda_velocity=2.0"
 )
 for ((i = 0; i < ${#pairs[@]}; i += 2)); do
   # shellcheck disable=SC2086  # each entry is NAME KEY=VALUE...
@@ -64,13 +72,16 @@ extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \
   --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 on every frame=$S/every_frame.pt" \
-  "no word context (previous default)=$S/default_nowctx.pt" "word context 20 frames=$S/wctx20.pt" \
-  "word context 80 frames=$S/wctx80.pt" "this recipe, training seed 1=$S/wctx40_s1.pt" \
-  "no word context, training seed 1=$S/default_s1.pt" "+ 40-frame rollouts, sched. sampling 0.9=$S/wctx40_free.pt" \
-  "lr 2e-4 (G) / 4e-5 (D)=$S/wctx40_lr2e4.pt" "lr 5e-4 (G) / 1e-4 (D)=$S/wctx40_lr5e4.pt" \
-  "hidden 512=$S/wctx40_h512.pt" "GAN weight 0.1=$S/wctx40_gan10.pt" \
+  "this recipe, training seed 1=$S/wctx40_phr_e80_s1.pt" "no phrase vectors, 80 ep=$S/wctx40_e80.pt" \
+  "phrase vectors, 40 ep=$S/wctx40_phr.pt" "phrase vectors, 40 ep, training seed 1=$S/wctx40_phr_s1.pt" \
+  "previous default: no phrase vectors, 40 ep=$S/wctx40.pt" "previous, training seed 1=$S/wctx40_s1.pt" \
+  "previous, no word context=$S/default_nowctx.pt" "previous, word context 20 frames=$S/wctx20.pt" \
+  "previous, word context 80 frames=$S/wctx80.pt" "previous, no word context, training seed 1=$S/default_s1.pt" \
+  "previous + 40-frame rollouts, sched. sampling 0.9=$S/wctx40_free.pt" \
+  "previous, lr 2e-4 (G) / 4e-5 (D)=$S/wctx40_lr2e4.pt" "previous, lr 5e-4 (G) / 1e-4 (D)=$S/wctx40_lr5e4.pt" \
+  "previous, hidden 512=$S/wctx40_h512.pt" "previous, GAN weight 0.1=$S/wctx40_gan10.pt" \
   "teacher forcing + noise (A), no context, 39 ep=$S/recipe_a.pt" "A + dropout .5, noise .5 (B), 40 ep=$S/recipe_b.pt" \
-  "no word context, 100 epochs=$S/nowctx_e100.pt" "future 30 frames (1.5 s)=$S/wctx40_f30.pt" \
-  "future 40 frames (2 s)=$S/wctx40_f40.pt" "past-pose dropout 0.3=$S/wctx40_drop3.pt" \
-  "velocity loss weight 2=$S/wctx40_vel2.pt" "paper, 40 ep=$S/paper_e40.pt" "${extra[@]}" \
+  "previous, no word context, 100 epochs=$S/nowctx_e100.pt" "previous, future 30 frames (1.5 s)=$S/wctx40_f30.pt" \
+  "previous, future 40 frames (2 s)=$S/wctx40_f40.pt" "previous, past-pose dropout 0.3=$S/wctx40_drop3.pt" \
+  "previous, velocity loss weight 2=$S/wctx40_vel2.pt" "paper, 40 ep=$S/paper_e40.pt" "${extra[@]}" \
   --out "$work/eval_switches"

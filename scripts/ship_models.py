@@ -59,6 +59,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.word_context": "frame t also sees the word features of the C frames before it (t-C .. t-1, zeros "
     "before the speech starts), not only the upcoming ones: a frame in the middle of a gesture still sees "
     "the words that started it",
+    "model.phrase_features": "each word frame also carries its phrase's mean word vector (a phrase ends at a "
+    "pause of at least 0.5 s), so every frame knows the sentence, not only the word",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",
@@ -74,7 +76,7 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
     "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
     "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0",
-    "train.epochs": "training length (chosen on the validation FGD; see the switch measurements)",
+    "train.epochs": "training length (chosen on the validation split; see the switch measurements)",
 }
 
 TABLE_KEYS = [
@@ -147,10 +149,10 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
         val_part += (
             "\n### Each switch measured (validation split)\nThe default model with one "
             "sampling-time switch set back to the paper's value (same weights), and the "
-            "training-recipe candidates at an equal budget, every one with the default's smoothing "
-            "(`bash scripts/measure_switches.sh` trains and evaluates them all).\n\n"
-            + report_table(json.loads(sw.read_text()))
-            + "\n"
+            "training-recipe candidates, every one with the default's smoothing "
+            "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
+            '"previous" were measured against the previous default (the same recipe without the '
+            "phrase vectors, 40 epochs) and change it by the switch named.\n\n" + report_table(json.loads(sw.read_text())) + "\n"
         )
     return f"""# Model card: {title} (`assets/{asset}.pt`)
 
