@@ -232,7 +232,10 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 
 def _context(cfg: Config) -> str:
     C = cfg.model.word_context
-    return f",\nthe word features of the {C} frames ({timeline.duration_s(C):g} s) before the current one" if C else ""
+    out = f",\nthe word features of the {C} frames ({timeline.duration_s(C):g} s) before the current one" if C else ""
+    if cfg.model.phrase_features:
+        out += ",\nwith each word frame the mean word vector of its phrase (32-d; a phrase ends at a pause of 0.5 s or more)"
+    return out
 
 
 def _findings(kind: str) -> str:
