@@ -149,7 +149,7 @@ def _add_generate(sub):
     )
     p.add_argument("audio", type=Path, help="speech file (wav, flac, ogg, mp3, m4a)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--text", default=None, help="the words spoken (plain text)")
+    g.add_argument("--text", default=None, help="the words spoken: plain text, or a .txt file that holds them")
     g.add_argument("--transcript", type=Path, default=None, help="timed transcript (.json GENEA 2020 or .TextGrid)")
     p.add_argument("--checkpoint", type=Path, default=None, help="model file (default: the shipped model)")
     p.add_argument("--samples", type=int, default=3, help="number of samples, 1-8 (default 3)")
@@ -207,6 +207,19 @@ def _add_generate(sub):
     p.set_defaults(func=cmd_generate)
 
 
+def _text_argument(value: str | None) -> str | None:
+    """--text: the words themselves, or a .txt file that holds them (a path taken as the spoken text
+    would be force-aligned as the words "tmp cold speech txt" and fail)."""
+    if value is not None and value.lower().endswith(".txt") and "\n" not in value:
+        from cgvu.speech.words import read_plain_text
+
+        path = Path(value).expanduser()
+        if not path.is_file():
+            raise FileNotFoundError(f"--text {value}: no such file (give the words themselves, or a .txt file that holds them)")
+        return read_plain_text(path)
+    return value
+
+
 def cmd_generate(a) -> int:
     from cgvu.outputs import generate_to_dir
     from cgvu.pipeline import GenerationRequest, parse_force_state
@@ -217,7 +230,7 @@ def cmd_generate(a) -> int:
         os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
     req = GenerationRequest(
         audio=a.audio,
-        text=a.text,
+        text=_text_argument(a.text),
         transcript=a.transcript,
         checkpoint=a.checkpoint,
         samples=a.samples,
