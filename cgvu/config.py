@@ -155,7 +155,7 @@ PRESETS: dict[str, list[str]] = {
     # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse), and each word frame's phrase
     # vector with 80 epochs (validation, seeds 0 / 1: FGD30 17.7 / 24.2 -> 18.2 / 19.8, semantic
     # top-5 0.068 / 0.026 -> 0.145 / 0.077; 80 epochs without the phrase vectors: FGD30 26.3, and
-    # the phrase vectors at 40 epochs: 19.2 / 21.6). Model card: every switch measured.
+    # the phrase vectors at 40 epochs: 19.1 / 21.6). Model card: every switch measured.
     "default": [
         "model.word_context=40",
         "model.phrase_features=true",

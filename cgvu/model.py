@@ -9,7 +9,9 @@ t-P .. t-1: frame t never sees speech beyond t+F-1 or any pose at or after t (ca
 With ``word_context`` C > 0 (a switch; the paper feeds future words only) the word window also
 covers the C frames before t, t-C .. t+F-1, so a frame in the middle of a gesture still sees the
 words that started it; before the first frame there are no words (zero vectors, the paper's
-"no word" value) unless the caller passes ``words_before``.
+"no word" value) unless the caller passes ``words_before``. With ``phrase_features`` (a switch)
+each word frame holds 64 numbers, the word's vector and its phrase's (``cfg.word_width``); the
+shapes below say 32.
 """
 
 from __future__ import annotations
@@ -178,7 +180,7 @@ class Generator(nn.Module):
         Bs = 1 if shared else B
         a_win = audio[:Bs, :need].unfold(1, cfg.future_frames, 1).transpose(2, 3)  # (Bs, n_frames, F, 27)
         words = self._with_context(words[:Bs, :need], None if words_before is None else words_before[:Bs])
-        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (Bs, n_frames, C + F, 32)
+        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (Bs, n_frames, C + F, word_width)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
         n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_width
