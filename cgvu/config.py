@@ -21,7 +21,8 @@ class ModelConfig:
     future_frames: int = 20  # F: audio/word frames t .. t+F-1, 1 s lookahead (gestures lead speech)
     word_context: int = 0  # C: word frames t-C .. t-1 seen as well (0: future words only, as printed)
     # Not in the paper: each word frame also carries its phrase's mean word vector (a phrase ends at
-    # a pause of >= 0.5 s; cgvu.speech.text.phrase_features), so the sentence is known on every frame
+    # a pause of >= 0.5 s, and one over 13 s is split; cgvu.speech.text.phrase_ids), so the sentence
+    # is known on every frame
     phrase_features: bool = False
     hidden: int = 256  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
     n_modules: int = 5  # SRRFC modules (paper sec. 3.2)

@@ -60,7 +60,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "before the speech starts), not only the upcoming ones: a frame in the middle of a gesture still sees "
     "the words that started it",
     "model.phrase_features": "each word frame also carries its phrase's mean word vector (a phrase ends at a "
-    "pause of at least 0.5 s), so every frame knows the sentence, not only the word",
+    "pause of at least 0.5 s; one longer than 13 s is split at its longest pauses), so every frame knows the "
+    "sentence, not only the word",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",

@@ -35,6 +35,11 @@ PCA_DIMS = 32  # paper sec. 3.1
 # (pauses between them are 0.3-1 s plus the clips' edges; 800 of 7320 gaps are >= 0.5 s for about
 # 760 sentence boundaries), and in natural speech it is a long pause, not a breath within a clause.
 PHRASE_GAP_S = 0.5
+# ... and a phrase longer than this is split at its longest pauses until no part is longer. Decision:
+# 13 s, just above the longest phrase of the SeG training corpus (12.9 s; median 2.6 s, 99 % below
+# 6.6 s), so its features are unchanged, while speech that never pauses for 0.5 s (a minute of
+# fluent speech is one phrase otherwise) gets phrase vectors of the length the model was trained on.
+MAX_PHRASE_S = 13.0
 MAX_TOKENS = 256  # sub-word tokens per chunk (the model allows 512; 256 keeps attention cheap)
 
 
@@ -249,13 +254,25 @@ def frame_features(
     return out
 
 
-def phrase_ids(words: list[Word], gap_s: float = PHRASE_GAP_S) -> np.ndarray:
-    """(W,) the phrase of each word: a new phrase starts after a pause of at least ``gap_s``."""
+def phrase_ids(words: list[Word], gap_s: float = PHRASE_GAP_S, max_s: float = MAX_PHRASE_S) -> np.ndarray:
+    """(W,) the phrase of each word: a new phrase starts after a pause of at least ``gap_s``, and a
+    phrase longer than ``max_s`` is split at its longest pause, again and again, until no part is
+    longer (or a part is one word)."""
     if not words:
         return np.zeros(0, dtype=np.int64)
     starts = np.array([w.start_s for w in words])
     ends = np.array([w.end_s for w in words])
-    return np.concatenate([[0], np.cumsum(starts[1:] - ends[:-1] >= gap_s - 1e-9)])
+    gaps = starts[1:] - ends[:-1]  # gaps[i]: the pause between words i and i + 1
+    begins = np.concatenate([[True], gaps >= gap_s - 1e-9])  # a phrase begins at word i
+    first = np.flatnonzero(begins)
+    todo = [(int(a), int(b)) for a, b in zip(first, np.append(first[1:], len(words)) - 1)]  # one loop per split
+    while todo:
+        a, b = todo.pop()
+        if b > a and ends[b] - starts[a] > max_s + 1e-9:
+            k = a + int(np.argmax(gaps[a:b]))  # split after word k
+            begins[k + 1] = True
+            todo += [(a, k), (k + 1, b)]
+    return np.cumsum(begins) - 1
 
 
 def phrase_features(word_vecs: np.ndarray, words: list[Word], n_frames: int, fps: float = FPS) -> np.ndarray:

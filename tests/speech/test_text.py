@@ -71,3 +71,24 @@ def test_phrase_features_hold_each_phrases_mean_over_its_whole_span():
     np.testing.assert_array_equal(both[:, 2:], want)
     assert not both[6:10, :2].any() and both[6:10, 2:].all()  # the short pause: no word, but the phrase
     assert text.phrase_features(np.zeros((0, 2), np.float32), [], 5).shape == (5, 2)
+
+
+def test_a_phrase_longer_than_the_cap_is_split_at_its_longest_pauses():
+    """Fluent speech that never pauses for 0.5 s is cut at its longest pauses into phrases of at
+    most MAX_PHRASE_S; shorter phrases (every phrase of the training corpus) stay as they are."""
+    from cgvu.speech.words import Word
+
+    # 30 words of 0.8 s, 0.1 s apart, except a 0.3 s pause after word 9 and 0.2 s after word 19
+    starts, t = [], 0.0
+    for i in range(30):
+        starts.append(t)
+        t += 0.8 + (0.3 if i == 9 else 0.2 if i == 19 else 0.1)
+    words = [Word(f"w{i}", s, s + 0.8) for i, s in enumerate(starts)]
+    ids = text.phrase_ids(words)
+    assert ids.tolist() == [0] * 10 + [1] * 10 + [2] * 10  # 28 s: cut after word 9, then after 19
+    spans = [words[np.flatnonzero(ids == k)[-1]].end_s - words[np.flatnonzero(ids == k)[0]].start_s for k in range(3)]
+    assert max(spans) <= text.MAX_PHRASE_S
+    assert text.phrase_ids(words, max_s=100.0).tolist() == [0] * 30  # no cap: one phrase
+    short = words[:12]  # 11.3 s: below the cap, one phrase
+    assert text.phrase_ids(short).tolist() == [0] * 12
+    assert text.phrase_ids([Word("long", 0.0, 20.0)]).tolist() == [0]  # one word: nothing to split
