@@ -107,25 +107,57 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path, t
 def state_heatmaps_many(alphas, words: Sequence[Word], fps: float, paths, titles=None) -> list[Path]:
     """:func:`state_heatmaps` of several samples of one speech (the same words, frames and states):
     the figure is laid out once and each further sample only swaps the pictures and the title (the
-    same pixels as drawing each alone, tested; 3 samples of 20 s: 1.9 -> 1.2 s)."""
+    same pixels as drawing each alone, tested; 3 samples of 20 s: 1.9 -> 1.2 s, and the later samples
+    redraw only the heatmap axes: :class:`_HeatmapReuse`)."""
     titles = list(titles) if titles is not None else [None] * len(paths)
     if not len(alphas) == len(paths) == len(titles):
         raise ValueError(f"got {len(alphas)} alphas, {len(paths)} paths and {len(titles)} titles")
     out, reuse = [], None
     for alpha, path, title in zip(alphas, paths, titles):
         a = _check_alpha(alpha, words, fps)
-        if reuse is not None and reuse[0] == a.shape and _vmax(a) is not None:  # probabilities: a fixed 0..1 scale
-            _, fig, images, title_ax = reuse
-            for m, image in enumerate(images):
-                image.set_data(a[m].T)
-            title_ax.set_title(title or _default_title(a, fps))
-            out.append(_save(fig, path))
+        if reuse is not None and reuse.shape == a.shape and _vmax(a) is not None:  # probabilities: a fixed 0..1 scale
+            out.append(reuse.save(a, title or _default_title(a, fps), path))
             continue
         fig, images, title_ax = _heatmap_figure(a, words, fps, title)
         out.append(_save(fig, path))
         fig.set_layout_engine("none")  # keep the layout just computed for the next samples
-        reuse = (a.shape, fig, images, title_ax)
+        reuse = _HeatmapReuse(a.shape, fig, images, title_ax)
     return out
+
+
+class _HeatmapReuse:
+    """A drawn heatmap figure whose later samples redraw only the heatmap axes: everything else (the
+    word strip, the colour bar, the labels) is drawn once into a background, restored before each
+    sample (matplotlib's blitting). The same pixels as drawing the whole figure (tested); 3 samples
+    of 20 s: 0.99 -> 0.86 s."""
+
+    def __init__(self, shape, fig: Figure, images, title_ax):
+        self.shape, self.fig, self.images, self.title_ax = shape, fig, images, title_ax
+        self.axes = [image.axes for image in images]
+        self.background = None
+
+    def save(self, a: np.ndarray, title: str, path) -> Path:
+        path = Path(path)
+        canvas = self.fig.canvas
+        if self.background is None:  # the figure without its heatmap axes, at the saved resolution
+            self.fig.set_dpi(_DPI)
+            for ax in self.axes:
+                ax.set_visible(False)
+            canvas.draw()
+            self.background = canvas.copy_from_bbox(self.fig.bbox)
+            for ax in self.axes:
+                ax.set_visible(True)
+        for m, image in enumerate(self.images):
+            image.set_data(a[m].T)
+        self.title_ax.set_title(title)
+        canvas.restore_region(self.background)
+        for ax in self.axes:
+            self.fig.draw_artist(ax)
+        from PIL import Image
+
+        with atomic_path(path) as tmp:
+            Image.fromarray(np.asarray(canvas.buffer_rgba())).save(tmp, format="png")
+        return path
 
 
 def _check_alpha(alpha, words: Sequence[Word], fps: float) -> np.ndarray:
