@@ -20,6 +20,7 @@ import torch
 from cgvu import checkpoint, paths, timeline
 from cgvu.config import FIG4, FIG4_LABELS, PRESETS, Config, preset
 from cgvu.outputs import plots
+from cgvu.speech.text import MAX_PHRASE_S, PHRASE_GAP_S
 
 DECISIONS = """\
 | where | the paper | our decision |
@@ -60,8 +61,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "before the speech starts), not only the upcoming ones: a frame in the middle of a gesture still sees "
     "the words that started it",
     "model.phrase_features": "each word frame also carries its phrase's mean word vector (a phrase ends at a "
-    "pause of at least 0.5 s; one longer than 13 s is split at its longest pauses), so every frame knows the "
-    "sentence, not only the word",
+    f"pause of at least {PHRASE_GAP_S:g} s; one longer than {MAX_PHRASE_S:g} s is split at its longest "
+    "pauses), so every frame knows the sentence, not only the word",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame",
@@ -235,7 +236,10 @@ def _context(cfg: Config) -> str:
     C = cfg.model.word_context
     out = f",\nthe word features of the {C} frames ({timeline.duration_s(C):g} s) before the current one" if C else ""
     if cfg.model.phrase_features:
-        out += ",\nwith each word frame the mean word vector of its phrase (32-d; a phrase ends at a pause of 0.5 s or more)"
+        out += (
+            f",\nwith each word frame the mean word vector of its phrase ({cfg.model.word_dim}-d; a phrase ends at a "
+            f"pause of {PHRASE_GAP_S:g} s or more)"
+        )
     return out
 
 

@@ -241,21 +241,30 @@ def test_data_parallel_two_processes_match_single_process(tiny_corpus, tiny_feat
     assert all(torch.equal(ws[k], in_checkpoint[k]) for k in ws)  # model.pt holds the checkpoint's weights
 
 
+def _windows_with_and_without(tiny_features, L: int, P: int, Fw: int, **switch):
+    """Training windows without and with a ModelConfig switch, the sequences they were cut from, and
+    four window indices to gather (first, fourth, middle, last)."""
+    from cgvu.config import ModelConfig
+    from cgvu.train import build_windows
+
+    plain = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw), L)
+    other = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw, **switch), L)
+    seqs = [s for s in tiny_features.split("train") if s.n_frames >= L]
+    idx = torch.tensor([0, 3, len(other.win_seq) // 2, len(other.win_seq) - 1])
+    return plain, other, seqs, idx
+
+
 def test_word_context_windows_hold_the_words_before_each_window(tiny_features):
     """With model.word_context C the gathered words start C frames before the window: the
     sequence's own word features, zeros (no word) before its first frame; audio and poses are the
     same windows as without the switch, and a trainer with the switch trains and validates."""
     import numpy as np
 
-    from cgvu.config import ModelConfig
     from cgvu.timeline import pad_speech
-    from cgvu.train import Trainer, build_windows
+    from cgvu.train import Trainer
 
     C, L, P, Fw = 7, 6, 4, 6
-    plain = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw), L)
-    ctx = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw, word_context=C), L)
-    seqs = [s for s in tiny_features.split("train") if s.n_frames >= L]
-    idx = torch.tensor([0, 3, len(ctx.win_seq) // 2, len(ctx.win_seq) - 1])
+    plain, ctx, seqs, idx = _windows_with_and_without(tiny_features, L, P, Fw, word_context=C)
     a0, w0, p0, t0 = plain.gather(idx, L, P, Fw)
     a1, w1, p1, t1 = ctx.gather(idx, L, P, Fw)
     assert torch.equal(a0, a1) and torch.equal(p0, p1) and torch.equal(t0, t1)
@@ -277,16 +286,12 @@ def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_fe
     the switch trains and validates."""
     import numpy as np
 
-    from cgvu.config import ModelConfig
     from cgvu.representation import pose_dim
     from cgvu.timeline import pad_speech
-    from cgvu.train import Trainer, build_windows
+    from cgvu.train import Trainer
 
     L, P, Fw = 6, 4, 6
-    plain = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw), L)
-    phr = build_windows(tiny_features, "train", ModelConfig(past_frames=P, future_frames=Fw, phrase_features=True), L)
-    seqs = [s for s in tiny_features.split("train") if s.n_frames >= L]
-    idx = torch.tensor([0, 3, len(phr.win_seq) // 2, len(phr.win_seq) - 1])
+    plain, phr, seqs, idx = _windows_with_and_without(tiny_features, L, P, Fw, phrase_features=True)
     _, w0, _, _ = plain.gather(idx, L, P, Fw)
     _, w1, _, _ = phr.gather(idx, L, P, Fw)
     assert w1.shape == (len(idx), L + Fw - 1, 64) and torch.equal(w1[:, :, :32], w0)

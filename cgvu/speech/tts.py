@@ -157,6 +157,12 @@ def trim_silence(y: np.ndarray, sr: int, keep_s: float = EDGE_SILENCE_S, top_db:
     return y[max(0, loud[0] - keep) : loud[-1] + 1 + keep]
 
 
+def _espeak(text: str, voice: Voice) -> tuple[np.ndarray, int]:
+    """espeak-ng's own output for ``text``: (samples, its sample rate), before resampling and trimming."""
+    args = ["-v", voice.name, "-s", str(voice.rate_wpm), "-p", str(voice.pitch), "-b", "1", "--stdin", "--stdout"]
+    return _parse_wav(_run(args, stdin=" ".join(text.split()).encode("utf-8")))
+
+
 def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:
     """Speak ``text`` with ``voice``: (n_samples,) float32 mono at ``sr`` Hz, edge silence <= 50 ms.
 
@@ -169,8 +175,7 @@ def synthesize(text: str, voice: Voice, sr: int = SAMPLE_RATE) -> np.ndarray:
     if sr <= 0:
         raise ValueError(f"sample rate must be positive, got {sr}")
     check_voice(voice)
-    args = ["-v", voice.name, "-s", str(voice.rate_wpm), "-p", str(voice.pitch), "-b", "1", "--stdin", "--stdout"]
-    y, espeak_sr = _parse_wav(_run(args, stdin=" ".join(text.split()).encode("utf-8")))
+    y, espeak_sr = _espeak(text, voice)
     if y.size == 0 or not np.any(y):
         raise TTSError(f"{ESPEAK_EXE} produced no speech for {text[:60]!r} with voice {voice.name!r}")
     if espeak_sr != sr:

@@ -70,23 +70,7 @@ def test_speech_is_librosas_resampling_without_importing_librosa():
 
     from cgvu.speech import tts
 
-    raw, sr = tts._parse_wav(
-        tts._run(
-            [
-                "-v",
-                TEST_VOICE.name,
-                "-s",
-                str(TEST_VOICE.rate_wpm),
-                "-p",
-                str(TEST_VOICE.pitch),
-                "-b",
-                "1",
-                "--stdin",
-                "--stdout",
-            ],
-            stdin=TEXT.encode(),
-        )
-    )
+    raw, sr = tts._espeak(TEXT, TEST_VOICE)
     want = np.clip(tts.trim_silence(librosa.resample(raw, orig_sr=sr, target_sr=16000), 16000), -1.0, 1.0)
     assert sr == 22050 and np.array_equal(synthesize(TEXT, TEST_VOICE), want.astype(np.float32))
     code = "import sys; from cgvu.speech import tts; tts.synthesize('hello', tts.Voice('en-us')); print('librosa' in sys.modules)"
