@@ -69,6 +69,10 @@ class TrainConfig:
     past_noise_std: float = 0.0  # Gaussian noise on fed-back poses, normalised units (anti-drift)
     sched_sampling_max: float = 0.0  # probability of feeding back the model's own pose (anti-drift)
     sched_sampling_warmup: float = 0.3  # fraction of epochs over which that probability ramps up
+    # 0: the window is rolled out frame by frame (exact; the gradient flows through the fed-back
+    # poses); n >= 1: parallel scheduled sampling (Duckworth et al. 2019), n batched passes without
+    # gradient, then one with it (cgvu.model.Generator.parallel_sampled): faster, an approximation
+    sched_sampling_passes: int = 0
     past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
     lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))

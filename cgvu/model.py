@@ -329,6 +329,71 @@ class Generator(nn.Module):
         pose, alpha = self._trunk(x.reshape(B * L, -1), temperature, g, None)
         return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)
 
+    def parallel_sampled(
+        self,
+        audio: torch.Tensor,
+        words: torch.Tensor,
+        past: torch.Tensor,
+        target: torch.Tensor,
+        teacher: torch.Tensor,
+        temperature: float,
+        passes: int,
+        gumbel: torch.Tensor | None = None,
+        past_noise: torch.Tensor | None = None,
+        past_mask: torch.Tensor | None = None,
+        words_before: torch.Tensor | None = None,
+    ):
+        """Scheduled sampling computed in parallel over the window (Duckworth et al. 2019,
+        "Parallel scheduled sampling"), the ``train.sched_sampling_passes`` switch.
+
+        ``rollout`` with ``teacher`` rolls the window out frame by frame: frame t is fed the true
+        pose where ``teacher`` is True and its own earlier prediction elsewhere. Here every frame is
+        predicted at once, ``passes`` times without gradient: pass 1 feeds the true poses (teacher
+        forcing), each later pass feeds the predictions of the pass before where ``teacher`` is
+        False. A last pass, with gradient, predicts from what the final pass feeds. After ``passes``
+        >= L the fed poses are exactly the frame-by-frame rollout's (frame t depends on
+        frames < t only; tested to float rounding); with fewer, frame t is fed predictions that
+        themselves saw true poses ``passes`` frames back. The gradient does not flow through the
+        fed-back predictions (the sequential rollout's does). Cost: ``passes`` + 1 batched passes
+        of B * L rows that share one speech projection, instead of L sequential steps.
+        Same arguments and results as ``rollout``'s training use; returns poses (B, L, D), alphas."""
+        cfg = self.cfg
+        B, L, D = target.shape
+        P, Fw = cfg.past_frames, cfg.future_frames
+        fed = target
+        if passes > 0:
+            with torch.no_grad():
+                a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+                w_ctx = self._with_context(words[:, : L + Fw - 1], words_before)
+                w_win = w_ctx.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
+                n_speech = a_win.shape[2] + w_win.shape[2]
+                w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
+                speech_proj = torch.cat([a_win, w_win], dim=2) @ w_speech.t() + self.fc_in.bias  # once for all passes
+                w_past_t = w_past.t().contiguous()
+                g = None
+                if gumbel is not None:
+                    g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
+                for _ in range(passes):
+                    shown = fed if past_noise is None else fed + past_noise
+                    hist = torch.cat([past, shown[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3).reshape(B, L, P * D)
+                    if past_mask is not None:
+                        hist = hist.masked_fill(past_mask[..., None], 0.0)
+                    x = torch.tanh(speech_proj + hist @ w_past_t)
+                    pred = self._trunk(x.reshape(B * L, -1), temperature, g, None)[0].reshape(B, L, D)
+                    fed = torch.where(teacher[..., None], target, pred)
+        # the pass with gradient is teacher forcing with the fed poses in place of the true ones
+        return self.teacher_forced(
+            audio,
+            words,
+            past,
+            fed,
+            temperature,
+            gumbel=gumbel,
+            past_noise=past_noise,
+            past_mask=past_mask,
+            words_before=words_before,
+        )
+
 
 class Discriminator(nn.Module):
     """Three FC layers on a flattened stack of ``disc_frames`` consecutive poses (paper sec. 3.4):

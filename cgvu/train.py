@@ -12,7 +12,8 @@ Readings and decisions (also listed in the model card):
 * Exposure bias: the paper describes teacher forcing (every fed-back pose is the true one), which
   is what its configuration does; all ``rollout`` frames of a window are then computed in one batch
   (``Generator.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
-  the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame), Gaussian
+  the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame, or with
+  ``sched_sampling_passes`` > 0 predicted in that many parallel passes), Gaussian
   noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
   remedy for a model that copies its past) and a velocity loss (``lambda_velocity``).
 * An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
@@ -194,6 +195,8 @@ class Trainer:
             raise ValueError(f"config pose_dim {cfg.model.pose_dim} does not fit the corpus skeleton ({D})")
         self.cfg = Config(model=ModelConfig(**{**cfg.model.__dict__, "pose_dim": D}), train=cfg.train)
         tc, mc = self.cfg.train, self.cfg.model
+        if tc.sched_sampling_passes < 0:
+            raise ValueError(f"train.sched_sampling_passes must be >= 0 (0: frame by frame), got {tc.sched_sampling_passes}")
         if tc.rollout < mc.disc_frames:
             raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
         if tc.batch_size % self.world:
@@ -254,6 +257,20 @@ class Trainer:
                 temperature,
                 gumbel=gumbel,
                 past_noise=noise if tc.past_noise_std > 0 else None,
+                past_mask=mask,
+                words_before=before,
+            )
+        elif tc.sched_sampling_passes > 0:  # parallel scheduled sampling (a switch)
+            pred, alpha = self.G.parallel_sampled(
+                audio,
+                words,
+                past,
+                target,
+                teacher,
+                temperature,
+                tc.sched_sampling_passes,
+                gumbel=gumbel,
+                past_noise=noise,
                 past_mask=mask,
                 words_before=before,
             )

@@ -240,6 +240,49 @@ def test_teacher_forced_batch_equals_the_sequential_rollout():
     assert torch.allclose(p1, p2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-6)
 
 
+@pytest.mark.parametrize("word_context", [0, 3])
+def test_parallel_scheduled_sampling_converges_to_the_sequential_rollout(word_context):
+    """After L passes the fed-back poses are the frame-by-frame rollout's, so the predictions and
+    alphas equal it; with fewer passes the late frames differ (they were fed approximations), the
+    first ``passes`` + 1 frames do not (they only see true poses or exact predictions)."""
+    cfg = tiny_cfg(noise_hold=3, word_context=word_context)
+    G = make(cfg)
+    with torch.no_grad():  # an untrained net barely reads its past: make the feedback matter
+        G.fc_in.weight[:, -cfg.past_frames * D :] *= 10.0
+    B, L = 3, 8
+    a, w, past = inputs(cfg, B=B, T=L)
+    gen = torch.Generator().manual_seed(4)
+    target = torch.randn(B, L, D, generator=gen)
+    noise = 0.1 * torch.randn(B, L, D, generator=gen)
+    mask = torch.rand(B, L, generator=gen) < 0.2
+    teacher = torch.rand(B, L, generator=gen) < 0.5
+    before = torch.randn(B, word_context, w.shape[2], generator=gen) if word_context else None
+    gum = gumbel_noise((B, L, cfg.n_modules, cfg.n_states), gen)
+    kw = dict(gumbel=gum, past_noise=noise, past_mask=mask, words_before=before)
+    with torch.no_grad():
+        p_seq, a_seq = G.rollout(a, w, past, L, 0.8, target=target, teacher=teacher, **kw)
+        p_all, a_all = G.parallel_sampled(a, w, past, target, teacher, 0.8, L, **kw)
+        p_two, _ = G.parallel_sampled(a, w, past, target, teacher, 0.8, 2, **kw)
+    assert torch.allclose(p_seq, p_all, atol=1e-5) and torch.allclose(a_seq, a_all, atol=1e-6)
+    assert torch.allclose(p_seq[:, :3], p_two[:, :3], atol=1e-5)
+    rounding, approximation = (p_seq - p_all).abs().max(), (p_seq - p_two).abs().max()
+    assert approximation > 100 * max(rounding, 1e-7)
+
+
+def test_parallel_scheduled_sampling_trains_without_gradient_through_fed_back_poses():
+    cfg = tiny_cfg()
+    G = make(cfg)
+    B, L = 2, 6
+    a, w, past = inputs(cfg, B=B, T=L)
+    target = torch.randn(B, L, D, generator=torch.Generator().manual_seed(1))
+    teacher = torch.zeros(B, L, dtype=torch.bool)
+    pred, _ = G.parallel_sampled(a, w, past, target, teacher, 1.0, 2)
+    pred.sum().backward()
+    grads = [p.grad for p in G.parameters() if p.requires_grad]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert any(g.abs().sum() > 0 for g in grads)
+
+
 def test_noise_hold_keeps_each_draw_for_n_frames():
     cfg = tiny_cfg(noise_hold=4)
     G = make(cfg)

@@ -280,6 +280,26 @@ def test_word_context_windows_hold_the_words_before_each_window(tiny_features):
     assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))
 
 
+def test_parallel_scheduled_sampling_switch(tiny_features):
+    """train.sched_sampling_passes: the same first loss as the frame-by-frame rollout when the
+    passes cover the window (the same forward), another gradient (none through the fed-back poses),
+    and seeded steps that repeat exactly."""
+    from cgvu.train import Trainer
+
+    base = ["train.epochs=1", "train.sched_sampling_max=0.5", "train.past_noise_std=0.1", "train.past_dropout=0.2"]
+    L = fast_cfg(*base).train.rollout
+    seq = Trainer(tiny_features, fast_cfg(*base), None, {})
+    full = Trainer(tiny_features, fast_cfg(*base, f"train.sched_sampling_passes={L}"), None, {})
+    a, b = seq.step(1.0, 0.5), full.step(1.0, 0.5)
+    assert a["mse"] == pytest.approx(b["mse"], rel=1e-5) and a["loss"] == pytest.approx(b["loss"], rel=1e-5)
+    wa, wb = seq.G.fc_in.weight, full.G.fc_in.weight
+    assert not torch.allclose(wa, wb, atol=0, rtol=0)  # the sequential gradient runs through the feedback
+    runs = [Trainer(tiny_features, fast_cfg(*base, "train.sched_sampling_passes=2"), None, {}) for _ in range(2)]
+    assert [r.step(1.0, 0.5) for r in runs[:1] for _ in range(2)] == [r.step(1.0, 0.5) for r in runs[1:] for _ in range(2)]
+    with pytest.raises(ValueError, match="sched_sampling_passes"):
+        Trainer(tiny_features, fast_cfg(*base, "train.sched_sampling_passes=-1"), None, {})
+
+
 def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_features):
     """With model.phrase_features each word frame holds the word's vector and then its phrase's:
     the first half is the plain windows, the second the sequence's phrase features; a trainer with
