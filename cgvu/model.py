@@ -350,13 +350,14 @@ class Generator(nn.Module):
         pose where ``teacher`` is True and its own earlier prediction elsewhere. Here every frame is
         predicted at once, ``passes`` times without gradient: pass 1 feeds the true poses (teacher
         forcing), each later pass feeds the predictions of the pass before where ``teacher`` is
-        False. A last pass, with gradient, predicts from what the final pass feeds. After ``passes``
-        >= L the fed poses are exactly the frame-by-frame rollout's (frame t depends on
-        frames < t only; tested to float rounding); with fewer, frame t is fed predictions that
-        themselves saw true poses ``passes`` frames back. The gradient does not flow through the
-        fed-back predictions (the sequential rollout's does). Cost: ``passes`` + 1 batched passes
-        of B * L rows that share one speech projection, instead of L sequential steps.
-        Same arguments and results as ``rollout``'s training use; returns poses (B, L, D), alphas."""
+        False. A last pass, with gradient, is teacher forcing with those fed poses in place of the
+        true ones. Frames 0 .. ``passes`` are then exactly the frame-by-frame rollout's, so
+        ``passes`` >= L gives its forward to float rounding (tested); with fewer, a later frame is
+        fed predictions that were themselves made from partly true history. The gradient does not
+        flow through the fed-back predictions (the sequential rollout's does). Cost: ``passes``
+        batched passes without gradient (one speech projection shared by all) and one teacher-forced
+        pass, instead of L sequential steps. Arguments as ``rollout``'s training use; returns
+        poses (B, L, D) and alphas (B, L, M, K)."""
         cfg = self.cfg
         B, L, D = target.shape
         P, Fw = cfg.past_frames, cfg.future_frames
