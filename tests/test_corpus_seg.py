@@ -276,6 +276,26 @@ def test_small_build_transitions_are_smooth(small):
         assert np.abs(np.diff(hips, axis=0)).max() < 2.0
 
 
+def test_a_neural_test_voice_changes_only_the_test_split(small, seg_root, tmp_path):
+    """--test-voice piper:joe: the test recordings speak with the neural voice (aligned, in the
+    manifest and report), train and validation are byte for byte the default build's."""
+    out, _ = small
+    other = tmp_path / "neural"
+    voice = tts.NeuralVoice()
+    report = seg.build_seg_corpus(seg_root, other, takes=SMALL_TAKES, recording_s=15, progress=False, workers=1, test_voice=voice)
+    assert report["test_voice"] == {"name": "piper:joe", "length_scale": 1.0}
+    splits = json.loads((out / "splits.json").read_text())
+    assert json.loads((other / "splits.json").read_text()) == splits
+    for stem in splits["train"] + splits["val"]:
+        for rel in (f"Audio/{stem}.wav", f"Motion/{stem}.bvh", f"Transcripts/{stem}.json"):
+            assert (other / rel).read_bytes() == (out / rel).read_bytes(), rel
+    manifest = json.loads((other / "manifest.json").read_text())
+    tests = [e for e in manifest if e["split"] == "test"]
+    assert tests and all(e["voice"] == "piper:joe" and e["alignment"] == "aligned" for e in tests)
+    for stem in splits["test"]:
+        assert (other / f"Audio/{stem}.wav").read_bytes() != (out / f"Audio/{stem}.wav").read_bytes()
+
+
 def test_refuses_to_overwrite(small, seg_root):
     out, _ = small
     with pytest.raises(FileExistsError, match="overwrite"):

@@ -40,7 +40,10 @@ its sentences with train (sentences are per label) but not its voice or its moti
 Measured (seed 0, recording_s 60, 2 train passes): 66 train recordings (828 segments, 65.8 min),
 3 validation (2.8 min), 7 test (7.0 min); 1.26 h in all, 58 % of it speech.
 
-**Voices.** Test uses ``tts.TEST_VOICE`` only (it is not one of ``tts.TRAIN_VOICES``). Validation:
+**Voices.** Test uses ``tts.TEST_VOICE`` only (it is not one of ``tts.TRAIN_VOICES``), or the
+``test_voice`` given (``tts.NeuralVoice()``: piper's neural voice; train and validation are then
+byte for byte the corpus built without it, so a model trained on one is tested on the other's
+test split with speech of a kind it never heard). Validation:
 one pass, one train voice per take. Train: ``train_passes`` (default 2) passes; every take appears
 once per pass, each time with a different train voice, the voices of one take chosen to differ from
 each other in both rate and pitch where the voice set allows (checked in the report).
@@ -93,6 +96,7 @@ import numpy as np
 from cgvu import bvh, rotations
 from cgvu.io import atomic_write_text
 from cgvu.joints import SEG_WRISTS
+from cgvu.speech import tts
 from cgvu.speech.audio import SAMPLE_RATE, write_wav
 from cgvu.speech.readings import number_text
 from cgvu.speech.words import Word, write_genea_json
@@ -251,6 +255,8 @@ def split_takes(mapping: dict[str, SheetRow]) -> dict[str, list[str]]:
 
 
 def _voice_key(v) -> tuple:
+    if isinstance(v, tts.NeuralVoice):
+        return (v.label, float(v.length_scale), 0.0)
     return (v.name, float(v.rate_wpm), float(v.pitch))
 
 
@@ -276,7 +282,7 @@ def plan_voices(
     splits: dict[str, list[str]], train_voices: tuple, test_voice, *, seed: int = 0, train_passes: int = TRAIN_PASSES
 ) -> list[tuple[str, str, int, object]]:
     """-> [(split, take, pass, voice)] for every segment of the corpus."""
-    if any(_voice_key(test_voice) == _voice_key(v) or test_voice.name == v.name for v in train_voices):
+    if any(_voice_key(test_voice) == _voice_key(v) or _voice_key(test_voice)[0] == _voice_key(v)[0] for v in train_voices):
         raise ValueError(f"the test voice {test_voice} must not be one of the train voices")
     if train_passes < 1:
         raise ValueError(f"train_passes must be >= 1, got {train_passes}")
@@ -338,7 +344,7 @@ def load_take(path: Path, row: SheetRow) -> Take:
 
 def _speech_job(job: tuple[str, object]) -> tuple[np.ndarray, list[Word], str]:
     """(sentence, voice) -> (16 kHz speech, word timings in it, "aligned" | "estimated")."""
-    from cgvu.speech import align, tts
+    from cgvu.speech import align
 
     sentence, voice = job
     y = tts.synthesize(sentence, voice, sr=SAMPLE_RATE)  # edge silence <= tts.EDGE_SILENCE_S
@@ -572,6 +578,7 @@ def build_seg_corpus(
     overwrite: bool = False,
     train_passes: int = TRAIN_PASSES,
     workers: int | None = None,
+    test_voice: tts.Voice | tts.NeuralVoice = tts.TEST_VOICE,
 ) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
@@ -592,8 +599,6 @@ def build_seg_corpus(
     """
     from tqdm import tqdm
 
-    from cgvu.speech import tts
-
     t0 = time.time()
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
     if recording_s <= 0:
@@ -611,7 +616,7 @@ def build_seg_corpus(
     if unmapped:
         warnings.warn(f"{len(unmapped)} SeG take(s) match no sheet row and are left out: {unmapped}")
     splits = split_takes(mapping)
-    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), tts.TEST_VOICE, seed=seed, train_passes=train_passes)
+    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes)
     tmp = _prepare_out(out_dir, overwrite)
     try:
         loaded = {
@@ -695,9 +700,7 @@ def build_seg_corpus(
                         "sheet_row": seg.take.row.row,
                         "semantic_index": seg.take.row.index,
                         "sentence": seg.take.row.sentence,
-                        "voice": seg.voice.name,
-                        "rate_wpm": seg.voice.rate_wpm,
-                        "pitch": seg.voice.pitch,
+                        **_voice_dict(seg.voice, "voice"),
                         "alignment": seg.alignment,
                         "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
                         "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
@@ -748,7 +751,7 @@ def build_seg_corpus(
             "estimated_clips": sorted({f"{s} | {v.name}" for (s, v), r in results.items() if r[2] != "aligned"}),
             "train_takes_with_distinct_voices": pair_ok,
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
-            "test_voice": _voice_dict(tts.TEST_VOICE),
+            "test_voice": _voice_dict(test_voice),
             "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
             "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
             "max_audio_motion_mismatch_s": round(max_mismatch, 6),
@@ -764,8 +767,10 @@ def build_seg_corpus(
     return report
 
 
-def _voice_dict(v) -> dict:
-    return {"name": v.name, "rate_wpm": v.rate_wpm, "pitch": v.pitch}
+def _voice_dict(v, name_key: str = "name") -> dict:
+    if isinstance(v, tts.NeuralVoice):
+        return {name_key: v.label, "length_scale": v.length_scale}
+    return {name_key: v.name, "rate_wpm": v.rate_wpm, "pitch": v.pitch}
 
 
 def _voices_of(plan, take):
