@@ -2,7 +2,8 @@
 WORK/runs/paper/model.pt to assets/paper_model.pt, and write each one's card (assets/MODEL_CARD.md,
 assets/PAPER_MODEL_CARD.md) with its training curve, the Fig. 4 ablations and the scores of one
 evaluation run on the test split (WORK/eval_test/report.json, written by `python -m cgvu evaluate`
-with every condition; see the README) and of the validation run used to choose (WORK/eval_val).
+with every condition; see the README), of the validation run used to choose (WORK/eval_val) and,
+when present, of the test split spoken by piper's neural voice (WORK/eval_test_piper).
 
 Usage: .venv/bin/python scripts/ship_models.py WORK   (WORK as in scripts/train_default.sh)
 """
@@ -157,6 +158,17 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
             '"previous" were measured against the previous default (the same recipe without the '
             "phrase vectors, 40 epochs) and change it by the switch named.\n\n" + report_table(json.loads(sw.read_text())) + "\n"
+        )
+    neural = work / "eval_test_piper" / "report.json"
+    if neural.is_file():
+        nr = json.loads(neural.read_text())
+        nsweep = [c["name"] for c in nr["conditions"] if c["name"].startswith("model T=")]
+        val_part += (
+            "\n### The test split spoken by a neural voice (piper's `joe`, never heard in training)\n"
+            "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
+            "validation unchanged, so the same FGD encoders and classifier judge it), the same models, one run:\n\n"
+            + report_table(nr, ["N", "M", "static", "model", "paper", *nsweep])
+            + "\n"
         )
     return f"""# Model card: {title} (`assets/{asset}.pt`)
 
