@@ -354,46 +354,59 @@ class Generator(nn.Module):
         true ones. Frames 0 .. ``passes`` are then exactly the frame-by-frame rollout's, so
         ``passes`` >= L gives its forward to float rounding (tested); with fewer, a later frame is
         fed predictions that were themselves made from partly true history. The gradient does not
-        flow through the fed-back predictions (the sequential rollout's does). Cost: ``passes``
-        batched passes without gradient (one speech projection shared by all) and one teacher-forced
-        pass, instead of L sequential steps. Arguments as ``rollout``'s training use; returns
-        poses (B, L, D) and alphas (B, L, M, K)."""
+        flow through the fed-back predictions (the sequential rollout's does). Cost: ``passes`` + 1
+        batched passes that share one speech projection, instead of L sequential steps. Arguments
+        as ``rollout``'s training use; returns poses (B, L, D) and alphas (B, L, M, K)."""
         cfg = self.cfg
         B, L, D = target.shape
         P, Fw = cfg.past_frames, cfg.future_frames
+        with torch.no_grad():  # every input of fc_in is data here (the fed poses carry no gradient)
+            a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
+            w_ctx = self._with_context(words[:, : L + Fw - 1], words_before)
+            w_win = w_ctx.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
+            speech = torch.cat([a_win, w_win], dim=2)  # (B, L, n_speech)
+            n_speech = speech.shape[2]
+            speech_proj = speech @ self.fc_in.weight[:, :n_speech].t() + self.fc_in.bias  # once for all passes
+            w_past_t = self.fc_in.weight[:, n_speech:].t().contiguous()
+        g = None
+        if gumbel is not None:
+            g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
+
+        def history(fed: torch.Tensor) -> torch.Tensor:  # (B, L, P * D): frame t's past window
+            shown = fed if past_noise is None else fed + past_noise
+            hist = torch.cat([past, shown[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3).reshape(B, L, P * D)
+            return hist if past_mask is None else hist.masked_fill(past_mask[..., None], 0.0)
+
         fed = target
-        if passes > 0:
-            with torch.no_grad():
-                a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
-                w_ctx = self._with_context(words[:, : L + Fw - 1], words_before)
-                w_win = w_ctx.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
-                n_speech = a_win.shape[2] + w_win.shape[2]
-                w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
-                speech_proj = torch.cat([a_win, w_win], dim=2) @ w_speech.t() + self.fc_in.bias  # once for all passes
-                w_past_t = w_past.t().contiguous()
-                g = None
-                if gumbel is not None:
-                    g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
-                for _ in range(passes):
-                    shown = fed if past_noise is None else fed + past_noise
-                    hist = torch.cat([past, shown[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3).reshape(B, L, P * D)
-                    if past_mask is not None:
-                        hist = hist.masked_fill(past_mask[..., None], 0.0)
-                    x = torch.tanh(speech_proj + hist @ w_past_t)
-                    pred = self._trunk(x.reshape(B * L, -1), temperature, g, None)[0].reshape(B, L, D)
-                    fed = torch.where(teacher[..., None], target, pred)
-        # the pass with gradient is teacher forcing with the fed poses in place of the true ones
-        return self.teacher_forced(
-            audio,
-            words,
-            past,
-            fed,
-            temperature,
-            gumbel=gumbel,
-            past_noise=past_noise,
-            past_mask=past_mask,
-            words_before=words_before,
-        )
+        with torch.no_grad():
+            for _ in range(passes):
+                x = torch.tanh(speech_proj + history(fed) @ w_past_t)
+                pred = self._trunk(x.reshape(B * L, -1), temperature, g, None)[0].reshape(B, L, D)
+                fed = torch.where(teacher[..., None], target, pred)
+        # the pass with gradient: teacher forcing with the fed poses in place of the true ones, its
+        # speech product reused from above (_KnownInputLayer: the same value and gradients, tested)
+        hist = history(fed)
+        pre = _KnownInputLayer.apply(self.fc_in.weight, self.fc_in.bias, speech, hist, speech_proj, w_past_t)
+        pose, alpha = self._trunk(torch.tanh(pre).reshape(B * L, -1), temperature, g, None)
+        return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)
+
+
+class _KnownInputLayer(torch.autograd.Function):
+    """fc_in's affine part, [speech, hist] W^T + b, when none of its inputs needs a gradient and
+    the speech part's product (with the bias) is already known: forward adds the past part to it,
+    backward gives W and b their gradients (two products, no concatenated input of 7,000 columns)."""
+
+    @staticmethod
+    def forward(ctx, weight, bias, speech, hist, speech_proj, w_past_t):
+        ctx.save_for_backward(speech, hist)
+        return speech_proj + hist @ w_past_t
+
+    @staticmethod
+    def backward(ctx, grad):
+        speech, hist = ctx.saved_tensors
+        g = grad.reshape(-1, grad.shape[-1]).t()  # (H, B * L)
+        d_weight = torch.cat([g @ speech.reshape(-1, speech.shape[-1]), g @ hist.reshape(-1, hist.shape[-1])], dim=1)
+        return d_weight, g.sum(dim=1), None, None, None, None
 
 
 class Discriminator(nn.Module):

@@ -269,6 +269,34 @@ def test_parallel_scheduled_sampling_converges_to_the_sequential_rollout(word_co
     assert approximation > 100 * max(rounding, 1e-7)
 
 
+def test_parallel_scheduled_sampling_with_true_poses_is_teacher_forcing_value_and_gradient():
+    """All frames teacher-forced: whatever the passes, the value and every parameter's gradient are
+    teacher forcing's (the reused speech product and the hand-written input-layer backward)."""
+    cfg = tiny_cfg(noise_hold=2, word_context=3)
+    B, L = 3, 7
+    a, w, past = inputs(cfg, B=B, T=L)
+    gen = torch.Generator().manual_seed(2)
+    target = torch.randn(B, L, D, generator=gen)
+    noise = 0.1 * torch.randn(B, L, D, generator=gen)
+    mask = torch.rand(B, L, generator=gen) < 0.3
+    before = torch.randn(B, 3, w.shape[2], generator=gen)
+    gum = gumbel_noise((B, L, cfg.n_modules, cfg.n_states), gen)
+    kw = dict(gumbel=gum, past_noise=noise, past_mask=mask, words_before=before)
+    results = []
+    for method in ("teacher_forced", "parallel_sampled"):
+        G = make(cfg)
+        if method == "teacher_forced":
+            pose, alpha = G.teacher_forced(a, w, past, target, 0.9, **kw)
+        else:
+            pose, alpha = G.parallel_sampled(a, w, past, target, torch.ones(B, L, dtype=torch.bool), 0.9, 2, **kw)
+        ((pose**2).mean() + alpha[..., 0].mean()).backward()
+        results.append((pose.detach(), {n: p.grad.clone() for n, p in G.named_parameters() if p.grad is not None}))
+    (p0, g0), (p1, g1) = results
+    assert torch.allclose(p0, p1, atol=1e-5) and g0.keys() == g1.keys() and "fc_in.weight" in g0
+    for n in g0:
+        assert torch.allclose(g0[n], g1[n], atol=1e-6, rtol=1e-4), n
+
+
 def test_parallel_scheduled_sampling_trains_without_gradient_through_fed_back_poses():
     cfg = tiny_cfg()
     G = make(cfg)
