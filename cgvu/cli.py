@@ -333,12 +333,26 @@ def _add_bench(sub):
         help="instead: the app under load (3 clients x 10 requests of 10-20 s speech, render on every "
         "other one): latency p50/p95, resident memory, request folders left (cgvu.eval.load)",
     )
+    p.add_argument(
+        "--training",
+        type=Path,
+        default=None,
+        metavar="CORPUS",
+        help="instead: training speed on this GENEA-layout corpus (teacher forcing, scheduled sampling frame by "
+        "frame and in parallel passes; 1 and 2 threads), as training frames per second",
+    )
+    p.add_argument("--cache-dir", type=Path, default=None, help="with --training: the corpus's feature cache")
     p.add_argument("--clients", type=int, default=3, help="with --load: clients at once (default 3)")
     p.add_argument("--requests", type=int, default=10, help="with --load: requests per client (default 10)")
     p.set_defaults(func=cmd_bench)
 
 
 def cmd_bench(a) -> int:
+    if a.training is not None:
+        from cgvu.eval.bench import run_training_bench
+
+        run_training_bench(a.training, cache_dir=a.cache_dir, out=a.out)
+        return 0
     if a.load:
         from cgvu.eval.bench import run_load_bench
 

@@ -8,6 +8,10 @@ Generation's RTF counts the whole autoregressive rollout, smoothing and forward 
 Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
 and the text check alone.
 
+``--training CORPUS`` (:func:`run_training_bench`) measures training instead: steps of the paper's
+teacher forcing and of the default's scheduled sampling (frame by frame, and in parallel passes),
+on one and on two threads, as training frames per second.
+
 ``--load`` (:func:`run_load_bench`) measures the app instead: a real app process, one rendered
 3-sample request of 20 s speech on the idle app (when its videos appear), then 3 clients x 10
 requests at once (``cgvu.eval.load``: latency p50/p95, resident memory, every answer checked
@@ -114,6 +118,68 @@ def run_bench(
                 rows.append(row)
                 print(_line(row), flush=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}
+    print(json.dumps(meta))
+    if out is not None:
+        Path(out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    return rows
+
+
+# (label, configuration, overrides, scheduled-sampling probability of the step)
+TRAINING_MODES = (
+    ("teacher forcing (paper)", "paper", (), 0.0),
+    ("scheduled sampling, frame by frame (default)", "default", (), 0.5),
+    ("scheduled sampling, 1 parallel pass", "default", ("train.sched_sampling_passes=1",), 0.5),
+    ("scheduled sampling, 2 parallel passes", "default", ("train.sched_sampling_passes=2",), 0.5),
+)
+
+
+def run_training_bench(
+    corpus, cache_dir=None, out: Path | None = None, threads=(1, 2), steps: int = 8, rounds: int = 3, modes=TRAINING_MODES
+) -> list[dict]:
+    """Training frames per second (``batch_size x rollout`` frames a step) of each mode in
+    :data:`TRAINING_MODES` at each thread count: every round times ``steps`` steps of every
+    (mode, threads) in turn, after one warm-up step; the best round counts (the machine's own
+    noise only slows a round down). ``ratio`` is against the default's frame-by-frame scheduled
+    sampling on one thread. The step is what ``cgvu train`` runs (``Trainer.step``) on ``corpus``'s
+    features, its validation and checkpoints left out."""
+    import torch
+
+    from cgvu.config import preset
+    from cgvu.features import preprocess
+    from cgvu.train import Trainer
+
+    fs = preprocess(corpus, cache_dir, progress=False)
+    before = torch.get_num_threads()
+    trainers = {}
+    for label, name, overrides, p in modes:
+        cfg = preset(name).with_overrides(list(overrides))
+        trainers[label] = (Trainer(fs, cfg, None, {}), p, cfg.train.batch_size * cfg.train.rollout)
+    best: dict[tuple[str, int], float] = {}
+    try:
+        for _ in range(rounds):
+            for k in threads:
+                torch.set_num_threads(k)
+                for label, (tr, p, frames) in trainers.items():
+                    tr.step(0.5, p)
+                    t0 = time.perf_counter()
+                    for _ in range(steps):
+                        tr.step(0.5, p)
+                    sec = (time.perf_counter() - t0) / steps
+                    best[label, k] = min(sec, best.get((label, k), float("inf")))
+    finally:
+        torch.set_num_threads(before)
+    base_label = modes[1][0]
+    base = trainers[base_label][2] / best[base_label, threads[0]]
+    rows = []
+    for label, (_, _, frames) in trainers.items():
+        for k in threads:
+            fps = frames / best[label, k]
+            row = {"mode": label, "threads": k, "step_ms": round(1000 * best[label, k], 1), "frames_per_s": round(fps)}
+            row["ratio"] = round(fps / base, 2)
+            rows.append(row)
+            ms, n = row["step_ms"], row["frames_per_s"]
+            print(f"{label:46s} {k} thread(s): {ms:7.1f} ms a step, {n:6d} frames/s ({row['ratio']:.2f}x)")
+    meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "corpus": str(corpus), "steps": steps, "rounds": rounds}
     print(json.dumps(meta))
     if out is not None:
         Path(out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
