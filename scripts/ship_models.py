@@ -51,8 +51,8 @@ stereo file when the other is silent, quiet recordings raised to the training le
 telephone band and long pauses reported). Words: a timed transcript as given; plain text
 forced-aligned (pocketsphinx), checked against what Whisper hears; no text: recognised by Whisper
 tiny.en (`cgvu.speech.asr`). Word error rate of that recogniser (`scripts/measure_asr.py`, 347 words
-per voice, SeG sentences): 0.02 on piper's neural voice, 0.15 and 0.21 on the two espeak-ng
-training voices, 0.42 on the unseen espeak-ng test voice (pocketsphinx's recogniser: 0.17, 0.58,
+per voice, SeG sentences): 0.03 on piper's neural voice, 0.15 and 0.21 on the two espeak-ng
+training voices, 0.42 on the unseen espeak-ng test voice (pocketsphinx's recogniser: 0.15, 0.58,
 0.80, 0.94). The model was trained on espeak-ng speech only (see Training data): natural speech
 is outside what it has heard.
 """
