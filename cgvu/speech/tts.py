@@ -22,6 +22,7 @@ phrase start near 0.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import shutil
 import struct
@@ -135,6 +136,7 @@ def _piper_model(name: str):
     try:
         import onnxruntime
         from piper import PiperVoice
+        from piper.config import PiperConfig
     except ImportError as e:
         raise TTSError(f"the neural voice needs piper-tts ({e}); {PIPER_HINT}") from None
     package, filename = NEURAL_VOICES[name]
@@ -142,11 +144,13 @@ def _piper_model(name: str):
         model = Path(importlib.import_module(package).__file__).parent / "data" / filename
     except ImportError:
         raise TTSError(f"the neural voice {name!r} needs the package {package.replace('_', '-')}; {PIPER_HINT}") from None
-    voice = PiperVoice.load(str(model))
+    # PiperVoice.load with our own session: one onnxruntime thread, the same bits on any machine load
     opts = onnxruntime.SessionOptions()
-    opts.intra_op_num_threads = opts.inter_op_num_threads = 1  # the same bits on any machine load
-    voice.session = onnxruntime.InferenceSession(str(model), sess_options=opts, providers=["CPUExecutionProvider"])
-    return voice
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    config = PiperConfig.from_dict(json.loads(Path(f"{model}.json").read_text(encoding="utf-8")))
+    return PiperVoice(
+        config=config, session=onnxruntime.InferenceSession(str(model), sess_options=opts, providers=["CPUExecutionProvider"])
+    )
 
 
 def _piper(text: str, voice: NeuralVoice) -> tuple[np.ndarray, int]:
