@@ -160,7 +160,10 @@ PRESETS: dict[str, list[str]] = {
     # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse), and each word frame's phrase
     # vector with 80 epochs (validation, seeds 0 / 1: FGD30 17.7 / 24.2 -> 18.2 / 19.8, semantic
     # top-5 0.068 / 0.026 -> 0.145 / 0.077; 80 epochs without the phrase vectors: FGD30 26.3, and
-    # the phrase vectors at 40 epochs: 19.1 / 21.6). Model card: every switch measured.
+    # the phrase vectors at 40 epochs: 19.1 / 21.6), and scheduled sampling in 2 parallel passes
+    # instead of frame by frame (validation, seeds 0 / 1: FGD30 18.2 / 19.8 -> 11.6 / 18.3, FGD60
+    # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.95x the training speed on
+    # 2 threads). Model card: every switch measured.
     "default": [
         "model.word_context=40",
         "model.phrase_features=true",
@@ -174,6 +177,7 @@ PRESETS: dict[str, list[str]] = {
         "train.lambda_velocity=1.0",
         "train.epochs=80",
         "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
+        "train.sched_sampling_passes=2",
     ],
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that

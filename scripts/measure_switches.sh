@@ -2,7 +2,7 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 22 runs: about 3.5 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 29 runs: about 4.5 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
 #      every candidate the shipped model's smoothing, so only the switch differs,
 #   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
@@ -26,16 +26,25 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
   $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
     > "$R/$name.log" 2>&1
 }
-# The runs before session 8 were measured against the previous default (40 epochs, no phrase
-# vectors): PREV gives them that recipe, so they stay what they were and their rows say "previous".
-PREV="model.phrase_features=false train.epochs=40 train.sched_sampling_warmup=0.3"
+# Older rows keep the recipe they were measured against: SEQ is the default before parallel
+# scheduled sampling (the window rolled out frame by frame; rows "sequential ..."), PREV the one
+# before that (40 epochs, no phrase vectors, frame by frame; rows "previous ...").
+SEQ="train.sched_sampling_passes=0"
+PREV="$SEQ model.phrase_features=false train.epochs=40 train.sched_sampling_warmup=0.3"
 pairs=(
-  "wctx40_phr_e80_s1 train.seed=1"
-  "wctx40_e80 model.phrase_features=false"
+  "phr_e80_pss2_s1 train.seed=1"
+  "phr_e80_pss2 train.seed=0"
+  "phr_e80_pss1 train.sched_sampling_passes=1"
+  "phr_e160_pss2 train.epochs=160 train.sched_sampling_warmup=0.075"
+  "wctx40_phr_e80 $SEQ"
+  "wctx40_phr_e80_s1 $SEQ train.seed=1"
+  "phr_e160 $SEQ train.epochs=160 train.sched_sampling_warmup=0.075"
+  "phr_e160_s1 $SEQ train.epochs=160 train.sched_sampling_warmup=0.075 train.seed=1"
+  "wctx40_e80 $SEQ model.phrase_features=false"
   "wctx40 $PREV"
   "wctx40_s1 $PREV train.seed=1"
-  "wctx40_phr train.epochs=40 train.sched_sampling_warmup=0.3"
-  "wctx40_phr_s1 train.epochs=40 train.sched_sampling_warmup=0.3 train.seed=1"
+  "wctx40_phr $SEQ train.epochs=40 train.sched_sampling_warmup=0.3"
+  "wctx40_phr_s1 $SEQ train.epochs=40 train.sched_sampling_warmup=0.3 train.seed=1"
   "default_nowctx $PREV model.word_context=0"
   "wctx20 $PREV model.word_context=20"
   "wctx80 $PREV model.word_context=80"
@@ -72,8 +81,12 @@ extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \
   --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 on every frame=$S/every_frame.pt" \
-  "this recipe, training seed 1=$S/wctx40_phr_e80_s1.pt" "no phrase vectors, 80 ep=$S/wctx40_e80.pt" \
-  "phrase vectors, 40 ep=$S/wctx40_phr.pt" "phrase vectors, 40 ep, training seed 1=$S/wctx40_phr_s1.pt" \
+  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "1 parallel pass=$S/phr_e80_pss1.pt" \
+  "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
+  "sequential, training seed 1=$S/wctx40_phr_e80_s1.pt" "sequential, 160 ep=$S/phr_e160.pt" \
+  "sequential, 160 ep, training seed 1=$S/phr_e160_s1.pt" "sequential, no phrase vectors, 80 ep=$S/wctx40_e80.pt" \
+  "sequential, phrase vectors, 40 ep=$S/wctx40_phr.pt" "sequential, phrase vectors, 40 ep, training seed 1=$S/wctx40_phr_s1.pt" \
   "previous default: no phrase vectors, 40 ep=$S/wctx40.pt" "previous, training seed 1=$S/wctx40_s1.pt" \
   "previous, no word context=$S/default_nowctx.pt" "previous, word context 20 frames=$S/wctx20.pt" \
   "previous, word context 80 frames=$S/wctx80.pt" "previous, no word context, training seed 1=$S/default_s1.pt" \
