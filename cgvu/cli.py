@@ -43,6 +43,7 @@ def cmd_build_corpus(a) -> int:
     from cgvu.speech import tts
 
     voice = tts.TEST_VOICE if a.test_voice is None else tts.parse_voice(a.test_voice)
+    tts.synthesize("check", voice)  # an unknown voice or a missing piper fails now, not after the takes load
     report = build_seg_corpus(a.src, a.out, seed=a.seed, recording_s=a.recording_s, overwrite=a.overwrite, test_voice=voice)
     print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
     return 0

@@ -398,6 +398,8 @@ class _KnownInputLayer(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, weight, bias, speech, hist, speech_proj, w_past_t):
+        if speech.requires_grad or hist.requires_grad:  # backward gives them none
+            raise RuntimeError("_KnownInputLayer: the speech and past inputs must not need a gradient")
         ctx.save_for_backward(speech, hist)
         return speech_proj + hist @ w_past_t
 

@@ -77,7 +77,7 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
-    "(scheduled sampling: the window is rolled out frame by frame, as at inference)",
+    "(scheduled sampling: frame by frame, as at inference, or in parallel passes, see below)",
     "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0",
     "train.sched_sampling_passes": "scheduled sampling computed in that many parallel passes over the window "
     "(Duckworth et al. 2019) instead of frame by frame: faster; no gradient through the fed-back poses",

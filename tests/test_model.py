@@ -297,7 +297,7 @@ def test_parallel_scheduled_sampling_with_true_poses_is_teacher_forcing_value_an
         assert torch.allclose(g0[n], g1[n], atol=1e-6, rtol=1e-4), n
 
 
-def test_parallel_scheduled_sampling_trains_without_gradient_through_fed_back_poses():
+def test_parallel_scheduled_sampling_gives_every_parameter_a_finite_gradient():
     cfg = tiny_cfg()
     G = make(cfg)
     B, L = 2, 6

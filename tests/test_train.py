@@ -292,8 +292,8 @@ def test_parallel_scheduled_sampling_switch(tiny_features):
     full = Trainer(tiny_features, fast_cfg(*base, f"train.sched_sampling_passes={L}"), None, {})
     a, b = seq.step(1.0, 0.5), full.step(1.0, 0.5)
     assert a["mse"] == pytest.approx(b["mse"], rel=1e-5) and a["loss"] == pytest.approx(b["loss"], rel=1e-5)
-    wa, wb = seq.G.fc_in.weight, full.G.fc_in.weight
-    assert not torch.allclose(wa, wb, atol=0, rtol=0)  # the sequential gradient runs through the feedback
+    ga, gb = seq.G.fc_in.weight.grad, full.G.fc_in.weight.grad  # the step's gradients (kept until the next step)
+    assert (ga - gb).norm() > 1e-3 * ga.norm()  # the sequential gradient runs through the fed-back poses
     runs = [Trainer(tiny_features, fast_cfg(*base, "train.sched_sampling_passes=2"), None, {}) for _ in range(2)]
     assert [r.step(1.0, 0.5) for r in runs[:1] for _ in range(2)] == [r.step(1.0, 0.5) for r in runs[1:] for _ in range(2)]
     with pytest.raises(ValueError, match="sched_sampling_passes"):

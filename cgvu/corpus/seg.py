@@ -748,7 +748,7 @@ def build_seg_corpus(
             "alignment_success_rate": round(n_aligned_clips / len(results), 4) if results else None,
             "segments_aligned": seg_status.count("aligned"),
             "segments_estimated": seg_status.count("estimated"),
-            "estimated_clips": sorted({f"{s} | {v.name}" for (s, v), r in results.items() if r[2] != "aligned"}),
+            "estimated_clips": sorted({f"{s} | {_voice_dict(v)['name']}" for (s, v), r in results.items() if r[2] != "aligned"}),
             "train_takes_with_distinct_voices": pair_ok,
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
             "test_voice": _voice_dict(test_voice),

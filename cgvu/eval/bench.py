@@ -124,13 +124,15 @@ def run_bench(
     return rows
 
 
-# (label, configuration, overrides, scheduled-sampling probability of the step)
+# (label, configuration, overrides, scheduled-sampling probability of the step); the ratios are
+# against BASELINE_MODE on one thread
 TRAINING_MODES = (
     ("teacher forcing (paper)", "paper", (), 0.0),
-    ("scheduled sampling, frame by frame (default)", "default", (), 0.5),
+    ("scheduled sampling, frame by frame", "default", ("train.sched_sampling_passes=0",), 0.5),
     ("scheduled sampling, 1 parallel pass", "default", ("train.sched_sampling_passes=1",), 0.5),
-    ("scheduled sampling, 2 parallel passes", "default", ("train.sched_sampling_passes=2",), 0.5),
+    ("scheduled sampling, 2 parallel passes (default)", "default", ("train.sched_sampling_passes=2",), 0.5),
 )
+BASELINE_MODE = "scheduled sampling, frame by frame"
 
 
 def run_training_bench(
@@ -139,9 +141,10 @@ def run_training_bench(
     """Training frames per second (``batch_size x rollout`` frames a step) of each mode in
     :data:`TRAINING_MODES` at each thread count: every round times ``steps`` steps of every
     (mode, threads) in turn, after one warm-up step; the best round counts (the machine's own
-    noise only slows a round down). ``ratio`` is against the default's frame-by-frame scheduled
-    sampling on one thread. The step is what ``cgvu train`` runs (``Trainer.step``) on ``corpus``'s
-    features, its validation and checkpoints left out."""
+    noise only slows a round down). ``ratio`` is against :data:`BASELINE_MODE` (frame-by-frame
+    scheduled sampling, the default's recipe before its parallel passes) on one thread. The step
+    is what ``cgvu train`` runs (``Trainer.step``) on ``corpus``'s features, its validation and
+    checkpoints left out."""
     import torch
 
     from cgvu.config import preset
@@ -168,8 +171,9 @@ def run_training_bench(
                     best[label, k] = min(sec, best.get((label, k), float("inf")))
     finally:
         torch.set_num_threads(before)
-    base_label = modes[1][0]
-    base = trainers[base_label][2] / best[base_label, threads[0]]
+    if BASELINE_MODE not in trainers or 1 not in threads:
+        raise ValueError(f"the training bench needs the mode {BASELINE_MODE!r} on 1 thread (its ratios are against it)")
+    base = trainers[BASELINE_MODE][2] / best[BASELINE_MODE, 1]
     rows = []
     for label, (_, _, frames) in trainers.items():
         for k in threads:
