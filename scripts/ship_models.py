@@ -158,7 +158,9 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
             '"sequential" roll the training windows out frame by frame (the default before the parallel '
             'passes); rows that start with "previous" were measured against the default before that (frame '
-            "by frame, without the phrase vectors, 40 epochs) and change it by the switch named.\n\n" + report_table(json.loads(sw.read_text())) + "\n"
+            "by frame, without the phrase vectors, 40 epochs) and change it by the switch named.\n\n"
+            + report_table(json.loads(sw.read_text()))
+            + "\n"
         )
     neural = work / "eval_test_piper" / "report.json"
     if neural.is_file():
