@@ -162,7 +162,7 @@ PRESETS: dict[str, list[str]] = {
     # top-5 0.068 / 0.026 -> 0.145 / 0.077; 80 epochs without the phrase vectors: FGD30 26.3, and
     # the phrase vectors at 40 epochs: 19.1 / 21.6), and scheduled sampling in 2 parallel passes
     # instead of frame by frame (validation, seeds 0 / 1: FGD30 18.2 / 19.8 -> 11.6 / 18.3, FGD60
-    # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.95x the training speed on
+    # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.9x the training speed on
     # 2 threads). Model card: every switch measured.
     "default": [
         "model.word_context=40",
