@@ -313,21 +313,36 @@ class Generator(nn.Module):
         (equal to float rounding; tested)."""
         cfg = self.cfg
         B, L, D = target.shape
-        P, Fw = cfg.past_frames, cfg.future_frames
-        fed = target if past_noise is None else target + past_noise
-        hist = torch.cat([past, fed[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3)  # (B, L, P, D)
-        hist = hist.reshape(B, L, P * D)
-        if past_mask is not None:
-            hist = hist.masked_fill(past_mask[..., None], 0.0)
+        hist = self._past_windows(past, target, past_noise, past_mask)
+        a_win, w_win = self._speech_windows(audio, words, words_before, L)
+        x = torch.tanh(self.fc_in(torch.cat([a_win, w_win, hist], dim=2)))  # (B, L, H)
+        pose, alpha = self._trunk(x.reshape(B * L, -1), temperature, self._window_noise(gumbel, B, L), None)
+        return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)
+
+    # -- the windows of a whole training window at once (teacher_forced, parallel_sampled) -----
+    def _speech_windows(self, audio, words, words_before, L: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each of the L frames' audio window (B, L, F * 27) and word window (B, L, (C + F) * width)."""
+        Fw = self.cfg.future_frames
+        B = audio.shape[0]
         a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
         words = self._with_context(words[:, : L + Fw - 1], words_before)
-        w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
-        x = torch.tanh(self.fc_in(torch.cat([a_win, w_win, hist], dim=2)))  # (B, L, H)
-        g = None
-        if gumbel is not None:
-            g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
-        pose, alpha = self._trunk(x.reshape(B * L, -1), temperature, g, None)
-        return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)
+        return a_win, words.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
+
+    def _past_windows(self, past, fed, past_noise, past_mask) -> torch.Tensor:
+        """(B, L, P * D): frame t's past poses, ``past`` then ``fed`` (+ ``past_noise``) before t,
+        zeros where ``past_mask`` drops them."""
+        B, L, D = fed.shape
+        P = self.cfg.past_frames
+        if past_noise is not None:
+            fed = fed + past_noise
+        hist = torch.cat([past, fed[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3).reshape(B, L, P * D)
+        return hist if past_mask is None else hist.masked_fill(past_mask[..., None], 0.0)
+
+    def _window_noise(self, gumbel, B: int, L: int):
+        """(B, L, M, K) Gumbel noise -> (B * L, M, K), each draw held ``noise_hold`` frames; or None."""
+        if gumbel is None:
+            return None
+        return hold_noise(gumbel, self.cfg.noise_hold).reshape(B * L, self.cfg.n_modules, self.cfg.n_states)
 
     def parallel_sampled(
         self,
@@ -359,33 +374,20 @@ class Generator(nn.Module):
         as ``rollout``'s training use; returns poses (B, L, D) and alphas (B, L, M, K)."""
         cfg = self.cfg
         B, L, D = target.shape
-        P, Fw = cfg.past_frames, cfg.future_frames
+        g = self._window_noise(gumbel, B, L)
         with torch.no_grad():  # every input of fc_in is data here (the fed poses carry no gradient)
-            a_win = audio[:, : L + Fw - 1].unfold(1, Fw, 1).transpose(2, 3).reshape(B, L, -1)
-            w_ctx = self._with_context(words[:, : L + Fw - 1], words_before)
-            w_win = w_ctx.unfold(1, self.word_frames, 1).transpose(2, 3).reshape(B, L, -1)
-            speech = torch.cat([a_win, w_win], dim=2)  # (B, L, n_speech)
+            speech = torch.cat(self._speech_windows(audio, words, words_before, L), dim=2)  # (B, L, n_speech)
             n_speech = speech.shape[2]
             speech_proj = speech @ self.fc_in.weight[:, :n_speech].t() + self.fc_in.bias  # once for all passes
             w_past_t = self.fc_in.weight[:, n_speech:].t().contiguous()
-        g = None
-        if gumbel is not None:
-            g = hold_noise(gumbel, cfg.noise_hold).reshape(B * L, cfg.n_modules, cfg.n_states)
-
-        def history(fed: torch.Tensor) -> torch.Tensor:  # (B, L, P * D): frame t's past window
-            shown = fed if past_noise is None else fed + past_noise
-            hist = torch.cat([past, shown[:, :-1]], dim=1).unfold(1, P, 1).transpose(2, 3).reshape(B, L, P * D)
-            return hist if past_mask is None else hist.masked_fill(past_mask[..., None], 0.0)
-
-        fed = target
-        with torch.no_grad():
+            fed = target
             for _ in range(passes):
-                x = torch.tanh(speech_proj + history(fed) @ w_past_t)
+                x = torch.tanh(speech_proj + self._past_windows(past, fed, past_noise, past_mask) @ w_past_t)
                 pred = self._trunk(x.reshape(B * L, -1), temperature, g, None)[0].reshape(B, L, D)
                 fed = torch.where(teacher[..., None], target, pred)
         # the pass with gradient: teacher forcing with the fed poses in place of the true ones, its
         # speech product reused from above (_KnownInputLayer: the same value and gradients, tested)
-        hist = history(fed)
+        hist = self._past_windows(past, fed, past_noise, past_mask)
         pre = _KnownInputLayer.apply(self.fc_in.weight, self.fc_in.bias, speech, hist, speech_proj, w_past_t)
         pose, alpha = self._trunk(torch.tanh(pre).reshape(B * L, -1), temperature, g, None)
         return pose.reshape(B, L, D), alpha.reshape(B, L, cfg.n_modules, cfg.n_states)

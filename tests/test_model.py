@@ -240,6 +240,18 @@ def test_teacher_forced_batch_equals_the_sequential_rollout():
     assert torch.allclose(p1, p2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-6)
 
 
+def _window_inputs(cfg, B, L, seed, mask_p, word_width):
+    """Training-window extras: true poses, fed-back pose noise, past-pose dropout mask, the word
+    context before the window (None without one) and Gumbel noise."""
+    gen = torch.Generator().manual_seed(seed)
+    target = torch.randn(B, L, D, generator=gen)
+    noise = 0.1 * torch.randn(B, L, D, generator=gen)
+    mask = torch.rand(B, L, generator=gen) < mask_p
+    before = torch.randn(B, cfg.word_context, word_width, generator=gen) if cfg.word_context else None
+    gum = gumbel_noise((B, L, cfg.n_modules, cfg.n_states), gen)
+    return target, dict(gumbel=gum, past_noise=noise, past_mask=mask, words_before=before), gen
+
+
 @pytest.mark.parametrize("word_context", [0, 3])
 def test_parallel_scheduled_sampling_converges_to_the_sequential_rollout(word_context):
     """After L passes the fed-back poses are the frame-by-frame rollout's, so the predictions and
@@ -251,14 +263,8 @@ def test_parallel_scheduled_sampling_converges_to_the_sequential_rollout(word_co
         G.fc_in.weight[:, -cfg.past_frames * D :] *= 10.0
     B, L = 3, 8
     a, w, past = inputs(cfg, B=B, T=L)
-    gen = torch.Generator().manual_seed(4)
-    target = torch.randn(B, L, D, generator=gen)
-    noise = 0.1 * torch.randn(B, L, D, generator=gen)
-    mask = torch.rand(B, L, generator=gen) < 0.2
+    target, kw, gen = _window_inputs(cfg, B, L, 4, 0.2, w.shape[2])
     teacher = torch.rand(B, L, generator=gen) < 0.5
-    before = torch.randn(B, word_context, w.shape[2], generator=gen) if word_context else None
-    gum = gumbel_noise((B, L, cfg.n_modules, cfg.n_states), gen)
-    kw = dict(gumbel=gum, past_noise=noise, past_mask=mask, words_before=before)
     with torch.no_grad():
         p_seq, a_seq = G.rollout(a, w, past, L, 0.8, target=target, teacher=teacher, **kw)
         p_all, a_all = G.parallel_sampled(a, w, past, target, teacher, 0.8, L, **kw)
@@ -275,13 +281,7 @@ def test_parallel_scheduled_sampling_with_true_poses_is_teacher_forcing_value_an
     cfg = tiny_cfg(noise_hold=2, word_context=3)
     B, L = 3, 7
     a, w, past = inputs(cfg, B=B, T=L)
-    gen = torch.Generator().manual_seed(2)
-    target = torch.randn(B, L, D, generator=gen)
-    noise = 0.1 * torch.randn(B, L, D, generator=gen)
-    mask = torch.rand(B, L, generator=gen) < 0.3
-    before = torch.randn(B, 3, w.shape[2], generator=gen)
-    gum = gumbel_noise((B, L, cfg.n_modules, cfg.n_states), gen)
-    kw = dict(gumbel=gum, past_noise=noise, past_mask=mask, words_before=before)
+    target, kw, _ = _window_inputs(cfg, B, L, 2, 0.3, w.shape[2])
     results = []
     for method in ("teacher_forced", "parallel_sampled"):
         G = make(cfg)
