@@ -132,7 +132,7 @@ def load(path: str | os.PathLike) -> LoadedModel:
     if config.model.pose_dim != pose_dim(skeleton):
         raise CheckpointError(f"{path}: pose size {config.model.pose_dim} does not fit its {skeleton.n_joints}-joint skeleton")
     gen.eval()
-    norm = Normalizer.from_arrays({k: stats[k].numpy() for k in ("mel_mean", "mel_std", "pose_mean", "pose_std")})
+    norm = Normalizer.from_arrays({k: v.numpy() for k, v in stats.items() if k not in ("root_mean", "start_pose")})
     codec = PoseCodec(skeleton, stats["root_mean"].numpy().astype(np.float64))
     pca = WordPCA(payload["pca"]["mean"].numpy(), payload["pca"]["components"].numpy())
     return LoadedModel(

@@ -35,6 +35,12 @@ def _add_build_corpus(sub):
         "espeak-ng id with optional rate and pitch, 'ID[@RATE,PITCH]' (default: the held-out espeak-ng voice "
         "en-gb-scotland+f4@170,60); train and validation do not change",
     )
+    p.add_argument(
+        "--val-voice",
+        default=None,
+        help="voice of the validation split, in the --test-voice forms (default: each validation take speaks with one "
+        "of the train voices); a held-out voice lets models be chosen on unheard speech; train and test do not change",
+    )
     p.set_defaults(func=cmd_build_corpus)
 
 
@@ -43,8 +49,13 @@ def cmd_build_corpus(a) -> int:
     from cgvu.speech import tts
 
     voice = tts.TEST_VOICE if a.test_voice is None else tts.parse_voice(a.test_voice)
-    tts.synthesize("check", voice)  # an unknown voice or a missing piper fails now, not after the takes load
-    report = build_seg_corpus(a.src, a.out, seed=a.seed, recording_s=a.recording_s, overwrite=a.overwrite, test_voice=voice)
+    val_voice = None if a.val_voice is None else tts.parse_voice(a.val_voice)
+    for v in (voice, val_voice):
+        if v is not None:
+            tts.synthesize("check", v)  # an unknown voice or a missing piper fails now, not after the takes load
+    report = build_seg_corpus(
+        a.src, a.out, seed=a.seed, recording_s=a.recording_s, overwrite=a.overwrite, test_voice=voice, val_voice=val_voice
+    )
     print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
     return 0
 

@@ -9,6 +9,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 
 SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
+MEL_NORM_MODES = ("corpus", "recording")  # ModelConfig.mel_norm (cgvu.features.Normalizer.speech_mel)
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,10 @@ class ModelConfig:
     # a pause of >= 0.5 s, and one over 13 s is split; cgvu.speech.text.phrase_ids), so the sentence
     # is known on every frame
     phrase_features: bool = False
+    # Not in the paper: "recording" moves each recording's mean speech spectrum onto the training
+    # voices' before the normalisation (cgvu.features.Normalizer.speech_mel), for voices unheard in
+    # training; "corpus": one set of statistics for all speech (the paper's features)
+    mel_norm: str = "corpus"
     hidden: int = 256  # width of every FC layer (paper silent; decision: fits a 2-core CPU budget)
     n_modules: int = 5  # SRRFC modules (paper sec. 3.2)
     n_states: int = 5  # K learnable states per module (paper sec. 3.2)
@@ -36,6 +41,9 @@ class ModelConfig:
     srrfc_form: str = "paper"  # "paper": eqs. 3-6 | "outer": cgvu 0.1's x + sin(u + s_new) (old checkpoints)
     noise_hold: int = 1  # frames each Gumbel draw is held; 1: a fresh draw every frame (eq. 4)
     smoothing: str = "alternate"  # eq. 11 on frames t = 2, 4, 6, ... | "every_frame" | "none"
+    # eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): 0.25 is the printed (0.5, 1, 0.5)
+    # normalised to sum 1 (the paper's); a lower one on every frame is a lighter low-pass (a switch)
+    smoothing_weight: float = 0.25
     temperature_mode: str = "gumbel"  # sampling: "gumbel" (eq. 4) | "categorical" (cgvu.model.selection_args)
     audio_dim: int = 27
     word_dim: int = 32

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import bvh, timeline
+from cgvu.config import MEL_NORM_MODES
 from cgvu.corpus.genea import Corpus, read_corpus
 from cgvu.io import atomic_path
 from cgvu.representation import PoseCodec, motion_to_pose_at, pose_dim
@@ -40,6 +41,8 @@ log = logging.getLogger(__name__)
 FEATURE_VERSION = 2  # 2: quiet recordings raised, one-channel speech picked (cgvu.speech.audio), phases at any rate
 STD_FLOOR_6D = 1e-2  # 6D components that never move (e.g. an unused dummy joint) keep unit-ish scale
 STD_FLOOR_ROOT_CM = 0.5
+SPEECH_FRAME_RANGE = 6.9  # nats of mean log-mel (30 dB) below a recording's loud frames that still count as speech
+LOUD_PERCENTILE = 95.0  # the recording's loud frames: this percentile of its frame energies
 
 
 @dataclass(frozen=True)
@@ -85,22 +88,60 @@ class Sequence:
         return np.concatenate([self.word_feats, self.phrase_feats], axis=1) if mcfg.phrase_features else self.word_feats
 
 
+def speech_band_mean(mel: np.ndarray) -> np.ndarray:
+    """(T, B) log-mel -> (B,) its mean over the recording's speech frames: those whose mean log-mel
+    (over the bands) is within :data:`SPEECH_FRAME_RANGE` (30 dB) of the recording's loud frames
+    (:data:`LOUD_PERCENTILE`), so pauses, and how long they are, do not move it. Every frame when
+    that leaves none (all silence); zeros for an empty recording."""
+    mel = np.asarray(mel, dtype=np.float64)
+    if len(mel) == 0:
+        return np.zeros(mel.shape[-1], np.float32)
+    energy = mel.mean(axis=1)
+    speech = energy >= np.percentile(energy, LOUD_PERCENTILE) - SPEECH_FRAME_RANGE
+    return mel[speech].mean(axis=0).astype(np.float32)
+
+
 @dataclass
 class Normalizer:
+    """Normalisation statistics of the training split. ``mel_speech_mean``: the mean over training
+    recordings of :func:`speech_band_mean` (what ``mel_norm="recording"`` moves every recording's
+    speech to); None in statistics saved before it existed."""
+
     mel_mean: np.ndarray
     mel_std: np.ndarray
     pose_mean: np.ndarray
     pose_std: np.ndarray
+    mel_speech_mean: np.ndarray | None = None
 
     def to_arrays(self) -> dict:
-        return {k: np.asarray(v, dtype=np.float32) for k, v in asdict(self).items()}
+        return {k: np.asarray(v, dtype=np.float32) for k, v in asdict(self).items() if v is not None}
 
     @classmethod
     def from_arrays(cls, d: dict) -> "Normalizer":
-        return cls(**{k: np.asarray(d[k], dtype=np.float32) for k in ("mel_mean", "mel_std", "pose_mean", "pose_std")})
+        keys = ("mel_mean", "mel_std", "pose_mean", "pose_std") + (("mel_speech_mean",) if "mel_speech_mean" in d else ())
+        return cls(**{k: np.asarray(d[k], dtype=np.float32) for k in keys})
 
     def mel(self, x):
         return (x - self.mel_mean) / self.mel_std
+
+    def speech_mel(self, x: np.ndarray, mode: str = "corpus") -> np.ndarray:
+        """One whole recording's log-mel (T, B) -> its normalised features. "corpus": :meth:`mel`
+        (the paper: one set of statistics for all speech). "recording" (a switch, not in the paper):
+        the recording's speech mean per band (:func:`speech_band_mean`) is first moved onto the
+        training recordings' (``mel_speech_mean``), a cepstral-mean-style normalisation: a voice or
+        microphone whose spectrum sits higher or lower in some bands than the training voices'
+        reaches the network as they do, while the changes within the recording (loudness,
+        pitch, pauses) are kept."""
+        if mode not in MEL_NORM_MODES:
+            raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {mode!r}")
+        if mode == "recording":
+            if self.mel_speech_mean is None:
+                raise ValueError(
+                    "mel_norm='recording' needs the training speech mean (mel_speech_mean), which these statistics lack"
+                )
+            x = np.asarray(x, dtype=np.float32)
+            x = x + (self.mel_speech_mean - speech_band_mean(x))
+        return self.mel(x)
 
     def pose(self, x):
         return (x - self.pose_mean) / self.pose_std
@@ -239,8 +280,12 @@ def preprocess(
                 Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"], pf)
             )
     tr = [s for s in sequences if s.split == "train"]
+    # mean speech spectrum of the training recordings (phase 0: the phases share their audio); not
+    # cached, so statistics cached before it existed still serve
+    speech_mean = np.mean([speech_band_mean(s.mel) for s in tr if s.phase == 0], axis=0).astype(np.float32)
     if cached is not None:
         norm = Normalizer.from_arrays(cached)
+        norm.mel_speech_mean = speech_mean
         start_pose = cached["start_pose"]
     else:
         mel_all = np.concatenate([s.mel for s in tr])
@@ -248,7 +293,7 @@ def preprocess(
         pose_std = pose_all.std(axis=0)
         pose_std[:3] = np.maximum(pose_std[:3], STD_FLOOR_ROOT_CM)
         pose_std[3:] = np.maximum(pose_std[3:], STD_FLOOR_6D)
-        norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std)
+        norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std, speech_mean)
         start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
         with atomic_path(stats_path) as tmp:
             with open(tmp, "wb") as f:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from cgvu.config import SMOOTHING_MODES, ModelConfig
+from cgvu.config import MEL_NORM_MODES, SMOOTHING_MODES, ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
@@ -62,6 +62,12 @@ class Generator(nn.Module):
             raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
         if cfg.smoothing not in SMOOTHING_MODES:
             raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {cfg.smoothing!r}")
+        if not 0.0 <= cfg.smoothing_weight <= 1 / 3:
+            raise ValueError(
+                f"smoothing_weight must be in [0, 1/3] (a kernel (a, 1 - 2a, a), a >= its neighbours), got {cfg.smoothing_weight}"
+            )
+        if cfg.mel_norm not in MEL_NORM_MODES:
+            raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
         if cfg.noise_hold < 1:
             raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
         self.cfg = cfg

@@ -57,7 +57,7 @@ log = logging.getLogger(__name__)
 MAX_SAMPLES = 8
 MAX_OUTPUT_FPS = 240
 MAX_DURATION_S = 600.0  # 10 minutes (measured: 4 samples peak at 1.7 GB resident); longer input is refused
-SMOOTHING_KERNEL = np.array([0.25, 0.5, 0.25])  # eq. 11, normalised (see the module docstring)
+SMOOTHING_WEIGHT = 0.25  # eq. 11's neighbour weight, normalised: the kernel (0.25, 0.5, 0.25) (see the module docstring)
 
 
 class GenerationError(ValueError):
@@ -167,16 +167,19 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
     return _MODELS[key]
 
 
-def smooth(pose: np.ndarray, mode: str = "alternate") -> np.ndarray:
-    """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised.
+def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_WEIGHT) -> np.ndarray:
+    """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised: the kernel
+    (weight, 1 - 2 weight, weight) over frames t - 1, t, t + 1.
     "alternate": frames 2, 4, 6, ... (1-based; 0-based 1, 3, 5, ...) are averaged with their raw
     neighbours, the others kept; "every_frame": every frame; "none": a copy."""
     if mode not in SMOOTHING_MODES:
         raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
+    if not 0.0 <= weight <= 1 / 3:
+        raise ValueError(f"smoothing weight must be in [0, 1/3], got {weight}")
     if mode == "none" or pose.shape[-2] < 3:
         return pose.copy()
     padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)  # padded[t + 1] = pose[t]
-    k = SMOOTHING_KERNEL
+    k = np.array([weight, 1.0 - 2.0 * weight, weight])
     if mode == "every_frame":
         return k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
     out = pose.copy()
@@ -215,7 +218,7 @@ class Pipeline:
         phrase features)."""
         m = self.model
         Fw = m.config.model.future_frames
-        mel = m.norm.mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames])
+        mel = m.norm.speech_mel(audio.log_mel(y, audio.SAMPLE_RATE)[:n_frames], m.config.model.mel_norm)
         if words:
             # One torch thread here too, always: torch's thread count is shared by the app's request
             # threads, and another request entering one_torch_thread changed it in the middle of
@@ -340,7 +343,7 @@ class Pipeline:
                 score_scale=scale,
             )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
-        raw = smooth(raw, mc.smoothing)
+        raw = smooth(raw, mc.smoothing, mc.smoothing_weight)
         # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and
         # joints; two samples at a time, one per core (numpy releases the GIL; memory stays bounded
         # for 10 minutes x 8 samples; 56 s x 4 samples with smoothing: 0.14-0.15 -> 0.10-0.14 s)

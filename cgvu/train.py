@@ -120,7 +120,7 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
     audio, words, pose, a0, w0, p0, ws, wt = [], [], [], [], [], [], [], []
     na = nw = npose = 0
     for k, s in enumerate(seqs):
-        mel, wf = pad_speech(fs.norm.mel(s.mel), s.words_for(mcfg), Fw, sil)
+        mel, wf = pad_speech(fs.norm.speech_mel(s.mel, mcfg.mel_norm), s.words_for(mcfg), Fw, sil)
         audio.append(mel)
         words.append(np.concatenate([np.zeros((C, wf.shape[1]), wf.dtype), wf]))  # no word before the start
         pn = fs.norm.pose(s.pose)

@@ -48,6 +48,7 @@ def random_checkpoint(path: Path, seed: int = 0, hidden: int = 16, **model_overr
         mel_std=np.full(audio.N_MELS, 3.0, np.float32),
         pose_mean=np.zeros(D, np.float32),
         pose_std=np.ones(D, np.float32),
+        mel_speech_mean=np.full(audio.N_MELS, -4.0, np.float32),
     )
     pca = WordPCA(mean=np.zeros(BERT_DIM, np.float32), components=rng.normal(0, 0.05, (PCA_DIMS, BERT_DIM)).astype(np.float32))
     codec = PoseCodec(sk, np.array([0.0, 90.0, 0.0]))

@@ -142,6 +142,19 @@ def test_voice_plan(mapping):
         seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TRAIN_VOICES[0])
 
 
+def test_a_held_out_validation_voice_changes_only_the_validation_plan(mapping):
+    sp = seg.split_takes(mapping)
+    plan = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0)
+    held = tts.Voice("en-gb-x-rp+m4", rate_wpm=165, pitch=40)
+    other = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0, val_voice=held)
+    assert [p for p in other if p[0] != "val"] == [p for p in plan if p[0] != "val"]
+    vals = [p for p in other if p[0] == "val"]
+    assert len(vals) == len(sp["val"]) > 0 and all(v == held for *_, v in vals)
+    assert [p[:3] for p in vals] == [p[:3] for p in plan if p[0] == "val"]
+    with pytest.raises(ValueError, match="validation voice"):
+        seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_voice=tts.Voice(tts.TRAIN_VOICES[1].name, 100, 20))
+
+
 # ---------------------------------------------------------------- timing and transitions
 
 

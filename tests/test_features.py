@@ -36,6 +36,57 @@ def test_training_split_has_three_phases_and_stats_come_from_training(tiny_featu
     assert fs.pca.components.shape == (32, 384)
 
 
+def test_training_speech_mean_comes_from_training_recordings(tiny_features):
+    fs = tiny_features
+    means = [features.speech_band_mean(s.mel) for s in fs.split("train") if s.phase == 0]
+    assert fs.norm.mel_speech_mean.shape == (27,)
+    assert np.allclose(fs.norm.mel_speech_mean, np.mean(means, axis=0), atol=1e-5)
+
+
+def _speech_like(seed=0, T=200):
+    rng = np.random.default_rng(seed)
+    mel = rng.normal(-4.0, 1.5, (T, 27)).astype(np.float32) + np.linspace(1, -2, 27, dtype=np.float32)
+    mel[40:70] = np.log(audio.LOG_EPS)  # a pause of digital silence
+    return mel
+
+
+def test_speech_band_mean_ignores_pauses_and_follows_the_voice():
+    mel = _speech_like()
+    m = features.speech_band_mean(mel)
+    assert np.allclose(m, np.concatenate([mel[:40], mel[70:]]).mean(0), atol=1e-5)  # the pause is left out
+    longer = np.concatenate([mel, np.full((300, 27), np.log(audio.LOG_EPS), np.float32)])  # 15 s more silence
+    assert np.allclose(features.speech_band_mean(longer), m, atol=1e-5)
+    shift = np.linspace(-0.7, 0.5, 27, dtype=np.float32)  # another voice's spectrum: some bands up, some down
+    assert np.allclose(features.speech_band_mean(mel + shift), m + shift, atol=1e-4)
+    assert np.array_equal(features.speech_band_mean(np.zeros((0, 27), np.float32)), np.zeros(27, np.float32))
+
+
+def test_recording_mel_norm_removes_a_voice_offset_that_the_corpus_norm_keeps():
+    norm = features.Normalizer(
+        np.full(27, -5.0, np.float32),
+        np.full(27, 3.0, np.float32),
+        np.zeros(4, np.float32),
+        np.ones(4, np.float32),
+        np.linspace(-3, -6, 27).astype(np.float32),
+    )
+    mel = _speech_like()
+    shift = np.linspace(-0.7, 0.5, 27, dtype=np.float32)
+    a, b = norm.speech_mel(mel, "recording"), norm.speech_mel(mel + shift, "recording")
+    assert np.abs(a - b).max() < 1e-4  # the same features whatever the voice's spectral offset
+    assert np.abs(norm.speech_mel(mel, "corpus") - norm.speech_mel(mel + shift, "corpus")).max() > 0.2
+    assert np.array_equal(norm.speech_mel(mel, "corpus"), norm.mel(mel))
+    # the recording's speech now sits where the training speech sat
+    assert np.allclose(features.speech_band_mean(a * norm.mel_std + norm.mel_mean), norm.mel_speech_mean, atol=1e-4)
+    assert np.abs(np.diff(a, axis=0) - np.diff(norm.mel(mel), axis=0)).max() < 1e-5  # changes within it kept
+    with pytest.raises(ValueError, match="mel_norm"):
+        norm.speech_mel(mel, "utterance")
+    old = features.Normalizer(norm.mel_mean, norm.mel_std, norm.pose_mean, norm.pose_std)
+    with pytest.raises(ValueError, match="training speech mean"):
+        old.speech_mel(mel, "recording")
+    assert features.Normalizer.from_arrays(old.to_arrays()).mel_speech_mean is None  # statistics saved before it load
+    assert np.array_equal(features.Normalizer.from_arrays(norm.to_arrays()).mel_speech_mean, norm.mel_speech_mean)
+
+
 def test_pose_features_decode_back_to_the_motion(tiny_corpus, tiny_features):
     from cgvu import bvh
     from cgvu.skeleton import forward_kinematics, motion_positions, resample_motion

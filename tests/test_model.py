@@ -363,6 +363,10 @@ def test_bad_config_and_inputs_raise():
         Generator(tiny_cfg(temperature_mode="softmax"))
     with pytest.raises(ValueError, match="noise_hold"):
         Generator(tiny_cfg(noise_hold=0))
+    with pytest.raises(ValueError, match="smoothing_weight"):
+        Generator(tiny_cfg(smoothing_weight=0.5))
+    with pytest.raises(ValueError, match="mel_norm"):
+        Generator(tiny_cfg(mel_norm="utterance"))
     cfg = tiny_cfg()
     G = make(cfg)
     a, w, past = inputs(cfg, T=5)

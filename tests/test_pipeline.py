@@ -233,6 +233,37 @@ def test_smoothing_is_a_normalised_three_tap_average():
         smooth(x, "gaussian")
 
 
+def test_smoothing_weight_sets_the_kernel_and_the_paper_weight_is_the_default():
+    x = np.zeros((1, 5, 2))
+    x[0, 2] = 10.0
+    assert np.allclose(smooth(x, "every_frame", 0.14)[0, :, 0], [0, 1.4, 7.2, 1.4, 0])
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(3, 11, 4))
+    for mode in ("alternate", "every_frame"):
+        assert np.array_equal(smooth(y, mode), smooth(y, mode, 0.25))
+    assert np.array_equal(smooth(y, "every_frame", 0.0), y)
+    with pytest.raises(ValueError, match="weight"):
+        smooth(y, "every_frame", 0.4)  # (0.4, 0.2, 0.4): more of the neighbours than of the frame
+
+
+def test_a_model_with_recording_mel_norm_reads_its_speech_that_way(tmp_path):
+    from cgvu.features import speech_band_mean
+    from tests.random_model import random_checkpoint
+
+    ckpt = random_checkpoint(tmp_path / "m.pt", mel_norm="recording")
+    p = Pipeline(ckpt)
+    assert p.model.config.model.mel_norm == "recording"
+    rng = np.random.default_rng(0)
+    y = (0.1 * rng.normal(size=audio.SAMPLE_RATE * 2) * np.sin(np.linspace(0, 12, audio.SAMPLE_RATE * 2)) ** 2).astype(np.float32)
+    n = timeline.n_frames(len(y), audio.SAMPLE_RATE)
+    mel, _ = p.speech_features(y, [], n)
+    raw = audio.log_mel(y, audio.SAMPLE_RATE)[:n]
+    assert np.allclose(mel[:n], p.model.norm.speech_mel(raw, "recording"))
+    assert not np.allclose(mel[:n], p.model.norm.mel(raw), atol=0.1)
+    got = speech_band_mean(mel[:n] * p.model.norm.mel_std + p.model.norm.mel_mean)
+    assert np.allclose(got, p.model.norm.mel_speech_mean, atol=1e-4)
+
+
 def test_eq11_smooths_frames_2_4_6_only():
     """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
     average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""

@@ -43,9 +43,11 @@ Measured (seed 0, recording_s 60, 2 train passes): 66 train recordings (828 segm
 **Voices.** Test uses ``tts.TEST_VOICE`` only (it is not one of ``tts.TRAIN_VOICES``), or the
 ``test_voice`` given (``tts.NeuralVoice()``: piper's neural voice; train and validation are then
 byte for byte the corpus built without it, so a model trained on one is tested on the other's
-test split with speech of a kind it never heard). Validation:
-one pass, one train voice per take. Train: ``train_passes`` (default 2) passes; every take appears
-once per pass, each time with a different train voice, the voices of one take chosen to differ from
+test split with speech of a kind it never heard). Validation: one pass, one train voice per
+take, or the ``val_voice`` given (a held-out voice, not the test's: then models can be chosen on
+speech no train voice speaks; train and test stay byte for byte, though the validation motion is
+laid out anew around the other voice's sentence lengths). Train: ``train_passes`` (default 2)
+passes; every take appears once per pass, each time with a different train voice, the voices of one take chosen to differ from
 each other in both rate and pitch where the voice set allows (checked in the report).
 
 **Timing of speech in a segment.** The gesture's active part comes from motion energy: the speed of
@@ -279,11 +281,20 @@ def choose_voices(take: str, voices: tuple, n: int, seed: int) -> list:
 
 
 def plan_voices(
-    splits: dict[str, list[str]], train_voices: tuple, test_voice, *, seed: int = 0, train_passes: int = TRAIN_PASSES
+    splits: dict[str, list[str]],
+    train_voices: tuple,
+    test_voice,
+    *,
+    seed: int = 0,
+    train_passes: int = TRAIN_PASSES,
+    val_voice=None,
 ) -> list[tuple[str, str, int, object]]:
-    """-> [(split, take, pass, voice)] for every segment of the corpus."""
-    if any(_voice_key(test_voice) == _voice_key(v) or _voice_key(test_voice)[0] == _voice_key(v)[0] for v in train_voices):
-        raise ValueError(f"the test voice {test_voice} must not be one of the train voices")
+    """-> [(split, take, pass, voice)] for every segment of the corpus. ``val_voice`` None: each
+    validation take speaks with one train voice; else every validation take with that voice (which,
+    like the test voice, must not be a train voice)."""
+    for split, held in (("test", test_voice), ("validation", val_voice)):
+        if held is not None and any(_voice_key(held)[0] == _voice_key(v)[0] for v in train_voices):
+            raise ValueError(f"the {split} voice {held} must not be one of the train voices")
     if train_passes < 1:
         raise ValueError(f"train_passes must be >= 1, got {train_passes}")
     plan = []
@@ -291,7 +302,8 @@ def plan_voices(
         for p, v in enumerate(choose_voices(take, train_voices, train_passes, seed)):
             plan.append(("train", take, p, v))
     for take in splits["val"]:
-        plan.append(("val", take, 0, choose_voices(take, train_voices, 1, seed + 1)[0]))
+        v = choose_voices(take, train_voices, 1, seed + 1)[0]  # drawn in either case: the seeds' use stays the same
+        plan.append(("val", take, 0, v if val_voice is None else val_voice))
     for take in splits["test"]:
         plan.append(("test", take, 0, test_voice))
     return plan
@@ -579,6 +591,7 @@ def build_seg_corpus(
     train_passes: int = TRAIN_PASSES,
     workers: int | None = None,
     test_voice: tts.Voice | tts.NeuralVoice = tts.TEST_VOICE,
+    val_voice: tts.Voice | tts.NeuralVoice | None = None,
 ) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
@@ -616,7 +629,7 @@ def build_seg_corpus(
     if unmapped:
         warnings.warn(f"{len(unmapped)} SeG take(s) match no sheet row and are left out: {unmapped}")
     splits = split_takes(mapping)
-    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes)
+    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes, val_voice=val_voice)
     tmp = _prepare_out(out_dir, overwrite)
     try:
         loaded = {
@@ -752,6 +765,7 @@ def build_seg_corpus(
             "train_takes_with_distinct_voices": pair_ok,
             "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
             "test_voice": _voice_dict(test_voice),
+            "val_voice": None if val_voice is None else _voice_dict(val_voice),
             "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
             "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
             "max_audio_motion_mismatch_s": round(max_mismatch, 6),

@@ -36,7 +36,8 @@ def free_running(
     # every window of `horizon` frames starting at a multiple of `stride` frames in each recording
     wins = [(s, t0) for s in seqs for t0 in range(0, s.n_frames - horizon + 1, stride)]
     wf = {id(s): s.words_for(mc) for s in seqs}
-    padded = [pad_speech(model.norm.mel(s.mel[t0 : t0 + horizon]), wf[id(s)][t0 : t0 + horizon], Fw, sil) for s, t0 in wins]
+    mel = {id(s): model.norm.speech_mel(s.mel, mc.mel_norm) for s in seqs}  # whole recordings: "recording" needs them
+    padded = [pad_speech(mel[id(s)][t0 : t0 + horizon], wf[id(s)][t0 : t0 + horizon], Fw, sil) for s, t0 in wins]
     a = np.stack([p[0] for p in padded])
     w = np.stack([p[1] for p in padded])
     nat = np.stack([model.norm.pose(s.pose[t0 : t0 + horizon]) for s, t0 in wins])  # (B, T, D)
