@@ -64,7 +64,7 @@ class Generator(nn.Module):
             raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {cfg.smoothing!r}")
         if not 0.0 <= cfg.smoothing_weight <= 1 / 3:
             raise ValueError(
-                f"smoothing_weight must be in [0, 1/3] (a kernel (a, 1 - 2a, a), a >= its neighbours), got {cfg.smoothing_weight}"
+                f"smoothing_weight must be in [0, 1/3] (kernel (a, 1 - 2a, a): centre >= a), got {cfg.smoothing_weight}"
             )
         if cfg.mel_norm not in MEL_NORM_MODES:
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
