@@ -76,7 +76,7 @@ class CgvuApp:
         except ValueError as e:
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), f"*{e}*", gr.skip()
         mc = m.config.model
-        temp = gr.update(value=m.config.train.temp_end, info=inputs.temperature_info(mc, m.config.train.temp_end))
+        temp = gr.update(value=m.config.sampling_temperature, info=inputs.temperature_info(mc, m.config.train.temp_end))
         if not mc.use_states:
             note = "*This model was trained without states (ablation): there is no state to force.*"
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, temp

@@ -179,7 +179,7 @@ def _add_generate(sub):
         "--temperature",
         type=float,
         default=None,
-        help="Gumbel temperature at sampling time (default: the model's final training temperature)",
+        help="state sampling temperature (default: the model's model.sample_temperature, else its final training one)",
     )
     p.add_argument(
         "--force-state",

@@ -45,6 +45,9 @@ class ModelConfig:
     # normalised to sum 1 (the paper's); a lower one on every frame is a lighter low-pass (a switch)
     smoothing_weight: float = 0.25
     temperature_mode: str = "gumbel"  # sampling: "gumbel" (eq. 4) | "categorical" (cgvu.model.selection_args)
+    # The sampling temperature when none is asked for: 0 means the training's end temperature
+    # (train.temp_end, 0.5: the paper samples as it ends training); another value is a switch
+    sample_temperature: float = 0.0
     audio_dim: int = 27
     word_dim: int = 32
     pose_dim: int = 0  # set from the data (3 + 6 J)
@@ -97,6 +100,12 @@ class Config:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def sampling_temperature(self) -> float:
+        """The temperature generation uses when none is given: ``model.sample_temperature``, or
+        the training's end temperature when that is 0 (the paper's)."""
+        return self.model.sample_temperature or self.train.temp_end
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -171,7 +180,11 @@ PRESETS: dict[str, list[str]] = {
     # the phrase vectors at 40 epochs: 19.1 / 21.6), and scheduled sampling in 2 parallel passes
     # instead of frame by frame (validation, seeds 0 / 1: FGD30 18.2 / 19.8 -> 11.6 / 18.3, FGD60
     # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.9x the training speed on
-    # 2 threads). Model card: every switch measured.
+    # 2 threads), and at sampling time a lighter eq. 11 on every frame (kernel (0.14, 0.72, 0.14)
+    # instead of (0.25, 0.5, 0.25) on every second frame) with the sampling temperature 0.75
+    # (validation, seeds 0 / 1 and the held-out-voice validation split: jerk / N 1.23 / 1.31 / 1.11
+    # -> 1.11 / 1.20 / 1.03, acceleration / N 0.84 / 0.92 / 0.78 -> 0.85 / 0.93 / 0.80, FGD30
+    # 12.0 / 18.3 / 12.3 -> 10.9 / 15.7 / 12.1). Model card: every switch measured.
     "default": [
         "model.word_context=40",
         "model.phrase_features=true",
@@ -186,6 +199,9 @@ PRESETS: dict[str, list[str]] = {
         "train.epochs=80",
         "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
         "train.sched_sampling_passes=2",
+        "model.smoothing=every_frame",
+        "model.smoothing_weight=0.14",
+        "model.sample_temperature=0.75",
     ],
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that

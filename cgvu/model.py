@@ -66,6 +66,8 @@ class Generator(nn.Module):
             raise ValueError(
                 f"smoothing_weight must be in [0, 1/3] (kernel (a, 1 - 2a, a): centre >= a), got {cfg.smoothing_weight}"
             )
+        if cfg.sample_temperature != 0 and not 0.05 <= cfg.sample_temperature <= 10:
+            raise ValueError(f"sample_temperature must be 0 (the trained one) or in [0.05, 10], got {cfg.sample_temperature}")
         if cfg.mel_norm not in MEL_NORM_MODES:
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
         if cfg.noise_hold < 1:

@@ -290,7 +290,7 @@ class Pipeline:
         mc = m.config.model
         if not 1 <= int(req.samples) <= MAX_SAMPLES:
             raise GenerationError(f"number of samples must be 1-{MAX_SAMPLES}, got {req.samples}")
-        temperature = float(req.temperature) if req.temperature is not None else m.config.train.temp_end
+        temperature = float(req.temperature) if req.temperature is not None else m.config.sampling_temperature
         if not 0.05 <= temperature <= 10:
             raise GenerationError(f"temperature must be between 0.05 and 10, got {temperature}")
         bvh_fps = float(req.fps)

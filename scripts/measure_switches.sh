@@ -2,9 +2,10 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 29 runs: about 4.5 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 31 runs: about 4.8 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
-#      every candidate the shipped model's smoothing, so only the switch differs,
+#      every candidate the shipped model's sampling-time settings (smoothing, its weight, the
+#      sampling temperature), so only the switch differs,
 #   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
 # Usage: bash scripts/measure_switches.sh [WORK_DIR]   (after scripts/train_default.sh, which trains
 # WORK/runs/default; then `scripts/ship_models.py WORK` puts the table in the card). Set V1=FILE to add
@@ -35,6 +36,8 @@ pairs=(
   "phr_e80_pss2_s1 train.seed=1"
   "phr_e80_pss2 train.seed=0"
   "phr_e80_pss1 train.sched_sampling_passes=1"
+  "phr_e80_pss1_s1 train.sched_sampling_passes=1 train.seed=1"
+  "pss2_mrec model.mel_norm=recording"
   "phr_e160_pss2 train.epochs=160 train.sched_sampling_warmup=0.075"
   "wctx40_phr_e80 $SEQ"
   "wctx40_phr_e80_s1 $SEQ train.seed=1"
@@ -68,21 +71,29 @@ for ((i = 0; i < ${#pairs[@]}; i += 2)); do
   if ((i + 1 < ${#pairs[@]})); then train ${pairs[i + 1]} & fi
   wait
 done
-smooth=$($py -c "import sys; from cgvu.config import preset; print(preset('default').model.smoothing)")
+# the shipped model's sampling-time settings, given to every candidate
+read -r -a inf < <($py -c "from cgvu.config import preset; m = preset('default').model
+print(f'model.smoothing={m.smoothing} model.smoothing_weight={m.smoothing_weight} model.sample_temperature={m.sample_temperature}')")
 v() { $py scripts/model_variant.py "$@"; }
 v "$R/default/model.pt" "$S/hold1.pt" model.noise_hold=1
-v "$R/default/model.pt" "$S/every_frame.pt" model.smoothing=every_frame
+v "$R/default/model.pt" "$S/eq11_printed.pt" model.smoothing=alternate model.smoothing_weight=0.25
+v "$R/default/model.pt" "$S/every_frame.pt" model.smoothing=every_frame model.smoothing_weight=0.25
+v "$R/default/model.pt" "$S/temp_trained.pt" model.sample_temperature=0
+v "$R/default/model.pt" "$S/paper_sampling.pt" model.smoothing=alternate model.smoothing_weight=0.25 model.sample_temperature=0
 for p in "${pairs[@]}"; do
   n=${p%% *}
-  v "$R/$n/model.pt" "$S/$n.pt" "model.smoothing=$smooth"
+  v "$R/$n/model.pt" "$S/$n.pt" "${inf[@]}"
 done
-v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "model.smoothing=$smooth"  # the paper's configuration after 40 epochs
+v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "${inf[@]}"  # the paper's configuration after 40 epochs
 extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \
-  --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 on every frame=$S/every_frame.pt" \
+  --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 as printed (every 2nd frame, 0.25 / 0.5 / 0.25)=$S/eq11_printed.pt" \
+  "eq. 11's weights on every frame=$S/every_frame.pt" "sampling temperature 0.5 (the trained one)=$S/temp_trained.pt" \
+  "both: the sampling of the previous default=$S/paper_sampling.pt" \
+  "speech normalised per recording (mel_norm)=$S/pss2_mrec.pt" \
   "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
-  "1 parallel pass=$S/phr_e80_pss1.pt" \
+  "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
   "sequential, training seed 1=$S/wctx40_phr_e80_s1.pt" "sequential, 160 ep=$S/phr_e160.pt" \
   "sequential, 160 ep, training seed 1=$S/phr_e160_s1.pt" "sequential, no phrase vectors, 80 ep=$S/wctx40_e80.pt" \

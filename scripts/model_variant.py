@@ -17,7 +17,13 @@ import torch
 
 from cgvu import checkpoint
 
-INFERENCE_FIELDS = {"model.noise_hold", "model.smoothing", "model.smoothing_weight", "model.temperature_mode"}
+INFERENCE_FIELDS = {
+    "model.noise_hold",
+    "model.smoothing",
+    "model.smoothing_weight",
+    "model.temperature_mode",
+    "model.sample_temperature",
+}
 
 
 def variant(src: Path, dst: Path, overrides: list[str]) -> None:

@@ -42,7 +42,7 @@ DECISIONS = """\
 | pose | 6D (first two rows) | 6D rows for all joints, fingers and legs included; Gram-Schmidt back to matrices |
 | words | BERT, PCA 32 | MiniLM BERT (6 layers, 384 d, offline) mean-pooled per word; PCA 32 fitted on the training words; zero vector where no word |
 | data augmentation | - | the 3 phase-shifted 20 fps copies of each 60 fps training recording |
-| sampling temperature | - | default 0.5 (the final training temperature); adjustable per request |
+| sampling temperature | - | default 0.5 (the final training temperature; the default model's own is a switch); adjustable per request |
 """
 
 INPUTS = """## Inputs at inference
@@ -66,7 +66,16 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "pauses), so every frame knows the sentence, not only the word",
     "model.noise_hold": "each Gumbel draw is held for 10 frames (0.5 s) instead of one: a state lasts for a "
     "gesture phase instead of flickering per frame",
-    "model.smoothing": "eq. 11's average on every frame instead of every other frame",
+    "model.smoothing": "eq. 11's average on every frame instead of every other frame (which leaves a "
+    "two-frame zig-zag in the motion)",
+    "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): a lighter average "
+    "than the printed (0.25, 0.5, 0.25), applied to every frame (chosen on the validation split: the "
+    "jerk and the acceleration both closest to natural motion)",
+    "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
+    "final training temperature, 0.5): chosen on the validation split (FGD lower for both training "
+    "seeds and the held-out validation voice)",
+    "model.mel_norm": "each recording's mean speech spectrum moved onto the training voices' before the "
+    "normalisation (`cgvu.features.Normalizer.speech_mel`), for voices and microphones unheard in training",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
     "from softmax(e / T)); at T = 0.5 it is exactly the paper's sampling, above it "
     "the states are drawn more uniformly (`cgvu.model.selection_args`)",
@@ -154,7 +163,8 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
         val_part += (
             "\n### Each switch measured (validation split)\nThe default model with one "
             "sampling-time switch set back to the paper's value (same weights), and the "
-            "training-recipe candidates, every one with the default's smoothing "
+            "training-recipe candidates, every one with the default's sampling-time settings (smoothing, its weight, the "
+            "sampling temperature) "
             "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
             '"sequential" roll the training windows out frame by frame (the default before the parallel '
             'passes); rows that start with "previous" were measured against the default before that (frame '

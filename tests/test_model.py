@@ -367,6 +367,8 @@ def test_bad_config_and_inputs_raise():
         Generator(tiny_cfg(smoothing_weight=0.5))
     with pytest.raises(ValueError, match="mel_norm"):
         Generator(tiny_cfg(mel_norm="utterance"))
+    with pytest.raises(ValueError, match="sample_temperature"):
+        Generator(tiny_cfg(sample_temperature=-1.0))
     cfg = tiny_cfg()
     G = make(cfg)
     a, w, past = inputs(cfg, T=5)

@@ -264,6 +264,21 @@ def test_a_model_with_recording_mel_norm_reads_its_speech_that_way(tmp_path):
     assert np.allclose(got, p.model.norm.mel_speech_mean, atol=1e-4)
 
 
+def test_the_model_file_sets_the_default_sampling_temperature(speech_clip, tmp_path):
+    from tests.random_model import random_checkpoint
+
+    paper = random_checkpoint(tmp_path / "paper.pt")
+    other = random_checkpoint(tmp_path / "other.pt", sample_temperature=0.75)
+    p = Pipeline(other)
+    assert p.model.config.sampling_temperature == 0.75 and Pipeline(paper).model.config.sampling_temperature == 0.5
+    r = p.generate(req(speech_clip, other, samples=1))
+    assert r.temperature == 0.75
+    same = p.generate(req(speech_clip, other, samples=1, temperature=0.75))
+    assert np.array_equal(r.samples[0].pose, same.samples[0].pose)
+    assert Pipeline(paper).generate(req(speech_clip, paper, samples=1)).temperature == 0.5
+    assert p.generate(req(speech_clip, other, samples=1, temperature=2.0)).temperature == 2.0  # asked for: wins
+
+
 def test_eq11_smooths_frames_2_4_6_only():
     """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
     average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""
