@@ -345,4 +345,5 @@ def test_the_optimisers_update_all_parameters_at_once_with_the_per_parameter_ari
         tr.opt_g.step()
         opt.step()
     assert all(torch.equal(p, q) for p, q in zip(tr.G.parameters(), loop.parameters()))
-    assert not all(torch.equal(p, q) for p, q in zip(tr.G.parameters(), Trainer(tiny_features, fast_cfg(), None, {}).G.parameters()))
+    fresh = Trainer(tiny_features, fast_cfg(), None, {}).G
+    assert not all(torch.equal(p, q) for p, q in zip(tr.G.parameters(), fresh.parameters()))  # the steps did move them

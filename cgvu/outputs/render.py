@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -503,11 +504,12 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
         raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
     out_params = ["-preset", _X264_PRESET, "-threads", str(_X264_THREADS), "-movflags", "+faststart"]
-    if audio_path is not None:
-        # Silence pads short speech and -t cuts long speech, so the file lasts exactly as long
-        # as the motion (apad with -shortest overshoots by a few hundred ms).
-        out_params += ["-af", "apad", "-t", f"{T / fps:.6f}"]
     with contextlib.ExitStack() as stack:
+        if audio_path is not None:
+            # the speech is encoded once and every video copies it (4 AAC encodes for 3 samples
+            # cost ~1 CPU s of a 20 s render); -t cuts the video to the motion's length
+            audio_path = _speech_track(audio_path, T / fps, Path(stack.enter_context(tempfile.TemporaryDirectory())))
+            out_params += ["-t", f"{T / fps:.6f}"]
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
         writers = []
         try:
@@ -522,7 +524,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
                     macro_block_size=2,
                     output_params=list(out_params),  # imageio-ffmpeg extends the list it is given
                     audio_path=None if audio_path is None else str(audio_path),
-                    audio_codec="aac" if audio_path is not None else None,
+                    audio_codec="copy" if audio_path is not None else None,
                     ffmpeg_log_level="error",
                 )
                 w.send(None)
@@ -540,6 +542,22 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
             for w in writers:
                 w.close()
     return paths
+
+
+def _speech_track(audio_path, duration_s: float, folder: Path) -> Path:
+    """The speech as one AAC track of exactly ``duration_s`` (silence pads short speech, -t cuts
+    long speech; apad with -shortest overshoots by a few hundred ms), for the videos to copy."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    out = folder / "speech.m4a"
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-i", str(audio_path), "-vn", "-af", "apad"]
+    cmd += ["-t", f"{duration_s:.6f}", "-c:a", "aac", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"ffmpeg could not read the speech {audio_path}: {done.stderr.strip()[-400:]}")
+    return out
 
 
 class _Feeders:

@@ -103,6 +103,51 @@ def test_video_with_audio_decodes_with_the_right_frames_size_and_streams(seg_tak
     assert abs(duration_s(info) - T / FPS) < 0.2, info
 
 
+def test_the_speech_in_every_video_is_in_sync_and_as_long_as_the_motion(seg_take, tmp_path):
+    """Clicks every second: decoded from each MP4 (the samples' and the side-by-side, which copy
+    one encoded track) they sit where they are in the speech file, to 1 ms; speech longer than
+    the motion is cut to it."""
+    pos, parents = seg_take  # 2 s at 20 fps
+    sr = 16000
+    y = np.zeros(3 * sr)  # 3 s: longer than the motion
+    for k in range(3):
+        y[k * sr + 1000 : k * sr + 1400] = 0.5 * np.sin(2 * np.pi * 400 * np.arange(400) / sr)
+    wav = tmp_path / "clicks.wav"
+    sf.write(wav, y, sr)
+    paths = [tmp_path / "a.mp4", tmp_path / "b.mp4"]
+    both = tmp_path / "ab.mp4"
+    render.render_samples([pos, pos], parents, paths, side_by_side_path=both, fps=FPS, audio_path=wav, cell_size=(80, 100))
+
+    def envelope(x):
+        return np.convolve(np.abs(x), np.ones(80) / 80, "same")
+
+    ref = envelope(y[: 2 * sr])
+    for path in [*paths, both]:
+        pcm = subprocess.run(
+            [
+                imageio_ffmpeg.get_ffmpeg_exe(),
+                "-loglevel",
+                "error",
+                "-i",
+                str(path),
+                "-f",
+                "s16le",
+                "-ac",
+                "1",
+                "-ar",
+                f"{sr}",
+                "-",
+            ],
+            capture_output=True,
+            check=True,
+        ).stdout
+        got = envelope(np.frombuffer(pcm, np.int16) / 32768.0)
+        assert abs(len(got) - 2 * sr) <= sr // 50, (path.name, len(got))  # 2 s, within 20 ms
+        n = min(len(got), len(ref)) - 400
+        lag = max(range(-200, 201), key=lambda d: float(np.dot(ref[200:n], got[200 + d : n + d])))
+        assert abs(lag) <= 16, (path.name, lag)  # 1 ms
+
+
 def test_video_without_audio_has_no_audio_stream(seg_take, tmp_path):
     pos, parents = seg_take
     out = render.render_video(pos[:10], parents, tmp_path / "silent.mp4", fps=FPS, size=(160, 160))
