@@ -69,6 +69,14 @@ class CgvuApp:
         value = current if current in labels else (labels[0] if labels else None)
         return gr.update(choices=labels, value=value)
 
+    def default_temperature(self, label: str | None) -> float:
+        """The sampling temperature a model uses when none is asked for (0.5 when it cannot load):
+        the slider starts there, so an API call that leaves it out samples as the model would."""
+        try:
+            return load_model(registry.model_path(self.settings, label)).config.sampling_temperature
+        except (ValueError, OSError):
+            return 0.5
+
     def model_info(self, label: str | None):
         """Steering choices (modules, states) and the temperature default of the picked model."""
         try:
@@ -384,7 +392,7 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                         temperature = gr.Slider(
                             0.1,
                             3.0,
-                            value=0.5,
+                            value=app.default_temperature(labels[0] if labels else None),
                             step=0.05,
                             label="Temperature",
                             info="state sampling temperature (the model's own meaning is shown once it loads)",

@@ -301,6 +301,18 @@ def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, me
         env.steer(gen_args["audio"], gen_args["text"], None, registry.DEFAULT_LABEL, 0, 0.5, module, state, a, b)
 
 
+def test_the_temperature_starts_at_the_first_models_own(env, tmp_path):
+    from tests.random_model import random_checkpoint
+
+    ckpt = random_checkpoint(tmp_path / "m.pt", sample_temperature=0.75)
+    settings = AppSettings.from_env(checkpoint=ckpt, models_dir=tmp_path / "models", data_root=tmp_path, work_dir=tmp_path / "w")
+    for s, want in ((settings, 0.75), (env.settings, 0.5)):  # the env's tiny model samples at its trained 0.5
+        demo = app_module.build_app(s)
+        slider = next(b for b in demo.blocks.values() if getattr(b, "elem_id", None) == "temperature")
+        assert slider.value == want
+        assert demo.cgvu.model_info(registry.DEFAULT_LABEL)[3]["value"] == want
+
+
 def test_model_info_gives_the_steering_choices(env):
     mods, states, note, temp = env.model_info(registry.DEFAULT_LABEL)
     assert mods["choices"][0] in ("1", ("1", "1")) and len(mods["choices"]) == 5 and len(states["choices"]) == 5
