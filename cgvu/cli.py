@@ -334,7 +334,7 @@ def _add_bench(sub):
         "bench",
         help="measure the speed of every pipeline stage",
         description="Measure feature extraction, alignment, generation, BVH writing and rendering "
-        "for 10 s and 60 s of speech and 1 and 4 samples; prints real-time factors.",
+        "for 10 s and 60 s of speech with 1 and 4 samples and 20 s with 3; prints real-time factors.",
     )
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--no-render", action="store_true", help="skip rendering")

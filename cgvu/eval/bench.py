@@ -1,6 +1,7 @@
 """``python -m cgvu bench``: the speed of every pipeline stage, as real-time factors.
 
-For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.speech.tts``) and 1 and 4 samples it times
+For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.speech.tts``) and 1 and 4 samples, and
+20 s with 3 samples (the app's typical request, :data:`CASES`), it times
 feature extraction, forced alignment (with the recogniser's check that the text matches the speech),
 generation, BVH writing (20 fps, and resampled to 60 fps) and rendering, each run once after a
 warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster than real time).
@@ -58,11 +59,15 @@ def speech(duration_s: float, folder: Path) -> tuple[Path, str]:
     return path, " ".join(text[:-1]) if len(text) > 1 else text[0]
 
 
-def run_bench(
-    checkpoint=None, render: bool = True, out: Path | None = None, durations=(10.0, 60.0), sample_counts=(1, 4)
-) -> list[dict]:
+# (speech seconds, samples): short and long speech with one and four samples, and the app's
+# typical request (20 s, 3 samples, whose render is the one users wait for)
+CASES = ((10.0, 1), (10.0, 4), (20.0, 3), (60.0, 1), (60.0, 4))
+
+
+def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cases=CASES) -> list[dict]:
     rows = []
     pipe = Pipeline(checkpoint)
+    durations = sorted({d for d, _ in cases})
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         clips = {d: speech(d, tmp) for d in durations}
@@ -84,7 +89,7 @@ def run_bench(
             r0 = time.perf_counter()
             check_text(y, audio.SAMPLE_RATE, aligned or heard)
             check_s = time.perf_counter() - r0
-            for n in sample_counts:
+            for n in (n for dc, n in cases if dc == d):
                 res = pipe.generate(GenerationRequest(audio=wav, text=text, samples=n, seed=0))
                 t = dict(res.timings_s)
                 write_outputs(res, tmp / f"out_{d}_{n}", render=False)

@@ -1,10 +1,31 @@
-"""``python -m cgvu bench --training``: training frames per second per mode and thread count."""
+"""``python -m cgvu bench``: every stage's real-time factor per case; ``--training``: training
+frames per second per mode and thread count."""
 
 import json
 
+import pytest
+
 from cgvu.cli import build_parser
 from cgvu.config import preset
-from cgvu.eval.bench import BASELINE_MODE, TRAINING_MODES, run_training_bench
+from cgvu.eval.bench import BASELINE_MODE, CASES, TRAINING_MODES, run_bench, run_training_bench
+
+
+def test_the_default_cases_hold_the_apps_typical_request():
+    assert (20.0, 3) in CASES and {(10.0, 1), (10.0, 4), (60.0, 1), (60.0, 4)} <= set(CASES)
+
+
+@pytest.mark.slow
+def test_bench_times_every_stage_of_every_case(tiny_model, tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    rows = run_bench(tiny_model, render=True, out=out, cases=((2.0, 1), (3.0, 2)))
+    assert [(r["speech_s"], r["samples"]) for r in rows] == [(2.0, 1), (3.0, 2)]
+    for r in rows:
+        for stage in ("features", "alignment", "generation", "export", "resample_60fps", "render", "recognition"):
+            t, rtf = r[f"{stage}_s"], r[f"{stage}_rtf"]  # seconds rounded to 1 ms, the ratio to 0.1
+            assert t > 0 and r["speech_s"] / (t + 5e-4) - 0.05 <= rtf <= r["speech_s"] / max(t - 5e-4, 1e-6) + 0.05, stage
+    assert json.loads(out.read_text())["rows"] == rows
+    printed = capsys.readouterr().out
+    assert "2 s speech, 1 sample(s)" in printed and "3 s speech, 2 sample(s)" in printed
 
 
 def test_training_bench_times_every_mode_on_each_thread_count(tiny_corpus, tiny_features, tmp_path, capsys):
