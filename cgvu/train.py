@@ -205,12 +205,8 @@ class Trainer:
         torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
         self.G = Generator(self.cfg.model).to(self.device)
         self.D = Discriminator(self.cfg.model).to(self.device)
-        # foreach: each update op runs once over all parameters instead of once per parameter. The
-        # same arithmetic, bit for bit (tested), and on 2 threads the generator's step takes 17 ms
-        # instead of 33 (per-parameter ops are too small to share out well over threads); fused=True
-        # (6 ms) rounds differently and is not used
-        self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, foreach=True)
-        self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, foreach=True)
+        self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay)
+        self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None

@@ -324,26 +324,3 @@ def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_fe
     assert tr.G.fc_in.in_features == 6 * 27 + (5 + 6) * 64 + 4 * pose_dim(tiny_features.skeleton)
     out = tr.step(1.0, 0.5)
     assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))
-
-
-def test_the_optimisers_update_all_parameters_at_once_with_the_per_parameter_arithmetic(tiny_features):
-    """The trainer's AdamW runs each update over all parameters at once (foreach: faster on 2
-    threads) and gives exactly the weights of the per-parameter loop for the same gradients."""
-    import copy
-
-    from cgvu.train import Trainer
-
-    tr = Trainer(tiny_features, fast_cfg(), None, {})
-    assert tr.opt_g.defaults["foreach"] is True and tr.opt_d.defaults["foreach"] is True
-    loop = copy.deepcopy(tr.G)
-    opt = torch.optim.AdamW(loop.parameters(), lr=tr.cfg.train.lr_g, weight_decay=tr.cfg.train.weight_decay, foreach=False)
-    g = torch.Generator().manual_seed(0)
-    for _ in range(3):
-        for p, q in zip(tr.G.parameters(), loop.parameters()):
-            p.grad = torch.randn(p.shape, generator=g)
-            q.grad = p.grad.clone()
-        tr.opt_g.step()
-        opt.step()
-    assert all(torch.equal(p, q) for p, q in zip(tr.G.parameters(), loop.parameters()))
-    fresh = Trainer(tiny_features, fast_cfg(), None, {}).G
-    assert not all(torch.equal(p, q) for p, q in zip(tr.G.parameters(), fresh.parameters()))  # the steps did move them
