@@ -205,8 +205,9 @@ class Trainer:
         torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
         self.G = Generator(self.cfg.model).to(self.device)
         self.D = Discriminator(self.cfg.model).to(self.device)
-        self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay)
-        self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay)
+        fused = {"fused": True} if tc.fused_optimizer else {}  # else torch's default (a loop over the parameters)
+        self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
+        self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None

@@ -2,7 +2,7 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 31 runs: about 4.8 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 32 runs: about 5 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
 #      every candidate the shipped model's sampling-time settings (smoothing, its weight, the
 #      sampling temperature), so only the switch differs,
@@ -24,7 +24,9 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
   [[ -f $R/$name/model.pt ]] && return 0
   local resume=()
   [[ -f $R/$name/checkpoint.pt ]] && resume=(--resume)
-  $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
+  # every run here was trained before the fused optimiser joined the default (a later KEY=VALUE wins)
+  $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set train.fused_optimizer=false "$@" \
+    --cache-dir "$work/cache" "${resume[@]}" \
     > "$R/$name.log" 2>&1
 }
 # Older rows keep the recipe they were measured against: SEQ is the default before parallel
@@ -35,6 +37,7 @@ PREV="$SEQ model.phrase_features=false train.epochs=40 train.sched_sampling_warm
 pairs=(
   "phr_e80_pss2_s1 train.seed=1"
   "phr_e80_pss2 train.seed=0"
+  "pss2_final train.seed=0"
   "phr_e80_pss1 train.sched_sampling_passes=1"
   "phr_e80_pss1_s1 train.sched_sampling_passes=1 train.seed=1"
   "pss2_mrec model.mel_norm=recording"
@@ -92,7 +95,8 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
   "eq. 11's weights on every frame=$S/every_frame.pt" "sampling temperature 0.5 (the trained one)=$S/temp_trained.pt" \
   "both: the sampling of the previous default=$S/paper_sampling.pt" \
   "speech normalised per recording (mel_norm)=$S/pss2_mrec.pt" \
-  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, the per-parameter AdamW (session 9's weights)=$S/pss2_final.pt" \
+  "the per-parameter AdamW, a first run (other float rounding)=$S/phr_e80_pss2.pt" \
   "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
   "sequential, training seed 1=$S/wctx40_phr_e80_s1.pt" "sequential, 160 ep=$S/phr_e160.pt" \

@@ -324,3 +324,37 @@ def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_fe
     assert tr.G.fc_in.in_features == 6 * 27 + (5 + 6) * 64 + 4 * pose_dim(tiny_features.skeleton)
     out = tr.step(1.0, 0.5)
     assert math.isfinite(out["loss"]) and math.isfinite(tr.validate(1.0))
+
+
+def test_the_fused_optimiser_switch_gives_the_same_update_to_rounding(tiny_features):
+    """train.fused_optimizer: AdamW's fused kernel (the default's) makes the per-parameter loop's
+    update (the paper's) to float rounding, and seeded runs with it repeat exactly."""
+    from cgvu.train import Trainer
+
+    loop = Trainer(tiny_features, fast_cfg(), None, {})
+    fused = Trainer(tiny_features, fast_cfg("train.fused_optimizer=true"), None, {})
+    assert not loop.opt_g.defaults.get("fused") and fused.opt_g.defaults["fused"] and fused.opt_d.defaults["fused"]
+    assert preset_fused("default") and not preset_fused("paper")
+    for p, q in zip(loop.G.parameters(), fused.G.parameters()):
+        assert torch.equal(p, q)  # the same initial weights
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        for p, q in zip(loop.G.parameters(), fused.G.parameters()):
+            p.grad = torch.randn(p.shape, generator=g)
+            q.grad = p.grad.clone()
+        loop.opt_g.step()
+        fused.opt_g.step()
+    diff = max(float((p - q).detach().abs().max()) for p, q in zip(loop.G.parameters(), fused.G.parameters()))
+    moved = max(
+        float((p - q).detach().abs().max())
+        for p, q in zip(loop.G.parameters(), Trainer(tiny_features, fast_cfg(), None, {}).G.parameters())
+    )
+    assert diff < 1e-6 < moved
+    runs = [Trainer(tiny_features, fast_cfg("train.fused_optimizer=true"), None, {}) for _ in range(2)]
+    assert [runs[0].step(1.0, 0.5) for _ in range(2)] == [runs[1].step(1.0, 0.5) for _ in range(2)]
+
+
+def preset_fused(name: str) -> bool:
+    from cgvu.config import preset
+
+    return preset(name).train.fused_optimizer

@@ -33,9 +33,12 @@ def test_training_bench_times_every_mode_on_each_thread_count(tiny_corpus, tiny_
     rows = run_training_bench(tiny_corpus, out=out, threads=(1, 2), steps=1, rounds=1)
     assert [(r["mode"], r["threads"]) for r in rows] == [(m[0], k) for m in TRAINING_MODES for k in (1, 2)]
     assert all(r["frames_per_s"] > 0 and r["step_ms"] > 0 for r in rows)
-    passes = {m[0]: preset(m[1]).with_overrides(list(m[2])).train.sched_sampling_passes for m in TRAINING_MODES}
-    assert passes[BASELINE_MODE] == 0 and sorted(passes.values())[-2:] == [1, 2]  # what each row says it runs
-    assert preset("default").train.sched_sampling_passes == passes["scheduled sampling, 2 parallel passes (default)"]
+    cfgs = {m[0]: preset(m[1]).with_overrides(list(m[2])).train for m in TRAINING_MODES}
+    passes = {k: c.sched_sampling_passes for k, c in cfgs.items()}
+    assert passes[BASELINE_MODE] == 0 and not cfgs[BASELINE_MODE].fused_optimizer  # what each row says it runs
+    assert passes["scheduled sampling, 1 parallel pass"] == 1 and passes["2 parallel passes, per-parameter AdamW"] == 2
+    assert not cfgs["2 parallel passes, per-parameter AdamW"].fused_optimizer
+    assert cfgs["scheduled sampling, 2 parallel passes (default)"] == preset("default").train
     base = next(r for r in rows if r["mode"] == BASELINE_MODE and r["threads"] == 1)
     assert base["ratio"] == 1.0
     assert json.loads(out.read_text())["rows"] == rows
