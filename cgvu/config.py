@@ -86,10 +86,11 @@ class TrainConfig:
     sched_sampling_passes: int = 0
     past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
     lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)
-    # Not in the paper (speed only): AdamW's fused kernel, one pass over every parameter instead of
-    # one small operation per parameter and step (2 threads: the default's step 130 -> 122 ms). The
-    # same update, rounded differently, so weights trained with and without it differ in the last
-    # bits and then more; the paper's configuration keeps the per-parameter loop
+    # Not in the paper (speed only, a switch): AdamW's fused kernel, one pass over every parameter
+    # instead of small operations per parameter and step (2 threads: the default's step 130 ->
+    # 122 ms). The same update, rounded differently, so weights trained with and without it differ
+    # in the last bits and then, training being chaotic, as two runs do. Off in every configuration:
+    # the shipped default was trained without it (a run with it scored lower on validation)
     fused_optimizer: bool = False
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
     val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
@@ -204,7 +205,6 @@ PRESETS: dict[str, list[str]] = {
         "train.epochs=80",
         "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
         "train.sched_sampling_passes=2",
-        "train.fused_optimizer=true",
         "model.smoothing=every_frame",
         "model.smoothing_weight=0.14",
         "model.sample_temperature=0.75",

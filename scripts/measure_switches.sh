@@ -24,9 +24,7 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
   [[ -f $R/$name/model.pt ]] && return 0
   local resume=()
   [[ -f $R/$name/checkpoint.pt ]] && resume=(--resume)
-  # every run here was trained before the fused optimiser joined the default (a later KEY=VALUE wins)
-  $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set train.fused_optimizer=false "$@" \
-    --cache-dir "$work/cache" "${resume[@]}" \
+  $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
     > "$R/$name.log" 2>&1
 }
 # Older rows keep the recipe they were measured against: SEQ is the default before parallel
@@ -37,7 +35,7 @@ PREV="$SEQ model.phrase_features=false train.epochs=40 train.sched_sampling_warm
 pairs=(
   "phr_e80_pss2_s1 train.seed=1"
   "phr_e80_pss2 train.seed=0"
-  "pss2_final train.seed=0"
+  "pss2_fused train.fused_optimizer=true"
   "phr_e80_pss1 train.sched_sampling_passes=1"
   "phr_e80_pss1_s1 train.sched_sampling_passes=1 train.seed=1"
   "pss2_mrec model.mel_norm=recording"
@@ -95,8 +93,8 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
   "eq. 11's weights on every frame=$S/every_frame.pt" "sampling temperature 0.5 (the trained one)=$S/temp_trained.pt" \
   "both: the sampling of the previous default=$S/paper_sampling.pt" \
   "speech normalised per recording (mel_norm)=$S/pss2_mrec.pt" \
-  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, the per-parameter AdamW (session 9's weights)=$S/pss2_final.pt" \
-  "the per-parameter AdamW, a first run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "this recipe with the fused AdamW (train.fused_optimizer, other float rounding)=$S/pss2_fused.pt" \
   "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
   "sequential, training seed 1=$S/wctx40_phr_e80_s1.pt" "sequential, 160 ep=$S/phr_e160.pt" \

@@ -90,8 +90,6 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.sched_sampling_warmup": "fraction of the epochs over which that probability ramps up from 0",
     "train.sched_sampling_passes": "scheduled sampling computed in that many parallel passes over the window "
     "(Duckworth et al. 2019) instead of frame by frame: faster; no gradient through the fed-back poses",
-    "train.fused_optimizer": "AdamW's fused kernel (one pass over all parameters): the same update rounded "
-    "differently, about 6 % faster steps on 2 threads",
     "train.epochs": "training length (chosen on the validation split; see the switch measurements)",
 }
 

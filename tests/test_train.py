@@ -327,14 +327,14 @@ def test_phrase_feature_windows_add_the_phrase_vector_to_each_word_frame(tiny_fe
 
 
 def test_the_fused_optimiser_switch_gives_the_same_update_to_rounding(tiny_features):
-    """train.fused_optimizer: AdamW's fused kernel (the default's) makes the per-parameter loop's
-    update (the paper's) to float rounding, and seeded runs with it repeat exactly."""
+    """train.fused_optimizer: AdamW's fused kernel (a switch) makes the per-parameter loop's
+    update to float rounding, and seeded runs with it repeat exactly."""
     from cgvu.train import Trainer
 
     loop = Trainer(tiny_features, fast_cfg(), None, {})
     fused = Trainer(tiny_features, fast_cfg("train.fused_optimizer=true"), None, {})
     assert not loop.opt_g.defaults.get("fused") and fused.opt_g.defaults["fused"] and fused.opt_d.defaults["fused"]
-    assert preset_fused("default") and not preset_fused("paper")
+    assert not preset_fused("default") and not preset_fused("paper")  # the shipped weights were trained without it
     for p, q in zip(loop.G.parameters(), fused.G.parameters()):
         assert torch.equal(p, q)  # the same initial weights
     g = torch.Generator().manual_seed(0)

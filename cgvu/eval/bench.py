@@ -133,11 +133,11 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
 # against BASELINE_MODE on one thread
 TRAINING_MODES = (
     ("teacher forcing (paper)", "paper", (), 0.0),
-    # the baseline: the default's recipe before its parallel passes and fused optimiser
-    ("scheduled sampling, frame by frame", "default", ("train.sched_sampling_passes=0", "train.fused_optimizer=false"), 0.5),
+    # the baseline: the default's recipe before its parallel passes
+    ("scheduled sampling, frame by frame", "default", ("train.sched_sampling_passes=0",), 0.5),
     ("scheduled sampling, 1 parallel pass", "default", ("train.sched_sampling_passes=1",), 0.5),
-    ("2 parallel passes, per-parameter AdamW", "default", ("train.sched_sampling_passes=2", "train.fused_optimizer=false"), 0.5),
     ("scheduled sampling, 2 parallel passes (default)", "default", ("train.sched_sampling_passes=2",), 0.5),
+    ("2 parallel passes, fused AdamW", "default", ("train.sched_sampling_passes=2", "train.fused_optimizer=true"), 0.5),
 )
 BASELINE_MODE = "scheduled sampling, frame by frame"
 

@@ -36,8 +36,8 @@ def test_training_bench_times_every_mode_on_each_thread_count(tiny_corpus, tiny_
     cfgs = {m[0]: preset(m[1]).with_overrides(list(m[2])).train for m in TRAINING_MODES}
     passes = {k: c.sched_sampling_passes for k, c in cfgs.items()}
     assert passes[BASELINE_MODE] == 0 and not cfgs[BASELINE_MODE].fused_optimizer  # what each row says it runs
-    assert passes["scheduled sampling, 1 parallel pass"] == 1 and passes["2 parallel passes, per-parameter AdamW"] == 2
-    assert not cfgs["2 parallel passes, per-parameter AdamW"].fused_optimizer
+    assert passes["scheduled sampling, 1 parallel pass"] == 1 and passes["2 parallel passes, fused AdamW"] == 2
+    assert cfgs["2 parallel passes, fused AdamW"].fused_optimizer
     assert cfgs["scheduled sampling, 2 parallel passes (default)"] == preset("default").train
     base = next(r for r in rows if r["mode"] == BASELINE_MODE and r["threads"] == 1)
     assert base["ratio"] == 1.0
