@@ -53,6 +53,9 @@ def _examples() -> list[list[str]]:
     return out
 
 
+TEMPERATURE_SLIDER = (0.1, 3.0)  # the app's range; a model's own temperature outside it is clamped to it
+
+
 class CgvuApp:
     """The handlers. Each takes the widgets' values and returns theirs, so tests call them directly."""
 
@@ -70,12 +73,14 @@ class CgvuApp:
         return gr.update(choices=labels, value=value)
 
     def default_temperature(self, label: str | None) -> float:
-        """The sampling temperature a model uses when none is asked for (0.5 when it cannot load):
-        the slider starts there, so an API call that leaves it out samples as the model would."""
+        """The sampling temperature a model uses when none is asked for, within the slider's range
+        (0.5 when it cannot load): the slider starts at the first model's, so an API call that
+        leaves it out samples as that model would, and moves to each model picked in the page."""
         try:
-            return load_model(registry.model_path(self.settings, label)).config.sampling_temperature
+            t = load_model(registry.model_path(self.settings, label)).config.sampling_temperature
         except (ValueError, OSError):
             return 0.5
+        return min(max(t, TEMPERATURE_SLIDER[0]), TEMPERATURE_SLIDER[1])
 
     def model_info(self, label: str | None):
         """Steering choices (modules, states) and the temperature default of the picked model."""
@@ -84,7 +89,7 @@ class CgvuApp:
         except ValueError as e:
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), f"*{e}*", gr.skip()
         mc = m.config.model
-        temp = gr.update(value=m.config.sampling_temperature, info=inputs.temperature_info(mc, m.config.train.temp_end))
+        temp = gr.update(value=self.default_temperature(label), info=inputs.temperature_info(mc, m.config.train.temp_end))
         if not mc.use_states:
             note = "*This model was trained without states (ablation): there is no state to force.*"
             return gr.update(choices=[], value=None), gr.update(choices=[], value=None), note, temp
@@ -390,8 +395,7 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                             )
                             refresh = gr.Button("Refresh", size="sm", scale=1)
                         temperature = gr.Slider(
-                            0.1,
-                            3.0,
+                            *TEMPERATURE_SLIDER,
                             value=app.default_temperature(labels[0] if labels else None),
                             step=0.05,
                             label="Temperature",

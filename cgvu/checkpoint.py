@@ -9,7 +9,8 @@ A model file is a dict of tensors, numbers and JSON strings, loadable with
     skeleton        JSON of the BVH skeleton (names, parents, offsets, channels, end sites)
     info            JSON: training data, epochs, losses, license ... (the model card's facts)
     generator       state dict (tensors)
-    stats           mel_mean, mel_std, pose_mean, pose_std, root_mean, start_pose (tensors)
+    stats           mel_mean, mel_std, pose_mean, pose_std, mel_speech_mean (since mel_norm), root_mean,
+                    start_pose (tensors)
     pca             mean (H,), components (32, H) (tensors)
 A training checkpoint (for --resume) adds the discriminator, both optimisers, the RNG state and the
 loss history.
@@ -133,6 +134,8 @@ def load(path: str | os.PathLike) -> LoadedModel:
         raise CheckpointError(f"{path}: pose size {config.model.pose_dim} does not fit its {skeleton.n_joints}-joint skeleton")
     gen.eval()
     norm = Normalizer.from_arrays({k: v.numpy() for k, v in stats.items() if k not in ("root_mean", "start_pose")})
+    if config.model.mel_norm == "recording" and norm.mel_speech_mean is None:
+        raise CheckpointError(f"{path}: model.mel_norm='recording' but the file has no training speech mean (mel_speech_mean)")
     codec = PoseCodec(skeleton, stats["root_mean"].numpy().astype(np.float64))
     pca = WordPCA(payload["pca"]["mean"].numpy(), payload["pca"]["components"].numpy())
     return LoadedModel(

@@ -174,7 +174,7 @@ PRESETS: dict[str, list[str]] = {
     "sr_no_residual": ["model.residual=false", "train.use_gan=false"],
     "srrfc": ["train.use_gan=false"],
     "srrfc_gan": [],
-    # The shipped default: the paper's network and losses (and its eq. 11 smoothing), plus these
+    # The shipped default: the paper's network and losses, plus these
     # switches (each measured in the model card; chosen on the validation split): state
     # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift
     # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first

@@ -43,6 +43,7 @@ STD_FLOOR_6D = 1e-2  # 6D components that never move (e.g. an unused dummy joint
 STD_FLOOR_ROOT_CM = 0.5
 SPEECH_FRAME_RANGE = 6.9  # nats of mean log-mel (30 dB) below a recording's loud frames that still count as speech
 LOUD_PERCENTILE = 95.0  # the recording's loud frames: this percentile of its frame energies
+SILENCE_MARGIN = 1.0  # nats of mean log-mel above digital silence (log LOG_EPS) a speech frame needs at least
 
 
 @dataclass(frozen=True)
@@ -88,16 +89,21 @@ class Sequence:
         return np.concatenate([self.word_feats, self.phrase_feats], axis=1) if mcfg.phrase_features else self.word_feats
 
 
-def speech_band_mean(mel: np.ndarray) -> np.ndarray:
+def speech_band_mean(mel: np.ndarray) -> np.ndarray | None:
     """(T, B) log-mel -> (B,) its mean over the recording's speech frames: those whose mean log-mel
     (over the bands) is within :data:`SPEECH_FRAME_RANGE` (30 dB) of the recording's loud frames
-    (:data:`LOUD_PERCENTILE`), so pauses, and how long they are, do not move it. Every frame when
-    that leaves none (all silence); zeros for an empty recording."""
+    (:data:`LOUD_PERCENTILE`), so pauses, and how long they are, do not move it, and above digital
+    silence (:data:`SILENCE_MARGIN`: when a recording is nearly all silence its loud-frame
+    percentile is silence too). None when no frame qualifies (silence, or non-finite input):
+    there is no speech to measure."""
     mel = np.asarray(mel, dtype=np.float64)
-    if len(mel) == 0:
-        return np.zeros(mel.shape[-1], np.float32)
+    if len(mel) == 0 or not np.isfinite(mel).all():
+        return None
     energy = mel.mean(axis=1)
-    speech = energy >= np.percentile(energy, LOUD_PERCENTILE) - SPEECH_FRAME_RANGE
+    loud = np.percentile(energy, LOUD_PERCENTILE)
+    speech = energy >= max(loud - SPEECH_FRAME_RANGE, np.log(audio.LOG_EPS) + SILENCE_MARGIN)
+    if not speech.any():
+        return None
     return mel[speech].mean(axis=0).astype(np.float32)
 
 
@@ -131,7 +137,7 @@ class Normalizer:
         training recordings' (``mel_speech_mean``), a cepstral-mean-style normalisation: a voice or
         microphone whose spectrum sits higher or lower in some bands than the training voices'
         reaches the network as they do, while the changes within the recording (loudness,
-        pitch, pauses) are kept."""
+        pitch, pauses) are kept. A recording without speech frames is left as it is."""
         if mode not in MEL_NORM_MODES:
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {mode!r}")
         if mode == "recording":
@@ -140,7 +146,9 @@ class Normalizer:
                     "mel_norm='recording' needs the training speech mean (mel_speech_mean), which these statistics lack"
                 )
             x = np.asarray(x, dtype=np.float32)
-            x = x + (self.mel_speech_mean - speech_band_mean(x))
+            m = speech_band_mean(x)
+            if m is not None:  # no speech (silence): nothing to move
+                x = x + (self.mel_speech_mean - m)
         return self.mel(x)
 
     def pose(self, x):
@@ -282,7 +290,8 @@ def preprocess(
     tr = [s for s in sequences if s.split == "train"]
     # mean speech spectrum of the training recordings (phase 0: the phases share their audio); not
     # cached, so statistics cached before it existed still serve
-    speech_mean = np.mean([speech_band_mean(s.mel) for s in tr if s.phase == 0], axis=0).astype(np.float32)
+    means = [m for m in (speech_band_mean(s.mel) for s in tr if s.phase == 0) if m is not None]
+    speech_mean = (np.mean(means, axis=0) if means else np.concatenate([s.mel for s in tr]).mean(0)).astype(np.float32)
     if cached is not None:
         norm = Normalizer.from_arrays(cached)
         norm.mel_speech_mean = speech_mean

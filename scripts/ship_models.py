@@ -42,7 +42,7 @@ DECISIONS = """\
 | pose | 6D (first two rows) | 6D rows for all joints, fingers and legs included; Gram-Schmidt back to matrices |
 | words | BERT, PCA 32 | MiniLM BERT (6 layers, 384 d, offline) mean-pooled per word; PCA 32 fitted on the training words; zero vector where no word |
 | data augmentation | - | the 3 phase-shifted 20 fps copies of each 60 fps training recording |
-| sampling temperature | - | default 0.5 (the final training temperature; the default model's own is a switch); adjustable per request |
+| sampling temperature | - | 0.5, the final training temperature, unless a model sets its own (`model.sample_temperature`: the default model samples at 0.75); adjustable per request |
 """
 
 INPUTS = """## Inputs at inference
@@ -299,12 +299,13 @@ def update_readme(report_md: str) -> None:
     readme.write_text(text[: a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
 
 
-INFERENCE_ONLY = ("smoothing",)  # model fields training never reads (cgvu.pipeline applies them)
+# model fields training never reads (cgvu.pipeline applies them at sampling time)
+INFERENCE_ONLY = ("smoothing", "smoothing_weight", "sample_temperature")
 
 
 def ship(run: Path, kind: str, dest: Path) -> None:
     """Copy the run's model.pt to ``dest``, checking that its configuration is the named one. Fields
-    that training never reads (the smoothing) are set to the configuration's value, so a run trained
+    that training never reads (the smoothing, its weight, the sampling temperature) are set to the configuration's value, so a run trained
     before such a field was chosen ships exactly what ``--config KIND`` trains now."""
     payload = torch.load(run / "model.pt", weights_only=True)
     cfg = checkpoint.config_of(payload).to_dict()  # every field, older files migrated

@@ -304,12 +304,14 @@ def test_bad_steering_is_a_readable_error(env, gen_args, module, state, a, b, me
 def test_the_temperature_starts_at_the_first_models_own(env, tmp_path):
     from tests.random_model import random_checkpoint
 
-    ckpt = random_checkpoint(tmp_path / "m.pt", sample_temperature=0.75)
-    settings = AppSettings.from_env(checkpoint=ckpt, models_dir=tmp_path / "models", data_root=tmp_path, work_dir=tmp_path / "w")
-    for s, want in ((settings, 0.75), (env.settings, 0.5)):  # the env's tiny model samples at its trained 0.5
-        demo = app_module.build_app(s)
+    for t, want in ((0.75, 0.75), (1.4, 1.4), (5.0, app_module.TEMPERATURE_SLIDER[1])):  # 5: clamped to the slider
+        ckpt = random_checkpoint(tmp_path / f"m{t}.pt", sample_temperature=t)
+        settings = AppSettings.from_env(
+            checkpoint=ckpt, models_dir=tmp_path / "models", data_root=tmp_path, work_dir=tmp_path / "w"
+        )
+        demo = app_module.build_app(settings)
         slider = next(b for b in demo.blocks.values() if getattr(b, "elem_id", None) == "temperature")
-        assert slider.value == want
+        assert slider.value == want, t
         assert demo.cgvu.model_info(registry.DEFAULT_LABEL)[3]["value"] == want
 
 

@@ -153,6 +153,8 @@ def test_a_held_out_validation_voice_changes_only_the_validation_plan(mapping):
     assert [p[:3] for p in vals] == [p[:3] for p in plan if p[0] == "val"]
     with pytest.raises(ValueError, match="validation voice"):
         seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_voice=tts.Voice(tts.TRAIN_VOICES[1].name, 100, 20))
+    with pytest.raises(ValueError, match="not be the test voice"):
+        seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_voice=tts.TEST_VOICE)
 
 
 # ---------------------------------------------------------------- timing and transitions

@@ -58,7 +58,13 @@ def test_speech_band_mean_ignores_pauses_and_follows_the_voice():
     assert np.allclose(features.speech_band_mean(longer), m, atol=1e-5)
     shift = np.linspace(-0.7, 0.5, 27, dtype=np.float32)  # another voice's spectrum: some bands up, some down
     assert np.allclose(features.speech_band_mean(mel + shift), m + shift, atol=1e-4)
-    assert np.array_equal(features.speech_band_mean(np.zeros((0, 27), np.float32)), np.zeros(27, np.float32))
+    silence = np.full((400, 27), np.log(audio.LOG_EPS), np.float32)
+    assert features.speech_band_mean(np.zeros((0, 27), np.float32)) is None
+    assert features.speech_band_mean(silence) is None
+    assert features.speech_band_mean(np.where(np.arange(400)[:, None] == 3, np.nan, silence)) is None
+    sparse = silence.copy()
+    sparse[:12] = mel[:12]  # 3 % speech: the loud-frame percentile is silence, the speech still counts
+    assert np.allclose(features.speech_band_mean(sparse), mel[:12].mean(0), atol=1e-5)
 
 
 def test_recording_mel_norm_removes_a_voice_offset_that_the_corpus_norm_keeps():
@@ -78,6 +84,8 @@ def test_recording_mel_norm_removes_a_voice_offset_that_the_corpus_norm_keeps():
     # the recording's speech now sits where the training speech sat
     assert np.allclose(features.speech_band_mean(a * norm.mel_std + norm.mel_mean), norm.mel_speech_mean, atol=1e-4)
     assert np.abs(np.diff(a, axis=0) - np.diff(norm.mel(mel), axis=0)).max() < 1e-5  # changes within it kept
+    silence = np.full((100, 27), np.log(audio.LOG_EPS), np.float32)
+    assert np.array_equal(norm.speech_mel(silence, "recording"), norm.mel(silence))  # no speech: not moved
     with pytest.raises(ValueError, match="mel_norm"):
         norm.speech_mel(mel, "utterance")
     old = features.Normalizer(norm.mel_mean, norm.mel_std, norm.pose_mean, norm.pose_std)

@@ -195,6 +195,15 @@ def test_broken_and_foreign_checkpoints_fail_clearly(tmp_path):
     torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
     with pytest.raises(ckpt.CheckpointError, match="not a cgvu checkpoint"):
         ckpt.load(tmp_path / "other.pt")
+    from tests.random_model import random_checkpoint
+
+    good = random_checkpoint(tmp_path / "rec.pt", mel_norm="recording")
+    assert ckpt.load(good).norm.mel_speech_mean is not None
+    payload = torch.load(good, weights_only=True)
+    del payload["stats"]["mel_speech_mean"]  # a recording-normalised model without its training speech mean
+    torch.save(payload, tmp_path / "lacking.pt")
+    with pytest.raises(ckpt.CheckpointError, match="mel_speech_mean"):
+        ckpt.load(tmp_path / "lacking.pt")
 
 
 def test_cli_train_with_set_overrides(tiny_corpus, tmp_path):

@@ -295,6 +295,8 @@ def plan_voices(
     for split, held in (("test", test_voice), ("validation", val_voice)):
         if held is not None and any(_voice_key(held)[0] == _voice_key(v)[0] for v in train_voices):
             raise ValueError(f"the {split} voice {held} must not be one of the train voices")
+    if val_voice is not None and _voice_key(val_voice)[0] == _voice_key(test_voice)[0]:
+        raise ValueError(f"the validation voice {val_voice} must not be the test voice: models are chosen on validation")
     if train_passes < 1:
         raise ValueError(f"train_passes must be >= 1, got {train_passes}")
     plan = []

@@ -104,48 +104,56 @@ def test_video_with_audio_decodes_with_the_right_frames_size_and_streams(seg_tak
 
 
 def test_the_speech_in_every_video_is_in_sync_and_as_long_as_the_motion(seg_take, tmp_path):
-    """Clicks every second: decoded from each MP4 (the samples' and the side-by-side, which copy
-    one encoded track) they sit where they are in the speech file, to 1 ms; speech longer than
-    the motion is cut to it."""
+    """Clicks at uneven times: decoded from each MP4 (the samples' and the side-by-side, which copy
+    one encoded track) they sit where they are in the speech file, to 1 ms; speech longer than the
+    motion is cut to it, shorter speech padded with silence to it."""
     pos, parents = seg_take  # 2 s at 20 fps
     sr = 16000
-    y = np.zeros(3 * sr)  # 3 s: longer than the motion
-    for k in range(3):
-        y[k * sr + 1000 : k * sr + 1400] = 0.5 * np.sin(2 * np.pi * 400 * np.arange(400) / sr)
-    wav = tmp_path / "clicks.wav"
-    sf.write(wav, y, sr)
-    paths = [tmp_path / "a.mp4", tmp_path / "b.mp4"]
-    both = tmp_path / "ab.mp4"
-    render.render_samples([pos, pos], parents, paths, side_by_side_path=both, fps=FPS, audio_path=wav, cell_size=(80, 100))
+    clicks_s = (0.10, 0.55, 1.35, 2.60)  # the last one after the motion's end
 
     def envelope(x):
         return np.convolve(np.abs(x), np.ones(80) / 80, "same")
 
-    ref = envelope(y[: 2 * sr])
-    for path in [*paths, both]:
-        pcm = subprocess.run(
-            [
-                imageio_ffmpeg.get_ffmpeg_exe(),
-                "-loglevel",
-                "error",
-                "-i",
-                str(path),
-                "-f",
-                "s16le",
-                "-ac",
-                "1",
-                "-ar",
-                f"{sr}",
-                "-",
-            ],
-            capture_output=True,
-            check=True,
-        ).stdout
-        got = envelope(np.frombuffer(pcm, np.int16) / 32768.0)
-        assert abs(len(got) - 2 * sr) <= sr // 50, (path.name, len(got))  # 2 s, within 20 ms
-        n = min(len(got), len(ref)) - 400
-        lag = max(range(-200, 201), key=lambda d: float(np.dot(ref[200:n], got[200 + d : n + d])))
-        assert abs(lag) <= 16, (path.name, lag)  # 1 ms
+    for name, length_s in (("long", 3.0), ("short", 1.5)):
+        y = np.zeros(int(length_s * sr))
+        for c in clicks_s:
+            k = int(c * sr)
+            if k + 400 <= len(y):
+                y[k : k + 400] = 0.5 * np.sin(2 * np.pi * 400 * np.arange(400) / sr)
+        wav = tmp_path / f"{name}.wav"
+        sf.write(wav, y, sr)
+        paths = [tmp_path / f"{name}_a.mp4", tmp_path / f"{name}_b.mp4"]
+        both = tmp_path / f"{name}_ab.mp4"
+        render.render_samples([pos, pos], parents, paths, side_by_side_path=both, fps=FPS, audio_path=wav, cell_size=(80, 100))
+        ref = envelope(np.concatenate([y, np.zeros(2 * sr)])[: 2 * sr])  # what the videos should hold
+        for path in [*paths, both]:
+            pcm = subprocess.run(
+                [
+                    imageio_ffmpeg.get_ffmpeg_exe(),
+                    "-loglevel",
+                    "error",
+                    "-i",
+                    str(path),
+                    "-f",
+                    "s16le",
+                    "-ac",
+                    "1",
+                    "-ar",
+                    f"{sr}",
+                    "-",
+                ],
+                capture_output=True,
+                check=True,
+            ).stdout
+            got = envelope(np.frombuffer(pcm, np.int16) / 32768.0)
+            assert abs(len(got) - 2 * sr) <= sr // 50, (path.name, len(got))  # 2 s, within 20 ms
+            n = len(ref) + len(got)  # the cross-correlation's peak within half a second either way
+            corr = np.fft.irfft(np.fft.rfft(got, n) * np.conj(np.fft.rfft(ref, n)), n)
+            lags = np.arange(n)
+            lags[lags > n // 2] -= n
+            near = np.abs(lags) <= sr // 2
+            lag = int(lags[near][np.argmax(corr[near])])
+            assert abs(lag) <= 16, (path.name, lag)  # 1 ms
 
 
 def test_video_without_audio_has_no_audio_stream(seg_take, tmp_path):
