@@ -605,12 +605,12 @@ def evaluate(
         "notes": notes,
     }
     timings["total"] = time.perf_counter() - t_start
+    # one set of numbers for timings.json and report.md (the report's 0.1 s figures rounded from
+    # the unrounded seconds disagreed with the file's at a rounding edge: 0.0495 -> "0.0", 0.05 -> "0.1")
+    timings = {k: round(v, 3) for k, v in timings.items()}
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
-    atomic_write_text(
-        out_dir / "timings.json",
-        json.dumps({"timings_s": {k: round(v, 3) for k, v in timings.items()}, "from_cache": from_cache}, indent=1),
-    )
+    atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": timings, "from_cache": from_cache}, indent=1))
     plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
     plot_metrics(report, out_dir / "metrics.png")
     atomic_write_text(out_dir / "report.md", render_markdown(report, timings, from_cache))
