@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from cgvu.config import MEL_NORM_MODES, SMOOTHING_MODES, ModelConfig
+from cgvu.config import MAX_SMOOTHING_WEIGHT, MEL_NORM_MODES, SMOOTHING_MODES, TEMPERATURE_RANGE, ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
@@ -62,12 +62,15 @@ class Generator(nn.Module):
             raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
         if cfg.smoothing not in SMOOTHING_MODES:
             raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {cfg.smoothing!r}")
-        if not 0.0 <= cfg.smoothing_weight <= 1 / 3:
+        if not 0.0 <= cfg.smoothing_weight <= MAX_SMOOTHING_WEIGHT:
             raise ValueError(
                 f"smoothing_weight must be in [0, 1/3] (kernel (a, 1 - 2a, a): centre >= a), got {cfg.smoothing_weight}"
             )
-        if cfg.sample_temperature != 0 and not 0.05 <= cfg.sample_temperature <= 10:
-            raise ValueError(f"sample_temperature must be 0 (the trained one) or in [0.05, 10], got {cfg.sample_temperature}")
+        lo, hi = TEMPERATURE_RANGE
+        if cfg.sample_temperature != 0 and not lo <= cfg.sample_temperature <= hi:
+            raise ValueError(
+                f"sample_temperature must be 0 (the trained one) or in [{lo:g}, {hi:g}], got {cfg.sample_temperature}"
+            )
         if cfg.mel_norm not in MEL_NORM_MODES:
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
         if cfg.noise_hold < 1:

@@ -43,7 +43,7 @@ import torch
 
 from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
-from cgvu.config import SMOOTHING_MODES
+from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
 from cgvu.model import selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.speech import audio, text
@@ -174,7 +174,7 @@ def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_
     neighbours, the others kept; "every_frame": every frame; "none": a copy."""
     if mode not in SMOOTHING_MODES:
         raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
-    if not 0.0 <= weight <= 1 / 3:
+    if not 0.0 <= weight <= MAX_SMOOTHING_WEIGHT:
         raise ValueError(f"smoothing weight must be in [0, 1/3], got {weight}")
     if mode == "none" or pose.shape[-2] < 3:
         return pose.copy()
@@ -291,8 +291,10 @@ class Pipeline:
         if not 1 <= int(req.samples) <= MAX_SAMPLES:
             raise GenerationError(f"number of samples must be 1-{MAX_SAMPLES}, got {req.samples}")
         temperature = float(req.temperature) if req.temperature is not None else m.config.sampling_temperature
-        if not 0.05 <= temperature <= 10:
-            raise GenerationError(f"temperature must be between 0.05 and 10, got {temperature}")
+        if not TEMPERATURE_RANGE[0] <= temperature <= TEMPERATURE_RANGE[1]:
+            raise GenerationError(
+                f"temperature must be between {TEMPERATURE_RANGE[0]:g} and {TEMPERATURE_RANGE[1]:g}, got {temperature}"
+            )
         bvh_fps = float(req.fps)
         if not 1 <= bvh_fps <= MAX_OUTPUT_FPS:
             raise GenerationError(f"the output frame rate must be 1-{MAX_OUTPUT_FPS} fps, got {req.fps:g}")

@@ -73,8 +73,8 @@ for ((i = 0; i < ${#pairs[@]}; i += 2)); do
   wait
 done
 # the shipped model's sampling-time settings, given to every candidate
-read -r -a inf < <($py -c "from cgvu.config import preset; m = preset('default').model
-print(f'model.smoothing={m.smoothing} model.smoothing_weight={m.smoothing_weight} model.sample_temperature={m.sample_temperature}')")
+read -r -a inf < <($py -c "from cgvu.config import SAMPLING_ONLY_FIELDS as F, preset; m = preset('default').model
+print(*(f'model.{f}={getattr(m, f)}' for f in F))")
 v() { $py scripts/model_variant.py "$@"; }
 v "$R/default/model.pt" "$S/hold1.pt" model.noise_hold=1
 v "$R/default/model.pt" "$S/eq11_printed.pt" model.smoothing=alternate model.smoothing_weight=0.25

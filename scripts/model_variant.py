@@ -16,14 +16,11 @@ from pathlib import Path
 import torch
 
 from cgvu import checkpoint
+from cgvu.config import SAMPLING_ONLY_FIELDS
 
-INFERENCE_FIELDS = {
-    "model.noise_hold",
-    "model.smoothing",
-    "model.smoothing_weight",
-    "model.temperature_mode",
-    "model.sample_temperature",
-}
+# sampling-time fields: those training never reads, and the state draw's own (held noise, temperature
+# mode), which the weights fit whatever their values
+INFERENCE_FIELDS = {f"model.{f}" for f in SAMPLING_ONLY_FIELDS} | {"model.noise_hold", "model.temperature_mode"}
 
 
 def variant(src: Path, dst: Path, overrides: list[str]) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from cgvu import checkpoint, paths, timeline
-from cgvu.config import FIG4, FIG4_LABELS, PRESETS, Config, preset
+from cgvu.config import FIG4, FIG4_LABELS, PRESETS, SAMPLING_ONLY_FIELDS, Config, preset
 from cgvu.outputs import plots
 from cgvu.speech.text import MAX_PHRASE_S, PHRASE_GAP_S
 
@@ -299,8 +299,7 @@ def update_readme(report_md: str) -> None:
     readme.write_text(text[: a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
 
 
-# model fields training never reads (cgvu.pipeline applies them at sampling time)
-INFERENCE_ONLY = ("smoothing", "smoothing_weight", "sample_temperature")
+INFERENCE_ONLY = SAMPLING_ONLY_FIELDS  # model fields training never reads (cgvu.pipeline applies them)
 
 
 def ship(run: Path, kind: str, dest: Path) -> None:
