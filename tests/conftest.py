@@ -9,12 +9,27 @@ or shifted channel shows up as a wrong number.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cgvu import paths
+
+# Every temporary file of a test run (pytest's tmp_path folders, the app's and gradio's folders, the
+# API clients' downloads, the app servers started as subprocesses, which inherit TMPDIR) goes under
+# one folder that is removed when the run ends, so repeated runs do not fill the disk's /tmp.
+TEST_TMP = tempfile.mkdtemp(prefix="cgvu-tests-")
+os.environ["TMPDIR"] = tempfile.tempdir = TEST_TMP
+os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(TEST_TMP, "gradio"))
+
+
+def pytest_unconfigure(config):
+    shutil.rmtree(TEST_TMP, ignore_errors=True)
+
 
 GOLDEN_BVH = """\
 HIERARCHY

@@ -220,7 +220,11 @@ def run_load(
             time.sleep(0.2)
 
     def client(k: int, jobs: list[Job]):
-        c = Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix=f"cgvu-load-{k}-"))
+        with tempfile.TemporaryDirectory(prefix=f"cgvu-load-{k}-") as downloads:
+            c = Client(url, verbose=False, download_files=downloads)
+            send(k, c, jobs)
+
+    def send(k: int, c, jobs: list[Job]):
         for i, j in enumerate(jobs):
             t0 = time.perf_counter()
             try:
@@ -360,10 +364,11 @@ def one_request(url: str, wav: Path, text: str, samples: int = 3, seed: int = 0)
     client's wall time."""
     from gradio_client import Client
 
-    c = Client(url, verbose=False, download_files=tempfile.mkdtemp(prefix="cgvu-one-"))
-    t0 = time.perf_counter()
-    out = _generate(c, Job(wav, text, seed, samples, render=True))
-    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="cgvu-one-") as downloads:
+        c = Client(url, verbose=False, download_files=downloads)
+        t0 = time.perf_counter()
+        out = _generate(c, Job(wav, text, seed, samples, render=True))
+        wall = time.perf_counter() - t0
     t = out[2]["timings_s"]
     got = {k: round(float(t[k]), 2) for k in ("first_result", "first_video", "total", "render") if k in t}
     return {**got, "client_wall": round(wall, 2)}
