@@ -91,6 +91,9 @@ class TrainConfig:
     sched_sampling_passes: int = 0
     past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
     lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)
+    # weight of an MSE on second differences (frame-to-frame changes of velocity), against the true
+    # ones: aimed at the high-frequency energy of the model's motion (its jerk). Not in the paper.
+    lambda_acceleration: float = 0.0
     # Not in the paper (speed only, a switch): AdamW's fused kernel, one pass over every parameter
     # instead of small operations per parameter and step (2 threads: the default's step 130 ->
     # 122 ms). The same update, rounded differently, so weights trained with and without it differ

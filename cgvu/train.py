@@ -15,7 +15,8 @@ Readings and decisions (also listed in the model card):
   the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame, or with
   ``sched_sampling_passes`` > 0 predicted in that many parallel passes), Gaussian
   noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
-  remedy for a model that copies its past) and a velocity loss (``lambda_velocity``).
+  remedy for a model that copies its past), a velocity loss (``lambda_velocity``) and an
+  acceleration loss (``lambda_acceleration``).
 * An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
   extra samples, not extra epoch length); the batch holds ``batch_size`` windows.
 
@@ -199,6 +200,8 @@ class Trainer:
             raise ValueError(f"train.sched_sampling_passes must be >= 0 (0: frame by frame), got {tc.sched_sampling_passes}")
         if tc.rollout < mc.disc_frames:
             raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
+        if tc.lambda_acceleration > 0 and mc.past_frames < 2:
+            raise ValueError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
         if tc.batch_size % self.world:
             raise ValueError(f"batch size {tc.batch_size} must divide by the number of processes {self.world}")
         self.device = _device(tc.device)
@@ -297,6 +300,12 @@ class Trainer:
             last = past[:, -1:]
             vel = F.mse_loss(torch.diff(torch.cat([last, pred], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
             g_loss = g_loss + tc.lambda_velocity * vel
+        if tc.lambda_acceleration > 0:  # second differences from the last two past poses on (a switch)
+            last2 = past[:, -2:]
+            acc = F.mse_loss(
+                torch.diff(torch.cat([last2, pred], 1), n=2, dim=1), torch.diff(torch.cat([last2, target], 1), n=2, dim=1)
+            )
+            g_loss = g_loss + tc.lambda_acceleration * acc
         if tc.use_gan:
             real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
             d_real, d_fake = self.D(real), self.D(fake.detach())

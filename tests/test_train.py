@@ -367,3 +367,32 @@ def preset_fused(name: str) -> bool:
     from cgvu.config import preset
 
     return preset(name).train.fused_optimizer
+
+
+def test_the_acceleration_loss_adds_its_weight_times_the_mse_of_second_differences(tiny_features, tmp_path):
+    """train.lambda_acceleration: with every prediction off the target by a two-frame zig-zag, the
+    step's loss grows by lambda times the mean square of that zig-zag's second differences (the
+    two true past poses before the window included); a model without two past poses is refused."""
+    from cgvu.train import Trainer
+
+    L, c = 6, 0.05
+    zigzag = c * torch.tensor([(-1.0) ** t for t in range(L)])
+    seq = torch.cat([torch.zeros(2), zigzag])  # the past poses are the true ones: no offset there
+    d2 = seq[2:] - 2 * seq[1:-1] + seq[:-2]
+    expected = (d2**2).mean().item()  # the same in every pose dimension
+
+    losses = {}
+    for lam in (0.0, 2.0):
+        tr = Trainer(tiny_features, fast_cfg("train.use_gan=false", f"train.lambda_acceleration={lam}"), tmp_path / str(lam), {})
+        orig = tr.G.teacher_forced
+
+        def off_by_zigzag(audio, words, past, target, *args, _orig=orig, **kw):
+            _, alpha = _orig(audio, words, past, target, *args, **kw)
+            return target + zigzag[None, :, None], alpha
+
+        tr.G.teacher_forced = off_by_zigzag
+        losses[lam] = tr.step(1.0, 0.0)
+    assert losses[2.0]["mse"] == pytest.approx(losses[0.0]["mse"])
+    assert losses[2.0]["loss"] - losses[0.0]["loss"] == pytest.approx(2.0 * expected, rel=1e-4)
+    with pytest.raises(ValueError, match="past_frames >= 2"):
+        Trainer(tiny_features, fast_cfg("model.past_frames=1", "train.lambda_acceleration=1"), tmp_path / "p1", {})
