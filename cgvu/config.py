@@ -14,7 +14,7 @@ TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model f
 MAX_SMOOTHING_WEIGHT = 1 / 3  # eq. 11's kernel (a, 1 - 2a, a) keeps its centre weight >= a
 # ModelConfig fields that only sampling reads (training never does): a model file's may be changed
 # without retraining (scripts/model_variant.py, scripts/ship_models.py, scripts/measure_switches.sh)
-SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "sample_temperature")
+SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "sample_temperature", "noise_blend")
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,10 @@ class ModelConfig:
     sine_init: str = "torch"  # "torch": PyTorch default init (sec. 4.1) | "siren" (Sitzmann et al.)
     srrfc_form: str = "paper"  # "paper": eqs. 3-6 | "outer": cgvu 0.1's x + sin(u + s_new) (old checkpoints)
     noise_hold: int = 1  # frames each Gumbel draw is held; 1: a fresh draw every frame (eq. 4)
+    # Sampling only: the first noise_blend frames of each held draw fade from the previous draw to
+    # it (raised cosine on the Gumbel perturbations) instead of switching in one frame, where the
+    # motion's jerk peaked (cgvu.model.persistent_noise). 0: the switch in one frame; < noise_hold.
+    noise_blend: int = 0
     smoothing: str = "alternate"  # eq. 11 on frames t = 2, 4, 6, ... | "every_frame" | "none"
     # eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): 0.25 is the printed (0.5, 1, 0.5)
     # normalised to sum 1 (the paper's); a lower one on every frame is a lighter low-pass (a switch)

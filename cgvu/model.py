@@ -33,6 +33,26 @@ def hold_noise(gumbel: torch.Tensor, hold: int) -> torch.Tensor:
     return gumbel[:, idx]
 
 
+def persistent_noise(draws: torch.Tensor, n_frames: int, hold: int, blend: int = 0) -> torch.Tensor:
+    """(B, n_draws, M, K) Gumbel draws, one per ``hold`` frames -> (B, n_frames, M, K) per-frame
+    noise: frame t uses draw t // hold; with ``blend`` > 0 the first ``blend`` frames after each
+    switch mix the previous draw and the new one, the new one's weight rising on a raised cosine
+    (w = (1 - cos(pi (o + 1) / (blend + 1))) / 2 at offset o), so a state change spreads over
+    blend + 1 frames instead of one. Causal: no frame uses a later draw. blend = 0 is exactly
+    :func:`hold_noise` of the draws."""
+    if not 0 <= blend < max(1, hold):
+        raise ValueError(f"noise_blend must be in [0, noise_hold) = [0, {hold}), got {blend}")
+    t = torch.arange(n_frames, device=draws.device)
+    block, offset = t // hold, t % hold
+    noise = draws[:, block]
+    if blend == 0:
+        return noise
+    fading = (offset < blend) & (block > 0)
+    w = (1 - torch.cos(torch.pi * (offset[fading] + 1).to(draws.dtype) / (blend + 1))) / 2
+    noise[:, fading] = w[None, :, None, None] * noise[:, fading] + (1 - w[None, :, None, None]) * draws[:, block[fading] - 1]
+    return noise
+
+
 TEMPERATURE_MODES = ("gumbel", "categorical")
 
 
@@ -75,6 +95,8 @@ class Generator(nn.Module):
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
         if cfg.noise_hold < 1:
             raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
+        if not 0 <= cfg.noise_blend < cfg.noise_hold:
+            raise ValueError(f"noise_blend must be in [0, noise_hold) = [0, {cfg.noise_hold}), got {cfg.noise_blend}")
         self.cfg = cfg
         if cfg.word_context < 0:
             raise ValueError(f"word_context must be >= 0 frames, got {cfg.word_context}")
@@ -159,6 +181,7 @@ class Generator(nn.Module):
         past_mask: torch.Tensor | None = None,
         score_scale: float = 1.0,
         words_before: torch.Tensor | None = None,
+        noise_blend: int = 0,
     ):
         """Autoregressive generation of ``n_frames`` poses.
 
@@ -166,7 +189,9 @@ class Generator(nn.Module):
         past (B, P, D): the poses before the first frame; words_before (B, C, 32): the word features
         of the ``word_context`` frames before the first (zeros when None).
         Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` frame by
-        frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames.
+        frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames, and
+        with ``noise_blend`` > 0 (sampling: the pipeline passes ``model.noise_blend``; training never
+        does) fades in over that many frames (:func:`persistent_noise`).
         force (B, n_frames, M): forced state per module and frame, -1 where free.
         Training only: ``target`` (B, n_frames, D) true poses, ``teacher`` (B, n_frames) bool: feed
         back the true pose instead of the prediction; ``past_noise`` (B, n_frames, D) added to what is
@@ -199,8 +224,13 @@ class Generator(nn.Module):
         speech = torch.cat([a_win.reshape(Bs, n_frames, -1), w_win.reshape(Bs, n_frames, -1)], dim=2)
         speech_proj = (speech @ w_speech.t() + self.fc_in.bias).expand(B, -1, -1)  # (B, n_frames, H)
         w_past_t = w_past.t()
+        hold = max(1, cfg.noise_hold)
         if gumbel is not None:
-            gumbel = hold_noise(gumbel, cfg.noise_hold)
+            gumbel = persistent_noise(gumbel[:, ::hold], n_frames, hold, noise_blend) if noise_blend else hold_noise(gumbel, hold)
+        elif generator is not None and cfg.use_states and noise_blend:  # the draws in the loop's order, then faded
+            shape = (B, cfg.n_modules, cfg.n_states)
+            draws = [gumbel_noise(shape, generator, device=past.device) for _ in range(0, n_frames, hold)]
+            gumbel = persistent_noise(torch.stack(draws, dim=1), n_frames, hold, noise_blend)
         # Sampling (no autograd, only the prediction fed back, the paper's SRRFC) takes the fast path;
         # everything else (training, teacher forcing, the ablations) the module-by-module loop.
         if (
@@ -211,7 +241,9 @@ class Generator(nn.Module):
             and cfg.use_states
             and cfg.srrfc_form == "paper"
         ):
-            return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale)
+            return self._rollout_fast(
+                speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale, noise_blend
+            )
         poses, alphas = [], []
         g = None
         for t in range(n_frames):  # autoregressive: inherently sequential over frames
@@ -237,7 +269,7 @@ class Generator(nn.Module):
             past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
         return torch.stack(poses, dim=1), torch.stack(alphas, dim=1)
 
-    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale):
+    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale, blend=0):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that a frame
         needs 33 torch operations instead of ~55 (56 s x 4 samples: rollout 0.59 -> 0.37-0.45 s):
@@ -285,7 +317,7 @@ class Generator(nn.Module):
         windows = fed_seq.as_strided((n_frames, B, P * D), (D, (P + n_frames) * D, 1)).unbind(0)
         slots = fed_seq[:, P:].unbind(1)
         for t in range(n_frames):
-            if t % hold == 0 and (gumbel is not None or generator is not None):
+            if t % hold <= blend and (gumbel is not None or generator is not None):  # a new, fading or faded-in draw
                 g = gumbel[:, t] if gumbel is not None else gumbel_noise((B, M, K), generator, device=past.device)
                 noise = (g / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
             x = torch.addmm(speech_t[t], windows[t], w_past).tanh_()

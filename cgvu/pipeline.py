@@ -343,6 +343,7 @@ class Pipeline:
                 gumbel=gumbel if mc.use_states else None,
                 force=force,
                 score_scale=scale,
+                noise_blend=mc.noise_blend,
             )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing, mc.smoothing_weight)

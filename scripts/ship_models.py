@@ -71,6 +71,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): a lighter average "
     "than the printed (0.25, 0.5, 0.25), applied to every frame (chosen on the validation split: the "
     "jerk and the acceleration both closest to natural motion)",
+    "model.noise_blend": "the first frames of each held noise draw fade from the previous draw to it (a raised "
+    "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
+    "(`cgvu.model.persistent_noise`; sampling only)",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
     "final training temperature, 0.5): chosen on the validation split (FGD lower for both training "
     "seeds and the held-out validation voice)",

@@ -64,7 +64,15 @@ def test_rollout_equals_stepwise_generation():
 
 
 @pytest.mark.parametrize(
-    "kw", [{}, {"activation": "relu"}, {"residual": False}, {"omega_0": 30.0, "sine_init": "siren"}, {"noise_hold": 3}]
+    "kw",
+    [
+        {},
+        {"activation": "relu"},
+        {"residual": False},
+        {"omega_0": 30.0, "sine_init": "siren"},
+        {"noise_hold": 3},
+        {"noise_hold": 4, "noise_blend": 3},
+    ],
 )
 def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
     """Without autograd the rollout takes its fast path (each module's arithmetic regrouped: scores
@@ -83,7 +91,7 @@ def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
             if "generator" in extra:
                 extra = {"generator": torch.Generator().manual_seed(9)}
             with torch.set_grad_enabled(grad):
-                poses, alphas = G.rollout(a, w, past, 15, 0.6, score_scale=1.3, **extra)
+                poses, alphas = G.rollout(a, w, past, 15, 0.6, score_scale=1.3, noise_blend=cfg.noise_blend, **extra)
             runs.append((poses.detach(), alphas.detach()))
         (fast_p, fast_a), (loop_p, loop_a), (again_p, again_a) = runs
         torch.testing.assert_close(fast_p, loop_p, rtol=1e-5, atol=1e-5, msg=lambda m: f"{kw} {list(extra)}: {m}")
@@ -325,6 +333,54 @@ def test_noise_hold_keeps_each_draw_for_n_frames():
         p3, _ = G.rollout(a, w, past, 10, 1.0, torch.Generator().manual_seed(0))  # drawn inside: same rule
     assert torch.equal(p1, p2) and torch.equal(a1, a2)
     assert torch.isfinite(p3).all()
+
+
+def test_noise_blend_fades_each_new_draw_in_causally_and_zero_is_the_plain_hold():
+    """persistent_noise: blend 0 is hold_noise exactly; with blend b the first b frames after a
+    switch lie between the previous draw and the new one, the new one's weight rising strictly; from
+    offset b on, and in the first block, each frame is its own draw; a later draw never changes an
+    earlier frame; and a blend as long as the hold is refused (here and by the Generator)."""
+    from cgvu.model import hold_noise, persistent_noise
+
+    hold, blend, T = 5, 3, 17
+    per_frame = gumbel_noise((2, T, 3, 4), torch.Generator().manual_seed(1))
+    draws = per_frame[:, ::hold]
+    assert torch.equal(persistent_noise(draws, T, hold, 0), hold_noise(per_frame, hold))
+    faded = persistent_noise(draws, T, hold, blend)
+    held = hold_noise(per_frame, hold)
+    for t in range(T):
+        b, o = divmod(t, hold)
+        if b == 0 or o >= blend:
+            assert torch.equal(faded[:, t], held[:, t]), t
+    for b in (1, 2, 3):
+        prev, new = draws[:, b - 1], draws[:, b]
+        w = [((faded[:, b * hold + o] - prev) / (new - prev)).mean().item() for o in range(blend) if b * hold + o < T]
+        assert all(0 < x < 1 for x in w) and w == sorted(w) and len(set(round(x, 6) for x in w)) == len(w), w
+    later = draws.clone()
+    later[:, 2:] += 3.0
+    changed = persistent_noise(later, T, hold, blend)
+    assert torch.equal(changed[:, : 2 * hold], faded[:, : 2 * hold]) and not torch.equal(changed, faded)
+    with pytest.raises(ValueError, match="noise_blend"):
+        persistent_noise(draws, T, hold, hold)
+    with pytest.raises(ValueError, match="noise_blend"):
+        Generator(tiny_cfg(noise_hold=4, noise_blend=4))
+
+
+def test_noise_blend_spreads_a_state_switch_over_frames():
+    """With held noise the selection jumps at a new draw; blending moves part of that jump onto the
+    next frames: the mean frame-to-frame alpha change into the first frame of a draw is smaller."""
+    hold, T = 6, 36
+    a, w, past = inputs(tiny_cfg(), B=4, T=T)
+    gum = gumbel_noise((4, T, 5, 5), torch.Generator().manual_seed(3))
+    jumps = {}
+    for blend in (0, 4):
+        cfg = tiny_cfg(noise_hold=hold, noise_blend=blend)
+        G = make(cfg)
+        with torch.no_grad():
+            _, alphas = G.rollout(a, w, past, T, 0.5, gumbel=gum, noise_blend=blend)
+        change = (alphas[:, 1:] - alphas[:, :-1]).abs().sum(-1)  # (B, T - 1, M): into frame t + 1
+        jumps[blend] = change[:, hold - 1 :: hold].mean().item()
+    assert jumps[4] < 0.6 * jumps[0], jumps
 
 
 @pytest.mark.parametrize(

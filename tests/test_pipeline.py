@@ -279,6 +279,24 @@ def test_the_model_file_sets_the_default_sampling_temperature(speech_clip, tmp_p
     assert p.generate(req(speech_clip, other, samples=1, temperature=2.0)).temperature == 2.0  # asked for: wins
 
 
+def test_a_model_file_with_noise_blend_fades_its_draws_in_reproducibly(speech_clip, tmp_path):
+    """model.noise_blend in a model file reaches the sampling: the same seed gives the same bits,
+    the first held draw (nothing to fade from) gives the poses of the file without the blend, and
+    the frames after the first switch differ from them (smoothing off: frames stay apart)."""
+    from tests.random_model import random_checkpoint
+
+    kw = dict(noise_hold=6, smoothing="none", temperature_mode="categorical")
+    plain = random_checkpoint(tmp_path / "plain.pt", **kw)
+    blend = random_checkpoint(tmp_path / "blend.pt", noise_blend=4, **kw)
+    a = Pipeline(blend).generate(req(speech_clip, blend, samples=2, seed=3))
+    b = Pipeline(blend).generate(req(speech_clip, blend, samples=2, seed=3))
+    c = Pipeline(plain).generate(req(speech_clip, plain, samples=2, seed=3))
+    for sa, sb, sc in zip(a.samples, b.samples, c.samples):
+        assert np.array_equal(sa.pose, sb.pose) and np.array_equal(sa.alpha, sb.alpha)
+        assert np.array_equal(sa.pose[:6], sc.pose[:6])
+        assert not np.allclose(sa.alpha[:, 6:10], sc.alpha[:, 6:10])
+
+
 def test_eq11_smooths_frames_2_4_6_only():
     """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
     average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""

@@ -62,6 +62,7 @@ def free_running(
             model.config.train.temp_end,
             gumbel=gum if mc.use_states else None,
             words_before=torch.as_tensor(before),
+            noise_blend=mc.noise_blend,
         )
     pred = pred.numpy()
     err = (pred - nat) ** 2
