@@ -202,7 +202,13 @@ PRESETS: dict[str, list[str]] = {
     # instead of (0.25, 0.5, 0.25) on every second frame) with the sampling temperature 0.75
     # (validation, seeds 0 / 1 and the held-out-voice validation split: jerk / N 1.23 / 1.31 / 1.11
     # -> 1.11 / 1.20 / 1.03, acceleration / N 0.84 / 0.92 / 0.78 -> 0.85 / 0.93 / 0.80, FGD30
-    # 12.0 / 18.3 / 12.3 -> 10.9 / 15.7 / 12.1). Model card: every switch measured.
+    # 12.0 / 18.3 / 12.3 -> 10.9 / 15.7 / 12.1), and each held draw faded in over 5 frames
+    # (noise_blend: the jerk had peaked at 2.3x its mean on the frame of a new draw) with eq. 11's
+    # weight 0.18: chosen on the validation split (training seeds 0 / 1 / 2 and the held-out voice)
+    # as the kinematics closest to natural motion of the training split (66 recordings; the 3
+    # validation recordings move more: jerk 1608 against 1230 cm/s^3), summed |log jerk / N| +
+    # |log accel. / N| 1.72 -> 0.72, among the settings whose mean FGD30 did not rise (13.2 -> 13.0).
+    # Model card: every switch measured.
     "default": [
         "model.word_context=40",
         "model.phrase_features=true",
@@ -218,8 +224,9 @@ PRESETS: dict[str, list[str]] = {
         "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
         "train.sched_sampling_passes=2",
         "model.smoothing=every_frame",
-        "model.smoothing_weight=0.14",
+        "model.smoothing_weight=0.18",
         "model.sample_temperature=0.75",
+        "model.noise_blend=5",
     ],
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that

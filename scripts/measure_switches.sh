@@ -2,10 +2,10 @@
 # The default model's switch measurements (the model card's "Each switch measured" table), end to end:
 #   1. train every training-recipe candidate: the `default` configuration with one or two switches
 #      changed, the same data and budget (resumable: rerun to continue; about 15 min per run on one
-#      core, two at a time, 32 runs: about 5 hours on 2 cores; a run with a model.pt is kept),
+#      core, two at a time, 35 runs: about 5.5 hours on 2 cores; a run with a model.pt is kept),
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py), and give
 #      every candidate the shipped model's sampling-time settings (smoothing, its weight, the
-#      sampling temperature), so only the switch differs,
+#      sampling temperature, the noise blend), so only the switch differs,
 #   3. evaluate all of them on the validation split in one run (WORK/eval_switches).
 # Usage: bash scripts/measure_switches.sh [WORK_DIR]   (after scripts/train_default.sh, which trains
 # WORK/runs/default; then `scripts/ship_models.py WORK` puts the table in the card). Set V1=FILE to add
@@ -34,6 +34,9 @@ SEQ="train.sched_sampling_passes=0"
 PREV="$SEQ model.phrase_features=false train.epochs=40 train.sched_sampling_warmup=0.3"
 pairs=(
   "phr_e80_pss2_s1 train.seed=1"
+  "phr_e80_pss2_s2 train.seed=2"
+  "pss2_acc1 train.lambda_acceleration=1"
+  "pss2_acc3 train.lambda_acceleration=3"
   "phr_e80_pss2 train.seed=0"
   "pss2_fused train.fused_optimizer=true"
   "phr_e80_pss1 train.sched_sampling_passes=1"
@@ -76,24 +79,34 @@ done
 read -r -a inf < <($py -c "from cgvu.config import SAMPLING_ONLY_FIELDS as F, preset; m = preset('default').model
 print(*(f'model.{f}={getattr(m, f)}' for f in F))")
 v() { $py scripts/model_variant.py "$@"; }
-v "$R/default/model.pt" "$S/hold1.pt" model.noise_hold=1
+v "$R/default/model.pt" "$S/hold1.pt" model.noise_hold=1 model.noise_blend=0
+v "$R/default/model.pt" "$S/no_blend.pt" model.noise_blend=0
+v "$R/default/model.pt" "$S/blend3.pt" model.noise_blend=3
+v "$R/default/model.pt" "$S/blend8.pt" model.noise_blend=8
+v "$R/default/model.pt" "$S/sampling_s10.pt" model.noise_blend=0 model.smoothing_weight=0.14
 v "$R/default/model.pt" "$S/eq11_printed.pt" model.smoothing=alternate model.smoothing_weight=0.25
 v "$R/default/model.pt" "$S/every_frame.pt" model.smoothing=every_frame model.smoothing_weight=0.25
 v "$R/default/model.pt" "$S/temp_trained.pt" model.sample_temperature=0
-v "$R/default/model.pt" "$S/paper_sampling.pt" model.smoothing=alternate model.smoothing_weight=0.25 model.sample_temperature=0
+v "$R/default/model.pt" "$S/paper_sampling.pt" model.smoothing=alternate model.smoothing_weight=0.25 model.sample_temperature=0 \
+  model.noise_blend=0
 for p in "${pairs[@]}"; do
   n=${p%% *}
   v "$R/$n/model.pt" "$S/$n.pt" "${inf[@]}"
 done
-v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "${inf[@]}"  # the paper's configuration after 40 epochs
+v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "${inf[@]}" model.noise_blend=0  # the paper's configuration after 40 epochs (noise not held: nothing to blend)
 extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \
-  --ablations "noise held 1 frame=$S/hold1.pt" "eq. 11 as printed (every 2nd frame, 0.25 / 0.5 / 0.25)=$S/eq11_printed.pt" \
+  --ablations "noise held 1 frame=$S/hold1.pt" "a new draw in one frame (no noise blend)=$S/no_blend.pt" \
+  "noise blend 3 frames=$S/blend3.pt" "noise blend 8 frames=$S/blend8.pt" \
+  "no noise blend, eq. 11 weight 0.14 (the previous default's sampling)=$S/sampling_s10.pt" \
+  "eq. 11 as printed (every 2nd frame, 0.25 / 0.5 / 0.25)=$S/eq11_printed.pt" \
   "eq. 11's weights on every frame=$S/every_frame.pt" "sampling temperature 0.5 (the trained one)=$S/temp_trained.pt" \
-  "both: the sampling of the previous default=$S/paper_sampling.pt" \
+  "the paper's sampling: eq. 11 as printed, temperature 0.5, no blend=$S/paper_sampling.pt" \
   "speech normalised per recording (mel_norm)=$S/pss2_mrec.pt" \
-  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, training seed 2=$S/phr_e80_pss2_s2.pt" \
+  "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
+  "acceleration loss weight 1 (train.lambda_acceleration)=$S/pss2_acc1.pt" "acceleration loss weight 3=$S/pss2_acc3.pt" \
   "this recipe with the fused AdamW (train.fused_optimizer, other float rounding)=$S/pss2_fused.pt" \
   "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \

@@ -166,9 +166,9 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
     if kind == "default" and sw.is_file():
         val_part += (
             "\n### Each switch measured (validation split)\nThe default model with one "
-            "sampling-time switch set back to the paper's value (same weights), and the "
+            "sampling-time switch set back (same weights), and the "
             "training-recipe candidates, every one with the default's sampling-time settings (smoothing, its weight, the "
-            "sampling temperature) "
+            "sampling temperature, the noise blend) "
             "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
             '"sequential" roll the training windows out frame by frame (the default before the parallel '
             'passes); rows that start with "previous" were measured against the default before that (frame '
@@ -308,7 +308,7 @@ INFERENCE_ONLY = SAMPLING_ONLY_FIELDS  # model fields training never reads (cgvu
 
 def ship(run: Path, kind: str, dest: Path) -> None:
     """Copy the run's model.pt to ``dest``, checking that its configuration is the named one. Fields
-    that training never reads (the smoothing, its weight, the sampling temperature) are set to the configuration's value, so a run trained
+    that training never reads (the smoothing, its weight, the sampling temperature, the noise blend) are set to the configuration's value, so a run trained
     before such a field was chosen ships exactly what ``--config KIND`` trains now."""
     payload = torch.load(run / "model.pt", weights_only=True)
     cfg = checkpoint.config_of(payload).to_dict()  # every field, older files migrated
