@@ -67,7 +67,7 @@ _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than thi
 _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
-_CRF_QUALITY = 6  # imageio-ffmpeg quality 6 -> libx264 CRF 20: crisp lines, small files
+_X264_CRF = 20  # libx264's constant rate factor: crisp lines, small files (imageio-ffmpeg's quality 6)
 # x264's "superfast" preset: about half the encoding CPU of its default "medium" at the same CRF
 # (measured, 4 streams of 200 frames: medium 4.3, veryfast 2.9, superfast 2.0 CPU s), files about
 # 1.9x medium's (~0.5 Mbit/s for a 320x400 sample video); "ultrafast" (no CABAC) triples them.
@@ -491,8 +491,16 @@ def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_pa
 def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float, audio_path) -> list[Path]:
     """Render every frame once and stream it to several MP4s: ``outputs`` holds (path, box), box
     = (x0, y0, x1, y1) pixels of the picture to keep, or None for all of it. All files appear
-    atomically, together."""
+    atomically, together.
+
+    One ffmpeg process reads each drawn frame once through one pipe, converts it to YUV once and
+    crops every output from it (``split`` + ``crop``), each output with its own x264 encoder
+    (ffmpeg runs them in threads of their own). Against one process per video fed its own crop,
+    a render of 3 samples sends and converts half the pixels and crops none in Python (measured,
+    20 s of 3 samples + side by side: see the README's speed table)."""
     import contextlib
+    import subprocess
+    import threading
 
     import imageio_ffmpeg
 
@@ -503,44 +511,51 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     if audio_path is not None and not Path(audio_path).is_file():
         raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
-    out_params = ["-preset", _X264_PRESET, "-threads", str(_X264_THREADS), "-movflags", "+faststart"]
+    W, H = scene.size
+    boxes = [(0, 0, W, H) if box is None else box for _, box in outputs]
+    for x0, y0, x1, y1 in boxes:
+        if min(x0, y0, x1 - x0, y1 - y0) < 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
+            raise ValueError(f"crop {(x0, y0, x1, y1)} must lie inside the {W}x{H} picture on even pixels (YUV 4:2:0)")
     with contextlib.ExitStack() as stack:
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
+        cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-framerate", f"{fps:g}", "-i", "pipe:0"]
         if audio_path is not None:
             # the speech is encoded once and every video copies it (4 AAC encodes for 3 samples
             # cost ~1 CPU s of a 20 s render); -t cuts the video to the motion's length
             audio_path = _speech_track(audio_path, T / fps, Path(stack.enter_context(tempfile.TemporaryDirectory())))
-            out_params += ["-t", f"{T / fps:.6f}"]
+            cmd += ["-i", str(audio_path)]
+        n = len(outputs)
+        graph = f"[0:v]format=yuv420p,split={n}" + "".join(f"[s{k}]" for k in range(n))
+        graph += "".join(f";[s{k}]crop={x1 - x0}:{y1 - y0}:{x0}:{y0}[v{k}]" for k, (x0, y0, x1, y1) in enumerate(boxes))
+        cmd += ["-filter_complex", graph]
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
-        writers = []
+        for k, tmp in enumerate(tmps):
+            cmd += ["-map", f"[v{k}]", "-c:v", "libx264", "-preset", _X264_PRESET, "-crf", str(_X264_CRF)]
+            cmd += ["-threads", str(_X264_THREADS)]
+            if audio_path is not None:
+                cmd += ["-map", "1:a", "-c:a", "copy", "-t", f"{T / fps:.6f}"]
+            cmd += ["-movflags", "+faststart", "-f", "mp4", str(tmp)]
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        err: list[bytes] = []
+        reader = threading.Thread(target=lambda: err.append(proc.stderr.read()), daemon=True)
+        reader.start()
+        broken = None
         try:
-            for tmp, (_, box) in zip(tmps, outputs):
-                size = scene.size if box is None else (box[2] - box[0], box[3] - box[1])
-                w = imageio_ffmpeg.write_frames(
-                    str(tmp),
-                    size,
-                    fps=fps,
-                    codec="libx264",
-                    quality=_CRF_QUALITY,
-                    macro_block_size=2,
-                    output_params=list(out_params),  # imageio-ffmpeg extends the list it is given
-                    audio_path=None if audio_path is None else str(audio_path),
-                    audio_codec="copy" if audio_path is not None else None,
-                    ffmpeg_log_level="error",
-                )
-                w.send(None)
-                writers.append(w)
-            with _Feeders(writers) as feed:
+            with _Feeders([proc.stdin]) as feed:
                 for t in range(T):
-                    img = scene.frame([s[t] for s in samples])
-                    feed(
-                        [
-                            img if box is None else np.ascontiguousarray(img[box[1] : box[3], box[0] : box[2]])
-                            for _, box in outputs
-                        ]
-                    )
+                    feed([scene.frame([s[t] for s in samples])])
+            proc.stdin.close()
+        except BrokenPipeError as e:  # ffmpeg stopped reading: its own message says why
+            broken = e
+        except BaseException:
+            proc.kill()
+            raise
         finally:
-            for w in writers:
-                w.close()
+            code = proc.wait()
+            reader.join()
+        if code != 0 or broken is not None:
+            why = b"".join(err).decode(errors="replace").strip()[:600]  # the first lines name the cause
+            raise RuntimeError(f"ffmpeg could not encode the videos (exit {code}): {why}") from broken
     return paths
 
 
@@ -561,10 +576,11 @@ def _speech_track(audio_path, duration_s: float, folder: Path) -> Path:
 
 
 class _Feeders:
-    """One thread per ffmpeg writer, each with a short queue, so the next frame is drawn while
-    ffmpeg reads the last one: a frame (0.4-1.5 MB) does not fit the 64 KB pipe, and writing it
-    from the drawing thread made drawing and encoding take turns (measured, 4 samples: 39 ms a
-    frame in turns, ~22 ms overlapped). An error in any writer is raised in the drawing thread."""
+    """One thread per pipe (an object with ``write``, ffmpeg's stdin), each with a short queue, so
+    the next frame is drawn while ffmpeg reads the last one: a frame (0.4-1.5 MB) does not fit the
+    64 KB pipe, and writing it from the drawing thread made drawing and encoding take turns
+    (measured, 4 samples: 39 ms a frame in turns, ~22 ms overlapped). An error in any writer is
+    raised in the drawing thread."""
 
     def __init__(self, writers, depth: int = 3):
         import queue
@@ -582,7 +598,7 @@ class _Feeders:
             if self._errors:
                 continue  # drain after a failure elsewhere
             try:
-                writer.send(img)
+                writer.write(img)
             except BaseException as e:  # noqa: BLE001 - re-raised in the drawing thread
                 self._errors.append(e)
 

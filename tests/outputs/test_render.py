@@ -248,6 +248,14 @@ def test_layouts_and_bad_inputs(seg_take, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_an_encoder_failure_says_what_ffmpeg_said_and_leaves_no_file(seg_take, tmp_path, monkeypatch):
+    pos, parents = seg_take
+    monkeypatch.setattr(render, "_X264_PRESET", "no-such-preset")
+    with pytest.raises(RuntimeError, match="ffmpeg could not encode the videos .*no-such-preset"):
+        render.render_samples([pos[:8], pos[8:16]], parents, [tmp_path / "a.mp4", tmp_path / "b.mp4"], tmp_path / "ab.mp4")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path):
     pos, parents = seg_take
     T = 12
