@@ -198,8 +198,9 @@ PRESETS: dict[str, list[str]] = {
     # the phrase vectors at 40 epochs: 19.1 / 21.6), and scheduled sampling in 2 parallel passes
     # instead of frame by frame (validation, seeds 0 / 1: FGD30 18.2 / 19.8 -> 11.6 / 18.3, FGD60
     # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.9x the training speed on
-    # 2 threads), and at sampling time a lighter eq. 11 on every frame (kernel (0.14, 0.72, 0.14)
-    # instead of (0.25, 0.5, 0.25) on every second frame) with the sampling temperature 0.75
+    # 2 threads), and at sampling time (session 10) a lighter eq. 11 on every frame (then kernel
+    # (0.14, 0.72, 0.14) instead of (0.25, 0.5, 0.25) on every second frame; 0.18 since session 11,
+    # below) with the sampling temperature 0.75
     # (validation, seeds 0 / 1 and the held-out-voice validation split: jerk / N 1.23 / 1.31 / 1.11
     # -> 1.11 / 1.20 / 1.03, acceleration / N 0.84 / 0.92 / 0.78 -> 0.85 / 0.93 / 0.80, FGD30
     # 12.0 / 18.3 / 12.3 -> 10.9 / 15.7 / 12.1), and each held draw faded in over 5 frames

@@ -53,6 +53,13 @@ def persistent_noise(draws: torch.Tensor, n_frames: int, hold: int, blend: int =
     return noise
 
 
+def effective_noise_blend(cfg: ModelConfig) -> int:
+    """The fade a model samples with: ``noise_blend`` frames, at most ``noise_hold - 1`` (a draw
+    held for fewer frames than the fade would be replaced before it had faded in; with a fresh draw
+    every frame there is nothing to fade), so ``--set model.noise_hold=1`` on the default works."""
+    return min(cfg.noise_blend, max(0, cfg.noise_hold - 1))
+
+
 TEMPERATURE_MODES = ("gumbel", "categorical")
 
 
@@ -95,8 +102,8 @@ class Generator(nn.Module):
             raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
         if cfg.noise_hold < 1:
             raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
-        if not 0 <= cfg.noise_blend < cfg.noise_hold:
-            raise ValueError(f"noise_blend must be in [0, noise_hold) = [0, {cfg.noise_hold}), got {cfg.noise_blend}")
+        if cfg.noise_blend < 0:
+            raise ValueError(f"noise_blend must be >= 0 frames, got {cfg.noise_blend}")
         self.cfg = cfg
         if cfg.word_context < 0:
             raise ValueError(f"word_context must be >= 0 frames, got {cfg.word_context}")
@@ -190,8 +197,8 @@ class Generator(nn.Module):
         of the ``word_context`` frames before the first (zeros when None).
         Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` frame by
         frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames, and
-        with ``noise_blend`` > 0 (sampling: the pipeline passes ``model.noise_blend``; training never
-        does) fades in over that many frames (:func:`persistent_noise`).
+        with ``noise_blend`` > 0 (sampling: the pipeline passes :func:`effective_noise_blend`;
+        training never does) fades in over that many frames (:func:`persistent_noise`).
         force (B, n_frames, M): forced state per module and frame, -1 where free.
         Training only: ``target`` (B, n_frames, D) true poses, ``teacher`` (B, n_frames) bool: feed
         back the true pose instead of the prediction; ``past_noise`` (B, n_frames, D) added to what is
@@ -279,7 +286,8 @@ class Generator(nn.Module):
         * eqs. 5-6: ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))``, two addmm with ``S W^T``
           computed once (omega_0 folded into W, b and S W^T; without residual
           ``sin(b + alpha (S W^T))``);
-        * the noise is scaled once per held draw; the past-pose weight is stored contiguous (MKL's
+        * the noise is scaled once per held draw (and on each frame of its fade-in, ``blend``); the
+          past-pose weight is stored contiguous (MKL's
           faster kernel for it: 210 -> 135 us a frame); every pose is written into one sequence
           whose view [t, t + P) is frame t's past window; all views are looked up before the loop.
 

@@ -44,7 +44,7 @@ import torch
 from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
-from cgvu.model import selection_args
+from cgvu.model import effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.speech import audio, text
 from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
@@ -343,7 +343,7 @@ class Pipeline:
                 gumbel=gumbel if mc.use_states else None,
                 force=force,
                 score_scale=scale,
-                noise_blend=mc.noise_blend,
+                noise_blend=effective_noise_blend(mc),
             )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing, mc.smoothing_weight)

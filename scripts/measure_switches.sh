@@ -93,7 +93,8 @@ for p in "${pairs[@]}"; do
   n=${p%% *}
   v "$R/$n/model.pt" "$S/$n.pt" "${inf[@]}"
 done
-v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "${inf[@]}" model.noise_blend=0  # the paper's configuration after 40 epochs (noise not held: nothing to blend)
+# the paper's configuration after 40 epochs (a fresh draw every frame: nothing to blend)
+v "$R/ablations/srrfc_gan/model.pt" "$S/paper_e40.pt" "${inf[@]}" model.noise_blend=0
 extra=()
 [[ -n ${V1:-} ]] && extra=("cgvu 0.1 default, 100 ep=$V1")
 $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --checkpoint "$R/default/model.pt" \

@@ -69,8 +69,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.smoothing": "eq. 11's average on every frame instead of every other frame (which leaves a "
     "two-frame zig-zag in the motion)",
     "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): a lighter average "
-    "than the printed (0.25, 0.5, 0.25), applied to every frame (chosen on the validation split: the "
-    "jerk and the acceleration both closest to natural motion)",
+    "than the printed (0.25, 0.5, 0.25), applied to every frame (chosen on the validation split together "
+    "with the noise blend: the jerk and the acceleration both closest to the training split's natural motion)",
     "model.noise_blend": "the first frames of each held noise draw fade from the previous draw to it (a raised "
     "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
     "(`cgvu.model.persistent_noise`; sampling only)",
@@ -308,8 +308,9 @@ INFERENCE_ONLY = SAMPLING_ONLY_FIELDS  # model fields training never reads (cgvu
 
 def ship(run: Path, kind: str, dest: Path) -> None:
     """Copy the run's model.pt to ``dest``, checking that its configuration is the named one. Fields
-    that training never reads (the smoothing, its weight, the sampling temperature, the noise blend) are set to the configuration's value, so a run trained
-    before such a field was chosen ships exactly what ``--config KIND`` trains now."""
+    that training never reads (the smoothing, its weight, the sampling temperature, the noise blend)
+    are set to the configuration's value, so a run trained before such a field was chosen ships
+    exactly what ``--config KIND`` trains now."""
     payload = torch.load(run / "model.pt", weights_only=True)
     cfg = checkpoint.config_of(payload).to_dict()  # every field, older files migrated
     want = preset(kind).to_dict()

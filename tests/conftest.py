@@ -9,6 +9,7 @@ or shifted channel shows up as a wrong number.
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -25,6 +26,7 @@ from cgvu import paths
 TEST_TMP = tempfile.mkdtemp(prefix="cgvu-tests-")
 os.environ["TMPDIR"] = tempfile.tempdir = TEST_TMP
 os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(TEST_TMP, "gradio"))
+atexit.register(shutil.rmtree, TEST_TMP, True)  # also when pytest stops before it is configured
 
 
 def pytest_unconfigure(config):

@@ -363,7 +363,22 @@ def test_noise_blend_fades_each_new_draw_in_causally_and_zero_is_the_plain_hold(
     with pytest.raises(ValueError, match="noise_blend"):
         persistent_noise(draws, T, hold, hold)
     with pytest.raises(ValueError, match="noise_blend"):
-        Generator(tiny_cfg(noise_hold=4, noise_blend=4))
+        Generator(tiny_cfg(noise_hold=4, noise_blend=-1))
+
+
+def test_a_blend_longer_than_the_hold_is_cut_to_the_hold_so_overriding_the_hold_works():
+    """The default samples with noise_blend 5 at noise_hold 10; ``--set model.noise_hold=1`` (or 4)
+    on it must still build and sample: the fade is cut to hold - 1 frames (none for a fresh draw
+    every frame)."""
+    from cgvu.config import preset
+    from cgvu.model import effective_noise_blend
+
+    default = preset("default").model
+    assert (default.noise_hold, default.noise_blend, effective_noise_blend(default)) == (10, 5, 5)
+    for hold, want in ((1, 0), (4, 3), (6, 5)):
+        cfg = preset("default").with_overrides([f"model.noise_hold={hold}"]).model
+        assert effective_noise_blend(cfg) == want
+        Generator(ModelConfig(**{**cfg.__dict__, "pose_dim": D}))  # builds
 
 
 def test_noise_blend_spreads_a_state_switch_over_frames():

@@ -295,6 +295,12 @@ def test_a_model_file_with_noise_blend_fades_its_draws_in_reproducibly(speech_cl
         assert np.array_equal(sa.pose, sb.pose) and np.array_equal(sa.alpha, sb.alpha)
         assert np.array_equal(sa.pose[:6], sc.pose[:6])
         assert not np.allclose(sa.alpha[:, 6:10], sc.alpha[:, 6:10])
+    # a blend longer than the hold is cut to it: with a fresh draw every frame, nothing fades
+    fresh = {**kw, "noise_hold": 1}
+    cut = random_checkpoint(tmp_path / "cut.pt", noise_blend=5, **fresh)
+    none = random_checkpoint(tmp_path / "none.pt", **fresh)
+    got = [Pipeline(m).generate(req(speech_clip, m, samples=1, seed=3)).samples[0].pose for m in (cut, none)]
+    assert np.array_equal(*got)
 
 
 def test_eq11_smooths_frames_2_4_6_only():

@@ -13,6 +13,7 @@ import torch
 from cgvu.checkpoint import LoadedModel
 from cgvu.features import FeatureSet
 from cgvu.layers import gumbel_noise
+from cgvu.model import effective_noise_blend
 from cgvu.skeleton import forward_kinematics
 from cgvu.timeline import FPS, frame_span, pad_speech
 
@@ -62,7 +63,7 @@ def free_running(
             model.config.train.temp_end,
             gumbel=gum if mc.use_states else None,
             words_before=torch.as_tensor(before),
-            noise_blend=mc.noise_blend,
+            noise_blend=effective_noise_blend(mc),
         )
     pred = pred.numpy()
     err = (pred - nat) ** 2

@@ -514,7 +514,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     W, H = scene.size
     boxes = [(0, 0, W, H) if box is None else box for _, box in outputs]
     for x0, y0, x1, y1 in boxes:
-        if min(x0, y0, x1 - x0, y1 - y0) < 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
+        if min(x0, y0) < 0 or min(x1 - x0, y1 - y0) <= 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
             raise ValueError(f"crop {(x0, y0, x1, y1)} must lie inside the {W}x{H} picture on even pixels (YUV 4:2:0)")
     with contextlib.ExitStack() as stack:
         cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
@@ -551,8 +551,11 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
             proc.kill()
             raise
         finally:
+            with contextlib.suppress(BrokenPipeError):
+                proc.stdin.close()  # (closed already unless drawing failed)
             code = proc.wait()
             reader.join()
+            proc.stderr.close()
         if code != 0 or broken is not None:
             why = b"".join(err).decode(errors="replace").strip()[:600]  # the first lines name the cause
             raise RuntimeError(f"ffmpeg could not encode the videos (exit {code}): {why}") from broken
