@@ -47,7 +47,8 @@ class ModelConfig:
     noise_hold: int = 1  # frames each Gumbel draw is held; 1: a fresh draw every frame (eq. 4)
     # Sampling only: the first noise_blend frames of each held draw fade from the previous draw to
     # it (raised cosine on the Gumbel perturbations) instead of switching in one frame, where the
-    # motion's jerk peaked (cgvu.model.persistent_noise). 0: the switch in one frame; < noise_hold.
+    # motion's jerk peaked (cgvu.model.persistent_noise). 0: the switch in one frame; at most
+    # noise_hold - 1 frames are used (cgvu.model.effective_noise_blend).
     noise_blend: int = 0
     smoothing: str = "alternate"  # eq. 11 on frames t = 2, 4, 6, ... | "every_frame" | "none"
     # eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): 0.25 is the printed (0.5, 1, 0.5)

@@ -27,10 +27,7 @@ def hold_noise(gumbel: torch.Tensor, hold: int) -> torch.Tensor:
     """(B, T, M, K) Gumbel noise -> the same with each draw held for ``hold`` frames: frame t uses
     the draw of frame hold * (t // hold) (state persistence; hold = 1 is the paper's per-frame
     noise). Causal: no frame uses a later frame's draw."""
-    if hold <= 1:
-        return gumbel
-    idx = (torch.arange(gumbel.shape[1], device=gumbel.device) // hold) * hold
-    return gumbel[:, idx]
+    return gumbel if hold <= 1 else persistent_noise(gumbel[:, ::hold], gumbel.shape[1], hold)
 
 
 def persistent_noise(draws: torch.Tensor, n_frames: int, hold: int, blend: int = 0) -> torch.Tensor:
@@ -195,8 +192,8 @@ class Generator(nn.Module):
         audio (B, n_frames + F - 1, 27) and words (B, n_frames + F - 1, 32): padded speech features;
         past (B, P, D): the poses before the first frame; words_before (B, C, 32): the word features
         of the ``word_context`` frames before the first (zeros when None).
-        Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` frame by
-        frame, else none (deterministic softmax); each draw is held for ``noise_hold`` frames, and
+        Gumbel noise: ``gumbel`` (B, n_frames, M, K) if given, else drawn from ``generator`` (one draw
+        per held block, before the loop), else none (deterministic softmax); each draw is held for ``noise_hold`` frames, and
         with ``noise_blend`` > 0 (sampling: the pipeline passes :func:`effective_noise_blend`;
         training never does) fades in over that many frames (:func:`persistent_noise`).
         force (B, n_frames, M): forced state per module and frame, -1 where free.
@@ -231,10 +228,12 @@ class Generator(nn.Module):
         speech = torch.cat([a_win.reshape(Bs, n_frames, -1), w_win.reshape(Bs, n_frames, -1)], dim=2)
         speech_proj = (speech @ w_speech.t() + self.fc_in.bias).expand(B, -1, -1)  # (B, n_frames, H)
         w_past_t = w_past.t()
+        # the noise of every frame, resolved once: given per frame (its draws every ``hold`` frames
+        # used), or one draw per held block from ``generator`` (in the order a frame loop drew them)
         hold = max(1, cfg.noise_hold)
         if gumbel is not None:
-            gumbel = persistent_noise(gumbel[:, ::hold], n_frames, hold, noise_blend) if noise_blend else hold_noise(gumbel, hold)
-        elif generator is not None and cfg.use_states and noise_blend:  # the draws in the loop's order, then faded
+            gumbel = persistent_noise(gumbel[:, ::hold], n_frames, hold, noise_blend)
+        elif generator is not None and cfg.use_states:
             shape = (B, cfg.n_modules, cfg.n_states)
             draws = [gumbel_noise(shape, generator, device=past.device) for _ in range(0, n_frames, hold)]
             gumbel = persistent_noise(torch.stack(draws, dim=1), n_frames, hold, noise_blend)
@@ -248,19 +247,10 @@ class Generator(nn.Module):
             and cfg.use_states
             and cfg.srrfc_form == "paper"
         ):
-            return self._rollout_fast(
-                speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale, noise_blend
-            )
+            return self._rollout_fast(speech_proj, w_past_t, past, n_frames, temperature, force, gumbel, score_scale, noise_blend)
         poses, alphas = [], []
-        g = None
         for t in range(n_frames):  # autoregressive: inherently sequential over frames
-            if gumbel is not None:
-                g = gumbel[:, t]
-            elif generator is not None and cfg.use_states:
-                if t % max(1, cfg.noise_hold) == 0:
-                    g = gumbel_noise((B, cfg.n_modules, cfg.n_states), generator, device=past.device)
-            else:
-                g = None
+            g = None if gumbel is None else gumbel[:, t]
             hist = past.reshape(B, -1)
             if past_mask is not None:
                 hist = hist.masked_fill(past_mask[:, t, None], 0.0)
@@ -276,7 +266,7 @@ class Generator(nn.Module):
             past = torch.cat([past[:, 1:], fed[:, None]], dim=1)
         return torch.stack(poses, dim=1), torch.stack(alphas, dim=1)
 
-    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, generator, force, gumbel, score_scale, blend=0):
+    def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, force, gumbel, score_scale, blend=0):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that a frame
         needs 33 torch operations instead of ~55 (56 s x 4 samples: rollout 0.59 -> 0.37-0.45 s):
@@ -325,9 +315,8 @@ class Generator(nn.Module):
         windows = fed_seq.as_strided((n_frames, B, P * D), (D, (P + n_frames) * D, 1)).unbind(0)
         slots = fed_seq[:, P:].unbind(1)
         for t in range(n_frames):
-            if t % hold <= blend and (gumbel is not None or generator is not None):  # a new, fading or faded-in draw
-                g = gumbel[:, t] if gumbel is not None else gumbel_noise((B, M, K), generator, device=past.device)
-                noise = (g / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
+            if gumbel is not None and t % hold <= blend:  # a new, fading or faded-in draw
+                noise = (gumbel[:, t] / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
             x = torch.addmm(speech_t[t], windows[t], w_past).tanh_()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
             for m, (s_m, w_m, b_m, sw_m, relu_m) in enumerate(modules):

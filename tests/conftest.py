@@ -26,11 +26,7 @@ from cgvu import paths
 TEST_TMP = tempfile.mkdtemp(prefix="cgvu-tests-")
 os.environ["TMPDIR"] = tempfile.tempdir = TEST_TMP
 os.environ.setdefault("GRADIO_TEMP_DIR", os.path.join(TEST_TMP, "gradio"))
-atexit.register(shutil.rmtree, TEST_TMP, True)  # also when pytest stops before it is configured
-
-
-def pytest_unconfigure(config):
-    shutil.rmtree(TEST_TMP, ignore_errors=True)
+atexit.register(shutil.rmtree, TEST_TMP, True)  # at exit, also when pytest stops before it is configured
 
 
 GOLDEN_BVH = """\

@@ -502,7 +502,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     import subprocess
     import threading
 
-    import imageio_ffmpeg
+    from cgvu.speech.audio import ffmpeg_exe
 
     paths = [Path(p) for p, _ in outputs]
     for path in paths:
@@ -517,7 +517,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
         if min(x0, y0) < 0 or min(x1 - x0, y1 - y0) <= 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
             raise ValueError(f"crop {(x0, y0, x1, y1)} must lie inside the {W}x{H} picture on even pixels (YUV 4:2:0)")
     with contextlib.ExitStack() as stack:
-        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
+        cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
         cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-framerate", f"{fps:g}", "-i", "pipe:0"]
         if audio_path is not None:
             # the speech is encoded once and every video copies it (4 AAC encodes for 3 samples
@@ -567,10 +567,10 @@ def _speech_track(audio_path, duration_s: float, folder: Path) -> Path:
     long speech; apad with -shortest overshoots by a few hundred ms), for the videos to copy."""
     import subprocess
 
-    import imageio_ffmpeg
+    from cgvu.speech.audio import ffmpeg_exe
 
     out = folder / "speech.m4a"
-    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-i", str(audio_path), "-vn", "-af", "apad"]
+    cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-i", str(audio_path), "-vn", "-af", "apad"]
     cmd += ["-t", f"{duration_s:.6f}", "-c:a", "aac", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
