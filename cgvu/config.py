@@ -105,6 +105,11 @@ class TrainConfig:
     # in the last bits and then, training being chaotic, as two runs do. Off in every configuration:
     # the shipped default was trained without it (a run with it scored lower on validation)
     fused_optimizer: bool = False
+    # Not in the paper (a switch): the model file holds an exponential moving average of the
+    # generator's weights and states over the steps (Polyak averaging, as GAN generators commonly
+    # ship), decay d per step with the usual warm-up min(d, (1 + n) / (10 + n)); training itself
+    # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's)
+    ema_decay: float = 0.0
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
     val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
     seed: int = 0

@@ -17,6 +17,10 @@ Readings and decisions (also listed in the model card):
   noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
   remedy for a model that copies its past), a velocity loss (``lambda_velocity``) and an
   acceleration loss (``lambda_acceleration``).
+* The model file holds the last step's generator weights, as the paper's training ends. Switch:
+  ``ema_decay`` > 0 ships an exponential moving average of them over the steps instead
+  (Polyak averaging; training runs on the raw weights, which the training checkpoint keeps for
+  ``--resume``; validation scores the average).
 * An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
   extra samples, not extra epoch length); the batch holds ``batch_size`` windows.
 
@@ -30,6 +34,7 @@ one process computes on the whole batch.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -212,6 +217,11 @@ class Trainer:
         self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
         self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
+        if not 0.0 <= tc.ema_decay < 1.0:
+            raise ValueError(f"train.ema_decay must be in [0, 1) (0: off), got {tc.ema_decay}")
+        # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step
+        self.ema = [p.detach().clone() for p in self.G.parameters()] if tc.ema_decay > 0 else None
+        self.ema_steps = 0
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
         self.epoch = 0
@@ -324,8 +334,35 @@ class Trainer:
         g_loss.backward()
         self._reduce_grads(self.G)
         self.opt_g.step()
+        self._update_ema()
         out["loss"] = g_loss.item()
         return out
+
+    @torch.no_grad()
+    def _update_ema(self):
+        if self.ema is None:
+            return
+        self.ema_steps += 1
+        d = min(self.cfg.train.ema_decay, (1 + self.ema_steps) / (10 + self.ema_steps))
+        torch._foreach_lerp_(self.ema, [p.detach() for p in self.G.parameters()], 1.0 - d)
+
+    @contextlib.contextmanager
+    def _averaged(self):
+        """The generator holds the averaged weights inside (train.ema_decay; as it is when off)."""
+        if self.ema is None:
+            yield
+            return
+        params = list(self.G.parameters())
+        raw = [p.detach().clone() for p in params]
+        with torch.no_grad():
+            for p, e in zip(params, self.ema):
+                p.copy_(e)
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for p, r in zip(params, raw):
+                    p.copy_(r)
 
     def _reduce_grads(self, module: torch.nn.Module):
         if self.dist is None:
@@ -339,6 +376,10 @@ class Trainer:
     def validate(self, temperature: float) -> float:
         if self.val_w is None:
             return float("nan")
+        with self._averaged():
+            return self._validate(temperature)
+
+    def _validate(self, temperature: float) -> float:
         mc, L = self.cfg.model, self.cfg.train.rollout
         self.G.eval()
         audio, words, past, target = self.val_w.gather(self.val_idx, L, mc.past_frames, mc.future_frames)
@@ -358,7 +399,8 @@ class Trainer:
     def model_payload(self, extra_info: dict | None = None) -> dict:
         fs = self.fs
         info = {**self.info, "epochs_trained": self.epoch, "history": self.history, **(extra_info or {})}
-        return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca, fs.start_pose, info)
+        with self._averaged():  # with train.ema_decay the model file holds the averaged weights
+            return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca, fs.start_pose, info)
 
     def save(self):
         if self.rank != 0:
@@ -373,6 +415,9 @@ class Trainer:
             opt_d=self.opt_d.state_dict(),
             rng=self.rng.get_state(),
         )
+        if self.ema is not None:  # "generator" is the averaged weights (as in model.pt); training's own beside them
+            train_weights = {k: v.detach().cpu().clone() for k, v in self.G.state_dict().items()}
+            payload.update(generator_train=train_weights, ema_steps=self.ema_steps)
         ckpt.save(payload, self.out_dir / "checkpoint.pt")
 
     def restore(self, path: Path):
@@ -382,11 +427,18 @@ class Trainer:
         saved = ckpt.config_of(payload)
         if saved.model != self.cfg.model:
             raise ckpt.CheckpointError(f"{path}: its model config differs from this run's; resume with the same settings")
-        self.G.load_state_dict(payload["generator"])
+        if (self.ema is None) != ("generator_train" not in payload):
+            raise ckpt.CheckpointError(
+                f"{path}: saved {'with' if self.ema is None else 'without'} train.ema_decay; resume with the same settings"
+            )
+        self.G.load_state_dict(payload["generator_train" if self.ema is not None else "generator"])
         self.D.load_state_dict(payload["discriminator"])
         self.opt_g.load_state_dict(payload["opt_g"])
         self.opt_d.load_state_dict(payload["opt_d"])
         self.rng.set_state(payload["rng"])
+        if self.ema is not None:
+            self.ema = [payload["generator"][name].to(self.device).clone() for name, _ in self.G.named_parameters()]
+            self.ema_steps = int(payload["ema_steps"])
         self.epoch = int(payload["epoch"])
         self.history = json.loads(payload["info"]).get("history", [])
 

@@ -88,6 +88,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
+    "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
+    "the training steps (decay per step) instead of the last step's",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
     "(scheduled sampling: frame by frame, as at inference, or in parallel passes, see below)",

@@ -396,3 +396,49 @@ def test_the_acceleration_loss_adds_its_weight_times_the_mse_of_second_differenc
     assert losses[2.0]["loss"] - losses[0.0]["loss"] == pytest.approx(2.0 * expected, rel=1e-4)
     with pytest.raises(ValueError, match="past_frames >= 2"):
         Trainer(tiny_features, fast_cfg("model.past_frames=1", "train.lambda_acceleration=1"), tmp_path / "p1", {})
+
+
+def test_the_weight_average_switch_ships_the_average_and_resumes_exactly(tiny_corpus, tiny_features, tmp_path):
+    """train.ema_decay: training runs on the raw weights (the same steps as without it), the
+    model file holds their moving average (checked against the average computed here from each
+    step's weights), validation scores the average, and a resumed run ends where a whole one ends."""
+    from cgvu.train import Trainer
+
+    d = 0.9
+    raw = Trainer(tiny_features, fast_cfg(), None, {})
+    avg = Trainer(tiny_features, fast_cfg(f"train.ema_decay={d}"), None, {})
+    expected = [p.detach().clone() for p in avg.G.parameters()]
+    for n in range(1, 5):
+        assert raw.step(1.0, 0.5) == avg.step(1.0, 0.5)  # the switch does not touch training
+        w = min(d, (1 + n) / (10 + n))
+        expected = [w * e + (1 - w) * p.detach() for e, p in zip(expected, avg.G.parameters())]
+    for p, q in zip(raw.G.parameters(), avg.G.parameters()):
+        assert torch.equal(p, q)
+    shipped = avg.model_payload()["generator"]
+    names = [n for n, _ in avg.G.named_parameters()]
+    for name, e in zip(names, expected):
+        torch.testing.assert_close(shipped[name], e, rtol=1e-5, atol=1e-6)
+    assert not all(torch.equal(shipped[n], p) for n, p in zip(names, avg.G.parameters()))  # not the raw weights
+    for p, q in zip(raw.G.parameters(), avg.G.parameters()):
+        assert torch.equal(p, q)  # writing the model file put the training weights back
+    assert avg.validate(1.0) != raw.validate(1.0)
+    with pytest.raises(ValueError, match="ema_decay"):
+        Trainer(tiny_features, fast_cfg("train.ema_decay=1"), None, {})
+
+    cfg = fast_cfg("train.epochs=3", f"train.ema_decay={d}")
+    full = train(tiny_corpus, tmp_path / "full", cfg, progress=False, features=tiny_features)
+    calls = {"n": 0}
+
+    def stop_in_epoch_2():
+        calls["n"] += 1
+        return calls["n"] > 3 + 1
+
+    part = tmp_path / "part"
+    train(tiny_corpus, part, cfg, progress=False, features=tiny_features, should_stop=stop_in_epoch_2)
+    with pytest.raises(ckpt.CheckpointError, match="ema_decay"):
+        train(tiny_corpus, part, fast_cfg("train.epochs=3"), resume=True, progress=False, features=tiny_features)
+    resumed = train(tiny_corpus, part, cfg, resume=True, progress=False, features=tiny_features)
+    wf, wr = weights(full), weights(resumed)
+    assert all(torch.equal(wf[k], wr[k]) for k in wf)
+    assert weights(tmp_path / "full" / "checkpoint.pt").keys() == wf.keys()
+    assert all(torch.equal(weights(tmp_path / "full" / "checkpoint.pt")[k], wf[k]) for k in wf)  # the average in both

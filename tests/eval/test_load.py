@@ -75,9 +75,11 @@ def test_child_memory_counts_programs_not_forks_of_the_app():
     sleeper = subprocess.Popen(["sleep", "30"])
     fork = subprocess.Popen([sys.executable, "-c", ballast])
     try:
-        time.sleep(1.0)
-        counted = load.children_rss_mb(os.getpid())
+        deadline = time.monotonic() + 20.0  # a busy machine starts the interpreter slowly
+        while load._rss_mb(fork.pid) <= 250 and time.monotonic() < deadline:
+            time.sleep(0.2)
         assert load._rss_mb(fork.pid) > 250  # the ballast is resident
+        counted = load.children_rss_mb(os.getpid())
         assert 0 < counted < 50, counted  # sleep's few MB; the process running our program is not counted
     finally:
         sleeper.kill()
