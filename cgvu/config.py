@@ -110,6 +110,11 @@ class TrainConfig:
     # ship), decay d per step with the usual warm-up min(d, (1 + n) / (10 + n)); training itself
     # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's)
     ema_decay: float = 0.0
+    # Not in the paper (speed, a switch): the training step's forward and backward products run in
+    # bfloat16 under torch.autocast (on CPUs with AMX or AVX-512-BF16 matrix units; elsewhere torch
+    # emulates it, slower, and training warns); weights, optimiser, losses and validation stay
+    # float32. Another rounding: the losses of a seed differ from float32's by bfloat16's precision
+    bf16: bool = False
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
     val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
     seed: int = 0

@@ -58,6 +58,9 @@ def effective_noise_blend(cfg: ModelConfig) -> int:
 
 
 TEMPERATURE_MODES = ("gumbel", "categorical")
+# Frames per block of the sampling path's past-pose product (Generator._rollout_fast); measured on
+# 2 cores, 56 s x 4 samples (scripts/bench_rollout.py)
+PAST_BLOCK = 3
 
 
 def selection_args(cfg: ModelConfig, temperature: float, trained_temperature: float) -> tuple[float, float]:
@@ -269,21 +272,26 @@ class Generator(nn.Module):
     def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, force, gumbel, score_scale, blend=0):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that a frame
-        needs 33 torch operations instead of ~55 (56 s x 4 samples: rollout 0.59 -> 0.37-0.45 s):
+        needs about 33 torch operations instead of ~55 and reads less weight memory:
 
         * eqs. 3-4 per module: ``softmax(x @ (S^T c) + g / T)`` with ``c = score_scale / T``
           folded into the stored S^T (a plain product: an addmm is slower for K = 5 columns);
         * eqs. 5-6: ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))``, two addmm with ``S W^T``
           computed once (omega_0 folded into W, b and S W^T; without residual
           ``sin(b + alpha (S W^T))``);
-        * the noise is scaled once per held draw (and on each frame of its fade-in, ``blend``); the
-          past-pose weight is stored contiguous (MKL's
-          faster kernel for it: 210 -> 135 us a frame); every pose is written into one sequence
-          whose view [t, t + P) is frame t's past window; all views are looked up before the loop.
+        * fc_in's past-pose part, sum_j pose_{t-P+j} W_j over the P slots of the window, in blocks
+          of :data:`PAST_BLOCK` frames: at a block's first frame one product gives every frame of
+          the block the part of the poses made before the block (the not yet made ones are zeros),
+          and each new pose adds its part to the block's later frames through the slots that
+          reach them. The past weight (P D x H, 3.2 MB, more than a core's L2 cache) is then read
+          once a block instead of once a frame;
+        * the noise is scaled once per held draw (and on each frame of its fade-in, ``blend``);
+          every pose is written into one sequence whose view [t, t + P) is frame t's past window.
 
         Regrouping changes the rounding: the poses equal the loop's to float precision (tested),
-        not bit for bit. Results stay bit for bit reproducible for a seed on any thread count
-        (every product runs on one thread; tested)."""
+        not bit for bit, and over a long rollout the last bits grow as two runs of a chaotic system
+        do. Results stay bit for bit reproducible for a seed on any thread count (every product runs
+        on one thread; tested)."""
         cfg = self.cfg
         B = past.shape[0]
         P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
@@ -302,22 +310,28 @@ class Generator(nn.Module):
                     not sine,
                 )
             )
-        w_past = w_past_t.contiguous()
+        H = speech_proj.shape[-1]
+        k = max(1, min(PAST_BLOCK, P))
+        w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
+        # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
+        w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous() if k > 1 else None
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
-        fed_seq = past.new_empty(B, P + n_frames, D)
+        fed_seq = past.new_zeros(B, P + n_frames, D)  # poses not yet made are zeros (see the docstring)
         fed_seq[:, :P] = past
+        pre = speech_proj.clone()  # (B, n_frames, H): fc_in's speech part, the past poses' parts added
         alphas = []
         forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
         onehot = torch.eye(K, dtype=past.dtype)
         noise = None
-        # views, looked up once: frame t's speech projection, past window [t, t + P) and pose slot
-        speech_t = speech_proj.unbind(1)
-        windows = fed_seq.as_strided((n_frames, B, P * D), (D, (P + n_frames) * D, 1)).unbind(0)
-        slots = fed_seq[:, P:].unbind(1)
+        pre_t, slots = pre.unbind(1), fed_seq[:, P:].unbind(1)  # views, looked up once
         for t in range(n_frames):
+            if t % k == 0:  # a block's known past poses in one product (B k rows: the weight read once)
+                e = min(n_frames, t + k)
+                win = fed_seq[:, t : e + P - 1].unfold(1, P, 1).transpose(2, 3).reshape(B * (e - t), P * D)
+                pre[:, t:e] += (win @ w_past).view(B, e - t, H)
             if gumbel is not None and t % hold <= blend:  # a new, fading or faded-in draw
                 noise = (gumbel[:, t] / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
-            x = torch.addmm(speech_t[t], windows[t], w_past).tanh_()
+            x = pre_t[t].tanh()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
             for m, (s_m, w_m, b_m, sw_m, relu_m) in enumerate(modules):
                 scores = x @ s_m  # (an addmm is slower for K columns)
@@ -329,7 +343,10 @@ class Generator(nn.Module):
                 alphas.append(a)
                 u = torch.addmm(b_m if w_m is None else torch.addmm(b_m, x, w_m), a, sw_m)  # eqs. 5-6
                 x = u.relu_() if relu_m else u.sin_()
-            torch.addmm(out_b, x, out_w, out=slots[t])
+            pose = torch.addmm(out_b, x, out_w, out=slots[t])
+            ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block
+            if ahead > 0:
+                pre[:, t + 1 : t + 1 + ahead].view(B, ahead * H).addmm_(pose, w_near[:, : ahead * H])
         alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)
         return fed_seq[:, P:], alpha
 
@@ -443,14 +460,18 @@ class _KnownInputLayer(torch.autograd.Function):
         if speech.requires_grad or hist.requires_grad:  # backward gives them none
             raise RuntimeError("_KnownInputLayer: the speech and past inputs must not need a gradient")
         ctx.save_for_backward(speech, hist)
+        device = speech.device.type  # under autocast (train.bf16) the backward's products run as the forward's
+        ctx.autocast = (device, torch.is_autocast_enabled(device), torch.get_autocast_dtype(device), weight.dtype)
         return speech_proj + hist @ w_past_t
 
     @staticmethod
     def backward(ctx, grad):
         speech, hist = ctx.saved_tensors
-        g = grad.reshape(-1, grad.shape[-1]).t()  # (H, B * L)
-        d_weight = torch.cat([g @ speech.reshape(-1, speech.shape[-1]), g @ hist.reshape(-1, hist.shape[-1])], dim=1)
-        return d_weight, g.sum(dim=1), None, None, None, None
+        device, enabled, dtype, weight_dtype = ctx.autocast
+        with torch.autocast(device, dtype=dtype, enabled=enabled):
+            g = grad.reshape(-1, grad.shape[-1]).t()  # (H, B * L)
+            d_weight = torch.cat([g @ speech.reshape(-1, speech.shape[-1]), g @ hist.reshape(-1, hist.shape[-1])], dim=1)
+        return d_weight.to(weight_dtype), g.sum(dim=1).to(weight_dtype), None, None, None, None
 
 
 class Discriminator(nn.Module):

@@ -172,6 +172,14 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def _native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices in hardware (AMX or AVX-512-BF16)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def _entropy(alpha: torch.Tensor, kind: str, dist) -> torch.Tensor:
     """alpha (B, L, M, K) -> the entropy term of eq. 9 (see the module docstring).
 
@@ -222,6 +230,8 @@ class Trainer:
         # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step
         self.ema = [p.detach().clone() for p in self.G.parameters()] if tc.ema_decay > 0 else None
         self.ema_steps = 0
+        if tc.bf16 and self.device.type == "cpu" and not _native_bf16():
+            log.warning("train.bf16: this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16); torch emulates it, slower")
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
         self.epoch = 0
@@ -262,6 +272,43 @@ class Trainer:
         mask = None if mask is None else self._slice(mask)
         gumbel = gumbel if mc.use_states else None
         self.G.train()
+        with self._autocast():
+            g_loss, out, pred, target = self._generator_loss(
+                audio, words, past, target, before, gumbel, noise, teacher, mask, temperature
+            )
+        if tc.use_gan:
+            real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
+            with self._autocast():
+                d_real, d_fake = self.D(real), self.D(fake.detach())
+                d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + F.binary_cross_entropy_with_logits(
+                    d_fake, torch.zeros_like(d_fake)
+                )
+            self.opt_d.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self._reduce_grads(self.D)
+            self.opt_d.step()
+            with self._autocast():
+                g_fake = self.D(fake)
+                g_adv = F.binary_cross_entropy_with_logits(g_fake, torch.ones_like(g_fake))
+                g_loss = g_loss + tc.lambda_gan * g_adv
+            out.update(g_adv=g_adv.item(), d_loss=d_loss.item())
+        self.opt_g.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self._reduce_grads(self.G)
+        self.opt_g.step()
+        self._update_ema()
+        out["loss"] = g_loss.item()
+        return out
+
+    def _autocast(self):
+        """bfloat16 autocast with train.bf16 (the forward; each backward runs in its forward's dtypes)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.train.bf16)
+
+    def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature):
+        """The generator's forward over the window and its loss without the GAN term: (loss, the
+        step's figures so far, prediction, target)."""
+        tc, mc = self.cfg.train, self.cfg.model
+        L = tc.rollout
         if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
             pred, alpha = self.G.teacher_forced(
                 audio,
@@ -302,6 +349,7 @@ class Trainer:
                 past_mask=mask,
                 words_before=before,
             )
+        pred, alpha = pred.float(), alpha.float()  # the losses in float32 (train.bf16; as they are without it)
         mse = F.mse_loss(pred, target)
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
         out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
@@ -316,27 +364,7 @@ class Trainer:
                 torch.diff(torch.cat([last2, pred], 1), n=2, dim=1), torch.diff(torch.cat([last2, target], 1), n=2, dim=1)
             )
             g_loss = g_loss + tc.lambda_acceleration * acc
-        if tc.use_gan:
-            real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
-            d_real, d_fake = self.D(real), self.D(fake.detach())
-            d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + F.binary_cross_entropy_with_logits(
-                d_fake, torch.zeros_like(d_fake)
-            )
-            self.opt_d.zero_grad(set_to_none=True)
-            d_loss.backward()
-            self._reduce_grads(self.D)
-            self.opt_d.step()
-            g_fake = self.D(fake)
-            g_adv = F.binary_cross_entropy_with_logits(g_fake, torch.ones_like(g_fake))
-            g_loss = g_loss + tc.lambda_gan * g_adv
-            out.update(g_adv=g_adv.item(), d_loss=d_loss.item())
-        self.opt_g.zero_grad(set_to_none=True)
-        g_loss.backward()
-        self._reduce_grads(self.G)
-        self.opt_g.step()
-        self._update_ema()
-        out["loss"] = g_loss.item()
-        return out
+        return g_loss, out, pred, target
 
     @torch.no_grad()
     def _update_ema(self):

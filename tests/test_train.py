@@ -442,3 +442,54 @@ def test_the_weight_average_switch_ships_the_average_and_resumes_exactly(tiny_co
     assert all(torch.equal(wf[k], wr[k]) for k in wf)
     assert weights(tmp_path / "full" / "checkpoint.pt").keys() == wf.keys()
     assert all(torch.equal(weights(tmp_path / "full" / "checkpoint.pt")[k], wf[k]) for k in wf)  # the average in both
+
+
+@pytest.mark.parametrize("extra", [(), ("train.sched_sampling_passes=0",), ("train.sched_sampling_passes=2",)])
+def test_the_bfloat16_switch_keeps_the_losses_to_its_precision_and_repeats(tiny_features, extra):
+    """train.bf16: the step's products in bfloat16 (teacher forcing, the frame-by-frame rollout and
+    the parallel passes): the losses of the first steps within bfloat16's precision of float32's,
+    the weights stay float32 and move by about as much, a seed repeats bit for bit, and validation
+    scores the float32 model."""
+    from cgvu.train import Trainer
+
+    cfg = fast_cfg("train.sched_sampling_max=0.5", *extra)
+    ref = Trainer(tiny_features, cfg, None, {})
+    runs = [Trainer(tiny_features, cfg.with_overrides(["train.bf16=true"]), None, {}) for _ in range(2)]
+    differs = False
+    for p_ss in (0.0, 0.5, 0.5):  # a teacher-forced step, then scheduled sampling
+        want = ref.step(1.0, p_ss)
+        got, again = (tr.step(1.0, p_ss) for tr in runs)
+        assert got == again  # bit for bit for a seed
+        differs = differs or got != want
+        for k in ("mse", "entropy", "d_loss", "loss"):
+            assert got[k] == pytest.approx(want[k], rel=2e-2), k
+    assert differs  # the products did run in bfloat16
+    for p, q in zip(ref.G.parameters(), runs[0].G.parameters()):
+        assert q.dtype == torch.float32
+        torch.testing.assert_close(q, p, rtol=0.0, atol=5e-3)
+    start = Trainer(tiny_features, cfg, None, {}).G.parameters()
+    assert max(float((p - q).detach().abs().max()) for p, q in zip(runs[0].G.parameters(), start)) > 0
+    assert runs[0].validate(1.0) == pytest.approx(ref.validate(1.0), rel=2e-2)
+    assert not torch.is_autocast_enabled("cpu")  # nothing left switched on
+
+
+def test_the_known_input_layer_gives_float32_gradients_under_bfloat16(tiny_features):
+    """The parallel passes' fc_in product (_KnownInputLayer) runs its backward products under the
+    forward's autocast and returns float32 gradients close to the float32 ones."""
+    from cgvu.model import _KnownInputLayer
+
+    g = torch.Generator().manual_seed(0)
+    speech, hist = torch.randn(2, 5, 12, generator=g), torch.randn(2, 5, 8, generator=g)
+    weight = torch.randn(4, 20, generator=g, requires_grad=True)
+    bias = torch.randn(4, generator=g, requires_grad=True)
+    grads = {}
+    for bf16 in (False, True):
+        weight.grad = bias.grad = None
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            proj = (speech @ weight[:, :12].t() + bias).detach()
+            out = _KnownInputLayer.apply(weight, bias, speech, hist, proj, weight[:, 12:].t().detach())
+        (out.float() ** 2).sum().backward()
+        grads[bf16] = (weight.grad.clone(), bias.grad.clone())
+    for a, b in zip(grads[False], grads[True]):
+        assert b.dtype == torch.float32
+        assert 0 < float((b - a).norm() / a.norm()) < 1e-2  # bfloat16 products: close, not equal

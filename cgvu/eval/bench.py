@@ -138,6 +138,8 @@ TRAINING_MODES = (
     ("scheduled sampling, 1 parallel pass", "default", ("train.sched_sampling_passes=1",), 0.5),
     ("scheduled sampling, 2 parallel passes (default)", "default", ("train.sched_sampling_passes=2",), 0.5),
     ("2 parallel passes, fused AdamW", "default", ("train.sched_sampling_passes=2", "train.fused_optimizer=true"), 0.5),
+    ("2 parallel passes, bfloat16 products", "default", ("train.sched_sampling_passes=2", "train.bf16=true"), 0.5),
+    ("teacher forcing (paper), bfloat16 products", "paper", ("train.bf16=true",), 0.0),
 )
 BASELINE_MODE = "scheduled sampling, frame by frame"
 

@@ -1,0 +1,84 @@
+"""Time the sampling rollout (``Generator._rollout_fast``) for several past-pose block sizes.
+
+    .venv/bin/python scripts/bench_rollout.py [--checkpoint FILE] [--seconds 56] [--samples 4]
+        [--rounds 7] [--blocks 1 2 3 4 5 10]
+
+The generator on one thread, as the pipeline runs it, on seeded random speech features of the given
+length (the rollout's cost does not depend on the values) and the model's start pose. The block
+sizes run in alternating rounds, so a busy machine slows them alike; prints each one's median and
+fastest time and its ratio to real time. ``cgvu.model.PAST_BLOCK`` is the size the library uses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+
+import cgvu.model as model_module
+from cgvu.layers import gumbel_noise
+from cgvu.model import effective_noise_blend, selection_args
+from cgvu.pipeline import load_model
+from cgvu.threads import one_torch_thread
+from cgvu.timeline import FPS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--seconds", type=float, default=56.0)
+    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--blocks", type=int, nargs="+", default=[1, 2, 3, 4, 5, 10])
+    args = ap.parse_args()
+    m = load_model(args.checkpoint)
+    cfg, G = m.config.model, m.generator
+    n, S = int(round(args.seconds * FPS)), args.samples
+    g = torch.Generator().manual_seed(0)
+    need = n + cfg.future_frames - 1
+    audio = torch.randn((1, need, cfg.audio_dim), generator=g).expand(S, -1, -1)
+    words = torch.randn((1, need, cfg.word_width), generator=g).expand(S, -1, -1)
+    past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, cfg.past_frames, -1)
+    gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
+    temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
+    times: dict[int, list[float]] = {b: [] for b in args.blocks}
+    committed = model_module.PAST_BLOCK
+    try:
+        with torch.inference_mode(), one_torch_thread():
+            for r in range(args.rounds + 1):  # the first round warms up and is not counted
+                for b in args.blocks:
+                    model_module.PAST_BLOCK = b
+                    t = time.perf_counter()
+                    G.rollout(
+                        audio,
+                        words,
+                        past.contiguous(),
+                        n,
+                        temperature,
+                        gumbel=gumbel,
+                        score_scale=scale,
+                        noise_blend=effective_noise_blend(cfg),
+                    )
+                    if r:
+                        times[b].append(time.perf_counter() - t)
+    finally:
+        model_module.PAST_BLOCK = committed
+    rows = [
+        {
+            "block": b,
+            "median_s": round(statistics.median(v), 4),
+            "min_s": round(min(v), 4),
+            "median_rtf": round(args.seconds / statistics.median(v), 1),
+            "library": b == committed,
+        }
+        for b, v in times.items()
+    ]
+    for row in rows:
+        print(json.dumps(row))
+
+
+if __name__ == "__main__":
+    main()
