@@ -33,6 +33,10 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
 SEQ="train.sched_sampling_passes=0"
 PREV="$SEQ model.phrase_features=false train.epochs=40 train.sched_sampling_warmup=0.3"
 pairs=(
+  "pss2_ema999_s0 train.ema_decay=0.999"
+  "pss2_ema999_s1 train.ema_decay=0.999 train.seed=1"
+  "pss2_bf16_s0 train.bf16=true"
+  "pss2_bf16_s1 train.bf16=true train.seed=1"
   "phr_e80_pss2_s1 train.seed=1"
   "phr_e80_pss2_s2 train.seed=2"
   "pss2_acc1 train.lambda_acceleration=1"
@@ -108,6 +112,10 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
   "this recipe, training seed 1=$S/phr_e80_pss2_s1.pt" "this recipe, training seed 2=$S/phr_e80_pss2_s2.pt" \
   "this recipe, a second run (other float rounding)=$S/phr_e80_pss2.pt" \
   "acceleration loss weight 1 (train.lambda_acceleration)=$S/pss2_acc1.pt" "acceleration loss weight 3=$S/pss2_acc3.pt" \
+  "weights averaged over the steps (train.ema_decay 0.999)=$S/pss2_ema999_s0.pt" \
+  "weights averaged, training seed 1=$S/pss2_ema999_s1.pt" \
+  "products in bfloat16 (train.bf16, 1.4-1.5x faster steps)=$S/pss2_bf16_s0.pt" \
+  "products in bfloat16, training seed 1=$S/pss2_bf16_s1.pt" \
   "this recipe with the fused AdamW (train.fused_optimizer, other float rounding)=$S/pss2_fused.pt" \
   "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
