@@ -318,7 +318,9 @@ class Generator(nn.Module):
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
         fed_seq = past.new_zeros(B, P + n_frames, D)  # poses not yet made are zeros (see the docstring)
         fed_seq[:, :P] = past
-        pre = speech_proj.clone()  # (B, n_frames, H): fc_in's speech part, the past poses' parts added
+        # (B, n_frames, H), its own memory per sample (speech_proj may be one speech expanded):
+        # fc_in's speech part, the past poses' parts added in place
+        pre = speech_proj.new_empty(B, n_frames, H).copy_(speech_proj)
         alphas = []
         forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
         onehot = torch.eye(K, dtype=past.dtype)
