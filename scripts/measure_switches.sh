@@ -37,6 +37,8 @@ pairs=(
   "pss2_ema999_s1 train.ema_decay=0.999 train.seed=1"
   "pss2_bf16_s0 train.bf16=true"
   "pss2_bf16_s1 train.bf16=true train.seed=1"
+  "pss2_bf16_f30_s0 train.bf16=true model.future_frames=30"
+  "pss2_bf16_f30_s1 train.bf16=true model.future_frames=30 train.seed=1"
   "phr_e80_pss2_s1 train.seed=1"
   "phr_e80_pss2_s2 train.seed=2"
   "pss2_acc1 train.lambda_acceleration=1"
@@ -116,6 +118,7 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
   "weights averaged, training seed 1=$S/pss2_ema999_s1.pt" \
   "products in bfloat16 (train.bf16, 1.4-1.5x faster steps)=$S/pss2_bf16_s0.pt" \
   "products in bfloat16, training seed 1=$S/pss2_bf16_s1.pt" \
+  "bfloat16, future 30 frames (1.5 s)=$S/pss2_bf16_f30_s0.pt" "bfloat16, future 30 frames, training seed 1=$S/pss2_bf16_f30_s1.pt" \
   "this recipe with the fused AdamW (train.fused_optimizer, other float rounding)=$S/pss2_fused.pt" \
   "1 parallel pass=$S/phr_e80_pss1.pt" "1 parallel pass, training seed 1=$S/phr_e80_pss1_s1.pt" \
   "160 epochs=$S/phr_e160_pss2.pt" "sequential: frame-by-frame sched. sampling (the previous default)=$S/wctx40_phr_e80.pt" \
