@@ -273,7 +273,7 @@ class Trainer:
         gumbel = gumbel if mc.use_states else None
         self.G.train()
         with self._autocast():
-            g_loss, out, pred, target = self._generator_loss(
+            g_loss, out, pred = self._generator_loss(
                 audio, words, past, target, before, gumbel, noise, teacher, mask, temperature
             )
         if tc.use_gan:
@@ -306,7 +306,7 @@ class Trainer:
 
     def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature):
         """The generator's forward over the window and its loss without the GAN term: (loss, the
-        step's figures so far, prediction, target)."""
+        step's figures so far, prediction)."""
         tc, mc = self.cfg.train, self.cfg.model
         L = tc.rollout
         if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
@@ -364,7 +364,7 @@ class Trainer:
                 torch.diff(torch.cat([last2, pred], 1), n=2, dim=1), torch.diff(torch.cat([last2, target], 1), n=2, dim=1)
             )
             g_loss = g_loss + tc.lambda_acceleration * acc
-        return g_loss, out, pred, target
+        return g_loss, out, pred
 
     @torch.no_grad()
     def _update_ema(self):
