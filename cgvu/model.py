@@ -58,8 +58,9 @@ def effective_noise_blend(cfg: ModelConfig) -> int:
 
 
 TEMPERATURE_MODES = ("gumbel", "categorical")
-# Frames per block of the sampling path's past-pose product (Generator._rollout_fast); measured on
-# 2 cores, 56 s x 4 samples (scripts/bench_rollout.py)
+# Frames per block of the sampling path's past-pose product (Generator._rollout_fast). Measured on
+# one thread, 56 s x 4 samples (scripts/bench_rollout.py): 2, 3 and 4 frames tie within the noise
+# (0.32-0.33 s), 1 and 6 are slower (0.41 / 0.37 s)
 PAST_BLOCK = 3
 
 

@@ -1,4 +1,4 @@
-"""Time the sampling rollout (``Generator._rollout_fast``) for several past-pose block sizes.
+"""Time the sampling rollout (``Generator.rollout``, its fast path) for several past-pose block sizes.
 
     .venv/bin/python scripts/bench_rollout.py [--checkpoint FILE] [--seconds 56] [--samples 4]
         [--rounds 7] [--blocks 1 2 3 4 5 10]
@@ -41,7 +41,8 @@ def main() -> None:
     need = n + cfg.future_frames - 1
     audio = torch.randn((1, need, cfg.audio_dim), generator=g).expand(S, -1, -1)
     words = torch.randn((1, need, cfg.word_width), generator=g).expand(S, -1, -1)
-    past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, cfg.past_frames, -1)
+    start = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)
+    past = start[None, None].expand(S, cfg.past_frames, -1).contiguous()
     gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
     temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
     times: dict[int, list[float]] = {b: [] for b in args.blocks}
@@ -55,7 +56,7 @@ def main() -> None:
                     G.rollout(
                         audio,
                         words,
-                        past.contiguous(),
+                        past,
                         n,
                         temperature,
                         gumbel=gumbel,
