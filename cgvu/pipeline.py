@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -46,8 +47,8 @@ from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
 from cgvu.model import effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
-from cgvu.speech import audio, text
-from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, word_timings
+from cgvu.speech import asr, audio, text
+from cgvu.speech.align import CHECK_WORKERS, WordTiming, add_text_check, check_text, needs_text_check, word_timings
 from cgvu.speech.words import Word, read_transcript, validate
 from cgvu.threads import one_torch_thread
 from cgvu.timeline import FPS
@@ -312,14 +313,21 @@ class Pipeline:
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
+        if req.check_text and req.transcript is None and (req.text or "").strip():
+            # the check of aligned text listens with Whisper: its import and load (~0.7 s cold) run
+            # beside the alignment, in the check's own thread, so the check starts at once after it
+            _CHECKER.submit(asr.preload, None, 1, CHECK_WORKERS)
         t = time.perf_counter()
         wt = self._words(y, req)
         timings["alignment"] = time.perf_counter() - t
         # Listening for whether the given text matches the speech (Whisper, ~1-2 s) runs in a thread
         # beside features and sampling (CTranslate2 releases the GIL); its note is added at the end.
-        checking = None
+        # It hears its first window on the core the sampling leaves free, and the rest two at a time
+        # once the sampling is done (``sampled``, set below: the sampling keeps its core to itself;
+        # if the sampling fails, the check's one worker hears every window and ends).
+        checking, sampled = None, threading.Event()
         if req.check_text and needs_text_check(wt):
-            checking = _CHECKER.submit(_timed, check_text, y, audio.SAMPLE_RATE, wt.words)
+            checking = _CHECKER.submit(_timed, check_text, y, audio.SAMPLE_RATE, wt.words, sampled)
         say(0.3, "computing speech features")
         t = time.perf_counter()
         mel, wf = self.speech_features(y, wt.words, n_frames)
@@ -365,6 +373,7 @@ class Pipeline:
         alpha = alphas.numpy().transpose(0, 2, 1, 3).astype(np.float32)  # (S, M, T, K)
         samples = [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(S)]
         timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
+        sampled.set()
         if checking is not None:
             t = time.perf_counter()
             try:

@@ -111,14 +111,14 @@ def test_the_text_check_runs_beside_generation_and_its_note_arrives(speech_clip,
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
     assert r.words_source == "aligned" and "text_check" in r.timings_s and "does not match" not in r.words_note
     fake = {"wer": 0.9, "heard": "something else entirely", "expected": "the text", "window_s": [0.0, 2.0], "matches": False}
-    monkeypatch.setattr("cgvu.pipeline.check_text", lambda y, sr, words: fake)
+    monkeypatch.setattr("cgvu.pipeline.check_text", lambda y, sr, words, sampled: fake)
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1))
     assert "does not match what is heard" in r.words_note and "something else entirely" in r.words_note
     r = Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=1, check_text=False))
     assert "text_check" not in r.timings_s and "does not match" not in r.words_note
 
     # a recogniser that cannot load does not stop the generation: the note says the check did not run
-    def broken(y, sr, words):
+    def broken(y, sr, words, sampled):
         raise RuntimeError("ctranslate2 failed in the middle of a decode")  # any failure, not only loading
 
     monkeypatch.setattr("cgvu.pipeline.check_text", broken)

@@ -98,6 +98,7 @@ VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
 # text in the tests: above 0.7).
 CHECK_WINDOWS = 3
 CHECK_WINDOW_S = 10.0
+CHECK_WORKERS = 2  # windows heard at once (check_text), one CPU thread each
 MISMATCH_WER = 0.5
 MIN_MATCHED_FRACTION = 0.5  # alignment fallback: at least half the tokens must be heard
 
@@ -454,18 +455,20 @@ def _check_windows(words: list[Word], duration: float) -> list[tuple[float, floa
     return out
 
 
-def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
+def check_text(y: np.ndarray, sr: int, words: list[Word], second_after: threading.Event | None = None) -> dict:
     """Hear parts of the speech and compare them with the aligned ``words`` (module docstring, 2).
-    Returns {"wer": float, "heard": str, "expected": str, "window_s": [a, b], "matches": bool}."""
+    Returns {"wer": float, "heard": str, "expected": str, "window_s": [a, b], "matches": bool}.
+
+    The windows are heard by two workers, one CPU thread each (CHECK_WORKERS): this thread at once,
+    a second one once ``second_after`` is set (the pipeline sets it when the sampling, which runs on
+    the other core meanwhile, is done; None: at once). Each window is decoded alone on one thread,
+    so what is heard does not depend on which worker heard it or when (tested)."""
     duration = duration_s(np.asarray(y), sr)
+    windows = _check_windows(words, duration)
+    heard_in = _hear_windows(np.asarray(y), sr, [(lo, hi) for lo, hi, _ in windows], second_after)
     errors = total = 0
     worst = None
-    for lo, hi, expected in _check_windows(words, duration):
-        seg = np.asarray(y)[int(lo * sr) : int(np.ceil(hi * sr))]
-        try:
-            heard = asr.recognise(seg, sr, offset_s=lo, threads=1)  # runs beside sampling: one core each
-        except AudioError:  # a silent stretch: nothing is heard there
-            heard = []
+    for (lo, hi, expected), heard in zip(windows, heard_in):
         ref = [w.word for w in expected]
         e = asr.edit_distance([asr.normalise(w) for w in ref], [asr.normalise(w.word) for w in heard])
         errors, total = errors + e, total + len(ref)
@@ -479,6 +482,50 @@ def check_text(y: np.ndarray, sr: int, words: list[Word]) -> dict:
         "window_s": worst[3] if worst else [0.0, 0.0],
         "matches": wer <= MISMATCH_WER,
     }
+
+
+def _hear_windows(y: np.ndarray, sr: int, spans: list[tuple[float, float]], second_after) -> list[list[Word]]:
+    """The words heard in each (start_s, end_s) span of ``y``, in order (see check_text)."""
+    heard: list = [None] * len(spans)
+    order = iter(range(len(spans)))
+    take = threading.Lock()
+
+    def work() -> None:
+        while True:
+            with take:
+                i = next(order, None)
+            if i is None:
+                return
+            lo, hi = spans[i]
+            try:
+                heard[i] = asr.recognise(
+                    y[int(lo * sr) : int(np.ceil(hi * sr))], sr, offset_s=lo, threads=1, workers=CHECK_WORKERS
+                )
+            except AudioError:  # a silent stretch: nothing is heard there
+                heard[i] = []
+            except Exception as e:  # noqa: BLE001 - raised again on the calling thread
+                heard[i] = e
+
+    done = threading.Event()  # this thread found nothing left: the helper need not wait
+
+    def second() -> None:
+        while second_after is not None and not second_after.wait(0.05) and not done.is_set():
+            pass
+        work()
+
+    helper = (
+        threading.Thread(target=second, name="cgvu-text-check-2", daemon=True) if len(spans) > 1 and CHECK_WORKERS > 1 else None
+    )
+    if helper is not None:
+        helper.start()
+    work()
+    done.set()
+    if helper is not None:
+        helper.join()
+    for h in heard:
+        if isinstance(h, Exception):
+            raise h
+    return heard
 
 
 def add_text_check(wt: WordTiming, check: dict) -> WordTiming:

@@ -37,6 +37,7 @@ MIN_WORD_S = 0.02  # a recognised word keeps at least this duration (Whisper can
 
 _lock = threading.Lock()
 _models: dict[str, object] = {}
+_gates: dict[tuple, threading.BoundedSemaphore] = {}  # per model with several workers: that many decodes at once
 
 
 class RecognitionError(ValueError):
@@ -71,9 +72,12 @@ def model_label(explicit: str | os.PathLike | None = None) -> str:
     return Path(chosen).name if chosen else "tiny.en, bundled"
 
 
-def _model(path: Path, threads: int | None = None):
+def _model(path: Path, threads: int | None = None, workers: int = 1):
+    """The loaded model: ``threads`` CPU threads per decode, ``workers`` decodes that may run at
+    once (CTranslate2's ``num_workers``: each worker a copy of the model; the text check hears two
+    windows at once, one thread each)."""
     threads = threads or max(1, min(2, os.cpu_count() or 1))
-    key = (str(path.resolve()), threads)
+    key = (str(path.resolve()), threads, workers)
     if key not in _models:
         try:
             from faster_whisper import WhisperModel
@@ -82,10 +86,22 @@ def _model(path: Path, threads: int | None = None):
                 f"speech recognition is unavailable: {e} (pip install faster-whisper, or give the text)"
             ) from None
         try:
-            _models[key] = WhisperModel(key[0], device="cpu", compute_type="int8", cpu_threads=threads)
+            _models[key] = WhisperModel(key[0], device="cpu", compute_type="int8", cpu_threads=threads, num_workers=workers)
         except Exception as e:  # ctranslate2 raises RuntimeError/ValueError for broken folders
             raise RecognitionError(f"{path}: cannot load the Whisper model ({e})") from e
     return _models[key]
+
+
+def preload(model: str | os.PathLike | None = None, threads: int | None = None, workers: int = 1) -> None:
+    """Import faster-whisper and load the model ``recognise(..., model, threads=threads)`` will use,
+    now (about 0.7 s cold: 0.3 s import, 0.35 s load). The pipeline calls it in its text-check thread
+    while the forced alignment runs, so the check that follows starts at once. Errors are left for
+    ``recognise`` to raise."""
+    try:
+        with _lock:
+            _model(model_dir(model), threads, workers)
+    except RecognitionError:
+        pass
 
 
 def _split_word(text: str, start: float, end: float) -> list[Word]:
@@ -105,18 +121,28 @@ def recognise(
     model: str | os.PathLike | None = None,
     offset_s: float = 0.0,
     threads: int | None = None,
+    workers: int = 1,
 ) -> list[Word]:
     """Words heard in the speech ``y`` (n_samples,) at ``sr`` Hz, with times in seconds (plus
     ``offset_s``). [] when nothing is heard. ``threads``: CPU threads (default: up to 2; the text
-    check, which runs beside the sampling, uses 1). Raises AudioError for silent audio and
-    RecognitionError when the model cannot be loaded."""
+    check, which runs beside the sampling, uses 1). ``workers`` > 1: up to that many calls with the
+    same arguments decode at once (from as many Python threads), each on its own copy of the model;
+    otherwise one decode at a time per process. The words do not depend on ``workers`` (each decode
+    runs alone on its ``threads``; tested). Raises AudioError for silent audio and RecognitionError
+    when the model cannot be loaded."""
     y = np.asarray(y, dtype=np.float32)
     check_not_silent(y, "audio to recognise")
     if sr != ASR_SAMPLE_RATE:
         y = resample(y, sr, ASR_SAMPLE_RATE)
     path = model_dir(model)
-    with _lock:  # one decode at a time per process: the model uses both cores already
-        segments, _ = _model(path, threads).transcribe(
+    if workers > 1:
+        with _lock:  # loading (once) under the lock; decoding under the model's own gate
+            m = _model(path, threads, workers)
+            gate = _gates.setdefault((str(path.resolve()), threads, workers), threading.BoundedSemaphore(workers))
+    else:
+        m, gate = None, _lock  # one decode at a time per process: the model uses both cores already
+    with gate:
+        segments, _ = (m or _model(path, threads)).transcribe(
             y,
             language="en",
             word_timestamps=True,

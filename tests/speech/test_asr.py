@@ -1,6 +1,8 @@
 """Whisper recognition (faster-whisper + the bundled tiny.en): words, times, determinism, the model
 switch, word error rates; and how word_timings uses it for given text (check, fallback)."""
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -117,6 +119,39 @@ def test_the_text_check_tells_a_right_text_from_a_wrong_one(clip):
     check = check_text(y, SR, wrong)
     assert not check["matches"] and check["wer"] > 0.7
     assert "fish" in check["heard"] or "left" in check["heard"]
+
+
+def test_the_check_hears_the_same_with_one_worker_or_two(clip, monkeypatch):
+    """The windows are heard by two workers (the second once the sampling is done): what is heard,
+    and so the check, does not depend on which worker heard which window."""
+    y, _ = clip
+    monkeypatch.setattr(align, "CHECK_WINDOW_S", 3.0)  # several windows in the 8 s clip
+    words = word_timings(y, SR, " ".join(SENTENCES), check=False).words
+    heard_by, real = [], asr.recognise
+
+    def spy(*a, **k):
+        heard_by.append(threading.current_thread().name)
+        return real(*a, **k)
+
+    monkeypatch.setattr(asr, "recognise", spy)
+    monkeypatch.setattr(align, "CHECK_WORKERS", 1)
+    one = check_text(y, SR, words)
+    assert len(heard_by) == 3 and len(set(heard_by)) == 1 and one["matches"]
+    monkeypatch.setattr(align, "CHECK_WORKERS", 2)
+    heard_by.clear()
+    assert check_text(y, SR, words) == one
+    assert len(heard_by) == 3 and "cgvu-text-check-2" in heard_by  # the second worker heard a window
+    # the second worker waits for the event; never set, the calling thread hears every window and returns
+    heard_by.clear()
+    assert check_text(y, SR, words, threading.Event()) == one
+    assert len(heard_by) == 3 and "cgvu-text-check-2" not in heard_by
+    # set while the first window is heard: the second worker takes one of the rest
+    go = threading.Event()
+    heard_by.clear()
+    timer = threading.Timer(0.05, go.set)
+    timer.start()
+    assert check_text(y, SR, words, go) == one
+    assert len(heard_by) == 3 and "cgvu-text-check-2" in heard_by
 
 
 def test_failed_alignment_falls_back_to_recognised_times(clip, monkeypatch):
