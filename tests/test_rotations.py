@@ -183,3 +183,21 @@ def test_valid_rotations_give_the_same_angles_without_scipys_checks(order):
     fast, checked = R.matrix_to_euler(m, order, valid=True), R.matrix_to_euler(m, order)
     np.testing.assert_allclose(fast, checked, rtol=0, atol=1e-12)
     np.testing.assert_allclose(R.euler_to_matrix(fast, order), m, atol=1e-12)
+
+
+def test_numpy_gram_schmidt_is_the_vector_formula_bit_for_bit():
+    """The numpy path works component by component (2x faster); it computes exactly what
+    normalise / project out / cross over the last axis does, including the clamp of a zero row."""
+    rng = np.random.default_rng(3)
+    d6 = rng.normal(size=(50, 7, 6)) * rng.uniform(1e-3, 10, size=(50, 7, 1))
+    d6[0, 0, :3] = 0.0  # a zero first row: the clamp
+    d6[1, 0, 3:] = d6[1, 0, :3] * 2.0  # parallel rows: the second is projected to zero
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = a1 / np.maximum(np.linalg.norm(a1, axis=-1, keepdims=True), 1e-12)
+    a2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
+    b2 = a2 / np.maximum(np.linalg.norm(a2, axis=-1, keepdims=True), 1e-12)
+    want = np.stack([b1, b2, np.cross(b1, b2)], axis=-2)
+    got = R.sixd_to_matrix(d6)
+    assert got.shape == (50, 7, 3, 3) and got.dtype == np.float64
+    assert np.array_equal(got, want)
+    assert np.array_equal(R.sixd_to_matrix(d6[3, 2]), want[3, 2])  # one 6D vector
