@@ -505,6 +505,10 @@ def _hear_windows(y: np.ndarray, sr: int, spans: list[tuple[float, float]], seco
                 heard[i] = []
             except Exception as e:  # noqa: BLE001 - raised again on the calling thread
                 heard[i] = e
+                with take:  # the check has failed: nothing more is heard
+                    for _ in order:
+                        pass
+                return
 
     done = threading.Event()  # this thread found nothing left: the helper need not wait
 

@@ -177,3 +177,19 @@ def test_without_text_an_unavailable_recogniser_is_a_clear_error(clip, monkeypat
         word_timings(clip[0], SR)
     wt = word_timings(clip[0], SR, " ".join(SENTENCES))  # with text: aligned, the check skipped with a note
     assert wt.source == "aligned" and "was not checked against the speech" in wt.note
+
+
+def test_a_check_that_fails_stops_and_says_why(clip, monkeypatch):
+    y, _ = clip
+    monkeypatch.setattr(align, "CHECK_WINDOW_S", 3.0)
+    words = word_timings(y, SR, " ".join(SENTENCES), check=False).words
+    calls = []
+
+    def broken(*a, **k):
+        calls.append(1)
+        raise asr.RecognitionError("the model folder is gone")
+
+    monkeypatch.setattr(asr, "recognise", broken)
+    with pytest.raises(asr.RecognitionError, match="folder is gone"):
+        check_text(y, SR, words, threading.Event())  # the helper never starts: the first failure ends it
+    assert len(calls) == 1
