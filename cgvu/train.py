@@ -231,7 +231,10 @@ class Trainer:
         self.ema = [p.detach().clone() for p in self.G.parameters()] if tc.ema_decay > 0 else None
         self.ema_steps = 0
         if tc.bf16 and self.device.type == "cpu" and not _native_bf16():
-            log.warning("train.bf16: this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16); torch emulates it, slower")
+            log.warning(
+                "train.bf16: this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16); torch emulates it, "
+                "far slower (measured on an AVX2 CPU: 140 frames/s against 5,700 in float32); set train.bf16=false"
+            )
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
         self.epoch = 0

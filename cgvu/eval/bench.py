@@ -153,18 +153,25 @@ def run_training_bench(
     noise only slows a round down). ``ratio`` is against :data:`BASELINE_MODE` (frame-by-frame
     scheduled sampling, the default's recipe before its parallel passes) on one thread. The step
     is what ``cgvu train`` runs (``Trainer.step``) on ``corpus``'s features, its validation and
-    checkpoints left out."""
+    checkpoints left out. On a CPU without a bfloat16 matrix unit the bfloat16 modes are not timed
+    (torch emulates the products: about 40-70x slower on an AVX2 CPU, measured): their rows say
+    ``skipped`` and why."""
     import torch
 
+    from cgvu import train as train_module
     from cgvu.config import preset
     from cgvu.features import preprocess
     from cgvu.train import Trainer
 
     fs = preprocess(corpus, cache_dir, progress=False)
     before = torch.get_num_threads()
-    trainers = {}
+    trainers, skipped = {}, {}
+    native_bf16 = train_module._native_bf16()
     for label, name, overrides, p in modes:
         cfg = preset(name).with_overrides(list(overrides))
+        if cfg.train.bf16 and not native_bf16:
+            skipped[label] = "this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16): torch would emulate it, far slower"
+            continue
         trainers[label] = (Trainer(fs, cfg, None, {}), p, cfg.train.batch_size * cfg.train.rollout)
     best: dict[tuple[str, int], float] = {}
     try:
@@ -184,7 +191,12 @@ def run_training_bench(
         raise ValueError(f"the training bench needs the mode {BASELINE_MODE!r} on 1 thread (its ratios are against it)")
     base = trainers[BASELINE_MODE][2] / best[BASELINE_MODE, 1]
     rows = []
-    for label, (_, _, frames) in trainers.items():
+    for label, *_ in modes:
+        if label in skipped:
+            rows += [{"mode": label, "threads": k, "skipped": skipped[label]} for k in threads]
+            print(f"{label:46s} skipped: {skipped[label]}")
+            continue
+        frames = trainers[label][2]
         for k in threads:
             fps = frames / best[label, k]
             row = {"mode": label, "threads": k, "step_ms": round(1000 * best[label, k], 1), "frames_per_s": round(fps)}

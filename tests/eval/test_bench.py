@@ -28,11 +28,21 @@ def test_bench_times_every_stage_of_every_case(tiny_model, tmp_path, capsys):
     assert "2 s speech, 1 sample(s)" in printed and "3 s speech, 2 sample(s)" in printed
 
 
-def test_training_bench_times_every_mode_on_each_thread_count(tiny_corpus, tiny_features, tmp_path, capsys):
+@pytest.mark.parametrize("native_bf16", [True, False])
+def test_training_bench_times_every_mode_on_each_thread_count(
+    tiny_corpus, tiny_features, tmp_path, capsys, monkeypatch, native_bf16
+):
+    monkeypatch.setattr("cgvu.train._native_bf16", lambda: native_bf16)  # with a bfloat16 unit or without
     out = tmp_path / "training.json"
     rows = run_training_bench(tiny_corpus, out=out, threads=(1, 2), steps=1, rounds=1)
     assert [(r["mode"], r["threads"]) for r in rows] == [(m[0], k) for m in TRAINING_MODES for k in (1, 2)]
-    assert all(r["frames_per_s"] > 0 and r["step_ms"] > 0 for r in rows)
+    bf16 = {m[0] for m in TRAINING_MODES if "train.bf16=true" in m[2]}
+    assert len(bf16) == 2
+    for r in rows:
+        if r["mode"] in bf16 and not native_bf16:  # emulated bfloat16 is not timed: the row says why
+            assert "no bfloat16 matrix unit" in r["skipped"] and "frames_per_s" not in r
+        else:
+            assert r["frames_per_s"] > 0 and r["step_ms"] > 0 and "skipped" not in r
     cfgs = {m[0]: preset(m[1]).with_overrides(list(m[2])).train for m in TRAINING_MODES}
     passes = {k: c.sched_sampling_passes for k, c in cfgs.items()}
     assert passes[BASELINE_MODE] == 0 and not cfgs[BASELINE_MODE].fused_optimizer  # what each row says it runs
