@@ -47,8 +47,8 @@ from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
 from cgvu.model import effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
-from cgvu.speech import asr, audio, text
-from cgvu.speech.align import CHECK_WORKERS, WordTiming, add_text_check, check_text, needs_text_check, word_timings
+from cgvu.speech import audio, text
+from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, preload_check, word_timings
 from cgvu.speech.words import Word, read_transcript, validate
 from cgvu.threads import one_torch_thread
 from cgvu.timeline import FPS
@@ -316,7 +316,7 @@ class Pipeline:
         if req.check_text and req.transcript is None and (req.text or "").strip():
             # the check of aligned text listens with Whisper: its import and load (~0.7 s cold) run
             # beside the alignment, in the check's own thread, so the check starts at once after it
-            _CHECKER.submit(asr.preload, None, 1, CHECK_WORKERS)
+            _CHECKER.submit(preload_check)
         t = time.perf_counter()
         wt = self._words(y, req)
         timings["alignment"] = time.perf_counter() - t

@@ -172,7 +172,7 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _native_bf16() -> bool:
+def native_bf16() -> bool:
     """Whether this CPU multiplies bfloat16 matrices in hardware (AMX or AVX-512-BF16)."""
     try:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
@@ -230,7 +230,7 @@ class Trainer:
         # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step
         self.ema = [p.detach().clone() for p in self.G.parameters()] if tc.ema_decay > 0 else None
         self.ema_steps = 0
-        if tc.bf16 and self.device.type == "cpu" and not _native_bf16():
+        if tc.bf16 and self.device.type == "cpu" and not native_bf16():
             log.warning(
                 "train.bf16: this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16); torch emulates it, "
                 "far slower (measured on an AVX2 CPU: 140 frames/s against 5,700 in float32); set train.bf16=false"

@@ -166,10 +166,10 @@ def run_training_bench(
     fs = preprocess(corpus, cache_dir, progress=False)
     before = torch.get_num_threads()
     trainers, skipped = {}, {}
-    native_bf16 = train_module._native_bf16()
+    has_bf16 = train_module.native_bf16()  # looked up through the module: tests replace it
     for label, name, overrides, p in modes:
         cfg = preset(name).with_overrides(list(overrides))
-        if cfg.train.bf16 and not native_bf16:
+        if cfg.train.bf16 and not has_bf16:
             skipped[label] = "this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16): torch would emulate it, far slower"
             continue
         trainers[label] = (Trainer(fs, cfg, None, {}), p, cfg.train.batch_size * cfg.train.rollout)

@@ -98,7 +98,8 @@ VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
 # text in the tests: above 0.7).
 CHECK_WINDOWS = 3
 CHECK_WINDOW_S = 10.0
-CHECK_WORKERS = 2  # windows heard at once (check_text), one CPU thread each
+CHECK_WORKERS = 2  # windows heard at once (check_text), CHECK_THREADS CPU threads each
+CHECK_THREADS = 1
 MISMATCH_WER = 0.5
 MIN_MATCHED_FRACTION = 0.5  # alignment fallback: at least half the tokens must be heard
 
@@ -484,6 +485,12 @@ def check_text(y: np.ndarray, sr: int, words: list[Word], second_after: threadin
     }
 
 
+def preload_check() -> None:
+    """Load the recogniser check_text uses (Whisper's import and load, ~0.7 s cold), now: the
+    pipeline runs it beside the alignment so the check that follows starts at once."""
+    asr.preload(None, CHECK_THREADS, CHECK_WORKERS)
+
+
 def _hear_windows(y: np.ndarray, sr: int, spans: list[tuple[float, float]], second_after) -> list[list[Word]]:
     """The words heard in each (start_s, end_s) span of ``y``, in order (see check_text)."""
     heard: list = [None] * len(spans)
@@ -499,7 +506,7 @@ def _hear_windows(y: np.ndarray, sr: int, spans: list[tuple[float, float]], seco
             lo, hi = spans[i]
             try:
                 heard[i] = asr.recognise(
-                    y[int(lo * sr) : int(np.ceil(hi * sr))], sr, offset_s=lo, threads=1, workers=CHECK_WORKERS
+                    y[int(lo * sr) : int(np.ceil(hi * sr))], sr, offset_s=lo, threads=CHECK_THREADS, workers=CHECK_WORKERS
                 )
             except AudioError:  # a silent stretch: nothing is heard there
                 heard[i] = []

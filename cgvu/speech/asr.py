@@ -135,14 +135,12 @@ def recognise(
     if sr != ASR_SAMPLE_RATE:
         y = resample(y, sr, ASR_SAMPLE_RATE)
     path = model_dir(model)
-    if workers > 1:
-        with _lock:  # loading (once) under the lock; decoding under the model's own gate
-            m = _model(path, threads, workers)
-            gate = _gates.setdefault((str(path.resolve()), threads, workers), threading.BoundedSemaphore(workers))
-    else:
-        m, gate = None, _lock  # one decode at a time per process: the model uses both cores already
+    with _lock:  # loading, once
+        m = _model(path, threads, workers)
+    # decoding: one at a time per process (the model uses both cores already), or ``workers`` at once
+    gate = _lock if workers == 1 else _gates.setdefault((str(path), threads, workers), threading.BoundedSemaphore(workers))
     with gate:
-        segments, _ = (m or _model(path, threads)).transcribe(
+        segments, _ = m.transcribe(
             y,
             language="en",
             word_timestamps=True,

@@ -32,7 +32,7 @@ def test_bench_times_every_stage_of_every_case(tiny_model, tmp_path, capsys):
 def test_training_bench_times_every_mode_on_each_thread_count(
     tiny_corpus, tiny_features, tmp_path, capsys, monkeypatch, native_bf16
 ):
-    monkeypatch.setattr("cgvu.train._native_bf16", lambda: native_bf16)  # with a bfloat16 unit or without
+    monkeypatch.setattr("cgvu.train.native_bf16", lambda: native_bf16)  # with a bfloat16 unit or without
     out = tmp_path / "training.json"
     rows = run_training_bench(tiny_corpus, out=out, threads=(1, 2), steps=1, rounds=1)
     assert [(r["mode"], r["threads"]) for r in rows] == [(m[0], k) for m in TRAINING_MODES for k in (1, 2)]
