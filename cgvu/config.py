@@ -220,6 +220,12 @@ PRESETS: dict[str, list[str]] = {
     # as the kinematics closest to natural motion of the training split (66 recordings; the 3
     # validation recordings move more: jerk 1608 against 1230 cm/s^3), summed |log jerk / N| +
     # |log accel. / N| 1.72 -> 0.72, among the settings whose mean FGD30 did not rise (13.2 -> 13.0).
+    # Session 14, by that rule: the sampling temperature 1.25 instead of 0.75 (validation, training
+    # seeds 0 and 2, seed 2 with the EMA switch, each with the training voices and the held-out
+    # voice: every one of the 6 runs moves more, towards the training split's natural motion,
+    # summed |log jerk / N| + |log accel. / N| 1.35 -> 0.74 (1.5: 0.74 too, but FGD30 14.1); mean
+    # FGD30 13.8 -> 13.2, FGD60 20.1 -> 20.0, label variety 0.80 -> 0.86; the held-out voice alone
+    # FGD30 12.8 -> 13.9, the training voices 14.7 -> 12.5).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
@@ -237,7 +243,7 @@ PRESETS: dict[str, list[str]] = {
         "train.sched_sampling_passes=2",
         "model.smoothing=every_frame",
         "model.smoothing_weight=0.18",
-        "model.sample_temperature=0.75",
+        "model.sample_temperature=1.25",
         "model.noise_blend=5",
     ],
 }

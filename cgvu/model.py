@@ -273,13 +273,14 @@ class Generator(nn.Module):
     def _rollout_fast(self, speech_proj, w_past_t, past, n_frames, temperature, force, gumbel, score_scale, blend=0):
         """``rollout`` for sampling (no autograd, nothing but the prediction fed back, the paper's
         SRRFC). The same model as the module-by-module loop, its arithmetic regrouped so that a frame
-        needs about 33 torch operations instead of ~55 and reads less weight memory:
+        needs fewer torch operations (about 40 instead of ~55) and reads less weight memory:
 
-        * eqs. 3-4 per module: ``softmax(x @ (S^T c) + g / T)`` with ``c = score_scale / T``
-          folded into the stored S^T (a plain product: an addmm is slower for K = 5 columns);
-        * eqs. 5-6: ``phi(x + alpha S) = sin(x W^T + b + alpha (S W^T))``, two addmm with ``S W^T``
-          computed once (omega_0 folded into W, b and S W^T; without residual
-          ``sin(b + alpha (S W^T))``);
+        * eqs. 3-6 per module in two products: ``[u | scores] = x [W^T | S^T c] + [b | 0]``, then
+          ``alpha = softmax(scores + g / T)`` (eqs. 3-4, ``c = score_scale / T``) and
+          ``phi(x + alpha S) = sin(u + alpha (S W^T))`` (eqs. 5-6) with ``S W^T`` computed once and
+          omega_0 folded into W, b and S W^T: the weight and the states are read in one product
+          (13% faster than a product each). Without residual ``sin(b + alpha (S W^T))``, the
+          scores a product of their own;
         * fc_in's past-pose part, sum_j pose_{t-P+j} W_j over the P slots of the window, in blocks
           of :data:`PAST_BLOCK` frames: at a block's first frame one product gives every frame of
           the block the part of the poses made before the block (the not yet made ones are zeros),
@@ -298,20 +299,20 @@ class Generator(nn.Module):
         P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
         hold = max(1, cfg.noise_hold)
         c = score_scale / temperature
-        modules = []  # per module: S^T c (H, K), W^T (H, H) or None without residual, b, S W^T (K, H), ReLU?
+        H = speech_proj.shape[-1]
+        # per module: the product's weight, [W^T | S^T c] (H, H + K) or S^T c (H, K) without
+        # residual; its bias, [b | 0] (B, H + K) or b (B, H); S W^T (K, H); ReLU instead of sine?
+        modules = []
         for block in self.blocks:
             states, weight, bias, sine, omega, residual = block.step_params()
             f = omega if sine else 1.0
-            modules.append(
-                (
-                    (states.t() * c).contiguous(),
-                    (weight.t() * f).contiguous() if residual else None,
-                    (bias * f).expand(B, -1),
-                    (states @ weight.t() * f).contiguous(),
-                    not sine,
-                )
-            )
-        H = speech_proj.shape[-1]
+            s_t = states.t() * c
+            if residual:
+                w_m = torch.cat([weight.t() * f, s_t], dim=1).contiguous()
+                b_m = torch.cat([bias * f, bias.new_zeros(s_t.shape[1])]).expand(B, -1)
+            else:
+                w_m, b_m = s_t.contiguous(), (bias * f).expand(B, -1)
+            modules.append((w_m, b_m, (states @ weight.t() * f).contiguous(), not sine, residual))
         k = max(1, min(PAST_BLOCK, P))
         w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
         # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
@@ -336,15 +337,19 @@ class Generator(nn.Module):
                 noise = (gumbel[:, t] / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
             x = pre_t[t].tanh()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
-            for m, (s_m, w_m, b_m, sw_m, relu_m) in enumerate(modules):
-                scores = x @ s_m  # (an addmm is slower for K columns)
+            for m, (w_m, b_m, sw_m, relu_m, residual_m) in enumerate(modules):
+                if residual_m:
+                    y = torch.addmm(b_m, x, w_m)  # [x W^T + b | x S^T c]
+                    u, scores = y[:, :H], y[:, H:]
+                else:  # (a plain product: an addmm is slower for K columns)
+                    u, scores = b_m, x @ w_m
                 if noise is not None:
                     scores += noise[m]
                 a = torch.softmax(scores, dim=-1)  # eqs. 3-4
                 if f is not None and (f[:, m] >= 0).any():
                     a = torch.where(f[:, m, None] >= 0, onehot[f[:, m].clamp(min=0)], a)
                 alphas.append(a)
-                u = torch.addmm(b_m if w_m is None else torch.addmm(b_m, x, w_m), a, sw_m)  # eqs. 5-6
+                u = torch.addmm(u, a, sw_m)  # eqs. 5-6
                 x = u.relu_() if relu_m else u.sin_()
             pose = torch.addmm(out_b, x, out_w, out=slots[t])
             ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block

@@ -42,7 +42,7 @@ DECISIONS = """\
 | pose | 6D (first two rows) | 6D rows for all joints, fingers and legs included; Gram-Schmidt back to matrices |
 | words | BERT, PCA 32 | MiniLM BERT (6 layers, 384 d, offline) mean-pooled per word; PCA 32 fitted on the training words; zero vector where no word |
 | data augmentation | - | the 3 phase-shifted 20 fps copies of each 60 fps training recording |
-| sampling temperature | - | 0.5, the final training temperature, unless a model sets its own (`model.sample_temperature`: the default model samples at 0.75); adjustable per request |
+| sampling temperature | - | 0.5, the final training temperature, unless a model sets its own (`model.sample_temperature`: the default model samples at 1.25); adjustable per request |
 """
 
 INPUTS = """## Inputs at inference
@@ -75,8 +75,10 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
     "(`cgvu.model.persistent_noise`; sampling only)",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
-    "final training temperature, 0.5): chosen on the validation split (FGD lower for both training "
-    "seeds and the held-out validation voice)",
+    "final training temperature, 0.5): chosen on the validation split (training seeds 0 and 2 and the EMA "
+    "run, each with the training voices and the held-out voice) as the one whose kinematics came closest "
+    "to the training split's natural motion among the temperatures whose mean FGD30 did not rise (on the "
+    "held-out voice alone it rose)",
     "model.mel_norm": "each recording's mean speech spectrum moved onto the training voices' before the "
     "normalisation (`cgvu.features.Normalizer.speech_mel`), for voices and microphones unheard in training",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
@@ -167,7 +169,7 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
     sw = work / "eval_switches" / "report.json"
     if kind == "default" and sw.is_file():
         val_part += (
-            "\n### Each switch measured (validation split)\nThe default model with one "
+            f"\n{SWITCH_HEADING}\nThe default model with one "
             "sampling-time switch set back (same weights), and the "
             "training-recipe candidates, every one with the default's sampling-time settings (smoothing, its weight, the "
             "sampling temperature, the noise blend) "
@@ -178,6 +180,8 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             + report_table(json.loads(sw.read_text()))
             + "\n"
         )
+    elif kind == "default":
+        val_part += _kept_switch_table(paths.ASSETS / "MODEL_CARD.md")
     neural = work / "eval_test_piper" / "report.json"
     if neural.is_file():
         nr = json.loads(neural.read_text())
@@ -263,6 +267,31 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 ## Decisions where the paper is silent or has a typo
 {DECISIONS}
 """
+
+
+SWITCH_HEADING = "### Each switch measured (validation split)"
+KEPT_NOTE = (
+    "*Kept from the card this one replaces: `WORK/eval_switches` (`scripts/measure_switches.sh`, about "
+    "5.5 hours of training) was not rerun for this card, so the rows below were measured then, with "
+    "that card's sampling settings and arithmetic, not with the scores above.*"
+)
+
+
+def _kept_switch_table(previous_card: Path) -> str:
+    """The previous card's switch table, marked as such, when WORK holds no eval_switches: a re-ship
+    that did not rerun the 5.5-hour switch measurement keeps what was measured, never drops it
+    silently and never passes it off as new ("" when the previous card has none)."""
+    if not previous_card.is_file():
+        return ""
+    text = previous_card.read_text()
+    start = text.find(SWITCH_HEADING)
+    if start < 0:
+        return ""
+    end = min((i for i in (text.find("\n### ", start + 1), text.find("\n## ", start + 1)) if i >= 0), default=len(text))
+    body = text[start + len(SWITCH_HEADING) : end].strip("\n")
+    if not body.startswith(KEPT_NOTE):
+        body = KEPT_NOTE + "\n\n" + body
+    return f"\n{SWITCH_HEADING}\n{body}\n"
 
 
 def _context(cfg: Config) -> str:

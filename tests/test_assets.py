@@ -11,3 +11,27 @@ def test_a_shipped_model_is_its_configuration(name):
     m = checkpoint.load(paths.ASSETS / f"{name}_model.pt")
     want = preset(name).with_overrides([f"model.pose_dim={m.config.model.pose_dim}"])
     assert m.config == want, "re-ship the models (scripts/ship_models.py) after changing the configuration"
+
+
+def _ship_models():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("ship_models", paths.REPO_ROOT / "scripts" / "ship_models.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_reship_without_the_switch_runs_keeps_the_old_table_marked(tmp_path):
+    ship = _ship_models()
+    card = tmp_path / "MODEL_CARD.md"
+    table = "| condition | FGD 30 |\n|---|---|\n| model | 12.2 |"
+    card.write_text(f"# card\n\n### Validation split\n\nx\n\n{ship.SWITCH_HEADING}\nWhat it is.\n\n{table}\n\n### Next\n\ny\n")
+    kept = ship._kept_switch_table(card)
+    assert kept.startswith(f"\n{ship.SWITCH_HEADING}\n{ship.KEPT_NOTE}\n") and table in kept
+    assert "### Next" not in kept and "Validation split" not in kept
+    card.write_text(f"# card\n{kept}\n## After\n")  # shipped again: marked once, not twice
+    again = ship._kept_switch_table(card)
+    assert again.count(ship.KEPT_NOTE) == 1 and table in again and "After" not in again
+    card.write_text("# card without a switch table\n")
+    assert ship._kept_switch_table(card) == "" and ship._kept_switch_table(tmp_path / "none.md") == ""

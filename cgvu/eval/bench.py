@@ -5,7 +5,9 @@ For 10 s and 60 s of synthesized speech (espeak-ng, ``cgvu.speech.tts``) and 1 a
 feature extraction, forced alignment (with the recogniser's check that the text matches the speech),
 generation, BVH writing (20 fps, and resampled to 60 fps) and rendering, each run once after a
 warm-up, and prints ``speech seconds / stage seconds`` (RTF; above 1 is faster than real time).
-Generation's RTF counts the whole autoregressive rollout, smoothing and forward kinematics.
+Generation's RTF counts the whole autoregressive rollout, smoothing and forward kinematics, with
+the text check hearing its first window on the other core meanwhile; ``generation_no_check`` is
+the same generation again without the check (the sampling alone, the same poses).
 Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
 and the text check alone.
 
@@ -98,6 +100,10 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
                 for smp in res.samples:
                     motion_at_rate(pipe.model.skeleton, *pipe.model.codec.decode(smp.pose), 60)
                 t["resample_60fps"] = time.perf_counter() - r0
+                # the same generation without the text check, which otherwise hears its first window
+                # on the other core meanwhile: what the sampling alone takes (same seed, same poses)
+                alone = pipe.generate(GenerationRequest(audio=wav, text=text, samples=n, seed=0, check_text=False))
+                t["generation_no_check"] = alone.timings_s["generation"]
                 if render:
                     r0 = time.perf_counter()
                     (tmp / f"r_{d}_{n}").mkdir()
@@ -112,7 +118,8 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
                 }
                 # what the user waits for: the text check runs beside the other stages (only its wait
                 # counts), the 60 fps resampling is an extra figure, rendering has its own column
-                total = sum(v for k, v in t.items() if k not in ("load", "render", "text_check", "resample_60fps"))
+                extra = ("load", "render", "text_check", "resample_60fps", "generation_no_check")
+                total = sum(v for k, v in t.items() if k not in extra)
                 row["total_without_render_rtf"] = round(d / total, 1)
                 row.update(
                     recognition_s=round(recognition_s, 3),
@@ -247,7 +254,7 @@ def run_load_bench(
 
 
 def _line(row: dict) -> str:
-    stages = ["features", "alignment", "generation", "export", "resample_60fps", "render", "recognition"]
+    stages = ["features", "alignment", "generation", "generation_no_check", "export", "resample_60fps", "render", "recognition"]
     parts = [f"{row['speech_s']:>4.0f} s speech, {row['samples']} sample(s):"]
     for s in stages:
         if f"{s}_s" in row:

@@ -505,8 +505,13 @@ def _hear_windows(y: np.ndarray, sr: int, spans: list[tuple[float, float]], seco
                 return
             lo, hi = spans[i]
             try:
-                heard[i] = asr.recognise(
-                    y[int(lo * sr) : int(np.ceil(hi * sr))], sr, offset_s=lo, threads=CHECK_THREADS, workers=CHECK_WORKERS
+                heard[i] = asr.recognise(  # only the words count here, not their times
+                    y[int(lo * sr) : int(np.ceil(hi * sr))],
+                    sr,
+                    offset_s=lo,
+                    threads=CHECK_THREADS,
+                    workers=CHECK_WORKERS,
+                    word_times=False,
                 )
             except AudioError:  # a silent stretch: nothing is heard there
                 heard[i] = []

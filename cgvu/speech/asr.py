@@ -105,7 +105,8 @@ def preload(model: str | os.PathLike | None = None, threads: int | None = None, 
 
 
 def _split_word(text: str, start: float, end: float) -> list[Word]:
-    """One Whisper word -> our tokens, sharing its time span in proportion to their letters."""
+    """One Whisper word (or a segment's text, ``recognise(word_times=False)``) -> our tokens,
+    sharing its time span in proportion to their letters."""
     tokens = tokenize(text)
     if not tokens:  # punctuation only
         return []
@@ -122,14 +123,18 @@ def recognise(
     offset_s: float = 0.0,
     threads: int | None = None,
     workers: int = 1,
+    word_times: bool = True,
 ) -> list[Word]:
     """Words heard in the speech ``y`` (n_samples,) at ``sr`` Hz, with times in seconds (plus
     ``offset_s``). [] when nothing is heard. ``threads``: CPU threads (default: up to 2; the text
     check, which runs beside the sampling, uses 1). ``workers`` > 1: up to that many calls with the
     same arguments decode at once (from as many Python threads), each on its own copy of the model;
     otherwise one decode at a time per process. The words do not depend on ``workers`` (each decode
-    runs alone on its ``threads``; tested). Raises AudioError for silent audio and RecognitionError
-    when the model cannot be loaded."""
+    runs alone on its ``threads``; tested). ``word_times=False``: the words of each segment share
+    its time span in proportion to their letters, without Whisper's word alignment (its
+    cross-attention pass: 15-20 % of a 10 s window's decode; the same words, tested), for callers
+    that need only what was said (the text check). Raises AudioError for silent audio and
+    RecognitionError when the model cannot be loaded."""
     y = np.asarray(y, dtype=np.float32)
     check_not_silent(y, "audio to recognise")
     if sr != ASR_SAMPLE_RATE:
@@ -143,13 +148,16 @@ def recognise(
         segments, _ = m.transcribe(
             y,
             language="en",
-            word_timestamps=True,
+            word_timestamps=word_times,
             beam_size=BEAM_SIZE,
             temperature=0.0,
             condition_on_previous_text=True,
             vad_filter=False,
         )
-        raw = [(w.word, w.start, w.end) for s in segments for w in (s.words or [])]
+        if word_times:
+            raw = [(w.word, w.start, w.end) for s in segments for w in (s.words or [])]
+        else:
+            raw = [(s.text, s.start, s.end) for s in segments]
     words: list[Word] = []
     for text, a, b in raw:
         a = max(float(a), words[-1].end_s if words else 0.0)  # in order, never overlapping

@@ -20,7 +20,8 @@ def test_bench_times_every_stage_of_every_case(tiny_model, tmp_path, capsys):
     rows = run_bench(tiny_model, render=True, out=out, cases=((2.0, 1), (3.0, 2)))
     assert [(r["speech_s"], r["samples"]) for r in rows] == [(2.0, 1), (3.0, 2)]
     for r in rows:
-        for stage in ("features", "alignment", "generation", "export", "resample_60fps", "render", "recognition"):
+        stages = ("features", "alignment", "generation", "generation_no_check", "export", "resample_60fps", "render")
+        for stage in (*stages, "recognition"):
             t, rtf = r[f"{stage}_s"], r[f"{stage}_rtf"]  # seconds rounded to 1 ms (a fast stage: 0), the ratio to 0.1
             assert t >= 0 and r["speech_s"] / (t + 5e-4) - 0.05 <= rtf <= r["speech_s"] / max(t - 5e-4, 1e-6) + 0.05, stage
     assert json.loads(out.read_text())["rows"] == rows

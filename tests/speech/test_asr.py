@@ -50,6 +50,18 @@ def test_recognition_is_deterministic_and_rate_independent(clip):
     assert [w.word for w in w16] == [w.word for w in w44]
 
 
+def test_untimed_recognition_hears_the_same_words_in_its_segments(clip):
+    """word_times=False (the text check) skips Whisper's word alignment: the same words, each
+    segment's span shared by its words, in order, inside the clip (plus the offset)."""
+    y, _ = clip
+    timed = asr.recognise(y, SR)
+    untimed = asr.recognise(y, SR, offset_s=2.0, word_times=False)
+    assert [w.word for w in untimed] == [w.word for w in timed]
+    for prev, w in zip(untimed, untimed[1:]):
+        assert prev.end_s <= w.start_s + 1e-9 and w.start_s < w.end_s
+    assert 2.0 <= untimed[0].start_s and untimed[-1].end_s <= 2.0 + len(y) / SR + 0.5
+
+
 def test_whisper_beats_pocketsphinx_on_an_unseen_voice():
     y = synthesize(SENTENCES[1], TEST_VOICE)
     ref = tokenize(SENTENCES[1])
