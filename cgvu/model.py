@@ -300,19 +300,24 @@ class Generator(nn.Module):
         hold = max(1, cfg.noise_hold)
         c = score_scale / temperature
         H = speech_proj.shape[-1]
-        # per module: the product's weight, [W^T | S^T c] (H, H + K) or S^T c (H, K) without
-        # residual; its bias, [b | 0] (B, H + K) or b (B, H); S W^T (K, H); ReLU instead of sine?
+        # per module: the product's weight, [W^T | S^T c | 0] (H, H + K + pad) or S^T c (H, K)
+        # without residual; its bias, [b | 0] or b (B, H); S W^T (K, H); ReLU instead of sine?; and
+        # with residual the product's output buffer (B, H + K + pad) and its two parts as views,
+        # made once: slicing the product every frame cost as much as the fused product saved
         modules = []
         for block in self.blocks:
             states, weight, bias, sine, omega, residual = block.step_params()
             f = omega if sine else 1.0
             s_t = states.t() * c
-            if residual:
-                w_m = torch.cat([weight.t() * f, s_t], dim=1).contiguous()
-                b_m = torch.cat([bias * f, bias.new_zeros(s_t.shape[1])]).expand(B, -1)
+            sw_m = (states @ weight.t() * f).contiguous()
+            if residual:  # zero columns up to a multiple of 8: MKL's faster kernel (25 against 28 us)
+                pad = s_t.new_zeros(H, -(H + K) % 8)
+                w_m = torch.cat([weight.t() * f, s_t, pad], dim=1).contiguous()
+                b_m = torch.cat([bias * f, bias.new_zeros(K + pad.shape[1])]).expand(B, -1)
+                y = b_m.new_empty(B, w_m.shape[1])
+                modules.append((w_m, b_m, sw_m, not sine, y, y[:, :H], y[:, H : H + K]))
             else:
-                w_m, b_m = s_t.contiguous(), (bias * f).expand(B, -1)
-            modules.append((w_m, b_m, (states @ weight.t() * f).contiguous(), not sine, residual))
+                modules.append((s_t.contiguous(), (bias * f).expand(B, -1), sw_m, not sine, None, None, None))
         k = max(1, min(PAST_BLOCK, P))
         w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
         # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
@@ -337,10 +342,10 @@ class Generator(nn.Module):
                 noise = (gumbel[:, t] / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
             x = pre_t[t].tanh()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
-            for m, (w_m, b_m, sw_m, relu_m, residual_m) in enumerate(modules):
-                if residual_m:
-                    y = torch.addmm(b_m, x, w_m)  # [x W^T + b | x S^T c]
-                    u, scores = y[:, :H], y[:, H:]
+            for m, (w_m, b_m, sw_m, relu_m, y, y_u, y_scores) in enumerate(modules):
+                if y is not None:
+                    torch.addmm(b_m, x, w_m, out=y)  # [x W^T + b | x S^T c | 0]
+                    u, scores = y_u, y_scores
                 else:  # (a plain product: an addmm is slower for K columns)
                     u, scores = b_m, x @ w_m
                 if noise is not None:
