@@ -92,7 +92,8 @@ FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+|\(NULL\))$")  # <sil>, </s>, [
 VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
 # Checking given text against the speech (module docstring, 2). Decisions: at most 3 stretches of
 # ~10 s (start, middle, end) are heard, so the cost stays bounded (measured on one core: 0.5 s for
-# 10 s of speech, 1.6 s for 60 s, 3.2 s for 10 minutes); a text counts as not matching when the word
+# 10 s of speech, 1.6 s for 60 s, 3.2 s for 10 minutes, with Whisper's word alignment, which the
+# check no longer asks for: 15-20 % less since); a text counts as not matching when the word
 # error rate of what is heard against it exceeds 0.5 (Whisper tiny.en, scripts/measure_asr.py: 0.02
 # on a neural voice, 0.15-0.21 on espeak-ng training voices, 0.42 on the unseen one; an unrelated
 # text in the tests: above 0.7).
