@@ -242,6 +242,14 @@ def _text_argument(value: str | None) -> str | None:
 
 
 def cmd_generate(a) -> int:
+    text = _text_argument(a.text)
+    prealigned = None
+    if text and text.strip() and a.transcript is None:
+        # align the text in a child process while this one imports torch and loads the model
+        # (cgvu.speech.prealign: used only if it aligned exactly the samples the pipeline reads)
+        from cgvu.speech import prealign
+
+        prealigned = prealign.start(a.audio, text)
     from cgvu.outputs import generate_to_dir
     from cgvu.pipeline import GenerationRequest, parse_force_state
 
@@ -251,7 +259,7 @@ def cmd_generate(a) -> int:
         os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
     req = GenerationRequest(
         audio=a.audio,
-        text=_text_argument(a.text),
+        text=text,
         transcript=a.transcript,
         checkpoint=a.checkpoint,
         samples=a.samples,
@@ -264,7 +272,11 @@ def cmd_generate(a) -> int:
         target_skeleton=a.target_skeleton,
         joint_map=a.joint_map,
     )
-    result = generate_to_dir(req, a.out)
+    try:
+        result = generate_to_dir(req, a.out, prealigned=prealigned)
+    finally:
+        if prealigned is not None:
+            prealigned.close()
     shown = {
         k: result[k]
         for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples", "words_source", "words_note", "timings_s")

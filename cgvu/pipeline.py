@@ -284,8 +284,14 @@ class Pipeline:
         return r
 
     # -- generation ----------------------------------------------------------------------------
-    def generate(self, req: GenerationRequest, progress=None) -> GenerationResult:
-        """Run the whole pipeline in memory. ``progress(fraction, message)`` is called per stage."""
+    def generate(self, req: GenerationRequest, progress=None, prealigned=None) -> GenerationResult:
+        """Run the whole pipeline in memory. ``progress(fraction, message)`` is called per stage.
+        ``prealigned``: a ``cgvu.speech.prealign.ChildAlignment`` of this request's speech file and
+        text, started before this process loaded the model (the CLI does); its words are used when
+        it aligned exactly this text to exactly the samples read here, else the text is aligned
+        here as always. Then
+        ``timings_s["alignment"]`` is what the wait for it took and ``alignment_in_child`` the
+        child's own time."""
         say = progress or (lambda f, msg: None)
         m = self.model
         mc = m.config.model
@@ -318,7 +324,13 @@ class Pipeline:
             # beside the alignment, in the check's own thread, so the check starts at once after it
             _CHECKER.submit(preload_check)
         t = time.perf_counter()
-        wt = self._words(y, req)
+        wt = None
+        if prealigned is not None and req.transcript is None and (req.text or "").strip():
+            wt = prealigned.result(y, req.text)
+            if wt is not None:
+                timings["alignment_in_child"] = prealigned.seconds
+        if wt is None:
+            wt = self._words(y, req)
         timings["alignment"] = time.perf_counter() - t
         # Listening for whether the given text matches the speech (Whisper, ~1-2 s) runs in a thread
         # beside features and sampling (CTranslate2 releases the GIL); its note is added at the end.

@@ -195,9 +195,10 @@ def finish_outputs(result, folder: Path, summary: dict, renders: dict, render_s:
     return zip_path, summary
 
 
-def generate_to_dir(req, out_dir: str | os.PathLike, progress=None) -> dict:
-    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs)."""
+def generate_to_dir(req, out_dir: str | os.PathLike, progress=None, prealigned=None) -> dict:
+    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs);
+    ``prealigned`` as ``Pipeline.generate``'s."""
     from cgvu.pipeline import Pipeline
 
-    result = Pipeline(req.checkpoint).generate(req, progress)
+    result = Pipeline(req.checkpoint).generate(req, progress, prealigned=prealigned)
     return write_outputs(result, out_dir, render=req.render, progress=progress)
