@@ -24,6 +24,7 @@ import os
 import pickle
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -43,8 +44,9 @@ def samples_digest(y: np.ndarray) -> str:
 class ChildAlignment:
     """A running child alignment (``start``); ``result(y)`` waits for it."""
 
-    def __init__(self, proc: subprocess.Popen, text: str):
+    def __init__(self, proc: subprocess.Popen, text: str, err):
         self._proc = proc
+        self._err = err  # the child's stderr, a file (a pipe could fill and stall it)
         self.text = text  # what the child aligns
         self._answer = None
         self.seconds: float | None = None  # the child's own time (reading + aligning), once known
@@ -57,10 +59,8 @@ class ChildAlignment:
             return None
         if self._answer is None:
             try:
-                out, err = self._proc.communicate(timeout=timeout_s)
-                self._answer = (
-                    pickle.loads(out) if self._proc.returncode == 0 and out else ("failed", err.decode(errors="replace")[-500:])
-                )
+                out, _ = self._proc.communicate(timeout=timeout_s)
+                self._answer = pickle.loads(out) if self._proc.returncode == 0 and out else ("failed", self._stderr_tail())
             except Exception as e:  # noqa: BLE001 - a timeout, a crash or a broken answer: align here
                 self.close()
                 self._answer = ("failed", repr(e))
@@ -74,10 +74,15 @@ class ChildAlignment:
             return None
         return wt
 
+    def _stderr_tail(self) -> str:
+        self._err.seek(0)
+        return self._err.read().decode(errors="replace")[-500:] or f"exit status {self._proc.returncode}"
+
     def close(self) -> None:
         if self._proc.poll() is None:
             self._proc.kill()
             self._proc.wait()
+        self._err.close()
 
 
 def start(path: str | os.PathLike, text: str) -> ChildAlignment | None:
@@ -85,17 +90,19 @@ def start(path: str | os.PathLike, text: str) -> ChildAlignment | None:
     cannot start (the caller then aligns as usual)."""
     if len(text.encode()) > MAX_TEXT_BYTES:  # a command-line argument's limit on Linux
         return None
+    err = tempfile.TemporaryFile()
     try:
         proc = subprocess.Popen(
             [sys.executable, "-c", "from cgvu.speech.prealign import _child; _child()", os.fspath(path), text],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=err,
         )
     except (OSError, ValueError) as e:
+        err.close()
         log.info("cannot start the alignment in a child process (%s)", e)
         return None
-    return ChildAlignment(proc, text)
+    return ChildAlignment(proc, text, err)
 
 
 def _child() -> None:
