@@ -242,6 +242,11 @@ def _text_argument(value: str | None) -> str | None:
 
 
 def cmd_generate(a) -> int:
+    if a.asr_model is not None:
+        from cgvu.speech import asr
+
+        # checked now, used by this process and the aligning child (its fallback recognises)
+        os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))
     text = _text_argument(a.text)
     prealigned = None
     if text and text.strip() and a.transcript is None:
@@ -253,10 +258,6 @@ def cmd_generate(a) -> int:
     from cgvu.outputs import generate_to_dir
     from cgvu.pipeline import GenerationRequest, parse_force_state
 
-    if a.asr_model is not None:
-        from cgvu.speech import asr
-
-        os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))  # checked now, used by this process
     req = GenerationRequest(
         audio=a.audio,
         text=text,

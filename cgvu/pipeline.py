@@ -289,9 +289,8 @@ class Pipeline:
         ``prealigned``: a ``cgvu.speech.prealign.ChildAlignment`` of this request's speech file and
         text, started before this process loaded the model (the CLI does); its words are used when
         it aligned exactly this text to exactly the samples read here, else the text is aligned
-        here as always. Then
-        ``timings_s["alignment"]`` is what the wait for it took and ``alignment_in_child`` the
-        child's own time."""
+        here as always. Then ``timings_s["alignment"]`` is what the wait for it took and
+        ``alignment_in_child`` the child's own time."""
         say = progress or (lambda f, msg: None)
         m = self.model
         mc = m.config.model
