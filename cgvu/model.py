@@ -279,8 +279,9 @@ class Generator(nn.Module):
           ``alpha = softmax(scores + g / T)`` (eqs. 3-4, ``c = score_scale / T``) and
           ``phi(x + alpha S) = sin(u + alpha (S W^T))`` (eqs. 5-6) with ``S W^T`` computed once and
           omega_0 folded into W, b and S W^T: the weight and the states are read in one product
-          (13% faster than a product each). Without residual ``sin(b + alpha (S W^T))``, the
-          scores a product of their own;
+          (4 x 256 inputs, one thread: 24 us against 34 us for the two; over a whole rollout within
+          the noise, README's Speed). Without residual ``sin(b + alpha (S W^T))``, the scores a
+          product of their own;
         * fc_in's past-pose part, sum_j pose_{t-P+j} W_j over the P slots of the window, in blocks
           of :data:`PAST_BLOCK` frames: at a block's first frame one product gives every frame of
           the block the part of the poses made before the block (the not yet made ones are zeros),

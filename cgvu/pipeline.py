@@ -318,13 +318,14 @@ class Pipeline:
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
-        if req.check_text and req.transcript is None and (req.text or "").strip():
+        aligning = req.transcript is None and bool((req.text or "").strip())  # text, no timings
+        if req.check_text and aligning:
             # the check of aligned text listens with Whisper: its import and load (~0.7 s cold) run
             # beside the alignment, in the check's own thread, so the check starts at once after it
             _CHECKER.submit(preload_check)
         t = time.perf_counter()
         wt = None
-        if prealigned is not None and req.transcript is None and (req.text or "").strip():
+        if prealigned is not None and aligning:
             wt = prealigned.result(y, req.text)
             if wt is not None:
                 timings["alignment_in_child"] = prealigned.seconds

@@ -4,6 +4,7 @@ import pytest
 
 from cgvu import checkpoint, paths
 from cgvu.config import preset
+from tests.scripts import load_script
 
 
 @pytest.mark.parametrize("name", ["default", "paper"])
@@ -13,17 +14,8 @@ def test_a_shipped_model_is_its_configuration(name):
     assert m.config == want, "re-ship the models (scripts/ship_models.py) after changing the configuration"
 
 
-def _ship_models():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("ship_models", paths.REPO_ROOT / "scripts" / "ship_models.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_a_reship_without_the_switch_runs_keeps_the_old_table_marked(tmp_path):
-    ship = _ship_models()
+    ship = load_script("ship_models")
     card = tmp_path / "MODEL_CARD.md"
     table = "| condition | FGD 30 |\n|---|---|\n| model | 12.2 |"
     card.write_text(f"# card\n\n### Validation split\n\nx\n\n{ship.SWITCH_HEADING}\nWhat it is.\n\n{table}\n\n### Next\n\ny\n")

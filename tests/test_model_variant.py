@@ -1,23 +1,18 @@
 """scripts/model_variant.py: the model card's sampling-time switch measurements use the same weights
 with one configuration field changed."""
 
-import importlib.util
-
 import numpy as np
 import pytest
 import torch
 
-from cgvu import paths
 from cgvu.pipeline import GenerationRequest, Pipeline
 from cgvu.speech import audio
 from tests.random_model import random_checkpoint, sine_speech
+from tests.scripts import load_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("model_variant", paths.REPO_ROOT / "scripts" / "model_variant.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("model_variant")
 
 
 def test_a_variant_keeps_the_weights_and_changes_only_the_field(tmp_path):

@@ -10,9 +10,9 @@ pipeline then takes its result in place of aligning itself (``Pipeline.generate(
 
 The result is used only for the very samples the pipeline read: the child returns a digest of its
 samples, and ``ChildAlignment.result(y, text)`` gives None unless ``y`` has the same digest and
-``text`` is the text it aligned. It also
-gives None when the child failed, crashed or is not done within ``timeout_s``; the pipeline then
-aligns as it always does, so the words never depend on whether the child ran. A long-lived
+``text`` is the text it aligned. It also gives None when the child failed, crashed or is not done
+within ``timeout_s``; the pipeline then aligns as it always does, so the words never depend on
+whether the child ran. A long-lived
 process (the app) has nothing to overlap and does not use this.
 """
 
@@ -42,7 +42,7 @@ def samples_digest(y: np.ndarray) -> str:
 
 
 class ChildAlignment:
-    """A running child alignment (``start``); ``result(y)`` waits for it."""
+    """A running child alignment (``start``); ``result(y, text)`` waits for it."""
 
     def __init__(self, proc: subprocess.Popen, text: str, err):
         self._proc = proc
