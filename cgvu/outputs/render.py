@@ -66,12 +66,24 @@ _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than thi
 # body spheres 10x6 (a joint is ~5 pixels across; the pictures look the same) 11.5 -> 10.4 ms.
 _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
+# Bones without caps: both ends of every bone lie inside a joint sphere of at least 1.6x its radius
+# (a bone is as thick as its child joint, never thicker than its parent, and a finger's parent is a
+# finger or the wrist), so a cap is never seen; 44 % fewer triangles a bone. And back faces culled:
+# every mesh is closed up to those hidden ends and seen from outside, so llvmpipe need not
+# rasterise their far halves. Together 5-25 % less drawing CPU a frame (3 views, 17-18 ms before;
+# this machine's noise is about 10 %); against the capped, unculled drawing 35 pixels of 16 frames x
+# 384 000 differed, single silhouette pixels where two faces tie in depth (tests/outputs/test_render.py).
+_BONE_CAPS = False
+_CULL_BACK_FACES = True
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _X264_CRF = 20  # libx264's constant rate factor: crisp lines, small files (imageio-ffmpeg's quality 6)
-# x264's "superfast" preset: about half the encoding CPU of its default "medium" at the same CRF
-# (measured, 4 streams of 200 frames: medium 4.3, veryfast 2.9, superfast 2.0 CPU s), files about
-# 1.9x medium's (~0.5 Mbit/s for a 320x400 sample video); "ultrafast" (no CABAC) triples them.
-_X264_PRESET = "superfast"
+# x264's "ultrafast" preset with three of "superfast"'s tools put back: CABAC, adaptive quantisation
+# and B-frames (Main profile, which every browser plays). Measured (3 samples of 20 s + the
+# side-by-side, 400 frames of 960x400, one ffmpeg): superfast 4.5-4.9 CPU s, 4.49 MB, SSIM 0.99432
+# against the drawn frames; this 3.2-3.5 CPU s, 4.44 MB, SSIM 0.99421 (the YUV 4:2:0 conversion
+# alone: 0.99563). Plain ultrafast: 2.8 CPU s but 7.2 MB; "medium" about twice superfast's CPU.
+_X264_PRESET = "ultrafast"
+_X264_PARAMS = "cabac=1:aq-mode=1:bframes=3"
 # One encoding thread per file: a render runs one encoder per video (4 for 3 samples) on 2 cores, so
 # x264's own frame threads only add synchronisation. Measured (4 streams of 400 frames, 320x400):
 # 2.6-3.0 -> 2.3 CPU s and 208 -> 195 MB of encoder memory, files of the same size.
@@ -330,7 +342,7 @@ class _SkeletonActor:
                 cyl.SetResolution(_TUBE_SIDES[part])
                 cyl.SetRadius(1.0)
                 cyl.SetHeight(1.0)
-                cyl.CappingOn()
+                cyl.SetCapping(_BONE_CAPS)
                 turn = vtk.vtkTransform()
                 turn.RotateZ(-90.0)  # ... turned to lie along x, the axis the glyph mapper orients
                 along_x = vtk.vtkTransformFilter()
@@ -381,6 +393,7 @@ class _SkeletonActor:
         prop.SetDiffuse(0.75)
         prop.SetSpecular(0.25)
         prop.SetSpecularPower(20)
+        prop.SetBackfaceCulling(_CULL_BACK_FACES)
         plotter.renderer.AddActor(actor)
 
     def set_pose(self, pose: np.ndarray) -> None:
@@ -531,7 +544,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
         for k, tmp in enumerate(tmps):
             cmd += ["-map", f"[v{k}]", "-c:v", "libx264", "-preset", _X264_PRESET, "-crf", str(_X264_CRF)]
-            cmd += ["-threads", str(_X264_THREADS)]
+            cmd += ["-x264-params", _X264_PARAMS, "-threads", str(_X264_THREADS)]
             if audio_path is not None:
                 cmd += ["-map", "1:a", "-c:a", "copy", "-t", f"{T / fps:.6f}"]
             cmd += ["-movflags", "+faststart", "-f", "mp4", str(tmp)]

@@ -80,16 +80,21 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
 def render_outputs(result, folder: Path, progress=None) -> dict:
     """Per-sample MP4s with the speech, a side-by-side MP4 (several samples), the state heatmaps and
     the wrist-trajectory picture, into ``folder``. Returns their file names (result.json's "renders")."""
+    from concurrent.futures import ThreadPoolExecutor
+
     say = progress or (lambda f, msg: None)
     S = len(result.samples)
-    say(0.6, f"rendering {S} sample video(s)")
-    videos = render_sample_videos(result, folder)
-    out = {"videos": [p.name for p in videos[:S]], "heatmaps": []}
+    say(0.6, f"rendering {S} sample video(s) and the state heatmaps")
+    # The pictures are drawn in a thread beside the videos: the video render leaves part of the two
+    # cores idle (its drawing waits on the encoder and back), and matplotlib fills it. 20 s of 3
+    # samples: videos then pictures 1.9 s more; beside them about 1 s more (see the README's speed).
+    with ThreadPoolExecutor(1, thread_name_prefix="cgvu-pictures") as pool:
+        pictures = pool.submit(lambda: (render_heatmaps(result, folder), render_wrists(result, folder)))
+        videos = render_sample_videos(result, folder)  # (if it fails, leaving the pool waits for the pictures)
+        heatmaps, wrists = pictures.result()  # raises what drawing them raised
+    out = {"videos": [p.name for p in videos[:S]], "heatmaps": [p.name for p in heatmaps], "trajectories": wrists.name}
     if S > 1:
         out["side_by_side"] = videos[-1].name
-    say(0.9, "drawing state heatmaps")
-    out["heatmaps"] = [p.name for p in render_heatmaps(result, folder)]
-    out["trajectories"] = render_wrists(result, folder).name
     return out
 
 

@@ -279,3 +279,25 @@ def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, t
         assert np.abs(img - cell).mean() < 6  # the sample's video is its cell (up to encoding)
         assert_inside(skeleton_mask(img.astype(np.uint8)), 100)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_uncapped_culled_bones_draw_the_picture_of_capped_unculled_ones(seg_take, genea_take, monkeypatch):
+    """The drawing shortcuts (bones without caps, back faces culled) must not change what is seen:
+    every bone end lies inside a joint sphere, every mesh is seen from outside. Both skeletons
+    (SeG with fingers, GENEA), a single supersampled view and a 3-view picture, several poses."""
+    for pos, parents in (seg_take, genea_take):
+        frames = pos[:: max(1, len(pos) // 4)][:4]
+        for size, shape, n in (((480, 480), (1, 1), 1), ((480, 200), (1, 3), 3)):
+            pictures = []
+            for caps, cull in ((True, False), (False, True)):
+                monkeypatch.setattr(render, "_BONE_CAPS", caps)
+                monkeypatch.setattr(render, "_CULL_BACK_FACES", cull)
+                scene = render._Scene([frames] * n, parents, size, shape, labels=None, title=None)
+                try:
+                    pictures.append(np.stack([scene.frame([f] * n) for f in frames]).astype(int))
+                finally:
+                    scene.close()
+            before, after = pictures
+            assert skeleton_mask(before[0]).sum() > 300  # something was drawn
+            changed = np.abs(before - after).max(-1) > 16
+            assert changed.sum() <= 1e-4 * changed.size, f"{changed.sum()} of {changed.size} pixels differ"
