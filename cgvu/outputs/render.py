@@ -16,8 +16,9 @@ are drawn thin. Joints on the character's left are blue, on the right red, centr
 streamed to imageio-ffmpeg's ffmpeg (H.264, yuv420p; AAC speech padded or cut to the video's
 length), so clip length is bounded only by disk, and the MP4 appears atomically.
 
-One VTK pipeline per sample (points -> tube filter / sphere glyphs) is built once; per frame only
-the point coordinates are overwritten in place, then the window is rendered and read back.
+One triangle mesh per sample (a sphere per joint, an open cylinder per bone) is built once; per
+frame only its vertex positions and the bones' normals are overwritten in place (numpy), then the
+window is rendered and read back.
 """
 
 from __future__ import annotations
@@ -309,12 +310,49 @@ def _add_text(renderer, text: str, font_px: int) -> None:
     renderer.AddViewProp(actor)
 
 
+_EYE3 = np.eye(3)
+
+
+def _template(source, turn_to_x: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (n, 3), normals (n, 3), cells in VTK's flat layout [k, i0, .., ik-1, ...]) of a
+    VTK source; ``turn_to_x``: a cylinder along y turned to lie along x (VTK's RotateZ(-90))."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    source.Update()
+    out = source.GetOutput()
+    pts = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64)
+    nrm = vtk_to_numpy(out.GetPointData().GetNormals()).astype(np.float64)
+    polys = out.GetPolys()
+    offsets, conn = vtk_to_numpy(polys.GetOffsetsArray()), vtk_to_numpy(polys.GetConnectivityArray())
+    cells = np.concatenate([np.r_[b - a, conn[a:b]] for a, b in zip(offsets[:-1], offsets[1:])]).astype(np.int64)
+    if turn_to_x:  # (x, y, z) -> (y, -x, z)
+        pts, nrm = pts[:, [1, 0, 2]] * [1, -1, 1], nrm[:, [1, 0, 2]] * [1, -1, 1]
+    return pts, nrm, cells
+
+
+def _instances(cells: np.ndarray, n_points: int, count: int, start: int) -> np.ndarray:
+    """``count`` copies of a template's flat cell list, copy i's point ids shifted by start + i n_points."""
+    sizes = np.zeros(len(cells), dtype=bool)
+    i = 0
+    while i < len(cells):  # mark the size entries (each followed by that many ids)
+        sizes[i] = True
+        i += cells[i] + 1
+    shift = start + n_points * np.arange(count)[:, None]
+    return np.where(sizes, cells, cells + shift).ravel()
+
+
 class _SkeletonActor:
-    """Bones and joints of one skeleton as instanced glyphs (``vtkGlyph3DMapper``): a unit cylinder
-    per bone (placed at the bone's middle, turned along it, scaled to its length and radius) and a
-    sphere per joint, the body and the fingers at their own level of detail. ``set_pose`` only
-    rewrites the instance positions, directions and lengths: no geometry is rebuilt on the CPU per
-    frame (a tube filter did, for ~5 ms of every 17 ms frame of 3 views)."""
+    """Bones and joints of one skeleton as one triangle mesh, drawn in one call: a sphere per joint
+    and an open cylinder per bone (placed at the bone's middle, turned along it, scaled to its length
+    and radius), the body and the fingers at their own level of detail. ``set_pose`` writes the new
+    vertex positions and the bones' normals into the mesh's arrays (a few vectorised products,
+    0.2 ms); nothing else is rebuilt. A bone is turned as VTK turns a glyph (a half turn about the
+    bisector of x and the bone; tested against ``vtkGlyph3D``), so the mesh is what the instanced
+    ``vtkGlyph3DMapper`` drew before (session 15: 1-5 pixels of 20 frames differ by more than 16
+    levels) with a draw call per part (4 a skeleton) and instance matrices rebuilt by VTK each
+    frame. 3 views, 400 frames, alternating runs: 4.45-4.86 s against 5.02-5.57 s wall and 6.1-6.6
+    against 6.7-7.4 CPU s. (A tube filter, before the glyphs, rebuilt the geometry in ~5 ms of
+    every 17 ms frame.)"""
 
     def __init__(self, plotter, pose: np.ndarray, parents: np.ndarray, style: _Style):
         import pyvista as pv
@@ -322,9 +360,12 @@ class _SkeletonActor:
 
         J = len(parents)
         hand = np.zeros(J, dtype=bool) if style.hand is None else np.asarray(style.hand, dtype=bool)
-        self._parts = []  # (kind, joint or bone indices, numpy views to update, VTK objects to mark modified)
+        points, normals, colours, cells = [], [], [], []
+        # per part: (joint ids, the sphere template scaled to each joint, its points in the mesh) and
+        # (its bones in the arrays of all bones, the cylinder template's points and normals, its points in the mesh)
+        self._joints, self._bones, child = [], [], []
+        n = 0
         for part, joints in (("body", ~hand), ("hand", hand)):
-            bones = np.flatnonzero(joints[1:]) + 1  # a bone belongs to the part of its child joint
             idx = np.flatnonzero(joints)
             if len(idx) == 0:
                 continue
@@ -332,62 +373,46 @@ class _SkeletonActor:
             sphere.SetRadius(1.0)
             sphere.SetThetaResolution(_SPHERE_RES[part][0])
             sphere.SetPhiResolution(_SPHERE_RES[part][1])
-            balls = pv.PolyData(np.array(pose[idx], dtype=np.float64))
-            balls.point_data["scale"] = style.sphere_r[idx]
-            balls.point_data["rgb"] = style.rgb[idx]
-            self._parts.append(("joints", idx, None, self._views(balls)))
-            self._add(plotter, balls, sphere, orient=False)
+            p, q, c = _template(sphere)
+            self._joints.append((idx, style.sphere_r[idx][:, None, None] * p, slice(n, n + len(idx) * len(p))))
+            points.append(np.zeros((len(idx) * len(p), 3)))
+            normals.append(np.tile(q, (len(idx), 1)))  # a sphere's normals do not turn
+            colours.append(np.repeat(style.rgb[idx], len(p), axis=0))
+            cells.append(_instances(c, len(p), len(idx), n))
+            n += len(idx) * len(p)
+            bones = np.flatnonzero(joints[1:]) + 1  # a bone belongs to the part of its child joint
             if len(bones):
-                cyl = vtk.vtkCylinderSource()  # unit height along y, radius 1 ...
+                cyl = vtk.vtkCylinderSource()  # unit height along y, radius 1, turned along x
                 cyl.SetResolution(_TUBE_SIDES[part])
                 cyl.SetRadius(1.0)
                 cyl.SetHeight(1.0)
                 cyl.SetCapping(_BONE_CAPS)
-                turn = vtk.vtkTransform()
-                turn.RotateZ(-90.0)  # ... turned to lie along x, the axis the glyph mapper orients
-                along_x = vtk.vtkTransformFilter()
-                along_x.SetInputConnection(cyl.GetOutputPort())
-                along_x.SetTransform(turn)
-                sticks = pv.PolyData(np.zeros((len(bones), 3)))
-                sticks.point_data["dir"] = np.zeros((len(bones), 3))
-                r = style.tube_r[bones]  # the child's radius: a finger bone is thin from the wrist on
-                sticks.point_data["scale"] = np.column_stack([np.zeros(len(bones)), r, r])
-                sticks.point_data["rgb"] = style.rgb[bones]
-                self._parts.append(("bones", bones, parents[bones], self._views(sticks, "dir", "scale")))
-                self._add(plotter, sticks, along_x, orient=True)
-        self.set_pose(pose)
-
-    @staticmethod
-    def _views(data, *names: str) -> list[tuple[np.ndarray, object]]:
-        """(numpy view, VTK array) of the points and the named point arrays, looked up once: going
-        through pyvista's properties every frame cost more than the drawing of the bones."""
-        from vtkmodules.util.numpy_support import vtk_to_numpy
-
-        arrays = [data.GetPoints().GetData()] + [data.GetPointData().GetArray(n) for n in names]
-        return [(vtk_to_numpy(a), a) for a in arrays]
-
-    @staticmethod
-    def _add(plotter, data, source, orient: bool) -> None:
-        import vtk
-
-        glyphs = vtk.vtkGlyph3DMapper()
-        glyphs.SetInputData(data)
-        glyphs.SetSourceConnection(source.GetOutputPort())
-        glyphs.SetScaleArray("scale")
-        if orient:
-            glyphs.SetScaleModeToScaleByVectorComponents()
-            glyphs.SetOrientationArray("dir")
-            glyphs.SetOrientationModeToDirection()
-        else:
-            glyphs.SetScaleModeToScaleByMagnitude()
-            glyphs.OrientOff()
-        glyphs.SetScaleFactor(1.0)
-        glyphs.SetScalarModeToUsePointFieldData()
-        glyphs.SelectColorArray("rgb")
-        glyphs.SetColorModeToDirectScalars()
-        glyphs.ScalarVisibilityOn()
+                p, q, c = _template(cyl, turn_to_x=True)
+                first = len(child)  # this part's bones in the arrays of all bones
+                child.extend(bones.tolist())
+                self._bones.append((slice(first, len(child)), p, q, slice(n, n + len(bones) * len(p))))
+                points.append(np.zeros((len(bones) * len(p), 3)))
+                normals.append(np.zeros((len(bones) * len(p), 3)))
+                colours.append(np.repeat(style.rgb[bones], len(p), axis=0))
+                cells.append(_instances(c, len(p), len(bones), n))
+                n += len(bones) * len(p)
+        self._child = np.asarray(child, dtype=int)
+        self._parent = parents[self._child]
+        self._bone_r = style.tube_r[self._child]  # the child's radius: a finger bone is thin from the wrist on
+        mesh = pv.PolyData(np.concatenate(points).astype(np.float32), faces=np.concatenate(cells))
+        mesh.point_data["Normals"] = np.concatenate(normals).astype(np.float32)
+        mesh.GetPointData().SetActiveNormals("Normals")
+        mesh.point_data["rgb"] = np.concatenate(colours).astype(np.uint8)
+        self._points, self._points_vtk = self._view(mesh.GetPoints().GetData())
+        self._normals, self._normals_vtk = self._view(mesh.GetPointData().GetNormals())
+        mapper = vtk.vtkPolyDataMapper()
+        mapper.SetInputData(mesh)
+        mapper.SetScalarModeToUsePointFieldData()
+        mapper.SelectColorArray("rgb")
+        mapper.SetColorModeToDirectScalars()
+        mapper.ScalarVisibilityOn()
         actor = vtk.vtkActor()
-        actor.SetMapper(glyphs)
+        actor.SetMapper(mapper)
         prop = actor.GetProperty()
         prop.SetAmbient(0.25)
         prop.SetDiffuse(0.75)
@@ -395,19 +420,40 @@ class _SkeletonActor:
         prop.SetSpecularPower(20)
         prop.SetBackfaceCulling(_CULL_BACK_FACES)
         plotter.renderer.AddActor(actor)
+        self.mesh = mesh
+        self.set_pose(pose)
+
+    @staticmethod
+    def _view(array):
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+
+        return vtk_to_numpy(array), array
 
     def set_pose(self, pose: np.ndarray) -> None:
-        for kind, idx, par, views in self._parts:
-            if kind == "joints":
-                views[0][0][:] = pose[idx]
-            else:
-                (points, _), (direction, _), (scale, _) = views
-                d = pose[idx] - pose[par]
-                points[:] = pose[par] + 0.5 * d
-                direction[:] = d
-                scale[:, 0] = np.linalg.norm(d, axis=1)
-            for _, arr in views:
-                arr.Modified()
+        pose = np.asarray(pose, dtype=np.float64)
+        for idx, shape, where in self._joints:  # shape: the sphere template scaled to each joint's radius
+            np.add(pose[idx][:, None, :], shape, out=self._points[where].reshape(shape.shape), casting="same_kind")
+        if self._bones:
+            # every bone at once (body, then fingers): VTK's glyph turn, a half turn about the
+            # bisector h = x + d / |d| of x and the bone (about y for a bone along -x), so
+            # R = 2 h h^T / h.h - I (symmetric) maps x onto the bone's direction
+            d = pose[self._child] - pose[self._parent]
+            length = np.sqrt((d * d).sum(axis=1))
+            h = d / np.maximum(length, 1e-300)[:, None]
+            h[:, 0] += 1.0
+            hh = (h * h).sum(axis=1)
+            back = hh < 1e-12
+            h[back], hh[back] = (0.0, 1.0, 0.0), 1.0
+            turn = (2.0 / hh)[:, None, None] * (h[:, :, None] * h[:, None, :]) - _EYE3
+            scale = np.column_stack([length, self._bone_r, self._bone_r])[:, :, None]  # length along x, radius across
+            middle = pose[self._parent] + 0.5 * d
+            for bones, template, normal, where in self._bones:  # vertex = middle + R diag(scale) v
+                pts = np.matmul(template, scale[bones] * turn[bones])
+                pts += middle[bones][:, None, :]
+                self._points[where] = pts.reshape(-1, 3)
+                self._normals[where] = np.matmul(normal, turn[bones]).reshape(-1, 3)
+        self._points_vtk.Modified()
+        self._normals_vtk.Modified()
 
 
 class _Scene:

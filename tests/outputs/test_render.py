@@ -301,3 +301,57 @@ def test_uncapped_culled_bones_draw_the_picture_of_capped_unculled_ones(seg_take
             assert skeleton_mask(before[0]).sum() > 300  # something was drawn
             changed = np.abs(before - after).max(-1) > 16
             assert changed.sum() <= 1e-4 * changed.size, f"{changed.sum()} of {changed.size} pixels differ"
+
+
+def test_the_skeleton_mesh_places_bones_as_vtk_glyphs_do(seg_take):
+    """Each bone of the one-mesh skeleton is VTK's own glyph of a unit cylinder along x
+    (``vtkGlyph3D``: turned onto the bone, scaled to its length and radius, at its middle), vertex
+    for vertex; a bone along -x too (VTK's special case). The joints are spheres at the joints."""
+    import pyvista as pv
+    import vtk
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    pos, parents = seg_take
+    pose = pos[7].copy()
+    pose[2] = pose[1] + [-7.0, 0.0, 0.0]  # one bone exactly along -x
+    forward = render.facing_direction(pos, parents)
+    style = render._style(pos, parents, forward)
+    plotter = pv.Plotter(off_screen=True, window_size=[64, 64])
+    try:
+        skel = render._SkeletonActor(plotter, pose, parents, style)
+        mesh_points = vtk_to_numpy(skel.mesh.GetPoints().GetData())
+        checked = 0
+        for part_bones, template, _, where in skel._bones:
+            got = mesh_points[where].reshape(-1, len(template), 3)
+            for k, b in enumerate(skel._child[part_bones]):
+                d = pose[b] - pose[parents[b]]
+                cyl = vtk.vtkCylinderSource()
+                cyl.SetResolution(render._TUBE_SIDES["hand" if style.hand[b] else "body"])
+                cyl.SetRadius(1.0)
+                cyl.SetHeight(1.0)
+                cyl.SetCapping(render._BONE_CAPS)
+                shape = vtk.vtkTransform()
+                shape.Scale(np.linalg.norm(d), style.tube_r[b], style.tube_r[b])
+                shape.RotateZ(-90.0)
+                placed = vtk.vtkTransformFilter()
+                placed.SetInputConnection(cyl.GetOutputPort())
+                placed.SetTransform(shape)
+                centre = pv.PolyData(np.array([pose[parents[b]] + 0.5 * d]))
+                centre.point_data["dir"] = np.array([d])
+                centre.point_data.active_vectors_name = "dir"
+                glyph = vtk.vtkGlyph3D()
+                glyph.SetInputData(centre)
+                glyph.SetSourceConnection(placed.GetOutputPort())
+                glyph.SetVectorModeToUseVector()
+                glyph.OrientOn()
+                glyph.ScalingOff()
+                glyph.Update()
+                want = vtk_to_numpy(glyph.GetOutput().GetPoints().GetData())
+                np.testing.assert_allclose(got[k], want, atol=1e-3)  # cm, float32 storage
+                checked += 1
+        assert checked == len(parents) - 1
+        for idx, shape, where in skel._joints:
+            spheres = mesh_points[where].reshape(shape.shape)
+            np.testing.assert_allclose(spheres.mean(axis=1), pose[idx], atol=1e-3)
+    finally:
+        plotter.close()
