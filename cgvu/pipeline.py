@@ -191,15 +191,18 @@ def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_
 
 
 class Pipeline:
-    def __init__(self, checkpoint: str | os.PathLike | None = None):
+    def __init__(self, checkpoint: str | os.PathLike | None = None, preload_aligner: bool = True):
         """Load the model, the word model (BERT) and the aligner: ``timings_s["load"]`` is all of it
-        (once per process: later Pipelines reuse them, and their load is ~0)."""
+        (once per process: later Pipelines reuse them, and their load is ~0). ``preload_aligner=False``
+        leaves the aligner to be built when first used (~0.1 s, then under ``alignment``): the CLI
+        does so when a child process aligns the text (``cgvu.speech.prealign``)."""
         t = time.perf_counter()
         self.model = load_model(checkpoint)
         text.preload()
-        from cgvu.speech import align
+        if preload_aligner:
+            from cgvu.speech import align
 
-        align.preload()
+            align.preload()
         self.load_s = time.perf_counter() - t
 
     # -- inputs --------------------------------------------------------------------------------

@@ -205,5 +205,6 @@ def generate_to_dir(req, out_dir: str | os.PathLike, progress=None, prealigned=N
     ``prealigned`` as ``Pipeline.generate``'s."""
     from cgvu.pipeline import Pipeline
 
-    result = Pipeline(req.checkpoint).generate(req, progress, prealigned=prealigned)
+    # the aligner is built only if the pipeline aligns after all (the child failed or does not match)
+    result = Pipeline(req.checkpoint, preload_aligner=prealigned is None).generate(req, progress, prealigned=prealigned)
     return write_outputs(result, out_dir, render=req.render, progress=progress)

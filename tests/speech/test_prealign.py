@@ -54,3 +54,22 @@ def test_the_pipeline_uses_the_childs_words_and_makes_the_same_gestures(speech_f
         np.testing.assert_array_equal(a.pose, b.pose)
     wrong = pipe.generate(req, prealigned=prealign.start(speech_file, "something else entirely was said"))
     assert wrong.words == here.words and "alignment_in_child" not in wrong.timings_s  # its words do not fit: aligned here
+
+
+def test_with_a_child_aligning_the_pipeline_builds_the_aligner_only_if_it_aligns_itself(speech_file, tmp_path):
+    from cgvu.pipeline import GenerationRequest, Pipeline
+    from cgvu.speech import align
+    from tests.random_model import random_checkpoint
+
+    ckpt = random_checkpoint(tmp_path / "model.pt")
+    align._aligner.cache_clear()
+    pipe = Pipeline(ckpt, preload_aligner=False)  # what generate_to_dir does when a child aligns
+    assert align._aligner.cache_info().currsize == 0
+    req = GenerationRequest(audio=speech_file, text=TEXT, samples=1, seed=0, check_text=False)
+    used = pipe.generate(req, prealigned=prealign.start(speech_file, TEXT))
+    assert "alignment_in_child" in used.timings_s and align._aligner.cache_info().currsize == 0
+    other = pipe.generate(req, prealigned=prealign.start(speech_file, "something else entirely was said"))
+    assert other.words == used.words and align._aligner.cache_info().currsize == 1  # built when needed
+    align._aligner.cache_clear()
+    Pipeline(ckpt)
+    assert align._aligner.cache_info().currsize == 1  # by default it is built with the model
