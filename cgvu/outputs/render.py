@@ -65,6 +65,8 @@ _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than thi
 # 320x400 view, so it needs few sides. Measured (3 views of GENEA's 57 joints, 2 cores):
 # 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms;
 # body spheres 10x6 (a joint is ~5 pixels across; the pictures look the same) 11.5 -> 10.4 ms.
+# (Session 15, with culled back faces: 8 / 8x6 or 6 / 6x5 body parts were within the noise of
+# these, 16-17 ms of drawing CPU a 3-view frame either way, so the pictures keep these.)
 _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
 # Bones without caps: both ends of every bone lie inside a joint sphere of at least 1.6x its radius
