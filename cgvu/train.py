@@ -396,12 +396,22 @@ class Trainer:
                     p.copy_(r)
 
     def _reduce_grads(self, module: torch.nn.Module):
+        """Average the gradients over the processes: one all-reduce of all of them flattened into one
+        buffer (with 2 processes each element is summed as a per-tensor all-reduce sums it, so the
+        result is the same), not one per parameter tensor, whose fixed cost each made data-parallel
+        steps slow on CPU (gloo)."""
         if self.dist is None:
             return
-        for p in module.parameters():
-            if p.grad is not None:
-                self.dist.all_reduce(p.grad)
-                p.grad /= self.world
+        grads = [p.grad for p in module.parameters() if p.grad is not None]
+        if not grads:
+            return
+        from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
+
+        flat = _flatten_dense_tensors(grads)
+        self.dist.all_reduce(flat)
+        flat /= self.world
+        for g, averaged in zip(grads, _unflatten_dense_tensors(flat, grads)):
+            g.copy_(averaged)
 
     @torch.no_grad()
     def validate(self, temperature: float) -> float:
