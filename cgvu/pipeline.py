@@ -194,7 +194,7 @@ class Pipeline:
     def __init__(self, checkpoint: str | os.PathLike | None = None, preload_aligner: bool = True):
         """Load the model, the word model (BERT) and the aligner: ``timings_s["load"]`` is all of it
         (once per process: later Pipelines reuse them, and their load is ~0). ``preload_aligner=False``
-        leaves the aligner to be built when first used (~0.1 s, then under ``alignment``): the CLI
+        leaves the aligner to be built when first used (0.1-0.2 s, then under ``alignment``): the CLI
         does so when a child process aligns the text (``cgvu.speech.prealign``)."""
         t = time.perf_counter()
         self.model = load_model(checkpoint)

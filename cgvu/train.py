@@ -405,13 +405,11 @@ class Trainer:
         grads = [p.grad for p in module.parameters() if p.grad is not None]
         if not grads:
             return
-        from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
-
-        flat = _flatten_dense_tensors(grads)
+        flat = torch.cat([g.reshape(-1) for g in grads])
         self.dist.all_reduce(flat)
         flat /= self.world
-        for g, averaged in zip(grads, _unflatten_dense_tensors(flat, grads)):
-            g.copy_(averaged)
+        for g, averaged in zip(grads, flat.split([g.numel() for g in grads])):
+            g.copy_(averaged.view_as(g))
 
     @torch.no_grad()
     def validate(self, temperature: float) -> float:

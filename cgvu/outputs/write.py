@@ -86,8 +86,8 @@ def render_outputs(result, folder: Path, progress=None) -> dict:
     S = len(result.samples)
     say(0.6, f"rendering {S} sample video(s) and the state heatmaps")
     # The pictures are drawn in a thread beside the videos: the video render leaves part of the two
-    # cores idle (its drawing waits on the encoder and back), and matplotlib fills it. 20 s of 3
-    # samples: videos then pictures 1.9 s more; beside them about 1 s more (see the README's speed).
+    # cores idle (its drawing waits on the encoders and back), and matplotlib fills some of it. 20 s
+    # of 3 samples (pictures alone 1.7-2.2 s), paired runs: 0.4 s faster on average, in 5 of 6.
     with ThreadPoolExecutor(1, thread_name_prefix="cgvu-pictures") as pool:
         pictures = pool.submit(lambda: (render_heatmaps(result, folder), render_wrists(result, folder)))
         videos = render_sample_videos(result, folder)  # (if it fails, leaving the pool waits for the pictures)
