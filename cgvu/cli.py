@@ -247,13 +247,13 @@ def cmd_generate(a) -> int:
 
         # checked now, used by this process and the aligning child (its fallback recognises)
         os.environ[asr.ENV_MODEL] = str(asr.model_dir(a.asr_model))
+    from cgvu.speech import prealign
+
     text = _text_argument(a.text)
     prealigned = None
-    if text and text.strip() and a.transcript is None:
+    if prealign.aligns_text(text, a.transcript):
         # align the text in a child process while this one imports torch and loads the model
         # (cgvu.speech.prealign: used only if it aligned exactly the samples the pipeline reads)
-        from cgvu.speech import prealign
-
         prealigned = prealign.start(a.audio, text)
     from cgvu.outputs import generate_to_dir
     from cgvu.pipeline import GenerationRequest, parse_force_state

@@ -47,7 +47,7 @@ from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
 from cgvu.model import effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
-from cgvu.speech import audio, text
+from cgvu.speech import audio, prealign, text
 from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, preload_check, word_timings
 from cgvu.speech.words import Word, read_transcript, validate
 from cgvu.threads import one_torch_thread
@@ -321,7 +321,7 @@ class Pipeline:
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
-        aligning = req.transcript is None and bool((req.text or "").strip())  # text, no timings
+        aligning = prealign.aligns_text(req.text, req.transcript)
         if req.check_text and aligning:
             # the check of aligned text listens with Whisper: its import and load (~0.7 s cold) run
             # beside the alignment, in the check's own thread, so the check starts at once after it

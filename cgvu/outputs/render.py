@@ -315,32 +315,29 @@ def _add_text(renderer, text: str, font_px: int) -> None:
 _EYE3 = np.eye(3)
 
 
-def _template(source, turn_to_x: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(points (n, 3), normals (n, 3), cells in VTK's flat layout [k, i0, .., ik-1, ...]) of a
-    VTK source; ``turn_to_x``: a cylinder along y turned to lie along x (VTK's RotateZ(-90))."""
+def _template(source, turn_to_x: bool = False):
+    """(points (n, 3), normals (n, 3), cells) of a VTK source, cells as (each cell's first entry in
+    the connectivity, its size, the connectivity); ``turn_to_x``: a cylinder along y turned to lie
+    along x (VTK's RotateZ(-90))."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
 
     source.Update()
     out = source.GetOutput()
     pts = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64)
     nrm = vtk_to_numpy(out.GetPointData().GetNormals()).astype(np.float64)
-    polys = out.GetPolys()
-    offsets, conn = vtk_to_numpy(polys.GetOffsetsArray()), vtk_to_numpy(polys.GetConnectivityArray())
-    cells = np.concatenate([np.r_[b - a, conn[a:b]] for a, b in zip(offsets[:-1], offsets[1:])]).astype(np.int64)
+    offsets = vtk_to_numpy(out.GetPolys().GetOffsetsArray()).astype(np.int64)
+    conn = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).astype(np.int64)
     if turn_to_x:  # (x, y, z) -> (y, -x, z)
         pts, nrm = pts[:, [1, 0, 2]] * [1, -1, 1], nrm[:, [1, 0, 2]] * [1, -1, 1]
-    return pts, nrm, cells
+    return pts, nrm, (offsets[:-1], np.diff(offsets), conn)
 
 
-def _instances(cells: np.ndarray, n_points: int, count: int, start: int) -> np.ndarray:
-    """``count`` copies of a template's flat cell list, copy i's point ids shifted by start + i n_points."""
-    sizes = np.zeros(len(cells), dtype=bool)
-    i = 0
-    while i < len(cells):  # mark the size entries (each followed by that many ids)
-        sizes[i] = True
-        i += cells[i] + 1
-    shift = start + n_points * np.arange(count)[:, None]
-    return np.where(sizes, cells, cells + shift).ravel()
+def _instances(cells, n_points: int, count: int, start: int) -> np.ndarray:
+    """``count`` copies of a template's cells in VTK's flat layout [size, ids..., size, ids...],
+    copy i's point ids shifted by start + i n_points."""
+    first, sizes, conn = cells
+    ids = conn[None, :] + (start + n_points * np.arange(count))[:, None]
+    return np.insert(ids, first, sizes, axis=1).ravel()
 
 
 class _SkeletonActor:

@@ -12,8 +12,8 @@ The result is used only for the very samples the pipeline read: the child return
 samples, and ``ChildAlignment.result(y, text)`` gives None unless ``y`` has the same digest and
 ``text`` is the text it aligned. It also gives None when the child failed, crashed or is not done
 within ``timeout_s``; the pipeline then aligns as it always does, so the words never depend on
-whether the child ran. A long-lived
-process (the app) has nothing to overlap and does not use this.
+whether the child ran. A long-lived process (the app) has nothing to overlap and does not use
+this.
 """
 
 from __future__ import annotations
@@ -33,6 +33,12 @@ log = logging.getLogger(__name__)
 
 CHILD_TIMEOUT_S = 600.0  # what the pipeline waits at most before aligning itself
 MAX_TEXT_BYTES = 100_000  # longer texts are aligned in the process itself
+
+
+def aligns_text(text: str | None, transcript) -> bool:
+    """Whether a request's words come from aligning its text: text given, no timed transcript (the
+    pipeline's test, and the CLI's for starting a child)."""
+    return transcript is None and bool((text or "").strip())
 
 
 def samples_digest(y: np.ndarray) -> str:
