@@ -14,7 +14,7 @@ TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model f
 MAX_SMOOTHING_WEIGHT = 1 / 3  # eq. 11's kernel (a, 1 - 2a, a) keeps its centre weight >= a
 # ModelConfig fields that only sampling reads (training never does): a model file's may be changed
 # without retraining (scripts/model_variant.py, scripts/ship_models.py, scripts/measure_switches.sh)
-SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "sample_temperature", "noise_blend")
+SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "smoothing_passes", "sample_temperature", "noise_blend")
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,9 @@ class ModelConfig:
     # eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): 0.25 is the printed (0.5, 1, 0.5)
     # normalised to sum 1 (the paper's); a lower one on every frame is a lighter low-pass (a switch)
     smoothing_weight: float = 0.25
+    # Not in the paper (sampling only): eq. 11's average applied this many times in a row, a wider
+    # low-pass (two passes of (a, 1 - 2a, a) are one 5-tap kernel); 1: once, as printed
+    smoothing_passes: int = 1
     temperature_mode: str = "gumbel"  # sampling: "gumbel" (eq. 4) | "categorical" (cgvu.model.selection_args)
     # The sampling temperature when none is asked for: 0 means the training's end temperature
     # (train.temp_end, 0.5: the paper samples as it ends training); another value is a switch
@@ -226,8 +229,42 @@ PRESETS: dict[str, list[str]] = {
     # summed |log jerk / N| + |log accel. / N| 1.35 -> 0.74 (1.5: 0.74 too, but FGD30 14.1); mean
     # FGD30 13.8 -> 13.2, FGD60 20.1 -> 20.0, label variety 0.80 -> 0.86; the held-out voice alone
     # FGD30 12.8 -> 13.9, the training voices 14.7 -> 12.5).
+    # Session 16: a speech-driven default. That recipe (autoregressive, 80 epochs at the paper's
+    # learning rate) expressed the sentence's gesture in 5 % of the validation segments (top-5 13 %;
+    # 9 % on its own training speech), while a plain regressor from the same speech features fits it.
+    # Validation, 30 epochs each, 3 samples (top-1 / top-5, FGD30): a 20x learning rate (lr_g 1e-3,
+    # lr_d 2e-4) 0.15 / 0.30, 12.4; with it, past-pose dropout 0.5 0.13 / 0.28, noise 1.0 on the fed
+    # back poses 0.16 / 0.26, a 60x rate 0.02 / 0.10; no past at all (past_dropout 1) 0.35 / 0.63,
+    # 12.9, and past dropout 0.9 only 0.03 / 0.15 after 20 epochs (no past: 0.32 / 0.59): any past
+    # lets the fed-back poses lead. So the default never sees past poses (its input layer's past
+    # weights are zero, cgvu.train.Trainer), scheduled sampling and past noise are off (they have
+    # nothing left to act on), and eq. 11 runs 3 times at a = 1/3 (one pass of a = 0.18 left jerk /
+    # N at 2.7; the kinematics closest to the training split's natural motion among 2-4 passes). 30
+    # epochs, not 50: 50 raised top-1 / top-5 to 0.47 / 0.70 but FGD30 to 17.1 (validation).
     # Model card: every switch measured.
     "default": [
+        "model.word_context=40",
+        "model.phrase_features=true",
+        "model.noise_hold=10",
+        "model.temperature_mode=categorical",
+        "train.entropy=marginal",
+        "train.rollout=20",
+        "train.past_dropout=1.0",
+        "train.lr_g=1e-3",
+        "train.lr_d=2e-4",
+        "train.lambda_velocity=1.0",
+        "train.epochs=30",
+        "model.smoothing=every_frame",
+        "model.smoothing_weight=0.333",
+        "model.smoothing_passes=3",
+        "model.sample_temperature=1.25",
+        "model.noise_blend=5",
+    ],
+    # The default until session 15: autoregressive (10 past poses fed back) with the anti-drift
+    # training above, at the paper's learning rate. Test split (3 samples): jerk / N 1.01, accel. / N
+    # 0.89, FGD30 7.7, semantic top-1 / top-5 0.040 / 0.114 (the speech-driven default: 10.7 and
+    # 0.436 / 0.652). Kept for who wants motion led by its own past.
+    "autoregressive": [
         "model.word_context=40",
         "model.phrase_features=true",
         "model.noise_hold=10",

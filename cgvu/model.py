@@ -62,6 +62,9 @@ TEMPERATURE_MODES = ("gumbel", "categorical")
 # one thread, 56 s x 4 samples (scripts/bench_rollout.py): 2, 3 and 4 frames tie within the noise
 # (0.32-0.33 s), 1 and 6 are slower (0.41 / 0.37 s)
 PAST_BLOCK = 3
+# sampling skips the past products of a model whose past weights are all zero (they add zeros);
+# a switch only so that a test can compare the two
+_SKIP_UNREAD_PAST = True
 
 
 def selection_args(cfg: ModelConfig, temperature: float, trained_temperature: float) -> tuple[float, float]:
@@ -94,6 +97,8 @@ class Generator(nn.Module):
             raise ValueError(
                 f"smoothing_weight must be in [0, 1/3] (kernel (a, 1 - 2a, a): centre >= a), got {cfg.smoothing_weight}"
             )
+        if cfg.smoothing_passes < 1:
+            raise ValueError(f"smoothing_passes must be at least 1 (eq. 11 once), got {cfg.smoothing_passes}")
         lo, hi = TEMPERATURE_RANGE
         if cfg.sample_temperature != 0 and not lo <= cfg.sample_temperature <= hi:
             raise ValueError(
@@ -128,6 +133,16 @@ class Generator(nn.Module):
         # Decision: the output FC is linear. A sine output could not reach poses more than one
         # standard deviation from the mean (the poses are normalised), and the paper gives none.
         self.fc_out = nn.Linear(cfg.hidden, cfg.pose_dim)
+
+    @property
+    def speech_inputs(self) -> int:
+        """Inputs of ``fc_in`` that are speech (audio, then words); the past poses follow them."""
+        return self.cfg.future_frames * self.cfg.audio_dim + self.word_frames * self.cfg.word_width
+
+    @torch.no_grad()
+    def forget_past(self) -> None:
+        """Zero ``fc_in``'s weights on the past poses: the model then does not read them."""
+        self.fc_in.weight[:, self.speech_inputs :] = 0.0
 
     @property
     def word_frames(self) -> int:
@@ -227,7 +242,7 @@ class Generator(nn.Module):
         w_win = words.unfold(1, self.word_frames, 1).transpose(2, 3)  # (Bs, n_frames, C + F, word_width)
         # fc_in is linear: project the speech part of every frame's input in one matmul, so the
         # sequential loop only multiplies the fed-back poses (same result as step(), fewer FLOPs)
-        n_speech = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_width
+        n_speech = self.speech_inputs
         w_speech, w_past = self.fc_in.weight[:, :n_speech], self.fc_in.weight[:, n_speech:]
         speech = torch.cat([a_win.reshape(Bs, n_frames, -1), w_win.reshape(Bs, n_frames, -1)], dim=2)
         speech_proj = (speech @ w_speech.t() + self.fc_in.bias).expand(B, -1, -1)  # (B, n_frames, H)
@@ -320,6 +335,9 @@ class Generator(nn.Module):
             else:
                 modules.append((s_t.contiguous(), (bias * f).expand(B, -1), sw_m, not sine, None, None, None))
         k = max(1, min(PAST_BLOCK, P))
+        # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
+        # skips the past products: they would add zeros, so the poses are the same bit for bit
+        reads_past = bool(w_past_t.any()) or not _SKIP_UNREAD_PAST
         w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
         # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
         w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous() if k > 1 else None
@@ -335,7 +353,7 @@ class Generator(nn.Module):
         noise = None
         pre_t, slots = pre.unbind(1), fed_seq[:, P:].unbind(1)  # views, looked up once
         for t in range(n_frames):
-            if t % k == 0:  # a block's known past poses in one product (B k rows: the weight read once)
+            if reads_past and t % k == 0:  # a block's known past poses in one product (B k rows: the weight read once)
                 e = min(n_frames, t + k)
                 win = fed_seq[:, t : e + P - 1].unfold(1, P, 1).transpose(2, 3).reshape(B * (e - t), P * D)
                 pre[:, t:e] += (win @ w_past).view(B, e - t, H)
@@ -358,7 +376,7 @@ class Generator(nn.Module):
                 u = torch.addmm(u, a, sw_m)  # eqs. 5-6
                 x = u.relu_() if relu_m else u.sin_()
             pose = torch.addmm(out_b, x, out_w, out=slots[t])
-            ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block
+            ahead = min(k - 1 - t % k, n_frames - 1 - t) if reads_past else 0  # the later frames of this block
             if ahead > 0:
                 pre[:, t + 1 : t + 1 + ahead].view(B, ahead * H).addmm_(pose, w_near[:, : ahead * H])
         alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)

@@ -168,11 +168,16 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
     return _MODELS[key]
 
 
-def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_WEIGHT) -> np.ndarray:
+def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_WEIGHT, passes: int = 1) -> np.ndarray:
     """(..., T, D) -> the eq. 11 temporal average (see the module docstring), vectorised: the kernel
     (weight, 1 - 2 weight, weight) over frames t - 1, t, t + 1.
     "alternate": frames 2, 4, 6, ... (1-based; 0-based 1, 3, 5, ...) are averaged with their raw
-    neighbours, the others kept; "every_frame": every frame; "none": a copy."""
+    neighbours, the others kept; "every_frame": every frame; "none": a copy. ``passes``: the
+    average applied that many times in a row (``model.smoothing_passes``; 1 as printed)."""
+    if passes < 1:
+        raise ValueError(f"smoothing passes must be >= 1, got {passes}")
+    for _ in range(passes - 1):  # a few whole-array passes, not a per-frame loop
+        pose = smooth(pose, mode, weight)
     if mode not in SMOOTHING_MODES:
         raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
     if not 0.0 <= weight <= MAX_SMOOTHING_WEIGHT:
@@ -369,7 +374,7 @@ class Pipeline:
                 noise_blend=effective_noise_blend(mc),
             )
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
-        raw = smooth(raw, mc.smoothing, mc.smoothing_weight)
+        raw = smooth(raw, mc.smoothing, mc.smoothing_weight, mc.smoothing_passes)
         # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and
         # joints; two samples at a time, one per core (numpy releases the GIL; memory stays bounded
         # for 10 minutes x 8 samples; 56 s x 4 samples with smoothing: 0.14-0.15 -> 0.10-0.14 s)

@@ -221,6 +221,14 @@ class Trainer:
         torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
         self.G = Generator(self.cfg.model).to(self.device)
         self.D = Discriminator(self.cfg.model).to(self.device)
+        if tc.past_dropout >= 1.0:
+            # Every frame's past poses are dropped (zeros), so the input layer's weights on them never
+            # receive a gradient and would stay at their random initial values, which inference (fed
+            # the model's own poses) would then read. Zeroed here, the training is the same bit for
+            # bit (those inputs are zeros either way) and the model file computes, at inference,
+            # exactly the function that was fitted: a speech-driven model that ignores its past (the
+            # validation rollouts, fed true past poses, read the zeros as well).
+            self.G.forget_past()
         fused = {"fused": True} if tc.fused_optimizer else {}  # else torch's default (a loop over the parameters)
         self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
         self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)

@@ -68,17 +68,17 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame (which leaves a "
     "two-frame zig-zag in the motion)",
-    "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): a lighter average "
-    "than the printed (0.25, 0.5, 0.25), applied to every frame (chosen on the validation split together "
-    "with the noise blend: the jerk and the acceleration both closest to the training split's natural motion)",
+    "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a), applied to every frame: "
+    "1/3 is the heaviest the kernel allows (three frames averaged alike), chosen with the number of passes "
+    "on the validation split (the kinematics closest to the training split's natural motion)",
     "model.noise_blend": "the first frames of each held noise draw fade from the previous draw to it (a raised "
     "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
     "(`cgvu.model.persistent_noise`; sampling only)",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
-    "final training temperature, 0.5): chosen on the validation split (training seeds 0 and 2 and the EMA "
-    "run, each with the training voices and the held-out voice) as the one whose kinematics came closest "
-    "to the training split's natural motion among the temperatures whose mean FGD30 did not rise (on the "
-    "held-out voice alone it rose)",
+    "final training temperature, 0.5): kept from the autoregressive default, where it was chosen on the "
+    "validation split. For this model it moves the kinematics little (validation jerk / N 0.76-0.79 over "
+    "T = 0.25-2) while FGD30 rises with it (12.9 at 0.25, 13.7 at 1.25) and so does the variety (label "
+    "variety 0.09 -> 0.18): 1.25 keeps some variety at the cost of 0.8 in validation FGD30",
     "model.mel_norm": "each recording's mean speech spectrum moved onto the training voices' before the "
     "normalisation (`cgvu.features.Normalizer.speech_mel`), for voices and microphones unheard in training",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
@@ -87,7 +87,17 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.entropy": "entropy of the batch-mean alpha (keeps every state in use) instead of each alpha's",
     "train.past_noise_std": "Gaussian noise on the fed-back past poses (normalised units): the model cannot "
     "copy its past and must use the speech",
-    "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy)",
+    "train.past_dropout": "probability that a frame sees no past poses at all (Gesticulator's remedy); at 1 "
+    "the model never sees them: its input layer's weights on the past are zeroed, so it is driven by the "
+    "speech alone (not autoregressive), its states and discriminator as in the paper (chosen on the "
+    "validation split: any past, even on 1 frame in 10, let the fed-back poses lead and the sentence's "
+    "gesture fade; see the findings below)",
+    "train.lr_g": "the generator's learning rate (AdamW): 20 times the paper's; at the paper's rate the "
+    "network does not fit the sentence-to-gesture map in this budget",
+    "train.lr_d": "the discriminator's learning rate, in the paper's ratio to the generator's (1 : 5)",
+    "model.smoothing_passes": "eq. 11's average applied that many times in a row (a wider low-pass; "
+    "sampling only): a model without past poses makes each frame afresh from the speech, and one "
+    "pass left its jerk at twice natural",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
@@ -202,10 +212,7 @@ The weights inherit that restriction: research, non-commercial use only. The dat
 this repository; `bash scripts/train_default.sh` rebuilds everything from the official release.
 
 ## What it is
-The CGVU generator (Pang, Joo, Komura, Shiratori, GENEA Challenge 2020) in {what}. An autoregressive
-network (tanh FC, 5 state-regularised residual FC modules with 5 learnable states each, FC out;
-sin(Wx + b) layers) maps 1 s of upcoming speech (27-band log-mel + 32-d contextual word features){_context(cfg)}
-and the 10 previous poses to the next pose at 20 fps; loss MSE - 0.01 entropy + 0.01 GAN.
+The CGVU generator (Pang, Joo, Komura, Shiratori, GENEA Challenge 2020) in {what}. {_network(cfg)}; loss MSE - 0.01 entropy + 0.01 GAN.
 Output: the SeG skeleton (51 joints, fingers and legs), per-joint 6D rotations plus root offset;
 {n_params / 1e6:.2f} M generator parameters; checkpoint format version {checkpoint.FORMAT_VERSION}.
 
@@ -292,6 +299,21 @@ def _kept_switch_table(previous_card: Path) -> str:
     if not body.startswith(KEPT_NOTE):
         body = KEPT_NOTE + "\n\n" + body
     return f"\n{SWITCH_HEADING}\n{body}\n"
+
+
+def _network(cfg: Config) -> str:
+    blind = cfg.train.past_dropout >= 1.0  # the trainer zeroes the past weights (cgvu.train.Trainer)
+    return (
+        f"{'A' if blind else 'An autoregressive'}\n"
+        "network (tanh FC, 5 state-regularised residual FC modules with 5 learnable states each, FC out;\n"
+        f"sin(Wx + b) layers) maps 1 s of upcoming speech (27-band log-mel + 32-d contextual word features){_context(cfg)}\n"
+        + (
+            "to the pose at 20 fps. It never sees past poses (`train.past_dropout` = 1: its input layer's\n"
+            f"weights on the {cfg.model.past_frames} previous poses are zero), so it is driven by the speech alone"
+            if blind
+            else f"and the {cfg.model.past_frames} previous poses to the next pose at 20 fps"
+        )
+    )
 
 
 def _context(cfg: Config) -> str:

@@ -436,6 +436,8 @@ def test_bad_config_and_inputs_raise():
         Generator(tiny_cfg(noise_hold=0))
     with pytest.raises(ValueError, match="smoothing_weight"):
         Generator(tiny_cfg(smoothing_weight=0.5))
+    with pytest.raises(ValueError, match="smoothing_passes"):
+        Generator(tiny_cfg(smoothing_passes=0))
     with pytest.raises(ValueError, match="mel_norm"):
         Generator(tiny_cfg(mel_norm="utterance"))
     with pytest.raises(ValueError, match="sample_temperature"):
@@ -551,3 +553,20 @@ def test_samples_of_one_speech_share_its_projection_with_the_same_bits(kw):
         with torch.inference_mode():
             runs.append(G.rollout(aa, ww, past, 40, 0.5, gumbel=gum, words_before=bb))
     assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+
+
+def test_a_model_that_does_not_read_its_past_samples_the_same_bits_without_the_past_products(monkeypatch):
+    from cgvu import model as model_mod
+
+    cfg = tiny_cfg(noise_hold=3)
+    G = make(cfg)
+    G.forget_past()
+    a, w, past = inputs(cfg, T=17)
+    g = torch.Generator().manual_seed(3)
+    gumbel = torch.rand(past.shape[0], 17, cfg.n_modules, cfg.n_states, generator=g)
+    with torch.no_grad():
+        skipped = G.rollout(a, w, past, 17, 0.5, gumbel=gumbel)
+        monkeypatch.setattr(model_mod, "_SKIP_UNREAD_PAST", False)
+        full = G.rollout(a, w, past, 17, 0.5, gumbel=gumbel)
+    assert torch.equal(skipped[0], full[0]) and torch.equal(skipped[1], full[1])
+    assert not torch.equal(skipped[0][:, 0], skipped[0][:, 1])  # it does move

@@ -246,6 +246,19 @@ def test_smoothing_weight_sets_the_kernel_and_the_paper_weight_is_the_default():
         smooth(y, "every_frame", 0.4)  # (0.4, 0.2, 0.4): more of the neighbours than of the frame
 
 
+def test_smoothing_passes_apply_the_kernel_again_a_five_tap_average_for_two():
+    x = np.zeros((1, 9, 2))
+    x[0, 4] = 16.0
+    # (1/4, 1/2, 1/4) twice is (1, 4, 6, 4, 1) / 16
+    assert np.allclose(smooth(x, "every_frame", 0.25, passes=2)[0, :, 0], [0, 0, 1, 4, 6, 4, 1, 0, 0])
+    y = np.random.default_rng(1).normal(size=(2, 13, 3))
+    for mode in ("alternate", "every_frame", "none"):
+        assert np.array_equal(smooth(y, mode, 0.2, passes=3), smooth(smooth(smooth(y, mode, 0.2), mode, 0.2), mode, 0.2))
+        assert np.array_equal(smooth(y, mode, 0.2, passes=1), smooth(y, mode, 0.2))
+    with pytest.raises(ValueError, match="passes"):
+        smooth(y, "every_frame", 0.2, passes=0)
+
+
 def test_a_model_with_recording_mel_norm_reads_its_speech_that_way(tmp_path):
     from cgvu.features import speech_band_mean
     from tests.random_model import random_checkpoint

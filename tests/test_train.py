@@ -493,3 +493,36 @@ def test_the_known_input_layer_gives_float32_gradients_under_bfloat16(tiny_featu
     for a, b in zip(grads[False], grads[True]):
         assert b.dtype == torch.float32
         assert 0 < float((b - a).norm() / a.norm()) < 1e-2  # bfloat16 products: close, not equal
+
+
+def test_a_model_trained_without_past_poses_does_not_read_them(tiny_features, monkeypatch):
+    """past_dropout = 1 drops every frame's past, so the input layer's past weights are zeroed at
+    the start: the training is the same bit for bit as with them left random, and the model's
+    poses then do not depend on the poses fed back (inference computes the function fitted)."""
+    from cgvu import model as model_mod
+    from cgvu.train import Trainer
+
+    cfg = fast_cfg("train.past_dropout=1.0", "train.sched_sampling_max=0.5", "train.sched_sampling_passes=2")
+    zeroed = Trainer(tiny_features, cfg, None, {})
+    monkeypatch.setattr(model_mod.Generator, "forget_past", lambda self: None)
+    kept = Trainer(tiny_features, cfg, None, {})
+    n = zeroed.G.speech_inputs
+    assert kept.G.fc_in.weight[:, n:].abs().sum() > 0  # without it the past weights are random
+    for _ in range(3):
+        a, b = zeroed.step(1.0, 0.5), kept.step(1.0, 0.5)
+        assert a == b
+    for (name, p), q in zip(zeroed.G.named_parameters(), kept.G.parameters()):
+        if name == "fc_in.weight":
+            assert torch.equal(p[:, :n], q[:, :n]) and not p[:, n:].any()
+        else:
+            assert torch.equal(p, q), name
+    G, mc = zeroed.G.eval(), zeroed.G.cfg
+    g = torch.Generator().manual_seed(0)
+    audio = torch.randn(2, 12 + mc.future_frames - 1, mc.audio_dim, generator=g)
+    words = torch.randn(2, 12 + mc.future_frames - 1, mc.word_width, generator=g)
+    past = torch.randn(2, mc.past_frames, mc.pose_dim, generator=g)
+    gumbel = torch.rand(2, 12, mc.n_modules, mc.n_states, generator=g)
+    with torch.no_grad():
+        one = G.rollout(audio, words, past, 12, 0.5, gumbel=gumbel)[0]
+        other = G.rollout(audio, words, 3.0 * past + 1.0, 12, 0.5, gumbel=gumbel)[0]
+    assert torch.equal(one, other)

@@ -140,12 +140,15 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
 # against BASELINE_MODE on one thread
 TRAINING_MODES = (
     ("teacher forcing (paper)", "paper", (), 0.0),
-    # the baseline: the default's recipe before its parallel passes
-    ("scheduled sampling, frame by frame", "default", ("train.sched_sampling_passes=0",), 0.5),
-    ("scheduled sampling, 1 parallel pass", "default", ("train.sched_sampling_passes=1",), 0.5),
-    ("scheduled sampling, 2 parallel passes (default)", "default", ("train.sched_sampling_passes=2",), 0.5),
-    ("2 parallel passes, fused AdamW", "default", ("train.sched_sampling_passes=2", "train.fused_optimizer=true"), 0.5),
-    ("2 parallel passes, bfloat16 products", "default", ("train.sched_sampling_passes=2", "train.bf16=true"), 0.5),
+    # the baseline: the autoregressive default's recipe (the default until session 15) before its
+    # parallel passes
+    ("scheduled sampling, frame by frame", "autoregressive", ("train.sched_sampling_passes=0",), 0.5),
+    ("scheduled sampling, 1 parallel pass", "autoregressive", ("train.sched_sampling_passes=1",), 0.5),
+    ("scheduled sampling, 2 parallel passes (autoregressive)", "autoregressive", (), 0.5),
+    ("2 parallel passes, fused AdamW", "autoregressive", ("train.sched_sampling_passes=2", "train.fused_optimizer=true"), 0.5),
+    ("2 parallel passes, bfloat16 products", "autoregressive", ("train.sched_sampling_passes=2", "train.bf16=true"), 0.5),
+    # the speech-driven default: no past poses, so no scheduled sampling; the window in one batch
+    ("speech-driven, no past poses (default)", "default", (), 0.0),
     ("teacher forcing (paper), bfloat16 products", "paper", ("train.bf16=true",), 0.0),
 )
 BASELINE_MODE = "scheduled sampling, frame by frame"
@@ -158,7 +161,7 @@ def run_training_bench(
     :data:`TRAINING_MODES` at each thread count: every round times ``steps`` steps of every
     (mode, threads) in turn, after one warm-up step; the best round counts (the machine's own
     noise only slows a round down). ``ratio`` is against :data:`BASELINE_MODE` (frame-by-frame
-    scheduled sampling, the default's recipe before its parallel passes) on one thread. The step
+    scheduled sampling, the autoregressive recipe before its parallel passes) on one thread. The step
     is what ``cgvu train`` runs (``Trainer.step``) on ``corpus``'s features, its validation and
     checkpoints left out. On a CPU without a bfloat16 matrix unit the bfloat16 modes are not timed
     (torch emulates the products: about 40-70x slower on an AVX2 CPU, measured): their rows say

@@ -49,7 +49,8 @@ def test_training_bench_times_every_mode_on_each_thread_count(
     assert passes[BASELINE_MODE] == 0 and not cfgs[BASELINE_MODE].fused_optimizer  # what each row says it runs
     assert passes["scheduled sampling, 1 parallel pass"] == 1 and passes["2 parallel passes, fused AdamW"] == 2
     assert cfgs["2 parallel passes, fused AdamW"].fused_optimizer
-    assert cfgs["scheduled sampling, 2 parallel passes (default)"] == preset("default").train
+    assert cfgs["scheduled sampling, 2 parallel passes (autoregressive)"] == preset("autoregressive").train
+    assert cfgs["speech-driven, no past poses (default)"] == preset("default").train
     base = next(r for r in rows if r["mode"] == BASELINE_MODE and r["threads"] == 1)
     assert base["ratio"] == 1.0
     assert json.loads(out.read_text())["rows"] == rows
