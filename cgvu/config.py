@@ -124,6 +124,12 @@ class TrainConfig:
     device: str = "auto"  # "auto" (CUDA if available) | "cpu" | "cuda"
     checkpoint_every: int = 1  # epochs
 
+    @property
+    def drops_all_past(self) -> bool:
+        """Every frame's past poses are dropped (``past_dropout`` >= 1): the model never sees them,
+        and the trainer zeroes its weights on them (cgvu.train.Trainer)."""
+        return self.past_dropout >= 1.0
+
 
 @dataclass(frozen=True)
 class Config:

@@ -338,9 +338,12 @@ class Generator(nn.Module):
         # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
         # skips the past products: they would add zeros, so the poses are the same bit for bit
         reads_past = bool(w_past_t.any()) or not _SKIP_UNREAD_PAST
-        w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
-        # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
-        w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous() if k > 1 else None
+        w_past = w_near = None
+        if reads_past:
+            w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
+            # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
+            if k > 1:
+                w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous()
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
         fed_seq = past.new_zeros(B, P + n_frames, D)  # poses not yet made are zeros (see the docstring)
         fed_seq[:, :P] = past

@@ -174,18 +174,23 @@ def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_
     "alternate": frames 2, 4, 6, ... (1-based; 0-based 1, 3, 5, ...) are averaged with their raw
     neighbours, the others kept; "every_frame": every frame; "none": a copy. ``passes``: the
     average applied that many times in a row (``model.smoothing_passes``; 1 as printed)."""
-    if passes < 1:
-        raise ValueError(f"smoothing passes must be >= 1, got {passes}")
-    for _ in range(passes - 1):  # a few whole-array passes, not a per-frame loop
-        pose = smooth(pose, mode, weight)
     if mode not in SMOOTHING_MODES:
         raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {mode!r}")
     if not 0.0 <= weight <= MAX_SMOOTHING_WEIGHT:
         raise ValueError(f"smoothing weight must be in [0, 1/3], got {weight}")
+    if passes < 1:
+        raise ValueError(f"smoothing passes must be >= 1, got {passes}")
     if mode == "none" or pose.shape[-2] < 3:
         return pose.copy()
-    padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)  # padded[t + 1] = pose[t]
     k = np.array([weight, 1.0 - 2.0 * weight, weight])
+    for _ in range(passes):  # a few whole-array passes, not a per-frame loop
+        pose = _smooth_once(pose, mode, k)
+    return pose
+
+
+def _smooth_once(pose: np.ndarray, mode: str, k: np.ndarray) -> np.ndarray:
+    """One pass of eq. 11's kernel ``k`` (see :func:`smooth`), mode "alternate" or "every_frame"."""
+    padded = np.concatenate([pose[..., :1, :], pose, pose[..., -1:, :]], axis=-2)  # padded[t + 1] = pose[t]
     if mode == "every_frame":
         return k[0] * padded[..., :-2, :] + k[1] * padded[..., 1:-1, :] + k[2] * padded[..., 2:, :]
     out = pose.copy()

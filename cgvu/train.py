@@ -221,7 +221,7 @@ class Trainer:
         torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
         self.G = Generator(self.cfg.model).to(self.device)
         self.D = Discriminator(self.cfg.model).to(self.device)
-        if tc.past_dropout >= 1.0:
+        if tc.drops_all_past:
             # Every frame's past poses are dropped (zeros), so the input layer's weights on them never
             # receive a gradient and would stay at their random initial values, which inference (fed
             # the model's own poses) would then read. Zeroed here, the training is the same bit for

@@ -97,7 +97,7 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.lr_d": "the discriminator's learning rate, in the paper's ratio to the generator's (1 : 5)",
     "model.smoothing_passes": "eq. 11's average applied that many times in a row (a wider low-pass; "
     "sampling only): a model without past poses makes each frame afresh from the speech, and one "
-    "pass left its jerk at twice natural",
+    "pass left its validation jerk at 1.8-2.7x natural (a = 1/3 to 0.18)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
@@ -302,7 +302,7 @@ def _kept_switch_table(previous_card: Path) -> str:
 
 
 def _network(cfg: Config) -> str:
-    blind = cfg.train.past_dropout >= 1.0  # the trainer zeroes the past weights (cgvu.train.Trainer)
+    blind = cfg.train.drops_all_past  # the trainer zeroes the past weights (cgvu.train.Trainer)
     return (
         f"{'A' if blind else 'An autoregressive'}\n"
         "network (tanh FC, 5 state-regularised residual FC modules with 5 learnable states each, FC out;\n"
