@@ -118,6 +118,13 @@ class TrainConfig:
     # emulates it, slower, and training warns); weights, optimiser, losses and validation stay
     # float32. Another rounding: the losses of a seed differ from float32's by bfloat16's precision
     bf16: bool = False
+    # Not in the paper (speech augmentation, switches): every training window's speech features
+    # (the normalised log-mel bands, not the words) get a random offset per band, held over the
+    # window (audio_offset_std: a voice's timbre and loudness move whole bands), and independent
+    # noise per frame and band (audio_noise_std), both in units of the corpus's band deviation.
+    # Aimed at voices the model never heard and at motion that follows every syllable. 0: off
+    audio_offset_std: float = 0.0
+    audio_noise_std: float = 0.0
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
     val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
     seed: int = 0

@@ -233,6 +233,11 @@ class Trainer:
         self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
         self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
+        if tc.audio_offset_std < 0 or tc.audio_noise_std < 0:
+            raise ValueError(
+                "train.audio_offset_std and train.audio_noise_std must be >= 0 (0: off), "
+                f"got {tc.audio_offset_std} and {tc.audio_noise_std}"
+            )
         if not 0.0 <= tc.ema_decay < 1.0:
             raise ValueError(f"train.ema_decay must be in [0, 1) (0: off), got {tc.ema_decay}")
         # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step
@@ -277,7 +282,9 @@ class Trainer:
         noise = torch.randn((B, L, mc.pose_dim), generator=self.rng) * tc.past_noise_std
         teacher = torch.rand((B, L), generator=self.rng) >= p_ss
         mask = torch.rand((B, L), generator=self.rng) < tc.past_dropout if tc.past_dropout > 0 else None
-        audio, words, past, target = (self._slice(x) for x in self.train_w.gather(idx, L, mc.past_frames, mc.future_frames))
+        audio, words, past, target = self.train_w.gather(idx, L, mc.past_frames, mc.future_frames)
+        audio = self._augment_speech(audio)
+        audio, words, past, target = (self._slice(x) for x in (audio, words, past, target))
         before, words = words[:, : mc.word_context], words[:, mc.word_context :]
         gumbel, noise, teacher = self._slice(gumbel), self._slice(noise), self._slice(teacher)
         mask = None if mask is None else self._slice(mask)
@@ -310,6 +317,17 @@ class Trainer:
         self._update_ema()
         out["loss"] = g_loss.item()
         return out
+
+    def _augment_speech(self, audio: torch.Tensor) -> torch.Tensor:
+        """The speech augmentation of the step's windows (train.audio_offset_std, audio_noise_std):
+        drawn for the whole batch before it is split between processes (every process draws the
+        same), and only when on, so a run without it draws what it always drew."""
+        tc = self.cfg.train
+        if tc.audio_offset_std > 0:
+            audio = audio + torch.randn((audio.shape[0], 1, audio.shape[2]), generator=self.rng) * tc.audio_offset_std
+        if tc.audio_noise_std > 0:
+            audio = audio + torch.randn(audio.shape, generator=self.rng) * tc.audio_noise_std
+        return audio
 
     def _autocast(self):
         """bfloat16 autocast with train.bf16 (the forward; each backward runs in its forward's dtypes)."""

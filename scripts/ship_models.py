@@ -102,6 +102,12 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
     "the training steps (decay per step) instead of the last step's",
+    "train.audio_offset_std": "speech augmentation: each training window's log-mel bands moved by one random "
+    "offset per band (in units of the corpus's band deviation), held over the window, as another voice's "
+    "timbre and loudness move whole bands",
+    "train.audio_noise_std": "speech augmentation: independent noise on every frame and band of the training "
+    "windows' log-mel features (in units of the band deviation), so the motion cannot follow the speech "
+    "features' every fluctuation",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
     "(scheduled sampling: frame by frame, as at inference, or in parallel passes, see below)",

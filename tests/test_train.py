@@ -526,3 +526,37 @@ def test_a_model_trained_without_past_poses_does_not_read_them(tiny_features, mo
         one = G.rollout(audio, words, past, 12, 0.5, gumbel=gumbel)[0]
         other = G.rollout(audio, words, 3.0 * past + 1.0, 12, 0.5, gumbel=gumbel)[0]
     assert torch.equal(one, other)
+
+
+def test_speech_augmentation_offsets_bands_per_window_adds_frame_noise_and_is_off_by_default(tiny_features, monkeypatch):
+    """train.audio_offset_std moves each window's bands by one draw held over the window;
+    train.audio_noise_std adds independent noise per frame; off, the trainer draws nothing more
+    (the same losses as before the switch existed); on, seeded runs repeat and differ from off."""
+    from cgvu.train import Trainer
+
+    off = Trainer(tiny_features, fast_cfg(), None, {})
+    zeros = torch.zeros(64, 30, 27)
+    assert torch.equal(off._augment_speech(zeros), zeros)
+    state = off.rng.get_state()
+    off._augment_speech(zeros)
+    assert torch.equal(off.rng.get_state(), state)  # off: nothing drawn
+
+    held = Trainer(tiny_features, fast_cfg("train.audio_offset_std=0.5"), None, {})._augment_speech(zeros)
+    assert torch.equal(held, held[:, :1].expand_as(held))  # one offset per window and band
+    assert 0.45 < float(held[:, 0].std()) < 0.55
+    assert float(held[:, 0].std(0).min()) > 0.2  # each band moves, not one shared gain
+    noisy = Trainer(tiny_features, fast_cfg("train.audio_noise_std=0.3"), None, {})._augment_speech(zeros)
+    assert 0.27 < float(noisy.std()) < 0.33 and float(noisy.mean(1).std()) < 0.3 / 3  # averages out over the window
+
+    # the step uses it: with both on, two seeded runs repeat and differ from the run without
+    on = [Trainer(tiny_features, fast_cfg("train.audio_offset_std=0.5", "train.audio_noise_std=0.3"), None, {}) for _ in range(2)]
+    plain = Trainer(tiny_features, fast_cfg(), None, {})
+    a, b, c = on[0].step(1.0, 0.0), on[1].step(1.0, 0.0), plain.step(1.0, 0.0)
+    assert a == b and a["mse"] != c["mse"]
+    seen = []
+    monkeypatch.setattr(Trainer, "_augment_speech", lambda self, audio: seen.append(audio) or audio)
+    Trainer(tiny_features, fast_cfg("train.audio_noise_std=0.3"), None, {}).step(1.0, 0.0)
+    assert len(seen) == 1 and seen[0].shape[-1] == 27
+
+    with pytest.raises(ValueError, match="audio_noise_std"):
+        Trainer(tiny_features, fast_cfg("train.audio_noise_std=-1"), None, {})
