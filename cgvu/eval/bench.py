@@ -131,6 +131,7 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
                 print(_line(row), flush=True)
     meta = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}
     print(json.dumps(meta))
+    print(speed_table(rows))
     if out is not None:
         Path(out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     return rows
@@ -254,6 +255,43 @@ def run_load_bench(
     if out is not None:
         Path(out).write_text(json.dumps(res, indent=2))
     return res
+
+
+# the README's speed table: (column, key of the row's real-time factor); text check adds its wait
+SPEED_COLUMNS = (
+    ("features", "features_rtf"),
+    ("alignment", "alignment_rtf"),
+    ("text check (beside)", "text_check_rtf"),
+    ("generation", "generation_rtf"),
+    ("generation, no text check", "generation_no_check_rtf"),
+    ("BVH export", "export_rtf"),
+    ("60 fps resampling", "resample_60fps_rtf"),
+    ("render", "render_rtf"),
+    ("recognition (no text)", "recognition_rtf"),
+    ("all but render", "total_without_render_rtf"),
+)
+
+
+def speed_table(rows: list[dict]) -> str:
+    """The rows of :func:`run_bench` as the README's Markdown speed table: real-time factors
+    (speech seconds / stage seconds); the text check runs beside the other stages, so its cell
+    also says how long the generation waited for it. A stage that was not timed (``--no-render``)
+    reads "-"."""
+
+    def cell(row: dict, key: str, column: str) -> str:
+        v = row.get(key)
+        if v is None:
+            return "-"
+        if column.startswith("text check") and row.get("text_check_wait_s") is not None:
+            return f"{v:g}x (waited {row['text_check_wait_s']:.2f} s)"
+        return f"{v:g}x"
+
+    head = "| speech | samples | " + " | ".join(c for c, _ in SPEED_COLUMNS) + " |"
+    lines = [head, "|---|---|" + "---|" * len(SPEED_COLUMNS)]
+    for r in rows:
+        cells = [cell(r, key, column) for column, key in SPEED_COLUMNS]
+        lines.append(f"| {r['speech_s']:g} s | {r['samples']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _line(row: dict) -> str:

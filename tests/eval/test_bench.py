@@ -7,7 +7,7 @@ import pytest
 
 from cgvu.cli import build_parser
 from cgvu.config import preset
-from cgvu.eval.bench import BASELINE_MODE, CASES, TRAINING_MODES, run_bench, run_training_bench
+from cgvu.eval.bench import BASELINE_MODE, CASES, SPEED_COLUMNS, TRAINING_MODES, run_bench, run_training_bench, speed_table
 
 
 def test_the_default_cases_hold_the_apps_typical_request():
@@ -27,6 +27,35 @@ def test_bench_times_every_stage_of_every_case(tiny_model, tmp_path, capsys):
     assert json.loads(out.read_text())["rows"] == rows
     printed = capsys.readouterr().out
     assert "2 s speech, 1 sample(s)" in printed and "3 s speech, 2 sample(s)" in printed
+    assert speed_table(rows) in printed  # the README's table is what the run prints
+
+
+def test_the_speed_table_has_a_row_per_case_and_each_stages_ratio():
+    rows = [
+        {
+            "speech_s": 20.0,
+            "samples": 3,
+            "features_rtf": 204.0,
+            "alignment_rtf": 50.0,
+            "text_check_rtf": 14.0,
+            "text_check_wait_s": 1.19,
+            "generation_rtf": 104.0,
+            "generation_no_check_rtf": 120.5,
+            "export_rtf": 406.0,
+            "resample_60fps_rtf": 190.0,
+            "render_rtf": 2.8,
+            "recognition_rtf": 20.0,
+            "total_without_render_rtf": 10.0,
+        },
+        {"speech_s": 60.0, "samples": 1, "features_rtf": 264.0, "generation_rtf": 120.0},  # bench --no-render and less
+    ]
+    lines = speed_table(rows).splitlines()
+    assert len(lines) == 4 and lines[0].count("|") == len(SPEED_COLUMNS) + 3
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cells[:2] == ["20 s", "3"] and cells[2 + [c for c, _ in SPEED_COLUMNS].index("render")] == "2.8x"
+    assert cells[4] == "14x (waited 1.19 s)" and cells[6] == "120.5x"
+    last = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert last[:3] == ["60 s", "1", "264x"] and last.count("-") == len(SPEED_COLUMNS) - 2
 
 
 @pytest.mark.parametrize("native_bf16", [True, False])
