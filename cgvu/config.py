@@ -254,6 +254,19 @@ PRESETS: dict[str, list[str]] = {
     # nothing left to act on), and eq. 11 runs 3 times at a = 1/3 (one pass of a = 0.18 left jerk /
     # N at 2.7; the kinematics closest to the training split's natural motion among 2-4 passes). 30
     # epochs, not 50: 50 raised top-1 / top-5 to 0.47 / 0.70 but FGD30 to 17.1 (validation).
+    # Session 17: the weights averaged over the steps (ema_decay 0.999) and speech augmentation
+    # (each window's log-mel bands offset by N(0, 0.25) held over the window, N(0, 0.3) noise per
+    # frame). Validation, training seeds 0 / 1, each on the training voices and the held-out voice
+    # (3 samples): FGD30 13.7 / 14.4 / 12.4 / 12.7 -> 12.5 / 12.3 / 11.6 / 12.0 (mean 13.3 ->
+    # 12.1; the average alone 12.7, noise 0.6 instead of 0.3 13.1 / 12.2 on seed 0), top-1 0.38 /
+    # 0.39 / 0.34 / 0.39 -> 0.44 / 0.49 / 0.55 / 0.46, top-5 0.65 / 0.65 / 0.65 / 0.68 -> 0.71 /
+    # 0.67 / 0.74 / 0.68; a larger GAN weight made it worse (0.1: FGD30 16.2, top-1 0.11; 0.3: 34.4),
+    # no GAN too (14.9). By session 11's rule, eq. 11's normalised weights (0.25, 0.5, 0.25) 4
+    # times rather than 1/3 3 times (summed |log jerk| + |log accel.| against the training split's
+    # natural motion, the shipped weights, both voices: 0.51 against 0.55; 2 passes 1.25, 4 at 1/3
+    # 0.74; FGD30 12.2-12.5 for all). Natural motion itself, other recordings' takes of the same
+    # gestures, scores FGD30 8.5-16.3 against the 3 validation recordings (as many recordings), so
+    # differences of one or two are within what the validation split can tell.
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
@@ -267,9 +280,12 @@ PRESETS: dict[str, list[str]] = {
         "train.lr_d=2e-4",
         "train.lambda_velocity=1.0",
         "train.epochs=30",
+        "train.ema_decay=0.999",
+        "train.audio_offset_std=0.25",
+        "train.audio_noise_std=0.3",
         "model.smoothing=every_frame",
-        "model.smoothing_weight=0.333",
-        "model.smoothing_passes=3",
+        "model.smoothing_weight=0.25",
+        "model.smoothing_passes=4",
         "model.sample_temperature=1.25",
         "model.noise_blend=5",
     ],

@@ -76,9 +76,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "(`cgvu.model.persistent_noise`; sampling only)",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
     "final training temperature, 0.5): kept from the autoregressive default, where it was chosen on the "
-    "validation split. For this model it moves the kinematics little (validation jerk / N 0.76-0.79 over "
-    "T = 0.25-2) while FGD30 rises with it (12.9 at 0.25, 13.7 at 1.25) and so does the variety (label "
-    "variety 0.09 -> 0.18): 1.25 keeps some variety at the cost of 0.8 in validation FGD30",
+    "validation split. For this model it moves the kinematics little (validation jerk / N 0.75-0.76 over "
+    "T = 0.25-2) while FGD30 rises with it (12.1 at 0.25, 12.5 at 1.25) and so does the variety (label "
+    "variety 0.09 -> 0.27): 1.25 keeps some variety at the cost of 0.4 in validation FGD30",
     "model.mel_norm": "each recording's mean speech spectrum moved onto the training voices' before the "
     "normalisation (`cgvu.features.Normalizer.speech_mel`), for voices and microphones unheard in training",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
@@ -97,7 +97,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.lr_d": "the discriminator's learning rate, in the paper's ratio to the generator's (1 : 5)",
     "model.smoothing_passes": "eq. 11's average applied that many times in a row (a wider low-pass; "
     "sampling only): a model without past poses makes each frame afresh from the speech, and one "
-    "pass left its validation jerk at 1.8-2.7x natural (a = 1/3 to 0.18)",
+    "pass left its validation jerk at 1.8-2.7x natural (a = 1/3 to 0.18); the default applies eq. 11's own "
+    "normalised weights (0.25, 0.5, 0.25) 4 times, chosen on the validation split among 2-4 passes at a = "
+    "1/3 and 0.25 (the kinematics closest to the training split's natural motion)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
@@ -245,7 +247,8 @@ conversational beat gestures; one performer; 1.1 h instead of Trinity's 4 h.
 {len(rows)} epochs (`python -m cgvu train CORPUS --config {kind}`; `bash scripts/train_default.sh` does
 everything), batch {cfg.train.batch_size} windows x {cfg.train.rollout} frames, AdamW lr {cfg.train.lr_g:g} (G) /
 {cfg.train.lr_d:g} (D), weight decay {cfg.train.weight_decay:g}, seed {cfg.train.seed}, CPU, one thread.
-Throughput: median {fps[len(fps) // 2]:.0f} training frames per second.
+Throughput: median {fps[len(fps) // 2]:.0f} training frames per second, as logged while training (other
+work may have shared the 2 cores; `python -m cgvu bench --training` measures it alone).
 
 ![training curve]({asset}_curve.png)
 
@@ -253,8 +256,8 @@ Throughput: median {fps[len(fps) // 2]:.0f} training frames per second.
 |---|---|---|---|---|---|
 {curve_table(rows, (1, 5, 10, 25, 50, 100, 150, 200, 300, 400, 500))}
 
-Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts from the true past on
-held-out takes, normalised pose units.
+Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts on held-out takes,
+{"the model reading no past poses (its past weights are zero)" if cfg.train.drops_all_past else "started from the true past"}, normalised pose units.
 
 ## Scores (`python -m cgvu evaluate`, test split, {test["counts"]["recordings"]} recordings, {test["counts"]["duration_s"]:.0f} s, {test["samples"]} samples, seed {test["seed"]})
 One evaluation run with every condition (the README says how to reproduce it). N: natural test
