@@ -266,7 +266,13 @@ PRESETS: dict[str, list[str]] = {
     # natural motion, the shipped weights, both voices: 0.51 against 0.55; 2 passes 1.25, 4 at 1/3
     # 0.74; FGD30 12.2-12.5 for all). Natural motion itself, other recordings' takes of the same
     # gestures, scores FGD30 8.5-16.3 against the 3 validation recordings (as many recordings), so
-    # differences of one or two are within what the validation split can tell.
+    # differences of one or two are within what the validation split can tell. With both switches,
+    # 40 epochs rather than 30 (seeds 0 / 1, both voices): FGD30 12.5 / 12.3 / 11.6 / 12.0 -> 11.6 /
+    # 11.3 / 10.8 / 10.6, top-1 0.44 / 0.49 / 0.55 / 0.46 -> 0.48 / 0.51 / 0.57 / 0.50, top-5 0.71 /
+    # 0.67 / 0.74 / 0.68 -> 0.76 / 0.70 / 0.76 / 0.78, at the cost of variety (label variety 0.27 /
+    # 0.29 / 0.16 / 0.15 -> 0.15 / 0.24 / 0.11 / 0.05); offsets 0.5 instead of 0.25 were worse
+    # (FGD30 13.7 / 13.3). The sampling rule keeps 4 passes of (0.25, 0.5, 0.25) for the 40-epoch
+    # weights (0.50; 3 at 1/3 0.54, 5 at 0.25 0.65, 3 at 0.25 1.16).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
@@ -279,7 +285,7 @@ PRESETS: dict[str, list[str]] = {
         "train.lr_g=1e-3",
         "train.lr_d=2e-4",
         "train.lambda_velocity=1.0",
-        "train.epochs=30",
+        "train.epochs=40",
         "train.ema_decay=0.999",
         "train.audio_offset_std=0.25",
         "train.audio_noise_std=0.3",

@@ -76,9 +76,10 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "(`cgvu.model.persistent_noise`; sampling only)",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
     "final training temperature, 0.5): kept from the autoregressive default, where it was chosen on the "
-    "validation split. For this model it moves the kinematics little (validation jerk / N 0.75-0.76 over "
-    "T = 0.25-2) while FGD30 rises with it (12.1 at 0.25, 12.5 at 1.25) and so does the variety (label "
-    "variety 0.09 -> 0.27): 1.25 keeps some variety at the cost of 0.4 in validation FGD30",
+    "validation split. For this model it moves the kinematics little (validation jerk / N 0.75-0.77 over "
+    "T = 0.25-2) while FGD30 rises with it (11.2 at 0.25, 11.6 at 1.25) and so does the variety (pairwise "
+    "diversity 0.29 -> 0.81 cm, label variety 0.05 -> 0.15): 1.25 keeps some variety at the cost of 0.4 "
+    "in validation FGD30",
     "model.mel_norm": "each recording's mean speech spectrum moved onto the training voices' before the "
     "normalisation (`cgvu.features.Normalizer.speech_mel`), for voices and microphones unheard in training",
     "model.temperature_mode": "the sampling temperature scales the state scores (a relaxed categorical draw "
