@@ -61,8 +61,12 @@ def test_same_seed_same_weights_and_other_seed_differs(tiny_corpus, tiny_feature
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
 
 
-def test_resume_ends_where_an_uninterrupted_run_ends(tiny_corpus, tiny_features, tmp_path):
-    full = train(tiny_corpus, tmp_path / "full", fast_cfg("train.epochs=3"), progress=False, features=tiny_features)
+@pytest.mark.parametrize(
+    "extra", [(), ("train.audio_offset_std=0.25", "train.audio_noise_std=0.3")], ids=["plain", "speech_augmented"]
+)
+def test_resume_ends_where_an_uninterrupted_run_ends(tiny_corpus, tiny_features, tmp_path, extra):
+    cfg = fast_cfg("train.epochs=3", *extra)
+    full = train(tiny_corpus, tmp_path / "full", cfg, progress=False, features=tiny_features)
     # "killed" after epoch 1: stop as epoch 2 begins, then resume
     calls = {"n": 0}
 
@@ -71,9 +75,9 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tiny_corpus, tiny_features,
         return calls["n"] > 3 + 1  # 3 steps of epoch 1, then one step into epoch 2
 
     part = tmp_path / "part"
-    train(tiny_corpus, part, fast_cfg("train.epochs=3"), progress=False, features=tiny_features, should_stop=stop_in_epoch_2)
+    train(tiny_corpus, part, cfg, progress=False, features=tiny_features, should_stop=stop_in_epoch_2)
     assert torch.load(part / "checkpoint.pt", weights_only=True)["epoch"] == 1
-    resumed = train(tiny_corpus, part, fast_cfg("train.epochs=3"), resume=True, progress=False, features=tiny_features)
+    resumed = train(tiny_corpus, part, cfg, resume=True, progress=False, features=tiny_features)
     wf, wr = weights(full), weights(resumed)
     assert all(torch.equal(wf[k], wr[k]) for k in wf)
     rows = list(csv.DictReader(open(part / "losses.csv")))
