@@ -213,6 +213,11 @@ class Trainer:
             raise ValueError(f"train.sched_sampling_passes must be >= 0 (0: frame by frame), got {tc.sched_sampling_passes}")
         if tc.rollout < mc.disc_frames:
             raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
+        if tc.audio_offset_std < 0 or tc.audio_noise_std < 0:
+            raise ValueError(
+                "train.audio_offset_std and train.audio_noise_std must be >= 0 (0: off), "
+                f"got {tc.audio_offset_std} and {tc.audio_noise_std}"
+            )
         if tc.lambda_acceleration > 0 and mc.past_frames < 2:
             raise ValueError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
         if tc.batch_size % self.world:
@@ -233,11 +238,6 @@ class Trainer:
         self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
         self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
-        if tc.audio_offset_std < 0 or tc.audio_noise_std < 0:
-            raise ValueError(
-                "train.audio_offset_std and train.audio_noise_std must be >= 0 (0: off), "
-                f"got {tc.audio_offset_std} and {tc.audio_noise_std}"
-            )
         if not 0.0 <= tc.ema_decay < 1.0:
             raise ValueError(f"train.ema_decay must be in [0, 1) (0: off), got {tc.ema_decay}")
         # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step

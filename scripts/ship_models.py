@@ -68,9 +68,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "gesture phase instead of flickering per frame",
     "model.smoothing": "eq. 11's average on every frame instead of every other frame (which leaves a "
     "two-frame zig-zag in the motion)",
-    "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a), applied to every frame: "
-    "1/3 is the heaviest the kernel allows (three frames averaged alike), chosen with the number of passes "
-    "on the validation split (the kinematics closest to the training split's natural motion)",
+    "model.smoothing_weight": "eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a); the printed weights, "
+    "normalised, are a = 0.25 and 1/3 is the heaviest the kernel allows (three frames averaged alike); chosen "
+    "with the number of passes on the validation split (the kinematics closest to the training split's natural motion)",
     "model.noise_blend": "the first frames of each held noise draw fade from the previous draw to it (a raised "
     "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
     "(`cgvu.model.persistent_noise`; sampling only)",

@@ -257,7 +257,7 @@ def run_load_bench(
     return res
 
 
-# the README's speed table: (column, key of the row's real-time factor); text check adds its wait
+# the README's speed table: (column, key of the row's real-time factor)
 SPEED_COLUMNS = (
     ("features", "features_rtf"),
     ("alignment", "alignment_rtf"),
@@ -270,6 +270,8 @@ SPEED_COLUMNS = (
     ("recognition (no text)", "recognition_rtf"),
     ("all but render", "total_without_render_rtf"),
 )
+# a stage that runs beside the others: its cell also says how long the generation waited for it
+_WAITED = {"text_check_rtf": "text_check_wait_s"}
 
 
 def speed_table(rows: list[dict]) -> str:
@@ -278,18 +280,16 @@ def speed_table(rows: list[dict]) -> str:
     also says how long the generation waited for it. A stage that was not timed (``--no-render``)
     reads "-"."""
 
-    def cell(row: dict, key: str, column: str) -> str:
-        v = row.get(key)
+    def cell(row: dict, key: str) -> str:
+        v, waited = row.get(key), row.get(_WAITED.get(key, ""))
         if v is None:
             return "-"
-        if column.startswith("text check") and row.get("text_check_wait_s") is not None:
-            return f"{v:g}x (waited {row['text_check_wait_s']:.2f} s)"
-        return f"{v:g}x"
+        return f"{v:g}x" if waited is None else f"{v:g}x (waited {waited:.2f} s)"
 
     head = "| speech | samples | " + " | ".join(c for c, _ in SPEED_COLUMNS) + " |"
     lines = [head, "|---|---|" + "---|" * len(SPEED_COLUMNS)]
     for r in rows:
-        cells = [cell(r, key, column) for column, key in SPEED_COLUMNS]
+        cells = [cell(r, key) for _, key in SPEED_COLUMNS]
         lines.append(f"| {r['speech_s']:g} s | {r['samples']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
