@@ -62,9 +62,14 @@ TEMPERATURE_MODES = ("gumbel", "categorical")
 # one thread, 56 s x 4 samples (scripts/bench_rollout.py): 2, 3 and 4 frames tie within the noise
 # (0.32-0.33 s), 1 and 6 are slower (0.41 / 0.37 s)
 PAST_BLOCK = 3
-# sampling skips the past products of a model whose past weights are all zero (they add zeros);
-# a switch only so that a test can compare the two
+# a model whose past weights are all zero samples every frame at once (no frame depends on
+# another; Generator._frames_at_once); a switch only so that a test and scripts/bench_rollout.py
+# can compare it with the frame loop (which adds the zero past products)
 _SKIP_UNREAD_PAST = True
+# Frames per product when a model that does not read its past samples all frames at once
+# (Generator._frames_at_once): B x 512 rows bound the buffers (8 samples: 4 MB a product) for any
+# length; measured 56 s x 4 samples, one thread: README's Speed
+FRAME_CHUNK = 512
 
 
 def selection_args(cfg: ModelConfig, temperature: float, trained_temperature: float) -> tuple[float, float]:
@@ -336,7 +341,8 @@ class Generator(nn.Module):
                 modules.append((s_t.contiguous(), (bias * f).expand(B, -1), sw_m, not sine, None, None, None))
         k = max(1, min(PAST_BLOCK, P))
         # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
-        # skips the past products: they would add zeros, so the poses are the same bit for bit
+        # has no frame that depends on another: all frames at once (_frames_at_once), without the
+        # past products (they would add zeros)
         reads_past = bool(w_past_t.any()) or not _SKIP_UNREAD_PAST
         w_past = w_near = None
         if reads_past:
@@ -345,6 +351,8 @@ class Generator(nn.Module):
             if k > 1:
                 w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous()
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
+        if not reads_past:
+            return self._frames_at_once(speech_proj, modules, out_w, out_b, n_frames, temperature, force, gumbel)
         fed_seq = past.new_zeros(B, P + n_frames, D)  # poses not yet made are zeros (see the docstring)
         fed_seq[:, :P] = past
         # (B, n_frames, H), its own memory per sample (speech_proj may be one speech expanded):
@@ -384,6 +392,49 @@ class Generator(nn.Module):
                 pre[:, t + 1 : t + 1 + ahead].view(B, ahead * H).addmm_(pose, w_near[:, : ahead * H])
         alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)
         return fed_seq[:, P:], alpha
+
+    def _frames_at_once(self, speech_proj, modules, out_w, out_b, n_frames, temperature, force, gumbel):
+        """``_rollout_fast`` for a model that does not read its past poses (``train.past_dropout``
+        = 1, the shipped default): no frame then depends on another (its input is its speech
+        windows, its noise and its forced states), so the frames are computed together, in chunks of
+        :data:`FRAME_CHUNK` frames x B samples per product, instead of one after another. The same
+        arithmetic per row as the frame loop; the products' kernels differ with the row count, so
+        the poses equal the loop's to float rounding (tested), not bit for bit, and with no pose fed
+        back the rounding does not grow. Bit for bit reproducible for a seed on any thread count
+        (the caller's one-thread products; tested). 56 s x 4 samples: README's Speed."""
+        B, T, H = speech_proj.shape
+        M, K = len(modules), self.cfg.n_states
+        # samples of one speech (an expanded view) share the first module's product: their rows
+        # are the same until the noise is added to the scores
+        shared = B > 1 and speech_proj.stride(0) == 0
+        onehot = torch.eye(K, dtype=speech_proj.dtype)
+        poses = speech_proj.new_empty(B, T, out_w.shape[1])
+        alphas = speech_proj.new_empty(B, T, M, K)
+        for t0 in range(0, T, FRAME_CHUNK):
+            t1 = min(T, t0 + FRAME_CHUNK)
+            n = t1 - t0
+            x = speech_proj[: 1 if shared else B, t0:t1].reshape(-1, H).tanh()
+            noise = None if gumbel is None else gumbel[:, t0:t1] / temperature  # (B, n, M, K)
+            f = None if force is None else force[:, t0:t1].reshape(B * n, M)
+            for m, (w_m, b_m, sw_m, relu_m, y, _, _) in enumerate(modules):
+                bias = b_m[0]
+                if y is not None:  # [x W^T + b | x S^T c | 0]
+                    prod = torch.addmm(bias, x, w_m)
+                    u, scores = prod[:, :H], prod[:, H : H + K]
+                else:
+                    u, scores = bias.expand(x.shape[0], -1), x @ w_m
+                if x.shape[0] != B * n:  # the shared first module: one copy per sample from here
+                    u, scores = (v.reshape(1, n, -1).expand(B, -1, -1).reshape(B * n, -1) for v in (u, scores))
+                if noise is not None:
+                    scores = scores + noise[:, :, m].reshape(B * n, K)
+                a = torch.softmax(scores, dim=-1)  # eqs. 3-4
+                if f is not None and (f[:, m] >= 0).any():
+                    a = torch.where(f[:, m, None] >= 0, onehot[f[:, m].clamp(min=0)], a)
+                alphas[:, t0:t1, m] = a.view(B, n, K)
+                u = torch.addmm(u, a, sw_m)  # eqs. 5-6
+                x = u.relu_() if relu_m else u.sin_()
+            poses[:, t0:t1] = torch.addmm(out_b, x, out_w).view(B, n, -1)
+        return poses, alphas
 
     def teacher_forced(
         self,

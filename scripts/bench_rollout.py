@@ -1,12 +1,15 @@
-"""Time the sampling rollout (``Generator.rollout``, its fast path) for several past-pose block sizes.
+"""Time the sampling rollout (``Generator.rollout``, its fast path) for several block sizes.
 
     .venv/bin/python scripts/bench_rollout.py [--checkpoint FILE] [--seconds 56] [--samples 4]
-        [--rounds 7] [--blocks 1 2 3 4 5 10]
+        [--rounds 7] [--blocks 1 2 3 4 5 10] [--chunks 64 128 256 512 1024 4096]
 
 The generator on one thread, as the pipeline runs it, on seeded random speech features of the given
-length (the rollout's cost does not depend on the values) and the model's start pose. The block
-sizes run in alternating rounds, so a busy machine slows them alike; prints each one's median and
-fastest time and its ratio to real time. ``cgvu.model.PAST_BLOCK`` is the size the library uses.
+length (the rollout's cost does not depend on the values) and the model's start pose. A model that
+reads its past poses is timed for each past-pose block size (``cgvu.model.PAST_BLOCK``); one that
+does not (``train.past_dropout`` = 1, the shipped default) for each chunk of frames computed at once
+(``cgvu.model.FRAME_CHUNK``) and, as "loop", frame by frame as a past reader is. The variants run in
+alternating rounds, so a busy machine slows them alike; prints each one's median and fastest time
+and its ratio to real time, and which one the library uses.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--blocks", type=int, nargs="+", default=[1, 2, 3, 4, 5, 10])
+    ap.add_argument("--chunks", type=int, nargs="+", default=[64, 128, 256, 512, 1024, 4096])
     args = ap.parse_args()
     m = load_model(args.checkpoint)
     cfg, G = m.config.model, m.generator
@@ -45,13 +49,22 @@ def main() -> None:
     past = start[None, None].expand(S, cfg.past_frames, -1).contiguous()
     gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
     temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
-    times: dict[int, list[float]] = {b: [] for b in args.blocks}
-    committed = model_module.PAST_BLOCK
+    reads_past = bool(G.fc_in.weight[:, G.speech_inputs :].any())
+    committed = {"PAST_BLOCK": model_module.PAST_BLOCK, "FRAME_CHUNK": model_module.FRAME_CHUNK}
+    if reads_past:
+        variants = {f"block {b}": {"PAST_BLOCK": b} for b in args.blocks}
+        library = f"block {committed['PAST_BLOCK']}"
+    else:
+        variants = {f"chunk {c}": {"FRAME_CHUNK": c} for c in args.chunks}
+        variants["loop"] = {"_SKIP_UNREAD_PAST": False}  # the frame loop, adding the zero past products
+        library = f"chunk {committed['FRAME_CHUNK']}"
+    times: dict[str, list[float]] = {v: [] for v in variants}
     try:
         with torch.inference_mode(), one_torch_thread():
             for r in range(args.rounds + 1):  # the first round warms up and is not counted
-                for b in args.blocks:
-                    model_module.PAST_BLOCK = b
+                for name, settings in variants.items():
+                    for key, value in settings.items():
+                        setattr(model_module, key, value)
                     t = time.perf_counter()
                     G.rollout(
                         audio,
@@ -64,20 +77,22 @@ def main() -> None:
                         noise_blend=effective_noise_blend(cfg),
                     )
                     if r:
-                        times[b].append(time.perf_counter() - t)
+                        times[name].append(time.perf_counter() - t)
+                    model_module._SKIP_UNREAD_PAST = True
+                    for key, value in committed.items():
+                        setattr(model_module, key, value)
     finally:
-        model_module.PAST_BLOCK = committed
-    rows = [
-        {
-            "block": b,
+        model_module._SKIP_UNREAD_PAST = True
+        for key, value in committed.items():
+            setattr(model_module, key, value)
+    for name, v in times.items():
+        row = {
+            "variant": name,
             "median_s": round(statistics.median(v), 4),
             "min_s": round(min(v), 4),
             "median_rtf": round(args.seconds / statistics.median(v), 1),
-            "library": b == committed,
+            "library": name == library,
         }
-        for b, v in times.items()
-    ]
-    for row in rows:
         print(json.dumps(row))
 
 

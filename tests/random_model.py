@@ -32,7 +32,9 @@ def sine_speech(seconds: float = 3.0, sr: int = audio.SAMPLE_RATE, seed: int = 0
     return (0.2 * env * buzz + noise).astype(np.float32)
 
 
-def random_checkpoint(path: Path, seed: int = 0, hidden: int = 16, **model_overrides) -> Path:
+def random_checkpoint(path: Path, seed: int = 0, hidden: int = 16, reads_past: bool = True, **model_overrides) -> Path:
+    """A checkpoint of random weights on the golden skeleton; ``reads_past=False``: its past-pose
+    weights zeroed, as a model trained with ``train.past_dropout`` = 1 (the shipped default)."""
     tmp = Path(path).with_suffix(".bvh")
     tmp.write_text(GOLDEN_BVH)
     sk = bvh.read(tmp).skeleton
@@ -42,6 +44,9 @@ def random_checkpoint(path: Path, seed: int = 0, hidden: int = 16, **model_overr
     cfg = Config().with_overrides(overrides)
     torch.manual_seed(seed)
     G = Generator(cfg.model)
+    if not reads_past:
+        with torch.no_grad():
+            G.forget_past()
     rng = np.random.default_rng(seed)
     norm = Normalizer(
         mel_mean=np.full(audio.N_MELS, -5.0, np.float32),

@@ -184,11 +184,13 @@ print(h.hexdigest())
 """
 
 
-def test_the_same_seed_gives_the_same_bits_for_every_thread_count(tmp_path):
+@pytest.mark.parametrize("reads_past", [True, False])
+def test_the_same_seed_gives_the_same_bits_for_every_thread_count(tmp_path, reads_past):
     # found by the evaluation: a minute of speech gave other gestures under OMP_NUM_THREADS=1 and 2
-    # (the log-mel's BLAS product split its sums over the threads)
+    # (the log-mel's BLAS product split its sums over the threads). A model that does not read its
+    # past samples every frame at once (bigger products), one that does frame by frame
     from tests.thread_counts import output_with_threads
 
-    ckpt = random_checkpoint(tmp_path / "model.pt", hidden=64)
+    ckpt = random_checkpoint(tmp_path / "model.pt", hidden=64, reads_past=reads_past)
     hashes = {n: output_with_threads(_GENERATE_HASH, n, str(ckpt)) for n in (1, 2)}
     assert hashes[1] == hashes[2], hashes

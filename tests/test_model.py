@@ -555,18 +555,71 @@ def test_samples_of_one_speech_share_its_projection_with_the_same_bits(kw):
     assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
 
 
-def test_a_model_that_does_not_read_its_past_samples_the_same_bits_without_the_past_products(monkeypatch):
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"noise_hold": 3},
+        {"noise_hold": 4, "noise_blend": 3},
+        {"activation": "relu"},
+        {"residual": False},
+        {"omega_0": 30.0, "sine_init": "siren"},
+    ],
+)
+def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeypatch, kw):
+    """A model whose past-pose weights are all zero (train.past_dropout = 1, the shipped default)
+    has no frame that depends on another: sampling computes all frames together, in chunks
+    (Generator._frames_at_once). The poses and alphas equal the frame loop's (which still adds the
+    zero past products) to float rounding, with held and fading noise, forced states, chunks that
+    do not divide the length, and one speech expanded to every sample (its first product shared);
+    the same bits on every run, with the process on 1 or 2 threads (the pipeline samples on one);
+    and the frames do differ."""
     from cgvu import model as model_mod
+    from cgvu.threads import one_torch_thread
 
-    cfg = tiny_cfg(noise_hold=3)
+    cfg = tiny_cfg(**kw)
     G = make(cfg)
     G.forget_past()
-    a, w, past = inputs(cfg, T=17)
-    g = torch.Generator().manual_seed(3)
-    gumbel = torch.rand(past.shape[0], 17, cfg.n_modules, cfg.n_states, generator=g)
-    with torch.no_grad():
-        skipped = G.rollout(a, w, past, 17, 0.5, gumbel=gumbel)
-        monkeypatch.setattr(model_mod, "_SKIP_UNREAD_PAST", False)
-        full = G.rollout(a, w, past, 17, 0.5, gumbel=gumbel)
-    assert torch.equal(skipped[0], full[0]) and torch.equal(skipped[1], full[1])
-    assert not torch.equal(skipped[0][:, 0], skipped[0][:, 1])  # it does move
+    a, w, _ = inputs(cfg, B=1, T=17)
+    a, w = a.expand(3, -1, -1), w.expand(3, -1, -1)
+    past = torch.randn(3, cfg.past_frames, cfg.pose_dim, generator=torch.Generator().manual_seed(1))
+    gumbel = gumbel_noise((3, 17, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(3))
+    force = torch.full((3, 17, cfg.n_modules), -1, dtype=torch.long)
+    force[2, 4:9, 1] = 2
+    calls = []
+    monkeypatch.setattr(model_mod.Generator, "_frames_at_once", _counting(model_mod.Generator._frames_at_once, calls))
+
+    def sample(chunk, aa=a, ww=w, threads=1):
+        monkeypatch.setattr(model_mod, "FRAME_CHUNK", chunk)
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            with torch.inference_mode(), one_torch_thread():  # as the pipeline samples
+                return G.rollout(aa, ww, past, 17, 0.5, gumbel=gumbel, force=force, noise_blend=cfg.noise_blend)
+        finally:
+            torch.set_num_threads(before)
+
+    at_once = sample(512)
+    assert len(calls) == 1
+    for chunk, aa, ww, threads in ((5, a, w, 1), (512, a.contiguous(), w.contiguous(), 1), (512, a, w, 2)):
+        other = sample(chunk, aa, ww, threads)
+        torch.testing.assert_close(other[0], at_once[0], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(other[1], at_once[1], rtol=1e-5, atol=1e-5)
+    again = sample(512, threads=2)
+    assert torch.equal(again[0], at_once[0]) and torch.equal(again[1], at_once[1])
+    monkeypatch.setattr(model_mod, "_SKIP_UNREAD_PAST", False)  # the frame loop, past products and all
+    n_calls = len(calls)
+    loop = sample(512)
+    assert len(calls) == n_calls
+    torch.testing.assert_close(at_once[0], loop[0], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(at_once[1], loop[1], rtol=1e-5, atol=1e-5)
+    assert torch.equal(at_once[1][2, 4:9, 1], torch.eye(cfg.n_states)[2].expand(5, -1))  # forced
+    assert not torch.equal(at_once[0][:, 0], at_once[0][:, 1])  # it does move
+    assert not torch.equal(at_once[0][0], at_once[0][1])  # and the samples differ
+
+
+def _counting(fn, calls):
+    def wrapped(*args, **kwargs):
+        calls.append(1)
+        return fn(*args, **kwargs)
+
+    return wrapped
