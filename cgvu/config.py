@@ -111,7 +111,11 @@ class TrainConfig:
     # Not in the paper (a switch): the model file holds an exponential moving average of the
     # generator's weights and states over the steps (Polyak averaging, as GAN generators commonly
     # ship), decay d per step with the usual warm-up min(d, (1 + n) / (10 + n)); training itself
-    # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's)
+    # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's).
+    # The warm-up reaches 0.999 only after 8,991 steps: the default's 50 epochs are 3,050 steps
+    # (61 a epoch), so there d is never reached and the file holds the warm-up's average, in which
+    # step k of N weighs about (k / N)^8 (mostly the last fifth of the steps). Measured (session
+    # 18): 0.9995 gave the same scores as 0.999 to every digit
     ema_decay: float = 0.0
     # Not in the paper (speed, a switch): the training step's forward and backward products run in
     # bfloat16 under torch.autocast (on CPUs with AMX or AVX-512-BF16 matrix units; elsewhere torch
@@ -273,6 +277,15 @@ PRESETS: dict[str, list[str]] = {
     # 0.29 / 0.16 / 0.15 -> 0.15 / 0.24 / 0.11 / 0.05); offsets 0.5 instead of 0.25 were worse
     # (FGD30 13.7 / 13.3). The sampling rule keeps 4 passes of (0.25, 0.5, 0.25) for the 40-epoch
     # weights (0.50; 3 at 1/3 0.54, 5 at 0.25 0.65, 3 at 0.25 1.16).
+    # Session 18: 50 epochs rather than 40 (the 40-epoch runs resumed; the same validation runs):
+    # FGD30 11.6 / 11.3 / 10.8 / 10.6 -> 11.6 / 11.2 / 10.4 / 10.2 (mean 11.05 -> 10.83), top-1
+    # 0.48 / 0.51 / 0.57 / 0.50 -> 0.54 / 0.56 / 0.57 / 0.51, top-5 0.76 / 0.70 / 0.76 / 0.78 ->
+    # 0.83 / 0.81 / 0.79 / 0.77, label variety 0.15 / 0.24 / 0.11 / 0.05 -> 0.15 / 0.12 / 0.13 /
+    # 0.16 (mean 0.137 -> 0.139); 60 epochs: FGD30 mean 10.87, top-5 0.81, variety 0.100. The
+    # sampling rule keeps 4 passes of (0.25, 0.5, 0.25) (0.50; 3 at 1/3 0.54, 5 at 0.25 0.65).
+    # How far validation can tell: the seed-1 recipe trained again from scratch (its first epoch's
+    # losses equal to the 9th digit, probably another thread count) scored 11.5 / 11.8, not 10.4 /
+    # 10.2: two runs of one recipe differ by 1-2 in validation FGD30, as the recipes above do.
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
@@ -285,7 +298,7 @@ PRESETS: dict[str, list[str]] = {
         "train.lr_g=1e-3",
         "train.lr_d=2e-4",
         "train.lambda_velocity=1.0",
-        "train.epochs=40",
+        "train.epochs=50",
         "train.ema_decay=0.999",
         "train.audio_offset_std=0.25",
         "train.audio_noise_std=0.3",
