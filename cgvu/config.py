@@ -113,7 +113,7 @@ class TrainConfig:
     # ship), decay d per step with the usual warm-up min(d, (1 + n) / (10 + n)); training itself
     # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's).
     # The warm-up reaches 0.999 only after 8,991 steps: the default's 50 epochs are 3,050 steps
-    # (61 a epoch), so there d is never reached and the file holds the warm-up's average, in which
+    # (61 an epoch), so there d is never reached and the file holds the warm-up's average, in which
     # step k of N weighs about (k / N)^8 (mostly the last fifth of the steps). Measured (session
     # 18): 0.9995 gave the same scores as 0.999 to every digit
     ema_decay: float = 0.0
