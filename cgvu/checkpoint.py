@@ -89,9 +89,12 @@ def model_payload(
 
 
 def save(payload: dict, path: str | os.PathLike) -> Path:
-    """Atomic torch.save: a crash or a stop never leaves a broken checkpoint behind."""
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    """Atomic torch.save: a crash or a stop never leaves a broken checkpoint behind. Written through
+    a file object, so that the zip's folder name is torch's fixed "archive", not the temporary
+    file's random name: the same payload gives the same bytes (a re-shipped model whose weights did
+    not change leaves its file as it was)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(payload, f)
     return Path(path)
 
 

@@ -210,6 +210,23 @@ def test_broken_and_foreign_checkpoints_fail_clearly(tmp_path):
         ckpt.load(tmp_path / "lacking.pt")
 
 
+def test_the_same_payload_saves_to_the_same_bytes(tmp_path):
+    """checkpoint.save writes through a temporary file; the zip's folder is torch's fixed "archive",
+    not that file's random name, so re-shipping unchanged weights leaves the file's bytes as they
+    were (it rewrote them every time before) and the model still loads."""
+    import zipfile
+
+    from tests.random_model import random_checkpoint
+
+    src = random_checkpoint(tmp_path / "src.pt")
+    payload = torch.load(src, weights_only=True)
+    a, b = ckpt.save(payload, tmp_path / "a.pt"), ckpt.save(payload, tmp_path / "sub" / "b.pt")
+    assert a.read_bytes() == b.read_bytes()
+    assert {n.split("/")[0] for n in zipfile.ZipFile(a).namelist()} == {"archive"}
+    assert not list(tmp_path.glob(".*.tmp*")) and not list((tmp_path / "sub").glob(".*.tmp*"))
+    assert torch.equal(ckpt.load(b).generator.fc_in.weight, ckpt.load(src).generator.fc_in.weight)
+
+
 def test_cli_train_with_set_overrides(tiny_corpus, tmp_path):
     out = tmp_path / "cli"
     args = ["train", str(tiny_corpus), "--out", str(out), "--epochs", "1", "--set", *FAST, "model.activation=relu"]
