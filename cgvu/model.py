@@ -343,16 +343,14 @@ class Generator(nn.Module):
         # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
         # has no frame that depends on another: all frames at once (_frames_at_once), without the
         # past products (they would add zeros)
-        reads_past = bool(w_past_t.any()) or not _SKIP_UNREAD_PAST
-        w_past = w_near = None
-        if reads_past:
-            w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
-            # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
-            if k > 1:
-                w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous()
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
-        if not reads_past:
+        if not (w_past_t.any() or not _SKIP_UNREAD_PAST):
             return self._frames_at_once(speech_proj, modules, out_w, out_b, n_frames, temperature, force, gumbel)
+        w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
+        # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
+        w_near = None
+        if k > 1:
+            w_near = torch.cat([w_past[(P - d) * D : (P - d + 1) * D] for d in range(1, k)], dim=1).contiguous()
         fed_seq = past.new_zeros(B, P + n_frames, D)  # poses not yet made are zeros (see the docstring)
         fed_seq[:, :P] = past
         # (B, n_frames, H), its own memory per sample (speech_proj may be one speech expanded):
@@ -364,7 +362,7 @@ class Generator(nn.Module):
         noise = None
         pre_t, slots = pre.unbind(1), fed_seq[:, P:].unbind(1)  # views, looked up once
         for t in range(n_frames):
-            if reads_past and t % k == 0:  # a block's known past poses in one product (B k rows: the weight read once)
+            if t % k == 0:  # a block's known past poses in one product (B k rows: the weight read once)
                 e = min(n_frames, t + k)
                 win = fed_seq[:, t : e + P - 1].unfold(1, P, 1).transpose(2, 3).reshape(B * (e - t), P * D)
                 pre[:, t:e] += (win @ w_past).view(B, e - t, H)
@@ -387,7 +385,7 @@ class Generator(nn.Module):
                 u = torch.addmm(u, a, sw_m)  # eqs. 5-6
                 x = u.relu_() if relu_m else u.sin_()
             pose = torch.addmm(out_b, x, out_w, out=slots[t])
-            ahead = min(k - 1 - t % k, n_frames - 1 - t) if reads_past else 0  # the later frames of this block
+            ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block
             if ahead > 0:
                 pre[:, t + 1 : t + 1 + ahead].view(B, ahead * H).addmm_(pose, w_near[:, : ahead * H])
         alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)
@@ -414,8 +412,9 @@ class Generator(nn.Module):
             t1 = min(T, t0 + FRAME_CHUNK)
             n = t1 - t0
             x = speech_proj[: 1 if shared else B, t0:t1].reshape(-1, H).tanh()
-            noise = None if gumbel is None else gumbel[:, t0:t1] / temperature  # (B, n, M, K)
-            f = None if force is None else force[:, t0:t1].reshape(B * n, M)
+            # (B, n, M, K) and (B * n, M); a batch of one noise or forcing serves every sample, as in the loop
+            noise = None if gumbel is None else gumbel[:, t0:t1].expand(B, -1, -1, -1) / temperature
+            f = None if force is None else force[:, t0:t1].expand(B, -1, -1).reshape(B * n, M)
             for m, (w_m, b_m, sw_m, relu_m, y, _, _) in enumerate(modules):
                 bias = b_m[0]
                 if y is not None:  # [x W^T + b | x S^T c | 0]

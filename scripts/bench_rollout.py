@@ -50,7 +50,11 @@ def main() -> None:
     gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
     temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
     reads_past = bool(G.fc_in.weight[:, G.speech_inputs :].any())
-    committed = {"PAST_BLOCK": model_module.PAST_BLOCK, "FRAME_CHUNK": model_module.FRAME_CHUNK}
+    committed = {
+        "PAST_BLOCK": model_module.PAST_BLOCK,
+        "FRAME_CHUNK": model_module.FRAME_CHUNK,
+        "_SKIP_UNREAD_PAST": model_module._SKIP_UNREAD_PAST,
+    }
     if reads_past:
         variants = {f"block {b}": {"PAST_BLOCK": b} for b in args.blocks}
         library = f"block {committed['PAST_BLOCK']}"
@@ -78,11 +82,9 @@ def main() -> None:
                     )
                     if r:
                         times[name].append(time.perf_counter() - t)
-                    model_module._SKIP_UNREAD_PAST = True
                     for key, value in committed.items():
                         setattr(model_module, key, value)
     finally:
-        model_module._SKIP_UNREAD_PAST = True
         for key, value in committed.items():
             setattr(model_module, key, value)
     for name, v in times.items():

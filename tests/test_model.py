@@ -569,14 +569,16 @@ def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeyp
     """A model whose past-pose weights are all zero (train.past_dropout = 1, the shipped default)
     has no frame that depends on another: sampling computes all frames together, in chunks
     (Generator._frames_at_once). The poses and alphas equal the frame loop's (which still adds the
-    zero past products) to float rounding, with held and fading noise, forced states, chunks that
-    do not divide the length, and one speech expanded to every sample (its first product shared);
-    the same bits on every run, with the process on 1 or 2 threads (the pipeline samples on one);
-    and the frames do differ."""
+    zero past products) to float rounding: with held and fading noise, forced states (also one
+    forcing and one noise batch for every sample), no noise and no forcing (the pipeline's usual
+    call), one sample, chunks that do not divide the length, and one speech expanded to every
+    sample (its first product shared). The same bits on every run; and the frames and samples
+    differ. (The same bits on 1 and 2 process threads: tests/test_fast_pipeline.py.)"""
     from cgvu import model as model_mod
     from cgvu.threads import one_torch_thread
 
     cfg = tiny_cfg(**kw)
+    tol = 1e-4 if cfg.omega_0 > 1 else 1e-5  # omega_0 = 30 amplifies the rounding of each layer
     G = make(cfg)
     G.forget_past()
     a, w, _ = inputs(cfg, B=1, T=17)
@@ -588,33 +590,37 @@ def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeyp
     calls = []
     monkeypatch.setattr(model_mod.Generator, "_frames_at_once", _counting(model_mod.Generator._frames_at_once, calls))
 
-    def sample(chunk, aa=a, ww=w, threads=1):
+    def sample(chunk=512, aa=a, ww=w, pp=past, **kw):
         monkeypatch.setattr(model_mod, "FRAME_CHUNK", chunk)
-        before = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
-            with torch.inference_mode(), one_torch_thread():  # as the pipeline samples
-                return G.rollout(aa, ww, past, 17, 0.5, gumbel=gumbel, force=force, noise_blend=cfg.noise_blend)
-        finally:
-            torch.set_num_threads(before)
+        kw = {"gumbel": gumbel, "force": force, **kw}
+        with torch.inference_mode(), one_torch_thread():  # as the pipeline samples
+            return G.rollout(aa, ww, pp, 17, 0.5, noise_blend=cfg.noise_blend, **kw)
 
-    at_once = sample(512)
-    assert len(calls) == 1
-    for chunk, aa, ww, threads in ((5, a, w, 1), (512, a.contiguous(), w.contiguous(), 1), (512, a, w, 2)):
-        other = sample(chunk, aa, ww, threads)
-        torch.testing.assert_close(other[0], at_once[0], rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(other[1], at_once[1], rtol=1e-5, atol=1e-5)
-    again = sample(512, threads=2)
-    assert torch.equal(again[0], at_once[0]) and torch.equal(again[1], at_once[1])
+    cases = {  # name: rollout arguments
+        "noise and forcing": {},
+        "chunks of 5": {"chunk": 5},
+        "speech copied per sample": {"aa": a.contiguous(), "ww": w.contiguous()},
+        "one noise and one forcing for all": {"gumbel": gumbel[2:], "force": force[2:]},
+        "no noise, no forcing": {"gumbel": None, "force": None},
+        "one sample": {"aa": a[:1], "ww": w[:1], "pp": past[:1], "gumbel": gumbel[:1], "force": force[:1]},
+    }
+    at_once = {name: sample(**args) for name, args in cases.items()}
+    assert len(calls) == len(cases)
+    again = sample()
+    assert torch.equal(again[0], at_once["noise and forcing"][0]) and torch.equal(again[1], at_once["noise and forcing"][1])
+    for name in ("chunks of 5", "speech copied per sample"):
+        torch.testing.assert_close(at_once[name], at_once["noise and forcing"], rtol=tol, atol=tol, msg=lambda m: f"{name}: {m}")
     monkeypatch.setattr(model_mod, "_SKIP_UNREAD_PAST", False)  # the frame loop, past products and all
     n_calls = len(calls)
-    loop = sample(512)
+    for name, args in cases.items():
+        loop = sample(**args)
+        torch.testing.assert_close(at_once[name], loop, rtol=tol, atol=tol, msg=lambda m: f"{name}: {m}")
     assert len(calls) == n_calls
-    torch.testing.assert_close(at_once[0], loop[0], rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(at_once[1], loop[1], rtol=1e-5, atol=1e-5)
-    assert torch.equal(at_once[1][2, 4:9, 1], torch.eye(cfg.n_states)[2].expand(5, -1))  # forced
-    assert not torch.equal(at_once[0][:, 0], at_once[0][:, 1])  # it does move
-    assert not torch.equal(at_once[0][0], at_once[0][1])  # and the samples differ
+    poses, alphas = at_once["noise and forcing"]
+    assert torch.equal(alphas[2, 4:9, 1], torch.eye(cfg.n_states)[2].expand(5, -1))  # forced
+    assert torch.equal(at_once["one noise and one forcing for all"][1][:, 4:9, 1], torch.eye(cfg.n_states)[2].expand(3, 5, -1))
+    assert not torch.equal(poses[:, 0], poses[:, 1])  # it does move
+    assert not torch.equal(poses[0], poses[1])  # and the samples differ
 
 
 def _counting(fn, calls):
