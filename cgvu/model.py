@@ -322,9 +322,7 @@ class Generator(nn.Module):
         c = score_scale / temperature
         H = speech_proj.shape[-1]
         # per module: the product's weight, [W^T | S^T c | 0] (H, H + K + pad) or S^T c (H, K)
-        # without residual; its bias, [b | 0] or b (B, H); S W^T (K, H); ReLU instead of sine?; and
-        # with residual the product's output buffer (B, H + K + pad) and its two parts as views,
-        # made once: slicing the product every frame cost as much as the fused product saved
+        # without residual; its bias, [b | 0] or b (H,); S W^T (K, H); ReLU instead of sine?; residual?
         modules = []
         for block in self.blocks:
             states, weight, bias, sine, omega, residual = block.step_params()
@@ -334,18 +332,25 @@ class Generator(nn.Module):
             if residual:  # zero columns up to a multiple of 8: MKL's faster kernel (25 against 28 us)
                 pad = s_t.new_zeros(H, -(H + K) % 8)
                 w_m = torch.cat([weight.t() * f, s_t, pad], dim=1).contiguous()
-                b_m = torch.cat([bias * f, bias.new_zeros(K + pad.shape[1])]).expand(B, -1)
-                y = b_m.new_empty(B, w_m.shape[1])
-                modules.append((w_m, b_m, sw_m, not sine, y, y[:, :H], y[:, H : H + K]))
+                modules.append((w_m, torch.cat([bias * f, bias.new_zeros(K + pad.shape[1])]), sw_m, not sine, True))
             else:
-                modules.append((s_t.contiguous(), (bias * f).expand(B, -1), sw_m, not sine, None, None, None))
-        k = max(1, min(PAST_BLOCK, P))
-        # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
-        # has no frame that depends on another: all frames at once (_frames_at_once), without the
-        # past products (they would add zeros)
+                modules.append((s_t.contiguous(), bias * f, sw_m, not sine, False))
         out_w, out_b = self.fc_out.weight.t().contiguous(), self.fc_out.bias
-        if not (w_past_t.any() or not _SKIP_UNREAD_PAST):
-            return self._frames_at_once(speech_proj, modules, out_w, out_b, n_frames, temperature, force, gumbel)
+        # a model that does not read its past (fc_in's past weights all zero, train.past_dropout = 1)
+        # has no frame that depends on another: all frames at once, without the past products
+        # (they would add zeros)
+        if _SKIP_UNREAD_PAST and not w_past_t.any():
+            return self._frames_at_once(speech_proj, modules, out_w, out_b, temperature, force, gumbel)
+        # the frame loop's bias per sample (B, .) and, with residual, the product's output buffer
+        # (B, H + K + pad) and its two parts as views, made once: slicing the product every frame
+        # cost as much as the fused product saved
+        steps = []
+        for w_m, b_m, sw_m, relu_m, residual in modules:
+            y = b_m.new_empty(B, w_m.shape[1]) if residual else None
+            steps.append(
+                (w_m, b_m.expand(B, -1), sw_m, relu_m, y, None if y is None else y[:, :H], None if y is None else y[:, H : H + K])
+            )
+        k = max(1, min(PAST_BLOCK, P))
         w_past = w_past_t.contiguous()  # (P D, H): slot j's rows j D .. (j + 1) D, j = 0 the oldest pose
         # within a block the pose of frame t reaches frame t + d (d = 1 .. k - 1) through slot P - d
         w_near = None
@@ -370,7 +375,7 @@ class Generator(nn.Module):
                 noise = (gumbel[:, t] / temperature).transpose(0, 1).contiguous().unbind(0)  # (B, K) per module, held
             x = pre_t[t].tanh()
             f = force[:, t] if forced_at is not None and forced_at[t] else None
-            for m, (w_m, b_m, sw_m, relu_m, y, y_u, y_scores) in enumerate(modules):
+            for m, (w_m, b_m, sw_m, relu_m, y, y_u, y_scores) in enumerate(steps):
                 if y is not None:
                     torch.addmm(b_m, x, w_m, out=y)  # [x W^T + b | x S^T c | 0]
                     u, scores = y_u, y_scores
@@ -391,7 +396,7 @@ class Generator(nn.Module):
         alpha = torch.stack(alphas).view(n_frames, M, B, K).permute(2, 0, 1, 3)
         return fed_seq[:, P:], alpha
 
-    def _frames_at_once(self, speech_proj, modules, out_w, out_b, n_frames, temperature, force, gumbel):
+    def _frames_at_once(self, speech_proj, modules, out_w, out_b, temperature, force, gumbel):
         """``_rollout_fast`` for a model that does not read its past poses (``train.past_dropout``
         = 1, the shipped default): no frame then depends on another (its input is its speech
         windows, its noise and its forced states), so the frames are computed together, in chunks of
@@ -415,14 +420,13 @@ class Generator(nn.Module):
             # (B, n, M, K) and (B * n, M); a batch of one noise or forcing serves every sample, as in the loop
             noise = None if gumbel is None else gumbel[:, t0:t1].expand(B, -1, -1, -1) / temperature
             f = None if force is None else force[:, t0:t1].expand(B, -1, -1).reshape(B * n, M)
-            for m, (w_m, b_m, sw_m, relu_m, y, _, _) in enumerate(modules):
-                bias = b_m[0]
-                if y is not None:  # [x W^T + b | x S^T c | 0]
+            for m, (w_m, bias, sw_m, relu_m, residual) in enumerate(modules):
+                if residual:  # [x W^T + b | x S^T c | 0]
                     prod = torch.addmm(bias, x, w_m)
                     u, scores = prod[:, :H], prod[:, H : H + K]
                 else:
                     u, scores = bias.expand(x.shape[0], -1), x @ w_m
-                if x.shape[0] != B * n:  # the shared first module: one copy per sample from here
+                if shared and m == 0:  # the shared first module: one copy per sample from here
                     u, scores = (v.reshape(1, n, -1).expand(B, -1, -1).reshape(B * n, -1) for v in (u, scores))
                 if noise is not None:
                     scores = scores + noise[:, :, m].reshape(B * n, K)
