@@ -27,15 +27,29 @@ from cgvu.joints import find_wrists
 from cgvu.speech.words import Word
 
 _DPI = 110
+# PNG files: RGB (every figure is opaque, so the alpha channel carried nothing) at zlib level 3.
+# A 20 s heatmap (1122 x 782): 65-74 ms and 103 KB as matplotlib wrote it (RGBA, level 6), 35 ms
+# and 100 KB so (measured with PIL, 2 runs each).
+_PNG_COMPRESS_LEVEL = 3
+
+
+def _write_png(canvas, path: Path) -> None:
+    """The drawn canvas as an RGB PNG, atomically."""
+    from PIL import Image
+
+    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    with atomic_path(path) as tmp:
+        Image.fromarray(rgb).save(tmp, format="png", compress_level=_PNG_COMPRESS_LEVEL)
 
 
 def _save(fig: Figure, path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"figure path must end in .png, got {path}")
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=_DPI)
+    canvas = FigureCanvasAgg(fig)
+    fig.set_dpi(_DPI)
+    canvas.draw()
+    _write_png(canvas, path)
     return path
 
 
@@ -153,10 +167,7 @@ class _HeatmapReuse:
         canvas.restore_region(self.background)
         for ax in self.axes:
             self.fig.draw_artist(ax)
-        from PIL import Image
-
-        with atomic_path(path) as tmp:
-            Image.fromarray(np.asarray(canvas.buffer_rgba())).save(tmp, format="png")
+        _write_png(canvas, path)
         return path
 
 
@@ -255,8 +266,8 @@ def _word_row(ax, words: Sequence[Word], t0: float, t1: float, width_in: float) 
             if (c - last) * pt_per_s >= fontsize * 1.25:
                 keep.append(i)
                 last = c
-    for w in words:
-        ax.axvline(w.start_s, ymin=0.0, ymax=1.0, color="0.6", lw=0.5, alpha=0.5)
+    # the word starts as one collection, not a line artist per word
+    ax.vlines([w.start_s for w in words], 0.0, 1.0, colors="0.6", lw=0.5, alpha=0.5, transform=ax.get_xaxis_transform())
     for i in keep:
         w = words[i]
         ax.text(

@@ -517,8 +517,17 @@ class _Scene:
         self._window = self.plotter.ren_win
         self._window.SetOffScreenRendering(True)
 
-    def frame(self, poses: list[np.ndarray]) -> np.ndarray:
-        """Pose every view and return the rendered picture (H, W, 3) uint8, top row first."""
+    @property
+    def bottom_up(self) -> bool:
+        """Whether :meth:`frame` with ``bottom_up=True`` returns the picture bottom row first (as
+        OpenGL reads it back) rather than top row first: only when no supersampling is shrunk."""
+        return self.render_size == self.size
+
+    def frame(self, poses: list[np.ndarray], bottom_up: bool = False) -> np.ndarray:
+        """Pose every view and return the rendered picture (H, W, 3) uint8, top row first; with
+        ``bottom_up`` and :attr:`bottom_up`, the rows as read back, bottom row first, without the
+        copy that turns them (the video encoder turns them for free: ffmpeg's ``vflip`` only
+        moves its line pointers)."""
         import vtk
         from vtkmodules.util.numpy_support import vtk_to_numpy
 
@@ -530,7 +539,10 @@ class _Scene:
         self._window.GetPixelData(0, 0, w - 1, h - 1, 0, buf, 0)  # back buffer, bottom row first
         if (w, h) != self.render_size:  # never expected; a wrong size would scramble the video
             raise RuntimeError(f"render window is {w}x{h}, expected {self.render_size}")
-        img = vtk_to_numpy(buf).reshape(h, w, 3)[::-1]
+        img = vtk_to_numpy(buf).reshape(h, w, 3)
+        if bottom_up and self.bottom_up:
+            return img  # contiguous: a new buffer each frame, so a queued frame is never overwritten
+        img = img[::-1]
         if self.render_size != self.size:
             img = np.asarray(Image.fromarray(img).resize(self.size, Image.Resampling.BOX))
         return np.ascontiguousarray(img)
@@ -542,11 +554,13 @@ class _Scene:
 # ----------------------------------------------------------------------------- public API
 
 
-def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, audio_path) -> Path:
-    return _encode_many(scene, samples, [(path, None)], fps, audio_path)[0]
+def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, speech: _SpeechTrack | None) -> Path:
+    return _encode_many(scene, samples, [(path, None)], fps, speech)[0]
 
 
-def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float, audio_path) -> list[Path]:
+def _encode_many(
+    scene: _Scene, samples: list[np.ndarray], outputs: list[tuple], fps: float, speech: _SpeechTrack | None
+) -> list[Path]:
     """Render every frame once and stream it to several MP4s: ``outputs`` holds (path, box), box
     = (x0, y0, x1, y1) pixels of the picture to keep, or None for all of it. All files appear
     atomically, together.
@@ -566,8 +580,6 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     for path in paths:
         if path.suffix.lower() != ".mp4":
             raise ValueError(f"video path must end in .mp4, got {path}")
-    if audio_path is not None and not Path(audio_path).is_file():
-        raise FileNotFoundError(f"audio file not found: {audio_path}")
     T = samples[0].shape[0]
     W, H = scene.size
     boxes = [(0, 0, W, H) if box is None else box for _, box in outputs]
@@ -577,20 +589,18 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     with contextlib.ExitStack() as stack:
         cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
         cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-framerate", f"{fps:g}", "-i", "pipe:0"]
-        if audio_path is not None:
-            # the speech is encoded once and every video copies it (4 AAC encodes for 3 samples
-            # cost ~1 CPU s of a 20 s render); -t cuts the video to the motion's length
-            audio_path = _speech_track(audio_path, T / fps, Path(stack.enter_context(tempfile.TemporaryDirectory())))
-            cmd += ["-i", str(audio_path)]
+        if speech is not None:
+            cmd += ["-i", str(speech.path())]
         n = len(outputs)
-        graph = f"[0:v]format=yuv420p,split={n}" + "".join(f"[s{k}]" for k in range(n))
+        flip = "vflip," if scene.bottom_up else ""  # frames arrive bottom row first (Scene.frame)
+        graph = f"[0:v]{flip}format=yuv420p,split={n}" + "".join(f"[s{k}]" for k in range(n))
         graph += "".join(f";[s{k}]crop={x1 - x0}:{y1 - y0}:{x0}:{y0}[v{k}]" for k, (x0, y0, x1, y1) in enumerate(boxes))
         cmd += ["-filter_complex", graph]
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
         for k, tmp in enumerate(tmps):
             cmd += ["-map", f"[v{k}]", "-c:v", "libx264", "-preset", _X264_PRESET, "-crf", str(_X264_CRF)]
             cmd += ["-x264-params", _X264_PARAMS, "-threads", str(_X264_THREADS)]
-            if audio_path is not None:
+            if speech is not None:  # -t cuts the video to the motion's length
                 cmd += ["-map", "1:a", "-c:a", "copy", "-t", f"{T / fps:.6f}"]
             cmd += ["-movflags", "+faststart", "-f", "mp4", str(tmp)]
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -601,7 +611,7 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
         try:
             with _Feeders([proc.stdin]) as feed:
                 for t in range(T):
-                    feed([scene.frame([s[t] for s in samples])])
+                    feed([scene.frame([s[t] for s in samples], bottom_up=True)])
             proc.stdin.close()
         except BrokenPipeError as e:  # ffmpeg stopped reading: its own message says why
             broken = e
@@ -620,20 +630,50 @@ def _encode_many(scene: _Scene, samples: list[np.ndarray], outputs: list[tuple],
     return paths
 
 
-def _speech_track(audio_path, duration_s: float, folder: Path) -> Path:
+class _SpeechTrack:
     """The speech as one AAC track of exactly ``duration_s`` (silence pads short speech, -t cuts
-    long speech; apad with -shortest overshoots by a few hundred ms), for the videos to copy."""
-    import subprocess
+    long speech; apad with -shortest overshoots by a few hundred ms), for every video to copy: 4
+    AAC encodes for 3 samples cost ~1 CPU s of a 20 s render. Its ffmpeg starts at once and runs
+    while the scene is built (0.17 s of a 20 s render's start, before); :meth:`path` waits for it.
+    A context manager: leaving stops the encoder if it still runs and removes the file."""
 
-    from cgvu.speech.audio import ffmpeg_exe
+    def __init__(self, audio_path, duration_s: float):
+        import subprocess
 
-    out = folder / "speech.m4a"
-    cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-i", str(audio_path), "-vn", "-af", "apad"]
-    cmd += ["-t", f"{duration_s:.6f}", "-c:a", "aac", str(out)]
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"ffmpeg could not read the speech {audio_path}: {done.stderr.strip()[-400:]}")
-    return out
+        from cgvu.speech.audio import ffmpeg_exe
+
+        if not Path(audio_path).is_file():
+            raise FileNotFoundError(f"audio file not found: {audio_path}")
+        self._source = audio_path
+        self._folder = tempfile.TemporaryDirectory()
+        self._out = Path(self._folder.name) / "speech.m4a"
+        cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin", "-i", str(audio_path), "-vn", "-af", "apad"]
+        cmd += ["-t", f"{duration_s:.6f}", "-c:a", "aac", str(self._out)]
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def path(self) -> Path:
+        _, err = self._proc.communicate()
+        if self._proc.returncode != 0:
+            why = err.decode(errors="replace").strip()[-400:]
+            raise RuntimeError(f"ffmpeg could not read the speech {self._source}: {why}")
+        return self._out
+
+    def __enter__(self) -> _SpeechTrack:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
+        self._proc.stderr.close()
+        self._folder.cleanup()
+
+
+def _speech(audio_path, samples: list[np.ndarray], fps: float):
+    """A started :class:`_SpeechTrack` as long as the motion, or a context of None without speech."""
+    import contextlib
+
+    return contextlib.nullcontext() if audio_path is None else _SpeechTrack(audio_path, samples[0].shape[0] / fps)
 
 
 class _Feeders:
@@ -709,14 +749,15 @@ def render_samples(
     if len(labels) != len(samples):
         raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
     cw, ch = _check_size(cell_size)
-    scene = _Scene(samples, par, (cw * cols, ch * rows), (rows, cols), labels=labels, title=None)
     outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch)) for i, p in enumerate(paths)]
     if side_by_side_path is not None:
         outputs.append((side_by_side_path, None))
-    try:
-        return _encode_many(scene, samples, outputs, fps, audio_path)
-    finally:
-        scene.close()
+    with _speech(audio_path, samples, fps) as speech:
+        scene = _Scene(samples, par, (cw * cols, ch * rows), (rows, cols), labels=labels, title=None)
+        try:
+            return _encode_many(scene, samples, outputs, fps, speech)
+        finally:
+            scene.close()
 
 
 def render_video(
@@ -732,11 +773,13 @@ def render_video(
     pos = _check_positions(positions)
     par = _check_parents(parents, pos.shape[1])
     fps = _check_fps(fps)
-    scene = _Scene([pos], par, _check_size(size), (1, 1), labels=None, title=title)
-    try:
-        return _encode(scene, [pos], path, fps, audio_path)
-    finally:
-        scene.close()
+    size = _check_size(size)
+    with _speech(audio_path, [pos], fps) as speech:
+        scene = _Scene([pos], par, size, (1, 1), labels=None, title=title)
+        try:
+            return _encode(scene, [pos], path, fps, speech)
+        finally:
+            scene.close()
 
 
 def side_by_side_layout(n: int) -> tuple[int, int]:
@@ -775,11 +818,12 @@ def render_side_by_side(
         raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
     cw, ch = _check_size(cell_size)
     rows, cols = shape
-    scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels], title=None)
-    try:
-        return _encode(scene, samples, path, fps, audio_path)
-    finally:
-        scene.close()
+    with _speech(audio_path, samples, fps) as speech:
+        scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels], title=None)
+        try:
+            return _encode(scene, samples, path, fps, speech)
+        finally:
+            scene.close()
 
 
 def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480), title: str | None = None) -> Path:

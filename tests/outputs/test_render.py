@@ -168,11 +168,11 @@ def test_a_failure_mid_video_leaves_no_file(seg_take, tmp_path, monkeypatch):
     calls = {"n": 0}
     real = render._Scene.frame
 
-    def failing(self, poses):
+    def failing(self, poses, **kw):
         calls["n"] += 1
         if calls["n"] > 3:
             raise RuntimeError("boom")
-        return real(self, poses)
+        return real(self, poses, **kw)
 
     monkeypatch.setattr(render._Scene, "frame", failing)
     with pytest.raises(RuntimeError, match="boom"):
@@ -256,7 +256,10 @@ def test_an_encoder_failure_says_what_ffmpeg_said_and_leaves_no_file(seg_take, t
     assert list(tmp_path.iterdir()) == []
 
 
-def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path):
+@pytest.mark.parametrize("cell, bottom_up", [((160, 200), False), ((320, 400), True)], ids=["supersampled", "as-read-back"])
+def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path, cell, bottom_up):
+    """Small pictures are supersampled and shrunk; big ones go to ffmpeg as read back, bottom row
+    first, and its vflip turns them. Either way each video is the drawn picture, top row first."""
     pos, parents = seg_take
     T = 12
     samples = [pos[:T], pos[5 : 5 + T] + np.array([0.0, 0.0, 3.0]), pos[10 : 10 + T]]
@@ -264,19 +267,30 @@ def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, t
     sf.write(wav, 0.2 * np.sin(2 * np.pi * 220 * np.arange(16000) / 16000), 16000)
     names = [tmp_path / f"s{k}.mp4" for k in range(3)]
     render.render_samples(
-        samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS, audio_path=wav, cell_size=(160, 200)
+        samples, parents, names, side_by_side_path=tmp_path / "all.mp4", fps=FPS, audio_path=wav, cell_size=cell
     )
     frames = list(imageio_ffmpeg.read_frames(str(tmp_path / "all.mp4")))[1:]
-    full = [np.frombuffer(f, np.uint8).reshape(200, 480, 3) for f in frames]
+    cw, ch = cell
+    full = [np.frombuffer(f, np.uint8).reshape(ch, 3 * cw, 3) for f in frames]
     assert len(full) == T
+    # the video is the picture as drawn, top row first: a frame turned upside down differs by far more
+    labels = [f"sample {k + 1}" for k in range(3)]
+    scene = render._Scene(samples, parents, (3 * cw, ch), (1, 3), labels=labels, title=None)
+    try:
+        assert scene.bottom_up == bottom_up
+        drawn = scene.frame([s[T // 2] for s in samples]).astype(int)
+    finally:
+        scene.close()
+    assert np.abs(full[T // 2].astype(int) - drawn).mean() < 3
+    assert np.abs(full[T // 2].astype(int) - drawn[::-1]).mean() > 10
     for k, path in enumerate(names):
         info = probe(path)
         assert info.count("Video:") == 1 and info.count("Audio:") == 1, info  # one stream each
         frames = list(imageio_ffmpeg.read_frames(str(path)))
-        assert tuple(frames[0]["size"]) == (160, 200) and len(frames) - 1 == T
-        img = np.frombuffer(frames[1 + T // 2], np.uint8).reshape(200, 160, 3).astype(int)
-        cell = full[T // 2][:, 160 * k : 160 * (k + 1)].astype(int)
-        assert np.abs(img - cell).mean() < 6  # the sample's video is its cell (up to encoding)
+        assert tuple(frames[0]["size"]) == (cw, ch) and len(frames) - 1 == T
+        img = np.frombuffer(frames[1 + T // 2], np.uint8).reshape(ch, cw, 3).astype(int)
+        own = full[T // 2][:, cw * k : cw * (k + 1)].astype(int)
+        assert np.abs(img - own).mean() < 6  # the sample's video is its cell (up to encoding)
         assert_inside(skeleton_mask(img.astype(np.uint8)), 100)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
