@@ -40,9 +40,9 @@ rows=(
   "sw_noaug|train.audio_offset_std=0 train.audio_noise_std=0|no speech augmentation"
   "sw_novel|train.lambda_velocity=0|no velocity loss"
   "sw_hold1|model.noise_hold=1 model.noise_blend=0|a fresh Gumbel draw every frame (noise_hold 1)"
-  "sw_gumbel|model.temperature_mode=gumbel|the temperature on the Gumbel-softmax (eq. 4), not on the draw"
   "sw_entropy|train.entropy=per_alpha|the entropy of each alpha (eq. 9 as printed)"
   "sw_wctx0|model.word_context=0|no past words (future words only)"
+  "sw_gumbel|model.temperature_mode=gumbel|the temperature on the Gumbel-softmax (eq. 4), not on the draw"
   "sw_nophrase|model.phrase_features=false|no phrase vectors"
   "sw_seed1|train.seed=1|this recipe, training seed 1 (the spread of two runs)"
 )
