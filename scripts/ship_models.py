@@ -188,17 +188,23 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
     sw = work / "eval_switches" / "report.json"
     if kind == "default" and sw.is_file():
         val_part += (
-            f"\n{SWITCH_HEADING}\nThe default model with one "
-            "sampling-time switch set back (same weights), and the "
-            "training-recipe candidates, every one with the default's sampling-time settings (smoothing, its weight, the "
-            "sampling temperature, the noise blend) "
-            "(`bash scripts/measure_switches.sh` trains and evaluates them all). Rows that start with "
-            '"sequential" roll the training windows out frame by frame (the default before the parallel '
-            'passes); rows that start with "previous" were measured against the default before that (frame '
-            "by frame, without the phrase vectors, 40 epochs) and change it by the switch named.\n\n"
+            f"\n{SWITCH_HEADING}\nThe default model (the `model` row) with one of its switches set back "
+            "to the paper's value: the first rows are its own weights with one sampling-time switch set back, "
+            "the others the default's recipe trained again (50 epochs, training seed 0, the same data) with one "
+            "training-time switch set back, every one sampled with the default's sampling-time settings "
+            "(smoothing, its weight and passes, the temperature, the noise blend); the last row is the default's "
+            "recipe with training seed 1, how far two runs of one recipe differ "
+            "(`bash scripts/measure_switches.sh` trains and evaluates them all). One run per row: a "
+            "difference smaller than the two seeds' is not a measured effect.\n\n"
             + report_table(json.loads(sw.read_text()))
             + "\n"
         )
+        sw_rp = work / "eval_switches_valrp" / "report.json"
+        if sw_rp.is_file():
+            val_part += (
+                "\nThe same models on the validation split spoken by the held-out espeak-ng voice (never heard "
+                "in training):\n\n" + report_table(json.loads(sw_rp.read_text())) + "\n"
+            )
     elif kind == "default":
         val_part += _kept_switch_table(paths.ASSETS / "MODEL_CARD.md")
     neural = work / "eval_test_piper" / "report.json"

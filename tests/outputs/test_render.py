@@ -256,6 +256,27 @@ def test_an_encoder_failure_says_what_ffmpeg_said_and_leaves_no_file(seg_take, t
     assert list(tmp_path.iterdir()) == []
 
 
+def test_speech_ffmpeg_cannot_read_says_so_and_leaves_no_file(seg_take, tmp_path, monkeypatch):
+    """The speech's AAC track is encoded beside the scene's set-up: a file ffmpeg cannot read stops
+    the render with ffmpeg's reason once the video needs it, and nothing is left behind (the track's
+    temporary folder included)."""
+    import tempfile
+
+    pos, parents = seg_take
+    junk = tmp_path / "in" / "speech.wav"
+    junk.parent.mkdir()
+    junk.write_bytes(b"RIFF\x00\x00 not a wave file" * 10)
+    out = tmp_path / "out"
+    out.mkdir()
+    own_tmp = tmp_path / "tmp"
+    own_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(own_tmp))  # where the track's folder goes
+    with pytest.raises(RuntimeError, match="could not read the speech .*speech.wav"):
+        render.render_samples([pos[:8], pos[8:16]], parents, [out / "a.mp4", out / "b.mp4"], out / "ab.mp4", audio_path=junk)
+    assert list(out.iterdir()) == []
+    assert list(own_tmp.iterdir()) == []
+
+
 @pytest.mark.parametrize("cell, bottom_up", [((160, 200), False), ((320, 400), True)], ids=["supersampled", "as-read-back"])
 def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, tmp_path, cell, bottom_up):
     """Small pictures are supersampled and shrunk; big ones go to ffmpeg as read back, bottom row
