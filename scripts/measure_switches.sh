@@ -3,8 +3,10 @@
 #   1. train the default configuration with one of its switches set back to the paper's value, for
 #      every training-time switch, on the same data and budget (50 epochs), and the default itself
 #      with another training seed (how far two runs of one recipe differ; resumable: rerun to
-#      continue; about 17 min per run on one core, two at a time, 11 runs: about 1.6 hours on 2 cores;
-#      a run with a model.pt is kept),
+#      continue; 8-17 min per run on one core, two at a time, 11 runs in 6 rounds: 1-1.7 hours on 2
+#      cores; a run with a model.pt is kept). Not a row: train.rollout (frames per training window,
+#      the discriminator's stack), where the paper is silent: 20 is a decision, not a departure,
+#      and the `paper` configuration's 10 is one too,
 #   2. make the sampling-time variants of the default model (scripts/model_variant.py: the same
 #      weights with one sampling switch set back) and give every trained candidate the default's
 #      sampling-time settings (smoothing, its weight and passes, the temperature, the noise blend),
@@ -47,18 +49,23 @@ rows=(
   "sw_seed1|train.seed=1|this recipe, training seed 1 (the spread of two runs)"
 )
 for ((i = 0; i < ${#rows[@]}; i += 2)); do
+  pids=() names=()
   IFS='|' read -r n1 s1 _ <<< "${rows[i]}"
   # shellcheck disable=SC2086  # KEY=VALUE... are separate words
   train "$n1" $s1 &
+  pids+=($!) names+=("$n1")
   if ((i + 1 < ${#rows[@]})); then
     IFS='|' read -r n2 s2 _ <<< "${rows[i + 1]}"
     # shellcheck disable=SC2086
     train "$n2" $s2 &
+    pids+=($!) names+=("$n2")
   fi
-  wait
+  for k in "${!pids[@]}"; do  # a bare `wait` would hide a failed run until its model file is missing
+    wait "${pids[k]}" || { echo "training ${names[k]} failed: see $R/${names[k]}.log (rerun to resume)" >&2; exit 1; }
+  done
 done
-# the default's sampling-time settings, given to every trained candidate (after its own switch, so a
-# run that changed one of them keeps its value: noise_hold 1 leaves nothing to blend)
+# the default's sampling-time settings, given to every trained candidate; a run's own sampling-time
+# switch is passed after them and wins (noise_hold 1 keeps its value and leaves nothing to blend)
 read -r -a inf < <($py -c "from cgvu.config import SAMPLING_ONLY_FIELDS as F, preset; m = preset('default').model
 print(*(f'model.{f}={getattr(m, f)}' for f in F))")
 v() { $py scripts/model_variant.py "$@"; }

@@ -195,7 +195,9 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             "(smoothing, its weight and passes, the temperature, the noise blend); the last row is the default's "
             "recipe with training seed 1, how far two runs of one recipe differ "
             "(`bash scripts/measure_switches.sh` trains and evaluates them all). One run per row: a "
-            "difference smaller than the two seeds' is not a measured effect.\n\n"
+            "difference in FGD30 under about 1-2 (what two runs of one recipe differ by: session 18 trained the "
+            "seed-1 recipe twice, 10.4 / 10.2 and 11.5 / 11.8) is not a measured effect. `train.rollout` (frames "
+            "per training window), where the paper is silent, is a decision and not a row.\n\n"
             + report_table(json.loads(sw.read_text()))
             + "\n"
         )
@@ -302,7 +304,7 @@ KEPT_NOTE = (
 
 def _kept_switch_table(previous_card: Path) -> str:
     """The previous card's switch table, marked as such, when WORK holds no eval_switches: a re-ship
-    that did not rerun the 5.5-hour switch measurement keeps what was measured, never drops it
+    that did not rerun the switch measurement (1-1.7 hours) keeps what was measured, never drops it
     silently and never passes it off as new ("" when the previous card has none)."""
     if not previous_card.is_file():
         return ""

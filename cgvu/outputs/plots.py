@@ -34,12 +34,14 @@ _PNG_COMPRESS_LEVEL = 3
 
 
 def _write_png(canvas, path: Path) -> None:
-    """The drawn canvas as an RGB PNG, atomically."""
+    """The drawn canvas as a PNG (RGB; RGBA if some pixel is not opaque, as under a matplotlibrc with
+    a transparent figure colour), tagged with its dpi, atomically."""
     from PIL import Image
 
-    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    rgba = np.asarray(canvas.buffer_rgba())
+    img = Image.fromarray(rgba[..., :3] if (rgba[..., 3] == 255).all() else rgba)
     with atomic_path(path) as tmp:
-        Image.fromarray(rgb).save(tmp, format="png", compress_level=_PNG_COMPRESS_LEVEL)
+        img.save(tmp, format="png", compress_level=_PNG_COMPRESS_LEVEL, dpi=(_DPI, _DPI))
 
 
 def _save(fig: Figure, path) -> Path:

@@ -649,7 +649,11 @@ class _SpeechTrack:
         self._out = Path(self._folder.name) / "speech.m4a"
         cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin", "-i", str(audio_path), "-vn", "-af", "apad"]
         cmd += ["-t", f"{duration_s:.6f}", "-c:a", "aac", str(self._out)]
-        self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        except BaseException:
+            self._folder.cleanup()
+            raise
 
     def path(self) -> Path:
         _, err = self._proc.communicate()

@@ -162,3 +162,18 @@ def test_heatmaps_of_several_samples_are_the_pictures_each_gives_alone(tmp_path)
     assert not np.array_equal(np.asarray(Image.open(many[0])), np.asarray(Image.open(many[1])))
     with pytest.raises(ValueError, match="alphas"):
         plots.state_heatmaps_many(alphas[:2], WORDS, fps, [tmp_path / "x.png"])
+
+
+def test_pictures_are_rgb_pngs_tagged_with_their_dpi_and_keep_transparency(tmp_path):
+    """Opaque figures are written as RGB (the alpha channel carried nothing), a figure that is not
+    opaque keeps its alpha, and both carry the dpi they were drawn at."""
+    from matplotlib.figure import Figure
+
+    for face, mode in (("white", "RGB"), ("none", "RGBA")):
+        fig = Figure(figsize=(2, 1), facecolor=face)
+        fig.subplots().plot([0, 1], [1, 0])
+        path = plots._save(fig, tmp_path / f"{face}.png")
+        with Image.open(path) as img:
+            assert img.mode == mode
+            assert img.size == (2 * plots._DPI, 1 * plots._DPI)
+            assert [round(v) for v in img.info["dpi"]] == [plots._DPI, plots._DPI]

@@ -271,7 +271,7 @@ def test_speech_ffmpeg_cannot_read_says_so_and_leaves_no_file(seg_take, tmp_path
     own_tmp = tmp_path / "tmp"
     own_tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(own_tmp))  # where the track's folder goes
-    with pytest.raises(RuntimeError, match="could not read the speech .*speech.wav"):
+    with pytest.raises(RuntimeError, match="could not read the speech .*speech.wav: .+"):
         render.render_samples([pos[:8], pos[8:16]], parents, [out / "a.mp4", out / "b.mp4"], out / "ab.mp4", audio_path=junk)
     assert list(out.iterdir()) == []
     assert list(own_tmp.iterdir()) == []
