@@ -82,11 +82,12 @@ ablations=(
   "a new draw in one frame (no noise blend)=$S/sw_blend0.pt"
   "the paper's sampling (eq. 11 as printed, T 0.5, no blend)=$S/sw_sampling.pt"
 )
-sampling_field='^model\.(noise_hold|noise_blend|temperature_mode|smoothing|smoothing_weight|smoothing_passes|sample_temperature)='
+# the fields model_variant.py may change (its INFERENCE_FIELDS)
+read -r -a sampling_fields < <(PYTHONPATH=scripts $py -c "from model_variant import INFERENCE_FIELDS as F; print(*sorted(F))")
 for row in "${rows[@]}"; do
   IFS='|' read -r n s label <<< "$row"
   own=()
-  for kv in $s; do [[ $kv =~ $sampling_field ]] && own+=("$kv"); done
+  for kv in $s; do [[ " ${sampling_fields[*]} " == *" ${kv%%=*} "* ]] && own+=("$kv"); done
   v "$R/$n/model.pt" "$S/$n.pt" "${inf[@]}" "${own[@]}"
   ablations+=("$label=$S/$n.pt")
 done

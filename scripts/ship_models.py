@@ -297,7 +297,7 @@ seed and everything else; `scripts/train_ablations.sh`). Their curves:
 SWITCH_HEADING = "### Each switch measured (validation split)"
 KEPT_NOTE = (
     "*Kept from the card this one replaces: `WORK/eval_switches` (`scripts/measure_switches.sh`, about "
-    "1.6 hours of training) was not rerun for this card, so the rows below were measured then, with "
+    "1-1.7 hours of training) was not rerun for this card, so the rows below were measured then, with "
     "that card's sampling settings and arithmetic, not with the scores above.*"
 )
 

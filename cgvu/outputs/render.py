@@ -525,9 +525,9 @@ class _Scene:
 
     def frame(self, poses: list[np.ndarray], bottom_up: bool = False) -> np.ndarray:
         """Pose every view and return the rendered picture (H, W, 3) uint8, top row first; with
-        ``bottom_up`` and :attr:`bottom_up`, the rows as read back, bottom row first, without the
-        copy that turns them (the video encoder turns them for free: ffmpeg's ``vflip`` only
-        moves its line pointers)."""
+        ``bottom_up`` (only when :attr:`bottom_up`), the rows as read back, bottom row first,
+        without the copy that turns them (the video encoder turns them for free: ffmpeg's
+        ``vflip`` only moves its line pointers)."""
         import vtk
         from vtkmodules.util.numpy_support import vtk_to_numpy
 
@@ -540,7 +540,9 @@ class _Scene:
         if (w, h) != self.render_size:  # never expected; a wrong size would scramble the video
             raise RuntimeError(f"render window is {w}x{h}, expected {self.render_size}")
         img = vtk_to_numpy(buf).reshape(h, w, 3)
-        if bottom_up and self.bottom_up:
+        if bottom_up:
+            if not self.bottom_up:
+                raise ValueError("bottom_up frames exist only without supersampling (Scene.bottom_up)")
             return img  # contiguous: a new buffer each frame, so a queued frame is never overwritten
         img = img[::-1]
         if self.render_size != self.size:
@@ -554,8 +556,28 @@ class _Scene:
 # ----------------------------------------------------------------------------- public API
 
 
-def _encode(scene: _Scene, samples: list[np.ndarray], path, fps: float, speech: _SpeechTrack | None) -> Path:
-    return _encode_many(scene, samples, [(path, None)], fps, speech)[0]
+def _check_outputs(outputs: list[tuple], size: tuple[int, int]) -> None:
+    """Each (path, box) of a render: an .mp4 path and a crop box inside the picture on even pixels."""
+    W, H = size
+    for path, box in outputs:
+        if Path(path).suffix.lower() != ".mp4":
+            raise ValueError(f"video path must end in .mp4, got {path}")
+        x0, y0, x1, y1 = (0, 0, W, H) if box is None else box
+        if min(x0, y0) < 0 or min(x1 - x0, y1 - y0) <= 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
+            raise ValueError(f"crop {(x0, y0, x1, y1)} must lie inside the {W}x{H} picture on even pixels (YUV 4:2:0)")
+
+
+def _render(samples, parents, size, shape, labels, title, outputs: list[tuple], fps: float, audio_path) -> list[Path]:
+    """Every render's course: check the outputs, start the speech's track (it encodes while the
+    scene is built), build the scene, draw and encode (:func:`_encode_many`); the scene is closed
+    and the track stopped and removed whatever happens."""
+    _check_outputs(outputs, size)
+    with _speech(audio_path, samples, fps) as speech:
+        scene = _Scene(samples, parents, size, shape, labels=labels, title=title)
+        try:
+            return _encode_many(scene, samples, outputs, fps, speech)
+        finally:
+            scene.close()
 
 
 def _encode_many(
@@ -576,24 +598,18 @@ def _encode_many(
 
     from cgvu.speech.audio import ffmpeg_exe
 
-    paths = [Path(p) for p, _ in outputs]
-    for path in paths:
-        if path.suffix.lower() != ".mp4":
-            raise ValueError(f"video path must end in .mp4, got {path}")
+    paths = [Path(p) for p, _ in outputs]  # checked by _check_outputs
     T = samples[0].shape[0]
     W, H = scene.size
     boxes = [(0, 0, W, H) if box is None else box for _, box in outputs]
-    for x0, y0, x1, y1 in boxes:
-        if min(x0, y0) < 0 or min(x1 - x0, y1 - y0) <= 0 or x1 > W or y1 > H or any(v % 2 for v in (x0, y0, x1, y1)):
-            raise ValueError(f"crop {(x0, y0, x1, y1)} must lie inside the {W}x{H} picture on even pixels (YUV 4:2:0)")
+    bottom_up = scene.bottom_up  # frames as read back, turned by ffmpeg's vflip
     with contextlib.ExitStack() as stack:
         cmd = [ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin"]
         cmd += ["-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-framerate", f"{fps:g}", "-i", "pipe:0"]
         if speech is not None:
             cmd += ["-i", str(speech.path())]
         n = len(outputs)
-        flip = "vflip," if scene.bottom_up else ""  # frames arrive bottom row first (Scene.frame)
-        graph = f"[0:v]{flip}format=yuv420p,split={n}" + "".join(f"[s{k}]" for k in range(n))
+        graph = f"[0:v]{'vflip,' if bottom_up else ''}format=yuv420p,split={n}" + "".join(f"[s{k}]" for k in range(n))
         graph += "".join(f";[s{k}]crop={x1 - x0}:{y1 - y0}:{x0}:{y0}[v{k}]" for k, (x0, y0, x1, y1) in enumerate(boxes))
         cmd += ["-filter_complex", graph]
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
@@ -611,7 +627,7 @@ def _encode_many(
         try:
             with _Feeders([proc.stdin]) as feed:
                 for t in range(T):
-                    feed([scene.frame([s[t] for s in samples], bottom_up=True)])
+                    feed([scene.frame([s[t] for s in samples], bottom_up=bottom_up)])
             proc.stdin.close()
         except BrokenPipeError as e:  # ffmpeg stopped reading: its own message says why
             broken = e
@@ -756,12 +772,7 @@ def render_samples(
     outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch)) for i, p in enumerate(paths)]
     if side_by_side_path is not None:
         outputs.append((side_by_side_path, None))
-    with _speech(audio_path, samples, fps) as speech:
-        scene = _Scene(samples, par, (cw * cols, ch * rows), (rows, cols), labels=labels, title=None)
-        try:
-            return _encode_many(scene, samples, outputs, fps, speech)
-        finally:
-            scene.close()
+    return _render(samples, par, (cw * cols, ch * rows), (rows, cols), labels, None, outputs, fps, audio_path)
 
 
 def render_video(
@@ -777,13 +788,7 @@ def render_video(
     pos = _check_positions(positions)
     par = _check_parents(parents, pos.shape[1])
     fps = _check_fps(fps)
-    size = _check_size(size)
-    with _speech(audio_path, [pos], fps) as speech:
-        scene = _Scene([pos], par, size, (1, 1), labels=None, title=title)
-        try:
-            return _encode(scene, [pos], path, fps, speech)
-        finally:
-            scene.close()
+    return _render([pos], par, _check_size(size), (1, 1), None, title, [(path, None)], fps, audio_path)[0]
 
 
 def side_by_side_layout(n: int) -> tuple[int, int]:
@@ -822,12 +827,8 @@ def render_side_by_side(
         raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
     cw, ch = _check_size(cell_size)
     rows, cols = shape
-    with _speech(audio_path, samples, fps) as speech:
-        scene = _Scene(samples, par, (cw * cols, ch * rows), shape, labels=[str(x) for x in labels], title=None)
-        try:
-            return _encode(scene, samples, path, fps, speech)
-        finally:
-            scene.close()
+    labels = [str(x) for x in labels]
+    return _render(samples, par, (cw * cols, ch * rows), shape, labels, None, [(path, None)], fps, audio_path)[0]
 
 
 def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480), title: str | None = None) -> Path:

@@ -299,6 +299,9 @@ def test_render_samples_crops_each_sample_from_one_side_by_side_pass(seg_take, t
     scene = render._Scene(samples, parents, (3 * cw, ch), (1, 3), labels=labels, title=None)
     try:
         assert scene.bottom_up == bottom_up
+        if not bottom_up:  # a supersampled picture is shrunk, then turned: never as read back
+            with pytest.raises(ValueError, match="supersampling"):
+                scene.frame([s[0] for s in samples], bottom_up=True)
         drawn = scene.frame([s[T // 2] for s in samples]).astype(int)
     finally:
         scene.close()
