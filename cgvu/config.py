@@ -129,6 +129,17 @@ class TrainConfig:
     # Aimed at voices the model never heard and at motion that follows every syllable. 0: off
     audio_offset_std: float = 0.0
     audio_noise_std: float = 0.0
+    # Not in the paper (recording conditions, a switch): the fraction of training windows heard as
+    # a user records speech, in a room (reverberation time uniform in 0-room_rt60_max s) over a
+    # noise floor (coloured noise, 1 / f**beta with beta in 0-2, at a signal-to-noise ratio uniform
+    # in room_snr_db_min-room_snr_db_max dB), made on the log-mel itself (cgvu.speech.noise; power
+    # domain). The synthesized training speech has digital silence in every pause and no room; on
+    # speech with a noise floor and a room (scripts/noisy_corpus.py) the default without it lost
+    # more than half its semantic accuracy (validation top-1 0.54 -> 0.21). 0: off
+    audio_room: float = 0.0
+    room_snr_db_min: float = 5.0
+    room_snr_db_max: float = 40.0
+    room_rt60_max: float = 0.8
     steps_per_epoch: int = 0  # 0: one pass over the training frames (frames / (batch * rollout))
     val_windows: int = 128  # validation windows (fixed; free-running rollout of ``rollout`` frames)
     seed: int = 0

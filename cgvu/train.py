@@ -50,12 +50,12 @@ import torch
 import torch.nn.functional as F
 
 from cgvu import checkpoint as ckpt
-from cgvu.config import Config, ModelConfig
+from cgvu.config import Config, ModelConfig, TrainConfig
 from cgvu.features import FeatureSet, preprocess
 from cgvu.io import atomic_path
 from cgvu.model import Discriminator, Generator
 from cgvu.representation import pose_dim
-from cgvu.timeline import pad_speech, speech_padding
+from cgvu.timeline import FPS, pad_speech, speech_padding
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +198,66 @@ def _entropy(alpha: torch.Tensor, kind: str, dist) -> torch.Tensor:
     return -(p * torch.log(p.clamp_min(1e-12))).sum(-1).mean()
 
 
+class _RoomSimulator:
+    """train.audio_room: a fraction of the training windows' speech heard in a room over a noise
+    floor, made on the normalised log-mel windows (B, T, bands) in the power domain.
+
+    Per window (drawn from the trainer's generator): whether it is heard so (probability
+    ``audio_room``), a reverberation time RT60 uniform in 0-``room_rt60_max`` s, a noise item of
+    :func:`cgvu.speech.noise.noise_bank` (colours 1 / f**beta, beta 0-2) at a random start, and a
+    signal-to-noise ratio uniform in ``room_snr_db_min``-``room_snr_db_max`` dB against the
+    training speech's mean band power. The room: each frame's band power plus its past frames'
+    decaying by 60 dB over RT60 (a tail of 0.49 of the direct energy, as
+    :func:`cgvu.speech.noise.room_response`), the window's mean power kept; the frames before the
+    window are taken as its first. Then ``log(exp(speech) + exp(noise))``: the expected log-mel of
+    independent speech and noise. Decision: the tail is at most ``TAIL_FRAMES`` (0.8 s) long."""
+
+    BANK_ITEMS, BANK_SECONDS, TAIL_FRAMES, TAIL_ENERGY = 8, 30.0, 16, 0.49
+    # The training speech's level from its band means (exp of a mean log-power) sits below the
+    # level a signal-to-noise ratio is measured against on the waveform (the voiced samples' RMS,
+    # cgvu.speech.noise.speech_level): measured on six training recordings, the noise of this
+    # simulation at SNR s reached the network as cgvu.speech.noise.noisy's at s + LEVEL_DB did
+    # (mean normalised log-mel 0.46 / 0.72 / 1.02 at 30 / 20 / 10 dB on the waveform).
+    LEVEL_DB = 20.0
+
+    def __init__(self, norm, tc: TrainConfig):
+        from cgvu.speech import noise
+
+        self.p, self.snr, self.rt60_max = tc.audio_room, (tc.room_snr_db_min, tc.room_snr_db_max), tc.room_rt60_max
+        bank = noise.noise_bank(self.BANK_ITEMS, self.BANK_SECONDS, np.random.default_rng(tc.seed + 3))
+        ref = norm.mel_speech_mean if norm.mel_speech_mean is not None else norm.mel_mean
+        gain = float(np.log(np.mean(np.exp(np.asarray(ref, np.float64)))) - np.log(np.mean(np.exp(bank.astype(np.float64)))))
+        gain += self.LEVEL_DB * np.log(10.0) / 10.0
+        self.bank = torch.from_numpy(bank + np.float32(gain))  # unit-SNR noise (0 dB) in raw log-mel
+        self.mu = torch.as_tensor(norm.mel_mean, dtype=torch.float32)
+        self.sd = torch.as_tensor(norm.mel_std, dtype=torch.float32)
+
+    def __call__(self, audio: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        B, T, _ = audio.shape
+        n_items, n_bank = self.bank.shape[:2]
+        if T > n_bank:
+            raise ValueError(f"speech windows of {T} frames are longer than the noise bank ({n_bank})")
+        on = torch.rand(B, generator=g) < self.p
+        rt60 = torch.rand(B, generator=g) * self.rt60_max
+        item = torch.randint(n_items, (B,), generator=g)
+        start = torch.randint(n_bank - T + 1, (B,), generator=g)
+        snr = self.snr[0] + torch.rand(B, generator=g) * (self.snr[1] - self.snr[0])
+        power = torch.exp(audio * self.sd + self.mu)  # (B, T, bands)
+        # the room: kernel (B, K+1) = direct 1, then a**k scaled to TAIL_ENERGY; a = energy decay per frame
+        K = self.TAIL_FRAMES
+        a = torch.where(rt60 > 0, 10.0 ** (-6.0 / (FPS * rt60.clamp_min(1e-6))), torch.zeros(()))
+        tail = a[:, None] ** torch.arange(1, K + 1)
+        tail = tail * (self.TAIL_ENERGY / tail.sum(1, keepdim=True).clamp_min(1e-12))  # zeros without a room
+        kernel = torch.cat([tail.flip(1), torch.ones(B, 1)], 1)  # oldest frame first
+        padded = torch.cat([power[:, :1].expand(B, K, -1), power], 1)  # (B, T+K, bands)
+        wet = (padded.unfold(1, K + 1, 1) * kernel[:, None, None, :]).sum(-1)  # (B, T, bands)
+        wet = wet * (power.mean((1, 2), keepdim=True) / wet.mean((1, 2), keepdim=True))
+        frames = start[:, None] + torch.arange(T)
+        noise = self.bank[item[:, None], frames] - (snr * (np.log(10.0) / 10.0))[:, None, None]
+        heard = (torch.logaddexp(torch.log(wet), noise) - self.mu) / self.sd
+        return torch.where(on[:, None, None], heard, audio)
+
+
 class Trainer:
     """Holds models, optimisers and RNG; ``run`` trains epoch by epoch and checkpoints."""
 
@@ -217,6 +277,13 @@ class Trainer:
             raise ValueError(
                 "train.audio_offset_std and train.audio_noise_std must be >= 0 (0: off), "
                 f"got {tc.audio_offset_std} and {tc.audio_noise_std}"
+            )
+        if not 0.0 <= tc.audio_room <= 1.0:
+            raise ValueError(f"train.audio_room is the fraction of windows heard in a room: 0-1 (0: off), got {tc.audio_room}")
+        if tc.audio_room > 0 and not (0.0 <= tc.room_snr_db_min <= tc.room_snr_db_max and tc.room_rt60_max >= 0.0):
+            raise ValueError(
+                "train.audio_room needs 0 <= room_snr_db_min <= room_snr_db_max and room_rt60_max >= 0, got "
+                f"{tc.room_snr_db_min}, {tc.room_snr_db_max}, {tc.room_rt60_max}"
             )
         if tc.lambda_acceleration > 0 and mc.past_frames < 2:
             raise ValueError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
@@ -248,6 +315,7 @@ class Trainer:
                 "train.bf16: this CPU has no bfloat16 matrix unit (AMX / AVX-512-BF16); torch emulates it, "
                 "far slower (measured on an AVX2 CPU: 140 frames/s against 5,700 in float32); set train.bf16=false"
             )
+        self.room = _RoomSimulator(fs.norm, tc) if tc.audio_room > 0 else None
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
         self.epoch = 0
@@ -319,10 +387,12 @@ class Trainer:
         return out
 
     def _augment_speech(self, audio: torch.Tensor) -> torch.Tensor:
-        """The speech augmentation of the step's windows (train.audio_offset_std, audio_noise_std):
+        """The speech augmentation of the step's windows (train.audio_room, audio_offset_std, audio_noise_std):
         drawn for the whole batch before it is split between processes (every process draws the
         same), and only when on, so a run without it draws what it always drew."""
         tc = self.cfg.train
+        if self.room is not None:  # the recording's conditions first, then the voice's (below)
+            audio = self.room(audio, self.rng)
         if tc.audio_offset_std > 0:
             audio = audio + torch.randn((audio.shape[0], 1, audio.shape[2]), generator=self.rng) * tc.audio_offset_std
         if tc.audio_noise_std > 0:

@@ -111,6 +111,10 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.audio_noise_std": "speech augmentation: independent noise on every frame and band of the training "
     "windows' log-mel features (in units of the band deviation), so the motion cannot follow the speech "
     "features' every fluctuation",
+    "train.audio_room": "recording conditions: that fraction of the training windows heard in a simulated "
+    "room (reverberation time 0-`room_rt60_max` s) over a coloured noise floor (`room_snr_db_min`-"
+    "`room_snr_db_max` dB), made on the log-mel in the power domain (`cgvu.train._RoomSimulator`): the "
+    "synthesized training speech has digital silence in its pauses and no room, speech a user records has both",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
     "(scheduled sampling: frame by frame, as at inference, or in parallel passes, see below)",

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -581,3 +582,51 @@ def test_speech_augmentation_offsets_bands_per_window_adds_frame_noise_and_is_of
 
     with pytest.raises(ValueError, match="audio_noise_std"):
         Trainer(tiny_features, fast_cfg("train.audio_noise_std=-1"), None, {})
+
+
+def test_room_simulation_lays_a_noise_floor_and_a_reverberant_tail_on_a_fraction_of_windows(tiny_features):
+    """train.audio_room: on that fraction of windows, pauses get a noise floor that falls with the
+    signal-to-noise ratio, a loud frame leaves a decaying tail after it (never before it), the
+    window's power is kept by the room; seeded draws repeat; off, nothing is drawn (test above)."""
+    from cgvu.train import Trainer
+
+    norm = tiny_features.norm
+    silent = torch.as_tensor(norm.mel(np.full((1, 27), np.log(1e-6))), dtype=torch.float32).expand(64, 30, 27).clone()
+
+    def room(p, snr, rt60=0.0):
+        return Trainer(
+            tiny_features,
+            fast_cfg(
+                f"train.audio_room={p}",
+                f"train.room_snr_db_min={snr}",
+                f"train.room_snr_db_max={snr}",
+                f"train.room_rt60_max={rt60}",
+            ),
+            None,
+            {},
+        ).room
+
+    assert Trainer(tiny_features, fast_cfg(), None, {}).room is None
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    quiet, loud = room(1.0, 40.0)(silent, g()), room(1.0, 10.0)(silent, g())
+    assert float((quiet - silent).min()) > 0  # every window, every frame: a floor above digital silence
+    assert float(loud.mean()) > float(quiet.mean()) + 0.2  # 30 dB more noise reaches the network higher
+    assert torch.equal(loud, room(1.0, 10.0)(silent, g()))
+    half = room(0.5, 10.0)(silent, g())
+    untouched = (half == silent).all(2).all(1).float().mean()
+    assert 0.3 < float(untouched) < 0.7
+
+    speech = silent.clone()
+    speech[:, 10] = torch.as_tensor(norm.mel(np.full((1, 27), 2.0)), dtype=torch.float32)  # one loud frame
+    dry, wet = room(1.0, 300.0, rt60=0.0)(speech, g()), room(1.0, 300.0, rt60=0.8)(speech, g())
+    assert torch.allclose(dry, speech, atol=1e-3)  # no room, no audible noise: the window as it was
+    assert torch.allclose(wet[:, :10], speech[:, :10], atol=1e-3)  # nothing before the sound
+    rose = (wet[:, 11:16] - speech[:, 11:16]).mean((0, 2))
+    assert bool((rose > 0.5).all()) and bool((rose[1:] <= rose[:-1] + 1e-4).all())  # a tail that decays
+    power = lambda x: torch.exp(x * torch.as_tensor(norm.mel_std) + torch.as_tensor(norm.mel_mean)).mean()  # noqa: E731
+    assert abs(float(power(wet) / power(speech)) - 1.0) < 0.01  # the room moves energy, adds none
+
+    with pytest.raises(ValueError, match="audio_room"):
+        Trainer(tiny_features, fast_cfg("train.audio_room=1.5"), None, {})
+    with pytest.raises(ValueError, match="room_snr_db_min"):
+        Trainer(tiny_features, fast_cfg("train.audio_room=0.5", "train.room_snr_db_min=30", "train.room_snr_db_max=10"), None, {})
