@@ -297,6 +297,18 @@ PRESETS: dict[str, list[str]] = {
     # How far validation can tell: the seed-1 recipe trained again from scratch (its first epoch's
     # losses equal to the 9th digit, probably another thread count) scored 11.5 / 11.8, not 10.4 /
     # 10.2: two runs of one recipe differ by 1-2 in validation FGD30, as the recipes above do.
+    # Sessions 20-21: speech as users record it. On a validation split recorded in a room over a
+    # noise floor (scripts/noisy_corpus.py: SNR 10-21 dB, RT60 0.06-0.56 s) the session-18 default
+    # lost more than half its semantics (top-1 0.54 / 0.56 -> 0.21 / 0.33, top-5 0.83 / 0.81 ->
+    # 0.48 / 0.48; seed 1: 0.18 / 0.25). With a fifth of the training windows heard so
+    # (train.audio_room=0.2; seeds 0 / 1, training voices / held-out voice): clean FGD30 11.5 / 11.1
+    # -> 12.6 / 12.2 (seed 1: 11.5 / 11.8 -> 11.8 / 11.2), within what two runs of one recipe differ
+    # by; clean top-1 0.54 / 0.56 -> 0.61 / 0.63 (seed 1: 0.58 / 0.55 -> 0.42 / 0.49), top-5 0.83 /
+    # 0.81 -> 0.80 / 0.82 (seed 1: 0.77 / 0.74 -> 0.64 / 0.63); noisy top-1 -> 0.54 / 0.59 (seed 1:
+    # 0.36 / 0.45). Half the windows (0.5): the same robustness, lower clean semantics (top-5 0.68 /
+    # 0.68; seed 1 FGD30 14.1 / 13.6). The motion it makes is smoother (jerk 1216 -> 1013 cm/s³ at
+    # 4 passes), so the sampling rule now takes 3 passes (0.249 against 0.290 for 4; the weights of
+    # seed 0: jerk 1253 / 1267, accel. 85.6 / 87.6 cm/s² against the validation motion's 85.1 / 87.5).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
@@ -313,9 +325,10 @@ PRESETS: dict[str, list[str]] = {
         "train.ema_decay=0.999",
         "train.audio_offset_std=0.25",
         "train.audio_noise_std=0.3",
+        "train.audio_room=0.2",
         "model.smoothing=every_frame",
         "model.smoothing_weight=0.25",
-        "model.smoothing_passes=4",
+        "model.smoothing_passes=3",
         "model.sample_temperature=1.25",
         "model.noise_blend=5",
     ],

@@ -3,7 +3,7 @@
 #   1. train the default configuration with one of its switches set back to the paper's value, for
 #      every training-time switch, on the same data and budget (50 epochs), and the default itself
 #      with another training seed (how far two runs of one recipe differ; resumable: rerun to
-#      continue; 8-17 min per run on one core, two at a time, 11 runs in 6 rounds: 1-1.7 hours on 2
+#      continue; 8-17 min per run on one core, two at a time, 12 runs in 6 rounds: 1-1.7 hours on 2
 #      cores; a run with a model.pt is kept). Not a row: train.rollout (frames per training window,
 #      the discriminator's stack), where the paper is silent: 20 is a decision, not a departure,
 #      and the `paper` configuration's 10 is one too,
@@ -40,6 +40,7 @@ rows=(
   "sw_lr|train.lr_g=5e-5 train.lr_d=1e-5|the paper's learning rates (5e-5 / 1e-5)"
   "sw_noema|train.ema_decay=0|the last step's weights (no average over the steps)"
   "sw_noaug|train.audio_offset_std=0 train.audio_noise_std=0|no speech augmentation"
+  "sw_noroom|train.audio_room=0|no simulated rooms (train.audio_room 0)"
   "sw_novel|train.lambda_velocity=0|no velocity loss"
   "sw_hold1|model.noise_hold=1 model.noise_blend=0|a fresh Gumbel draw every frame (noise_hold 1)"
   "sw_entropy|train.entropy=per_alpha|the entropy of each alpha (eq. 9 as printed)"
@@ -76,7 +77,7 @@ v "$D" "$S/sw_temp.pt" model.sample_temperature=0
 v "$D" "$S/sw_blend0.pt" model.noise_blend=0
 v "$D" "$S/sw_sampling.pt" model.smoothing=alternate model.smoothing_passes=1 model.sample_temperature=0 model.noise_blend=0
 ablations=(
-  "eq. 11 once (its weights on every frame, 1 pass, not 4)=$S/sw_smooth1.pt"
+  "eq. 11 once (its weights on every frame, 1 pass, not 3)=$S/sw_smooth1.pt"
   "eq. 11 as printed (frames 2, 4, 6, ..., once)=$S/sw_eq11.pt"
   "the trained temperature 0.5 (not 1.25)=$S/sw_temp.pt"
   "a new draw in one frame (no noise blend)=$S/sw_blend0.pt"

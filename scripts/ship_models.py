@@ -99,8 +99,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.smoothing_passes": "eq. 11's average applied that many times in a row (a wider low-pass; "
     "sampling only): a model without past poses makes each frame afresh from the speech, and one "
     "pass left its validation jerk at 1.8-2.7x natural (a = 1/3 to 0.18); the default applies eq. 11's own "
-    "normalised weights (0.25, 0.5, 0.25) 4 times, chosen on the validation split among 2-4 passes at a = "
-    "1/3 and 0.25 (the kinematics closest to the training split's natural motion)",
+    "normalised weights (0.25, 0.5, 0.25) 3 times, chosen on the validation split among 2-4 passes at a = "
+    "1/3 and 0.25 (the kinematics closest to the training split's natural motion; 4 until session 21, whose "
+    "weights, trained on speech in simulated rooms too, make smoother motion)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
@@ -114,7 +115,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "train.audio_room": "recording conditions: that fraction of the training windows heard in a simulated "
     "room (reverberation time 0-`room_rt60_max` s) over a coloured noise floor (`room_snr_db_min`-"
     "`room_snr_db_max` dB), made on the log-mel in the power domain (`cgvu.train._RoomSimulator`): the "
-    "synthesized training speech has digital silence in its pauses and no room, speech a user records has both",
+    "synthesized training speech has digital silence in its pauses and no room, speech a user records has both; "
+    "on a validation split recorded so, the default without it lost more than half its semantic accuracy",
     "train.rollout": "frames per training window",
     "train.sched_sampling_max": "probability of feeding back the model's own pose instead of the true one "
     "(scheduled sampling: frame by frame, as at inference, or in parallel passes, see below)",
@@ -222,6 +224,17 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
             "validation unchanged, so the same FGD encoders and classifier judge it), the same models, one run:\n\n"
             + report_table(nr, ["N", "M", "static", "model", "paper", *nsweep])
+            + "\n"
+        )
+    room = work / "eval_testnoise" / "report.json"
+    if kind == "default" and room.is_file():
+        rr = json.loads(room.read_text())
+        val_part += (
+            "\n### The test split recorded in a room (speech as users record it)\n"
+            "The same held-out takes in a simulated room over a coloured noise floor (`scripts/noisy_corpus.py "
+            "CORPUS OUT --split test --seed 2`: each recording's SNR, reverberation time and noise colour in "
+            "OUT/noise_report.json), the same encoders and classifier, one run:\n\n"
+            + report_table(rr, ["N", "M", "static", "model"])
             + "\n"
         )
     return f"""# Model card: {title} (`assets/{asset}.pt`)

@@ -36,4 +36,8 @@ $py -m cgvu evaluate "$work/corpus_seg" --split test --cache-dir "$work/cache" -
 [[ -f $work/corpus_seg_piper/build_report.json ]] || $py -m cgvu build-corpus seg "$seg" "$work/corpus_seg_piper" --test-voice piper:joe
 $py -m cgvu evaluate "$work/corpus_seg_piper" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
   --ablations paper="$work/runs/paper/model.pt" --temperatures 0.25 0.5 1 2 --out "$work/eval_test_piper"
+# the same test takes recorded in a room over a noise floor (speech as users record it)
+[[ -f $work/corpus_seg_testnoise/noise_report.json ]] || $py scripts/noisy_corpus.py "$work/corpus_seg" "$work/corpus_seg_testnoise" --split test --seed 2
+$py -m cgvu evaluate "$work/corpus_seg_testnoise" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
+  --out "$work/eval_testnoise"
 $py scripts/ship_models.py "$work"
