@@ -309,6 +309,8 @@ PRESETS: dict[str, list[str]] = {
     # 0.68; seed 1 FGD30 14.1 / 13.6). The motion it makes is smoother (jerk 1216 -> 1013 cm/s³ at
     # 4 passes), so the sampling rule now takes 3 passes (0.249 against 0.290 for 4; the weights of
     # seed 0: jerk 1253 / 1267, accel. 85.6 / 87.6 cm/s² against the validation motion's 85.1 / 87.5).
+    # The test split, once, after the choice: accel. / N 1.22 (the neural voice 1.22, session 18's
+    # 1.27), top-1 0.46 (in a room 0.43, session 18's 0.33), FGD30 8.3 (session 18's 7.6).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
