@@ -207,12 +207,12 @@ class _RoomSimulator:
     :func:`cgvu.speech.noise.noise_bank` (colours 1 / f**beta, beta 0-2) at a random start, and a
     signal-to-noise ratio uniform in ``room_snr_db_min``-``room_snr_db_max`` dB against the
     training speech's mean band power. The room: each frame's band power plus its past frames'
-    decaying by 60 dB over RT60 (a tail of 0.49 of the direct energy, as
+    decaying by 60 dB over RT60 (a tail of ``ROOM_TAIL_AMPLITUDE ** 2`` of the direct energy, as
     :func:`cgvu.speech.noise.room_response`), the window's mean power kept; the frames before the
     window are taken as its first. Then ``log(exp(speech) + exp(noise))``: the expected log-mel of
     independent speech and noise. Decision: the tail is at most ``TAIL_FRAMES`` (0.8 s) long."""
 
-    BANK_ITEMS, BANK_SECONDS, TAIL_FRAMES, TAIL_ENERGY = 8, 30.0, 16, 0.49
+    BANK_ITEMS, BANK_SECONDS, TAIL_FRAMES = 8, 30.0, 16
     # The training speech's level from its band means (exp of a mean log-power) sits below the
     # level a signal-to-noise ratio is measured against on the waveform (the voiced samples' RMS,
     # cgvu.speech.noise.speech_level): measured on six training recordings, the noise of this
@@ -224,6 +224,7 @@ class _RoomSimulator:
         from cgvu.speech import noise
 
         self.p, self.snr, self.rt60_max = tc.audio_room, (tc.room_snr_db_min, tc.room_snr_db_max), tc.room_rt60_max
+        self.tail_energy = noise.ROOM_TAIL_AMPLITUDE**2
         bank = noise.noise_bank(self.BANK_ITEMS, self.BANK_SECONDS, np.random.default_rng(tc.seed + 3))
         ref = norm.mel_speech_mean if norm.mel_speech_mean is not None else norm.mel_mean
         gain = float(np.log(np.mean(np.exp(np.asarray(ref, np.float64)))) - np.log(np.mean(np.exp(bank.astype(np.float64)))))
@@ -243,11 +244,11 @@ class _RoomSimulator:
         start = torch.randint(n_bank - T + 1, (B,), generator=g)
         snr = self.snr[0] + torch.rand(B, generator=g) * (self.snr[1] - self.snr[0])
         power = torch.exp(audio * self.sd + self.mu)  # (B, T, bands)
-        # the room: kernel (B, K+1) = direct 1, then a**k scaled to TAIL_ENERGY; a = energy decay per frame
+        # the room: kernel (B, K+1) = direct 1, then a**k scaled to the tail's energy; a = energy decay per frame
         K = self.TAIL_FRAMES
         a = torch.where(rt60 > 0, 10.0 ** (-6.0 / (FPS * rt60.clamp_min(1e-6))), torch.zeros(()))
         tail = a[:, None] ** torch.arange(1, K + 1)
-        tail = tail * (self.TAIL_ENERGY / tail.sum(1, keepdim=True).clamp_min(1e-12))  # zeros without a room
+        tail = tail * (self.tail_energy / tail.sum(1, keepdim=True).clamp_min(1e-12))  # zeros without a room
         kernel = torch.cat([tail.flip(1), torch.ones(B, 1)], 1)  # oldest frame first
         padded = torch.cat([power[:, :1].expand(B, K, -1), power], 1)  # (B, T+K, bands)
         wet = (padded.unfold(1, K + 1, 1) * kernel[:, None, None, :]).sum(-1)  # (B, T, bands)

@@ -215,27 +215,23 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
             )
     elif kind == "default":
         val_part += _kept_switch_table(paths.ASSETS / "MODEL_CARD.md")
-    neural = work / "eval_test_piper" / "report.json"
-    if neural.is_file():
-        nr = json.loads(neural.read_text())
-        nsweep = [c["name"] for c in nr["conditions"] if c["name"].startswith("model T=")]
-        val_part += (
-            "\n### The test split spoken by a neural voice (piper's `joe`, never heard in training)\n"
-            "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
-            "validation unchanged, so the same FGD encoders and classifier judge it), the same models, one run:\n\n"
-            + report_table(nr, ["N", "M", "static", "model", "paper", *nsweep])
-            + "\n"
-        )
-    room = work / "eval_testnoise" / "report.json"
-    if kind == "default" and room.is_file():
-        rr = json.loads(room.read_text())
-        val_part += (
-            "\n### The test split recorded in a room (speech as users record it)\n"
+    val_part += _test_variant(
+        work / "eval_test_piper" / "report.json",
+        "The test split spoken by a neural voice (piper's `joe`, never heard in training)",
+        "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
+        "validation unchanged, so the same FGD encoders and classifier judge it), the same models",
+        ["paper"],
+        sweep=True,
+    )
+    if kind == "default":
+        val_part += _test_variant(
+            work / "eval_testnoise" / "report.json",
+            "The test split recorded in a room (speech as users record it)",
             "The same held-out takes in a simulated room over a coloured noise floor (`scripts/noisy_corpus.py "
             "CORPUS OUT --split test --seed 2`: each recording's SNR, reverberation time and noise colour in "
-            "OUT/noise_report.json), the same encoders and classifier, one run:\n\n"
-            + report_table(rr, ["N", "M", "static", "model"])
-            + "\n"
+            "OUT/noise_report.json), the same encoders and classifier",
+            [],
+            sweep=False,
         )
     return f"""# Model card: {title} (`assets/{asset}.pt`)
 
@@ -317,6 +313,17 @@ KEPT_NOTE = (
     "1-1.7 hours of training) was not rerun for this card, so the rows below were measured then, with "
     "that card's sampling settings and arithmetic, not with the scores above.*"
 )
+
+
+def _test_variant(report: Path, heading: str, intro: str, extra: list[str], sweep: bool) -> str:
+    """A card section for the test split heard otherwise (another voice, a room), when WORK has its
+    evaluation: N, M, static, the model, the ``extra`` conditions and, with ``sweep``, the model at
+    each evaluated temperature ("" without the report)."""
+    if not report.is_file():
+        return ""
+    r = json.loads(report.read_text())
+    temps = [c["name"] for c in r["conditions"] if c["name"].startswith("model T=")] if sweep else []
+    return f"\n### {heading}\n{intro}, one run:\n\n" + report_table(r, ["N", "M", "static", "model", *extra, *temps]) + "\n"
 
 
 def _kept_switch_table(previous_card: Path) -> str:

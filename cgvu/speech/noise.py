@@ -47,21 +47,26 @@ def speech_level(y: np.ndarray, sr: int = audio.SAMPLE_RATE) -> float:
     a signal-to-noise ratio is measured against; the whole recording's RMS when nothing is voiced."""
     y = np.asarray(y, dtype=np.float64)
     iv = np.round(audio.voiced_intervals(y.astype(np.float32), sr) * sr).astype(int)  # seconds -> samples
-    parts = [y[a:b] for a, b in iv] if len(iv) else [y]
-    x = np.concatenate(parts) if parts else y
+    x = np.concatenate([y[a:b] for a, b in iv]) if len(iv) else y
     return float(np.sqrt(np.mean(x**2))) if x.size else 0.0
+
+
+# The room's reverberant tail, in amplitude against a direct path of 1 (its energy: the square);
+# cgvu.train's log-mel room uses the same.
+ROOM_TAIL_AMPLITUDE = 0.7
 
 
 def room_response(rt60_s: float, sr: int, rng: np.random.Generator, direct: float = 1.0) -> np.ndarray:
     """A synthetic room impulse response: a direct path of weight ``direct`` and exponentially
-    decaying noise (energy down 60 dB after ``rt60_s``), normalised to unit energy."""
+    decaying noise (energy down 60 dB after ``rt60_s``, ``ROOM_TAIL_AMPLITUDE`` in all), normalised
+    to unit energy."""
     if rt60_s <= 0:
         return np.ones(1, np.float32)
     n = max(1, int(rt60_s * sr))
     t = np.arange(n) / sr
     tail = rng.standard_normal(n) * np.exp(-6.9078 * t / rt60_s)  # amplitude: 10**(-3 t / rt60)
     tail[0] = 0.0
-    h = tail / np.sqrt(np.sum(tail**2)) * 0.7
+    h = tail / np.sqrt(np.sum(tail**2)) * ROOM_TAIL_AMPLITUDE
     h[0] = direct
     return (h / np.sqrt(np.sum(h**2))).astype(np.float32)
 
