@@ -10,7 +10,7 @@ import numpy as np
 
 from cgvu.eval import metrics
 from cgvu.eval.spec import BUILTIN, METRICS, MOTION_ONLY, Condition
-from cgvu.io import atomic_path
+from cgvu.outputs import plots
 
 
 def _fmt(v, fmt: str) -> str:
@@ -127,15 +127,6 @@ def _color(names: list[str], name: str) -> str:
     return _MODEL_COLORS[models.index(name) % len(_MODEL_COLORS)]
 
 
-def _save_png(fig, path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    return path
-
-
 def _pooled_histogram(clips: Sequence[np.ndarray], joints: np.ndarray) -> np.ndarray:
     edges = metrics.SPEED_BIN_EDGES_CM_S
     sp = np.concatenate([metrics.joint_speeds(c)[:, joints].ravel() for c in clips])
@@ -176,7 +167,7 @@ def plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_j
         ax.legend(fontsize=8)
     fig.suptitle("speed histograms per condition (M = N's motion, not drawn)")
     fig.tight_layout()
-    return _save_png(fig, path)
+    return plots.save_png(fig, path)
 
 
 def plot_metrics(report: dict, path: Path) -> Path:
@@ -198,4 +189,4 @@ def plot_metrics(report: dict, path: Path) -> Path:
         ax.set_xticklabels(names, rotation=60, ha="right", fontsize=8)
         ax.set_title(header[key], fontsize=10)
     fig.tight_layout()
-    return _save_png(fig, path)
+    return plots.save_png(fig, path)

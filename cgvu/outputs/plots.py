@@ -44,7 +44,9 @@ def _write_png(canvas, path: Path) -> None:
         img.save(tmp, format="png", compress_level=_PNG_COMPRESS_LEVEL, dpi=(_DPI, _DPI))
 
 
-def _save(fig: Figure, path) -> Path:
+def save_png(fig: Figure, path) -> Path:
+    """Draw ``fig`` at cgvu's dpi and write it to ``path`` (.png) atomically; the one PNG writer of
+    every cgvu figure (these plots, the evaluation report's)."""
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"figure path must end in .png, got {path}")
@@ -93,7 +95,7 @@ def wrist_trajectories(positions: np.ndarray, joint_names: Sequence[str], path, 
     if title:
         fig.suptitle(title)
     fig.set_layout_engine("constrained")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _sample_colors(n: int) -> list:
@@ -135,7 +137,7 @@ def state_heatmaps_many(alphas, words: Sequence[Word], fps: float, paths, titles
             out.append(reuse.save(a, title or _default_title(a, fps), path))
             continue
         fig, images, title_ax = _heatmap_figure(a, words, fps, title)
-        out.append(_save(fig, path))
+        out.append(save_png(fig, path))
         fig.set_layout_engine("none")  # keep the layout just computed for the next samples
         reuse = _HeatmapReuse(a.shape, fig, images, title_ax)
     return out
@@ -335,7 +337,7 @@ def training_curves(rows, path, title: str | None = None) -> Path:
     if title:
         fig.suptitle(title)
     fig.set_layout_engine("constrained")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def loss_curves_compare(curves: dict, path, column: str = "val_mse", title: str | None = None) -> Path:
@@ -356,4 +358,4 @@ def loss_curves_compare(curves: dict, path, column: str = "val_mse", title: str 
     if title:
         ax.set_title(title, fontsize=10)
     fig.set_layout_engine("constrained")
-    return _save(fig, path)
+    return save_png(fig, path)

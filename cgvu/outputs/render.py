@@ -743,6 +743,20 @@ class _Feeders:
             raise self._errors[0]
 
 
+def _check_views(positions_list, parents, fps, labels, cell_size):
+    """The checked inputs of a several-view render (:func:`render_samples`, :func:`render_side_by_side`):
+    samples, parents, fps, one label per sample, (cell width, height), (rows, cols)."""
+    samples = [_check_positions(p, name=f"positions_list[{i}]") for i, p in enumerate(positions_list)]
+    layout = side_by_side_layout(len(samples))
+    if len({s.shape for s in samples}) != 1:
+        raise ValueError(f"all samples must have the same (T, J, 3) shape, got {[s.shape for s in samples]}")
+    par = _check_parents(parents, samples[0].shape[1])
+    labels = [f"sample {i + 1}" for i in range(len(samples))] if labels is None else [str(x) for x in labels]
+    if len(labels) != len(samples):
+        raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
+    return samples, par, _check_fps(fps), labels, _check_size(cell_size), layout
+
+
 def render_samples(
     positions_list,
     parents: np.ndarray,
@@ -757,18 +771,9 @@ def render_samples(
     single rendering pass: every frame is drawn once as the side-by-side picture and each sample's
     video is its cell of it, so N samples cost one N-view render instead of 2N single renders.
     Same camera, framing and labels as :func:`render_side_by_side`."""
-    samples = [_check_positions(p, name=f"positions_list[{i}]") for i, p in enumerate(positions_list)]
-    rows, cols = side_by_side_layout(len(samples))
+    samples, par, fps, labels, (cw, ch), (rows, cols) = _check_views(positions_list, parents, fps, labels, cell_size)
     if len(paths) != len(samples):
         raise ValueError(f"need one video path per sample ({len(samples)}), got {len(paths)}")
-    if len({s.shape for s in samples}) != 1:
-        raise ValueError(f"all samples must have the same (T, J, 3) shape, got {[s.shape for s in samples]}")
-    par = _check_parents(parents, samples[0].shape[1])
-    fps = _check_fps(fps)
-    labels = [f"sample {i + 1}" for i in range(len(samples))] if labels is None else [str(x) for x in labels]
-    if len(labels) != len(samples):
-        raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
-    cw, ch = _check_size(cell_size)
     outputs = [(p, ((i % cols) * cw, (i // cols) * ch, (i % cols + 1) * cw, (i // cols + 1) * ch)) for i, p in enumerate(paths)]
     if side_by_side_path is not None:
         outputs.append((side_by_side_path, None))
@@ -815,20 +820,8 @@ def render_side_by_side(
     view in pixels (the video is cols x rows of them: one row up to 4 samples, two rows for 5..8).
     The other arguments are those of :func:`render_video`.
     """
-    samples = [_check_positions(p, name=f"positions_list[{i}]") for i, p in enumerate(positions_list)]
-    shape = side_by_side_layout(len(samples))
-    if len({s.shape for s in samples}) != 1:
-        raise ValueError(f"all samples must have the same (T, J, 3) shape, got {[s.shape for s in samples]}")
-    par = _check_parents(parents, samples[0].shape[1])
-    fps = _check_fps(fps)
-    if labels is None:
-        labels = [f"sample {i + 1}" for i in range(len(samples))]
-    elif len(labels) != len(samples):
-        raise ValueError(f"need one label per sample ({len(samples)}), got {len(labels)}")
-    cw, ch = _check_size(cell_size)
-    rows, cols = shape
-    labels = [str(x) for x in labels]
-    return _render(samples, par, (cw * cols, ch * rows), shape, labels, None, [(path, None)], fps, audio_path)[0]
+    samples, par, fps, labels, (cw, ch), (rows, cols) = _check_views(positions_list, parents, fps, labels, cell_size)
+    return _render(samples, par, (cw * cols, ch * rows), (rows, cols), labels, None, [(path, None)], fps, audio_path)[0]
 
 
 def render_frame_png(positions: np.ndarray, parents: np.ndarray, path, size=(480, 480), title: str | None = None) -> Path:

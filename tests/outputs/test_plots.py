@@ -172,7 +172,7 @@ def test_pictures_are_rgb_pngs_tagged_with_their_dpi_and_keep_transparency(tmp_p
     for face, mode in (("white", "RGB"), ("none", "RGBA")):
         fig = Figure(figsize=(2, 1), facecolor=face)
         fig.subplots().plot([0, 1], [1, 0])
-        path = plots._save(fig, tmp_path / f"{face}.png")
+        path = plots.save_png(fig, tmp_path / f"{face}.png")
         with Image.open(path) as img:
             assert img.mode == mode
             assert img.size == (2 * plots._DPI, 1 * plots._DPI)
