@@ -32,7 +32,7 @@ train() {  # NAME KEY=VALUE...: the default configuration with these fields chan
   local resume=()
   [[ -f $R/$name/checkpoint.pt ]] && resume=(--resume)
   $py -m cgvu train "$work/corpus_seg" --out "$R/$name" --config default --set "$@" --cache-dir "$work/cache" "${resume[@]}" \
-    > "$R/$name.log" 2>&1
+    >> "$R/$name.log" 2>&1  # appended: a resumed run keeps the log of its first part
 }
 # NAME | the switch set back to the paper's value (KEY=VALUE...) | the row's label
 rows=(
