@@ -311,6 +311,9 @@ PRESETS: dict[str, list[str]] = {
     # seed 0: jerk 1253 / 1267, accel. 85.6 / 87.6 cm/s² against the validation motion's 85.1 / 87.5).
     # The test split, once, after the choice: accel. / N 1.22 (the neural voice 1.22, session 18's
     # 1.27), top-1 0.46 (in a room 0.43, session 18's 0.33), FGD30 8.3 (session 18's 7.6).
+    # Session 22: 60 and 70 epochs (this run resumed): FGD30 12.5 / 12.1 -> 12.2 / 11.7 -> 12.6 /
+    # 12.0, top-1 0.615 / 0.632 -> 0.615 / 0.675 -> 0.590 / 0.624, seed 1 unmoved at 60 (11.8 /
+    # 11.2 -> 11.8 / 11.3): snapshot noise, not a trend, so 50 is kept (scripts/findings_default.md).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",

@@ -196,7 +196,7 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
         val_part += (
             f"\n{SWITCH_HEADING}\nThe default model (the `model` row) with one of its switches set back "
             "to the paper's value: the first rows are its own weights with one sampling-time switch set back, "
-            "the others the default's recipe trained again (50 epochs, training seed 0, the same data) with one "
+            f"the others the default's recipe trained again ({cfg.train.epochs} epochs, training seed 0, the same data) with one "
             "training-time switch set back, every one sampled with the default's sampling-time settings "
             "(smoothing, its weight and passes, the temperature, the noise blend); the last row is the default's "
             "recipe with training seed 1, how far two runs of one recipe differ "
