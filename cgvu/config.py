@@ -311,9 +311,10 @@ PRESETS: dict[str, list[str]] = {
     # seed 0: jerk 1253 / 1267, accel. 85.6 / 87.6 cm/s² against the validation motion's 85.1 / 87.5).
     # The test split, once, after the choice: accel. / N 1.22 (the neural voice 1.22, session 18's
     # 1.27), top-1 0.46 (in a room 0.43, session 18's 0.33), FGD30 8.3 (session 18's 7.6).
-    # Session 22: 60 and 70 epochs (this run resumed): FGD30 12.5 / 12.1 -> 12.2 / 11.7 -> 12.6 /
-    # 12.0, top-1 0.615 / 0.632 -> 0.615 / 0.675 -> 0.590 / 0.624, seed 1 unmoved at 60 (11.8 /
-    # 11.2 -> 11.8 / 11.3): snapshot noise, not a trend, so 50 is kept (scripts/findings_default.md).
+    # Session 22: 60 epochs over four training seeds leave FGD30 where 50 put it (seeds 0, 2, 3, both
+    # voices: 12.15 -> 12.16; seed 0's dip to 12.2 / 11.7 comes back at 70, seed 1 does not move),
+    # top-1 +0.02 within its noise, pairwise diversity 0.70 -> 0.66 cm: 50 is kept
+    # (scripts/findings_default.md).
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
