@@ -245,6 +245,24 @@ def test_layouts_and_bad_inputs(seg_take, tmp_path):
         render.render_video(pos, parents, tmp_path / "x.avi")
     with pytest.raises(FileNotFoundError):
         render.render_video(pos, parents, tmp_path / "x.mp4", audio_path=tmp_path / "none.wav")
+    # the several-view renders check their inputs alike (one shared check), before drawing anything
+    two = [tmp_path / "a.mp4", tmp_path / "b.mp4"]
+    for call in (
+        lambda **kw: render.render_side_by_side([pos, pos], parents, tmp_path / "x.mp4", **kw),
+        lambda **kw: render.render_samples([pos, pos], parents, two, tmp_path / "x.mp4", **kw),
+    ):
+        with pytest.raises(ValueError, match="one label per sample"):
+            call(labels=["only one"])
+        with pytest.raises(ValueError, match="even"):
+            call(cell_size=(321, 400))
+    with pytest.raises(ValueError, match="parents"):
+        render.render_side_by_side([pos, pos], parents[:-1], tmp_path / "x.mp4")
+    with pytest.raises(ValueError, match="parents"):
+        render.render_samples([pos, pos], parents[:-1], two)
+    with pytest.raises(ValueError, match="same"):
+        render.render_samples([pos, pos[:5]], parents, two)
+    with pytest.raises(ValueError, match="one video path per sample"):
+        render.render_samples([pos, pos], parents, two[:1])
     assert list(tmp_path.iterdir()) == []
 
 
