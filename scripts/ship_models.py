@@ -3,7 +3,8 @@ WORK/runs/paper/model.pt to assets/paper_model.pt, and write each one's card (as
 assets/PAPER_MODEL_CARD.md) with its training curve, the Fig. 4 ablations and the scores of one
 evaluation run on the test split (WORK/eval_test/report.json, written by `python -m cgvu evaluate`
 with every condition; see the README), of the validation run used to choose (WORK/eval_val) and,
-when present, of the test split spoken by piper's neural voice (WORK/eval_test_piper).
+when present, of the test split spoken by piper's neural voice (WORK/eval_test_piper) and recorded
+in a room (WORK/eval_testnoise, the default's card only).
 
 Usage: .venv/bin/python scripts/ship_models.py WORK   (WORK as in scripts/train_default.sh)
 """
