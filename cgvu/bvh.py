@@ -152,6 +152,9 @@ class Motion:
 
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+# the MOTION section's two header lines (also read alone by cgvu.corpus.genea, for a file's duration)
+FRAMES_LINE = re.compile(r"^\s*Frames:\s*(\d+)\s*$")
+FRAME_TIME_LINE = re.compile(rf"^\s*Frame Time:\s*({_NUM})\s*$")
 
 
 def _decimals_of(body_text: str) -> int | None:
@@ -286,12 +289,12 @@ def parse(text: str, source: str = "<string>") -> Motion:
     if i >= len(lines) or lines[i].strip() != "MOTION":
         fail(i + 1, "expected 'MOTION' after the hierarchy")
     i += 1
-    m = re.match(r"^\s*Frames:\s*(\d+)\s*$", lines[i]) if i < len(lines) else None
+    m = FRAMES_LINE.match(lines[i]) if i < len(lines) else None
     if not m:
         fail(i + 1, "expected 'Frames: <count>'")
     n_frames = int(m.group(1))
     i += 1
-    m = re.match(rf"^\s*Frame Time:\s*({_NUM})\s*$", lines[i]) if i < len(lines) else None
+    m = FRAME_TIME_LINE.match(lines[i]) if i < len(lines) else None
     if not m:
         fail(i + 1, "expected 'Frame Time: <seconds>'")
     frame_time_text = m.group(1)

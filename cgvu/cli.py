@@ -114,9 +114,10 @@ def _add_train(sub):
         "--config",
         default="default",
         metavar="NAME|FILE",
-        help="named configuration (default, paper, or a Fig. 4 ablation) or a JSON config file (default: default)",
+        help="named configuration (default, paper, autoregressive, or a Fig. 4 ablation: fc_relu, fc_sine, "
+        "sr_no_residual, srrfc, srrfc_gan) or a JSON config file (default: default)",
     )
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override settings")
+    p.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="override settings (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--cache-dir", type=Path, default=None)
     p.set_defaults(func=cmd_train)
@@ -131,7 +132,10 @@ def cmd_train(a) -> int:
     if a.config in PRESETS:
         cfg = preset(a.config)
     elif Path(a.config).is_file():
-        cfg = Config.from_dict(json.loads(Path(a.config).read_text()))
+        try:
+            cfg = Config.from_dict(json.loads(Path(a.config).read_text()))
+        except ValueError as e:  # JSON that does not parse, or a configuration that does not fit
+            raise ValueError(f"--config {a.config}: {e}") from e
     else:
         raise ValueError(f"--config {a.config!r} is neither a named configuration ({', '.join(PRESETS)}) nor a file")
     overrides = list(a.set)
@@ -404,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return a.func(a)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
-        # ValueError covers every input error class of the package (BVHError, AudioError, ...)
+    except (ValueError, OSError, RuntimeError) as e:
+        # ValueError covers every input error class of the package (BVHError, AudioError, ...);
+        # OSError the file system's (a missing file, a folder that exists, no permission, a full disk)
         print(f"error: {e}", file=sys.stderr)
         return 2

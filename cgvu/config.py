@@ -172,6 +172,16 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
+        """From ``to_dict``'s form: {"model": {...}, "train": {...}}, either section optional (its
+        fields then default); an unknown section or field is an error, not silently ignored."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a configuration is a JSON object like config.json's, got {type(d).__name__}")
+        unknown = set(d) - {"model", "train"}
+        if unknown:
+            raise ValueError(f"unknown configuration section(s) {sorted(unknown)}; known: 'model', 'train'")
+        for name in ("model", "train"):
+            if not isinstance(d.get(name, {}), dict):
+                raise ValueError(f"configuration section {name!r} must be a JSON object")
         return cls(model=_build(ModelConfig, d.get("model", {})), train=_build(TrainConfig, d.get("train", {})))
 
     def with_overrides(self, pairs: list[str]) -> "Config":

@@ -239,7 +239,12 @@ def preprocess(
     settings = settings or FeatureSettings(bert_model=text.model_name())
     corpus: Corpus = read_corpus(corpus_dir)
     cache = Path(cache_dir) if cache_dir else Path(corpus_dir) / ".cgvu_cache"
-    (cache / "recordings").mkdir(parents=True, exist_ok=True)
+    try:
+        (cache / "recordings").mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RuntimeError(
+            f"cannot write the feature cache in {cache} ({e.strerror}); pass --cache-dir with a writable folder"
+        ) from e
     split_of = {s: name for name, stems in corpus.splits.items() for s in stems}
     raw = {}
     for rec in tqdm(corpus.recordings, desc="features", unit="rec", disable=not progress):

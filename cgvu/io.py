@@ -42,12 +42,6 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return Path(path)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-    return Path(path)
-
-
 def content_hash(arrays, *extra) -> str:
     """A short key (16 hex digits) of the arrays' shapes and float32 bytes and of ``extra``: names a
     cache entry by its content."""

@@ -686,6 +686,9 @@ def train(
         out_dir.mkdir(parents=True, exist_ok=True)
         if not resume and (out_dir / "checkpoint.pt").exists():
             raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it or choose another --out")
+    cp = out_dir / "checkpoint.pt"
+    if resume and not cp.is_file():  # before preprocessing, which can take minutes
+        raise FileNotFoundError(f"--resume: no checkpoint.pt in {out_dir}")
     if features is None:
         if rank == 0:
             features = preprocess(corpus_dir, cache_dir, progress=progress)
@@ -696,9 +699,6 @@ def train(
     info = corpus_info(features, Path(corpus_dir))
     trainer = Trainer(features, config, out_dir, info)
     if resume:
-        cp = out_dir / "checkpoint.pt"
-        if not cp.is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint.pt in {out_dir}")
         trainer.restore(cp)
     if rank == 0:
         from cgvu.io import atomic_write_text

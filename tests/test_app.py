@@ -684,13 +684,27 @@ def test_app_is_built_at_import_with_safe_launch_options(env):
     assert demo.analytics_enabled is False and isinstance(app_module.demo, gr.Blocks)
 
 
-def test_request_modules_import_before_serving():
-    """Every module a request needs is imported by the main thread before the server starts (two
-    threads importing matplotlib at once made the first request fail)."""
+def test_request_modules_import_before_serving(monkeypatch):
+    """app.py's main block imports every module a request needs and warms up, on the main thread,
+    before the server starts (two threads importing matplotlib at once made the first request
+    fail): run it with the server's start recorded instead of made."""
+    import runpy
     import sys
 
-    from cgvu.app.settings import REQUEST_MODULES, import_request_modules
+    from cgvu.app import settings
 
-    assert import_request_modules() >= 0
-    assert all(name in sys.modules for name in REQUEST_MODULES)
-    assert "cgvu.outputs.plots" in REQUEST_MODULES and "matplotlib.figure" in REQUEST_MODULES
+    calls = []
+    real_import = settings.import_request_modules
+
+    def imports():
+        calls.append("imports")
+        return real_import()
+
+    monkeypatch.setattr(settings, "import_request_modules", imports)
+    monkeypatch.setattr(settings, "warm_up", lambda checkpoint: calls.append("warm_up") or 0.0)
+    monkeypatch.setattr(settings, "limit_malloc_arenas", lambda n: None)
+    monkeypatch.setattr(gr.Blocks, "launch", lambda self, **kw: calls.append(("launch", threading.current_thread())))
+    runpy.run_path(str(Path(app_module.__file__)), run_name="__main__")
+    assert calls == ["imports", "warm_up", ("launch", threading.main_thread())]
+    assert all(name in sys.modules for name in settings.REQUEST_MODULES)
+    assert "cgvu.outputs.plots" in settings.REQUEST_MODULES and "matplotlib.figure" in settings.REQUEST_MODULES

@@ -18,6 +18,14 @@ def test_every_command_is_listed_and_has_help(capsys):
         assert "usage: python -m cgvu " + cmd in capsys.readouterr().out
 
 
+def test_repeated_set_options_add_up():
+    """``--set a=1 --set b=2`` keeps both (a second --set replaced the first: a run meant for seed
+    2 with a room fraction trained seed 0)."""
+    a = build_parser().parse_args(["train", "c", "--out", "o", "--set", "train.seed=2", "--set", "train.audio_room=0.1", "x=1"])
+    assert a.set == ["train.seed=2", "train.audio_room=0.1", "x=1"]
+    assert build_parser().parse_args(["train", "c", "--out", "o"]).set == []
+
+
 def test_python_dash_m_cgvu_runs_as_a_module():
     proc = subprocess.run([sys.executable, "-m", "cgvu", "--help"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and all(c in proc.stdout for c in COMMANDS)
@@ -54,3 +62,35 @@ def test_generate_reads_the_text_from_a_txt_file(tmp_path, capsys):
     capsys.readouterr()
     assert main(["generate", *common, "--text", str(tmp_path / "nope.txt"), "--out", str(tmp_path / "c")]) == 2
     assert "nope.txt: no such file" in capsys.readouterr().err
+
+
+def test_file_system_and_setting_errors_are_one_line(tmp_path, capsys):
+    """A feature cache that cannot be written, a --resume without a run (reported before the corpus
+    is read), a configuration file with a misspelt section or bad JSON, a --out that is not a cgvu
+    result: each one line naming what to change, exit code 2."""
+    from tests.test_genea_corpus import make_corpus
+
+    make_corpus(tmp_path / "c", {"Recording_001": 1.0})
+    (tmp_path / "file").write_text("x")
+    assert main(["preprocess", str(tmp_path / "c"), "--cache-dir", str(tmp_path / "file" / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: cannot write the feature cache") and "--cache-dir" in err and "Traceback" not in err
+    assert main(["train", str(tmp_path / "nope"), "--out", str(tmp_path / "run"), "--resume"]) == 2
+    assert "--resume: no checkpoint.pt" in capsys.readouterr().err
+    (tmp_path / "typo.json").write_text('{"modle": {"hidden": 7}}')
+    assert main(["train", str(tmp_path / "c"), "--out", str(tmp_path / "r1"), "--config", str(tmp_path / "typo.json")]) == 2
+    err = capsys.readouterr().err
+    assert "typo.json" in err and "'modle'" in err
+    (tmp_path / "bad.json").write_text('{"model": ')
+    assert main(["train", str(tmp_path / "c"), "--out", str(tmp_path / "r2"), "--config", str(tmp_path / "bad.json")]) == 2
+    assert "bad.json" in capsys.readouterr().err
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    wav = tmp_path / "speech.wav"
+    from cgvu.speech import audio
+    from tests.random_model import sine_speech
+
+    audio.write_wav(wav, sine_speech(1.0), audio.SAMPLE_RATE)
+    assert main(["generate", str(wav), "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "mine")]) == 2
+    assert "cgvu did not write (notes.txt)" in capsys.readouterr().err  # before the missing model is noticed
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"

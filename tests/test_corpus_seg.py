@@ -317,6 +317,20 @@ def test_refuses_to_overwrite(small, seg_root):
         seg.build_seg_corpus(seg_root, out, takes=SMALL_TAKES[:1], progress=False, workers=1)
 
 
+def test_a_release_without_takes_says_what_is_missing(seg_root, tmp_path):
+    """An empty bvh/ folder, or takes whose names match no row of the sheet: an error naming the
+    folder and the sheet (it was "min() iterable argument is empty"); nothing is written."""
+    fake = tmp_path / "seg"
+    (fake / "bvh").mkdir(parents=True)
+    (fake / "SeG_list.xlsx").symlink_to(seg_root / "SeG_list.xlsx")
+    with pytest.raises(FileNotFoundError, match=r"bvh: no \.bvh file"):
+        seg.build_seg_corpus(fake, tmp_path / "c1", progress=False, workers=1)
+    (fake / "bvh" / "my_take.bvh").write_text("HIERARCHY")
+    with pytest.raises(ValueError, match="none of the 1 take.*SeG_list.xlsx"):
+        seg.build_seg_corpus(fake, tmp_path / "c2", progress=False, workers=1)
+    assert not (tmp_path / "c1").exists() and not (tmp_path / "c2").exists()
+
+
 def test_failed_build_leaves_nothing(seg_root, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")

@@ -127,6 +127,33 @@ def test_outputs_written_and_read_back(pipe, speech, tmp_path):
     assert json.loads((out / "result.json").read_text())["n_frames"] == 60
 
 
+def test_outputs_replace_only_a_previous_result(pipe, speech, tmp_path, monkeypatch):
+    """A result replaces a previous result in --out, and nothing else: a folder holding a file cgvu
+    did not write, a result.json of another tool, or the current folder is refused, untouched."""
+    r = pipe.generate(request(speech, samples=1))
+    out = tmp_path / "out"
+    write_outputs(r, out)
+    (out / "sample_2.bvh").write_text("a previous result's second sample")
+    write_outputs(r, out)  # a previous result: replaced whole
+    assert sorted(p.name for p in out.iterdir()) == ["result.json", "sample_1.bvh", "states.npz"]
+    (out / "thesis.tex").write_text("my work")
+    with pytest.raises(FileExistsError, match="thesis.tex"):
+        write_outputs(r, out)
+    assert (out / "thesis.tex").read_text() == "my work"
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "result.json").write_text('{"accuracy": 0.9}')
+    with pytest.raises(FileExistsError, match="no cgvu result.json"):
+        write_outputs(r, other)
+    assert (other / "result.json").read_text() == '{"accuracy": 0.9}'
+    monkeypatch.chdir(out)
+    with pytest.raises(FileExistsError, match="current folder"):
+        write_outputs(r, ".")
+    with pytest.raises(FileExistsError, match="current folder"):
+        write_outputs(r, "..")
+    assert (out / "thesis.tex").is_file() and (tmp_path / "other").is_dir()
+
+
 def test_the_readme_import_of_write_outputs_still_works():
     from cgvu import outputs, pipeline
     from cgvu.pipeline import write_outputs as legacy

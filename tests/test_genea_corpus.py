@@ -103,6 +103,16 @@ def test_motion_at_60fps_header(good):
     assert genea.read_corpus(good).by_stem("Recording_001").duration_s == pytest.approx(1.5, abs=1e-3)
 
 
+def test_the_duration_reads_every_header_the_bvh_parser_accepts(good):
+    """Headers without a space ("Frames:30", "Frame Time:5.0e-02") parse in cgvu.bvh, so the corpus
+    index reads them too (it split on spaces and failed with an IndexError)."""
+    path = good / "Motion" / "Recording_001.bvh"
+    text = path.read_text().replace("Frames: 30", "Frames:30").replace("Frame Time: 0.050000", "Frame Time:5.0e-02")
+    path.write_text(text)
+    assert "Frames:30" in text and "Frame Time:5.0e-02" in text and bvh.read(path).n_frames == 30
+    assert genea.read_corpus(good).by_stem("Recording_001").duration_s == pytest.approx(1.5, abs=1e-3)
+
+
 def test_unreadable_audio_and_bvh(good):
     (good / "Audio" / "Recording_001.wav").write_bytes(b"RIFF\x00\x00garbage" * 20)
     (good / "Motion" / "Recording_002.bvh").write_bytes(b"\x00\x01 not a bvh")

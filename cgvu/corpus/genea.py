@@ -67,12 +67,11 @@ def _bvh_duration(path: Path) -> float:
         first = next((ln.strip() for ln in f if ln.strip()), "")
         if first != "HIERARCHY":
             raise bvh.BVHError(f"{path}: not a BVH file (first line {first[:40]!r}, expected 'HIERARCHY')")
-        for line in f:
-            line = line.strip()
-            if line.startswith("Frames:"):
-                n = int(line.split()[1])
-            elif line.startswith("Frame Time:"):
-                ft = float(line.split()[2])
+        for line in f:  # the same header lines cgvu.bvh.parse accepts ("Frames:100" too)
+            if m := bvh.FRAMES_LINE.match(line):
+                n = int(m.group(1))
+            elif m := bvh.FRAME_TIME_LINE.match(line):
+                ft = float(m.group(1))
                 break
     if n is None or ft is None:
         raise bvh.BVHError(f"{path}: no 'Frames:' / 'Frame Time:' header")

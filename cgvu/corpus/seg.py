@@ -534,6 +534,8 @@ def _list_takes(seg_dir: Path, takes: list[str] | None) -> list[str]:
     if not bdir.is_dir():
         raise FileNotFoundError(f"{bdir}: not found (expected the unpacked SeG release, see cgvu.paths.seg_dir)")
     present = sorted(p.name for p in bdir.iterdir() if p.suffix.lower() == ".bvh")
+    if not present:
+        raise FileNotFoundError(f"{bdir}: no .bvh file (expected the SeG release's takes, see cgvu.paths.seg_dir)")
     if takes is None:
         return present
     want = [t if t.lower().endswith(".bvh") else t + ".bvh" for t in takes]
@@ -558,7 +560,7 @@ def _prepare_out(out_dir: Path, overwrite: bool) -> Path:
         if not out_dir.is_dir():
             raise FileExistsError(f"{out_dir} exists and is not a folder")
         if any(out_dir.iterdir()) and not overwrite:
-            raise FileExistsError(f"{out_dir} is not empty; pass overwrite=True to replace it")
+            raise FileExistsError(f"{out_dir} is not empty; pass --overwrite (overwrite=True) to replace it")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     for stale in out_dir.parent.glob(f".{out_dir.name}.partial-*"):  # left by a killed build
         pid = stale.name.rsplit("-", 1)[-1]
@@ -628,6 +630,11 @@ def build_seg_corpus(
     names = _list_takes(seg_dir, takes)
     rows = read_sheet(seg_dir / "SeG_list.xlsx")
     mapping, unmapped = map_takes(names, rows)
+    if not mapping:
+        raise ValueError(
+            f"none of the {len(names)} take(s) in {seg_dir / 'bvh'} matches a row of {seg_dir / 'SeG_list.xlsx'} "
+            f"(first: {names[:3]}); expected the SeG release's file names"
+        )
     if unmapped:
         warnings.warn(f"{len(unmapped)} SeG take(s) match no sheet row and are left out: {unmapped}")
     splits = split_takes(mapping)

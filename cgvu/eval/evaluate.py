@@ -71,6 +71,7 @@ import numpy as np
 import scipy.linalg
 
 from cgvu import joints, paths, timeline
+from cgvu.config import TEMPERATURE_RANGE
 from cgvu.eval import fgd, metrics
 from cgvu.eval.classifier import GestureClassifier, gesture_classifier
 from cgvu.eval.report import plot_metrics, plot_speed_histograms, render_markdown
@@ -420,6 +421,13 @@ def evaluate(
         raise ValueError(f"samples must be 1-{MAX_SAMPLES} (the pipeline's limit), got {samples}")
     if fgd_epochs < 1:
         raise ValueError(f"fgd_epochs must be >= 1, got {fgd_epochs}")
+    lo, hi = TEMPERATURE_RANGE
+    bad = [t for t in temperatures if not lo <= float(t) <= hi]
+    if bad:
+        raise ValueError(f"temperatures must be in {lo}-{hi}, got {bad}")
+    twice = sorted({float(t) for t in temperatures if [float(u) for u in temperatures].count(float(t)) > 1})
+    if twice:
+        raise ValueError(f"temperatures given more than once: {twice} (each names one condition)")
     clash = sorted(set(ablations) & (set(BUILTIN) | {"model"}))
     if clash:
         raise ValueError(f"ablation names {clash} clash with the built-in conditions {BUILTIN + ('model',)}")
@@ -427,6 +435,9 @@ def evaluate(
     for name, ck in [("model", checkpoint)] + list(ablations.items()):
         if not Path(ck).is_file():
             raise FileNotFoundError(f"checkpoint of condition {name!r} not found: {ck}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"{out_dir} is a file; --out names the folder the report is written to")
+    out_dir.mkdir(parents=True, exist_ok=True)  # now, so that an unwritable --out fails before the work
     epochs = min(fgd_epochs, QUICK_FGD_EPOCHS) if quick else int(fgd_epochs)
     notes: list[str] = []
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import threading
 import time
@@ -29,6 +30,38 @@ from cgvu.io import atomic_write_text
 
 ZIP_NAME = "cgvu_result.zip"
 RENDER_LOCK = threading.Lock()  # one offscreen VTK render at a time in this process
+# the files a result folder may hold (the module docstring's list): a folder holding only these and
+# a result.json written by cgvu is a previous result, which a new one may replace
+_OUTPUT_FILE = re.compile(
+    r"sample_\d+\.(bvh|mp4)|states_sample_\d+\.png|side_by_side\.mp4|wrists\.png|states\.npz|result\.json|speech\.wav"
+)
+
+
+def check_out_dir(out_dir: str | os.PathLike) -> Path:
+    """``out_dir`` resolved, if a result may be written there: it does not exist, is empty, or holds
+    a previous cgvu result and nothing else (which the new one replaces). Raises FileExistsError
+    otherwise, before any work is done, so that no folder of the user's is ever deleted."""
+    out = Path(out_dir).expanduser().resolve()
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
+    if out == Path.cwd().resolve() or out in Path.cwd().resolve().parents:
+        raise FileExistsError(f"{out} is the current folder or holds it; choose a new folder for --out")
+    if not out.exists() or not any(out.iterdir()):
+        return out
+    names = [p.name for p in out.iterdir()]
+    foreign = sorted(n for n in names if not _OUTPUT_FILE.fullmatch(n))
+    try:
+        previous = json.loads((out / "result.json").read_text())
+        is_result = isinstance(previous, dict) and {"samples", "states"} <= previous.keys()
+    except (OSError, ValueError):
+        is_result = False
+    if foreign or not is_result:
+        why = f"it holds files cgvu did not write ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''})"
+        raise FileExistsError(
+            f"{out} is not empty and is not a previous cgvu result ({why if foreign else 'no cgvu result.json'}); "
+            "choose another --out (a result replaces only a previous result)"
+        )
+    return out
 
 
 def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
@@ -36,11 +69,9 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
 
     Everything is written into a temporary sibling folder first and moved into place at the end, so
     a failure never leaves a half-written ``out_dir``. An existing ``out_dir`` must be empty or hold
-    a previous cgvu result (which is replaced)."""
+    a previous cgvu result and nothing else (which is replaced; ``check_out_dir``)."""
     say = progress or (lambda f, msg: None)
-    out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / "result.json").is_file():
-        raise FileExistsError(f"{out_dir} is not empty and holds no cgvu result; choose another --out")
+    out_dir = check_out_dir(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{time.monotonic_ns()}"
     tmp.mkdir()
@@ -205,6 +236,7 @@ def generate_to_dir(req, out_dir: str | os.PathLike, progress=None, prealigned=N
     ``prealigned`` as ``Pipeline.generate``'s."""
     from cgvu.pipeline import Pipeline
 
+    check_out_dir(out_dir)  # before the model loads and the speech is read: a bad --out fails at once
     # the aligner is built only if the pipeline aligns after all (the child failed or does not match)
     result = Pipeline(req.checkpoint, preload_aligner=prealigned is None).generate(req, progress, prealigned=prealigned)
     return write_outputs(result, out_dir, render=req.render, progress=progress)

@@ -226,6 +226,14 @@ def test_bad_input(eval_corpus, tiny_model, tmp_path):
         E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, ablations={"N": tiny_model}, progress=False)
     with pytest.raises(ValueError, match="samples"):
         E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, samples=0, progress=False)
+    # checked before any work: a temperature out of range, or one given twice (both named "model T=1")
+    with pytest.raises(ValueError, match=r"temperatures must be in 0.05-10.0, got \[0.0\]"):
+        E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, temperatures=(0.5, 0.0), progress=False)
+    with pytest.raises(ValueError, match=r"more than once: \[1.0\]"):
+        E.evaluate(eval_corpus, tmp_path / "o", checkpoint=tiny_model, temperatures=(1, 1.0), progress=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(FileExistsError, match="is a file"):
+        E.evaluate(eval_corpus, tmp_path / "file", checkpoint=tiny_model, progress=False)
 
 
 class _HeightClassifier:

@@ -43,14 +43,14 @@ def test_a_wrong_answer_is_reported(tmp_path):
     assert load._check([[str(bvh)], None, {"seed": 3}, {"video": "x.mp4"}], job, ([b"HIERARCHY other"], {})) == []
 
 
-def test_the_tolerance_passes_last_digit_noise_only(tmp_path):
+def test_the_tolerance_passes_last_digit_noise_only(tmp_path, genea_bvh):
     """With atol, a BVH whose values differ in the 6th decimal passes; one moved by 0.01 degrees
     (far less than another seed moves it) does not; without atol any byte counts."""
     import numpy as np
 
-    from cgvu import bvh, paths
+    from cgvu import bvh
 
-    m = bvh.read(paths.genea_format_dir() / "bvhFile.bvh")
+    m = bvh.read(genea_bvh)
     want = bvh.dumps(bvh.Motion(m.skeleton, m.values, m.frame_time, decimals=6), decimals=6).encode()
     out = tmp_path / "sample_1.bvh"
     job = load.Job(tmp_path / "a.wav", "hello", seed=3, samples=1, render=False)
