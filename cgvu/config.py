@@ -325,6 +325,8 @@ PRESETS: dict[str, list[str]] = {
     # voices: 12.15 -> 12.16; seed 0's dip to 12.2 / 11.7 comes back at 70, seed 1 does not move),
     # top-1 +0.02 within its noise, pairwise diversity 0.70 -> 0.66 cm: 50 is kept
     # (scripts/findings_default.md).
+    # Session 23: a tenth of the windows in a room (audio_room 0.1) instead of a fifth, four seeds,
+    # both voices: FGD30 11.99 -> 12.29, room top-1 0.473 -> 0.426: 0.2 is kept.
     # Model card: every switch measured.
     "default": [
         "model.word_context=40",
