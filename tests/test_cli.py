@@ -92,5 +92,5 @@ def test_file_system_and_setting_errors_are_one_line(tmp_path, capsys):
 
     audio.write_wav(wav, sine_speech(1.0), audio.SAMPLE_RATE)
     assert main(["generate", str(wav), "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "mine")]) == 2
-    assert "cgvu did not write (notes.txt)" in capsys.readouterr().err  # before the missing model is noticed
+    assert "cgvu did not write: notes.txt" in capsys.readouterr().err  # before the missing model is noticed
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"

@@ -143,7 +143,7 @@ def test_outputs_replace_only_a_previous_result(pipe, speech, tmp_path, monkeypa
     other = tmp_path / "other"
     other.mkdir()
     (other / "result.json").write_text('{"accuracy": 0.9}')
-    with pytest.raises(FileExistsError, match="no cgvu result.json"):
+    with pytest.raises(FileExistsError, match="result.json is not cgvu's"):
         write_outputs(r, other)
     assert (other / "result.json").read_text() == '{"accuracy": 0.9}'
     monkeypatch.chdir(out)

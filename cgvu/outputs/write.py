@@ -55,11 +55,15 @@ def check_out_dir(out_dir: str | os.PathLike) -> Path:
         is_result = isinstance(previous, dict) and {"samples", "states"} <= previous.keys()
     except (OSError, ValueError):
         is_result = False
+    if foreign:
+        listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        why = f"it holds files cgvu did not write: {listed}"
+    elif not is_result:
+        why = "its result.json is not cgvu's"
     if foreign or not is_result:
-        why = f"it holds files cgvu did not write ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''})"
         raise FileExistsError(
-            f"{out} is not empty and is not a previous cgvu result ({why if foreign else 'no cgvu result.json'}); "
-            "choose another --out (a result replaces only a previous result)"
+            f"{out} is not empty and is not a previous cgvu result ({why}); choose another --out "
+            "(a result replaces only a previous result)"
         )
     return out
 
