@@ -506,26 +506,33 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
                     value="default",
                     elem_id="configuration",
                     label="Configuration: the shipped default's recipe, the paper as printed, "
-                    "or a Fig. 4 ablation (the settings below apply on top)",
+                    "or a Fig. 4 ablation (picking one fills in its settings below; a value changed there applies on top)",
                 )
+                c0 = jobs.preset_controls("default")
                 with gr.Row():
-                    epochs = gr.Number(10, precision=0, minimum=1, label="Epochs", elem_id="epochs")
-                    batch_size = gr.Number(64, precision=0, minimum=1, label="Batch size", elem_id="batch-size")
-                    lr_g = gr.Number(5e-5, label="Generator learning rate")
-                    lr_d = gr.Number(1e-5, label="Discriminator learning rate")
-                    train_seed = gr.Number(0, precision=0, minimum=0, label="Seed")
+                    epochs = gr.Number(c0["epochs"], precision=0, minimum=1, label="Epochs", elem_id="epochs")
+                    batch_size = gr.Number(c0["batch_size"], precision=0, minimum=1, label="Batch size", elem_id="batch-size")
+                    lr_g = gr.Number(c0["lr_g"], label="Generator learning rate", elem_id="lr-g")
+                    lr_d = gr.Number(c0["lr_d"], label="Discriminator learning rate", elem_id="lr-d")
+                    train_seed = gr.Number(c0["seed"], precision=0, minimum=0, label="Seed", elem_id="train-seed")
                 with gr.Row():
-                    activation = gr.Radio(["sine", "relu"], value="sine", label="Activation")
-                    use_states = gr.Checkbox(True, label="States (SRRFC)")
-                    residual = gr.Checkbox(True, label="Residual connections")
-                    use_gan = gr.Checkbox(True, label="Discriminator (GAN loss)")
+                    activation = gr.Radio(["sine", "relu"], value=c0["activation"], label="Activation", elem_id="activation")
+                    use_states = gr.Checkbox(c0["use_states"], label="States (SRRFC)", elem_id="use-states")
+                    residual = gr.Checkbox(c0["residual"], label="Residual connections", elem_id="residual")
+                    use_gan = gr.Checkbox(c0["use_gan"], label="Discriminator (GAN loss)", elem_id="use-gan")
                 with gr.Accordion("Advanced", open=False):
                     with gr.Row():
-                        hidden = gr.Number(256, precision=0, minimum=8, label="Hidden size", elem_id="hidden")
+                        hidden = gr.Number(c0["hidden"], precision=0, minimum=8, label="Hidden size", elem_id="hidden")
                         steps = gr.Number(
-                            0, precision=0, minimum=0, label="Steps per epoch (0: one pass over the data)", elem_id="steps"
+                            c0["steps_per_epoch"],
+                            precision=0,
+                            minimum=0,
+                            label="Steps per epoch (0: one pass over the data)",
+                            elem_id="steps",
                         )
-                        rollout = gr.Number(10, precision=0, minimum=10, label="Rollout frames per window", elem_id="rollout")
+                        rollout = gr.Number(
+                            c0["rollout"], precision=0, minimum=10, label="Rollout frames per window", elem_id="rollout"
+                        )
                         run_name = gr.Textbox("run", label="Run name", elem_id="run-name")
                 with gr.Row():
                     start = gr.Button("Start training", variant="primary")
@@ -579,6 +586,15 @@ def build_app(settings: AppSettings | None = None) -> gr.Blocks:
             lambda src: [gr.update(visible=src == s) for s in SOURCES],
             source,
             [corpus_folder, corpus_zip, seg_folder],
+            api_visibility="private",
+            queue=False,
+        )
+        train_controls = [epochs, batch_size, lr_g, lr_d, train_seed, activation, use_states, residual, use_gan]
+        train_controls += [hidden, steps, rollout]  # in jobs.preset_controls' order
+        configuration.change(
+            lambda c: list(jobs.preset_controls(c).values()) if c in PRESETS else [gr.update()] * len(train_controls),
+            configuration,
+            train_controls,
             api_visibility="private",
             queue=False,
         )

@@ -92,9 +92,12 @@ def save(payload: dict, path: str | os.PathLike) -> Path:
     """Atomic torch.save: a crash or a stop never leaves a broken checkpoint behind. Written through
     a file object, so that the zip's folder name is torch's fixed "archive", not the temporary
     file's random name: the same payload gives the same bytes (a re-shipped model whose weights did
-    not change leaves its file as it was)."""
+    not change leaves its file as it was). The bytes reach the disk before the rename (fsync), so
+    that after a power cut the checkpoint is the old one or the new one, never an empty file."""
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
     return Path(path)
 
 

@@ -56,6 +56,7 @@ from cgvu.timeline import FPS
 log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 8
+MAX_SEED = 2**31 - 1  # seeds a request may give (the app's range; each sample k draws from seed * 1009 + k)
 MAX_OUTPUT_FPS = 240
 MAX_DURATION_S = 600.0  # 10 minutes (measured: 4 samples peak at 1.7 GB resident); longer input is refused
 SMOOTHING_WEIGHT = 0.25  # eq. 11's neighbour weight, normalised: the kernel (0.25, 0.5, 0.25) (see the module docstring)
@@ -102,6 +103,9 @@ class GenerationRequest:
     joint_map: str | os.PathLike | dict | None = None  # {part: joint name} (JSON file or dict) completing the rig's mapping
     check_text: bool = True  # listen to the speech and say when the given text does not match it
     sample_rate: int | None = None  # of ``audio`` when it is an array
+    # the longest speech this request may give, checked once decoded (a server's own limit, e.g. the
+    # app's CGVU_MAX_SPEECH_S, holds for every format, also those whose header tells no duration)
+    max_duration_s: float = MAX_DURATION_S
 
 
 @dataclass
@@ -163,9 +167,14 @@ def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
         hint = " (the shipped default model is missing: reinstall or pass --checkpoint)" if checkpoint is None else ""
         raise CheckpointError(f"checkpoint not found: {path}{hint}")
     key = (str(path.resolve()), path.stat().st_mtime_ns)
-    if key not in _MODELS:
-        _MODELS[key] = load(path)
-    return _MODELS[key]
+    model = _MODELS.get(key)
+    if model is None:
+        model = load(path)
+        # a file rewritten (a training run writes model.pt every epoch) replaces its older copy
+        for old in [k for k in _MODELS if k[0] == key[0]]:
+            _MODELS.pop(old, None)
+        _MODELS[key] = model
+    return model
 
 
 def smooth(pose: np.ndarray, mode: str = "alternate", weight: float = SMOOTHING_WEIGHT, passes: int = 1) -> np.ndarray:
@@ -309,6 +318,8 @@ class Pipeline:
         mc = m.config.model
         if not 1 <= int(req.samples) <= MAX_SAMPLES:
             raise GenerationError(f"number of samples must be 1-{MAX_SAMPLES}, got {req.samples}")
+        if isinstance(req.seed, bool) or not float(req.seed).is_integer() or not 0 <= req.seed <= MAX_SEED:
+            raise GenerationError(f"the seed must be a whole number from 0 to {MAX_SEED}, got {req.seed!r}")
         temperature = float(req.temperature) if req.temperature is not None else m.config.sampling_temperature
         if not TEMPERATURE_RANGE[0] <= temperature <= TEMPERATURE_RANGE[1]:
             raise GenerationError(
@@ -326,8 +337,9 @@ class Pipeline:
         min_s = timeline.duration_s(mc.future_frames)
         if dur < min_s:
             raise GenerationError(f"the speech lasts {dur:.2f} s; give at least {min_s:.1f} s (the model's window)")
-        if dur > MAX_DURATION_S:
-            raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {MAX_DURATION_S:.0f} s (split longer recordings)")
+        limit = min(float(req.max_duration_s), MAX_DURATION_S)
+        if dur > limit:
+            raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {limit:g} s (split longer recordings)")
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")

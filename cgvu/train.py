@@ -1,28 +1,7 @@
 """Training (paper sec. 3.4, 4.1): train(corpus, out_dir, config) and its resumable loop.
 
 Loss (paper eq. 9): L = MSE - lambda_1 * H(alpha) + lambda_2 * L_GAN, lambda_1 = lambda_2 = 0.01.
-Readings and decisions (also listed in the model card):
-* H(alpha) (``train.entropy``): "per_alpha", the paper's, is the entropy of every selection alpha
-  (each frame, each module), averaged; "marginal" (a switch) is the entropy of the batch-mean alpha
-  per module, which keeps all states in use without flattening each frame's selection.
-* L_GAN is the non-saturating GAN loss with logits (BCE); G and D are updated every iteration.
-  The discriminator sees the last ``disc_frames`` poses of each window (real vs generated).
-* Temperature: T(e) = max(0.5, 3 exp(-0.1 e)) for 0-based epoch e (paper sec. 4.1; the printed
-  positive exponent, which would raise the temperature, is a sign typo; the rate is the paper's).
-* Exposure bias: the paper describes teacher forcing (every fed-back pose is the true one), which
-  is what its configuration does; all ``rollout`` frames of a window are then computed in one batch
-  (``Generator.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
-  the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame, or with
-  ``sched_sampling_passes`` > 0 predicted in that many parallel passes), Gaussian
-  noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
-  remedy for a model that copies its past), a velocity loss (``lambda_velocity``) and an
-  acceleration loss (``lambda_acceleration``).
-* The model file holds the last step's generator weights, as the paper's training ends. Switch:
-  ``ema_decay`` > 0 ships an exponential moving average of them over the steps instead
-  (Polyak averaging; training runs on the raw weights, which the training checkpoint keeps for
-  ``--resume``; validation scores the average).
-* An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
-  extra samples, not extra epoch length); the batch holds ``batch_size`` windows.
+Readings and decisions: ``DECISIONS`` below (the model card lists them).
 
 Reproducibility: all randomness (model init, windows, Gumbel noise, pose noise, scheduled sampling)
 comes from ``torch.Generator`` objects seeded by ``train.seed``, on the CPU; their state is saved in
@@ -56,6 +35,31 @@ from cgvu.io import atomic_path
 from cgvu.model import Discriminator, Generator
 from cgvu.representation import pose_dim
 from cgvu.timeline import FPS, pad_speech, speech_padding
+
+# Where the paper is silent or ambiguous, what this module does (each model card shows this list)
+DECISIONS = """\
+* H(alpha) (``train.entropy``): "per_alpha", the paper's, is the entropy of every selection alpha
+  (each frame, each module), averaged; "marginal" (a switch) is the entropy of the batch-mean alpha
+  per module, which keeps all states in use without flattening each frame's selection.
+* L_GAN is the non-saturating GAN loss with logits (BCE); G and D are updated every iteration.
+  The discriminator sees the last ``disc_frames`` poses of each window (real vs generated).
+* Temperature: T(e) = max(0.5, 3 exp(-0.1 e)) for 0-based epoch e (paper sec. 4.1; the printed
+  positive exponent, which would raise the temperature, is a sign typo; the rate is the paper's).
+* Exposure bias: the paper describes teacher forcing (every fed-back pose is the true one), which
+  is what its configuration does; all ``rollout`` frames of a window are then computed in one batch
+  (``Generator.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
+  the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame, or with
+  ``sched_sampling_passes`` > 0 predicted in that many parallel passes), Gaussian
+  noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
+  remedy for a model that copies its past), a velocity loss (``lambda_velocity``) and an
+  acceleration loss (``lambda_acceleration``).
+* The model file holds the last step's generator weights, as the paper's training ends. Switch:
+  ``ema_decay`` > 0 ships an exponential moving average of them over the steps instead
+  (Polyak averaging; training runs on the raw weights, which the training checkpoint keeps for
+  ``--resume``; validation scores the average).
+* An epoch is one pass over the training frames at phase 0 (the phase-shifted 20 fps copies are
+  extra samples, not extra epoch length); the batch holds ``batch_size`` windows.
+"""
 
 log = logging.getLogger(__name__)
 
@@ -272,6 +276,8 @@ class Trainer:
         tc, mc = self.cfg.train, self.cfg.model
         if tc.sched_sampling_passes < 0:
             raise ValueError(f"train.sched_sampling_passes must be >= 0 (0: frame by frame), got {tc.sched_sampling_passes}")
+        if tc.checkpoint_every < 1:
+            raise ValueError(f"train.checkpoint_every must be >= 1 (epochs between checkpoints), got {tc.checkpoint_every}")
         if tc.rollout < mc.disc_frames:
             raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
         if tc.audio_offset_std < 0 or tc.audio_noise_std < 0:
@@ -320,6 +326,7 @@ class Trainer:
         self.train_w = build_windows(fs, "train", mc, tc.rollout)
         self.val_w = build_windows(fs, "val", mc, tc.rollout) if fs.split("val") else None
         self.epoch = 0
+        self.saved_epoch = 0  # the epoch the files in out_dir hold (save, restore)
         self.history: list[dict] = []
         if self.val_w is not None:  # fixed validation windows and Gumbel noise
             g = torch.Generator().manual_seed(tc.seed + 2)
@@ -539,6 +546,7 @@ class Trainer:
             return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca, fs.start_pose, info)
 
     def save(self):
+        self.saved_epoch = self.epoch
         if self.rank != 0:
             return
         payload = self.model_payload()
@@ -563,6 +571,18 @@ class Trainer:
         saved = ckpt.config_of(payload)
         if saved.model != self.cfg.model:
             raise ckpt.CheckpointError(f"{path}: its model config differs from this run's; resume with the same settings")
+        # training settings may change on a resume (more epochs; a deliberate --set), but never unsaid
+        changed = {
+            k: (v, getattr(self.cfg.train, k))
+            for k, v in saved.train.__dict__.items()
+            if k not in ("epochs", "device") and getattr(self.cfg.train, k) != v
+        }
+        if changed and self.rank == 0:
+            log.warning(
+                "resuming %s with training settings other than its own: %s",
+                path,
+                ", ".join(f"train.{k} {a!r} -> {b!r}" for k, (a, b) in sorted(changed.items())),
+            )
         if (self.ema is None) != ("generator_train" not in payload):
             raise ckpt.CheckpointError(
                 f"{path}: saved {'with' if self.ema is None else 'without'} train.ema_decay; resume with the same settings"
@@ -576,6 +596,7 @@ class Trainer:
             self.ema = [payload["generator"][name].to(self.device).clone() for name, _ in self.G.named_parameters()]
             self.ema_steps = int(payload["ema_steps"])
         self.epoch = int(payload["epoch"])
+        self.saved_epoch = self.epoch
         self.history = json.loads(payload["info"]).get("history", [])
 
     def write_csv(self):
@@ -627,6 +648,13 @@ class Trainer:
                 "frames_per_s": n_steps * tc.batch_size * tc.rollout / seconds,
                 "seconds": seconds,
             }
+            if not all(math.isfinite(row[k]) for k in ("train_loss", "val_mse")):
+                # diverged: the last checkpoint (model.pt, checkpoint.pt, losses.csv) is not overwritten
+                raise RuntimeError(
+                    f"training diverged in epoch {self.epoch} (loss {row['train_loss']}, validation MSE "
+                    f"{row['val_mse']}); the checkpoint of epoch {self.saved_epoch} is kept. Lower the learning "
+                    "rates (train.lr_g, train.lr_d) or resume with other settings"
+                )
             self.history.append(row)
             if self.epoch % tc.checkpoint_every == 0 or self.epoch == tc.epochs:
                 self.save()
@@ -646,10 +674,11 @@ class Trainer:
         return "finished"
 
     def _save_stopped(self):
-        """On a stop, the weights of the last finished epoch stay as they are (model.pt and
-        checkpoint.pt were written atomically at that epoch's end), so resume stays exact."""
+        """On a stop, the last checkpoint stays as it is (model.pt and checkpoint.pt were written
+        atomically at the end of epoch ``saved_epoch``: the last finished one unless
+        train.checkpoint_every > 1), so resume stays exact."""
         if self.rank == 0:
-            log.info("stopped during epoch %d; the checkpoint of epoch %d is kept", self.epoch + 1, self.epoch)
+            log.info("stopped during epoch %d; the checkpoint of epoch %d is kept", self.epoch + 1, self.saved_epoch)
 
 
 def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:

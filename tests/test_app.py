@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cgvu import timeline
-from cgvu.config import preset
+from cgvu.config import PRESETS, preset
 
 # Module-level app: never let it scan the repository's runs/ or data/ during tests.
 os.environ.setdefault("CGVU_MODELS_DIR", tempfile.mkdtemp(prefix="cgvu-test-models-"))
@@ -246,6 +246,15 @@ def test_too_long_speech_is_refused_and_the_app_stays_usable(env, gen_args):
     with pytest.raises(gr.Error, match="at most 3 s"):
         drain(strict.generate(**gen_args, render=False))
     assert outputs(drain(env.generate(**gen_args, render=False))[-1])["bvh"]
+
+
+def test_the_speech_limit_holds_when_the_header_tells_no_duration(env, gen_args, monkeypatch):
+    """Speech whose duration the header does not tell (m4a: libsndfile cannot read it) is held to
+    the app's limit once decoded, not only to the library's 600 s."""
+    strict = app_module.CgvuApp(AppSettings.from_env(**{**env.settings.__dict__, "max_speech_s": 3.0}))
+    monkeypatch.setattr(inputs, "speech_duration_s", lambda path: None)
+    with pytest.raises(gr.Error, match="the limit is 3 s"):
+        drain(strict.generate(**gen_args, render=False))
 
 
 def test_generation_requests_in_parallel_threads_do_not_mix(env, speech_clip):
@@ -532,6 +541,26 @@ def test_training_settings_become_a_config():
             jobs.training_config(**{**args, **bad})
 
 
+def test_picking_a_configuration_fills_in_its_settings(env):
+    """The Train tab shows a configuration's own settings when it is picked, so that Start trains
+    that configuration (the tab's fixed paper values had applied on top of any pick: fc_relu trained
+    with sine, states and the GAN; default at the paper's learning rate), and the page starts
+    with the default's."""
+    for name in PRESETS:
+        controls = jobs.preset_controls(name)
+        assert jobs.training_config(configuration=name, **controls) == preset(name), name
+    relu = jobs.preset_controls("fc_relu")
+    assert (relu["activation"], relu["use_states"], relu["use_gan"]) == ("relu", False, False)
+    demo = app_module.build_app(env.settings)
+    conf = next(b for b in demo.blocks.values() if getattr(b, "elem_id", None) == "configuration")
+    (dep,) = [d for d in demo.fns.values() if [t[0] for t in d.targets] == [conf._id] and d.targets[0][1] == "change"]
+    ids = [o._id for o in dep.outputs]
+    by_elem = {getattr(b, "elem_id", None): b for b in demo.blocks.values()}
+    assert ids[:2] == [by_elem["epochs"]._id, by_elem["batch-size"]._id] and ids[-1] == by_elem["rollout"]._id
+    assert dep.fn("fc_relu") == list(relu.values())
+    assert [by_elem[k].value for k in ("epochs", "lr-g", "rollout")] == [preset("default").train.epochs, 1e-3, 20]
+
+
 # ---------------------------------------------------------------------------------------------- training
 def _start(app, **kw):
     args = {**TINY_TRAIN, "source": app_module.SOURCES[0], "corpus_folder": "tiny", "zip_file": None, "seg_folder": None, **kw}
@@ -627,6 +656,11 @@ def test_training_from_an_uploaded_zip(env, tmp_path):
     st = _wait(env)
     assert st.phase == "finished", st.message
     assert len(list((env.settings.data_root / "uploads").glob("upload-*/tiny/Audio/*.wav"))) == 8
+    # the same zip again trains from its first extraction: one copy, its feature cache kept
+    _start(env, source=app_module.SOURCES[1], zip_file=z, epochs=1, run_name="fromzip2")
+    st = _wait(env)
+    assert st.phase == "finished", st.message
+    assert len(list((env.settings.data_root / "uploads").glob("upload-*"))) == 1
     bad = _zip(tmp_path / "bad.zip", [("x/readme.txt", "no corpus")])
     with pytest.raises(gr.Error, match="GENEA-layout"):
         _start(env, source=app_module.SOURCES[1], zip_file=str(bad))
@@ -652,6 +686,8 @@ def test_model_card_from_the_checkpoint_and_a_card_file(env, tmp_path, tiny_mode
     md, curve, figures = env.card(registry.DEFAULT_LABEL)
     assert "Training data" in md and "model.hidden" in md and "License" in md and "Decisions where" in md
     assert "batch-mean" in md  # the decisions of cgvu.train, for a model without a card file
+    decisions = md.split("Decisions where", 1)[1]
+    assert decisions.split("\n\n", 1)[1].startswith("* H(alpha)") and "resumable loop" not in decisions
     assert Path(curve).is_file() and figures == {"__type__": "update", "value": [], "visible": False}
     run = env.settings.models_dir / "carded"
     run.mkdir(parents=True)

@@ -3,6 +3,7 @@ training): determinism bit for bit, a golden slice of poses and alpha, arrays an
 same result, timed words given as a list, and the written outputs read back."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -88,6 +89,30 @@ def test_array_input_errors_are_readable(pipe, speech):
         pipe.generate(request(np.full(48000, np.nan, np.float32)))
     with pytest.raises(audio.AudioError, match="silent"):
         pipe.generate(request(np.zeros(48000, np.float32)))
+
+
+def test_a_rewritten_model_file_replaces_its_cached_copy(tmp_path):
+    """load_model caches per file and modification time; a file written again (a training run
+    rewrites model.pt every epoch) is loaded anew and its older copy dropped, not kept forever."""
+    from cgvu import pipeline
+
+    path = random_checkpoint(tmp_path / "model.pt")
+    first = pipeline.load_model(path)
+    assert pipeline.load_model(path) is first
+    random_checkpoint(path, seed=1)
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 10**9))
+    second = pipeline.load_model(path)
+    assert second is not first
+    assert [k for k in pipeline._MODELS if k[0] == str(path.resolve())] == [(str(path.resolve()), path.stat().st_mtime_ns)]
+
+
+def test_a_seed_outside_the_apps_range_is_refused_before_any_work(pipe, speech):
+    """Seeds are whole numbers 0 .. 2**31 - 1 everywhere (the app's range): a huge one overflowed
+    torch's generator only after the features were computed, a negative one was accepted."""
+    for bad in (-1, 2**31, 2**70, 1.5, True):
+        with pytest.raises(GenerationError, match="seed must be a whole number from 0 to 2147483647"):
+            pipe.generate(request(speech, seed=bad, samples=1))
+    assert pipe.generate(request(speech, seed=2**31 - 1, samples=1)).seed == 2**31 - 1
 
 
 def test_timed_words_as_a_list(pipe, speech):

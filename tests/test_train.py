@@ -93,6 +93,35 @@ def test_refuses_to_overwrite_a_run_and_to_resume_nothing(tiny_corpus, tiny_feat
         train(tiny_corpus, tmp_path / "empty", fast_cfg(), resume=True, progress=False, features=tiny_features)
 
 
+def test_a_diverged_epoch_keeps_the_last_checkpoint(tiny_corpus, tiny_features, tmp_path, monkeypatch, caplog):
+    """A loss that turns NaN stops training with a message and leaves epoch 1's files as they were
+    (it had overwritten model.pt and checkpoint.pt with NaN weights); a resume with other training
+    settings says which; checkpoint_every 0 is refused before any epoch."""
+    from cgvu import train as train_mod
+
+    real = train_mod.Trainer.validate
+    calls = {"n": 0}
+
+    def nan_in_epoch_2(self, temp):
+        calls["n"] += 1
+        return real(self, temp) if calls["n"] == 1 else float("nan")
+
+    monkeypatch.setattr(train_mod.Trainer, "validate", nan_in_epoch_2)
+    out = tmp_path / "r"
+    with pytest.raises(RuntimeError, match="diverged in epoch 2.*epoch 1 is kept"):
+        train(tiny_corpus, out, fast_cfg("train.epochs=3"), progress=False, features=tiny_features)
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["epoch"] == 1
+    assert [int(r["epoch"]) for r in csv.DictReader(open(out / "losses.csv"))] == [1]
+    assert all(torch.isfinite(v).all() for v in weights(out / "model.pt").values())
+    monkeypatch.setattr(train_mod.Trainer, "validate", real)
+    with caplog.at_level("WARNING", logger="cgvu.train"):
+        cfg = fast_cfg("train.epochs=2", "train.lr_g=1e-4")
+        train(tiny_corpus, out, cfg, resume=True, progress=False, features=tiny_features)
+    assert "train.lr_g 5e-05 -> 0.0001" in caplog.text and "train.epochs" not in caplog.text
+    with pytest.raises(ValueError, match="checkpoint_every must be >= 1"):
+        train(tiny_corpus, tmp_path / "z", fast_cfg("train.checkpoint_every=0"), progress=False, features=tiny_features)
+
+
 def test_temperature_is_the_papers_schedule():
     """T = max(0.5, 3 exp(-0.1 e)) (paper sec. 4.1, with the sign typo corrected)."""
     tc = Config().train

@@ -90,8 +90,7 @@ def model_card(settings: AppSettings, label: str, out_dir: Path) -> tuple[str, P
     else:
         from cgvu import train as train_mod
 
-        # the training module's docstring lists them: "Decisions where ... :\n* ...\n* ...\n\nReproducibility"
-        decisions = train_mod.__doc__.split("Decisions", 1)[-1].split(":", 1)[-1].split("Reproducibility", 1)[0]
+        decisions = train_mod.DECISIONS  # a constant, not the docstring: it holds under python -OO too
         lines += ["", "### Decisions where the paper is silent or ambiguous (from cgvu.train)", "", decisions.strip()]
     curve = loss_plot(hist, out_dir / "curves.png", f"{label}: training curves") if hist else None
     return "\n".join(lines), curve, figures

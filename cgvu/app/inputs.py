@@ -181,6 +181,7 @@ def make_request(
         fps=fps,
         target_skeleton=rig,
         joint_map=jmap,
+        max_duration_s=settings.max_speech_s,  # also for speech whose header tells no duration (m4a)
     )
 
 

@@ -22,6 +22,29 @@ log = logging.getLogger(__name__)
 # ----------------------------------------------------------------------------------------------
 # Training settings
 # ----------------------------------------------------------------------------------------------
+def preset_controls(configuration: str) -> dict:
+    """The Train tab's settings as a named configuration has them (the tab shows these when the
+    configuration is picked, so that Start trains that configuration unless a value is changed):
+    ``training_config(configuration=c, **preset_controls(c))`` is ``preset(c)``."""
+    if configuration not in PRESETS:
+        raise AppError(f"configuration must be one of {', '.join(PRESETS)}, got {configuration!r}")
+    m, t = preset(configuration).model, preset(configuration).train
+    return {
+        "epochs": t.epochs,
+        "batch_size": t.batch_size,
+        "lr_g": t.lr_g,
+        "lr_d": t.lr_d,
+        "seed": t.seed,
+        "activation": m.activation,
+        "use_states": m.use_states,
+        "residual": m.residual,
+        "use_gan": t.use_gan,
+        "hidden": m.hidden,
+        "steps_per_epoch": t.steps_per_epoch,
+        "rollout": t.rollout,
+    }
+
+
 def training_config(
     epochs,
     batch_size,
@@ -84,6 +107,17 @@ def training_config(
             f"rollout frames must be at least {cfg.model.disc_frames} (the discriminator's window), got {cfg.train.rollout}"
         )
     return cfg
+
+
+def _file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -312,8 +346,9 @@ def plan_training(
     settings, source: str, cfg: Config, run_name: str, corpus_folder=None, zip_file=None, seg_folder=None, progress=None
 ) -> TrainPlan:
     """The Train tab's corpus choice (one of ``SOURCES``) checked and turned into a TrainPlan: a
-    folder under the data root, an uploaded zip (extracted under ``uploads/``; removed again when it
-    is refused) or a SeG release (built into ``<folder>_corpus`` beside it when the job starts)."""
+    folder under the data root, an uploaded zip (extracted under ``uploads/NAME-DIGEST``, one
+    folder per zip content, so the same zip again reuses it; removed again when it is refused) or a
+    SeG release (built into ``<folder>_corpus`` beside it when the job starts)."""
     s = settings
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out_dir = s.models_dir / f"{safe_name(run_name)}-{stamp}"
@@ -328,9 +363,21 @@ def plan_training(
             progress(0.1, desc="extracting the zip")
         uploads = s.data_root / "uploads"
         uploads.mkdir(parents=True, exist_ok=True)
-        dest = extract_zip(
-            Path(zip_file), uploads / f"{safe_name(Path(zip_file).stem, 'corpus')}-{stamp}", s.zip_max_bytes, s.zip_max_files
-        )
+        # one folder per zip content: the same zip uploaded again reuses its extraction (and the
+        # feature cache inside it) instead of piling up another copy
+        dest = uploads / f"{safe_name(Path(zip_file).stem, 'corpus')}-{_file_digest(Path(zip_file))[:12]}"
+        if dest.exists():
+            try:
+                return TrainPlan(
+                    out_dir,
+                    cfg,
+                    corpus_dir=corpus_in(dest),
+                    corpus_label=f"uploaded, in uploads/{dest.name}: "
+                    f"{check_corpus(corpus_in(dest))} (this zip's earlier extraction)",
+                )
+            except ValueError:
+                shutil.rmtree(dest, ignore_errors=True)  # changed or broken since: extracted again
+        dest = extract_zip(Path(zip_file), dest, s.zip_max_bytes, s.zip_max_files)
         try:
             corpus = corpus_in(dest)
             desc = check_corpus(corpus)
