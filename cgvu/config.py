@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
 MEL_NORM_MODES = ("corpus", "recording")  # ModelConfig.mel_norm (cgvu.features.Normalizer.speech_mel)
 TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model file may ask for
+MAX_SEED = 2**31 - 1  # seeds a generation request may give (each sample k draws from seed * 1009 + k)
 MAX_SMOOTHING_WEIGHT = 1 / 3  # eq. 11's kernel (a, 1 - 2a, a) keeps its centre weight >= a
 # ModelConfig fields that only sampling reads (training never does): a model file's may be changed
 # without retraining (scripts/model_variant.py, scripts/ship_models.py, scripts/measure_switches.sh)

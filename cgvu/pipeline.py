@@ -44,7 +44,7 @@ import torch
 
 from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
-from cgvu.config import MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
+from cgvu.config import MAX_SEED, MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
 from cgvu.model import effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.speech import audio, prealign, text
@@ -56,7 +56,6 @@ from cgvu.timeline import FPS
 log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 8
-MAX_SEED = 2**31 - 1  # seeds a request may give (the app's range; each sample k draws from seed * 1009 + k)
 MAX_OUTPUT_FPS = 240
 MAX_DURATION_S = 600.0  # 10 minutes (measured: 4 samples peak at 1.7 GB resident); longer input is refused
 SMOOTHING_WEIGHT = 0.25  # eq. 11's neighbour weight, normalised: the kernel (0.25, 0.5, 0.25) (see the module docstring)

@@ -651,12 +651,11 @@ class Trainer:
             # (the validation MSE is NaN by design when the corpus has no validation windows)
             if not math.isfinite(row["train_loss"]) or (self.val_w is not None and not math.isfinite(row["val_mse"])):
                 # diverged: the last checkpoint (model.pt, checkpoint.pt, losses.csv) is not overwritten
+                kept = f"the checkpoint of epoch {self.saved_epoch} is kept" if self.saved_epoch else "nothing was saved"
                 raise RuntimeError(
                     f"training diverged in epoch {self.epoch} (loss {row['train_loss']}, validation MSE "
-                    f"{row['val_mse']}); "
-                    + (f"the checkpoint of epoch {self.saved_epoch} is kept" if self.saved_epoch else "nothing was saved")
-                    + ". Lower the learning "
-                    "rates (train.lr_g, train.lr_d) or resume with other settings"
+                    f"{row['val_mse']}); {kept}. Lower the learning rates (train.lr_g, train.lr_d) or resume "
+                    "with other settings"
                 )
             self.history.append(row)
             if self.epoch % tc.checkpoint_every == 0 or self.epoch == tc.epochs:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cgvu.app.registry import model_path
 from cgvu.app.settings import AppError, AppSettings
+from cgvu.config import MAX_SEED
 from cgvu.speech.words import tokenize
 
 # ----------------------------------------------------------------------------------------------
@@ -94,8 +95,8 @@ def parse_seed(seed) -> int:
         v = float(seed)
     except (TypeError, ValueError):
         raise AppError(f"the seed must be a whole number, got {seed!r}") from None
-    if not v.is_integer() or not 0 <= v < 2**31:
-        raise AppError(f"the seed must be a whole number from 0 to {2**31 - 1}, got {seed!r}")
+    if not v.is_integer() or not 0 <= v <= MAX_SEED:
+        raise AppError(f"the seed must be a whole number from 0 to {MAX_SEED}, got {seed!r}")
     return int(v)
 
 

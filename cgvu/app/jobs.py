@@ -28,7 +28,8 @@ def preset_controls(configuration: str) -> dict:
     ``training_config(configuration=c, **preset_controls(c))`` is ``preset(c)``."""
     if configuration not in PRESETS:
         raise AppError(f"configuration must be one of {', '.join(PRESETS)}, got {configuration!r}")
-    m, t = preset(configuration).model, preset(configuration).train
+    cfg = preset(configuration)
+    m, t = cfg.model, cfg.train
     return {
         "epochs": t.epochs,
         "batch_size": t.batch_size,
@@ -366,25 +367,20 @@ def plan_training(
         # one folder per zip content: the same zip uploaded again reuses its extraction (and the
         # feature cache inside it) instead of piling up another copy
         dest = uploads / f"{safe_name(Path(zip_file).stem, 'corpus')}-{_file_digest(Path(zip_file))[:12]}"
-        if dest.exists():
-            try:
-                return TrainPlan(
-                    out_dir,
-                    cfg,
-                    corpus_dir=corpus_in(dest),
-                    corpus_label=f"uploaded, in uploads/{dest.name}: "
-                    f"{check_corpus(corpus_in(dest))} (this zip's earlier extraction)",
-                )
-            except ValueError:
-                shutil.rmtree(dest, ignore_errors=True)  # changed or broken since: extracted again
-        dest = extract_zip(Path(zip_file), dest, s.zip_max_bytes, s.zip_max_files)
+        reused = dest.exists()
+        if not reused:
+            extract_zip(Path(zip_file), dest, s.zip_max_bytes, s.zip_max_files)
         try:
             corpus = corpus_in(dest)
             desc = check_corpus(corpus)
         except ValueError:
-            shutil.rmtree(dest, ignore_errors=True)  # a refused upload leaves nothing behind
-            raise
-        return TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=f"uploaded, in uploads/{dest.name}: {desc}")
+            # a refused upload leaves nothing behind; an earlier extraction broken since is made again
+            shutil.rmtree(dest, ignore_errors=True)
+            if not reused:
+                raise
+            return plan_training(settings, source, cfg, run_name, corpus_folder, zip_file, seg_folder, progress)
+        label = f"uploaded, in uploads/{dest.name}: {desc}" + (" (this zip's earlier extraction)" if reused else "")
+        return TrainPlan(out_dir, cfg, corpus_dir=corpus, corpus_label=label)
     if source == SOURCES[2]:
         seg = resolve_in_root(s.data_root, seg_folder, "SeG folder")
         if not is_seg_folder(seg):

@@ -63,6 +63,7 @@ import logging
 import os
 import time
 import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -425,7 +426,8 @@ def evaluate(
     bad = [t for t in temperatures if not lo <= float(t) <= hi]
     if bad:
         raise ValueError(f"temperatures must be in {lo}-{hi}, got {bad}")
-    twice = sorted({float(t) for t in temperatures if [float(u) for u in temperatures].count(float(t)) > 1})
+    counts = Counter(float(t) for t in temperatures)
+    twice = sorted(t for t, n in counts.items() if n > 1)
     if twice:
         raise ValueError(f"temperatures given more than once: {twice} (each names one condition)")
     clash = sorted(set(ablations) & (set(BUILTIN) | {"model"}))

@@ -46,26 +46,29 @@ def check_out_dir(out_dir: str | os.PathLike) -> Path:
         raise FileExistsError(f"{out} is a file, not a folder; choose another --out")
     if out == Path.cwd().resolve() or out in Path.cwd().resolve().parents:
         raise FileExistsError(f"{out} is the current folder or holds it; choose a new folder for --out")
-    if not out.exists() or not any(out.iterdir()):
+    names = [p.name for p in out.iterdir()] if out.exists() else []
+    if not names:
         return out
-    names = [p.name for p in out.iterdir()]
     foreign = sorted(n for n in names if not _OUTPUT_FILE.fullmatch(n))
-    try:
-        previous = json.loads((out / "result.json").read_text())
-        is_result = isinstance(previous, dict) and {"samples", "states"} <= previous.keys()
-    except (OSError, ValueError):
-        is_result = False
     if foreign:
-        listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-        why = f"it holds files cgvu did not write: {listed}"
-    elif not is_result:
+        why = "it holds files cgvu did not write: " + ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+    elif not _is_cgvu_result(out / "result.json"):
         why = "its result.json is not cgvu's"
-    if foreign or not is_result:
-        raise FileExistsError(
-            f"{out} is not empty and is not a previous cgvu result ({why}); choose another --out "
-            "(a result replaces only a previous result)"
-        )
-    return out
+    else:
+        return out
+    raise FileExistsError(
+        f"{out} is not empty and is not a previous cgvu result ({why}); choose another --out "
+        "(a result replaces only a previous result)"
+    )
+
+
+def _is_cgvu_result(path: Path) -> bool:
+    """``path`` is a result.json that write_outputs wrote (it names the samples and the states)."""
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(previous, dict) and {"samples", "states"} <= previous.keys()
 
 
 def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
