@@ -115,8 +115,8 @@ class TrainConfig:
     # runs on the raw weights. 0: off, the model file is the last step's weights (the paper's).
     # The warm-up reaches 0.999 only after 8,991 steps: the default's 50 epochs are 3,050 steps
     # (61 an epoch), so there d is never reached and the file holds the warm-up's average, in which
-    # step k of N weighs about (k / N)^8 (mostly the last fifth of the steps). Measured (session
-    # 18): 0.9995 gave the same scores as 0.999 to every digit
+    # step k of N weighs about (k / N)^8 (mostly the last fifth of the steps); 0.9995 gave the
+    # same validation scores as 0.999 to every digit
     ema_decay: float = 0.0
     # Not in the paper (speed, a switch): the training step's forward and backward products run in
     # bfloat16 under torch.autocast (on CPUs with AMX or AVX-512-BF16 matrix units; elsewhere torch
@@ -239,96 +239,9 @@ PRESETS: dict[str, list[str]] = {
     "sr_no_residual": ["model.residual=false", "train.use_gan=false"],
     "srrfc": ["train.use_gan=false"],
     "srrfc_gan": [],
-    # The shipped default: the paper's network and losses, plus these
-    # switches (each measured in the model card; chosen on the validation split): state
-    # persistence, a temperature that controls variety, the batch-mean entropy, and anti-drift
-    # training (20-frame windows rolled out with scheduled sampling that ramps to 0.5 over the first
-    # 12 epochs, noise on the fed-back poses, past-pose dropout, a velocity loss), 2 s of past
-    # words besides the upcoming ones (word_context 40: validation FGD30 22.0 -> 17.7 and 27.8 ->
-    # 24.2 for training seeds 0 and 1; 20 and 80 frames were worse), and each word frame's phrase
-    # vector with 80 epochs (validation, seeds 0 / 1: FGD30 17.7 / 24.2 -> 18.2 / 19.8, semantic
-    # top-5 0.068 / 0.026 -> 0.145 / 0.077; 80 epochs without the phrase vectors: FGD30 26.3, and
-    # the phrase vectors at 40 epochs: 19.1 / 21.6), and scheduled sampling in 2 parallel passes
-    # instead of frame by frame (validation, seeds 0 / 1: FGD30 18.2 / 19.8 -> 11.6 / 18.3, FGD60
-    # 25.7 / 28.5 -> 17.2 / 26.5, top-5 0.145 / 0.077 -> 0.145 / 0.094; 1.9x the training speed on
-    # 2 threads), and at sampling time (session 10) a lighter eq. 11 on every frame (then kernel
-    # (0.14, 0.72, 0.14) instead of (0.25, 0.5, 0.25) on every second frame; 0.18 since session 11,
-    # below) with the sampling temperature 0.75
-    # (validation, seeds 0 / 1 and the held-out-voice validation split: jerk / N 1.23 / 1.31 / 1.11
-    # -> 1.11 / 1.20 / 1.03, acceleration / N 0.84 / 0.92 / 0.78 -> 0.85 / 0.93 / 0.80, FGD30
-    # 12.0 / 18.3 / 12.3 -> 10.9 / 15.7 / 12.1), and each held draw faded in over 5 frames
-    # (noise_blend: the jerk had peaked at 2.3x its mean on the frame of a new draw) with eq. 11's
-    # weight 0.18: chosen on the validation split (training seeds 0 / 1 / 2 and the held-out voice)
-    # as the kinematics closest to natural motion of the training split (66 recordings; the 3
-    # validation recordings move more: jerk 1608 against 1230 cm/s^3), summed |log jerk / N| +
-    # |log accel. / N| 1.72 -> 0.72, among the settings whose mean FGD30 did not rise (13.2 -> 13.0).
-    # Session 14, by that rule: the sampling temperature 1.25 instead of 0.75 (validation, training
-    # seeds 0 and 2, seed 2 with the EMA switch, each with the training voices and the held-out
-    # voice: every one of the 6 runs moves more, towards the training split's natural motion,
-    # summed |log jerk / N| + |log accel. / N| 1.35 -> 0.74 (1.5: 0.74 too, but FGD30 14.1); mean
-    # FGD30 13.8 -> 13.2, FGD60 20.1 -> 20.0, label variety 0.80 -> 0.86; the held-out voice alone
-    # FGD30 12.8 -> 13.9, the training voices 14.7 -> 12.5).
-    # Session 16: a speech-driven default. That recipe (autoregressive, 80 epochs at the paper's
-    # learning rate) expressed the sentence's gesture in 5 % of the validation segments (top-5 13 %;
-    # 9 % on its own training speech), while a plain regressor from the same speech features fits it.
-    # Validation, 30 epochs each, 3 samples (top-1 / top-5, FGD30): a 20x learning rate (lr_g 1e-3,
-    # lr_d 2e-4) 0.15 / 0.30, 12.4; with it, past-pose dropout 0.5 0.13 / 0.28, noise 1.0 on the fed
-    # back poses 0.16 / 0.26, a 60x rate 0.02 / 0.10; no past at all (past_dropout 1) 0.35 / 0.63,
-    # 12.9, and past dropout 0.9 only 0.03 / 0.15 after 20 epochs (no past: 0.32 / 0.59): any past
-    # lets the fed-back poses lead. So the default never sees past poses (its input layer's past
-    # weights are zero, cgvu.train.Trainer), scheduled sampling and past noise are off (they have
-    # nothing left to act on), and eq. 11 runs 3 times at a = 1/3 (one pass of a = 0.18 left jerk /
-    # N at 2.7; the kinematics closest to the training split's natural motion among 2-4 passes). 30
-    # epochs, not 50: 50 raised top-1 / top-5 to 0.47 / 0.70 but FGD30 to 17.1 (validation).
-    # Session 17: the weights averaged over the steps (ema_decay 0.999) and speech augmentation
-    # (each window's log-mel bands offset by N(0, 0.25) held over the window, N(0, 0.3) noise per
-    # frame). Validation, training seeds 0 / 1, each on the training voices and the held-out voice
-    # (3 samples): FGD30 13.7 / 14.4 / 12.4 / 12.7 -> 12.5 / 12.3 / 11.6 / 12.0 (mean 13.3 ->
-    # 12.1; the average alone 12.7, noise 0.6 instead of 0.3 13.1 / 12.2 on seed 0), top-1 0.38 /
-    # 0.39 / 0.34 / 0.39 -> 0.44 / 0.49 / 0.55 / 0.46, top-5 0.65 / 0.65 / 0.65 / 0.68 -> 0.71 /
-    # 0.67 / 0.74 / 0.68; a larger GAN weight made it worse (0.1: FGD30 16.2, top-1 0.11; 0.3: 34.4),
-    # no GAN too (14.9). By session 11's rule, eq. 11's normalised weights (0.25, 0.5, 0.25) 4
-    # times rather than 1/3 3 times (summed |log jerk| + |log accel.| against the training split's
-    # natural motion, the shipped weights, both voices: 0.51 against 0.55; 2 passes 1.25, 4 at 1/3
-    # 0.74; FGD30 12.2-12.5 for all). Natural motion itself, other recordings' takes of the same
-    # gestures, scores FGD30 8.5-16.3 against the 3 validation recordings (as many recordings), so
-    # differences of one or two are within what the validation split can tell. With both switches,
-    # 40 epochs rather than 30 (seeds 0 / 1, both voices): FGD30 12.5 / 12.3 / 11.6 / 12.0 -> 11.6 /
-    # 11.3 / 10.8 / 10.6, top-1 0.44 / 0.49 / 0.55 / 0.46 -> 0.48 / 0.51 / 0.57 / 0.50, top-5 0.71 /
-    # 0.67 / 0.74 / 0.68 -> 0.76 / 0.70 / 0.76 / 0.78, at the cost of variety (label variety 0.27 /
-    # 0.29 / 0.16 / 0.15 -> 0.15 / 0.24 / 0.11 / 0.05); offsets 0.5 instead of 0.25 were worse
-    # (FGD30 13.7 / 13.3). The sampling rule keeps 4 passes of (0.25, 0.5, 0.25) for the 40-epoch
-    # weights (0.50; 3 at 1/3 0.54, 5 at 0.25 0.65, 3 at 0.25 1.16).
-    # Session 18: 50 epochs rather than 40 (the 40-epoch runs resumed; the same validation runs):
-    # FGD30 11.6 / 11.3 / 10.8 / 10.6 -> 11.6 / 11.2 / 10.4 / 10.2 (mean 11.05 -> 10.83), top-1
-    # 0.48 / 0.51 / 0.57 / 0.50 -> 0.54 / 0.56 / 0.57 / 0.51, top-5 0.76 / 0.70 / 0.76 / 0.78 ->
-    # 0.83 / 0.81 / 0.79 / 0.77, label variety 0.15 / 0.24 / 0.11 / 0.05 -> 0.15 / 0.12 / 0.13 /
-    # 0.16 (mean 0.137 -> 0.139); 60 epochs: FGD30 mean 10.87, top-5 0.81, variety 0.100. The
-    # sampling rule keeps 4 passes of (0.25, 0.5, 0.25) (0.50; 3 at 1/3 0.54, 5 at 0.25 0.65).
-    # How far validation can tell: the seed-1 recipe trained again from scratch (its first epoch's
-    # losses equal to the 9th digit, probably another thread count) scored 11.5 / 11.8, not 10.4 /
-    # 10.2: two runs of one recipe differ by 1-2 in validation FGD30, as the recipes above do.
-    # Sessions 20-21: speech as users record it. On a validation split recorded in a room over a
-    # noise floor (scripts/noisy_corpus.py: SNR 10-21 dB, RT60 0.06-0.56 s) the session-18 default
-    # lost more than half its semantics (top-1 0.54 / 0.56 -> 0.21 / 0.33, top-5 0.83 / 0.81 ->
-    # 0.48 / 0.48; seed 1: 0.18 / 0.25). With a fifth of the training windows heard so
-    # (train.audio_room=0.2; seeds 0 / 1, training voices / held-out voice): clean FGD30 11.5 / 11.1
-    # -> 12.6 / 12.2 (seed 1: 11.5 / 11.8 -> 11.8 / 11.2), within what two runs of one recipe differ
-    # by; clean top-1 0.54 / 0.56 -> 0.61 / 0.63 (seed 1: 0.58 / 0.55 -> 0.42 / 0.49), top-5 0.83 /
-    # 0.81 -> 0.80 / 0.82 (seed 1: 0.77 / 0.74 -> 0.64 / 0.63); noisy top-1 -> 0.54 / 0.59 (seed 1:
-    # 0.36 / 0.45). Half the windows (0.5): the same robustness, lower clean semantics (top-5 0.68 /
-    # 0.68; seed 1 FGD30 14.1 / 13.6). The motion it makes is smoother (jerk 1216 -> 1013 cm/s³ at
-    # 4 passes), so the sampling rule now takes 3 passes (0.249 against 0.290 for 4; the weights of
-    # seed 0: jerk 1253 / 1267, accel. 85.6 / 87.6 cm/s² against the validation motion's 85.1 / 87.5).
-    # The test split, once, after the choice: accel. / N 1.22 (the neural voice 1.22, session 18's
-    # 1.27), top-1 0.46 (in a room 0.43, session 18's 0.33), FGD30 8.3 (session 18's 7.6).
-    # Session 22: 60 epochs over four training seeds leave FGD30 where 50 put it (seeds 0, 2, 3, both
-    # voices: 12.15 -> 12.16; seed 0's dip to 12.2 / 11.7 comes back at 70, seed 1 does not move),
-    # top-1 +0.02 within its noise, pairwise diversity 0.70 -> 0.66 cm: 50 is kept
-    # (scripts/findings_default.md).
-    # Session 23: a tenth of the windows in a room (audio_room 0.1) instead of a fifth, four seeds,
-    # both voices: FGD30 11.99 -> 12.29, room top-1 0.473 -> 0.426: 0.2 is kept.
-    # Model card: every switch measured.
+    # The shipped default: the paper's network and losses plus these switches, each a named,
+    # measured departure chosen on the validation split (what each does: the model card; every
+    # measurement and the choices in order: docs/models/default.md)
     "default": [
         "model.word_context=40",
         "model.phrase_features=true",
@@ -351,10 +264,10 @@ PRESETS: dict[str, list[str]] = {
         "model.sample_temperature=1.25",
         "model.noise_blend=5",
     ],
-    # The default until session 15: autoregressive (10 past poses fed back) with the anti-drift
-    # training above, at the paper's learning rate. Test split (3 samples): jerk / N 1.01, accel. / N
-    # 0.89, FGD30 7.7, semantic top-1 / top-5 0.040 / 0.114 (the speech-driven default: 10.7 and
-    # 0.436 / 0.652). Kept for who wants motion led by its own past.
+    # The default before the speech-driven one: autoregressive (10 past poses fed back) with
+    # anti-drift training (scheduled sampling, noise on the fed-back poses, past dropout) at the
+    # paper's learning rate. Test split (3 samples): jerk / N 1.01, accel. / N 0.89, FGD30 7.7,
+    # semantic top-1 / top-5 0.040 / 0.114. Kept for who wants motion led by its own past.
     "autoregressive": [
         "model.word_context=40",
         "model.phrase_features=true",

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from cgvu import checkpoint, paths, timeline
+from cgvu import __version__, checkpoint, paths, timeline
 from cgvu.config import FIG4, FIG4_LABELS, PRESETS, SAMPLING_ONLY_FIELDS, Config, preset
 from cgvu.outputs import plots
 from cgvu.speech.text import MAX_PHRASE_S, PHRASE_GAP_S
@@ -45,6 +45,38 @@ DECISIONS = """\
 | data augmentation | - | the 3 phase-shifted 20 fps copies of each 60 fps training recording |
 | sampling temperature | - | 0.5, the final training temperature, unless a model sets its own (`model.sample_temperature`: the default model samples at 1.25); adjustable per request |
 """
+
+MODEL_VERSIONS = {"default": "0.1.0", "paper": "0.1.0"}  # bump when a model's weights or configuration change
+
+INTENDED_USE = {
+    "default": "Research on speech-driven gesture synthesis: generating several sampled upper-body gestures for "
+    "English speech and its words (the app, `python -m cgvu generate`, the library), exploring the "
+    "temperature and seed, and studying the learned states. It makes the semantic gestures of SeG's 208 labels "
+    "for sentences like SeG's; it is not a model of conversational beat gestures. Non-commercial use only.",
+    "paper": "The reference for what the paper's text specifies, trained as printed, for comparison and study "
+    "(the notebook, the ablations). Not a model to animate with: it drifts when it runs free (Scores).",
+}
+
+LIMITS = {
+    "default": "- The speech is synthetic (espeak-ng) and each sentence accompanies one isolated semantic gesture: the "
+    'model learns "a sentence about X goes with gesture X", not natural conversational beat gestures; one '
+    "performer; 1.1 h of motion instead of Trinity's 4 h.\n"
+    "- Every test sentence is one of the 208 training sentences (SeG has one per label), spoken by an unheard "
+    "voice with a held-out take: on new sentences the model is only as good as their word features' likeness to "
+    "the ones it knows.\n"
+    "- Its samples for one speech differ less than two natural takes of the same gesture do (pairwise "
+    "diversity 0.25-0.93 cm over T = 0.25-2; label variety at most one pair in six): several samples are one "
+    "gesture drawn a little differently, not different performances.\n"
+    "- FGD30 8.3 on the test split; natural motion of other recordings scores 4.4-4.9 against it.\n"
+    "- Natural speech is outside what it heard in training: a simulated room and noise floor are part of its "
+    "training, real microphones are not.",
+    "paper": "- Trained with teacher forcing, as the text implies, it drifts when it runs free (FGD30 376 against the "
+    "static pose's 83; jerk 5x natural): the paper does not say how it kept an autoregressive model from "
+    "drifting.\n"
+    "- A drifting model's FGD is chaotic: the same weights move by tens of points with last-bit changes of the "
+    "inputs (docs/models/paper.md).\n"
+    "- The data limits of the default model apply too (synthetic speech, one performer, 1.1 h).",
+}
 
 INPUTS = """## Inputs at inference
 Speech of any common format, rate and channel layout (`cgvu.speech.audio.load_speech`: one channel of a
@@ -101,8 +133,8 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "sampling only): a model without past poses makes each frame afresh from the speech, and one "
     "pass left its validation jerk at 1.8-2.7x natural (a = 1/3 to 0.18); the default applies eq. 11's own "
     "normalised weights (0.25, 0.5, 0.25) 3 times, chosen on the validation split among 2-4 passes at a = "
-    "1/3 and 0.25 (the kinematics closest to the training split's natural motion; 4 until session 21, whose "
-    "weights, trained on speech in simulated rooms too, make smoother motion)",
+    "1/3 and 0.25 (the kinematics closest to the training split's natural motion; weights trained on speech "
+    "in simulated rooms too make smoother motion than earlier ones, which took 4)",
     "train.lambda_velocity": "weight of an MSE on frame-to-frame differences",
     "train.lambda_acceleration": "weight of an MSE on second differences (changes of velocity from frame to frame)",
     "train.ema_decay": "the model file holds an exponential moving average of the generator's weights over "
@@ -170,11 +202,14 @@ def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
     )
 
 
-def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped: Path) -> str:
+def card(kind: str, work: Path, test: dict, shipped: Path, other_speech: dict[str, dict]) -> str:
+    """The model's user-facing card (assets/MODEL_CARD.md, assets/PAPER_MODEL_CARD.md): what it is,
+    intended use, license, inputs, scores, limits and how to reproduce it. The validation tables, the
+    per-switch measurements and the findings live in docs/ (``measurements_page``)."""
     m = checkpoint.load(shipped)
     rows = m.info["history"]  # the shipped weights' own epochs
     fps = sorted(float(r["frames_per_s"]) for r in rows)
-    n_params = sum(v.numel() for v in torch.load(run / "model.pt", weights_only=True)["generator"].values())
+    n_params = sum(v.numel() for v in m.generator.parameters())
     info, cfg = m.info, m.config
     splits = info.get("splits", {})
     build = info.get("corpus_build", {})
@@ -187,54 +222,17 @@ def card(kind: str, run: Path, work: Path, test: dict, val: dict | None, shipped
         else "the configuration `paper` (`cgvu.config.PRESETS`): every choice the paper's text makes, "
         "followed to the letter; the decisions below fill what it leaves open"
     )
+    use = INTENDED_USE[kind]
     names = ["N", "M", "static", "model", "paper", *FIG4]
     sweep = [c["name"] for c in test["conditions"] if c["name"].startswith("model T=")]
-    val_part = ""
-    if val is not None:
-        val_part = "\n### Validation split (what the default was chosen on)\n\n" + report_table(val) + "\n"
-    sw = work / "eval_switches" / "report.json"
-    if kind == "default" and sw.is_file():
-        val_part += (
-            f"\n{SWITCH_HEADING}\nThe default model (the `model` row) with one of its switches set back "
-            "to the paper's value: the first rows are its own weights with one sampling-time switch set back, "
-            f"the others the default's recipe trained again ({cfg.train.epochs} epochs, training seed 0, the same data) with one "
-            "training-time switch set back, every one sampled with the default's sampling-time settings "
-            "(smoothing, its weight and passes, the temperature, the noise blend); the last row is the default's "
-            "recipe with training seed 1, how far two runs of one recipe differ "
-            "(`bash scripts/measure_switches.sh` trains and evaluates them all). One run per row: a "
-            "difference in FGD30 under about 1-2 (what two runs of one recipe differ by: session 18 trained the "
-            "seed-1 recipe twice, 10.4 / 10.2 and 11.5 / 11.8) is not a measured effect. `train.rollout` (frames "
-            "per training window), where the paper is silent, is a decision and not a row.\n\n"
-            + report_table(json.loads(sw.read_text()))
-            + "\n"
-        )
-        sw_rp = work / "eval_switches_valrp" / "report.json"
-        if sw_rp.is_file():
-            val_part += (
-                "\nThe same models on the validation split spoken by the held-out espeak-ng voice (never heard "
-                "in training):\n\n" + report_table(json.loads(sw_rp.read_text())) + "\n"
-            )
-    elif kind == "default":
-        val_part += _kept_switch_table(paths.ASSETS / "MODEL_CARD.md")
-    val_part += _test_variant(
-        work / "eval_test_piper" / "report.json",
-        "The test split spoken by a neural voice (piper's `joe`, never heard in training)",
-        "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
-        "validation unchanged, so the same FGD encoders and classifier judge it), the same models",
-        ["paper"],
-        sweep=True,
+    other = "".join(
+        f"\n{heading}, one run:\n\n" + report_table(r, ["N", "model", *(["paper"] if kind == "paper" else [])]) + "\n"
+        for heading, r in other_speech.items()
     )
-    if kind == "default":
-        val_part += _test_variant(
-            work / "eval_testnoise" / "report.json",
-            "The test split recorded in a room (speech as users record it)",
-            "The same held-out takes in a simulated room over a coloured noise floor (`scripts/noisy_corpus.py "
-            "CORPUS OUT --split test --seed 2`: each recording's SNR, reverberation time and noise colour in "
-            "OUT/noise_report.json), the same encoders and classifier",
-            [],
-            sweep=False,
-        )
     return f"""# Model card: {title} (`assets/{asset}.pt`)
+
+Model version {MODEL_VERSIONS[kind]} (shipped with cgvu {__version__}; checkpoint format version
+{checkpoint.FORMAT_VERSION}). History: [CHANGELOG.md](../CHANGELOG.md).
 
 **License: non-commercial research use only.** The weights were trained on motion capture from the
 MOCCA Semantic Gesture dataset (SeG; Zhang et al., "Semantic Gesticulator", ACM TOG 43(4), 2024),
@@ -245,7 +243,10 @@ this repository; `bash scripts/train_default.sh` rebuilds everything from the of
 ## What it is
 The CGVU generator (Pang, Joo, Komura, Shiratori, GENEA Challenge 2020) in {what}. {_network(cfg)}; loss MSE - 0.01 entropy + 0.01 GAN.
 Output: the SeG skeleton (51 joints, fingers and legs), per-joint 6D rotations plus root offset;
-{n_params / 1e6:.2f} M generator parameters; checkpoint format version {checkpoint.FORMAT_VERSION}.
+{n_params / 1e6:.2f} M generator parameters.
+
+## Intended use
+{use}
 
 ## How it differs from the paper's configuration
 {switches_table(cfg) if kind == "default" else "It does not: this is the paper's configuration (`--config paper`)."}
@@ -261,17 +262,12 @@ recordings ({splits.get("val", {}).get("minutes")} min); test {splits.get("test"
 Word timings by forced alignment (pocketsphinx) of every synthesized clip; alignment success
 {build.get("alignment_success_rate", "n/a")}.
 
-Limits this data implies: the speech is synthetic and each sentence accompanies one isolated
-semantic gesture, so the model can learn "a sentence about X goes with gesture X", not natural
-conversational beat gestures; one performer; 1.1 h instead of Trinity's 4 h.
-
 {INPUTS}
 ## Training
-{len(rows)} epochs (`python -m cgvu train CORPUS --config {kind}`; `bash scripts/train_default.sh` does
-everything), batch {cfg.train.batch_size} windows x {cfg.train.rollout} frames, AdamW lr {cfg.train.lr_g:g} (G) /
-{cfg.train.lr_d:g} (D), weight decay {cfg.train.weight_decay:g}, seed {cfg.train.seed}, CPU, one thread.
-Throughput: median {fps[len(fps) // 2]:.0f} training frames per second, as logged while training (other
-work may have shared the 2 cores; `python -m cgvu bench --training` measures it alone).
+{len(rows)} epochs (`python -m cgvu train CORPUS --config {kind}`), batch {cfg.train.batch_size} windows x
+{cfg.train.rollout} frames, AdamW lr {cfg.train.lr_g:g} (G) / {cfg.train.lr_d:g} (D), weight decay
+{cfg.train.weight_decay:g}, seed {cfg.train.seed}, CPU, one thread; median {fps[len(fps) // 2]:.0f} training
+frames per second as logged (`python -m cgvu bench --training` measures it alone).
 
 ![training curve]({asset}_curve.png)
 
@@ -283,57 +279,141 @@ Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts on 
 {"the model reading no past poses (its past weights are zero)" if cfg.train.drops_all_past else "started from the true past"}, normalised pose units.
 
 ## Scores (`python -m cgvu evaluate`, test split, {test["counts"]["recordings"]} recordings, {test["counts"]["duration_s"]:.0f} s, {test["samples"]} samples, seed {test["seed"]})
-One evaluation run with every condition (the README says how to reproduce it). N: natural test
-motion; M: the same motion with another recording's speech; static: the mean pose; model: the
-default model; paper: the paper model; the Fig. 4 ablations (same budget as one another, below).
-Label variety: the fraction of sample pairs for the same speech whose classified gestures differ.
+One evaluation run with every condition. N: natural test motion; M: the same motion with another
+recording's speech; static: the mean pose; model: the default model; paper: the paper model; the
+Fig. 4 ablations ({_epochs(work / "runs" / "ablations")} epochs each). Label variety: the fraction of
+sample pairs for the same speech whose classified gestures differ. How to read every column:
+[docs/evaluation.md](../docs/evaluation.md).
 
 {report_table(test, names)}
 
 The default model at other sampling temperatures:
 
 {report_table(test, ["model", *sweep])}
-{val_part}
-{_findings(kind)}
-## Fig. 4 ablations (as the paper defines them)
-{chr(10).join(f"- `{n}`: {FIG4_LABELS[n]}" for n in FIG4)}
+{other}
+The validation split the model was chosen on, each switch measured, and the findings behind every
+choice: [docs/models/{kind}.md](../docs/models/{kind}.md).
 
-All five were trained with one budget ({_epochs(work / "runs" / "ablations")} epochs each, same data,
-seed and everything else; `scripts/train_ablations.sh`). Their curves:
+## Limits
+{LIMITS[kind]}
 
-![ablation curves](ablation_curves.png)
+## How to reproduce
+`bash scripts/train_default.sh` (resumable; about 3 hours on 2 CPU cores) builds the corpus from the
+SeG release, trains this model, the other shipped model and the Fig. 4 ablations, evaluates them
+(`python -m cgvu evaluate CORPUS --split test ...`, the command in
+[docs/evaluation.md](../docs/evaluation.md)) and writes this card (`scripts/ship_models.py WORK`).
+A fresh machine reproduces the weights bit for bit.
 
 ## Decisions where the paper is silent or has a typo
 {DECISIONS}
 """
 
 
+def measurements_page(kind: str, work: Path, val: dict | None, other_speech_full: dict[str, dict]) -> str:
+    """docs/models/KIND.md: what the card leaves out. The validation split the model was chosen on,
+    each of its switches measured, the test split heard otherwise with every condition, the Fig. 4
+    ablations and the hand-written findings (docs/models/KIND_findings.md)."""
+    cfg = preset(kind)
+    out = [
+        f"# The {kind} model: measurements and findings",
+        "",
+        f"What the model card ([assets/{'MODEL_CARD' if kind == 'default' else 'PAPER_MODEL_CARD'}.md]"
+        f"(../../assets/{'MODEL_CARD' if kind == 'default' else 'PAPER_MODEL_CARD'}.md)) leaves out. Every table is "
+        "one run of `python -m cgvu evaluate` (3 samples, sampling seed 0); how to read the columns: "
+        "[../evaluation.md](../evaluation.md).",
+    ]
+    if val is not None:
+        out += ["", "## Validation split (what the default was chosen on)", "", report_table(val)]
+    sw = work / "eval_switches" / "report.json"
+    if kind == "default" and sw.is_file():
+        out += [
+            "",
+            SWITCH_HEADING,
+            "The default model (the `model` row) with one of its switches set back to the paper's value: the "
+            "first rows are its own weights with one sampling-time switch set back, the others the default's "
+            f"recipe trained again ({cfg.train.epochs} epochs, training seed 0, the same data) with one "
+            "training-time switch set back, every one sampled with the default's sampling-time settings; the last "
+            "row is the default's recipe with training seed 1, how far two runs of one recipe differ "
+            "(`bash scripts/measure_switches.sh` trains and evaluates them all). One run per row: a difference in "
+            "FGD30 under about 1-2 (what two runs of one recipe differ by) is not a measured effect. "
+            "`train.rollout` (frames per training window), where the paper is silent, is a decision and not a row.",
+            "",
+            report_table(json.loads(sw.read_text())),
+        ]
+        sw_rp = work / "eval_switches_valrp" / "report.json"
+        if sw_rp.is_file():
+            out += [
+                "",
+                "The same models on the validation split spoken by the held-out espeak-ng voice (never heard in training):",
+                "",
+                report_table(json.loads(sw_rp.read_text())),
+            ]
+    elif kind == "default":
+        out.append(_kept_switch_table(paths.REPO_ROOT / "docs" / "models" / "default.md"))
+    for heading, (intro, r, extra, sweep) in other_speech_full.items():
+        temps = [c["name"] for c in r["conditions"] if c["name"].startswith("model T=")] if sweep else []
+        out += ["", f"## {heading}", f"{intro}, one run:", "", report_table(r, ["N", "M", "static", "model", *extra, *temps])]
+    out += [
+        "",
+        "## Fig. 4 ablations (as the paper defines them)",
+        *[f"- `{n}`: {FIG4_LABELS[n]}" for n in FIG4],
+        "",
+        f"All five were trained with one budget ({_epochs(work / 'runs' / 'ablations')} epochs each, same data, seed "
+        "and everything else; `scripts/train_ablations.sh`). Their curves:",
+        "",
+        "![ablation curves](../../assets/ablation_curves.png)",
+        "",
+        _findings(kind),
+    ]
+    return "\n".join(out).rstrip() + "\n"
+
+
 SWITCH_HEADING = "### Each switch measured (validation split)"
 KEPT_NOTE = (
-    "*Kept from the card this one replaces: `WORK/eval_switches` (`scripts/measure_switches.sh`, about "
-    "1-1.7 hours of training) was not rerun for this card, so the rows below were measured then, with "
-    "that card's sampling settings and arithmetic, not with the scores above.*"
+    "*Kept from the page this one replaces: `WORK/eval_switches` (`scripts/measure_switches.sh`, about "
+    "1-1.7 hours of training) was not rerun for it, so the rows below were measured earlier, with that "
+    "model's sampling settings and arithmetic, not with the scores above.*"
 )
 
 
-def _test_variant(report: Path, heading: str, intro: str, extra: list[str], sweep: bool) -> str:
-    """A card section for the test split heard otherwise (another voice, a room), when WORK has its
-    evaluation: N, M, static, the model, the ``extra`` conditions and, with ``sweep``, the model at
-    each evaluated temperature ("" without the report)."""
-    if not report.is_file():
-        return ""
-    r = json.loads(report.read_text())
-    temps = [c["name"] for c in r["conditions"] if c["name"].startswith("model T=")] if sweep else []
-    return f"\n### {heading}\n{intro}, one run:\n\n" + report_table(r, ["N", "M", "static", "model", *extra, *temps]) + "\n"
+def _other_speech(work: Path, kind: str) -> dict[str, tuple[str, dict, list[str], bool]]:
+    """The test split heard otherwise, where WORK has its evaluation: {heading: (intro, report, extra
+    conditions, with the temperature sweep)}: piper's neural voice, and (the default) a room."""
+    variants = {
+        "The test split spoken by a neural voice (piper's `joe`, never heard in training)": (
+            "eval_test_piper",
+            "The same held-out takes with the speech of `build-corpus seg --test-voice piper:joe` (train and "
+            "validation unchanged, so the same FGD encoders and classifier judge it), the same models",
+            ["paper"],
+            True,
+        ),
+    }
+    if kind == "default":
+        variants["The test split recorded in a room (speech as users record it)"] = (
+            "eval_testnoise",
+            "The same held-out takes in a simulated room over a coloured noise floor (`scripts/noisy_corpus.py "
+            "CORPUS OUT --split test --seed 2`: each recording's SNR, reverberation time and noise colour in "
+            "OUT/noise_report.json), the same encoders and classifier",
+            [],
+            False,
+        )
+    out = {}
+    for heading, (folder, intro, extra, sweep) in variants.items():
+        report = work / folder / "report.json"
+        if report.is_file():
+            out[heading] = (intro, json.loads(report.read_text()), extra, sweep)
+    return out
 
 
 def _kept_switch_table(previous_card: Path) -> str:
-    """The previous card's switch table, marked as such, when WORK holds no eval_switches: a re-ship
+    """The previous page's switch table, marked as such, when WORK holds no eval_switches: a re-ship
     that did not rerun the switch measurement (1-1.7 hours) keeps what was measured, never drops it
-    silently and never passes it off as new ("" when the previous card has none)."""
+    silently and never passes it off as new ("" when the previous page has none)."""
     if not previous_card.is_file():
         return ""
     text = previous_card.read_text()
+    if FINDINGS_MARK in text:
+        text = text[: text.index(FINDINGS_MARK)]
     start = text.find(SWITCH_HEADING)
     if start < 0:
         return ""
@@ -370,10 +450,16 @@ def _context(cfg: Config) -> str:
     return out
 
 
+FINDINGS_MARK = "<!-- findings: hand-written below this line; scripts/ship_models.py keeps them -->"
+
+
 def _findings(kind: str) -> str:
-    """The hand-written reading of the numbers above (scripts/findings_KIND.md), when there is one."""
-    p = Path(__file__).with_name(f"findings_{kind}.md")
-    return "\n" + p.read_text().strip() + "\n" if p.is_file() else ""
+    """The hand-written findings of docs/models/KIND.md (everything below FINDINGS_MARK), kept as they
+    are when the page's tables are written anew (the mark alone on a new page)."""
+    page = paths.REPO_ROOT / "docs" / "models" / f"{kind}.md"
+    text = page.read_text() if page.is_file() else ""
+    kept = text[text.index(FINDINGS_MARK) + len(FINDINGS_MARK) :].strip("\n") if FINDINGS_MARK in text else ""
+    return FINDINGS_MARK + ("\n\n" + kept if kept else "")
 
 
 def _epochs(ablations: Path) -> str:
@@ -381,22 +467,28 @@ def _epochs(ablations: Path) -> str:
     return "/".join(str(x) for x in sorted(n)) or "n/a"
 
 
-README_START, README_END = "<!-- evaluation table: scripts/ship_models.py -->", "<!-- end of evaluation table -->"
+TABLE_START, TABLE_END = "<!-- evaluation table: scripts/ship_models.py -->", "<!-- end of evaluation table -->"
+README_CONDITIONS = ["N", "M", "static", "model", "paper"]
 
 
-def update_readme(report_md: str) -> None:
-    """Replace the README's evaluation table with the first table of the evaluation's report.md."""
+def update_tables(test: dict, report_md: str) -> None:
+    """The evaluation tables between TABLE_START and TABLE_END: README.md's (the main conditions, the
+    card's columns) and docs/evaluation.md's (the first table of the evaluation's report.md: every
+    condition and column)."""
     lines = report_md.splitlines()
     first = next(i for i, ln in enumerate(lines) if ln.startswith("| condition"))
-    table = []
+    full = []
     for ln in lines[first:]:
         if not ln.startswith("|"):
             break
-        table.append(ln)
-    readme = paths.REPO_ROOT / "README.md"
-    text = readme.read_text()
-    a, b = text.index(README_START), text.index(README_END)
-    readme.write_text(text[: a + len(README_START)] + "\n" + "\n".join(table) + "\n" + text[b:])
+        full.append(ln)
+    for page, table in (
+        (paths.REPO_ROOT / "README.md", report_table(test, README_CONDITIONS)),
+        (paths.REPO_ROOT / "docs" / "evaluation.md", "\n".join(full)),
+    ):
+        text = page.read_text()
+        a, b = text.index(TABLE_START), text.index(TABLE_END)
+        page.write_text(text[: a + len(TABLE_START)] + "\n" + table + "\n" + text[b:])
 
 
 INFERENCE_ONLY = SAMPLING_ONLY_FIELDS  # model fields training never reads (cgvu.pipeline applies them)
@@ -457,9 +549,12 @@ def main(work: Path) -> None:
             w.writeheader()
             w.writerows(hist)
         plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
-        card_path.write_text(card(kind, run, work, test, val if kind == "default" else None, dest))
-        print(f"wrote {dest} and {card_path}")
-    update_readme((work / "eval_test" / "report.md").read_text())
+        other = _other_speech(work, kind)
+        card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}))
+        page = paths.REPO_ROOT / "docs" / "models" / f"{kind}.md"
+        page.write_text(measurements_page(kind, work, val if kind == "default" else None, other))
+        print(f"wrote {dest}, {card_path} and {page}")
+    update_tables(test, (work / "eval_test" / "report.md").read_text())
     (assets / "ablations" / "README.md").write_text(
         "Per-epoch losses (`losses.csv` of `cgvu train`) of the Fig. 4 ablation runs in the model cards; "
         "the notebook plots them (the ablation weights are not shipped).\n"

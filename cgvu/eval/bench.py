@@ -141,8 +141,7 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
 # against BASELINE_MODE on one thread
 TRAINING_MODES = (
     ("teacher forcing (paper)", "paper", (), 0.0),
-    # the baseline: the autoregressive default's recipe (the default until session 15) before its
-    # parallel passes
+    # the baseline: the autoregressive recipe (an earlier default) without its parallel passes
     ("scheduled sampling, frame by frame", "autoregressive", ("train.sched_sampling_passes=0",), 0.5),
     ("scheduled sampling, 1 parallel pass", "autoregressive", ("train.sched_sampling_passes=1",), 0.5),
     ("scheduled sampling, 2 parallel passes (autoregressive)", "autoregressive", (), 0.5),

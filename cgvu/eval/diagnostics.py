@@ -1,8 +1,4 @@
-"""Diagnostics of a generation: what forcing a state did to a sample (the app's Steer tab).
-
-(Until session 23 it also held ``free_running``, the drift of long autoregressive rollouts, written
-for the autoregressive default's model card; nothing used it since the speech-driven default.)
-"""
+"""Diagnostics of a generation: what forcing a state did to a sample (the app's Steer tab)."""
 
 from __future__ import annotations
 

@@ -65,8 +65,8 @@ _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than thi
 # 320x400 view, so it needs few sides. Measured (3 views of GENEA's 57 joints, 2 cores):
 # 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms;
 # body spheres 10x6 (a joint is ~5 pixels across; the pictures look the same) 11.5 -> 10.4 ms.
-# (Session 15, with culled back faces: 8 / 8x6 or 6 / 6x5 body parts were within the noise of
-# these, 16-17 ms of drawing CPU a 3-view frame either way, so the pictures keep these.)
+# (With culled back faces, 8 / 8x6 or 6 / 6x5 body parts were within the noise of these, 16-17 ms
+# of drawing CPU a 3-view frame either way, so the pictures keep these.)
 _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
 # Bones without caps: both ends of every bone lie inside a joint sphere of at least 1.6x its radius
@@ -347,11 +347,8 @@ class _SkeletonActor:
     vertex positions and the bones' normals into the mesh's arrays (a few vectorised products,
     0.2 ms); nothing else is rebuilt. A bone is turned as VTK turns a glyph (a half turn about the
     bisector of x and the bone; tested against ``vtkGlyph3D``), so the mesh is what the instanced
-    ``vtkGlyph3DMapper`` drew before (session 15: 1-5 pixels of 20 frames differ by more than 16
-    levels) with a draw call per part (4 a skeleton) and instance matrices rebuilt by VTK each
-    frame. 3 views, 400 frames, alternating runs: 4.45-4.86 s against 5.02-5.57 s wall and 6.1-6.6
-    against 6.7-7.4 CPU s. (A tube filter, before the glyphs, rebuilt the geometry in ~5 ms of
-    every 17 ms frame.)"""
+    ``vtkGlyph3DMapper`` draws (1-5 pixels of 20 frames differ by more than 16 levels), in one draw
+    call instead of one per part with instance matrices rebuilt every frame (docs/speed.md)."""
 
     def __init__(self, plotter, pose: np.ndarray, parents: np.ndarray, style: _Style):
         import pyvista as pv

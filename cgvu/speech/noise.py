@@ -4,7 +4,7 @@ The demo corpus's speech is synthesized (espeak-ng), so its pauses are digital s
 no room; speech a user records has a noise floor under every pause and a room around it. Real
 clips measured at the network's input (``scripts/measure_real_speech.py``: gradio's four sample
 recordings): their normalised log-mel sits about 0.7 band deviations above the training speech's
-on average, most of it in the pauses, and session 18's default (trained without rooms) moved in
+on average, most of it in the pauses, and a default trained without rooms moved in
 their pauses as much as while they spoke (103 against 115 cm/s²; natural motion: 54 against 109).
 
 This module makes such conditions, seeded, for two uses:
