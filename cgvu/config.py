@@ -6,12 +6,22 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, fields
 
+# The choices of the string fields, and the limits of a request: each defined here once.
 SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
 MEL_NORM_MODES = ("corpus", "recording")  # ModelConfig.mel_norm (cgvu.features.Normalizer.speech_mel)
+ACTIVATIONS = ("sine", "relu")  # ModelConfig.activation (cgvu.layers.make_layer)
+SINE_INITS = ("torch", "siren")  # ModelConfig.sine_init (cgvu.layers.SineLayer)
+SRRFC_FORMS = ("paper", "outer")  # ModelConfig.srrfc_form (cgvu.layers.SRRFC)
+TEMPERATURE_MODES = ("gumbel", "categorical")  # ModelConfig.temperature_mode (cgvu.model.selection_args)
+ENTROPY_KINDS = ("per_alpha", "marginal")  # TrainConfig.entropy (cgvu.train)
+DEVICES = ("auto", "cpu", "cuda")  # TrainConfig.device
 TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model file may ask for
 MAX_SEED = 2**31 - 1  # seeds a generation request may give (each sample k draws from seed * 1009 + k)
+MAX_SAMPLES = 8  # samples one generation request may ask for (the app shows as many views)
+MAX_OUTPUT_FPS = 240  # the highest BVH frame rate a request may ask for (resampled by slerp from 20)
 MAX_SMOOTHING_WEIGHT = 1 / 3  # eq. 11's kernel (a, 1 - 2a, a) keeps its centre weight >= a
 # ModelConfig fields that only sampling reads (training never does): a model file's may be changed
 # without retraining (scripts/model_variant.py, scripts/ship_models.py, scripts/measure_switches.sh)
@@ -68,6 +78,14 @@ class ModelConfig:
     # Discriminator: 3 sine FC layers on a flattened stack of consecutive poses (paper sec. 3.4)
     disc_frames: int = 10  # poses per stack (0.5 s; paper silent)
     disc_hidden: int = 256
+
+    def __post_init__(self):
+        _validate(self, "model", _MODEL_RULES)
+        lo, hi = TEMPERATURE_RANGE
+        if self.sample_temperature != 0 and not lo <= self.sample_temperature <= hi:
+            raise ValueError(
+                f"model.sample_temperature must be 0 (the trained one) or in [{lo:g}, {hi:g}], got {self.sample_temperature}"
+            )
 
     @property
     def word_width(self) -> int:
@@ -147,6 +165,13 @@ class TrainConfig:
     device: str = "auto"  # "auto" (CUDA if available) | "cpu" | "cuda"
     checkpoint_every: int = 1  # epochs
 
+    def __post_init__(self):
+        _validate(self, "train", _TRAIN_RULES)
+        if self.room_snr_db_min > self.room_snr_db_max:
+            raise ValueError(
+                f"train.room_snr_db_min ({self.room_snr_db_min}) must not exceed train.room_snr_db_max ({self.room_snr_db_max})"
+            )
+
     @property
     def drops_all_past(self) -> bool:
         """Every frame's past poses are dropped (``past_dropout`` >= 1): the model never sees them,
@@ -201,6 +226,102 @@ class Config:
         return Config.from_dict(d)
 
 
+# Each field's range or choices, checked with its type whenever a configuration is made (from a
+# preset, a --config file, --set or a checkpoint): (low, high) bounds, inclusive, None for open; a
+# tuple of strings for the choices; a third element "below" makes the high bound exclusive. Every
+# field but the switches (bool) has a rule.
+_MODEL_RULES = {
+    "past_frames": (0, None),
+    "future_frames": (1, None),
+    "word_context": (0, None),
+    "mel_norm": MEL_NORM_MODES,
+    "hidden": (1, None),
+    "n_modules": (0, None),
+    "n_states": (1, None),
+    "state_init": (0.0, None),
+    "activation": ACTIVATIONS,
+    "omega_0": (1e-9, None),
+    "sine_init": SINE_INITS,
+    "srrfc_form": SRRFC_FORMS,
+    "noise_hold": (1, None),
+    "noise_blend": (0, None),
+    "smoothing": SMOOTHING_MODES,
+    "smoothing_weight": (0.0, MAX_SMOOTHING_WEIGHT),
+    "smoothing_passes": (1, None),
+    "temperature_mode": TEMPERATURE_MODES,
+    "sample_temperature": (0.0, TEMPERATURE_RANGE[1]),
+    "audio_dim": (1, None),
+    "word_dim": (1, None),
+    "pose_dim": (0, None),
+    "disc_frames": (1, None),
+    "disc_hidden": (1, None),
+}
+_TRAIN_RULES = {
+    "epochs": (1, None),
+    "batch_size": (1, None),
+    "rollout": (1, None),
+    "lr_g": (0.0, None),
+    "lr_d": (0.0, None),
+    "weight_decay": (0.0, None),
+    "lambda_entropy": (0.0, None),
+    "entropy": ENTROPY_KINDS,
+    "lambda_gan": (0.0, None),
+    "temp_start": (1e-9, None),
+    "temp_end": (1e-9, None),
+    "temp_rate": (0.0, None),
+    "past_noise_std": (0.0, None),
+    "sched_sampling_max": (0.0, 1.0),
+    "sched_sampling_warmup": (0.0, 1.0),
+    "sched_sampling_passes": (0, None),
+    "past_dropout": (0.0, 1.0),
+    "lambda_velocity": (0.0, None),
+    "lambda_acceleration": (0.0, None),
+    "ema_decay": (0.0, 1.0, "below"),  # 1 would never move from the initial weights
+    "audio_offset_std": (0.0, None),
+    "audio_noise_std": (0.0, None),
+    "audio_room": (0.0, 1.0),
+    "room_snr_db_min": (0.0, None),
+    "room_snr_db_max": (0.0, None),
+    "room_rt60_max": (0.0, None),
+    "steps_per_epoch": (0, None),
+    "val_windows": (0, None),
+    "seed": (0, None),
+    "device": DEVICES,
+    "checkpoint_every": (1, None),
+}
+_TYPES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
+
+
+def _validate(obj, section: str, rules: dict) -> None:
+    """Check every field's type and range; raise ValueError naming the field, in one line. An
+    integer where a float is asked for becomes that float (JSON writes 1e-3 as 0.001 but 1 as 1);
+    nothing else is converted: no truthy strings, no truncated floats."""
+    for f in fields(obj):
+        v, typ, rule = getattr(obj, f.name), f.type, rules.get(f.name)
+        name = f"{section}.{f.name}"
+        if typ == "bool":
+            ok = isinstance(v, bool)
+        elif typ == "int":
+            ok = isinstance(v, numbers.Integral) and not isinstance(v, bool)
+            v = int(v) if ok else v
+        elif typ == "float":
+            ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+            v = float(v) if ok else v
+        else:
+            ok = isinstance(v, str)
+        if not ok:
+            raise ValueError(f"{name} must be {_TYPES.get(typ, typ)}, got {v!r} ({type(v).__name__})")
+        object.__setattr__(obj, f.name, v)
+        if isinstance(rule, tuple) and rule and isinstance(rule[0], str):
+            if v not in rule:
+                raise ValueError(f"{name} must be one of {', '.join(map(repr, rule))}, got {v!r}")
+        elif rule is not None:
+            lo, hi, below = rule[0], rule[1], len(rule) > 2
+            if (lo is not None and v < lo) or (hi is not None and (v >= hi if below else v > hi)):
+                bounds = f">= {lo:g}" if hi is None else f"in [{lo:g}, {hi:g}{')' if below else ']'}"
+                raise ValueError(f"{name} must be {bounds}, got {v!r}")
+
+
 def _section_of(name: str) -> str:
     hits = [s.name for s in fields(Config) if name in {f.name for f in fields(s.default_factory)}]
     if len(hits) != 1:
@@ -209,16 +330,21 @@ def _section_of(name: str) -> str:
 
 
 def _parse(value: str, typ: type, key: str):
+    """A --set value as the field's type would have it in JSON: the words true/false (and 1/0,
+    yes/no, on/off) for a switch, the text as it is for a string, else the JSON value, whose type
+    the configuration then checks (``--set train.epochs=1.9`` is refused, not truncated)."""
     if typ is bool:
         if value.lower() in ("1", "true", "yes", "on"):
             return True
         if value.lower() in ("0", "false", "no", "off"):
             return False
         raise ValueError(f"{key} takes true/false, got {value!r}")
+    if typ is str:
+        return value
     try:
-        return typ(json.loads(value)) if typ is not str else value
-    except (ValueError, TypeError):
-        raise ValueError(f"{key} takes a {typ.__name__}, got {value!r}") from None
+        return json.loads(value)
+    except ValueError:
+        raise ValueError(f"{key} takes {_TYPES.get(typ.__name__, 'a ' + typ.__name__)}, got {value!r}") from None
 
 
 def _build(cls, d: dict):
@@ -232,61 +358,69 @@ def _build(cls, d: dict):
 # Named configurations. "paper" is the paper as printed (the dataclass defaults); every way another
 # configuration differs from it is one of the switches above, listed here and in the model card.
 # The Fig. 4 ablations are the paper's configuration with its parts switched off.
-PRESETS: dict[str, list[str]] = {
-    "paper": [],
-    "fc_relu": ["model.activation=relu", "model.use_states=false", "train.use_gan=false"],
-    "fc_sine": ["model.use_states=false", "train.use_gan=false"],
-    "sr_no_residual": ["model.residual=false", "train.use_gan=false"],
-    "srrfc": ["train.use_gan=false"],
-    "srrfc_gan": [],
+PRESETS: dict[str, dict[str, dict]] = {
+    "paper": {},
+    "fc_relu": {"model": {"activation": "relu", "use_states": False}, "train": {"use_gan": False}},
+    "fc_sine": {"model": {"use_states": False}, "train": {"use_gan": False}},
+    "sr_no_residual": {"model": {"residual": False}, "train": {"use_gan": False}},
+    "srrfc": {"train": {"use_gan": False}},
+    "srrfc_gan": {},
     # The shipped default: the paper's network and losses plus these switches, each a named,
     # measured departure chosen on the validation split (what each does: the model card; every
     # measurement and the choices in order: docs/models/default.md)
-    "default": [
-        "model.word_context=40",
-        "model.phrase_features=true",
-        "model.noise_hold=10",
-        "model.temperature_mode=categorical",
-        "train.entropy=marginal",
-        "train.rollout=20",
-        "train.past_dropout=1.0",
-        "train.lr_g=1e-3",
-        "train.lr_d=2e-4",
-        "train.lambda_velocity=1.0",
-        "train.epochs=50",
-        "train.ema_decay=0.999",
-        "train.audio_offset_std=0.25",
-        "train.audio_noise_std=0.3",
-        "train.audio_room=0.2",
-        "model.smoothing=every_frame",
-        "model.smoothing_weight=0.25",
-        "model.smoothing_passes=3",
-        "model.sample_temperature=1.25",
-        "model.noise_blend=5",
-    ],
+    "default": {
+        "model": {
+            "word_context": 40,
+            "phrase_features": True,
+            "noise_hold": 10,
+            "temperature_mode": "categorical",
+            "smoothing": "every_frame",
+            "smoothing_weight": 0.25,
+            "smoothing_passes": 3,
+            "sample_temperature": 1.25,
+            "noise_blend": 5,
+        },
+        "train": {
+            "entropy": "marginal",
+            "rollout": 20,
+            "past_dropout": 1.0,
+            "lr_g": 1e-3,
+            "lr_d": 2e-4,
+            "lambda_velocity": 1.0,
+            "epochs": 50,
+            "ema_decay": 0.999,
+            "audio_offset_std": 0.25,
+            "audio_noise_std": 0.3,
+            "audio_room": 0.2,
+        },
+    },
     # The default before the speech-driven one: autoregressive (10 past poses fed back) with
     # anti-drift training (scheduled sampling, noise on the fed-back poses, past dropout) at the
     # paper's learning rate. Test split (3 samples): jerk / N 1.01, accel. / N 0.89, FGD30 7.7,
     # semantic top-1 / top-5 0.040 / 0.114. Kept for who wants motion led by its own past.
-    "autoregressive": [
-        "model.word_context=40",
-        "model.phrase_features=true",
-        "model.noise_hold=10",
-        "model.temperature_mode=categorical",
-        "train.entropy=marginal",
-        "train.rollout=20",
-        "train.sched_sampling_max=0.5",
-        "train.past_noise_std=0.3",
-        "train.past_dropout=0.1",
-        "train.lambda_velocity=1.0",
-        "train.epochs=80",
-        "train.sched_sampling_warmup=0.15",  # the ramp still takes 12 epochs
-        "train.sched_sampling_passes=2",
-        "model.smoothing=every_frame",
-        "model.smoothing_weight=0.18",
-        "model.sample_temperature=1.25",
-        "model.noise_blend=5",
-    ],
+    "autoregressive": {
+        "model": {
+            "word_context": 40,
+            "phrase_features": True,
+            "noise_hold": 10,
+            "temperature_mode": "categorical",
+            "smoothing": "every_frame",
+            "smoothing_weight": 0.18,
+            "sample_temperature": 1.25,
+            "noise_blend": 5,
+        },
+        "train": {
+            "entropy": "marginal",
+            "rollout": 20,
+            "sched_sampling_max": 0.5,
+            "past_noise_std": 0.3,
+            "past_dropout": 0.1,
+            "lambda_velocity": 1.0,
+            "epochs": 80,
+            "sched_sampling_warmup": 0.15,  # the ramp still takes 12 epochs
+            "sched_sampling_passes": 2,
+        },
+    },
 }
 # The paper's Fig. 4 conditions, in its order, each a configuration above: the one list that
 # scripts/train_ablations.sh trains, scripts/ship_models.py ships and the notebook plots.
@@ -301,9 +435,10 @@ FIG4 = tuple(FIG4_LABELS)
 
 
 def preset(name: str) -> Config:
+    """The named configuration ``name`` (PRESETS): the paper's settings with the preset's on top."""
     if name not in PRESETS:
         raise ValueError(f"unknown configuration {name!r}; known: {', '.join(PRESETS)}")
-    return Config().with_overrides(PRESETS[name])
+    return Config.from_dict(PRESETS[name])
 
 
 def migrate(d: dict, version: int) -> dict:

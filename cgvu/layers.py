@@ -34,8 +34,7 @@ import math
 import torch
 from torch import nn
 
-SINE_INITS = ("torch", "siren")
-SRRFC_FORMS = ("paper", "outer")
+from cgvu.config import SINE_INITS, SRRFC_FORMS
 
 
 class SineLayer(nn.Module):

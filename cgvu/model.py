@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from cgvu.config import MAX_SMOOTHING_WEIGHT, MEL_NORM_MODES, SMOOTHING_MODES, TEMPERATURE_RANGE, ModelConfig
+from cgvu.config import TEMPERATURE_MODES, ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
 
 
@@ -57,7 +57,6 @@ def effective_noise_blend(cfg: ModelConfig) -> int:
     return min(cfg.noise_blend, max(0, cfg.noise_hold - 1))
 
 
-TEMPERATURE_MODES = ("gumbel", "categorical")
 # Frames per block of the sampling path's past-pose product (Generator._rollout_fast). Measured on
 # one thread, 56 s x 4 samples (scripts/bench_rollout.py): 2, 3 and 4 frames tie within the noise
 # (0.32-0.33 s), 1 and 6 are slower (0.41 / 0.37 s)
@@ -94,30 +93,8 @@ class Generator(nn.Module):
         super().__init__()
         if cfg.pose_dim <= 0:
             raise ValueError("ModelConfig.pose_dim must be set from the data (3 + 6 x joints)")
-        if cfg.temperature_mode not in TEMPERATURE_MODES:
-            raise ValueError(f"temperature_mode must be one of {TEMPERATURE_MODES}, got {cfg.temperature_mode!r}")
-        if cfg.smoothing not in SMOOTHING_MODES:
-            raise ValueError(f"smoothing must be one of {SMOOTHING_MODES}, got {cfg.smoothing!r}")
-        if not 0.0 <= cfg.smoothing_weight <= MAX_SMOOTHING_WEIGHT:
-            raise ValueError(
-                f"smoothing_weight must be in [0, 1/3] (kernel (a, 1 - 2a, a): centre >= a), got {cfg.smoothing_weight}"
-            )
-        if cfg.smoothing_passes < 1:
-            raise ValueError(f"smoothing_passes must be at least 1 (eq. 11 once), got {cfg.smoothing_passes}")
-        lo, hi = TEMPERATURE_RANGE
-        if cfg.sample_temperature != 0 and not lo <= cfg.sample_temperature <= hi:
-            raise ValueError(
-                f"sample_temperature must be 0 (the trained one) or in [{lo:g}, {hi:g}], got {cfg.sample_temperature}"
-            )
-        if cfg.mel_norm not in MEL_NORM_MODES:
-            raise ValueError(f"mel_norm must be one of {MEL_NORM_MODES}, got {cfg.mel_norm!r}")
-        if cfg.noise_hold < 1:
-            raise ValueError(f"noise_hold must be at least 1 frame, got {cfg.noise_hold}")
-        if cfg.noise_blend < 0:
-            raise ValueError(f"noise_blend must be >= 0 frames, got {cfg.noise_blend}")
+        # every field's type and range is checked where the configuration is made (cgvu.config)
         self.cfg = cfg
-        if cfg.word_context < 0:
-            raise ValueError(f"word_context must be >= 0 frames, got {cfg.word_context}")
         in_dim = cfg.future_frames * cfg.audio_dim + self.word_frames * cfg.word_width + cfg.past_frames * cfg.pose_dim
         self.fc_in = nn.Linear(in_dim, cfg.hidden)  # tanh FC (paper sec. 3.3)
         self.blocks = nn.ModuleList(

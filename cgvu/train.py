@@ -274,24 +274,10 @@ class Trainer:
             raise ValueError(f"config pose_dim {cfg.model.pose_dim} does not fit the corpus skeleton ({D})")
         self.cfg = Config(model=ModelConfig(**{**cfg.model.__dict__, "pose_dim": D}), train=cfg.train)
         tc, mc = self.cfg.train, self.cfg.model
-        if tc.sched_sampling_passes < 0:
-            raise ValueError(f"train.sched_sampling_passes must be >= 0 (0: frame by frame), got {tc.sched_sampling_passes}")
-        if tc.checkpoint_every < 1:
-            raise ValueError(f"train.checkpoint_every must be >= 1 (epochs between checkpoints), got {tc.checkpoint_every}")
+        # each field's type and range is checked where the configuration is made (cgvu.config);
+        # here what depends on several fields, the data or the processes
         if tc.rollout < mc.disc_frames:
             raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
-        if tc.audio_offset_std < 0 or tc.audio_noise_std < 0:
-            raise ValueError(
-                "train.audio_offset_std and train.audio_noise_std must be >= 0 (0: off), "
-                f"got {tc.audio_offset_std} and {tc.audio_noise_std}"
-            )
-        if not 0.0 <= tc.audio_room <= 1.0:
-            raise ValueError(f"train.audio_room is the fraction of windows heard in a room: 0-1 (0: off), got {tc.audio_room}")
-        if tc.audio_room > 0 and not (0.0 <= tc.room_snr_db_min <= tc.room_snr_db_max and tc.room_rt60_max >= 0.0):
-            raise ValueError(
-                "train.audio_room needs 0 <= room_snr_db_min <= room_snr_db_max and room_rt60_max >= 0, got "
-                f"{tc.room_snr_db_min}, {tc.room_snr_db_max}, {tc.room_rt60_max}"
-            )
         if tc.lambda_acceleration > 0 and mc.past_frames < 2:
             raise ValueError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
         if tc.batch_size % self.world:
@@ -312,8 +298,6 @@ class Trainer:
         self.opt_g = torch.optim.AdamW(self.G.parameters(), lr=tc.lr_g, weight_decay=tc.weight_decay, **fused)
         self.opt_d = torch.optim.AdamW(self.D.parameters(), lr=tc.lr_d, weight_decay=tc.weight_decay, **fused)
         self.rng = torch.Generator().manual_seed(tc.seed + 1)
-        if not 0.0 <= tc.ema_decay < 1.0:
-            raise ValueError(f"train.ema_decay must be in [0, 1) (0: off), got {tc.ema_decay}")
         # the averaged generator (train.ema_decay): one copy of every parameter, updated after each step
         self.ema = [p.detach().clone() for p in self.G.parameters()] if tc.ema_decay > 0 else None
         self.ema_steps = 0

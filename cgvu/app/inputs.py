@@ -8,7 +8,7 @@ from pathlib import Path
 
 from cgvu.app.registry import model_path
 from cgvu.app.settings import AppError, AppSettings
-from cgvu.config import MAX_SEED
+from cgvu.config import MAX_OUTPUT_FPS, MAX_SAMPLES, MAX_SEED
 from cgvu.speech.words import tokenize
 
 # ----------------------------------------------------------------------------------------------
@@ -101,8 +101,6 @@ def parse_seed(seed) -> int:
 
 
 def parse_samples(samples) -> int:
-    from cgvu.pipeline import MAX_SAMPLES
-
     try:
         v = float(samples)
     except (TypeError, ValueError):
@@ -160,8 +158,8 @@ def make_request(
         fps = float(bvh_fps if bvh_fps not in (None, "") else 20)
     except (TypeError, ValueError):
         raise AppError(f"the BVH frame rate must be a number of frames per second, got {bvh_fps!r}") from None
-    if not 1 <= fps <= 240:
-        raise AppError(f"the BVH frame rate must be 1-240 fps, got {fps:g}")
+    if not 1 <= fps <= MAX_OUTPUT_FPS:
+        raise AppError(f"the BVH frame rate must be 1-{MAX_OUTPUT_FPS} fps, got {fps:g}")
     rig = Path(target_skeleton) if target_skeleton else None
     if rig is not None and rig.suffix.lower() != ".bvh":
         raise AppError(f"the rig must be a BVH file (.bvh), got {rig.name!r}")

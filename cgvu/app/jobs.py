@@ -14,7 +14,7 @@ import numpy as np
 
 from cgvu.app.safety import check_corpus, corpus_in, extract_zip, is_corpus_folder, is_seg_folder, resolve_in_root, safe_name
 from cgvu.app.settings import AppError
-from cgvu.config import PRESETS, Config, preset
+from cgvu.config import ACTIVATIONS, MAX_SEED, PRESETS, Config, preset
 
 log = logging.getLogger(__name__)
 
@@ -83,14 +83,14 @@ def training_config(
             raise AppError(f"{name} must be between 0 and 1, got {v!r}")
         return f
 
-    if activation not in ("sine", "relu"):
-        raise AppError(f"activation must be sine or relu, got {activation!r}")
+    if activation not in ACTIVATIONS:
+        raise AppError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
     sets = [
         f"train.epochs={whole('epochs', epochs, 1, 10000)}",
         f"train.batch_size={whole('batch size', batch_size, 1, 4096)}",
         f"train.lr_g={rate('generator learning rate', lr_g)!r}",
         f"train.lr_d={rate('discriminator learning rate', lr_d)!r}",
-        f"train.seed={whole('seed', seed, 0, 2**31 - 1)}",
+        f"train.seed={whole('seed', seed, 0, MAX_SEED)}",
         f"model.activation={activation}",
         f"model.use_states={str(bool(use_states)).lower()}",
         f"model.residual={str(bool(residual)).lower()}",

@@ -33,13 +33,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from cgvu.config import MAX_SAMPLES
 from cgvu.io import atomic_path
 
 # Without this VTK first tries X and warns "bad X server connection" before falling back to EGL
 # (VTK 9.7 offscreen: with no display it renders through EGL, Mesa llvmpipe).
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-MAX_SAMPLES = 8
 _ELEVATION_DEG = 12.0  # camera slightly above the body centre, so the floor reads as a floor
 _VIEW_ANGLE_DEG = 30.0  # VTK's default vertical field of view
 _MARGIN = 1.08  # framing slack around the all-frame bounding box
