@@ -340,7 +340,7 @@ class Generator(nn.Module):
         pre = speech_proj.new_empty(B, n_frames, H).copy_(speech_proj)
         alphas = []
         forced_at = None if force is None else (force >= 0).any(dim=(0, 2)).tolist()  # frames with a forced state
-        onehot = torch.eye(K, dtype=past.dtype)
+        onehot = torch.eye(K, dtype=past.dtype, device=past.device)
         noise = None
         pre_t, slots = pre.unbind(1), fed_seq[:, P:].unbind(1)  # views, looked up once
         for t in range(n_frames):
@@ -387,7 +387,7 @@ class Generator(nn.Module):
         # samples of one speech (an expanded view) share the first module's product: their rows
         # are the same until the noise is added to the scores
         shared = B > 1 and speech_proj.stride(0) == 0
-        onehot = torch.eye(K, dtype=speech_proj.dtype)
+        onehot = torch.eye(K, dtype=speech_proj.dtype, device=speech_proj.device)
         poses = speech_proj.new_empty(B, T, out_w.shape[1])
         alphas = speech_proj.new_empty(B, T, M, K)
         for t0 in range(0, T, FRAME_CHUNK):

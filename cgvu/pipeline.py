@@ -154,23 +154,27 @@ class GenerationResult:
         }
 
 
-_MODELS: dict[tuple, LoadedModel] = {}
+_MODELS: dict[tuple, LoadedModel] = {}  # in order of use, the most recent last
+MAX_CACHED_MODELS = 3  # the app's picker may visit any number of models; memory holds this many
 
 
 def load_model(checkpoint: str | os.PathLike | None = None) -> LoadedModel:
-    """Load (and cache per process) a model; the shipped default when ``checkpoint`` is None."""
+    """Load (and cache per process, the last MAX_CACHED_MODELS used) a model; the shipped default
+    when ``checkpoint`` is None."""
     path = Path(checkpoint) if checkpoint else paths.DEFAULT_CHECKPOINT
     if not path.is_file():
         hint = " (the shipped default model is missing: reinstall or pass --checkpoint)" if checkpoint is None else ""
         raise CheckpointError(f"checkpoint not found: {path}{hint}")
     key = (str(path.resolve()), path.stat().st_mtime_ns)
-    model = _MODELS.get(key)
+    model = _MODELS.pop(key, None)
     if model is None:
         model = load(path)
         # a file rewritten (a training run writes model.pt every epoch) replaces its older copy
         for old in [k for k in _MODELS if k[0] == key[0]]:
             _MODELS.pop(old, None)
-        _MODELS[key] = model
+    _MODELS[key] = model  # the most recently used last
+    while len(_MODELS) > MAX_CACHED_MODELS:
+        _MODELS.pop(next(iter(_MODELS)))
     return model
 
 
@@ -313,8 +317,9 @@ class Pipeline:
         say = progress or (lambda f, msg: None)
         m = self.model
         mc = m.config.model
-        if not 1 <= int(req.samples) <= MAX_SAMPLES:
-            raise GenerationError(f"number of samples must be 1-{MAX_SAMPLES}, got {req.samples}")
+        n = req.samples
+        if isinstance(n, bool) or not isinstance(n, (int, float)) or not float(n).is_integer() or not 1 <= n <= MAX_SAMPLES:
+            raise GenerationError(f"number of samples must be a whole number 1-{MAX_SAMPLES}, got {req.samples!r}")
         if isinstance(req.seed, bool) or not float(req.seed).is_integer() or not 0 <= req.seed <= MAX_SEED:
             raise GenerationError(f"the seed must be a whole number from 0 to {MAX_SEED}, got {req.seed!r}")
         temperature = float(req.temperature) if req.temperature is not None else m.config.sampling_temperature
@@ -338,6 +343,8 @@ class Pipeline:
         if dur > limit:
             raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {limit:g} s (split longer recordings)")
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
+        S = int(req.samples)
+        force = self._force_tensor(list(req.force), S, n_frames)  # before the words: a bad one costs nothing
         t_read = time.perf_counter() - t
         say(0.1, "finding word timings")
         aligning = prealign.aligns_text(req.text, req.transcript)
@@ -368,8 +375,6 @@ class Pipeline:
         timings["features"] = time.perf_counter() - t + t_read
         say(0.45, f"sampling {req.samples} gesture(s)")
         t = time.perf_counter()
-        S = int(req.samples)
-        force = self._force_tensor(list(req.force), S, n_frames)
         gumbel = torch.stack([_sample_gumbel(req.seed, k, n_frames, mc) for k in range(S)])  # (S, T, M, K)
         past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
         a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)

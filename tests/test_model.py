@@ -160,6 +160,30 @@ def test_forced_state_is_one_hot_and_leaves_earlier_frames_alone():
     assert not torch.allclose(p0[:, 5:9], p1[:, 5:9])
 
 
+def test_forcing_makes_its_one_hot_states_on_the_model_s_device(monkeypatch):
+    """The forced one-hot rows live where the scores do (a CUDA model forced a state with a CPU
+    tensor before): every torch.eye of a forced rollout names the inputs' device."""
+    cfg = tiny_cfg()
+    a, w, past = inputs(cfg, B=1, T=12)
+    force = torch.full((1, 12, cfg.n_modules), -1)
+    force[:, 5:9, 2] = 4
+    real, seen = torch.eye, []
+
+    def eye(*args, **kw):
+        seen.append(kw.get("device"))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(torch, "eye", eye)
+    for forget in (False, True):  # the frame loop, and every frame at once (no past read)
+        G = make(cfg)
+        if forget:
+            G.forget_past()
+        seen.clear()
+        with torch.no_grad():
+            G.rollout(a, w, past, 12, 1.0, gumbel=gumbel_noise((1, 12, cfg.n_modules, cfg.n_states), None), force=force)
+        assert seen and all(d is not None and torch.device(d) == a.device for d in seen), (forget, seen)
+
+
 def test_sine_layer_is_sin_of_affine_with_torch_default_init():
     """Eq. 2: sin(W x + b), PyTorch's default nn.Linear init (paper sec. 4.1), no omega_0."""
     torch.manual_seed(0)

@@ -355,3 +355,37 @@ def test_cli_generate(speech_clip, tiny_model, tmp_path, capsys):
     assert code == 0 and (tmp_path / "o" / "sample_2.bvh").is_file()
     assert main(["generate", str(tmp_path / "missing.wav"), "--checkpoint", str(tiny_model), "--out", str(tmp_path / "p")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("samples", [2.7, True, "3"])
+def test_a_fractional_or_non_numeric_sample_count_is_refused(speech_clip, tiny_model, samples):
+    with pytest.raises(GenerationError, match="number of samples must be a whole number 1-8"):
+        Pipeline(tiny_model).generate(req(speech_clip, tiny_model, samples=samples))
+
+
+def test_a_bad_forced_state_is_refused_before_the_words_are_found(speech_clip, tiny_model, monkeypatch):
+    def no_words(*a, **k):
+        raise AssertionError("the words were looked for before the forced state was checked")
+
+    p = Pipeline(tiny_model)
+    monkeypatch.setattr(p, "_words", no_words)
+    for force, message in (([ForceState(7, 0, 0, 1)], "module 8"), ([ForceState(0, 0, 99.0, 100.0)], "after the speech ends")):
+        with pytest.raises(GenerationError, match=message):
+            p.generate(req(speech_clip, tiny_model, samples=1, force=force))
+
+
+def test_the_model_cache_holds_only_the_most_recently_used(tiny_model, tmp_path):
+    from cgvu import pipeline
+
+    copies = []
+    for k in range(pipeline.MAX_CACHED_MODELS + 2):
+        copies.append(tmp_path / f"m{k}.pt")
+        copies[-1].write_bytes(tiny_model.read_bytes())
+    first = pipeline.load_model(copies[0])
+    for c in copies[1:]:
+        pipeline.load_model(c)
+    cached = [k[0] for k in pipeline._MODELS]
+    assert len(cached) <= pipeline.MAX_CACHED_MODELS and cached[-1] == str(copies[-1].resolve())
+    assert str(copies[0].resolve()) not in cached  # the least recently used went first
+    assert pipeline.load_model(copies[0]) is not first  # loaded again when asked for again
+    assert [k[0] for k in pipeline._MODELS][-1] == str(copies[0].resolve())

@@ -37,6 +37,18 @@ hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.eval.metrics.upp
   high against any speech;
 - pairwise diversity between the draws for the same speech (model conditions and static), and
   L1 diversity across the split;
+- sample variety on the labelled segments (``manifest.json``; each segment's frames as for the
+  classifier below): ``segment_sample_distance``, the mean distance between two samples for the
+  same speech (mean per-frame, per-joint distance, over every sample pair, then over the
+  segments); ``take_distance`` (N's row), the natural reference: the mean distance between two
+  natural takes of the segment's label over every pair of the label's takes in the corpus (all
+  splits; each take its segment without the held frames, time-normalised to :data:`TAKE_FRAMES`
+  frames), averaged over the split's segments and cached as ``CACHE/take_distance-<key>.json``;
+  their ratio ``sample_take_ratio`` (1: samples differ as much as two performances of a gesture,
+  0: one gesture); ``best_of_s_distance`` and ``mean_of_s_distance``, the smallest and the mean
+  distance from the S samples to the held-out natural take of the same frames (sample and take
+  share the speech and the frames: no time normalisation). Not defined for N and M (one take per
+  speech; M's segments belong to other speech);
 - semantic appropriateness: a gesture-label classifier trained on the training split's labelled
   natural segments (``manifest.json`` of a SeG-built corpus: each segment's [start_s, end_s] cut
   out of the recording's 20 fps natural motion) scores the same segments cut from each
@@ -97,6 +109,14 @@ SEGMENT_END_TOLERANCE = 2  # frames: a segment ending this little after its clip
 #                           (the manifest's end times are rounded to frames and a natural clip is
 #                           min(audio, motion) frames long: 24 SeG-built segments overshoot by 1 frame)
 EQUAL_RTOL = 1e-9  # N and M values this close are "equal" (M's motion-only metrics are N's exactly)
+TAKE_FRAMES = 80  # natural takes are time-normalised to this many frames (4 s at 20 fps, a SeG take's
+#                  mean length) before two takes of one label are compared
+TAKE_REF_FORMAT = "cgvu-take-distance-1"
+TAKE_METHOD = (
+    f"time normalisation: each natural take (its segment without the held frames) linearly resampled to "
+    f"{TAKE_FRAMES} frames, then the mean per-frame, per-joint distance; mean over every pair of the label's "
+    "takes (all splits), then over the split's segments"
+)
 
 # ---------------------------------------------------------------------------------------------
 # Data for the evaluation
@@ -262,6 +282,80 @@ def _label_variety(
     return float(np.mean(fractions)) if fractions else None
 
 
+def natural_takes(manifest: list[dict], clips: dict[str, np.ndarray]) -> dict[str, list[np.ndarray]]:
+    """Every natural take of each label, once: label -> [(T, K, 3)], from the recordings in ``clips``.
+
+    A manifest row with a ``take`` (SeG-built corpora: the take's file name; a training take appears
+    once per pass) counts once per (label, take), its first row; a row without one is its own take.
+    The take's frames are the segment without the frames held before and after it (``pad_before``,
+    ``pad_after``, counted at the corpus motion's 60 fps): the performance itself, not the hold that
+    makes room for a longer sentence. Takes shorter than CLF_MIN_FRAMES frames are dropped."""
+    from cgvu.corpus.seg import SEG_FPS
+
+    seen: set[tuple[str, str]] = set()
+    out: dict[str, list[np.ndarray]] = {}
+    for m in manifest:
+        stem, label, take = m["recording"], str(m["label"]), m.get("take")
+        if stem not in clips or (take is not None and (label, str(take)) in seen):
+            continue
+        start = float(m["start_s"]) + int(m.get("pad_before", 0)) / SEG_FPS
+        end = float(m["end_s"]) - int(m.get("pad_after", 0)) / SEG_FPS
+        a, b = timeline.frame_span(start, end)
+        cut = clips[stem][a : min(b, len(clips[stem]))]
+        if len(cut) < CLF_MIN_FRAMES:
+            continue
+        if take is not None:
+            seen.add((label, str(take)))
+        out.setdefault(label, []).append(cut)
+    return out
+
+
+def take_reference(takes: dict[str, list[np.ndarray]], cache_dir: Path) -> tuple[dict[str, dict], Path, bool]:
+    """Per label the mean distance between two of its natural takes (cm), each take time-normalised
+    to :data:`TAKE_FRAMES` frames (:func:`cgvu.eval.metrics.take_pair_distances`), over every pair
+    of its takes: label -> {"cm": mean or None (one take), "takes": n, "pairs": n(n-1)/2}. Cached as
+    ``cache_dir/take_distance-<key>.json``, the key a hash of the takes. Returns (per label, path,
+    loaded_from_cache)."""
+    labels = sorted(takes)
+    key = content_hash([c for lab in labels for c in takes[lab]], TAKE_REF_FORMAT, TAKE_FRAMES, *labels)
+    path = Path(cache_dir) / f"take_distance-{key}.json"
+    if path.is_file():
+        return json.loads(path.read_text())["labels"], path, True
+    per_label = {}
+    for lab in labels:
+        d = metrics.take_pair_distances(takes[lab], TAKE_FRAMES)
+        per_label[lab] = {"cm": float(d.mean()) if len(d) else None, "takes": len(takes[lab]), "pairs": len(d)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps({"format": TAKE_REF_FORMAT, "frames": TAKE_FRAMES, "labels": per_label}, indent=1))
+    return per_label, path, False
+
+
+def _segment_variety(draws: list[list[np.ndarray]], speech_of: list[int], ref: "_Reference") -> dict:
+    """Sample variety on the speech's labelled segments (see :func:`_cut` for the ones dropped): per
+    segment the mean distance between two samples (:func:`cgvu.eval.metrics.pairwise_diversity`,
+    S >= 2) and the best-of-S and mean-of-S distance to the natural motion of the same frames
+    (:func:`cgvu.eval.metrics.distances_to_reference`), each averaged over the segments."""
+    apart, best, mean = [], [], []
+    for i, s in enumerate(speech_of):
+        for a, b, _ in ref.speech[s].segments:
+            nat = _cut(ref.nat_clips[s], a, b)
+            cuts = [_cut(d[i], a, b) for d in draws]
+            if nat is None or any(c is None for c in cuts):
+                continue
+            n = min(len(nat), *(len(c) for c in cuts))  # a clip may end a frame or two early
+            x = np.stack([c[:n] for c in cuts])  # (S, n, K, 3)
+            d = metrics.distances_to_reference(x, nat[:n])
+            best.append(float(d.min()))
+            mean.append(float(d.mean()))
+            if len(x) >= 2:
+                apart.append(metrics.pairwise_diversity(x))
+    return {
+        "segment_sample_distance": float(np.mean(apart)) if apart else None,
+        "best_of_s_distance": float(np.mean(best)) if best else None,
+        "mean_of_s_distance": float(np.mean(mean)) if mean else None,
+    }
+
+
 def _fgd(encoder: fgd.FGDEncoder, draw: list[np.ndarray], nat_feats: np.ndarray) -> float | None:
     clips = [c for c in draw if len(c) >= encoder.window]
     if not clips:
@@ -286,6 +380,7 @@ class _Reference:
     speech: list[Speech]
     clf: GestureClassifier | None
     nat_feats: dict[int, np.ndarray] = field(default_factory=dict)
+    take_distance: float | None = None  # the natural reference: two takes of a segment's label (cm)
 
     def __post_init__(self):
         for w, enc in self.encoders.items():
@@ -324,6 +419,10 @@ def _condition_result(cond: Condition, ref: _Reference) -> dict:
         agg["pairwise_diversity"] = _pooled(div, [len(c) for c in cond.draws[0]])
         if ref.clf is not None:
             agg["label_variety"] = _label_variety(cond.draws, cond.speech, ref.speech, ref.clf)
+    if cond.kind == "natural":
+        agg["take_distance"] = ref.take_distance
+    elif cond.kind != "mismatched":  # M's segments belong to other speech: its natural take is not M's
+        agg.update(_segment_variety(cond.draws, cond.speech, ref))
     return {"metrics": agg, "std_over_draws": std, "onsets": rows[0]["_onsets"], "segments": rows[0]["_segments"]}
 
 
@@ -552,16 +651,48 @@ def evaluate(
                 "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels),
             }
     timings["classifier"] = time.perf_counter() - t
+    t = time.perf_counter()
+    take_ref, variety_info = None, None
+    if manifest is not None:  # the natural reference: every take of each label, all splits
+        known = {s.stem for s in fs.sequences}
+        clips = {**train_nat, **nat}
+        rest = sorted(({str(m["recording"]) for m in manifest} & known) - set(clips))
+        clips.update(_natural_clips(fs, rest) if rest else {})
+        per_label, path, cached = take_reference(natural_takes(manifest, clips), cache)
+        from_cache[path.name] = cached
+        seg_labels = [lab for sp in speech for _, _, lab in sp.segments]
+        covered = [per_label[lab]["cm"] for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None]
+        ref_labels = sorted({lab for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None})
+        take_ref = float(np.mean(covered)) if covered else None
+        variety_info = {
+            "take_distance_cm": take_ref,
+            "method": TAKE_METHOD,
+            "frames": TAKE_FRAMES,
+            "segments": len(covered),
+            "segments_total": len(seg_labels),
+            "labels": len(ref_labels),
+            "takes": sum(per_label[lab]["takes"] for lab in ref_labels),
+            "pairs": sum(per_label[lab]["pairs"] for lab in ref_labels),
+            "reference": path.name,
+        }
+        if len(covered) < len(seg_labels):
+            notes.append(
+                f"seg. takes apart: {len(seg_labels) - len(covered)} of the {len(seg_labels)} {split} segments have a "
+                "label with fewer than 2 natural takes in the corpus and are left out of the natural reference."
+            )
+    timings["take_reference"] = time.perf_counter() - t
 
     # -- metrics -------------------------------------------------------------------------------
     t = time.perf_counter()
-    ref = _Reference(nat_clips, wrists, speed_joints, encoders, speech, clf)
+    ref = _Reference(nat_clips, wrists, speed_joints, encoders, speech, clf, take_distance=take_ref)
     results = {cond.name: _condition_result(cond, ref) for cond in conditions}
     for res in results.values():
         m = res["metrics"]
         for key in ("jerk", "acceleration"):
             nat_value = results["N"]["metrics"][key]
             m[f"{key}_ratio"] = m[key] / nat_value if nat_value else None
+        apart = m.get("segment_sample_distance")
+        m["sample_take_ratio"] = apart / take_ref if apart is not None and take_ref else None
         res["metrics"] = {k: m.get(k) for k in METRIC_KEYS}
     timings["metrics"] = time.perf_counter() - t
 
@@ -614,6 +745,7 @@ def evaluate(
         "undefined_for_n_or_m": undefined,
         "fgd": fgd_info,
         "semantic": semantic_info or None,
+        "variety": variety_info,
         "upper_body": ub_names,
         "notes": notes,
     }

@@ -15,6 +15,8 @@ Metrics:
 - FGD (Frechet Gesture Distance, with its small conv autoencoder in torch): ``cgvu.eval.fgd``.
 - :func:`beat_consistency`: audio onsets vs motion beats (local minima of joint speed).
 - :func:`pairwise_diversity`, :func:`l1_diversity`: sample diversity in cm.
+- :func:`distances_to_reference` (best-of-S / mean-of-S), :func:`take_pair_distances` (two takes of
+  one gesture, time-normalised by :func:`time_normalise`): sample variety against natural takes, cm.
 
 No per-frame Python loops: everything is vectorised over frames (loops run over joints, clips or
 training batches only).
@@ -297,6 +299,47 @@ def pairwise_diversity(samples: np.ndarray) -> float:
     i, j = np.triu_indices(len(x), k=1)
     dist = np.linalg.norm(x[i] - x[j], axis=-1)  # (P, T, J)
     return float(dist.mean())
+
+
+def distances_to_reference(samples: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-sample distances (S,) in cm: for each sample the mean per-frame, per-joint L2 distance to
+    ``reference`` over the same frames (no time alignment: both are meant to cover the same span).
+
+    samples: (S, T, J, 3), S >= 1; reference: (T, J, 3). ``.min()`` is the best-of-S distance,
+    ``.mean()`` the mean-of-S distance.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    ref = _check_positions(reference, 1, "reference")
+    if x.ndim != 4 or x.shape[-1] != 3 or x.shape[0] < 1:
+        raise ValueError(f"samples must be (S >= 1, T, J, 3), got shape {x.shape}")
+    if x.shape[1:] != ref.shape:
+        raise ValueError(f"samples {x.shape} and reference {ref.shape} must cover the same frames and joints")
+    if not np.isfinite(x).all():
+        raise ValueError("samples contain NaN or inf")
+    return np.linalg.norm(x - ref[None], axis=-1).mean(axis=(1, 2))
+
+
+def time_normalise(clip: np.ndarray, n_frames: int) -> np.ndarray:
+    """A clip (T, J, 3), T >= 2, linearly resampled in time to (n_frames, J, 3): frame k of the result
+    lies at the fraction k / (n_frames - 1) of the clip (first and last frames kept)."""
+    clip = _check_positions(clip, 2, "clip")
+    if n_frames < 2:
+        raise ValueError(f"n_frames must be >= 2, got {n_frames}")
+    t = np.linspace(0.0, len(clip) - 1, int(n_frames))
+    i0 = np.minimum(np.floor(t).astype(np.int64), len(clip) - 2)
+    w = (t - i0)[:, None, None]
+    return clip[i0] * (1 - w) + clip[i0 + 1] * w
+
+
+def take_pair_distances(takes: Sequence[np.ndarray], n_frames: int) -> np.ndarray:
+    """Distances (P,) in cm between every pair of takes (P = N(N-1)/2, in ``np.triu_indices`` order):
+    each take (T_i, J, 3), T_i >= 2, is time-normalised to ``n_frames`` frames
+    (:func:`time_normalise`), then the mean per-frame, per-joint L2 distance. N < 2: no pairs."""
+    if len(takes) < 2:
+        return np.zeros(0)
+    x = np.stack([time_normalise(t, n_frames) for t in takes])  # (N, n_frames, J, 3)
+    i, j = np.triu_indices(len(x), k=1)
+    return np.linalg.norm(x[i] - x[j], axis=-1).mean(axis=(1, 2))
 
 
 def l1_diversity(clips: Sequence[np.ndarray] | np.ndarray) -> float:

@@ -83,8 +83,31 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
             lines.append(
                 "Not defined for N or M: "
                 + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
-                + " (one natural take per speech)."
+                + " (one natural take per speech"
+                + (
+                    "; seg. takes apart is the natural reference, N's row only"
+                    if "take_distance" in report["undefined_for_n_or_m"]
+                    else ""
+                )
+                + ")."
             )
+    var = report.get("variety")
+    if var:
+        ref = _fmt(var["take_distance_cm"], "{:.2f} cm")
+        lines += [
+            "",
+            "## Sample variety on the labelled segments",
+            "",
+            f"seg. samples apart: the mean distance between two samples for the same speech on a labelled "
+            f"segment (mean per-frame, per-joint distance of the hip-centric upper body, over every sample pair, "
+            f"then over the segments). seg. takes apart (N's row, {ref}): the natural reference, two natural "
+            f"takes of the segment's label, over {var['pairs']} pairs of {var['takes']} takes of {var['labels']} "
+            f"labels ({var['segments']} of {var['segments_total']} {report['split']} segments); method: "
+            f"{var['method']}. apart / takes: their ratio (1: samples differ as much as two performances of "
+            "the gesture; 0: every sample is one gesture). best-of-S / mean-of-S to N: the smallest and the "
+            "mean distance from the samples to the held-out natural take on the same frames (same speech, "
+            "no time normalisation).",
+        ]
     sem = report.get("semantic")
     if sem:
         lines += [

@@ -31,6 +31,12 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("motion_beat_rate", "motion beats/s", "{:.2f}", "close to N"),
     MetricSpec("pairwise_diversity", "div. pairs (cm)", "{:.2f}", "higher (0 = deterministic)"),
     MetricSpec("label_variety", "label var.", "{:.3f}", "higher (0 = one gesture)"),
+    # sample variety on the labelled segments, against two natural takes of the same label
+    MetricSpec("segment_sample_distance", "seg. samples apart (cm)", "{:.2f}", "close to N's takes apart (0 = one gesture)"),
+    MetricSpec("take_distance", "seg. takes apart (cm)", "{:.2f}", "N's row only: two natural takes of the segment's label"),
+    MetricSpec("sample_take_ratio", "apart / takes", "{:.3f}", "close to 1 (0 = one gesture)"),
+    MetricSpec("best_of_s_distance", "best-of-S to N (cm)", "{:.2f}", "lower"),
+    MetricSpec("mean_of_s_distance", "mean-of-S to N (cm)", "{:.2f}", "lower (grows with variety)"),
     MetricSpec("l1_diversity", "L1 div. (cm)", "{:.2f}", "close to N"),
     MetricSpec("semantic_top1", "sem. top-1", "{:.3f}", "higher (N = ceiling)"),
     MetricSpec("semantic_top5", "sem. top-5", "{:.3f}", "higher (N = ceiling)"),

@@ -26,6 +26,7 @@ MOTION_ONLY = (
     "motion_beat_rate",
     "l1_diversity",
 )
+VARIETY = ("segment_sample_distance", "take_distance", "sample_take_ratio", "best_of_s_distance", "mean_of_s_distance")
 
 
 def _copy_corpus(src: Path, dst: Path, splits: dict | None, manifest: list | None) -> Path:
@@ -83,8 +84,14 @@ def test_report_files_conditions_metrics_and_counts(run1):
     assert [c["draws"] for c in report["conditions"]] == [1, 1, 2, 2, 2]
     for cond in report["conditions"]:
         assert set(cond["metrics"]) == set(spec.METRIC_KEYS)
-        defined = [k for k in spec.METRIC_KEYS if k not in ("pairwise_diversity", "label_variety")]  # need 2 draws
+        undefined = {"pairwise_diversity", "label_variety"}  # need 2 draws
+        if cond["name"] in ("N", "M"):  # one natural take per speech; the natural reference is N's
+            undefined |= set(VARIETY) - ({"take_distance"} if cond["name"] == "N" else set())
+        else:
+            undefined.add("take_distance")
+        defined = [k for k in spec.METRIC_KEYS if k not in undefined]
         assert all(cond["metrics"][k] is not None for k in defined), cond["name"]
+        assert all(cond["metrics"][k] is None for k in undefined - {"pairwise_diversity", "label_variety"}), cond["name"]
     c = report["counts"]
     assert c["recordings"] == 2 and report["recordings"] == ["Recording_007", "Recording_008"]
     assert c["frames"] > 100 and c["onsets"] > 0 and c["segments"] == 4
@@ -263,3 +270,74 @@ def test_temperature_sweep_adds_one_condition_per_temperature(eval_corpus, tiny_
     assert "temperature 0.25" in conds["model T=0.25"]["description"]
     assert conds["model T=0.25"]["metrics"] != conds["model T=2"]["metrics"]
     assert conds["model"]["metrics"]["label_variety"] is not None
+
+
+def test_sample_variety_on_the_labelled_segments(run1, eval_corpus):
+    report, out = run1
+    var = report["variety"]
+    # the halves manifest: labels "first half" and "second half" on each of the 8 recordings, one take
+    # per row (no "take" key): 8 takes and 28 pairs per label; the 2 test recordings have 4 segments
+    assert (var["labels"], var["takes"], var["pairs"]) == (2, 16, 56)
+    assert (var["segments"], var["segments_total"]) == (4, 4)
+    assert var["frames"] == E.TAKE_FRAMES and "time normalisation" in var["method"]
+    assert (eval_corpus / ".cgvu_cache" / var["reference"]).is_file()
+    n, m, static, model = (_metrics(report, k) for k in ("N", "M", "static", "model"))
+    assert n["take_distance"] == pytest.approx(var["take_distance_cm"]) and n["take_distance"] > 0
+    assert m["take_distance"] is None and model["take_distance"] is None
+    for key in ("segment_sample_distance", "sample_take_ratio", "best_of_s_distance", "mean_of_s_distance"):
+        assert n[key] is None and m[key] is None, key
+    # the static condition's samples are one pose: 0 apart, and the best sample is every sample
+    assert static["segment_sample_distance"] == 0.0 and static["sample_take_ratio"] == 0.0
+    assert static["best_of_s_distance"] == pytest.approx(static["mean_of_s_distance"]) and static["best_of_s_distance"] > 0
+    assert model["segment_sample_distance"] > 0
+    assert model["sample_take_ratio"] == pytest.approx(model["segment_sample_distance"] / n["take_distance"])
+    assert model["best_of_s_distance"] < model["mean_of_s_distance"]
+    assert {"segment_sample_distance", "take_distance"} <= set(report["undefined_for_n_or_m"])
+    md = (out / "report.md").read_text()
+    assert "## Sample variety on the labelled segments" in md and "over 56 pairs of 16 takes of 2 labels" in md
+    assert "seg. takes apart is the natural reference" in md
+
+
+def _variety_speech():
+    return [spec.Speech("r", np.zeros(0), 40, [(0, 20, "a"), (20, 40, "b")])]
+
+
+def test_segment_variety_known_answers():
+    rng = np.random.default_rng(1)
+    nat = rng.normal(0, 10, (40, 3, 3))
+    ref = E._Reference([nat], np.array([0]), np.array([1, 2]), {}, _variety_speech(), None)
+    same = E._segment_variety([[nat + [3.0, 4.0, 0.0]]] * 4, [0], ref)  # 4 identical samples, 5 cm off
+    assert same["segment_sample_distance"] == 0.0
+    assert same["best_of_s_distance"] == pytest.approx(5.0) and same["mean_of_s_distance"] == pytest.approx(5.0)
+    # samples 0, 2 and 6 cm off the natural take along y: pairs 2, 6, 4 cm apart; best 0, mean 8/3
+    draws = [[nat + [0.0, dy, 0.0]] for dy in (0.0, 2.0, 6.0)]
+    got = E._segment_variety(draws, [0], ref)
+    assert got["segment_sample_distance"] == pytest.approx(4.0)
+    assert got["best_of_s_distance"] == pytest.approx(0.0) and got["mean_of_s_distance"] == pytest.approx(8 / 3)
+    one = E._segment_variety(draws[:1], [0], ref)  # one sample: nothing apart, best = mean
+    assert one["segment_sample_distance"] is None and one["best_of_s_distance"] == one["mean_of_s_distance"] == 0.0
+
+
+def test_natural_takes_count_each_take_once_without_held_frames(tmp_path):
+    # a recording at 20 fps: take A (frames 10-29, held 3 frames before at 60 fps = 1 frame at 20 fps),
+    # then take A again (a second pass) and take B; the held frames are far away so a kept one shows
+    clip = np.zeros((80, 2, 3))
+    clip[9] = clip[30] = 1000.0  # held frames of the first row
+    clip[10:30] = 1.0
+    clip[40:60] = 1.0
+    clip[60:75] = 5.0
+    manifest = [
+        {"recording": "r", "start_s": 9 / 20, "end_s": 31 / 20, "label": "x", "take": "A-1", "pad_before": 3, "pad_after": 3},
+        {"recording": "r", "start_s": 40 / 20, "end_s": 60 / 20, "label": "x", "take": "A-1"},
+        {"recording": "r", "start_s": 60 / 20, "end_s": 75 / 20, "label": "x", "take": "A-2"},
+        {"recording": "gone", "start_s": 0.0, "end_s": 1.0, "label": "x", "take": "A-3"},  # not in the clips
+        {"recording": "r", "start_s": 0.0, "end_s": 3 / 20, "label": "y", "take": "B-1"},  # too short
+    ]
+    takes = E.natural_takes(manifest, {"r": clip})
+    assert list(takes) == ["x"] and [len(t) for t in takes["x"]] == [20, 15]
+    assert takes["x"][0].max() == 1.0  # the held frames are not part of the take
+    per_label, path, cached = E.take_reference(takes, tmp_path)
+    assert not cached and per_label["x"] == {"cm": pytest.approx(4 * np.sqrt(3)), "takes": 2, "pairs": 1}
+    again, path2, cached = E.take_reference(takes, tmp_path)
+    assert cached and path2 == path and again == per_label
+    assert E.take_reference({"x": takes["x"][:1]}, tmp_path)[0]["x"] == {"cm": None, "takes": 1, "pairs": 0}

@@ -396,6 +396,57 @@ def test_pairwise_diversity():
         M.pairwise_diversity(one)
 
 
+def test_distances_to_reference_best_and_mean_of_s():
+    nat = _smooth_clips(1, 30, 4, seed=12)[0]
+    assert M.distances_to_reference(np.stack([nat] * 3), nat).tolist() == [0.0, 0.0, 0.0]
+    # samples offset by 3, 5 (3-4-0) and 13 (5-12-0) cm: each distance is its offset, whatever the motion
+    offsets = np.array([[3.0, 0, 0], [3.0, 4.0, 0], [5.0, 0, 12.0]])
+    d = M.distances_to_reference(np.stack([nat + o for o in offsets]), nat)
+    np.testing.assert_allclose(d, [3.0, 5.0, 13.0])
+    assert d.min() == pytest.approx(3.0) and d.mean() == pytest.approx(7.0)
+    rng = np.random.default_rng(13)
+    noisy = nat[None] + rng.normal(0, 2, (5, *nat.shape))
+    d = M.distances_to_reference(noisy, nat)
+    assert d.min() <= d.mean() and (d > 0).all()
+    assert M.distances_to_reference(noisy[:1], nat).shape == (1,)  # one sample: best = mean
+    with pytest.raises(ValueError, match="same frames"):
+        M.distances_to_reference(noisy[:, :-1], nat)
+    with pytest.raises(ValueError, match="S >= 1"):
+        M.distances_to_reference(nat, nat)
+
+
+def test_time_normalise_keeps_ends_and_linear_motion():
+    T, n = 37, 80
+    ramp = np.linspace(0.0, 36.0, T)[:, None, None] * np.array([1.0, -2.0, 0.5])  # (T, 1, 3), linear in time
+    out = M.time_normalise(ramp, n)
+    assert out.shape == (n, 1, 3)
+    np.testing.assert_allclose(out[[0, -1]], ramp[[0, -1]])
+    np.testing.assert_allclose(out[:, 0, 0], np.linspace(0.0, 36.0, n))  # linear stays linear
+    np.testing.assert_allclose(M.time_normalise(ramp, T), ramp)  # its own length: unchanged
+    with pytest.raises(ValueError, match="n_frames"):
+        M.time_normalise(ramp, 1)
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        M.time_normalise(ramp[:1], n)
+
+
+def test_take_pair_distances_are_time_normalised():
+    """Three takes of one gesture performed at different speeds (40, 61 and 100 frames: the same path
+    in normalised time, linear so resampling is exact), offset by 0, 3 and 7 cm along x: after time
+    normalisation the pair distances are the offsets' differences, 3, 7 and 4 cm."""
+
+    def take(n, dx):
+        s = np.linspace(0.0, 1.0, n)[:, None, None]  # normalised time
+        return np.concatenate([s * [20.0, 10.0, 0.0], s * [0.0, -15.0, 5.0]], axis=1) + [dx, 0.0, 0.0]
+
+    takes = [take(40, 0.0), take(61, 3.0), take(100, 7.0)]
+    np.testing.assert_allclose(M.take_pair_distances(takes, 80), [3.0, 7.0, 4.0])
+    np.testing.assert_allclose(M.take_pair_distances(takes, 17), [3.0, 7.0, 4.0])  # any common length
+    # without time normalisation the same takes would not even share a frame count
+    assert M.take_pair_distances(takes[:1], 80).shape == (0,)
+    # the same path at another speed is the same gesture: 0 cm
+    assert M.take_pair_distances([take(40, 0.0), take(90, 0.0)], 80) == pytest.approx([0.0], abs=1e-9)
+
+
 def test_l1_diversity():
     pose = np.random.default_rng(11).normal(0, 10, (1, 4, 3))
     assert M.l1_diversity([np.repeat(pose, 10, 0)] * 3) == pytest.approx(0.0, abs=1e-12)
