@@ -64,9 +64,10 @@ LIMITS = {
     "- Every test sentence is one of the 208 training sentences (SeG has one per label), spoken by an unheard "
     "voice with a held-out take: on new sentences the model is only as good as their word features' likeness to "
     "the ones it knows.\n"
-    "- Its samples for one speech differ less than two natural takes of the same gesture do (pairwise "
-    "diversity 0.25-0.93 cm over T = 0.25-2; label variety at most one pair in six): several samples are one "
-    "gesture drawn a little differently, not different performances.\n"
+    "- Its samples for one speech are one gesture drawn a little differently, not different performances: on "
+    "the labelled segments they are 0.27-0.99 cm apart over T = 0.25-2, where two natural takes of the same "
+    "gesture are 4.3 cm apart (ratio 0.06-0.23), and the best of 8 samples comes no closer to the held-out "
+    "take than the average one.\n"
     "- FGD30 8.3 on the test split; natural motion of other recordings scores 4.4-4.9 against it.\n"
     "- Natural speech is outside what it heard in training: a simulated room and noise floor are part of its "
     "training, real microphones are not.",
@@ -172,12 +173,45 @@ TABLE_KEYS = [
     ("semantic_top5", "sem. top-5", "{:.3f}"),
 ]
 
+# sample variety on the labelled segments, from an evaluation with 8 samples (WORK/eval_test8)
+VARIETY_KEYS = [
+    ("take_distance", "takes apart (cm)", "{:.2f}"),
+    ("segment_sample_distance", "samples apart (cm)", "{:.2f}"),
+    ("sample_take_ratio", "apart / takes", "{:.3f}"),
+    ("best_of_s_distance", "best-of-S to N (cm)", "{:.2f}"),
+    ("mean_of_s_distance", "mean-of-S to N (cm)", "{:.2f}"),
+    ("label_variety", "label var.", "{:.3f}"),
+    ("fgd_w30", "FGD 30", "{:.1f}"),
+]
 
-def report_table(report: dict, names: list[str] | None = None) -> str:
+
+def variety_table(report: dict, names: list[str] | None = None) -> str:
+    """The variety columns of ``report`` (N's row holds the natural reference, two takes apart)."""
+    return report_table(report, names, VARIETY_KEYS)
+
+
+def variety_section(report: dict | None, kind: str) -> str:
+    """The card's "several samples" section, from an evaluation with several samples ("" without)."""
+    if report is None:
+        return ""
+    v = report.get("variety") or {}
+    names = ["N", "static", "model", *[c["name"] for c in report["conditions"] if c["name"].startswith("model T=")], "paper"]
+    return (
+        f"\nSeveral samples for one speech (the same test split, {report['samples']} samples, seed {report['seed']}; "
+        f"N's row: two natural takes of the segment's label, {v.get('pairs')} pairs of {v.get('takes')} takes, "
+        "time-normalised): how far apart the samples are on the labelled segments, against two natural "
+        "performances of the same gesture, and how close the best and the average sample come to the held-out take.\n\n"
+        + variety_table(report, [n for n in names if any(c["name"] == n for c in report["conditions"])])
+        + "\n"
+    )
+
+
+def report_table(report: dict, names: list[str] | None = None, keys: list | None = None) -> str:
+    keys = keys or TABLE_KEYS
     rows = [c for c in report["conditions"] if names is None or c["name"] in names]
-    out = ["| condition | draws | " + " | ".join(h for _, h, _ in TABLE_KEYS) + " |", "|---|---|" + "---|" * len(TABLE_KEYS)]
+    out = ["| condition | draws | " + " | ".join(h for _, h, _ in keys) + " |", "|---|---|" + "---|" * len(keys)]
     for c in rows:
-        vals = [("n/a" if c["metrics"].get(k) is None else f.format(c["metrics"][k])) for k, _, f in TABLE_KEYS]
+        vals = [("n/a" if c["metrics"].get(k) is None else f.format(c["metrics"][k])) for k, _, f in keys]
         out.append(f"| {c['name']} | {c['draws']} | " + " | ".join(vals) + " |")
     return "\n".join(out)
 
@@ -202,7 +236,7 @@ def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
     )
 
 
-def card(kind: str, work: Path, test: dict, shipped: Path, other_speech: dict[str, dict]) -> str:
+def card(kind: str, work: Path, test: dict, shipped: Path, other_speech: dict[str, dict], variety: dict | None = None) -> str:
     """The model's user-facing card (assets/MODEL_CARD.md, assets/PAPER_MODEL_CARD.md): what it is,
     intended use, license, inputs, scores, limits and how to reproduce it. The validation tables, the
     per-switch measurements and the findings live in docs/ (``measurements_page``)."""
@@ -290,7 +324,7 @@ sample pairs for the same speech whose classified gestures differ. How to read e
 The default model at other sampling temperatures:
 
 {report_table(test, ["model", *sweep])}
-{other}
+{variety_section(variety, kind)}{other}
 The validation split the model was chosen on, each switch measured, and the findings behind every
 choice: [docs/models/{kind}.md](../docs/models/{kind}.md).
 
@@ -519,6 +553,7 @@ def main(work: Path) -> None:
     assets = paths.ASSETS
     runs = work / "runs"
     test = json.loads((work / "eval_test" / "report.json").read_text())
+    test8 = work / "eval_test8" / "report.json"  # the same split with 8 samples: the variety section
     val_path = work / "eval_val" / "report.json"
     val = json.loads(val_path.read_text()) if val_path.is_file() else None
     (assets / "ablations").mkdir(parents=True, exist_ok=True)
@@ -550,7 +585,8 @@ def main(work: Path) -> None:
             w.writerows(hist)
         plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         other = _other_speech(work, kind)
-        card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}))
+        variety = json.loads(test8.read_text()) if test8.is_file() else None
+        card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}, variety))
         page = paths.REPO_ROOT / "docs" / "models" / f"{kind}.md"
         page.write_text(measurements_page(kind, work, val if kind == "default" else None, other))
         print(f"wrote {dest}, {card_path} and {page}")

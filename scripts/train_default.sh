@@ -32,6 +32,9 @@ $py -m cgvu evaluate "$work/corpus_seg" --split val --cache-dir "$work/cache" --
 abl=(); for n in $($py -c "from cgvu.config import FIG4; print(*FIG4)"); do abl+=("$n=$work/runs/ablations/$n/model.pt"); done
 $py -m cgvu evaluate "$work/corpus_seg" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
   --ablations paper="$work/runs/paper/model.pt" "${abl[@]}" --temperatures 0.25 0.5 1 2 --out "$work/eval_test"
+# the same split with 8 samples: how far apart several samples for one speech are (the card's variety table)
+$py -m cgvu evaluate "$work/corpus_seg" --split test --cache-dir "$work/cache" --samples 8 --seed 0 --checkpoint "$work/runs/default/model.pt" \
+  --ablations paper="$work/runs/paper/model.pt" --temperatures 0.25 0.5 1 2 --out "$work/eval_test8"
 # the same test takes spoken by piper's neural voice (train and validation unchanged): a kind of voice never heard in training
 [[ -f $work/corpus_seg_piper/build_report.json ]] || $py -m cgvu build-corpus seg "$seg" "$work/corpus_seg_piper" --test-voice piper:joe
 $py -m cgvu evaluate "$work/corpus_seg_piper" --split test --cache-dir "$work/cache" --checkpoint "$work/runs/default/model.pt" \
