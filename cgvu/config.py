@@ -114,7 +114,7 @@ class TrainConfig:
     sched_sampling_warmup: float = 0.3  # fraction of epochs over which that probability ramps up
     # 0: the window is rolled out frame by frame (exact; the gradient flows through the fed-back
     # poses); n >= 1: parallel scheduled sampling (Duckworth et al. 2019), n batched passes without
-    # gradient, then one with it (cgvu.model.Generator.parallel_sampled): faster, an approximation
+    # gradient, then one with it (cgvu.train_forward.parallel_sampled): faster, an approximation
     sched_sampling_passes: int = 0
     past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
     lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)

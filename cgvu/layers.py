@@ -30,11 +30,14 @@ one-hot e_k.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import nn
 
 from cgvu.config import SINE_INITS, SRRFC_FORMS
+
+OUTER_FORM_REMOVAL = "2027-06-30"  # the date after which srrfc_form='outer' may be removed
 
 
 class SineLayer(nn.Module):
@@ -140,6 +143,13 @@ class SRRFC(nn.Module):
         super().__init__()
         if form not in SRRFC_FORMS:
             raise ValueError(f"srrfc_form must be one of {SRRFC_FORMS}, got {form!r}")
+        if form == "outer":
+            warnings.warn(
+                "srrfc_form='outer' (cgvu 0.1's SRRFC, checkpoint format 1) is deprecated and will be removed "
+                f"after {OUTER_FORM_REMOVAL}: retrain the model with this cgvu",
+                DeprecationWarning,
+                stacklevel=2,
+            )
         self.fc = dense(hidden, hidden, activation, omega_0, is_first, init)  # phi_{i+1}
         self.activation = activation
         self.use_states = use_states

@@ -45,7 +45,7 @@ import torch
 from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_OUTPUT_FPS, MAX_SAMPLES, MAX_SEED, MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
-from cgvu.model import effective_noise_blend, selection_args
+from cgvu.model import Draws, Speech, effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.speech import audio, prealign, text
 from cgvu.speech.align import WordTiming, add_text_check, check_text, needs_text_check, preload_check, word_timings
@@ -381,17 +381,8 @@ class Pipeline:
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
         t_gumbel, scale = selection_args(mc, temperature, m.config.train.temp_end)
         with torch.inference_mode(), one_torch_thread():
-            poses, alphas = m.generator.rollout(
-                a_t,
-                w_t,
-                past.contiguous(),
-                n_frames,
-                t_gumbel,
-                gumbel=gumbel if mc.use_states else None,
-                force=force,
-                score_scale=scale,
-                noise_blend=effective_noise_blend(mc),
-            )
+            draws = Draws(t_gumbel, gumbel if mc.use_states else None, None, scale, effective_noise_blend(mc), force)
+            poses, alphas = m.generator.sample(Speech(a_t, w_t), past.contiguous(), n_frames, draws)
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing, mc.smoothing_weight, mc.smoothing_passes)
         # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and

@@ -29,10 +29,11 @@ import torch
 import torch.nn.functional as F
 
 from cgvu import checkpoint as ckpt
+from cgvu import train_forward
 from cgvu.config import Config, ModelConfig, TrainConfig
 from cgvu.features import FeatureSet, preprocess
 from cgvu.io import atomic_path
-from cgvu.model import Discriminator, Generator
+from cgvu.model import Discriminator, Draws, Feedback, Generator, Speech
 from cgvu.representation import pose_dim
 from cgvu.timeline import FPS, pad_speech, speech_padding
 
@@ -47,7 +48,7 @@ DECISIONS = """\
   positive exponent, which would raise the temperature, is a sign typo; the rate is the paper's).
 * Exposure bias: the paper describes teacher forcing (every fed-back pose is the true one), which
   is what its configuration does; all ``rollout`` frames of a window are then computed in one batch
-  (``Generator.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
+  (``cgvu.train_forward.teacher_forced``). Switches, each measured in the model card: scheduled sampling of
   the fed-back pose (``sched_sampling_max``; the window is then rolled out frame by frame, or with
   ``sched_sampling_passes`` > 0 predicted in that many parallel passes), Gaussian
   noise on fed-back poses (``past_noise_std``), past-pose dropout (``past_dropout``, Gesticulator's
@@ -400,46 +401,14 @@ class Trainer:
         step's figures so far, prediction)."""
         tc, mc = self.cfg.train, self.cfg.model
         L = tc.rollout
+        speech = Speech(audio, words, before)
+        fb = Feedback(target, teacher, noise if tc.past_noise_std > 0 else None, mask)
         if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
-            pred, alpha = self.G.teacher_forced(
-                audio,
-                words,
-                past,
-                target,
-                temperature,
-                gumbel=gumbel,
-                past_noise=noise if tc.past_noise_std > 0 else None,
-                past_mask=mask,
-                words_before=before,
-            )
+            pred, alpha = train_forward.teacher_forced(self.G, speech, past, fb, temperature, gumbel)
         elif tc.sched_sampling_passes > 0:  # parallel scheduled sampling (a switch)
-            pred, alpha = self.G.parallel_sampled(
-                audio,
-                words,
-                past,
-                target,
-                teacher,
-                temperature,
-                tc.sched_sampling_passes,
-                gumbel=gumbel,
-                past_noise=noise,
-                past_mask=mask,
-                words_before=before,
-            )
-        else:
-            pred, alpha = self.G.rollout(
-                audio,
-                words,
-                past,
-                L,
-                temperature,
-                gumbel=gumbel,
-                target=target,
-                teacher=teacher,
-                past_noise=noise,
-                past_mask=mask,
-                words_before=before,
-            )
+            pred, alpha = train_forward.parallel_sampled(self.G, speech, past, fb, temperature, tc.sched_sampling_passes, gumbel)
+        else:  # scheduled sampling frame by frame: the paper's loop, with the feedback
+            pred, alpha = self.G.rollout(speech, past, L, Draws(temperature, gumbel=gumbel), fb)
         pred, alpha = pred.float(), alpha.float()  # the losses in float32 (train.bf16; as they are without it)
         mse = F.mse_loss(pred, target)
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
@@ -511,15 +480,9 @@ class Trainer:
         self.G.eval()
         audio, words, past, target = self.val_w.gather(self.val_idx, L, mc.past_frames, mc.future_frames)
         dev, C = self.device, mc.word_context
-        pred, _ = self.G.rollout(
-            audio.to(dev),
-            words[:, C:].to(dev),
-            past.to(dev),
-            L,
-            temperature,
-            gumbel=self.val_gumbel.to(dev) if mc.use_states else None,
-            words_before=words[:, :C].to(dev),
-        )
+        speech = Speech(audio.to(dev), words[:, C:].to(dev), words[:, :C].to(dev))
+        draws = Draws(temperature, gumbel=self.val_gumbel.to(dev) if mc.use_states else None)
+        pred, _ = self.G.sample(speech, past.to(dev), L, draws)
         return F.mse_loss(pred, target.to(dev)).item()
 
     # -- checkpoints --------------------------------------------------------------------------

@@ -1,13 +1,13 @@
-"""Time the sampling rollout (``Generator.rollout``, its fast path) for several block sizes.
+"""Time the sampling rollout (``Generator.sample``, cgvu.sampling) for several block sizes.
 
     .venv/bin/python scripts/bench_rollout.py [--checkpoint FILE] [--seconds 56] [--samples 4]
         [--rounds 7] [--blocks 1 2 3 4 5 10] [--chunks 64 128 256 512 1024 4096]
 
 The generator on one thread, as the pipeline runs it, on seeded random speech features of the given
 length (the rollout's cost does not depend on the values) and the model's start pose. A model that
-reads its past poses is timed for each past-pose block size (``cgvu.model.PAST_BLOCK``); one that
+reads its past poses is timed for each past-pose block size (``cgvu.sampling.PAST_BLOCK``); one that
 does not (``train.past_dropout`` = 1, the shipped default) for each chunk of frames computed at once
-(``cgvu.model.FRAME_CHUNK``) and, as "loop", frame by frame as a past reader is. The variants run in
+(``cgvu.sampling.FRAME_CHUNK``) and, as "loop", frame by frame as a past reader is. The variants run in
 alternating rounds, so a busy machine slows them alike; prints each one's median and fastest time
 and its ratio to real time, and which one the library uses.
 """
@@ -21,9 +21,9 @@ import time
 
 import torch
 
-import cgvu.model as model_module
+import cgvu.sampling as sampling_module
 from cgvu.layers import gumbel_noise
-from cgvu.model import effective_noise_blend, selection_args
+from cgvu.model import Draws, Speech, effective_noise_blend, selection_args
 from cgvu.pipeline import load_model
 from cgvu.threads import one_torch_thread
 from cgvu.timeline import FPS
@@ -49,11 +49,12 @@ def main() -> None:
     past = start[None, None].expand(S, cfg.past_frames, -1).contiguous()
     gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
     temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
+    draws = Draws(temperature, gumbel=gumbel, score_scale=scale, blend=effective_noise_blend(cfg))
     reads_past = bool(G.fc_in.weight[:, G.speech_inputs :].any())
     committed = {
-        "PAST_BLOCK": model_module.PAST_BLOCK,
-        "FRAME_CHUNK": model_module.FRAME_CHUNK,
-        "_SKIP_UNREAD_PAST": model_module._SKIP_UNREAD_PAST,
+        "PAST_BLOCK": sampling_module.PAST_BLOCK,
+        "FRAME_CHUNK": sampling_module.FRAME_CHUNK,
+        "_SKIP_UNREAD_PAST": sampling_module._SKIP_UNREAD_PAST,
     }
     if reads_past:
         variants = {f"block {b}": {"PAST_BLOCK": b} for b in args.blocks}
@@ -68,25 +69,16 @@ def main() -> None:
             for r in range(args.rounds + 1):  # the first round warms up and is not counted
                 for name, settings in variants.items():
                     for key, value in settings.items():
-                        setattr(model_module, key, value)
+                        setattr(sampling_module, key, value)
                     t = time.perf_counter()
-                    G.rollout(
-                        audio,
-                        words,
-                        past,
-                        n,
-                        temperature,
-                        gumbel=gumbel,
-                        score_scale=scale,
-                        noise_blend=effective_noise_blend(cfg),
-                    )
+                    G.sample(Speech(audio, words), past, n, draws)
                     if r:
                         times[name].append(time.perf_counter() - t)
                     for key, value in committed.items():
-                        setattr(model_module, key, value)
+                        setattr(sampling_module, key, value)
     finally:
         for key, value in committed.items():
-            setattr(model_module, key, value)
+            setattr(sampling_module, key, value)
     for name, v in times.items():
         row = {
             "variant": name,

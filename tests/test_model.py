@@ -5,9 +5,11 @@ import math
 import pytest
 import torch
 
+from cgvu import sampling
 from cgvu.config import ModelConfig
 from cgvu.layers import SRRFC, SineLayer, gumbel_noise
-from cgvu.model import Discriminator, Generator
+from cgvu.model import Discriminator, Draws, Feedback, Generator, Speech
+from cgvu.train_forward import parallel_sampled, teacher_forced
 
 D = 3 + 6 * 4  # a 4-joint skeleton
 
@@ -33,11 +35,48 @@ def make(cfg, seed=0):
     return Generator(cfg).eval()
 
 
+def _named(a, w, T, kw):
+    """The old keyword arguments of the frame loop -> (Speech, Draws, Feedback or None)."""
+    speech = Speech(a, w, kw.pop("words_before", None))
+    draws = Draws(
+        T,
+        kw.pop("gumbel", None),
+        kw.pop("generator", None),
+        kw.pop("score_scale", 1.0),
+        kw.pop("noise_blend", 0),
+        kw.pop("force", None),
+    )
+    fb = {k: kw.pop(k) for k in ("target", "teacher", "past_noise", "past_mask") if k in kw}
+    assert not kw, kw
+    return speech, draws, Feedback(**fb) if fb else None
+
+
+def loop(G, a, w, past, n, T, generator=None, **kw):
+    """The paper's frame loop (Generator.rollout), the reference."""
+    speech, draws, fb = _named(a, w, T, {"generator": generator, **kw})
+    return G.rollout(speech, past, n, draws, fb)
+
+
+def sample(G, a, w, past, n, T, generator=None, **kw):
+    """Inference (Generator.sample: cgvu.sampling's fast paths)."""
+    speech, draws, fb = _named(a, w, T, {"generator": generator, **kw})
+    assert fb is None
+    return G.sample(speech, past, n, draws)
+
+
+def tf(G, a, w, past, target, T, gumbel=None, words_before=None, **fb):
+    return teacher_forced(G, Speech(a, w, words_before), past, Feedback(target, **fb), T, gumbel)
+
+
+def ps(G, a, w, past, target, teacher, T, passes, gumbel=None, words_before=None, **fb):
+    return parallel_sampled(G, Speech(a, w, words_before), past, Feedback(target, teacher, **fb), T, passes, gumbel)
+
+
 def test_shapes_and_alpha_is_a_distribution():
     cfg = tiny_cfg()
     G = make(cfg)
     a, w, past = inputs(cfg, B=3, T=7)
-    poses, alpha = G.rollout(a, w, past, 7, 1.0, torch.Generator().manual_seed(1))
+    poses, alpha = loop(G, a, w, past, 7, 1.0, torch.Generator().manual_seed(1))
     assert poses.shape == (3, 7, D)
     assert alpha.shape == (3, 7, cfg.n_modules, cfg.n_states)
     assert torch.allclose(alpha.sum(-1), torch.ones(3, 7, cfg.n_modules), atol=1e-5)
@@ -54,7 +93,7 @@ def test_rollout_equals_stepwise_generation():
     a, w, past = inputs(cfg, T=9)
     gum = gumbel_noise((2, 9, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(3))
     with torch.no_grad():
-        poses, alphas = G.rollout(a, w, past, 9, 0.7, gumbel=gum)
+        poses, alphas = sample(G, a, w, past, 9, 0.7, gumbel=gum)
         p = past
         for t in range(9):
             pose, al = G.step(a[:, t : t + cfg.future_frames], w[:, t : t + cfg.future_frames], p, 0.7, gum[:, t])
@@ -91,7 +130,9 @@ def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
             if "generator" in extra:
                 extra = {"generator": torch.Generator().manual_seed(9)}
             with torch.set_grad_enabled(grad):
-                poses, alphas = G.rollout(a, w, past, 15, 0.6, score_scale=1.3, noise_blend=cfg.noise_blend, **extra)
+                poses, alphas = (loop if grad else sample)(
+                    G, a, w, past, 15, 0.6, score_scale=1.3, noise_blend=cfg.noise_blend, **extra
+                )
             runs.append((poses.detach(), alphas.detach()))
         (fast_p, fast_a), (loop_p, loop_a), (again_p, again_a) = runs
         torch.testing.assert_close(fast_p, loop_p, rtol=1e-5, atol=1e-5, msg=lambda m: f"{kw} {list(extra)}: {m}")
@@ -109,11 +150,11 @@ def test_causality_future_speech_never_changes_earlier_frames(changed):
     a, w, past = inputs(cfg, B=1, T=14)
     gum = gumbel_noise((1, 14, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(0))
     with torch.no_grad():
-        p0, al0 = G.rollout(a, w, past, 14, 1.0, gumbel=gum)
+        p0, al0 = sample(G, a, w, past, 14, 1.0, gumbel=gum)
         a2, w2 = a.clone(), w.clone()
         a2[:, changed] += 5.0
         w2[:, changed] -= 5.0
-        p1, al1 = G.rollout(a2, w2, past, 14, 1.0, gumbel=gum)
+        p1, al1 = sample(G, a2, w2, past, 14, 1.0, gumbel=gum)
     first = changed - cfg.future_frames + 1
     assert torch.equal(p0[:, :first], p1[:, :first])
     assert torch.equal(al0[:, :first], al1[:, :first])
@@ -128,8 +169,8 @@ def test_later_noise_never_changes_earlier_frames():
     g2 = g1.clone()
     g2[:, 6:] = gumbel_noise((1, 4, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(9))
     with torch.no_grad():
-        p1, _ = G.rollout(a, w, past, 10, 1.0, gumbel=g1)
-        p2, _ = G.rollout(a, w, past, 10, 1.0, gumbel=g2)
+        p1, _ = sample(G, a, w, past, 10, 1.0, gumbel=g1)
+        p2, _ = sample(G, a, w, past, 10, 1.0, gumbel=g2)
     assert torch.equal(p1[:, :6], p2[:, :6]) and not torch.equal(p1[:, 6:], p2[:, 6:])
 
 
@@ -138,9 +179,9 @@ def test_same_generator_seed_same_alpha_and_poses():
     G = make(cfg)
     a, w, past = inputs(cfg)
     with torch.no_grad():
-        r1 = G.rollout(a, w, past, 12, 0.5, torch.Generator().manual_seed(42))
-        r2 = G.rollout(a, w, past, 12, 0.5, torch.Generator().manual_seed(42))
-        r3 = G.rollout(a, w, past, 12, 0.5, torch.Generator().manual_seed(43))
+        r1 = sample(G, a, w, past, 12, 0.5, torch.Generator().manual_seed(42))
+        r2 = sample(G, a, w, past, 12, 0.5, torch.Generator().manual_seed(42))
+        r3 = sample(G, a, w, past, 12, 0.5, torch.Generator().manual_seed(43))
     assert torch.equal(r1[0], r2[0]) and torch.equal(r1[1], r2[1])
     assert not torch.equal(r1[1], r3[1])
 
@@ -153,8 +194,8 @@ def test_forced_state_is_one_hot_and_leaves_earlier_frames_alone():
     force = torch.full((1, 12, cfg.n_modules), -1)
     force[:, 5:9, 2] = 4
     with torch.no_grad():
-        p0, al0 = G.rollout(a, w, past, 12, 1.0, gumbel=gum)
-        p1, al1 = G.rollout(a, w, past, 12, 1.0, gumbel=gum, force=force)
+        p0, al0 = sample(G, a, w, past, 12, 1.0, gumbel=gum)
+        p1, al1 = sample(G, a, w, past, 12, 1.0, gumbel=gum, force=force)
     assert torch.equal(al1[0, 5:9, 2], torch.nn.functional.one_hot(torch.tensor([4] * 4), 5).float())
     assert torch.equal(p0[:, :5], p1[:, :5])
     assert not torch.allclose(p0[:, 5:9], p1[:, 5:9])
@@ -180,7 +221,7 @@ def test_forcing_makes_its_one_hot_states_on_the_model_s_device(monkeypatch):
             G.forget_past()
         seen.clear()
         with torch.no_grad():
-            G.rollout(a, w, past, 12, 1.0, gumbel=gumbel_noise((1, 12, cfg.n_modules, cfg.n_states), None), force=force)
+            sample(G, a, w, past, 12, 1.0, gumbel=gumbel_noise((1, 12, cfg.n_modules, cfg.n_states), None), force=force)
         assert seen and all(d is not None and torch.device(d) == a.device for d in seen), (forget, seen)
 
 
@@ -243,7 +284,7 @@ def test_states_off_gives_the_plain_fc_stack():
     for block in G.blocks:
         h = torch.sin(block.fc.linear(h))
     with torch.no_grad():
-        pose, _ = G.rollout(a, w, past, 1, 1.0)
+        pose, _ = sample(G, a, w, past, 1, 1.0)
     assert torch.allclose(pose[:, 0], G.fc_out(h), atol=1e-5)
 
 
@@ -256,7 +297,8 @@ def test_teacher_forced_batch_equals_the_sequential_rollout():
     mask = torch.rand(3, 8, generator=torch.Generator().manual_seed(6)) < 0.3
     gum = gumbel_noise((3, 8, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(7))
     with torch.no_grad():
-        p1, a1 = G.rollout(
+        p1, a1 = loop(
+            G,
             a,
             w,
             past,
@@ -268,7 +310,7 @@ def test_teacher_forced_batch_equals_the_sequential_rollout():
             past_noise=noise,
             past_mask=mask,
         )
-        p2, a2 = G.teacher_forced(a, w, past, target, 0.8, gumbel=gum, past_noise=noise, past_mask=mask)
+        p2, a2 = tf(G, a, w, past, target, 0.8, gumbel=gum, past_noise=noise, past_mask=mask)
     assert torch.allclose(p1, p2, atol=1e-5) and torch.allclose(a1, a2, atol=1e-6)
 
 
@@ -298,9 +340,9 @@ def test_parallel_scheduled_sampling_converges_to_the_sequential_rollout(word_co
     target, kw, gen = _window_inputs(cfg, B, L, 4, 0.2, w.shape[2])
     teacher = torch.rand(B, L, generator=gen) < 0.5
     with torch.no_grad():
-        p_seq, a_seq = G.rollout(a, w, past, L, 0.8, target=target, teacher=teacher, **kw)
-        p_all, a_all = G.parallel_sampled(a, w, past, target, teacher, 0.8, L, **kw)
-        p_two, _ = G.parallel_sampled(a, w, past, target, teacher, 0.8, 2, **kw)
+        p_seq, a_seq = loop(G, a, w, past, L, 0.8, target=target, teacher=teacher, **kw)
+        p_all, a_all = ps(G, a, w, past, target, teacher, 0.8, L, **kw)
+        p_two, _ = ps(G, a, w, past, target, teacher, 0.8, 2, **kw)
     assert torch.allclose(p_seq, p_all, atol=1e-5) and torch.allclose(a_seq, a_all, atol=1e-6)
     assert torch.allclose(p_seq[:, :3], p_two[:, :3], atol=1e-5)
     rounding, approximation = (p_seq - p_all).abs().max(), (p_seq - p_two).abs().max()
@@ -318,9 +360,9 @@ def test_parallel_scheduled_sampling_with_true_poses_is_teacher_forcing_value_an
     for method in ("teacher_forced", "parallel_sampled"):
         G = make(cfg)
         if method == "teacher_forced":
-            pose, alpha = G.teacher_forced(a, w, past, target, 0.9, **kw)
+            pose, alpha = tf(G, a, w, past, target, 0.9, **kw)
         else:
-            pose, alpha = G.parallel_sampled(a, w, past, target, torch.ones(B, L, dtype=torch.bool), 0.9, 2, **kw)
+            pose, alpha = ps(G, a, w, past, target, torch.ones(B, L, dtype=torch.bool), 0.9, 2, **kw)
         ((pose**2).mean() + alpha[..., 0].mean()).backward()
         results.append((pose.detach(), {n: p.grad.clone() for n, p in G.named_parameters() if p.grad is not None}))
     (p0, g0), (p1, g1) = results
@@ -336,7 +378,7 @@ def test_parallel_scheduled_sampling_gives_every_parameter_a_finite_gradient():
     a, w, past = inputs(cfg, B=B, T=L)
     target = torch.randn(B, L, D, generator=torch.Generator().manual_seed(1))
     teacher = torch.zeros(B, L, dtype=torch.bool)
-    pred, _ = G.parallel_sampled(a, w, past, target, teacher, 1.0, 2)
+    pred, _ = ps(G, a, w, past, target, teacher, 1.0, 2)
     pred.sum().backward()
     grads = [p.grad for p in G.parameters() if p.requires_grad]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
@@ -352,9 +394,9 @@ def test_noise_hold_keeps_each_draw_for_n_frames():
     held[:, 1:4], held[:, 5:8], held[:, 9:] = gum[:, :1], gum[:, 4:5], gum[:, 8:9]
     ref = make(tiny_cfg(noise_hold=1))
     with torch.no_grad():
-        p1, a1 = G.rollout(a, w, past, 10, 1.0, gumbel=gum)
-        p2, a2 = ref.rollout(a, w, past, 10, 1.0, gumbel=held)
-        p3, _ = G.rollout(a, w, past, 10, 1.0, torch.Generator().manual_seed(0))  # drawn inside: same rule
+        p1, a1 = sample(G, a, w, past, 10, 1.0, gumbel=gum)
+        p2, a2 = sample(ref, a, w, past, 10, 1.0, gumbel=held)
+        p3, _ = sample(G, a, w, past, 10, 1.0, torch.Generator().manual_seed(0))  # drawn inside: same rule
     assert torch.equal(p1, p2) and torch.equal(a1, a2)
     assert torch.isfinite(p3).all()
 
@@ -416,7 +458,7 @@ def test_noise_blend_spreads_a_state_switch_over_frames():
         cfg = tiny_cfg(noise_hold=hold, noise_blend=blend)
         G = make(cfg)
         with torch.no_grad():
-            _, alphas = G.rollout(a, w, past, T, 0.5, gumbel=gum, noise_blend=blend)
+            _, alphas = sample(G, a, w, past, T, 0.5, gumbel=gum, noise_blend=blend)
         change = (alphas[:, 1:] - alphas[:, :-1]).abs().sum(-1)  # (B, T - 1, M): into frame t + 1
         jumps[blend] = change[:, hold - 1 :: hold].mean().item()
     assert jumps[4] < 0.6 * jumps[0], jumps
@@ -435,7 +477,7 @@ def test_ablation_switches_build_and_run(kw):
     cfg = tiny_cfg(**kw)
     G = make(cfg)
     a, w, past = inputs(cfg)
-    poses, alpha = G.rollout(a, w, past, 12, 1.0, torch.Generator().manual_seed(0))
+    poses, alpha = loop(G, a, w, past, 12, 1.0, torch.Generator().manual_seed(0))
     assert torch.isfinite(poses).all()
     if not cfg.use_states:
         assert torch.equal(alpha, torch.zeros_like(alpha))
@@ -470,7 +512,7 @@ def test_bad_config_and_inputs_raise():
     G = make(cfg)
     a, w, past = inputs(cfg, T=5)
     with pytest.raises(ValueError, match="cover"):
-        G.rollout(a, w, past, 9, 1.0)
+        sample(G, a, w, past, 9, 1.0)
 
 
 @pytest.mark.slow
@@ -485,7 +527,7 @@ def test_tiny_model_overfits_a_tiny_batch():
     teacher = torch.ones(4, 6, dtype=torch.bool)
     first = None
     for _ in range(300):
-        pred, _ = G.rollout(a, w, past, 6, 0.5, gumbel=gum, target=target, teacher=teacher)
+        pred, _ = loop(G, a, w, past, 6, 0.5, gumbel=gum, target=target, teacher=teacher)
         loss = ((pred - target) ** 2).mean()
         first = first if first is not None else loss.item()
         opt.zero_grad()
@@ -506,13 +548,13 @@ def test_categorical_temperature_equals_the_paper_at_t0_and_controls_variety():
     assert selection_args(cfg, 0.5, 0.5) == (0.5, 1.0) and selection_args(tiny_cfg(), 2.0, 0.5) == (2.0, 1.0)
     with torch.no_grad():
         T, scale = selection_args(cfg, 0.5, 0.5)
-        p_cat, _ = G.rollout(a, w, past, 6, T, gumbel=gum, score_scale=scale)
-        p_pap, _ = paper.rollout(a, w, past, 6, 0.5, gumbel=gum)
+        p_cat, _ = sample(G, a, w, past, 6, T, gumbel=gum, score_scale=scale)
+        p_pap, _ = sample(paper, a, w, past, 6, 0.5, gumbel=gum)
         assert torch.equal(p_cat, p_pap)  # at the trained temperature: exactly the paper's sampling
         spread = []
         for temp in (0.1, 0.5, 5.0):
             T, scale = selection_args(cfg, temp, 0.5)
-            _, al = G.rollout(a, w, past, 6, T, gumbel=gum, score_scale=scale)
+            _, al = sample(G, a, w, past, 6, T, gumbel=gum, score_scale=scale)
             spread.append(al.argmax(-1)[:, 0].float().std(0).mean().item())  # how the first frame's pick varies
     assert spread[0] <= spread[1] <= spread[2] and spread[2] > spread[0]
 
@@ -528,30 +570,30 @@ def test_word_context_windows_cover_past_words_and_stay_causal():
     before = torch.randn(2, C, cfg.word_dim, generator=torch.Generator().manual_seed(8))
     gum = gumbel_noise((2, 12, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(3))
     with torch.no_grad():
-        poses, alphas = G.rollout(a, w, past, 12, 0.7, gumbel=gum, words_before=before)
+        poses, alphas = sample(G, a, w, past, 12, 0.7, gumbel=gum, words_before=before)
         full = torch.cat([before, w], 1)
         p = past
         for t in range(12):
             pose, _ = G.step(a[:, t : t + cfg.future_frames], full[:, t : t + C + cfg.future_frames], p, 0.7, gum[:, t])
             assert torch.allclose(pose, poses[:, t], atol=1e-5)
             p = torch.cat([p[:, 1:], pose[:, None]], 1)
-        zeros = G.rollout(a, w, past, 12, 0.7, gumbel=gum)[0]
-        assert torch.equal(zeros, G.rollout(a, w, past, 12, 0.7, gumbel=gum, words_before=torch.zeros_like(before))[0])
+        zeros = sample(G, a, w, past, 12, 0.7, gumbel=gum)[0]
+        assert torch.equal(zeros, sample(G, a, w, past, 12, 0.7, gumbel=gum, words_before=torch.zeros_like(before))[0])
         assert not torch.allclose(zeros[:, 0], poses[:, 0])  # the context is seen at the first frame
         # a word at frame j = 6 first reaches frame 6 - F + 1 = 3 (its future window), and keeps
         # reaching frames up to 6 + C through the context; frames before 3 never change
         w2 = w.clone()
         w2[:, 6] += 5.0
-        moved = G.rollout(a, w2, past, 12, 0.7, gumbel=gum, words_before=before)[0]
+        moved = sample(G, a, w2, past, 12, 0.7, gumbel=gum, words_before=before)[0]
         assert torch.equal(moved[:, :3], poses[:, :3]) and not torch.allclose(moved[:, 3], poses[:, 3])
         target = torch.randn(2, 12, D, generator=torch.Generator().manual_seed(4))
-        tf = G.teacher_forced(a, w, past, target, 0.7, gumbel=gum, words_before=before)[0]
-        seq = G.rollout(
-            a, w, past, 12, 0.7, gumbel=gum, target=target, teacher=torch.ones(2, 12, dtype=torch.bool), words_before=before
+        forced = tf(G, a, w, past, target, 0.7, gumbel=gum, words_before=before)[0]
+        seq = loop(
+            G, a, w, past, 12, 0.7, gumbel=gum, target=target, teacher=torch.ones(2, 12, dtype=torch.bool), words_before=before
         )[0]
-        assert torch.allclose(tf, seq, atol=1e-5)
+        assert torch.allclose(forced, seq, atol=1e-5)
         with pytest.raises(ValueError, match="word_context"):
-            G.rollout(a, w, past, 12, 0.7, words_before=before[:, :1])
+            sample(G, a, w, past, 12, 0.7, words_before=before[:, :1])
     # without the switch the input layer is the paper's (future words only)
     assert make(tiny_cfg()).fc_in.in_features + C * cfg.word_dim == G.fc_in.in_features
 
@@ -575,7 +617,7 @@ def test_samples_of_one_speech_share_its_projection_with_the_same_bits(kw):
             bb = None if bb is None else bb.contiguous()
         assert (aa.stride(0) == 0) == expand
         with torch.inference_mode():
-            runs.append(G.rollout(aa, ww, past, 40, 0.5, gumbel=gum, words_before=bb))
+            runs.append(sample(G, aa, ww, past, 40, 0.5, gumbel=gum, words_before=bb))
     assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
 
 
@@ -592,13 +634,12 @@ def test_samples_of_one_speech_share_its_projection_with_the_same_bits(kw):
 def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeypatch, kw):
     """A model whose past-pose weights are all zero (train.past_dropout = 1, the shipped default)
     has no frame that depends on another: sampling computes all frames together, in chunks
-    (Generator._frames_at_once). The poses and alphas equal the frame loop's (which still adds the
+    (cgvu.sampling.frames_at_once). The poses and alphas equal the frame loop's (which still adds the
     zero past products) to float rounding: with held and fading noise, forced states (also one
     forcing and one noise batch for every sample), no noise and no forcing (the pipeline's usual
     call), one sample, chunks that do not divide the length, and one speech expanded to every
     sample (its first product shared). The same bits on every run; and the frames and samples
     differ. (The same bits on 1 and 2 process threads: tests/test_fast_pipeline.py.)"""
-    from cgvu import model as model_mod
     from cgvu.threads import one_torch_thread
 
     cfg = tiny_cfg(**kw)
@@ -612,13 +653,13 @@ def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeyp
     force = torch.full((3, 17, cfg.n_modules), -1, dtype=torch.long)
     force[2, 4:9, 1] = 2
     calls = []
-    monkeypatch.setattr(model_mod.Generator, "_frames_at_once", _counting(model_mod.Generator._frames_at_once, calls))
+    monkeypatch.setattr(sampling, "frames_at_once", _counting(sampling.frames_at_once, calls))
 
-    def sample(chunk=512, aa=a, ww=w, pp=past, **kw):
-        monkeypatch.setattr(model_mod, "FRAME_CHUNK", chunk)
+    def run(chunk=512, aa=a, ww=w, pp=past, **kw):
+        monkeypatch.setattr(sampling, "FRAME_CHUNK", chunk)
         kw = {"gumbel": gumbel, "force": force, **kw}
         with torch.inference_mode(), one_torch_thread():  # as the pipeline samples
-            return G.rollout(aa, ww, pp, 17, 0.5, noise_blend=cfg.noise_blend, **kw)
+            return sample(G, aa, ww, pp, 17, 0.5, noise_blend=cfg.noise_blend, **kw)
 
     cases = {  # name: rollout arguments
         "noise and forcing": {},
@@ -628,17 +669,17 @@ def test_a_model_that_does_not_read_its_past_samples_every_frame_at_once(monkeyp
         "no noise, no forcing": {"gumbel": None, "force": None},
         "one sample": {"aa": a[:1], "ww": w[:1], "pp": past[:1], "gumbel": gumbel[:1], "force": force[:1]},
     }
-    at_once = {name: sample(**args) for name, args in cases.items()}
+    at_once = {name: run(**args) for name, args in cases.items()}
     assert len(calls) == len(cases)
-    again = sample()
+    again = run()
     assert torch.equal(again[0], at_once["noise and forcing"][0]) and torch.equal(again[1], at_once["noise and forcing"][1])
     for name in ("chunks of 5", "speech copied per sample"):
         torch.testing.assert_close(at_once[name], at_once["noise and forcing"], rtol=tol, atol=tol, msg=lambda m: f"{name}: {m}")
-    monkeypatch.setattr(model_mod, "_SKIP_UNREAD_PAST", False)  # the frame loop, past products and all
+    monkeypatch.setattr(sampling, "_SKIP_UNREAD_PAST", False)  # the frame loop, past products and all
     n_calls = len(calls)
     for name, args in cases.items():
-        loop = sample(**args)
-        torch.testing.assert_close(at_once[name], loop, rtol=tol, atol=tol, msg=lambda m: f"{name}: {m}")
+        looped = run(**args)
+        torch.testing.assert_close(at_once[name], looped, rtol=tol, atol=tol, msg=lambda m: f"{name}: {m}")
     assert len(calls) == n_calls
     poses, alphas = at_once["noise and forcing"]
     assert torch.equal(alphas[2, 4:9, 1], torch.eye(cfg.n_states)[2].expand(5, -1))  # forced
@@ -653,3 +694,10 @@ def _counting(fn, calls):
         return fn(*args, **kwargs)
 
     return wrapped
+
+
+def test_cgvu_0_1_srrfc_form_still_builds_and_says_when_it_goes():
+    from cgvu.layers import OUTER_FORM_REMOVAL
+
+    with pytest.warns(DeprecationWarning, match=OUTER_FORM_REMOVAL):
+        make(tiny_cfg(srrfc_form="outer"))

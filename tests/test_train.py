@@ -177,45 +177,42 @@ def test_version_1_checkpoint_configs_migrate():
 def test_teacher_forced_step_matches_the_sequential_rollout(tiny_corpus, tiny_features, tmp_path):
     """With pure teacher forcing the trainer batches the window; scheduled sampling with p = 0
     forced through the frame-by-frame path trains to the same weights (float tolerance)."""
-    from cgvu import model as model_mod
+    from cgvu import train_forward
+    from cgvu.model import Draws, Feedback
     from cgvu.train import Trainer
 
     cfg = fast_cfg("train.epochs=1", "train.past_noise_std=0.1", "train.past_dropout=0.2", "train.lambda_velocity=0.5")
     a = Trainer(tiny_features, cfg, tmp_path / "a", {})
     b = Trainer(tiny_features, cfg, tmp_path / "b", {})
     calls = {"n": 0}
-    orig = model_mod.Generator.teacher_forced
+    orig = train_forward.teacher_forced
 
-    def counting(self, *args, **kw):
+    def counting(*args, **kw):
         calls["n"] += 1
-        return orig(self, *args, **kw)
+        return orig(*args, **kw)
 
-    model_mod.Generator.teacher_forced = counting
+    train_forward.teacher_forced = counting
     try:
         for _ in range(3):
             a.step(1.0, 0.0)
     finally:
-        model_mod.Generator.teacher_forced = orig
+        train_forward.teacher_forced = orig
     assert calls["n"] == 3
-    b.G.teacher_forced = lambda audio, words, past, target, T, gumbel=None, past_noise=None, past_mask=None, words_before=None: (
-        b.G.rollout(
-            audio,
-            words,
-            past,
-            target.shape[1],
-            T,
-            gumbel=gumbel,
-            target=target,
-            teacher=torch.ones(target.shape[:2], dtype=torch.bool),
-            past_noise=past_noise,
-            past_mask=past_mask,
-            words_before=words_before,
+
+    def frame_by_frame(G, speech, past, fb, T, gumbel=None):  # the paper's loop, every pose the true one
+        teacher = torch.ones(fb.target.shape[:2], dtype=torch.bool)
+        return G.rollout(
+            speech, past, fb.target.shape[1], Draws(T, gumbel=gumbel), Feedback(fb.target, teacher, fb.past_noise, fb.past_mask)
         )
-    )
-    for _ in range(3):
-        b.step(1.0, 0.0)
-    wa, wb = a.G.state_dict(), b.G.state_dict()
-    assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+
+    train_forward.teacher_forced = frame_by_frame
+    try:
+        for _ in range(3):
+            b.step(1.0, 0.0)
+        wa, wb = a.G.state_dict(), b.G.state_dict()
+        assert all(torch.allclose(wa[k], wb[k], atol=1e-5) for k in wa)
+    finally:
+        train_forward.teacher_forced = orig
 
 
 def test_broken_and_foreign_checkpoints_fail_clearly(tmp_path):
@@ -420,10 +417,11 @@ def preset_fused(name: str) -> bool:
     return preset(name).train.fused_optimizer
 
 
-def test_the_acceleration_loss_adds_its_weight_times_the_mse_of_second_differences(tiny_features, tmp_path):
+def test_the_acceleration_loss_adds_its_weight_times_the_mse_of_second_differences(tiny_features, tmp_path, monkeypatch):
     """train.lambda_acceleration: with every prediction off the target by a two-frame zig-zag, the
     step's loss grows by lambda times the mean square of that zig-zag's second differences (the
     two true past poses before the window included); a model without two past poses is refused."""
+    from cgvu import train_forward
     from cgvu.train import Trainer
 
     L, c = 6, 0.05
@@ -435,14 +433,15 @@ def test_the_acceleration_loss_adds_its_weight_times_the_mse_of_second_differenc
     losses = {}
     for lam in (0.0, 2.0):
         tr = Trainer(tiny_features, fast_cfg("train.use_gan=false", f"train.lambda_acceleration={lam}"), tmp_path / str(lam), {})
-        orig = tr.G.teacher_forced
+        orig = train_forward.teacher_forced
 
-        def off_by_zigzag(audio, words, past, target, *args, _orig=orig, **kw):
-            _, alpha = _orig(audio, words, past, target, *args, **kw)
-            return target + zigzag[None, :, None], alpha
+        def off_by_zigzag(G, speech, past, fb, *args, _orig=orig, **kw):
+            _, alpha = _orig(G, speech, past, fb, *args, **kw)
+            return fb.target + zigzag[None, :, None], alpha
 
-        tr.G.teacher_forced = off_by_zigzag
+        monkeypatch.setattr(train_forward, "teacher_forced", off_by_zigzag)
         losses[lam] = tr.step(1.0, 0.0)
+        monkeypatch.setattr(train_forward, "teacher_forced", orig)
     assert losses[2.0]["mse"] == pytest.approx(losses[0.0]["mse"])
     assert losses[2.0]["loss"] - losses[0.0]["loss"] == pytest.approx(2.0 * expected, rel=1e-4)
     with pytest.raises(ValueError, match="past_frames >= 2"):
@@ -527,7 +526,7 @@ def test_the_bfloat16_switch_keeps_the_losses_to_its_precision_and_repeats(tiny_
 def test_the_known_input_layer_gives_float32_gradients_under_bfloat16(tiny_features):
     """The parallel passes' fc_in product (_KnownInputLayer) runs its backward products under the
     forward's autocast and returns float32 gradients close to the float32 ones."""
-    from cgvu.model import _KnownInputLayer
+    from cgvu.train_forward import _KnownInputLayer
 
     g = torch.Generator().manual_seed(0)
     speech, hist = torch.randn(2, 5, 12, generator=g), torch.randn(2, 5, 8, generator=g)
@@ -551,6 +550,7 @@ def test_a_model_trained_without_past_poses_does_not_read_them(tiny_features, mo
     the start: the training is the same bit for bit as with them left random, and the model's
     poses then do not depend on the poses fed back (inference computes the function fitted)."""
     from cgvu import model as model_mod
+    from cgvu.model import Draws, Speech
     from cgvu.train import Trainer
 
     cfg = fast_cfg("train.past_dropout=1.0", "train.sched_sampling_max=0.5", "train.sched_sampling_passes=2")
@@ -574,8 +574,8 @@ def test_a_model_trained_without_past_poses_does_not_read_them(tiny_features, mo
     past = torch.randn(2, mc.past_frames, mc.pose_dim, generator=g)
     gumbel = torch.rand(2, 12, mc.n_modules, mc.n_states, generator=g)
     with torch.no_grad():
-        one = G.rollout(audio, words, past, 12, 0.5, gumbel=gumbel)[0]
-        other = G.rollout(audio, words, 3.0 * past + 1.0, 12, 0.5, gumbel=gumbel)[0]
+        one = G.sample(Speech(audio, words), past, 12, Draws(0.5, gumbel=gumbel))[0]
+        other = G.sample(Speech(audio, words), 3.0 * past + 1.0, 12, Draws(0.5, gumbel=gumbel))[0]
     assert torch.equal(one, other)
 
 
