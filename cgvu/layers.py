@@ -114,7 +114,7 @@ def srrfc_step(
     score_scale: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One SRRFC module as the paper prints it (eqs. 3-6): (x_next, alpha), what ``SRRFC.forward``
-    computes. The rollout's sampling path (``Generator._rollout_fast``) regroups the same arithmetic
+    computes. Sampling (``cgvu.sampling``, ``Generator.sample``) regroups the same arithmetic
     for speed; a test holds the two to float rounding of each other."""
     alpha = select_state(x, states, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
     s_new = alpha @ states  # eq. 5
