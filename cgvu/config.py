@@ -118,6 +118,12 @@ class TrainConfig:
     sched_sampling_passes: int = 0
     past_dropout: float = 0.0  # probability that a frame sees no past poses (Gesticulator's remedy)
     lambda_velocity: float = 0.0  # weight of an MSE on frame-to-frame differences (smoothness)
+    # Not in the paper (a switch, for several different gestures per speech): the "variety loss"
+    # (Gupta et al. 2018, Social GAN): each window is run with K independent state draws in one
+    # batch and the MSE, velocity and acceleration losses count only the draw closest to the true
+    # motion, so different draws may learn different takes of one sentence instead of their average
+    # (the entropy and the GAN see all K). 1: off, the paper's loss. Costs K times the forward.
+    variety_draws: int = 1
     # weight of an MSE on second differences (frame-to-frame changes of velocity), against the true
     # ones: aimed at the high-frequency energy of the model's motion (its jerk). Not in the paper.
     lambda_acceleration: float = 0.0
@@ -276,6 +282,7 @@ _TRAIN_RULES = {
     "past_dropout": (0.0, 1.0),
     "lambda_velocity": (0.0, None),
     "lambda_acceleration": (0.0, None),
+    "variety_draws": (1, 64),
     "ema_decay": (0.0, 1.0, "below"),  # 1 would never move from the initial weights
     "audio_offset_std": (0.0, None),
     "audio_noise_std": (0.0, None),

@@ -350,10 +350,15 @@ class Trainer:
         gumbel, noise, teacher = self._slice(gumbel), self._slice(noise), self._slice(teacher)
         mask = None if mask is None else self._slice(mask)
         gumbel = gumbel if mc.use_states else None
+        more = None  # train.variety_draws: the other K - 1 draws of every window (drawn only when on)
+        if tc.variety_draws > 1 and mc.use_states:
+            more = self._gumbel((tc.variety_draws - 1, B, L), self.rng)
+            n = B // self.world
+            more = more[:, self.rank * n : (self.rank + 1) * n].to(self.device)
         self.G.train()
         with self._autocast():
             g_loss, out, pred = self._generator_loss(
-                audio, words, past, target, before, gumbel, noise, teacher, mask, temperature
+                audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more
             )
         if tc.use_gan:
             real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
@@ -396,32 +401,50 @@ class Trainer:
         """bfloat16 autocast with train.bf16 (the forward; each backward runs in its forward's dtypes)."""
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.train.bf16)
 
-    def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature):
+    def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more=None):
         """The generator's forward over the window and its loss without the GAN term: (loss, the
-        step's figures so far, prediction)."""
+        step's figures so far, prediction). ``more`` (K - 1, B, L, M, K) Gumbel noise: the window
+        runs K times in one batch, once per draw, and the pose losses count each window's closest
+        draw (train.variety_draws); the prediction returned then holds all K (K B, L, D)."""
         tc, mc = self.cfg.train, self.cfg.model
         L = tc.rollout
+        k = 1 if more is None else 1 + more.shape[0]
+        past_k, target_k = past, target
+        if k > 1:  # the window once per draw, draw-major: row d B + b is window b's draw d
+            audio, words, before, past_k, target_k, noise, teacher, mask = (
+                None if x is None else x.repeat(k, *(1,) * (x.dim() - 1))
+                for x in (audio, words, before, past, target, noise, teacher, mask)
+            )
+            gumbel = torch.cat([gumbel[None], more]).flatten(0, 1)
         speech = Speech(audio, words, before)
-        fb = Feedback(target, teacher, noise if tc.past_noise_std > 0 else None, mask)
+        fb = Feedback(target_k, teacher, noise if tc.past_noise_std > 0 else None, mask)
         if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
-            pred, alpha = train_forward.teacher_forced(self.G, speech, past, fb, temperature, gumbel)
+            pred, alpha = train_forward.teacher_forced(self.G, speech, past_k, fb, temperature, gumbel)
         elif tc.sched_sampling_passes > 0:  # parallel scheduled sampling (a switch)
-            pred, alpha = train_forward.parallel_sampled(self.G, speech, past, fb, temperature, tc.sched_sampling_passes, gumbel)
+            pred, alpha = train_forward.parallel_sampled(
+                self.G, speech, past_k, fb, temperature, tc.sched_sampling_passes, gumbel
+            )
         else:  # scheduled sampling frame by frame: the paper's loop, with the feedback
-            pred, alpha = self.G.rollout(speech, past, L, Draws(temperature, gumbel=gumbel), fb)
+            pred, alpha = self.G.rollout(speech, past_k, L, Draws(temperature, gumbel=gumbel), fb)
         pred, alpha = pred.float(), alpha.float()  # the losses in float32 (train.bf16; as they are without it)
-        mse = F.mse_loss(pred, target)
+        if k > 1:  # the variety loss: each window's closest draw
+            B = target.shape[0]
+            err = (pred - target_k).pow(2).mean(dim=(1, 2)).view(k, B)
+            chosen = pred.view(k, B, *pred.shape[1:])[err.argmin(dim=0), torch.arange(B, device=pred.device)]
+            mse = err.min(dim=0).values.mean()
+        else:
+            chosen, mse = pred, F.mse_loss(pred, target)
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
         out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
         g_loss = mse - tc.lambda_entropy * ent
         if tc.lambda_velocity > 0:  # differences from the last past pose on, against the true ones
             last = past[:, -1:]
-            vel = F.mse_loss(torch.diff(torch.cat([last, pred], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
+            vel = F.mse_loss(torch.diff(torch.cat([last, chosen], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
             g_loss = g_loss + tc.lambda_velocity * vel
         if tc.lambda_acceleration > 0:  # second differences from the last two past poses on (a switch)
             last2 = past[:, -2:]
             acc = F.mse_loss(
-                torch.diff(torch.cat([last2, pred], 1), n=2, dim=1), torch.diff(torch.cat([last2, target], 1), n=2, dim=1)
+                torch.diff(torch.cat([last2, chosen], 1), n=2, dim=1), torch.diff(torch.cat([last2, target], 1), n=2, dim=1)
             )
             g_loss = g_loss + tc.lambda_acceleration * acc
         return g_loss, out, pred

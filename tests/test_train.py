@@ -659,3 +659,43 @@ def test_room_simulation_lays_a_noise_floor_and_a_reverberant_tail_on_a_fraction
         Trainer(tiny_features, fast_cfg("train.audio_room=1.5"), None, {})
     with pytest.raises(ValueError, match="room_snr_db_min"):
         Trainer(tiny_features, fast_cfg("train.audio_room=0.5", "train.room_snr_db_min=30", "train.room_snr_db_max=10"), None, {})
+
+
+def test_the_variety_loss_counts_each_window_s_closest_draw(tiny_features):
+    """train.variety_draws = K: the window runs once per state draw in one batch; the MSE and the
+    velocity loss are those of each window's closest draw, as K separate forwards give them; K = 1
+    draws nothing more and is the paper's loss."""
+    from cgvu import train_forward
+    from cgvu.model import Feedback, Speech
+    from cgvu.train import Trainer
+
+    cfg = fast_cfg("train.variety_draws=3", "train.lambda_velocity=1.0", "train.use_gan=false")
+    tr = Trainer(tiny_features, cfg, None, {})
+    mc, L, B = tr.cfg.model, tr.cfg.train.rollout, 4
+    g = torch.Generator().manual_seed(0)
+    idx = torch.arange(B)
+    audio, words, past, target = tr.train_w.gather(idx, L, mc.past_frames, mc.future_frames)
+    before, words = words[:, : mc.word_context], words[:, mc.word_context :]
+    draws = torch.stack([tr._gumbel((B, L), g) for _ in range(3)])
+    teacher = torch.ones(B, L, dtype=torch.bool)
+    with torch.no_grad():
+        loss, out, pred = tr._generator_loss(audio, words, past, target, before, draws[0], None, teacher, None, 0.7, draws[1:])
+        each = [
+            train_forward.teacher_forced(tr.G, Speech(audio, words, before), past, Feedback(target, teacher), 0.7, d)[0]
+            for d in draws
+        ]
+    assert pred.shape == (3 * B, L, mc.pose_dim)
+    torch.testing.assert_close(pred.view(3, B, L, -1), torch.stack(each), rtol=1e-5, atol=1e-5)
+    err = torch.stack([((p - target) ** 2).mean(dim=(1, 2)) for p in each])  # (draws, windows)
+    best = torch.stack([each[int(d)][b] for b, d in enumerate(err.argmin(0))])
+    assert out["mse"] == pytest.approx(float(err.min(0).values.mean()), rel=1e-5)
+    last = past[:, -1:]
+    vel = torch.nn.functional.mse_loss(
+        torch.diff(torch.cat([last, best], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1)
+    )
+    assert float(loss) == pytest.approx(out["mse"] - tr.cfg.train.lambda_entropy * out["entropy"] + float(vel), rel=1e-5)
+    assert err.min(0).values.mean() < err[0].mean()  # the closest of 3 beats the first draw alone
+    plain = Trainer(tiny_features, fast_cfg(), None, {})
+    twin = Trainer(tiny_features, fast_cfg("train.variety_draws=1"), None, {})
+    assert plain.step(1.0, 0.0) == twin.step(1.0, 0.0)  # 1 is the paper's loss, the same draws
+    assert Trainer(tiny_features, cfg, None, {}).step(1.0, 0.0)["mse"] > 0
