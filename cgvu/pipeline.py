@@ -154,6 +154,28 @@ class GenerationResult:
         }
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """A request's checked settings: samples, temperature, BVH rate, the rig's retargeter or None."""
+
+    samples: int
+    temperature: float
+    bvh_fps: float
+    retarget: object | None
+
+
+@dataclass(frozen=True)
+class _Heard:
+    """The speech as read: samples y (n,) at 16 kHz, its report, its frames, the forced states
+    (S, T, M) or None, and the seconds reading it took."""
+
+    y: np.ndarray
+    report: audio.AudioReport
+    n_frames: int
+    force: torch.Tensor | None
+    seconds: float
+
+
 _MODELS: dict[tuple, LoadedModel] = {}  # in order of use, the most recent last
 MAX_CACHED_MODELS = 3  # the app's picker may visit any number of models; memory holds this many
 
@@ -256,13 +278,11 @@ class Pipeline:
         wf = text.frame_features(vecs, words, n_frames, FPS, phrases=m.config.model.phrase_features)
         return timeline.pad_speech(mel, wf, Fw, m.norm.silence_mel)
 
-    def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:
-        if not force:
-            return None
+    def _check_forced_states(self, force: list[ForceState]) -> None:
+        """Each forced state names a module and a state the model has, over a non-empty range."""
         mc = self.model.config.model
-        if not mc.use_states:
+        if force and not mc.use_states:
             raise GenerationError("this model was trained without states (ablation); there is no state to force")
-        out = torch.full((S, n_frames, mc.n_modules), -1, dtype=torch.long)
         for f in force:
             if not 0 <= f.module < mc.n_modules:
                 raise GenerationError(f"module {f.module + 1} does not exist: the model has modules 1-{mc.n_modules}")
@@ -270,6 +290,15 @@ class Pipeline:
                 raise GenerationError(f"state {f.state + 1} does not exist: each module has states 1-{mc.n_states}")
             if not f.end_s > f.start_s:
                 raise GenerationError(f"forced state range {f.start_s}-{f.end_s} s is empty")
+
+    def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:
+        """(S, n_frames, M) the forced state per module and frame, -1 where free (None without any);
+        a range that starts after the speech ends is refused."""
+        if not force:
+            return None
+        self._check_forced_states(force)
+        out = torch.full((S, n_frames, self.model.config.model.n_modules), -1, dtype=torch.long)
+        for f in force:
             a, b = timeline.frame_span(f.start_s, f.end_s)
             a, b = max(0, a), min(n_frames, b)
             if a >= n_frames:
@@ -306,7 +335,7 @@ class Pipeline:
         r.fit_floor(self.model.codec.root_mean)
         return r
 
-    # -- generation ----------------------------------------------------------------------------
+    # -- generation: check -> read speech -> timed words -> sample -> decode ----------------------
     def generate(self, req: GenerationRequest, progress=None, prealigned=None) -> GenerationResult:
         """Run the whole pipeline in memory. ``progress(fraction, message)`` is called per stage.
         ``prealigned``: a ``cgvu.speech.prealign.ChildAlignment`` of this request's speech file and
@@ -315,14 +344,55 @@ class Pipeline:
         here as always. Then ``timings_s["alignment"]`` is what the wait for it took and
         ``alignment_in_child`` the child's own time."""
         say = progress or (lambda f, msg: None)
-        m = self.model
-        mc = m.config.model
+        plan = self._check(req)
+        timings = {"load": self.load_s}
+        say(0.02, "reading audio")
+        heard = self._read_speech(req, plan, timings)
+        say(0.1, "finding word timings")
+        wt, checking, sampled = self._timed_words(req, heard, prealigned, timings)
+        say(0.3, "computing speech features")
+        t = time.perf_counter()
+        mel, wf = self.speech_features(heard.y, wt.words, heard.n_frames)
+        timings["features"] = time.perf_counter() - t + heard.seconds
+        say(0.45, f"sampling {plan.samples} gesture(s)")
+        t = time.perf_counter()
+        poses, alphas = self._sample(req, plan, heard, mel, wf)
+        samples = self._decode(plan, poses, alphas)
+        timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
+        sampled.set()
+        if checking is not None:
+            self._finish_text_check(wt, checking, timings)
+        return GenerationResult(
+            samples=samples,
+            words=wt.words,
+            words_source=wt.source,
+            words_note=wt.note,
+            fps=FPS,
+            n_frames=heard.n_frames,
+            duration_s=timeline.duration_s(heard.n_frames),
+            seed=int(req.seed),
+            temperature=plan.temperature,
+            timings_s=timings,
+            audio_path=None if isinstance(req.audio, np.ndarray) else Path(req.audio),
+            model=self.model,
+            force=list(req.force),
+            bvh_fps=int(plan.bvh_fps) if plan.bvh_fps.is_integer() else plan.bvh_fps,
+            audio=heard.report,
+            retarget=_retarget_summary(plan.retarget),
+            speech=heard.y,
+        )
+
+    def _check(self, req: GenerationRequest) -> "_Plan":
+        """Every setting of ``req`` checked before any work (GenerationError naming it): the sample
+        count, the seed, the temperature, the output rate, the rig, the forced states' modules and
+        states (their times are checked against the speech once it is read)."""
+        cfg = self.model.config
         n = req.samples
         if isinstance(n, bool) or not isinstance(n, (int, float)) or not float(n).is_integer() or not 1 <= n <= MAX_SAMPLES:
             raise GenerationError(f"number of samples must be a whole number 1-{MAX_SAMPLES}, got {req.samples!r}")
         if isinstance(req.seed, bool) or not float(req.seed).is_integer() or not 0 <= req.seed <= MAX_SEED:
             raise GenerationError(f"the seed must be a whole number from 0 to {MAX_SEED}, got {req.seed!r}")
-        temperature = float(req.temperature) if req.temperature is not None else m.config.sampling_temperature
+        temperature = float(req.temperature) if req.temperature is not None else cfg.sampling_temperature
         if not TEMPERATURE_RANGE[0] <= temperature <= TEMPERATURE_RANGE[1]:
             raise GenerationError(
                 f"temperature must be between {TEMPERATURE_RANGE[0]:g} and {TEMPERATURE_RANGE[1]:g}, got {temperature}"
@@ -330,11 +400,16 @@ class Pipeline:
         bvh_fps = float(req.fps)
         if not 1 <= bvh_fps <= MAX_OUTPUT_FPS:
             raise GenerationError(f"the output frame rate must be 1-{MAX_OUTPUT_FPS} fps, got {req.fps:g}")
-        retarget = self._retargeter(req)  # a rig that cannot be driven fails here, before any work
-        timings = {"load": self.load_s}
-        say(0.02, "reading audio")
+        retarget = self._retargeter(req)  # a rig that cannot be driven fails here
+        self._check_forced_states(list(req.force))
+        return _Plan(int(n), temperature, bvh_fps, retarget)
+
+    def _read_speech(self, req: GenerationRequest, plan: "_Plan", timings: dict) -> "_Heard":
+        """The speech as the model hears it (mono, 16 kHz, prepared), its length checked, and the
+        forced states as a (S, T, M) tensor against its frames."""
+        mc = self.model.config.model
         t = time.perf_counter()
-        y, audio_report = self._speech(req)
+        y, report = self._speech(req)
         dur = audio.duration_s(y)
         min_s = timeline.duration_s(mc.future_frames)
         if dur < min_s:
@@ -343,10 +418,15 @@ class Pipeline:
         if dur > limit:
             raise GenerationError(f"the speech lasts {dur:.0f} s; the limit is {limit:g} s (split longer recordings)")
         n_frames = timeline.n_frames(len(y), audio.SAMPLE_RATE)
-        S = int(req.samples)
-        force = self._force_tensor(list(req.force), S, n_frames)  # before the words: a bad one costs nothing
-        t_read = time.perf_counter() - t
-        say(0.1, "finding word timings")
+        force = self._force_tensor(list(req.force), plan.samples, n_frames)  # before the words: a bad one costs nothing
+        return _Heard(y, report, n_frames, force, time.perf_counter() - t)
+
+    def _timed_words(self, req: GenerationRequest, heard: "_Heard", prealigned, timings: dict):
+        """(WordTiming, the text check's future or None, the event that frees its second core).
+        Listening for whether given text matches the speech (Whisper, ~1-2 s) runs in a thread beside
+        features and sampling (CTranslate2 releases the GIL): it hears its first window on the core
+        the sampling leaves free, and the rest two at a time once ``sampled`` is set (if the sampling
+        fails, the check's one worker hears every window and ends)."""
         aligning = prealign.aligns_text(req.text, req.transcript)
         if req.check_text and aligning:
             # the check of aligned text listens with Whisper: its import and load (~0.7 s cold) run
@@ -355,39 +435,40 @@ class Pipeline:
         t = time.perf_counter()
         wt = None
         if prealigned is not None and aligning:
-            wt = prealigned.result(y, req.text)
+            wt = prealigned.result(heard.y, req.text)
             if wt is not None:
                 timings["alignment_in_child"] = prealigned.seconds
         if wt is None:
-            wt = self._words(y, req)
+            wt = self._words(heard.y, req)
         timings["alignment"] = time.perf_counter() - t
-        # Listening for whether the given text matches the speech (Whisper, ~1-2 s) runs in a thread
-        # beside features and sampling (CTranslate2 releases the GIL); its note is added at the end.
-        # It hears its first window on the core the sampling leaves free, and the rest two at a time
-        # once the sampling is done (``sampled``, set below: the sampling keeps its core to itself;
-        # if the sampling fails, the check's one worker hears every window and ends).
         checking, sampled = None, threading.Event()
         if req.check_text and needs_text_check(wt):
-            checking = _CHECKER.submit(_timed, check_text, y, audio.SAMPLE_RATE, wt.words, sampled)
-        say(0.3, "computing speech features")
-        t = time.perf_counter()
-        mel, wf = self.speech_features(y, wt.words, n_frames)
-        timings["features"] = time.perf_counter() - t + t_read
-        say(0.45, f"sampling {req.samples} gesture(s)")
-        t = time.perf_counter()
+            checking = _CHECKER.submit(_timed, check_text, heard.y, audio.SAMPLE_RATE, wt.words, sampled)
+        return wt, checking, sampled
+
+    def _sample(self, req: GenerationRequest, plan: "_Plan", heard: "_Heard", mel, wf):
+        """The generator's poses (S, T, D) and alphas (S, T, M, K), normalised, for one speech
+        shared by the S samples: sample k draws its noise from seed * 1009 + k, on one thread."""
+        m = self.model
+        mc, S, n_frames = m.config.model, plan.samples, heard.n_frames
         gumbel = torch.stack([_sample_gumbel(req.seed, k, n_frames, mc) for k in range(S)])  # (S, T, M, K)
         past = torch.as_tensor(m.norm.pose(m.start_pose), dtype=torch.float32)[None, None].expand(S, mc.past_frames, -1)
         a_t = torch.as_tensor(mel)[None].expand(S, -1, -1)
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
-        t_gumbel, scale = selection_args(mc, temperature, m.config.train.temp_end)
+        t_gumbel, scale = selection_args(mc, plan.temperature, m.config.train.temp_end)
         with torch.inference_mode(), one_torch_thread():
-            draws = Draws(t_gumbel, gumbel if mc.use_states else None, None, scale, effective_noise_blend(mc), force)
-            poses, alphas = m.generator.sample(Speech(a_t, w_t), past.contiguous(), n_frames, draws)
+            draws = Draws(t_gumbel, gumbel if mc.use_states else None, None, scale, effective_noise_blend(mc), heard.force)
+            return m.generator.sample(Speech(a_t, w_t), past.contiguous(), n_frames, draws)
+
+    def _decode(self, plan: "_Plan", poses: torch.Tensor, alphas: torch.Tensor) -> list[Sample]:
+        """Poses -> samples: eq. 11's smoothing, then per sample Gram-Schmidt, kinematics and the
+        BVH channels (on the rig, at the output rate) over all frames and joints at once; two
+        samples at a time, one per core (numpy releases the GIL; memory stays bounded for 10
+        minutes x 8 samples)."""
+        m, retarget, bvh_fps = self.model, plan.retarget, plan.bvh_fps
+        mc = m.config.model
         raw = m.norm.pose_inv(poses.numpy().astype(np.float64))  # (S, T, D)
         raw = smooth(raw, mc.smoothing, mc.smoothing_weight, mc.smoothing_passes)
-        # Per sample, Gram-Schmidt, kinematics and the Euler channels run once over all frames and
-        # joints; two samples at a time, one per core (numpy releases the GIL; memory stays bounded
-        # for 10 minutes x 8 samples; 56 s x 4 samples with smoothing: 0.14-0.15 -> 0.10-0.14 s)
         out_sk = retarget.target if retarget else m.skeleton
 
         def kinematics(k: int):
@@ -399,46 +480,21 @@ class Pipeline:
                 return pos, bvh.Motion(out_sk, pose_channels(out_sk, root, rot, valid=True), 1.0 / FPS, decimals=6)
             return pos, motion_at_rate(out_sk, root, rot, bvh_fps)
 
-        positions, motions = zip(*_KINEMATICS.map(kinematics, range(S)))
+        positions, motions = zip(*_KINEMATICS.map(kinematics, range(len(raw))))
         alpha = alphas.numpy().transpose(0, 2, 1, 3).astype(np.float32)  # (S, M, T, K)
-        samples = [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(S)]
-        timings["generation"] = time.perf_counter() - t  # rollout, smoothing, kinematics, BVH channels
-        sampled.set()
-        if checking is not None:
-            t = time.perf_counter()
-            try:
-                check, timings["text_check"] = checking.result()
-                add_text_check(wt, check)
-            except Exception as e:  # noqa: BLE001 - a courtesy: the gestures never depend on it
-                log.warning("text check failed: %s", e)
-                wt.note += f"; the text was not checked against the speech ({e})"
-            timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
-        return GenerationResult(
-            samples,
-            wt.words,
-            wt.source,
-            wt.note,
-            FPS,
-            n_frames,
-            timeline.duration_s(n_frames),
-            int(req.seed),
-            temperature,
-            timings,
-            None if isinstance(req.audio, np.ndarray) else Path(req.audio),
-            m,
-            list(req.force),
-            bvh_fps=int(bvh_fps) if bvh_fps.is_integer() else bvh_fps,
-            audio=audio_report,
-            retarget=None
-            if retarget is None
-            else {
-                "target_skeleton": retarget.target_name,
-                "convention": retarget.tgt.convention,
-                "joints": retarget.target.n_joints,
-                "parts": retarget.tgt.describe(),
-            },
-            speech=y,
-        )
+        return [Sample(motions[s], alpha[s], positions[s], raw[s]) for s in range(len(raw))]
+
+    @staticmethod
+    def _finish_text_check(wt: WordTiming, checking, timings: dict) -> None:
+        """Wait for the text check and add its note; a failed check is said, never fatal."""
+        t = time.perf_counter()
+        try:
+            check, timings["text_check"] = checking.result()
+            add_text_check(wt, check)
+        except Exception as e:  # noqa: BLE001 - a courtesy: the gestures never depend on it
+            log.warning("text check failed: %s", e)
+            wt.note += f"; the text was not checked against the speech ({e})"
+        timings["text_check_wait"] = time.perf_counter() - t  # what the check added to the wall time
 
     @staticmethod
     def _speech(req: GenerationRequest) -> tuple[np.ndarray, audio.AudioReport]:
@@ -463,6 +519,19 @@ def motion_at_rate(skeleton: bvh.Skeleton, root: np.ndarray, rot: np.ndarray, fp
 
 _CHECKER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cgvu-text-check")
 _KINEMATICS = ThreadPoolExecutor(max_workers=2, thread_name_prefix="cgvu-kinematics")
+
+
+def _retarget_summary(retarget) -> dict | None:
+    """result.json's ``retarget``: the rig written on and its joint mapping (None without one)."""
+    if retarget is None:
+        return None
+    t = retarget.tgt
+    return {
+        "target_skeleton": retarget.target_name,
+        "convention": t.convention,
+        "joints": retarget.target.n_joints,
+        "parts": t.describe(),
+    }
 
 
 def _timed(fn, *args):
