@@ -667,6 +667,27 @@ def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:
     return info
 
 
+def _preprocess_once(corpus_dir, cache_dir, progress, dist, rank: int) -> FeatureSet:
+    """The corpus's features: process 0 computes and caches them, the others then read the cache.
+    Process 0's outcome is sent to every process (the barrier), so a failure there stops them all
+    with its reason instead of leaving them waiting."""
+    failure = None
+    features = None
+    if rank == 0:
+        try:
+            features = preprocess(corpus_dir, cache_dir, progress=progress)
+        except Exception as e:  # re-raised below, after the others have heard of it
+            failure = e
+    if dist is not None:
+        said = [None if failure is None else f"{type(failure).__name__}: {failure}"]
+        dist.broadcast_object_list(said, src=0)
+        if said[0] is not None and rank != 0:
+            raise RuntimeError(f"process 0 could not preprocess the corpus ({said[0]}); process {rank} stops too")
+    if failure is not None:
+        raise failure
+    return features if rank == 0 else preprocess(corpus_dir, cache_dir, progress=False)
+
+
 def train(
     corpus_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -683,20 +704,16 @@ def train(
     config = config or Config()
     out_dir = Path(out_dir)
     dist, rank, world = _dist()
-    if rank == 0:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if not resume and (out_dir / "checkpoint.pt").exists():
-            raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it or choose another --out")
+    # every process checks (they share the folder), so none waits for one that stopped
     cp = out_dir / "checkpoint.pt"
+    if not resume and cp.exists():
+        raise FileExistsError(f"{out_dir} already holds a training run; pass --resume to continue it or choose another --out")
     if resume and not cp.is_file():  # before preprocessing, which can take minutes
         raise FileNotFoundError(f"--resume: no checkpoint.pt in {out_dir}")
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
     if features is None:
-        if rank == 0:
-            features = preprocess(corpus_dir, cache_dir, progress=progress)
-        if dist is not None:
-            dist.barrier()
-        if rank != 0:
-            features = preprocess(corpus_dir, cache_dir, progress=False)
+        features = _preprocess_once(corpus_dir, cache_dir, progress, dist, rank)
     info = corpus_info(features, Path(corpus_dir))
     trainer = Trainer(features, config, out_dir, info)
     if resume:

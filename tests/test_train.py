@@ -7,6 +7,8 @@ import math
 import os
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -699,3 +701,48 @@ def test_the_variety_loss_counts_each_window_s_closest_draw(tiny_features):
     twin = Trainer(tiny_features, fast_cfg("train.variety_draws=1"), None, {})
     assert plain.step(1.0, 0.0) == twin.step(1.0, 0.0)  # 1 is the paper's loss, the same draws
     assert Trainer(tiny_features, cfg, None, {}).step(1.0, 0.0)["mse"] > 0
+
+
+def _rank_of_two(rank: int, port: int, out: str) -> None:
+    """One of two data-parallel processes whose process 0 fails to preprocess the corpus."""
+    import torch.distributed as dist
+
+    import cgvu.train as train_mod
+
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=2)
+
+    def preprocess(corpus_dir, cache_dir, progress=False):
+        if rank == 0:
+            raise ValueError("Motion/Recording_001.bvh is not a BVH file")
+        raise AssertionError("process 1 must not preprocess before process 0 has")
+
+    train_mod.preprocess = preprocess
+    try:
+        train_mod.train("corpus", Path(out) / "run", Config(), progress=False)
+        said = "trained"
+    except Exception as e:  # noqa: BLE001 - what each process stopped with is the test's result
+        said = f"{type(e).__name__}: {e}"
+    Path(out, f"rank{rank}.txt").write_text(said)
+    dist.destroy_process_group()
+
+
+def test_a_failure_in_process_0_stops_every_process_with_its_reason(tmp_path):
+    """Under torchrun, process 0 preprocesses while the others wait; its failure reaches them (they
+    waited at a barrier for ever before)."""
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ctx = mp.spawn(_rank_of_two, args=(port, str(tmp_path)), nprocs=2, join=False)
+    deadline = time.time() + 120
+    while not ctx.join(timeout=1):
+        if time.time() > deadline:
+            for p in ctx.processes:
+                p.kill()
+            pytest.fail("a process waited for process 0 after it had failed")
+    assert (tmp_path / "rank0.txt").read_text() == "ValueError: Motion/Recording_001.bvh is not a BVH file"
+    said = (tmp_path / "rank1.txt").read_text()
+    assert said.startswith("RuntimeError: process 0 could not preprocess the corpus") and "not a BVH file" in said
