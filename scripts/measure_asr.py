@@ -1,5 +1,5 @@
-"""Word error rate of the recognisers: Whisper tiny.en (cgvu.speech.asr, what the app and CLI use) against
-pocketsphinx (the earlier path), on speech with a known transcript.
+"""Word error rate of the recogniser, Whisper tiny.en (cgvu.speech.asr, what the app and CLI use),
+on speech with a known transcript.
 
     .venv/bin/python scripts/measure_asr.py [--sentences 40] [--out asr.json]
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cgvu.speech import align, asr, audio
+from cgvu.speech import asr, audio
 from cgvu.speech.words import tokenize
 
 NATURAL = {  # gradio/media_assets/audio/<file>: the words spoken
@@ -43,7 +43,7 @@ def seg_sentences(n: int) -> list[str]:
 
 def measure(clips: list[tuple[np.ndarray, int, str]]) -> dict:
     out = {}
-    for name, fn in (("whisper", asr.recognise), ("pocketsphinx", align.recognise_pocketsphinx)):
+    for name, fn in (("whisper", asr.recognise),):
         errors = words = 0
         t = time.perf_counter()
         speech_s = 0.0
@@ -85,13 +85,10 @@ def main(argv=None) -> int:
     if natural:
         sources["natural (film line in gradio's package)"] = natural
     results = {}
-    print(f"{'speech':42s} {'words':>6s} {'Whisper WER':>12s} {'pocketsphinx WER':>17s} {'Whisper x RT':>13s}")
+    print(f"{'speech':42s} {'words':>6s} {'Whisper WER':>12s} {'Whisper x RT':>13s}")
     for label, clips in sources.items():
         r = results[label] = measure(clips)
-        print(
-            f"{label:42s} {r['whisper']['words']:6d} {r['whisper']['wer']:12.3f} "
-            f"{r['pocketsphinx']['wer']:17.3f} {r['whisper']['x_real_time']:13.1f}"
-        )
+        print(f"{label:42s} {r['whisper']['words']:6d} {r['whisper']['wer']:12.3f} {r['whisper']['x_real_time']:13.1f}")
     if a.out:
         a.out.write_text(json.dumps(results, indent=2))
     return 0

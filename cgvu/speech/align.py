@@ -16,9 +16,8 @@ one of ``cgvu.speech.words.WORDS_SOURCES``) and, in ``note``, why when it had to
    (``MIN_MATCHED_FRACTION``), the text is not what was said: ``estimated``, the words are spread
    over the voiced stretches of the audio in proportion to their lengths. Always available for
    non-silent audio.
-4. ``recognised``: no text at all: Whisper tiny.en (``cgvu.speech.asr``; word error rates in the README).
-   pocketsphinx's own recogniser (``recognise_pocketsphinx``, word error rate ~0.76 on synthetic
-   speech) is kept only for comparison.
+4. ``recognised``: no text at all: Whisper tiny.en (``cgvu.speech.asr``; word error rates in
+   docs/speech.md).
 
 Conventions. Times are seconds from the start of the audio. pocketsphinx works at 16 kHz and 100
 frames/s: frame ``k`` starts at ``k / 100`` s, and a word over frames ``a..b`` (inclusive) becomes
@@ -121,10 +120,9 @@ class WordTiming:
 
 
 # ----------------------------------------------------------------------------------------------
-# pocketsphinx decoders (one of each per process)
+# the pocketsphinx alignment decoder (one per process)
 # ----------------------------------------------------------------------------------------------
 _align_lock = threading.Lock()
-_recognise_lock = threading.Lock()
 _GUESSED: set[str] = set()  # words this process added to the aligner's dictionary (guarded by _align_lock)
 
 
@@ -138,14 +136,6 @@ def _aligner():
     from pocketsphinx import Decoder  # does not import sounddevice (see module docstring)
 
     return Decoder(lm=None, bestpath=False, **ALIGN_BEAMS, **_quiet_config())
-
-
-@functools.lru_cache(maxsize=1)
-def _recogniser():
-    """Decoder for recognition with the bundled en-us trigram language model (~1 s to build)."""
-    from pocketsphinx import Decoder
-
-    return Decoder(**_quiet_config())
 
 
 def preload() -> None:
@@ -376,22 +366,6 @@ def estimate_timings(y: np.ndarray, sr: int, text: str) -> list[Word]:
 def recognise(y: np.ndarray, sr: int) -> list[Word]:
     """Speech recognition without text: Whisper (``cgvu.speech.asr.recognise``, the model it names)."""
     return asr.recognise(y, sr)
-
-
-def recognise_pocketsphinx(y: np.ndarray, sr: int) -> list[Word]:
-    """pocketsphinx's recogniser (bundled en-us language model), kept to compare against Whisper.
-    Words are lower-case dictionary spellings; fillers and silences dropped; [] when nothing is heard."""
-    check_not_silent(np.asarray(y), "audio to recognise")
-    pcm = _pcm16(y, sr)
-    with _recognise_lock:
-        dec = _recogniser()
-        dec.reinit_feat()  # independent of earlier utterances (see _align)
-        dec.start_utt()
-        dec.process_raw(pcm, full_utt=True)
-        dec.end_utt()
-        segs = dec.seg()
-        segs = [] if segs is None else [(s.word, s.start_frame, s.end_frame) for s in segs]
-    return [Word(_base(w), a / PS_FPS, (b + 1) / PS_FPS) for w, a, b in segs if not _is_filler(w)]
 
 
 def timings_from_recognition(tokens: list[str], heard: list[Word], duration: float) -> tuple[list[Word], int]:

@@ -62,12 +62,11 @@ def test_untimed_recognition_hears_the_same_words_in_its_segments(clip):
     assert 2.0 <= untimed[0].start_s and untimed[-1].end_s <= 2.0 + len(y) / SR + 0.5
 
 
-def test_whisper_beats_pocketsphinx_on_an_unseen_voice():
+def test_whisper_understands_an_unseen_voice():
     y = synthesize(SENTENCES[1], TEST_VOICE)
     ref = tokenize(SENTENCES[1])
     whisper = asr.word_error_rate(ref, [w.word for w in asr.recognise(y, SR)])
-    sphinx = asr.word_error_rate(ref, [w.word for w in align.recognise_pocketsphinx(y, SR)])
-    assert whisper < 0.3 and whisper < sphinx, (whisper, sphinx)
+    assert whisper < 0.3, whisper
 
 
 def test_a_whisper_word_is_split_into_project_tokens():
