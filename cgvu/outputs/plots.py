@@ -27,9 +27,8 @@ from cgvu.joints import find_wrists
 from cgvu.speech.words import Word
 
 _DPI = 110
-# PNG files: RGB when the figure is opaque (as cgvu's are; the alpha channel carried nothing) at zlib level 3.
-# A 20 s heatmap (1122 x 782): 65-74 ms and 103 KB as matplotlib wrote it (RGBA, level 6), 35 ms
-# and 100 KB so (measured with PIL, 2 runs each).
+# PNG files: RGB when the figure is opaque (as cgvu's are) at zlib level 3: half matplotlib's
+# writing time at the same size (docs/speed.md)
 _PNG_COMPRESS_LEVEL = 3
 
 

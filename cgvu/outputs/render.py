@@ -49,8 +49,7 @@ _SPHERE_SCALE = 1.6  # joint sphere radius / tube radius at that joint
 _HEAD_SCALE = 3.0  # the head joint's sphere, relative to a body joint sphere
 _SIDE_TOL = 0.02  # lateral offset / height a left or right limb must exceed
 _BACKGROUND = (0.97, 0.97, 0.97)
-# The floor is drawn unlit in the colour the lit floor had (RGB 212, 212, 217 with three lights,
-# ambient 0.75, diffuse 0.3): the same picture, and 4-5 ms a frame less shading on llvmpipe.
+# The floor drawn unlit in the colour the lit floor had: the same picture, less shading work
 _FLOOR_COLOR = (212 / 255, 212 / 255, 217 / 255)
 _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/right)
     -1: (0.84, 0.27, 0.23),
@@ -60,36 +59,23 @@ _COLORS = {  # by side: -1 right, 0 centre, +1 left (the character's own left/ri
 _SUPERSAMPLE = 1.5  # render this much larger per axis, then shrink (anti-aliasing) ...
 _SUPERSAMPLE_PIXELS = 0.6e6  # ... unless that would render more pixels than this (one 480x480 view
 # is supersampled; several views are not, so N samples cost about one)
-# Polygons per tube and sphere, body and fingers apart: llvmpipe's cost is the geometry (tube and
-# glyph filters on the CPU, then vertex work), not the pixels. A finger is 2-4 pixels wide in a
-# 320x400 view, so it needs few sides. Measured (3 views of GENEA's 57 joints, 2 cores):
-# 12 sides / 14x10 spheres everywhere 26 ms a frame; 10 / 12x8 body and 5 / 6x4 fingers ~13 ms;
-# body spheres 10x6 (a joint is ~5 pixels across; the pictures look the same) 11.5 -> 10.4 ms.
-# (With culled back faces, 8 / 8x6 or 6 / 6x5 body parts were within the noise of these, 16-17 ms
-# of drawing CPU a 3-view frame either way, so the pictures keep these.)
+# Polygons per tube and sphere, body and fingers apart: the CPU renderer's cost is the geometry,
+# not the pixels, and a finger is 2-4 pixels wide (the measurements: docs/speed.md)
 _TUBE_SIDES = {"body": 10, "hand": 5}
 _SPHERE_RES = {"body": (10, 6), "hand": (6, 4)}  # (theta, phi)
-# Bones without caps: both ends of every bone lie inside a joint sphere of at least 1.6x its radius
-# (a bone is as thick as its child joint, never thicker than its parent, and a finger's parent is a
-# finger or the wrist), so a cap is never seen; 44 % fewer triangles a bone. And back faces culled:
-# every mesh is closed up to those hidden ends and seen from outside, so llvmpipe need not
-# rasterise their far halves. Together 5-25 % less drawing CPU a frame (3 views, 17-18 ms before;
-# this machine's noise is about 10 %); against the capped, unculled drawing 35 pixels of 16 frames x
-# 384 000 differed, single silhouette pixels where two faces tie in depth (tests/outputs/test_render.py).
+# Bones without caps (both ends lie inside a joint sphere of at least 1.6x the bone's radius, so a
+# cap is never seen) and back faces culled (every mesh is closed up to those ends and seen from
+# outside): fewer triangles, the same pictures (tests/outputs/test_render.py)
 _BONE_CAPS = False
 _CULL_BACK_FACES = True
 _LIGHTING = "three lights"  # ~10 % cheaper than "light_kit" on llvmpipe, looks the same
 _X264_CRF = 20  # libx264's constant rate factor: crisp lines, small files (imageio-ffmpeg's quality 6)
-# x264's "ultrafast" preset with three of "superfast"'s tools put back: CABAC, adaptive quantisation
-# and B-frames (Main profile, which every browser plays). Measured (3 samples of 20 s + the
-# side-by-side, 400 frames of 960x400, one ffmpeg): superfast 4.5-4.9 CPU s, 4.49 MB, SSIM 0.99432
-# against the drawn frames; this 3.2-3.5 CPU s, 4.44 MB, SSIM 0.99421 (the YUV 4:2:0 conversion
-# alone: 0.99563). Plain ultrafast: 2.8 CPU s but 7.2 MB; "medium" about twice superfast's CPU.
+# x264's "ultrafast" preset with three of "superfast"'s tools put back (CABAC, adaptive quantisation,
+# B-frames; Main profile, which every browser plays): superfast's files and quality for less CPU
 _X264_PRESET = "ultrafast"
 _X264_PARAMS = "cabac=1:aq-mode=1:bframes=3"
-# One encoding thread per file: a render runs one encoder per video (4 for 3 samples) on 2 cores, so
-# x264's own frame threads only add synchronisation. Measured (4 streams of 400 frames, 320x400):
-# 2.6-3.0 -> 2.3 CPU s and 208 -> 195 MB of encoder memory, files of the same size.
+# One encoding thread per file: a render runs one encoder per video, so x264's own frame threads
+# would only add synchronisation
 _X264_THREADS = 1
 
 
@@ -468,8 +454,8 @@ class _Scene:
 
         self.size = size
         # Anti-aliasing by supersampling: render 1.5x larger without MSAA, then box-filter down.
-        # With llvmpipe (CPU) at 480x480, 4x MSAA costs ~40 ms a frame, 1.5x supersampling ~20 ms
-        # and none ~10 ms (CPU time). Pictures too big for it (8 views) are drawn without.
+        # supersampling is cheaper than MSAA on the CPU renderer; pictures too big for it (8 views)
+        # are drawn without
         ss = _SUPERSAMPLE if size[0] * size[1] * _SUPERSAMPLE**2 <= _SUPERSAMPLE_PIXELS else 1.0
         self.render_size = (int(round(size[0] * ss)), int(round(size[1] * ss)))
         rows, cols = shape
