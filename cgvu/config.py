@@ -128,8 +128,8 @@ class TrainConfig:
     # ones: aimed at the high-frequency energy of the model's motion (its jerk). Not in the paper.
     lambda_acceleration: float = 0.0
     # Not in the paper (speed only, a switch): AdamW's fused kernel, one pass over every parameter
-    # instead of small operations per parameter and step (2 threads: the default's step 130 ->
-    # 122 ms). The same update, rounded differently, so weights trained with and without it differ
+    # instead of small operations per parameter and step (about 6 % faster a step on 2 threads).
+    # The same update, rounded differently, so weights trained with and without it differ
     # in the last bits and then, training being chaotic, as two runs do. Off in every configuration:
     # the shipped default was trained without it (a run with it scored lower on validation)
     fused_optimizer: bool = False
