@@ -28,6 +28,7 @@ import torch
 
 from cgvu.bvh import Skeleton
 from cgvu.config import Config, migrate
+from cgvu.errors import UserError
 from cgvu.features import FeatureSettings, Normalizer
 from cgvu.io import atomic_path
 from cgvu.model import Generator
@@ -39,7 +40,7 @@ FORMAT_VERSION = 2  # 2: the paper's SRRFC and sine layers; version 1 files load
 READABLE_VERSIONS = (1, 2)
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint that cannot be used with this code or this input."""
 
 

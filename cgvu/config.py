@@ -9,6 +9,8 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, field, fields
 
+from cgvu.errors import ConfigError
+
 # The choices of the string fields, and the limits of a request: each defined here once.
 SMOOTHING_MODES = ("alternate", "every_frame", "none")  # ModelConfig.smoothing (cgvu.pipeline.smooth)
 MEL_NORM_MODES = ("corpus", "recording")  # ModelConfig.mel_norm (cgvu.features.Normalizer.speech_mel)
@@ -83,7 +85,7 @@ class ModelConfig:
         _validate(self, "model", _MODEL_RULES)
         lo, hi = TEMPERATURE_RANGE
         if self.sample_temperature != 0 and not lo <= self.sample_temperature <= hi:
-            raise ValueError(
+            raise ConfigError(
                 f"model.sample_temperature must be 0 (the trained one) or in [{lo:g}, {hi:g}], got {self.sample_temperature}"
             )
 
@@ -174,7 +176,7 @@ class TrainConfig:
     def __post_init__(self):
         _validate(self, "train", _TRAIN_RULES)
         if self.room_snr_db_min > self.room_snr_db_max:
-            raise ValueError(
+            raise ConfigError(
                 f"train.room_snr_db_min ({self.room_snr_db_min}) must not exceed train.room_snr_db_max ({self.room_snr_db_max})"
             )
 
@@ -207,13 +209,13 @@ class Config:
         """From ``to_dict``'s form: {"model": {...}, "train": {...}}, either section optional (its
         fields then default); an unknown section or field is an error, not silently ignored."""
         if not isinstance(d, dict):
-            raise ValueError(f"a configuration is a JSON object like config.json's, got {type(d).__name__}")
+            raise ConfigError(f"a configuration is a JSON object like config.json's, got {type(d).__name__}")
         unknown = set(d) - {"model", "train"}
         if unknown:
-            raise ValueError(f"unknown configuration section(s) {sorted(unknown)}; known: 'model', 'train'")
+            raise ConfigError(f"unknown configuration section(s) {sorted(unknown)}; known: 'model', 'train'")
         for name in ("model", "train"):
             if not isinstance(d.get(name, {}), dict):
-                raise ValueError(f"configuration section {name!r} must be a JSON object")
+                raise ConfigError(f"configuration section {name!r} must be a JSON object")
         return cls(model=_build(ModelConfig, d.get("model", {})), train=_build(TrainConfig, d.get("train", {})))
 
     def with_overrides(self, pairs: list[str]) -> "Config":
@@ -221,13 +223,13 @@ class Config:
         d = self.to_dict()
         for pair in pairs:
             if "=" not in pair:
-                raise ValueError(f"--set takes key=value, got {pair!r}")
+                raise ConfigError(f"--set takes key=value, got {pair!r}")
             key, value = pair.split("=", 1)
             section, _, name = key.partition(".")
             if not name:
                 section, name = _section_of(key), key
             if section not in d or name not in d[section]:
-                raise ValueError(f"unknown setting {key!r}; known: " + ", ".join(f"{s}.{n}" for s in d for n in d[s]))
+                raise ConfigError(f"unknown setting {key!r}; known: " + ", ".join(f"{s}.{n}" for s in d for n in d[s]))
             d[section][name] = _parse(value, type(d[section][name]), key)
         return Config.from_dict(d)
 
@@ -317,22 +319,22 @@ def _validate(obj, section: str, rules: dict) -> None:
         else:
             ok = isinstance(v, str)
         if not ok:
-            raise ValueError(f"{name} must be {_TYPES.get(typ, typ)}, got {v!r} ({type(v).__name__})")
+            raise ConfigError(f"{name} must be {_TYPES.get(typ, typ)}, got {v!r} ({type(v).__name__})")
         object.__setattr__(obj, f.name, v)
         if isinstance(rule, tuple) and rule and isinstance(rule[0], str):
             if v not in rule:
-                raise ValueError(f"{name} must be one of {', '.join(map(repr, rule))}, got {v!r}")
+                raise ConfigError(f"{name} must be one of {', '.join(map(repr, rule))}, got {v!r}")
         elif rule is not None:
             lo, hi, below = rule[0], rule[1], len(rule) > 2
             if (lo is not None and v < lo) or (hi is not None and (v >= hi if below else v > hi)):
                 bounds = f">= {lo:g}" if hi is None else f"in [{lo:g}, {hi:g}{')' if below else ']'}"
-                raise ValueError(f"{name} must be {bounds}, got {v!r}")
+                raise ConfigError(f"{name} must be {bounds}, got {v!r}")
 
 
 def _section_of(name: str) -> str:
     hits = [s.name for s in fields(Config) if name in {f.name for f in fields(s.default_factory)}]
     if len(hits) != 1:
-        raise ValueError(f"setting {name!r} is {'ambiguous' if hits else 'unknown'}; write section.{name}")
+        raise ConfigError(f"setting {name!r} is {'ambiguous' if hits else 'unknown'}; write section.{name}")
     return hits[0]
 
 
@@ -345,20 +347,20 @@ def _parse(value: str, typ: type, key: str):
             return True
         if value.lower() in ("0", "false", "no", "off"):
             return False
-        raise ValueError(f"{key} takes true/false, got {value!r}")
+        raise ConfigError(f"{key} takes true/false, got {value!r}")
     if typ is str:
         return value
     try:
         return json.loads(value)
     except ValueError:
-        raise ValueError(f"{key} takes {_TYPES.get(typ.__name__, 'a ' + typ.__name__)}, got {value!r}") from None
+        raise ConfigError(f"{key} takes {_TYPES.get(typ.__name__, 'a ' + typ.__name__)}, got {value!r}") from None
 
 
 def _build(cls, d: dict):
     known = {f.name for f in fields(cls)}
     unknown = set(d) - known
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} field(s): {sorted(unknown)}")
+        raise ConfigError(f"unknown {cls.__name__} field(s): {sorted(unknown)}")
     return cls(**d)
 
 
@@ -444,7 +446,7 @@ FIG4 = tuple(FIG4_LABELS)
 def preset(name: str) -> Config:
     """The named configuration ``name`` (PRESETS): the paper's settings with the preset's on top."""
     if name not in PRESETS:
-        raise ValueError(f"unknown configuration {name!r}; known: {', '.join(PRESETS)}")
+        raise ConfigError(f"unknown configuration {name!r}; known: {', '.join(PRESETS)}")
     return Config.from_dict(PRESETS[name])
 
 

@@ -45,6 +45,7 @@ import torch
 from cgvu import bvh, paths, timeline
 from cgvu.checkpoint import CheckpointError, LoadedModel, load
 from cgvu.config import MAX_OUTPUT_FPS, MAX_SAMPLES, MAX_SEED, MAX_SMOOTHING_WEIGHT, SMOOTHING_MODES, TEMPERATURE_RANGE
+from cgvu.errors import UserError
 from cgvu.model import Draws, Speech, effective_noise_blend, selection_args
 from cgvu.skeleton import forward_kinematics, pose_channels
 from cgvu.speech import audio, prealign, text
@@ -59,7 +60,7 @@ MAX_DURATION_S = 600.0  # 10 minutes (measured: 4 samples peak at 1.7 GB residen
 SMOOTHING_WEIGHT = 0.25  # eq. 11's neighbour weight, normalised: the kernel (0.25, 0.5, 0.25) (see the module docstring)
 
 
-class GenerationError(ValueError):
+class GenerationError(UserError, ValueError):
     """Input the pipeline cannot generate from; the message says what to change."""
 
 

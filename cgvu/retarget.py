@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from cgvu.bvh import Skeleton
+from cgvu.errors import UserError
 from cgvu.skeleton import forward_kinematics
 
 SIDES = ("l", "r")
@@ -62,7 +63,7 @@ CHAINS: tuple[tuple[str, ...], ...] = tuple(
 )
 
 
-class RetargetError(ValueError):
+class RetargetError(UserError, ValueError):
     """A rig that cannot be driven; the message names what is missing and how to fix it."""
 
 

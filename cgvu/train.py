@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from cgvu import checkpoint as ckpt
 from cgvu import train_forward
 from cgvu.config import Config, ModelConfig, TrainConfig
+from cgvu.errors import ConfigError, UserError
 from cgvu.features import FeatureSet, preprocess
 from cgvu.io import atomic_path
 from cgvu.model import Discriminator, Draws, Feedback, Generator, Speech
@@ -125,7 +126,7 @@ class Windows:
 def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Windows:
     seqs = [s for s in fs.split(split) if s.n_frames >= L]
     if not seqs:
-        raise ValueError(f"no {split} sequence has at least {L} frames (the rollout length)")
+        raise ConfigError(f"no {split} recording has at least {L} frames (train.rollout); lower train.rollout")
     P, Fw, C = mcfg.past_frames, mcfg.future_frames, mcfg.word_context
     sil = fs.norm.silence_mel
     audio, words, pose, a0, w0, p0, ws, wt = [], [], [], [], [], [], [], []
@@ -161,6 +162,10 @@ def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Wind
     )
 
 
+class TrainingDiverged(UserError, RuntimeError):
+    """An epoch's loss or validation MSE was not finite; the last good checkpoint is kept."""
+
+
 def _dist():
     import torch.distributed as dist
 
@@ -173,7 +178,7 @@ def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("train.device=cuda but no CUDA device is available")
+        raise ConfigError("train.device=cuda but no CUDA device is available; use train.device=cpu or auto")
     return torch.device(name)
 
 
@@ -194,7 +199,7 @@ def _entropy(alpha: torch.Tensor, kind: str, dist) -> torch.Tensor:
     if kind == "per_alpha":
         return -(alpha * torch.log(alpha.clamp_min(1e-12))).sum(-1).mean()
     if kind != "marginal":
-        raise ValueError(f"train.entropy must be 'per_alpha' or 'marginal', got {kind!r}")
+        raise ConfigError(f"train.entropy must be 'per_alpha' or 'marginal', got {kind!r}")
     p = alpha.mean(dim=(0, 1))  # (M, K)
     if dist is not None:
         import torch.distributed.nn.functional as dnn
@@ -272,17 +277,17 @@ class Trainer:
         self.fs, self.out_dir, self.info = fs, out_dir, info
         D = pose_dim(fs.skeleton)
         if cfg.model.pose_dim not in (0, D):
-            raise ValueError(f"config pose_dim {cfg.model.pose_dim} does not fit the corpus skeleton ({D})")
+            raise ConfigError(f"model.pose_dim {cfg.model.pose_dim} does not fit the corpus skeleton ({D})")
         self.cfg = Config(model=ModelConfig(**{**cfg.model.__dict__, "pose_dim": D}), train=cfg.train)
         tc, mc = self.cfg.train, self.cfg.model
         # each field's type and range is checked where the configuration is made (cgvu.config);
         # here what depends on several fields, the data or the processes
         if tc.rollout < mc.disc_frames:
-            raise ValueError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
+            raise ConfigError(f"train.rollout ({tc.rollout}) must be >= model.disc_frames ({mc.disc_frames})")
         if tc.lambda_acceleration > 0 and mc.past_frames < 2:
-            raise ValueError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
+            raise ConfigError(f"train.lambda_acceleration needs model.past_frames >= 2 (got {mc.past_frames})")
         if tc.batch_size % self.world:
-            raise ValueError(f"batch size {tc.batch_size} must divide by the number of processes {self.world}")
+            raise ConfigError(f"train.batch_size {tc.batch_size} must divide by the number of processes {self.world}")
         self.device = _device(tc.device)
         torch.manual_seed(tc.seed)  # model init only; everything else uses self.rng
         self.G = Generator(self.cfg.model).to(self.device)
@@ -622,7 +627,7 @@ class Trainer:
             if not math.isfinite(row["train_loss"]) or (self.val_w is not None and not math.isfinite(row["val_mse"])):
                 # diverged: the last checkpoint (model.pt, checkpoint.pt, losses.csv) is not overwritten
                 kept = f"the checkpoint of epoch {self.saved_epoch} is kept" if self.saved_epoch else "nothing was saved"
-                raise RuntimeError(
+                raise TrainingDiverged(
                     f"training diverged in epoch {self.epoch} (loss {row['train_loss']}, validation MSE "
                     f"{row['val_mse']}); {kept}. Lower the learning rates (train.lr_g, train.lr_d) or resume "
                     "with other settings"

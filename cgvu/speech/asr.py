@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cgvu.errors import UserError
 from cgvu.speech.audio import SAMPLE_RATE, check_not_silent, resample
 from cgvu.speech.words import Word, tokenize
 
@@ -40,7 +41,7 @@ _models: dict[str, object] = {}
 _gates: dict[tuple, threading.BoundedSemaphore] = {}  # per model with several workers: that many decodes at once
 
 
-class RecognitionError(ValueError):
+class RecognitionError(UserError, ValueError):
     """The recogniser cannot be loaded; the message says which folder and how to fix it."""
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 
+from cgvu.errors import UserError
 from cgvu.timeline import FPS, n_frames
 
 SAMPLE_RATE = 16000  # internal rate: speech content is below 8 kHz (fmax), 16 kHz keeps hop = 800
@@ -46,7 +47,7 @@ NARROW_BAND_SR = 16000  # files below this rate miss part of the 0-8 kHz mel ran
 LONG_PAUSE_S = 5.0
 
 
-class AudioError(ValueError):
+class AudioError(UserError, ValueError):
     """Audio that cannot be used; the message names the file and what is wrong."""
 
 

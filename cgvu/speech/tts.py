@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cgvu.errors import UserError
 from cgvu.speech.audio import SAMPLE_RATE, resample
 
 log = logging.getLogger(__name__)
@@ -43,7 +44,7 @@ RATE_WPM_RANGE = (80, 450)  # espeak-ng's accepted -s range
 TIMEOUT_S = 60.0  # one espeak-ng call; a sentence takes ~20 ms
 
 
-class TTSError(RuntimeError):
+class TTSError(UserError, RuntimeError):
     """espeak-ng is missing, rejects the voice, or produced no speech; the message says what to do."""
 
 

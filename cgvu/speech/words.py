@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from cgvu.errors import UserError
 from cgvu.timeline import FPS, frame_times
 
 WORDS_SOURCES = ("given", "aligned", "estimated", "recognised")
 
 
-class TranscriptError(ValueError):
+class TranscriptError(UserError, ValueError):
     """A transcript that cannot be used; the message names the file, field and what was expected."""
 
 
