@@ -17,6 +17,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -172,149 +173,199 @@ def _decimals_of(body_text: str) -> int | None:
     return most if most <= 9 else None
 
 
-def parse(text: str, source: str = "<string>") -> Motion:
-    """Parse BVH text. Raises BVHError naming ``source`` and the line for malformed input."""
-    lines = text.splitlines()
+def _fail(source: str, lineno: int, msg: str) -> NoReturn:
+    raise BVHError(f"{source}, line {lineno}: {msg}")
 
-    def fail(lineno: int, msg: str):
-        raise BVHError(f"{source}, line {lineno}: {msg}")
 
-    names, parents, offsets, channels, end_sites = [], [], [], [], []
-    end_kw, seen_end = "End Site", False
-    stack: list[int] = []  # joint indices; -2 marks an End Site block
+@dataclass
+class _Hierarchy:
+    """The HIERARCHY section read so far: per-joint fields in file order and the open blocks.
+
+    One method per keyword; each takes the line's tokens and its 1-based line number (for errors)."""
+
+    source: str
+    names: list[str] = field(default_factory=list)
+    parents: list[int] = field(default_factory=list)
+    offsets: list[np.ndarray | None] = field(default_factory=list)
+    channels: list[tuple[str, ...] | None] = field(default_factory=list)
+    end_sites: list[np.ndarray | None] = field(default_factory=list)
+    end_kw: str = "End Site"
+    seen_end: bool = False
+    stack: list[int] = field(default_factory=list)  # joint indices; -2 marks an End Site block
+    pending: tuple[str, int] | None = None  # ('joint', idx) or ('end', parent_idx) awaiting '{'
+    end_parent: int = -1  # the joint whose End Site block is (or was last) open
+
+    def fail(self, lineno: int, msg: str) -> NoReturn:
+        _fail(self.source, lineno, msg)
+
+    def line(self, raw: str, i: int) -> bool:
+        """Read one non-blank, stripped line; True once the ROOT block has closed."""
+        tok = raw.split()
+        key = tok[0]
+        if self.pending is not None and key != "{":
+            what = "End Site" if self.pending[0] == "end" else f"joint {self.names[self.pending[1]]!r}"
+            self.fail(i, f"expected '{{' to open {what}, got {raw!r}")
+        if key in ("ROOT", "JOINT"):
+            self.joint(tok, i)
+        elif key == "End":
+            self.end_site(raw, i)
+        elif key == "{":
+            self.open(i)
+        elif key == "}":
+            return self.close(i)
+        elif key == "OFFSET":
+            self.offset(tok, i)
+        elif key == "CHANNELS":
+            self.channels_line(tok, i)
+        elif key == "MOTION":
+            self.fail(i, f"MOTION inside the HIERARCHY: unbalanced braces ({len(self.stack)} block(s) still open)")
+        else:
+            self.fail(i, f"unexpected {key!r} in HIERARCHY")
+        return False
+
+    def joint(self, tok: list[str], i: int) -> None:
+        key = tok[0]
+        if len(tok) < 2:
+            self.fail(i, f"{key} without a joint name")
+        if key == "ROOT" and (self.names or self.stack):
+            self.fail(i, "only one ROOT is supported")
+        if key == "JOINT" and not self.stack:
+            self.fail(i, "JOINT outside of any joint block")
+        parent = self.stack[-1] if self.stack else -1
+        if parent == -2:
+            self.fail(i, "JOINT inside an End Site block")
+        self.names.append(" ".join(tok[1:]))
+        self.parents.append(parent)
+        self.offsets.append(None)
+        self.channels.append(None)
+        self.end_sites.append(None)
+        self.pending = ("joint", len(self.names) - 1)
+
+    def end_site(self, raw: str, i: int) -> None:
+        if not self.stack or self.stack[-1] < 0:
+            self.fail(i, "End Site outside of a joint block")
+        if raw.lower() != "end site":
+            self.fail(i, f"expected 'End Site', got {raw!r}")
+        if self.end_sites[self.stack[-1]] is not None:
+            self.fail(i, f"joint {self.names[self.stack[-1]]!r} has a second End Site")
+        self.end_kw = self.end_kw if self.seen_end else raw  # a file mixing both spellings keeps its first
+        self.seen_end = True
+        self.pending = ("end", self.stack[-1])
+
+    def open(self, i: int) -> None:
+        if self.pending is None:
+            self.fail(i, "'{' without a preceding ROOT, JOINT or End Site")
+        kind, idx = self.pending
+        self.stack.append(idx if kind == "joint" else -2)
+        if kind == "end":
+            self.end_parent = idx
+        self.pending = None
+
+    def close(self, i: int) -> bool:
+        if not self.stack:
+            self.fail(i, "unbalanced '}'")
+        top = self.stack.pop()
+        if top >= 0 and (self.offsets[top] is None):
+            self.fail(i, f"joint {self.names[top]!r} has no OFFSET")
+        if top == -2 and self.end_sites[self.end_parent] is None:
+            self.fail(i, f"End Site of joint {self.names[self.end_parent]!r} has no OFFSET")
+        return not self.stack
+
+    def offset(self, tok: list[str], i: int) -> None:
+        if len(tok) != 4:
+            self.fail(i, f"OFFSET needs 3 numbers, got {len(tok) - 1}")
+        try:
+            vec = np.array([float(t) for t in tok[1:]])
+        except ValueError:
+            self.fail(i, f"OFFSET values must be numbers, got {tok[1:]}")
+        if not self.stack:
+            self.fail(i, "OFFSET outside of a block")
+        if self.stack[-1] == -2:
+            self.end_sites[self.end_parent] = vec
+        else:
+            self.offsets[self.stack[-1]] = vec
+
+    def channels_line(self, tok: list[str], i: int) -> None:
+        if not self.stack or self.stack[-1] < 0:
+            self.fail(i, "CHANNELS outside of a joint block")
+        try:
+            n = int(tok[1])
+        except (IndexError, ValueError):
+            self.fail(i, "CHANNELS needs a count")
+        chans = tuple(tok[2:])
+        if len(chans) != n:
+            self.fail(i, f"CHANNELS says {n} channels but lists {len(chans)}")
+        bad = [c for c in chans if c not in VALID_CHANNELS]
+        if bad:
+            self.fail(i, f"unknown channel name(s) {bad}; expected some of {VALID_CHANNELS}")
+        self.channels[self.stack[-1]] = chans
+
+
+def _parse_hierarchy(lines: list[str], source: str) -> tuple[_Hierarchy, int]:
+    """Read the HIERARCHY section (leading blank lines allowed) up to its ROOT block's closing brace.
+
+    Returns the hierarchy (joints without CHANNELS get ``()``) and the index of the next line."""
     i = 0
     while i < len(lines) and not lines[i].strip():
         i += 1
     if i >= len(lines) or lines[i].strip() != "HIERARCHY":
-        fail(i + 1, "expected 'HIERARCHY' at the start of a BVH file")
+        _fail(source, i + 1, "expected 'HIERARCHY' at the start of a BVH file")
     i += 1
-    pending = None  # ('joint', idx) or ('end', parent_idx) awaiting '{'
+    h = _Hierarchy(source)
     while i < len(lines):
         raw = lines[i].strip()
         i += 1
-        if not raw:
-            continue
-        tok = raw.split()
-        key = tok[0]
-        if pending is not None and key != "{":
-            what = "End Site" if pending[0] == "end" else f"joint {names[pending[1]]!r}"
-            fail(i, f"expected '{{' to open {what}, got {raw!r}")
-        if key in ("ROOT", "JOINT"):
-            if len(tok) < 2:
-                fail(i, f"{key} without a joint name")
-            if key == "ROOT" and (names or stack):
-                fail(i, "only one ROOT is supported")
-            if key == "JOINT" and not stack:
-                fail(i, "JOINT outside of any joint block")
-            parent = stack[-1] if stack else -1
-            if parent == -2:
-                fail(i, "JOINT inside an End Site block")
-            names.append(" ".join(tok[1:]))
-            parents.append(parent)
-            offsets.append(None)
-            channels.append(None)
-            end_sites.append(None)
-            pending = ("joint", len(names) - 1)
-        elif key == "End":
-            if not stack or stack[-1] < 0:
-                fail(i, "End Site outside of a joint block")
-            if raw.lower() != "end site":
-                fail(i, f"expected 'End Site', got {raw!r}")
-            if end_sites[stack[-1]] is not None:
-                fail(i, f"joint {names[stack[-1]]!r} has a second End Site")
-            end_kw = end_kw if seen_end else raw  # a file mixing both spellings keeps its first
-            seen_end = True
-            pending = ("end", stack[-1])
-        elif key == "{":
-            if pending is None:
-                fail(i, "'{' without a preceding ROOT, JOINT or End Site")
-            stack.append(pending[1] if pending[0] == "joint" else -2)
-            if pending[0] == "end":
-                stack[-1] = -2
-                end_parent = pending[1]
-            pending = None
-        elif key == "}":
-            if not stack:
-                fail(i, "unbalanced '}'")
-            top = stack.pop()
-            if top >= 0 and (offsets[top] is None):
-                fail(i, f"joint {names[top]!r} has no OFFSET")
-            if top == -2 and end_sites[end_parent] is None:
-                fail(i, f"End Site of joint {names[end_parent]!r} has no OFFSET")
-            if not stack:
-                break
-        elif key == "OFFSET":
-            if len(tok) != 4:
-                fail(i, f"OFFSET needs 3 numbers, got {len(tok) - 1}")
-            try:
-                vec = np.array([float(t) for t in tok[1:]])
-            except ValueError:
-                fail(i, f"OFFSET values must be numbers, got {tok[1:]}")
-            if not stack:
-                fail(i, "OFFSET outside of a block")
-            if stack[-1] == -2:
-                end_sites[end_parent] = vec
-            else:
-                offsets[stack[-1]] = vec
-        elif key == "CHANNELS":
-            if not stack or stack[-1] < 0:
-                fail(i, "CHANNELS outside of a joint block")
-            try:
-                n = int(tok[1])
-            except (IndexError, ValueError):
-                fail(i, "CHANNELS needs a count")
-            chans = tuple(tok[2:])
-            if len(chans) != n:
-                fail(i, f"CHANNELS says {n} channels but lists {len(chans)}")
-            bad = [c for c in chans if c not in VALID_CHANNELS]
-            if bad:
-                fail(i, f"unknown channel name(s) {bad}; expected some of {VALID_CHANNELS}")
-            channels[stack[-1]] = chans
-        elif key == "MOTION":
-            fail(i, f"MOTION inside the HIERARCHY: unbalanced braces ({len(stack)} block(s) still open)")
-        else:
-            fail(i, f"unexpected {key!r} in HIERARCHY")
+        if raw and h.line(raw, i):
+            break
     else:
-        fail(len(lines), "file ends inside the HIERARCHY (unbalanced braces)")
-    if not names:
-        fail(i, "no ROOT joint")
-    for j, c in enumerate(channels):
-        if c is None:
-            channels[j] = ()
-    # MOTION section
+        _fail(source, len(lines), "file ends inside the HIERARCHY (unbalanced braces)")
+    if not h.names:
+        _fail(source, i, "no ROOT joint")
+    h.channels = [() if c is None else c for c in h.channels]
+    return h, i
+
+
+def _parse_motion_header(lines: list[str], i: int, source: str) -> tuple[int, str, int]:
+    """Read 'MOTION', 'Frames: N' and 'Frame Time: S' from line index ``i`` (blank lines before allowed).
+
+    Returns the frame count, the frame time as printed and the index of the first frame line."""
     while i < len(lines) and not lines[i].strip():
         i += 1
     if i < len(lines) and lines[i].strip() == "}":
-        fail(i + 1, "unbalanced '}' after the ROOT block closed")
+        _fail(source, i + 1, "unbalanced '}' after the ROOT block closed")
     if i >= len(lines) or lines[i].strip() != "MOTION":
-        fail(i + 1, "expected 'MOTION' after the hierarchy")
+        _fail(source, i + 1, "expected 'MOTION' after the hierarchy")
     i += 1
     m = FRAMES_LINE.match(lines[i]) if i < len(lines) else None
     if not m:
-        fail(i + 1, "expected 'Frames: <count>'")
+        _fail(source, i + 1, "expected 'Frames: <count>'")
     n_frames = int(m.group(1))
     i += 1
     m = FRAME_TIME_LINE.match(lines[i]) if i < len(lines) else None
     if not m:
-        fail(i + 1, "expected 'Frame Time: <seconds>'")
+        _fail(source, i + 1, "expected 'Frame Time: <seconds>'")
     frame_time_text = m.group(1)
     frame_time = float(frame_time_text)
     if frame_time <= 0:
-        fail(i + 1, f"Frame Time must be positive, got {frame_time}")
-    i += 1
-    skel = Skeleton(names, parents, offsets, channels, end_sites, end_kw)
-    n_ch = skel.n_channels
+        _fail(source, i + 1, f"Frame Time must be positive, got {frame_time}")
+    return n_frames, frame_time_text, i + 1
+
+
+def _parse_frames(lines: list[str], i: int, n_frames: int, n_ch: int, source: str) -> tuple[np.ndarray, int | None]:
+    """Read the frame lines from index ``i`` (blank lines skipped): exactly ``n_frames`` lines of
+    ``n_ch`` finite numbers each. Returns the values (n_frames, n_ch) float64 and their printed
+    precision (:func:`_decimals_of`; 6 without frames)."""
     line_no = [k + 1 for k in range(i, len(lines)) if lines[k].strip()]  # 1-based, blank lines skipped
     rows = [lines[k - 1].split() for k in line_no]  # (T,) token lists
     if len(rows) < n_frames:
-        fail(len(lines), f"file is truncated: header says {n_frames} frames, found {len(rows)}")
+        _fail(source, len(lines), f"file is truncated: header says {n_frames} frames, found {len(rows)}")
     if len(rows) > n_frames:
-        fail(line_no[n_frames], f"header says {n_frames} frames but there are {len(rows)} frame lines")
+        _fail(source, line_no[n_frames], f"header says {n_frames} frames but there are {len(rows)} frame lines")
     counts = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows))
     wrong = np.flatnonzero(counts != n_ch)
     if wrong.size:
         k = int(wrong[0])
-        fail(line_no[k], f"frame {k} has {counts[k]} values, expected {n_ch}")
+        _fail(source, line_no[k], f"frame {k} has {counts[k]} values, expected {n_ch}")
     try:
         values = np.array([t for row in rows for t in row], dtype=np.float64).reshape(n_frames, n_ch)
     except ValueError:
@@ -322,13 +373,24 @@ def parse(text: str, source: str = "<string>") -> Motion:
             try:
                 np.array(row, dtype=np.float64)
             except ValueError:
-                fail(line_no[k], f"frame {k} holds a value that is not a number")
+                _fail(source, line_no[k], f"frame {k} holds a value that is not a number")
         raise
     if not np.isfinite(values).all():
         k = int(np.argwhere(~np.isfinite(values))[0, 0])
-        fail(line_no[k], f"frame {k} holds a non-finite value")
+        _fail(source, line_no[k], f"frame {k} holds a non-finite value")
     decimals = _decimals_of("\n".join(lines[k - 1] for k in line_no)) if rows else 6
-    return Motion(skel, values, frame_time, decimals=decimals, frame_time_text=frame_time_text)
+    return values, decimals
+
+
+def parse(text: str, source: str = "<string>") -> Motion:
+    """Parse BVH text: the hierarchy, the motion header, the frames. Raises BVHError naming
+    ``source`` and the line for malformed input."""
+    lines = text.splitlines()
+    h, i = _parse_hierarchy(lines, source)
+    n_frames, frame_time_text, i = _parse_motion_header(lines, i, source)
+    skel = Skeleton(h.names, h.parents, h.offsets, h.channels, h.end_sites, h.end_kw)
+    values, decimals = _parse_frames(lines, i, n_frames, skel.n_channels, source)
+    return Motion(skel, values, float(frame_time_text), decimals=decimals, frame_time_text=frame_time_text)
 
 
 def read(path: str | os.PathLike) -> Motion:

@@ -233,37 +233,21 @@ def preprocess(
     settings: FeatureSettings | None = None,
     progress: bool = True,
 ) -> FeatureSet:
-    """Compute (or load from cache) every feature of a corpus. See the module docstring."""
-    from tqdm.auto import tqdm
+    """Compute (or load from cache) every feature of a corpus. See the module docstring.
 
+    Steps: per-recording features (cached per recording), the corpus skeleton, the train split's
+    statistics (word PCA, root mean; cached under :func:`_corpus_key`), the 20 fps sequences, the
+    normaliser and start pose."""
     settings = settings or FeatureSettings(bert_model=text.model_name())
     corpus: Corpus = read_corpus(corpus_dir)
-    cache = Path(cache_dir) if cache_dir else Path(corpus_dir) / ".cgvu_cache"
-    try:
-        (cache / "recordings").mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RuntimeError(
-            f"cannot write the feature cache in {cache} ({e.strerror}); pass --cache-dir with a writable folder"
-        ) from e
+    cache = _feature_cache(Path(cache_dir) if cache_dir else Path(corpus_dir) / ".cgvu_cache")
     split_of = {s: name for name, stems in corpus.splits.items() for s in stems}
-    raw = {}
-    for rec in tqdm(corpus.recordings, desc="features", unit="rec", disable=not progress):
-        phases = settings.train_phases if split_of.get(rec.stem) == "train" else 1
-        raw[rec.stem] = _recording_features(rec, settings, phases, cache)
-    skeletons = {r: json.loads(str(d["skeleton_json"])) for r, d in raw.items()}
-    first = next(iter(skeletons.values()))
-    other = [r for r, s in skeletons.items() if s["names"] != first["names"] or s["channels"] != first["channels"]]
-    if other:
-        raise ValueError(f"{corpus_dir}: recordings use different skeletons (e.g. {other[0]}); one corpus, one skeleton")
-    skeleton = bvh.Skeleton.from_signature(first)
+    raw = _read_recordings(corpus, settings, split_of, cache, progress)
+    skeleton = _corpus_skeleton(raw, corpus_dir)
     train = [r for r in raw if split_of.get(r) == "train"]
     if not train:
         raise ValueError(f"{corpus_dir}: the training split is empty")
-
-    # corpus-level statistics (train split only), cached under a key of every recording's key and
-    # the split, so a changed recording, setting or split recomputes them
-    corpus_key = hashlib.sha1(json.dumps([[r, raw[r]["key"], split_of.get(r)] for r in sorted(raw)]).encode()).hexdigest()[:16]
-    stats_path = cache / f"corpus-{corpus_key}.npz"
+    stats_path = cache / f"corpus-{_corpus_key(raw, split_of)}.npz"
     cached = dict(np.load(stats_path, allow_pickle=False)) if stats_path.is_file() else None
     if cached is not None:
         pca = text.WordPCA(cached["pca_mean"], cached["pca_components"])
@@ -273,42 +257,15 @@ def preprocess(
         pca = text.WordPCA.fit(word_train, settings.pca_dims)
         root_all = np.concatenate([raw[r][k] for r in train for k in raw[r] if k.startswith("root_")])
         codec = PoseCodec(skeleton, root_all.mean(axis=0).astype(np.float64))
-
-    sequences = []
-    for rec in corpus.recordings:
-        d = raw[rec.stem]
-        wj = json.loads(str(d["words_json"]))
-        words = [Word(**w) for w in wj["words"]]
-        wf_all = pca.transform(d["word_vecs"]) if len(words) else np.zeros((0, settings.pca_dims), np.float32)
-        for k in sorted(k for k in d if k.startswith("root_")):
-            ph = int(k.split("_")[1])
-            pose = codec.encode(d[k].astype(np.float64), d[f"rot_{ph}"].astype(np.float64))
-            # Decision: phase copy ph's frame i is the motion ph source frames after i / 20 s (60 fps
-            # source: (3 i + ph) / 60 s); it is paired with the unshifted audio and word frame i. The
-            # offset is below one 20 fps frame (at most 42 ms, 24 fps), so the speech is not shifted.
-            T = min(len(pose), len(d["mel"]))
-            wf = text.frame_features(wf_all, words, T, settings.fps)
-            pf = text.phrase_features(wf_all, words, T, settings.fps)
-            sequences.append(
-                Sequence(rec.stem, split_of.get(rec.stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"], pf)
-            )
+    sequences = [s for rec in corpus.recordings for s in _sequences_of(rec.stem, raw[rec.stem], split_of, pca, codec, settings)]
     tr = [s for s in sequences if s.split == "train"]
-    # mean speech spectrum of the training recordings (phase 0: the phases share their audio); not
-    # cached, so statistics cached before it existed still serve
-    means = [m for m in (speech_band_mean(s.mel) for s in tr if s.phase == 0) if m is not None]
-    speech_mean = (np.mean(means, axis=0) if means else np.concatenate([s.mel for s in tr]).mean(0)).astype(np.float32)
+    speech_mean = _speech_mean(tr)
     if cached is not None:
         norm = Normalizer.from_arrays(cached)
         norm.mel_speech_mean = speech_mean
         start_pose = cached["start_pose"]
     else:
-        mel_all = np.concatenate([s.mel for s in tr])
-        pose_all = np.concatenate([s.pose for s in tr])
-        pose_std = pose_all.std(axis=0)
-        pose_std[:3] = np.maximum(pose_std[:3], STD_FLOOR_ROOT_CM)
-        pose_std[3:] = np.maximum(pose_std[3:], STD_FLOOR_6D)
-        norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std, speech_mean)
-        start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
+        norm, start_pose = _fit_normalizer(tr, speech_mean)
         with atomic_path(stats_path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(
@@ -325,3 +282,85 @@ def preprocess(
             f"({pose_dim(skeleton)},); delete the cache folder {cache} and preprocess again"
         )
     return FeatureSet(settings, skeleton, codec, pca, norm, start_pose, sequences)
+
+
+def _feature_cache(cache: Path) -> Path:
+    """Create ``cache/recordings`` and return ``cache``; RuntimeError naming --cache-dir if unwritable."""
+    try:
+        (cache / "recordings").mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RuntimeError(
+            f"cannot write the feature cache in {cache} ({e.strerror}); pass --cache-dir with a writable folder"
+        ) from e
+    return cache
+
+
+def _read_recordings(corpus: Corpus, settings: FeatureSettings, split_of: dict[str, str], cache: Path, progress: bool) -> dict:
+    """Every recording's features (stem -> :func:`_recording_features` dict), in corpus order;
+    training recordings get ``settings.train_phases`` phase copies, the others one."""
+    from tqdm.auto import tqdm
+
+    raw = {}
+    for rec in tqdm(corpus.recordings, desc="features", unit="rec", disable=not progress):
+        phases = settings.train_phases if split_of.get(rec.stem) == "train" else 1
+        raw[rec.stem] = _recording_features(rec, settings, phases, cache)
+    return raw
+
+
+def _corpus_skeleton(raw: dict, corpus_dir) -> bvh.Skeleton:
+    """The first recording's skeleton; ValueError if any recording's joint names or channels differ."""
+    skeletons = {r: json.loads(str(d["skeleton_json"])) for r, d in raw.items()}
+    first = next(iter(skeletons.values()))
+    other = [r for r, s in skeletons.items() if s["names"] != first["names"] or s["channels"] != first["channels"]]
+    if other:
+        raise ValueError(f"{corpus_dir}: recordings use different skeletons (e.g. {other[0]}); one corpus, one skeleton")
+    return bvh.Skeleton.from_signature(first)
+
+
+def _corpus_key(raw: dict, split_of: dict[str, str]) -> str:
+    """The key (16 hex digits) of the corpus-level statistics: a hash of every recording's stem,
+    feature key and split, so a changed recording, setting or split recomputes them."""
+    return hashlib.sha1(json.dumps([[r, raw[r]["key"], split_of.get(r)] for r in sorted(raw)]).encode()).hexdigest()[:16]
+
+
+def _sequences_of(
+    stem: str, d: dict, split_of: dict[str, str], pca, codec: PoseCodec, settings: FeatureSettings
+) -> list[Sequence]:
+    """One recording's sequences, one per phase copy: mel, word and phrase features and poses,
+    all cut to the shorter of motion and audio (frames at ``settings.fps``)."""
+    wj = json.loads(str(d["words_json"]))
+    words = [Word(**w) for w in wj["words"]]
+    wf_all = pca.transform(d["word_vecs"]) if len(words) else np.zeros((0, settings.pca_dims), np.float32)
+    out = []
+    for k in sorted(k for k in d if k.startswith("root_")):
+        ph = int(k.split("_")[1])
+        pose = codec.encode(d[k].astype(np.float64), d[f"rot_{ph}"].astype(np.float64))
+        # Decision: phase copy ph's frame i is the motion ph source frames after i / 20 s (60 fps
+        # source: (3 i + ph) / 60 s); it is paired with the unshifted audio and word frame i. The
+        # offset is below one 20 fps frame (at most 42 ms, 24 fps), so the speech is not shifted.
+        T = min(len(pose), len(d["mel"]))
+        wf = text.frame_features(wf_all, words, T, settings.fps)
+        pf = text.phrase_features(wf_all, words, T, settings.fps)
+        out.append(Sequence(stem, split_of.get(stem, "train"), ph, d["mel"][:T], wf, pose[:T], words, wj["source"], pf))
+    return out
+
+
+def _speech_mean(tr: list[Sequence]) -> np.ndarray:
+    """Mean speech spectrum (n_mels,) float32 of the training recordings (phase 0: the phases share
+    their audio); the mean of every frame if none has speech. Not cached, so statistics cached
+    before it existed still serve."""
+    means = [m for m in (speech_band_mean(s.mel) for s in tr if s.phase == 0) if m is not None]
+    return (np.mean(means, axis=0) if means else np.concatenate([s.mel for s in tr]).mean(0)).astype(np.float32)
+
+
+def _fit_normalizer(tr: list[Sequence], speech_mean: np.ndarray) -> tuple[Normalizer, np.ndarray]:
+    """The normaliser fitted on the training sequences (pose std floored: root cm, 6D rotations)
+    and the start pose (D,) float32, the mean first pose of the phase-0 training sequences."""
+    mel_all = np.concatenate([s.mel for s in tr])
+    pose_all = np.concatenate([s.pose for s in tr])
+    pose_std = pose_all.std(axis=0)
+    pose_std[:3] = np.maximum(pose_std[:3], STD_FLOOR_ROOT_CM)
+    pose_std[3:] = np.maximum(pose_std[3:], STD_FLOOR_6D)
+    norm = Normalizer(mel_all.mean(0), np.maximum(mel_all.std(0), 1e-3), pose_all.mean(0), pose_std, speech_mean)
+    start_pose = np.mean([s.pose[0] for s in tr if s.phase == 0], axis=0).astype(np.float32)
+    return norm, start_pose

@@ -335,3 +335,30 @@ def test_written_file_has_normal_permissions(golden_bvh, tmp_path):
     os.umask(umask)
     out = bvh.write(bvh.read(golden_bvh), tmp_path / "perm.bvh")
     assert out.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+# --- the parser's steps on their own -----------------------------------------------------------------
+
+
+def test_hierarchy_step_stops_after_the_root_block():
+    lines = GOLDEN_BVH.splitlines()
+    h, i = bvh._parse_hierarchy(["", *lines], "g")  # a leading blank line is allowed
+    assert h.names == GOLDEN_NAMES and h.parents == GOLDEN_PARENTS
+    assert h.channels == GOLDEN_CHANNELS and h.end_kw == "End Site"
+    assert lines[i - 1] == "MOTION"  # i: the line after the ROOT block's '}' (one blank line added)
+
+
+def test_motion_header_step_reads_frames_and_frame_time_and_names_lines():
+    assert bvh._parse_motion_header(["}", "", "MOTION", "Frames: 3", "Frame Time: 0.05", "1"], 1, "g") == (3, "0.05", 5)
+    with pytest.raises(bvh.BVHError, match=r"^g, line 3: expected 'Frame Time: <seconds>'$"):
+        bvh._parse_motion_header(["MOTION", "Frames: 3", "Frame: 0.05"], 0, "g")
+    with pytest.raises(bvh.BVHError, match=r"^g, line 2: unbalanced '}' after the ROOT block closed$"):
+        bvh._parse_motion_header(["", "}", "MOTION"], 0, "g")
+
+
+def test_frames_step_checks_the_count_and_keeps_the_precision():
+    values, decimals = bvh._parse_frames(["MOTION", "1.5 2", "", "3 4.25"], 1, 2, 2, "g")
+    np.testing.assert_array_equal(values, [[1.5, 2.0], [3.0, 4.25]])
+    assert decimals == 2
+    with pytest.raises(bvh.BVHError, match=r"^g, line 4: frame 1 has 1 values, expected 2$"):
+        bvh._parse_frames(["MOTION", "1.5 2", "", "3"], 1, 2, 2, "g")

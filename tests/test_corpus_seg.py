@@ -368,3 +368,45 @@ def test_clip_alignment_does_not_depend_on_earlier_clips(sheet):
     again = seg._speech_job(clip)
     assert np.array_equal(first[0], again[0])
     assert (first[1], first[2]) == (again[1], again[2])
+
+
+def _stand_in_segments(split_passes: dict[str, list[int]]) -> dict:
+    """Stand-in segments (a take name and a frame count) per split and pass, for the planner."""
+    from types import SimpleNamespace
+
+    return {
+        s: [
+            [SimpleNamespace(take=SimpleNamespace(name=f"{s}{p}-{k}"), n_frames=60 + 7 * k) for k in range(n)]
+            for p, n in enumerate(passes)
+        ]
+        for s, passes in split_passes.items()
+    }
+
+
+def test_recording_plan_orders_names_and_chunks_every_segment_once():
+    per_split = _stand_in_segments({"train": [6, 6], "val": [3], "test": [5]})
+    recs = seg._plan_recordings(per_split, seed=0, recording_s=12.0)
+    assert [r.split for r in recs] == sorted((r.split for r in recs), key=seg.SPLIT_NAMES.index)
+    other = [r.stem for r in recs if r.split != "test"]
+    assert other == [f"Recording_{k:03d}" for k in range(1, len(other) + 1)]  # numbered on over train and val
+    assert [r.stem for r in recs if r.split == "test"] == [
+        f"TestSeq{k:03d}" for k in range(1, 1 + sum(r.split == "test" for r in recs))
+    ]
+    placed = Counter(sg.take.name for r in recs for sg in r.segments)
+    assert placed == Counter(sg.take.name for passes in per_split.values() for segs in passes for sg in segs)
+    for r in recs:
+        assert r.pauses_s[0] == 0.0 and len(r.pauses_s) == len(r.segments)
+        assert all(p * seg.SEG_FPS == round(p * seg.SEG_FPS) for p in r.pauses_s)  # whole frames
+    train = [sg.take.name for r in recs if r.split == "train" for sg in r.segments]
+    assert {n[:6] for n in train[:6]} == {"train0"}  # pass 0 before pass 1
+    again = seg._plan_recordings(per_split, seed=0, recording_s=12.0)
+    assert [[sg.take.name for sg in r.segments] for r in again] == [[sg.take.name for sg in r.segments] for r in recs]
+    other_seed = seg._plan_recordings(per_split, seed=1, recording_s=12.0)
+    assert [sg.take.name for r in other_seed for sg in r.segments] != [sg.take.name for r in recs for sg in r.segments]
+
+
+def test_build_settings_checks_the_recording_length_and_the_workers():
+    s = seg._build_settings("a", "b", 3, 30.0, 2, None, False, tts.TEST_VOICE, None)
+    assert s.seg_dir == Path("a") and s.workers >= 1 and s.seed == 3
+    with pytest.raises(ValueError, match="recording_s must be positive"):
+        seg._build_settings("a", "b", 0, 0.0, 2, 1, False, tts.TEST_VOICE, None)

@@ -171,3 +171,33 @@ def test_corpus_statistics_are_cached_and_reused(tiny_corpus, tmp_path, monkeypa
     again = preprocess(corpus, progress=False)
     assert np.array_equal(first.pca.components, again.pca.components)
     assert np.array_equal(first.norm.pose_std, again.norm.pose_std) and np.array_equal(first.start_pose, again.start_pose)
+
+
+def test_corpus_key_follows_recordings_and_splits_not_their_order():
+    raw = {"b": {"key": "k2"}, "a": {"key": "k1"}}
+    key = features._corpus_key(raw, {"a": "train", "b": "test"})
+    assert len(key) == 16
+    assert features._corpus_key(dict(reversed(raw.items())), {"b": "test", "a": "train"}) == key
+    assert features._corpus_key(raw, {"a": "train", "b": "train"}) != key  # a changed split
+    assert features._corpus_key({**raw, "b": {"key": "k3"}}, {"a": "train", "b": "test"}) != key  # a changed recording
+
+
+def test_fitted_normalizer_floors_the_pose_std_and_starts_at_the_mean_first_pose():
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    D = 9
+    seqs = [
+        SimpleNamespace(mel=rng.normal(size=(10, 4)).astype(np.float32), pose=np.ones((10, D)), phase=k % 2) for k in range(4)
+    ]
+    seqs[0].pose[:, 0] += np.arange(10) * 100.0  # a moving root coordinate: its std is above the floor
+    seqs[2].pose[0] = 3.0  # phase 0: its first pose counts for the start pose
+    seqs[1].pose[0] = 50.0  # phase 1: does not
+    norm, start = features._fit_normalizer(seqs, np.zeros(4, np.float32))
+    assert norm.pose_std[0] > features.STD_FLOOR_ROOT_CM
+    assert np.all(norm.pose_std[3:] >= features.STD_FLOOR_6D)
+    np.testing.assert_allclose(start, [2.0] * D)  # the mean of 1 (sequence 0) and 3 (sequence 2)
+    assert start.dtype == np.float32
+    still = [SimpleNamespace(mel=s.mel, pose=np.ones((10, D)), phase=0) for s in seqs]
+    norm, _ = features._fit_normalizer(still, np.zeros(4, np.float32))
+    np.testing.assert_array_equal(norm.pose_std, [features.STD_FLOOR_ROOT_CM] * 3 + [features.STD_FLOOR_6D] * (D - 3))

@@ -583,6 +583,21 @@ def _finish_out(tmp: Path, out_dir: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+@dataclass(frozen=True)
+class _BuildSettings:
+    """The settings of one :func:`build_seg_corpus` run (see its parameters), checked."""
+
+    seg_dir: Path
+    out_dir: Path
+    seed: int
+    recording_s: float
+    train_passes: int
+    workers: int
+    progress: bool
+    test_voice: tts.Voice | tts.NeuralVoice
+    val_voice: tts.Voice | tts.NeuralVoice | None
+
+
 def build_seg_corpus(
     seg_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -614,9 +629,41 @@ def build_seg_corpus(
     ("aligned" | "estimated"), active_start_s / active_end_s (the gesture's active part in the
     recording), pad_before / pad_after (held frames), pause_before_s.
     """
-    from tqdm import tqdm
-
     t0 = time.time()
+    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, workers, progress, test_voice, val_voice)
+    names, mapping, unmapped = _read_takes(s.seg_dir, takes)
+    splits = split_takes(mapping)
+    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes, val_voice=val_voice)
+    tmp = _prepare_out(s.out_dir, overwrite)
+    try:
+        loaded, sk0, max_offset_diff = _load_takes(s.seg_dir, mapping, progress)
+        jobs = sorted({(mapping[take].sentence, v) for _, take, _, v in plan}, key=lambda j: (j[0], _voice_key(j[1])))
+        results = dict(zip(jobs, _run_speech_jobs(jobs, s.workers, progress)))
+        recordings = _plan_recordings(_segments_by_pass(plan, mapping, loaded, results), seed, recording_s)
+        manifest, max_mismatch = _write_recordings(tmp, recordings, sk0, progress)
+        split_stems = {sp: [r.stem for r in recordings if r.split == sp] for sp in SPLIT_NAMES}
+        atomic_write_text(tmp / "splits.json", json.dumps(split_stems, indent=1))
+        atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=1))
+        report = {
+            **_report_inputs(s, names, mapping, unmapped),
+            **_report_outcome(s, splits, plan, results, recordings, manifest),
+            "max_audio_motion_mismatch_s": round(max_mismatch, 6),
+            "max_bone_offset_difference_cm": round(max_offset_diff, 6),
+            "workers": s.workers,
+        }
+        report["build_time_s"] = round(time.time() - t0, 1)
+        atomic_write_text(tmp / "build_report.json", json.dumps(report, indent=1))
+        _finish_out(tmp, s.out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _build_settings(
+    seg_dir, out_dir, seed, recording_s, train_passes, workers, progress, test_voice, val_voice
+) -> _BuildSettings:
+    """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
     if recording_s <= 0:
         raise ValueError(f"recording_s must be positive, got {recording_s}")
@@ -627,6 +674,12 @@ def build_seg_corpus(
             "build_seg_corpus with workers > 1 was called inside a worker process; call it "
             "under `if __name__ == '__main__':` in scripts, or pass workers=1"
         )
+    return _BuildSettings(seg_dir, out_dir, seed, recording_s, train_passes, n_workers, progress, test_voice, val_voice)
+
+
+def _read_takes(seg_dir: Path, takes: list[str] | None) -> tuple[list[str], dict[str, SheetRow], list[str]]:
+    """The take file names found (or the ``takes`` subset), their sheet rows (take -> row) and the
+    takes no row matches (warned about and left out); ValueError if none matches."""
     names = _list_takes(seg_dir, takes)
     rows = read_sheet(seg_dir / "SeG_list.xlsx")
     mapping, unmapped = map_takes(names, rows)
@@ -637,157 +690,185 @@ def build_seg_corpus(
         )
     if unmapped:
         warnings.warn(f"{len(unmapped)} SeG take(s) match no sheet row and are left out: {unmapped}")
-    splits = split_takes(mapping)
-    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes, val_voice=val_voice)
-    tmp = _prepare_out(out_dir, overwrite)
-    try:
-        loaded = {
-            n: load_take(seg_dir / "bvh" / n, mapping[n])
-            for n in tqdm(sorted(mapping), desc="takes", disable=not progress, file=sys.stderr)
-        }
-        sk0 = loaded[min(loaded)].motion.skeleton  # one skeleton for the whole corpus
-        max_offset_diff = 0.0
-        for t in loaded.values():
-            sk = t.motion.skeleton
-            if sk.names != sk0.names or sk.channels != sk0.channels or not np.array_equal(sk.parents, sk0.parents):
-                raise ValueError(f"{t.name}: joint hierarchy differs from {min(loaded)}")
-            max_offset_diff = max(max_offset_diff, float(np.abs(sk.offsets - sk0.offsets).max()))
-        if max_offset_diff > SKELETON_OFFSET_TOL_CM:
-            raise ValueError(
-                f"bone offsets differ between takes by up to {max_offset_diff:.3f} cm (tolerance {SKELETON_OFFSET_TOL_CM} cm)"
-            )
+    return names, mapping, unmapped
 
-        jobs = sorted({(mapping[take].sentence, v) for _, take, _, v in plan}, key=lambda j: (j[0], _voice_key(j[1])))
-        results = dict(zip(jobs, _run_speech_jobs(jobs, n_workers, progress)))
 
-        per_split: dict[str, list[list[Segment]]] = {s: [] for s in SPLIT_NAMES}
-        for split, take, p, v in plan:
-            y, words, status = results[(mapping[take].sentence, v)]
-            seg = Segment(split, loaded[take], p, v, y, words, status)
-            seg.pad_before, seg.pad_after, seg.speech_offset_s = place_speech(seg.take.n_frames, seg.take.active, seg.speech_s)
-            passes = per_split[split]
-            while len(passes) <= p:
-                passes.append([])
-            passes[p].append(seg)
+def _load_takes(seg_dir: Path, mapping: dict[str, SheetRow], progress: bool) -> tuple[dict[str, Take], bvh.Skeleton, float]:
+    """Load every mapped take; returns them (name -> Take), the corpus skeleton (the first take's)
+    and the largest bone offset difference from it (cm). ValueError if a take's joint hierarchy
+    differs or an offset differs by more than :data:`SKELETON_OFFSET_TOL_CM`."""
+    from tqdm import tqdm
 
-        recordings: list[RecordingPlan] = []
-        split_ids = {s: i for i, s in enumerate(SPLIT_NAMES)}
-        for split in SPLIT_NAMES:
-            ordered: list[Segment] = []
-            for p, segs in enumerate(per_split[split]):
-                segs = sorted(segs, key=lambda s: s.take.name)
-                perm = np.random.default_rng([seed, split_ids[split], p]).permutation(len(segs))
-                ordered.extend(segs[i] for i in perm)
-            if not ordered:
-                continue
-            pauses = np.random.default_rng([seed, split_ids[split], 1000]).uniform(*PAUSE_RANGE_S, len(ordered))
-            pauses = np.round(pauses * SEG_FPS) / SEG_FPS  # whole frames
-            pauses[0] = 0.0
-            for g in chunk_recordings(ordered, list(pauses), recording_s):
-                recordings.append(RecordingPlan("", split, [ordered[i] for i in g], [0.0] + [float(pauses[i]) for i in g[1:]]))
-        n_rec = 0
-        n_test = 0
-        for rec in recordings:
-            if rec.split == "test":
-                n_test += 1
-                rec.stem = f"TestSeq{n_test:03d}"
-            else:
-                n_rec += 1
-                rec.stem = f"Recording_{n_rec:03d}"
+    loaded = {
+        n: load_take(seg_dir / "bvh" / n, mapping[n])
+        for n in tqdm(sorted(mapping), desc="takes", disable=not progress, file=sys.stderr)
+    }
+    sk0 = loaded[min(loaded)].motion.skeleton  # one skeleton for the whole corpus
+    max_offset_diff = 0.0
+    for t in loaded.values():
+        sk = t.motion.skeleton
+        if sk.names != sk0.names or sk.channels != sk0.channels or not np.array_equal(sk.parents, sk0.parents):
+            raise ValueError(f"{t.name}: joint hierarchy differs from {min(loaded)}")
+        max_offset_diff = max(max_offset_diff, float(np.abs(sk.offsets - sk0.offsets).max()))
+    if max_offset_diff > SKELETON_OFFSET_TOL_CM:
+        raise ValueError(
+            f"bone offsets differ between takes by up to {max_offset_diff:.3f} cm (tolerance {SKELETON_OFFSET_TOL_CM} cm)"
+        )
+    return loaded, sk0, max_offset_diff
 
-        for sub in ("Audio", "Motion", "Transcripts"):
-            (tmp / sub).mkdir()
-        manifest = []
-        max_mismatch = 0.0
-        for rec in tqdm(recordings, desc="recordings", disable=not progress, file=sys.stderr):
-            motion, y, words = render_recording(rec, sk0)
-            write_wav(tmp / "Audio" / f"{rec.stem}.wav", y, SAMPLE_RATE)
-            bvh.write(motion, tmp / "Motion" / f"{rec.stem}.bvh")
-            write_genea_json(tmp / "Transcripts" / f"{rec.stem}.json", words)
-            max_mismatch = max(max_mismatch, abs(motion.n_frames / SEG_FPS - len(y) / SAMPLE_RATE))
-            for k, (seg, f0) in enumerate(zip(rec.segments, rec.start_frames)):
-                t_take = (f0 + seg.pad_before) / SEG_FPS
-                sp0 = round(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE) / SAMPLE_RATE, 4)
-                manifest.append(
-                    {
-                        "recording": rec.stem,
-                        "split": rec.split,
-                        "pass": seg.pass_index,
-                        "start_s": round(f0 / SEG_FPS, 4),
-                        "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
-                        "speech_start_s": sp0,
-                        "speech_end_s": round(sp0 + seg.speech_s, 4),
-                        "take": seg.take.name,
-                        "label": seg.take.row.label,
-                        "sheet_row": seg.take.row.row,
-                        "semantic_index": seg.take.row.index,
-                        "sentence": seg.take.row.sentence,
-                        **_voice_dict(seg.voice, "voice"),
-                        "alignment": seg.alignment,
-                        "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
-                        "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
-                        "pad_before": seg.pad_before,
-                        "pad_after": seg.pad_after,
-                        "pause_before_s": round(rec.pauses_s[k], 4),
-                    }
-                )
 
-        split_stems = {s: [r.stem for r in recordings if r.split == s] for s in SPLIT_NAMES}
-        atomic_write_text(tmp / "splits.json", json.dumps(split_stems, indent=1))
-        atomic_write_text(tmp / "manifest.json", json.dumps(manifest, indent=1))
+def _segments_by_pass(
+    plan, mapping: dict[str, SheetRow], loaded: dict[str, Take], results: dict
+) -> dict[str, list[list[Segment]]]:
+    """The plan's segments (take + voice + its speech, placed in the take) per split and pass:
+    split -> pass -> segments, in plan order."""
+    per_split: dict[str, list[list[Segment]]] = {s: [] for s in SPLIT_NAMES}
+    for split, take, p, v in plan:
+        y, words, status = results[(mapping[take].sentence, v)]
+        seg = Segment(split, loaded[take], p, v, y, words, status)
+        seg.pad_before, seg.pad_after, seg.speech_offset_s = place_speech(seg.take.n_frames, seg.take.active, seg.speech_s)
+        passes = per_split[split]
+        while len(passes) <= p:
+            passes.append([])
+        passes[p].append(seg)
+    return per_split
 
-        n_aligned_clips = sum(r[2] == "aligned" for r in results.values())
-        seg_status = [m["alignment"] for m in manifest]
-        pair_ok = all(len({_voice_key(v) for v in _voices_of(plan, t)}) >= min(2, train_passes) for t in splits["train"])
-        counts = {}
-        for s in SPLIT_NAMES:
-            recs = [r for r in recordings if r.split == s]
-            counts[s] = {
-                "takes": len(splits[s]),
-                "segments": sum(len(r.segments) for r in recs),
-                "recordings": len(recs),
-                "duration_s": round(sum(r.n_frames for r in recs) / SEG_FPS, 2),
+
+def _plan_recordings(per_split: dict[str, list[list[Segment]]], seed: int, recording_s: float) -> list[RecordingPlan]:
+    """Order each split's segments (each pass shuffled by ``seed``), draw the pauses between them
+    (whole frames) and chunk them into recordings of about ``recording_s`` seconds; the recordings
+    are named ``TestSeq<k>`` (test) and ``Recording_<k>`` (the others), numbered in split order."""
+    recordings: list[RecordingPlan] = []
+    split_ids = {s: i for i, s in enumerate(SPLIT_NAMES)}
+    for split in SPLIT_NAMES:
+        ordered: list[Segment] = []
+        for p, segs in enumerate(per_split[split]):
+            segs = sorted(segs, key=lambda s: s.take.name)
+            perm = np.random.default_rng([seed, split_ids[split], p]).permutation(len(segs))
+            ordered.extend(segs[i] for i in perm)
+        if not ordered:
+            continue
+        pauses = np.random.default_rng([seed, split_ids[split], 1000]).uniform(*PAUSE_RANGE_S, len(ordered))
+        pauses = np.round(pauses * SEG_FPS) / SEG_FPS  # whole frames
+        pauses[0] = 0.0
+        for g in chunk_recordings(ordered, list(pauses), recording_s):
+            recordings.append(RecordingPlan("", split, [ordered[i] for i in g], [0.0] + [float(pauses[i]) for i in g[1:]]))
+    n_rec = 0
+    n_test = 0
+    for rec in recordings:
+        if rec.split == "test":
+            n_test += 1
+            rec.stem = f"TestSeq{n_test:03d}"
+        else:
+            n_rec += 1
+            rec.stem = f"Recording_{n_rec:03d}"
+    return recordings
+
+
+def _write_recordings(tmp: Path, recordings: list[RecordingPlan], sk0: bvh.Skeleton, progress: bool) -> tuple[list[dict], float]:
+    """Render and write every recording (Audio/*.wav, Motion/*.bvh, Transcripts/*.json under ``tmp``);
+    returns the manifest (one entry per segment) and the largest audio / motion length mismatch (s)."""
+    from tqdm import tqdm
+
+    for sub in ("Audio", "Motion", "Transcripts"):
+        (tmp / sub).mkdir()
+    manifest = []
+    max_mismatch = 0.0
+    for rec in tqdm(recordings, desc="recordings", disable=not progress, file=sys.stderr):
+        motion, y, words = render_recording(rec, sk0)
+        write_wav(tmp / "Audio" / f"{rec.stem}.wav", y, SAMPLE_RATE)
+        bvh.write(motion, tmp / "Motion" / f"{rec.stem}.bvh")
+        write_genea_json(tmp / "Transcripts" / f"{rec.stem}.json", words)
+        max_mismatch = max(max_mismatch, abs(motion.n_frames / SEG_FPS - len(y) / SAMPLE_RATE))
+        manifest.extend(_manifest_entries(rec))
+    return manifest, max_mismatch
+
+
+def _manifest_entries(rec: RecordingPlan) -> list[dict]:
+    """The manifest entries of one rendered recording (``rec.start_frames`` filled), one per
+    segment; times in seconds in the recording, rounded to 0.1 ms."""
+    entries = []
+    for k, (seg, f0) in enumerate(zip(rec.segments, rec.start_frames)):
+        t_take = (f0 + seg.pad_before) / SEG_FPS
+        sp0 = round(round((f0 / SEG_FPS + seg.speech_offset_s) * SAMPLE_RATE) / SAMPLE_RATE, 4)
+        entries.append(
+            {
+                "recording": rec.stem,
+                "split": rec.split,
+                "pass": seg.pass_index,
+                "start_s": round(f0 / SEG_FPS, 4),
+                "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
+                "speech_start_s": sp0,
+                "speech_end_s": round(sp0 + seg.speech_s, 4),
+                "take": seg.take.name,
+                "label": seg.take.row.label,
+                "sheet_row": seg.take.row.row,
+                "semantic_index": seg.take.row.index,
+                "sentence": seg.take.row.sentence,
+                **_voice_dict(seg.voice, "voice"),
+                "alignment": seg.alignment,
+                "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
+                "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
+                "pad_before": seg.pad_before,
+                "pad_after": seg.pad_after,
+                "pause_before_s": round(rec.pauses_s[k], 4),
             }
-        total_s = sum(r.n_frames for r in recordings) / SEG_FPS
-        all_segs = [sg for r in recordings for sg in r.segments]
-        speech_s = sum(sg.speech_s for sg in all_segs)
-        report = {
-            "seg_dir": str(seg_dir),
-            "out_dir": str(out_dir),
-            "seed": seed,
-            "recording_s": recording_s,
-            "train_passes": train_passes,
-            "takes_found": len(names),
-            "takes_mapped": len(mapping),
-            "unmapped_takes": unmapped,
-            "labels": len({r.key for r in mapping.values()}),
-            "splits": counts,
-            "total_duration_s": round(total_s, 2),
-            "total_hours": round(total_s / 3600, 4),
-            "speech_fraction": round(speech_s / total_s, 4) if total_s else 0.0,
-            "clips": len(results),
-            "clips_aligned": n_aligned_clips,
-            "alignment_success_rate": round(n_aligned_clips / len(results), 4) if results else None,
-            "segments_aligned": seg_status.count("aligned"),
-            "segments_estimated": seg_status.count("estimated"),
-            "estimated_clips": sorted({f"{s} | {_voice_dict(v)['name']}" for (s, v), r in results.items() if r[2] != "aligned"}),
-            "train_takes_with_distinct_voices": pair_ok,
-            "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
-            "test_voice": _voice_dict(test_voice),
-            "val_voice": None if val_voice is None else _voice_dict(val_voice),
-            "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
-            "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
-            "max_audio_motion_mismatch_s": round(max_mismatch, 6),
-            "max_bone_offset_difference_cm": round(max_offset_diff, 6),
-            "workers": n_workers,
+        )
+    return entries
+
+
+def _report_inputs(s: _BuildSettings, names: list[str], mapping: dict[str, SheetRow], unmapped: list[str]) -> dict:
+    """The build report's first part: the settings and the takes found and mapped."""
+    return {
+        "seg_dir": str(s.seg_dir),
+        "out_dir": str(s.out_dir),
+        "seed": s.seed,
+        "recording_s": s.recording_s,
+        "train_passes": s.train_passes,
+        "takes_found": len(names),
+        "takes_mapped": len(mapping),
+        "unmapped_takes": unmapped,
+        "labels": len({r.key for r in mapping.values()}),
+    }
+
+
+def _report_outcome(
+    s: _BuildSettings, splits, plan, results: dict, recordings: list[RecordingPlan], manifest: list[dict]
+) -> dict:
+    """The build report's counts: per split, durations, speech alignment, voices and held frames."""
+    n_aligned_clips = sum(r[2] == "aligned" for r in results.values())
+    seg_status = [m["alignment"] for m in manifest]
+    pair_ok = all(len({_voice_key(v) for v in _voices_of(plan, t)}) >= min(2, s.train_passes) for t in splits["train"])
+    counts = {}
+    for sp in SPLIT_NAMES:
+        recs = [r for r in recordings if r.split == sp]
+        counts[sp] = {
+            "takes": len(splits[sp]),
+            "segments": sum(len(r.segments) for r in recs),
+            "recordings": len(recs),
+            "duration_s": round(sum(r.n_frames for r in recs) / SEG_FPS, 2),
         }
-        report["build_time_s"] = round(time.time() - t0, 1)
-        atomic_write_text(tmp / "build_report.json", json.dumps(report, indent=1))
-        _finish_out(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return report
+    total_s = sum(r.n_frames for r in recordings) / SEG_FPS
+    all_segs = [sg for r in recordings for sg in r.segments]
+    speech_s = sum(sg.speech_s for sg in all_segs)
+    return {
+        "splits": counts,
+        "total_duration_s": round(total_s, 2),
+        "total_hours": round(total_s / 3600, 4),
+        "speech_fraction": round(speech_s / total_s, 4) if total_s else 0.0,
+        "clips": len(results),
+        "clips_aligned": n_aligned_clips,
+        "alignment_success_rate": round(n_aligned_clips / len(results), 4) if results else None,
+        "segments_aligned": seg_status.count("aligned"),
+        "segments_estimated": seg_status.count("estimated"),
+        "estimated_clips": sorted({f"{st} | {_voice_dict(v)['name']}" for (st, v), r in results.items() if r[2] != "aligned"}),
+        "train_takes_with_distinct_voices": pair_ok,
+        "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
+        "test_voice": _voice_dict(s.test_voice),
+        "val_voice": None if s.val_voice is None else _voice_dict(s.val_voice),
+        "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
+        "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
+    }
 
 
 def _voice_dict(v, name_key: str = "name") -> dict:

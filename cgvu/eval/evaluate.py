@@ -76,9 +76,10 @@ import os
 import time
 import warnings
 from collections import Counter
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -94,6 +95,9 @@ from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
 from cgvu.speech import audio
 from cgvu.timeline import FPS
+
+if TYPE_CHECKING:
+    from cgvu.features import FeatureSet
 
 log = logging.getLogger(__name__)
 
@@ -487,33 +491,67 @@ def _model_condition(
     )
 
 
-def evaluate(
-    corpus_dir: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    checkpoint: str | os.PathLike | None = None,
-    split: str = "test",
-    samples: int = 3,
-    seed: int = 0,
-    ablations: dict[str, str | os.PathLike] | None = None,
-    fgd_epochs: int = FGD_EPOCHS,
-    progress: bool = True,
-    quick: bool = False,
-    cache_dir: str | os.PathLike | None = None,
-    temperatures: Sequence[float] = (),
-) -> dict:
-    """Evaluate ``checkpoint`` (default :data:`cgvu.paths.DEFAULT_CHECKPOINT`) and ``ablations``
-    (name -> checkpoint) on ``split`` of a GENEA-layout corpus; see the module docstring.
+@dataclass(frozen=True)
+class _Settings:
+    """The settings of one evaluation run, checked (see :func:`evaluate`'s parameters)."""
 
-    ``cache_dir``: where features, FGD encoders and the classifier are cached (default
-    ``CORPUS/.cgvu_cache``, the preprocessing cache). ``quick``: at most 2 recordings and 2 FGD
-    epochs (tests). Writes report.json, report.md, timings.json, speed_histograms.png and
-    metrics.png into ``out_dir``; returns the report.json dict.
-    """
-    from cgvu.corpus.genea import read_corpus
-    from cgvu.features import preprocess
+    corpus_dir: Path
+    out_dir: Path
+    checkpoint: Path
+    split: str
+    samples: int
+    seed: int
+    ablations: dict[str, str | os.PathLike]
+    epochs: int  # FGD autoencoder epochs, after ``quick``'s cap
+    progress: bool
+    quick: bool
+    cache: Path
+    temperatures: tuple[float, ...]
 
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
+
+@dataclass
+class _RunLog:
+    """What a run records beside its metrics: notes for the report, step timings (s) and
+    which trained helpers (file name -> bool) came from the cache."""
+
+    notes: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    from_cache: dict[str, bool] = field(default_factory=dict)
+
+    @contextmanager
+    def timed(self, key: str):
+        """Record the seconds the ``with`` block takes as ``timings[key]`` (set when it ends)."""
+        t = time.perf_counter()
+        yield
+        self.timings[key] = time.perf_counter() - t
+
+
+@dataclass
+class _EvalData:
+    """The split's recordings, their natural motion and speech, and the joint subsets the metrics use."""
+
+    recs: list  # the split's recordings (cgvu.corpus.genea records), ``quick`` cut applied
+    train_recs: list
+    fs: FeatureSet  # the corpus features (cgvu.features.preprocess)
+    ub_names: list[str]  # upper-body joint names
+    speed_joints: np.ndarray  # indices into the upper body: all but the Hips
+    wrists: np.ndarray  # (2,) indices into the upper body
+    nat: dict[str, np.ndarray]  # stem -> (T, K, 3) natural upper-body positions, cm
+    train_nat: dict[str, np.ndarray]
+    manifest: list[dict] | None
+    speech: list[Speech]  # one per recording of ``recs``
+
+    @property
+    def nat_clips(self) -> list[np.ndarray]:
+        """The natural clips of ``recs``, in their order."""
+        return [self.nat[r.stem] for r in self.recs]
+
+
+def _check_settings(
+    corpus_dir, out_dir, checkpoint, split, samples, seed, ablations, fgd_epochs, progress, quick, cache_dir, temperatures
+) -> _Settings:
+    """Check :func:`evaluate`'s arguments before any work (ValueError, FileNotFoundError,
+    FileExistsError) and create ``out_dir``, so that an unwritable --out fails at once."""
     corpus_dir, out_dir = Path(corpus_dir), Path(out_dir)
     cache = Path(cache_dir) if cache_dir else corpus_dir / ".cgvu_cache"
     ablations = dict(ablations or {})
@@ -538,27 +576,30 @@ def evaluate(
             raise FileNotFoundError(f"checkpoint of condition {name!r} not found: {ck}")
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"{out_dir} is a file; --out names the folder the report is written to")
-    out_dir.mkdir(parents=True, exist_ok=True)  # now, so that an unwritable --out fails before the work
+    out_dir.mkdir(parents=True, exist_ok=True)
     epochs = min(fgd_epochs, QUICK_FGD_EPOCHS) if quick else int(fgd_epochs)
-    notes: list[str] = []
+    return _Settings(
+        corpus_dir, out_dir, checkpoint, split, samples, seed, ablations, epochs, progress, quick, cache, tuple(temperatures)
+    )
 
-    # -- data ----------------------------------------------------------------------------------
-    t = time.perf_counter()
-    corpus = read_corpus(corpus_dir)
-    recs = corpus.split(split)
+
+def _load_data(s: _Settings) -> _EvalData:
+    """Read the corpus, the split's and the training split's natural motion, the manifest and
+    the split's speech (audio onsets, frame count, labelled segments per recording)."""
+    from cgvu.corpus.genea import read_corpus
+    from cgvu.features import preprocess
+
+    corpus = read_corpus(s.corpus_dir)
+    recs = corpus.split(s.split)
     if not recs:
-        raise ValueError(f"{corpus_dir}: split {split!r} has no recordings")
-    if quick:
+        raise ValueError(f"{s.corpus_dir}: split {s.split!r} has no recordings")
+    if s.quick:
         recs = recs[:QUICK_MAX_RECORDINGS]
     train_recs = corpus.split("train")
-    fs = preprocess(corpus_dir, cache_dir=cache, progress=progress)
+    fs = preprocess(s.corpus_dir, cache_dir=s.cache, progress=s.progress)
     names = list(fs.skeleton.names)
     ub_names = [names[j] for j in joints.upper_body_indices(names)]
-    speed_joints = joints.upper_body_indices(ub_names, include_hips=False)  # indices into the upper body
-    wrists = joints.wrist_indices(ub_names)
-    nat = _natural_clips(fs, [r.stem for r in recs])
-    train_nat = _natural_clips(fs, [r.stem for r in train_recs])
-    manifest = _read_manifest(corpus_dir)
+    manifest = _read_manifest(s.corpus_dir)
     speech = []
     for r in recs:
         y = audio.load(r.audio, audio.SAMPLE_RATE)
@@ -570,121 +611,152 @@ def evaluate(
                 _segments_of(manifest, r.stem) if manifest else [],
             )
         )
-    timings["data"] = time.perf_counter() - t
+    return _EvalData(
+        recs=recs,
+        train_recs=train_recs,
+        fs=fs,
+        ub_names=ub_names,
+        speed_joints=joints.upper_body_indices(ub_names, include_hips=False),
+        wrists=joints.wrist_indices(ub_names),
+        nat=_natural_clips(fs, [r.stem for r in recs]),
+        train_nat=_natural_clips(fs, [r.stem for r in train_recs]),
+        manifest=manifest,
+        speech=speech,
+    )
 
-    # -- conditions ----------------------------------------------------------------------------
-    n_rec = len(recs)
-    nat_clips = [nat[r.stem] for r in recs]
+
+def _reference_conditions(s: _Settings, d: _EvalData, run: _RunLog) -> list[Condition]:
+    """The conditions that need no model: N (natural), M (mismatched speech; needs 2 recordings)
+    and static (the training mean pose held for every frame)."""
+    n_rec = len(d.recs)
+    nat_clips = d.nat_clips
     conditions = [Condition("N", "natural", "natural motion, its own speech", [nat_clips], list(range(n_rec)))]
     if n_rec >= 2:
-        perm = derangement(n_rec, seed)
+        perm = derangement(n_rec, s.seed)
         conditions.append(
             Condition(
                 "M",
                 "mismatched",
-                f"natural motion, another recording's speech (derangement, seed {seed})",
+                f"natural motion, another recording's speech (derangement, seed {s.seed})",
                 [nat_clips],
                 [int(p) for p in perm],
             )
         )
     else:
-        notes.append(f"M (mismatched) needs at least 2 recordings; split {split!r} has {n_rec}: M omitted.")
+        run.notes.append(f"M (mismatched) needs at least 2 recordings; split {s.split!r} has {n_rec}: M omitted.")
+    fs = d.fs
     root, rot = fs.codec.decode(fs.norm.pose_mean[None].astype(np.float64))  # (1, 3), (1, J, 3, 3)
-    mean_pose = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), names)  # (1, K, 3)
+    mean_pose = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), list(fs.skeleton.names))  # (1, K, 3)
     static = [np.repeat(mean_pose, len(c), axis=0) for c in nat_clips]
     conditions.append(
-        Condition("static", "static", "training mean pose held for every frame", [static] * samples, list(range(n_rec)))
+        Condition("static", "static", "training mean pose held for every frame", [static] * s.samples, list(range(n_rec)))
     )
-    t = time.perf_counter()
-    for name, ck in [("model", checkpoint)] + list(ablations.items()):
-        t0 = time.perf_counter()
-        conditions.append(_model_condition(name, Path(ck), recs, fs, samples, seed, progress))
-        timings[f"generate_{name}"] = time.perf_counter() - t0
-    for temp in temperatures:  # the temperature sweep of the main model: does it control variety?
-        t0 = time.perf_counter()
-        conditions.append(
-            _model_condition(f"model T={temp:g}", Path(checkpoint), recs, fs, samples, seed, progress, temperature=float(temp))
-        )
-        timings[f"generate_model_T{temp:g}"] = time.perf_counter() - t0
-    timings["generation"] = time.perf_counter() - t
+    return conditions
 
-    # -- trained helpers -----------------------------------------------------------------------
-    t = time.perf_counter()
-    train_list = [train_nat[r.stem] for r in train_recs]
-    encoders, fgd_info, from_cache = {}, {}, {}
+
+def _generated_conditions(s: _Settings, d: _EvalData, run: _RunLog) -> list[Condition]:
+    """The model, each ablation, then the main model at each sweep temperature; each timed
+    as ``generate_<name>``."""
+    conditions = []
+    for name, ck in [("model", s.checkpoint)] + list(s.ablations.items()):
+        with run.timed(f"generate_{name}"):
+            conditions.append(_model_condition(name, Path(ck), d.recs, d.fs, s.samples, s.seed, s.progress))
+    for temp in s.temperatures:  # the temperature sweep of the main model: does it control variety?
+        with run.timed(f"generate_model_T{temp:g}"):
+            conditions.append(
+                _model_condition(
+                    f"model T={temp:g}", Path(s.checkpoint), d.recs, d.fs, s.samples, s.seed, s.progress, temperature=float(temp)
+                )
+            )
+    return conditions
+
+
+def _fgd_encoders(s: _Settings, d: _EvalData, run: _RunLog) -> tuple[dict[int, fgd.FGDEncoder], dict[str, dict]]:
+    """One FGD encoder per window of :data:`FGD_WINDOWS` (trained or cached) and the report's
+    ``fgd`` section (window -> encoder file, epochs, window counts)."""
+    train_list = [d.train_nat[r.stem] for r in d.train_recs]
+    encoders, fgd_info = {}, {}
     for w in FGD_WINDOWS:
         if not any(len(c) >= w for c in train_list):
-            notes.append(f"FGD {w}: no training recording has {w} frames; skipped.")
+            run.notes.append(f"FGD {w}: no training recording has {w} frames; skipped.")
             continue
-        enc, path, cached = fgd_encoder(train_list, w, epochs, cache)
+        enc, path, cached = fgd_encoder(train_list, w, s.epochs, s.cache)
         encoders[w] = enc
-        from_cache[path.name] = cached
+        run.from_cache[path.name] = cached
         fgd_info[str(w)] = {
             "encoder": path.name,
-            "epochs": epochs,
+            "epochs": s.epochs,
             "train_windows": int(sum(len(fgd.clip_windows(c, w)) for c in train_list)),
-            "test_windows": int(sum(len(fgd.clip_windows(c, w)) for c in nat_clips)),
+            "test_windows": int(sum(len(fgd.clip_windows(c, w)) for c in d.nat_clips)),
         }
-    timings["fgd_encoders"] = time.perf_counter() - t
-    t = time.perf_counter()
-    clf, semantic_info = None, {}
-    if manifest is None:
-        notes.append("semantic appropriateness skipped: the corpus has no manifest.json (labelled segments).")
-    else:
-        cuts, labels = labelled_segments(manifest, [r.stem for r in train_recs], train_nat)
-        test_labels = [lab for s in speech for _, _, lab in s.segments]
-        if len(set(labels)) < 2 or not test_labels:
-            notes.append(
-                f"semantic appropriateness skipped: {len(set(labels))} training label(s), {len(test_labels)} {split} segment(s)."
-            )
-        else:
-            clf, path, cached = gesture_classifier(cuts, labels, cache)
-            unseen = sum(lab not in set(clf.labels) for lab in test_labels)
-            from_cache[path.name] = cached
-            semantic_info = {
-                "classifier": path.name,
-                "classes": len(clf.labels),
-                "train_segments": len(cuts),
-                "test_segments": len(test_labels),
-                "test_segments_unseen_label": unseen,
-                "chance_top1": 1.0 / len(clf.labels),
-                "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels),
-            }
-    timings["classifier"] = time.perf_counter() - t
-    t = time.perf_counter()
-    take_ref, variety_info = None, None
-    if manifest is not None:  # the natural reference: every take of each label, all splits
-        known = {s.stem for s in fs.sequences}
-        clips = {**train_nat, **nat}
-        rest = sorted(({str(m["recording"]) for m in manifest} & known) - set(clips))
-        clips.update(_natural_clips(fs, rest) if rest else {})
-        per_label, path, cached = take_reference(natural_takes(manifest, clips), cache)
-        from_cache[path.name] = cached
-        seg_labels = [lab for sp in speech for _, _, lab in sp.segments]
-        covered = [per_label[lab]["cm"] for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None]
-        ref_labels = sorted({lab for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None})
-        take_ref = float(np.mean(covered)) if covered else None
-        variety_info = {
-            "take_distance_cm": take_ref,
-            "method": TAKE_METHOD,
-            "frames": TAKE_FRAMES,
-            "segments": len(covered),
-            "segments_total": len(seg_labels),
-            "labels": len(ref_labels),
-            "takes": sum(per_label[lab]["takes"] for lab in ref_labels),
-            "pairs": sum(per_label[lab]["pairs"] for lab in ref_labels),
-            "reference": path.name,
-        }
-        if len(covered) < len(seg_labels):
-            notes.append(
-                f"seg. takes apart: {len(seg_labels) - len(covered)} of the {len(seg_labels)} {split} segments have a "
-                "label with fewer than 2 natural takes in the corpus and are left out of the natural reference."
-            )
-    timings["take_reference"] = time.perf_counter() - t
+    return encoders, fgd_info
 
-    # -- metrics -------------------------------------------------------------------------------
-    t = time.perf_counter()
-    ref = _Reference(nat_clips, wrists, speed_joints, encoders, speech, clf, take_distance=take_ref)
+
+def _semantic_classifier(s: _Settings, d: _EvalData, run: _RunLog) -> tuple[GestureClassifier | None, dict]:
+    """The gesture-label classifier on the training split's labelled segments (trained or cached)
+    and the report's ``semantic`` section; (None, {}) with a note without labels to score."""
+    if d.manifest is None:
+        run.notes.append("semantic appropriateness skipped: the corpus has no manifest.json (labelled segments).")
+        return None, {}
+    cuts, labels = labelled_segments(d.manifest, [r.stem for r in d.train_recs], d.train_nat)
+    test_labels = [lab for sp in d.speech for _, _, lab in sp.segments]
+    if len(set(labels)) < 2 or not test_labels:
+        run.notes.append(
+            f"semantic appropriateness skipped: {len(set(labels))} training label(s), {len(test_labels)} {s.split} segment(s)."
+        )
+        return None, {}
+    clf, path, cached = gesture_classifier(cuts, labels, s.cache)
+    unseen = sum(lab not in set(clf.labels) for lab in test_labels)
+    run.from_cache[path.name] = cached
+    return clf, {
+        "classifier": path.name,
+        "classes": len(clf.labels),
+        "train_segments": len(cuts),
+        "test_segments": len(test_labels),
+        "test_segments_unseen_label": unseen,
+        "chance_top1": 1.0 / len(clf.labels),
+        "chance_top5": min(TOP_K, len(clf.labels)) / len(clf.labels),
+    }
+
+
+def _natural_take_reference(s: _Settings, d: _EvalData, run: _RunLog) -> tuple[float | None, dict | None]:
+    """The natural reference of sample variety: the mean distance (cm) between two natural takes
+    of a segment's label (every take of the label, all splits), averaged over the split's
+    segments, and the report's ``variety`` section; (None, None) without a manifest."""
+    if d.manifest is None:
+        return None, None
+    known = {sq.stem for sq in d.fs.sequences}
+    clips = {**d.train_nat, **d.nat}
+    rest = sorted(({str(m["recording"]) for m in d.manifest} & known) - set(clips))
+    clips.update(_natural_clips(d.fs, rest) if rest else {})
+    per_label, path, cached = take_reference(natural_takes(d.manifest, clips), s.cache)
+    run.from_cache[path.name] = cached
+    seg_labels = [lab for sp in d.speech for _, _, lab in sp.segments]
+    covered = [per_label[lab]["cm"] for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None]
+    ref_labels = sorted({lab for lab in seg_labels if (per_label.get(lab) or {}).get("cm") is not None})
+    take_ref = float(np.mean(covered)) if covered else None
+    variety_info = {
+        "take_distance_cm": take_ref,
+        "method": TAKE_METHOD,
+        "frames": TAKE_FRAMES,
+        "segments": len(covered),
+        "segments_total": len(seg_labels),
+        "labels": len(ref_labels),
+        "takes": sum(per_label[lab]["takes"] for lab in ref_labels),
+        "pairs": sum(per_label[lab]["pairs"] for lab in ref_labels),
+        "reference": path.name,
+    }
+    if len(covered) < len(seg_labels):
+        run.notes.append(
+            f"seg. takes apart: {len(seg_labels) - len(covered)} of the {len(seg_labels)} {s.split} segments have a "
+            "label with fewer than 2 natural takes in the corpus and are left out of the natural reference."
+        )
+    return take_ref, variety_info
+
+
+def _condition_results(conditions: list[Condition], ref: _Reference) -> dict[str, dict]:
+    """Each condition's metrics (name -> result), with the ratios to N (jerk, acceleration) and to
+    the natural take reference (sample variety) added and the keys put in :data:`METRIC_KEYS` order."""
     results = {cond.name: _condition_result(cond, ref) for cond in conditions}
     for res in results.values():
         m = res["metrics"]
@@ -692,11 +764,14 @@ def evaluate(
             nat_value = results["N"]["metrics"][key]
             m[f"{key}_ratio"] = m[key] / nat_value if nat_value else None
         apart = m.get("segment_sample_distance")
-        m["sample_take_ratio"] = apart / take_ref if apart is not None and take_ref else None
+        m["sample_take_ratio"] = apart / ref.take_distance if apart is not None and ref.take_distance else None
         res["metrics"] = {k: m.get(k) for k in METRIC_KEYS}
-    timings["metrics"] = time.perf_counter() - t
+    return results
 
-    # -- N vs M: what cannot judge appropriateness --------------------------------------------
+
+def _n_m_agreement(results: dict[str, dict]) -> tuple[list[str], list[str]]:
+    """The metric keys on which N and M agree (within :data:`EQUAL_RTOL`: they cannot judge
+    appropriateness) and those undefined for N or M; both empty without an M condition."""
     n_equals_m, undefined = [], []
     if "M" in results:
         for key in METRIC_KEYS:
@@ -705,27 +780,36 @@ def evaluate(
                 undefined.append(key)
             elif np.isclose(a, b, rtol=EQUAL_RTOL, atol=1e-12):
                 n_equals_m.append(key)
+    return n_equals_m, undefined
 
+
+def _report_dict(
+    s: _Settings, d: _EvalData, conditions: list[Condition], results: dict[str, dict], info: dict, notes: list[str]
+) -> dict:
+    """The report.json dict; ``info`` holds the ``fgd``, ``semantic`` and ``variety`` sections."""
+    nat_clips = d.nat_clips
+    n_equals_m, undefined = _n_m_agreement(results)
+    fgd_info = info["fgd"]
     counts = {
-        "recordings": n_rec,
+        "recordings": len(d.recs),
         "frames": int(sum(len(c) for c in nat_clips)),
         "duration_s": round(sum(len(c) for c in nat_clips) / FPS, 3),
         "onsets": results["N"]["onsets"],
         "segments": results["N"]["segments"],
-        "train_recordings": len(train_recs),
-        "upper_body_joints": len(ub_names),
-        "fgd_windows": {w: info["test_windows"] for w, info in fgd_info.items()},
-        "fgd_train_windows": {w: info["train_windows"] for w, info in fgd_info.items()},
+        "train_recordings": len(d.train_recs),
+        "upper_body_joints": len(d.ub_names),
+        "fgd_windows": {w: i["test_windows"] for w, i in fgd_info.items()},
+        "fgd_train_windows": {w: i["train_windows"] for w, i in fgd_info.items()},
     }
-    report = {
+    return {
         "version": REPORT_VERSION,
-        "corpus": corpus_dir.name,
-        "split": split,
-        "seed": int(seed),
-        "samples": int(samples),
-        "quick": bool(quick),
+        "corpus": s.corpus_dir.name,
+        "split": s.split,
+        "seed": int(s.seed),
+        "samples": int(s.samples),
+        "quick": bool(s.quick),
         "fps": FPS,
-        "recordings": [r.stem for r in recs],
+        "recordings": [r.stem for r in d.recs],
         "counts": counts,
         "metrics": [{"key": m.key, "header": m.header, "better": m.better} for m in METRICS],
         "conditions": [
@@ -736,7 +820,7 @@ def evaluate(
                 "draws": len(c.draws),
                 "checkpoint": c.checkpoint,
                 "info": c.info,
-                "speech_of": [recs[i].stem for i in c.speech],
+                "speech_of": [d.recs[i].stem for i in c.speech],
                 **results[c.name],
             }
             for c in conditions
@@ -744,21 +828,72 @@ def evaluate(
         "n_equals_m": n_equals_m,
         "undefined_for_n_or_m": undefined,
         "fgd": fgd_info,
-        "semantic": semantic_info or None,
-        "variety": variety_info,
-        "upper_body": ub_names,
+        "semantic": info["semantic"] or None,
+        "variety": info["variety"],
+        "upper_body": d.ub_names,
         "notes": notes,
     }
-    timings["total"] = time.perf_counter() - t_start
+
+
+def _write_outputs(s: _Settings, d: _EvalData, report: dict, conditions: list[Condition], run: _RunLog) -> None:
+    """Write report.json, timings.json (seconds rounded to ms), the two plots and report.md."""
     # one set of numbers for timings.json and report.md (the report's 0.1 s figures rounded from
     # the unrounded seconds disagreed with the file's at a rounding edge: 0.0495 -> "0.0", 0.05 -> "0.1")
-    timings = {k: round(v, 3) for k, v in timings.items()}
+    timings = {k: round(v, 3) for k, v in run.timings.items()}
+    out_dir = s.out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=1))
-    atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": timings, "from_cache": from_cache}, indent=1))
-    plot_speed_histograms(conditions, ub_names, wrists, speed_joints, out_dir / "speed_histograms.png")
+    atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": timings, "from_cache": run.from_cache}, indent=1))
+    plot_speed_histograms(conditions, d.ub_names, d.wrists, d.speed_joints, out_dir / "speed_histograms.png")
     plot_metrics(report, out_dir / "metrics.png")
-    atomic_write_text(out_dir / "report.md", render_markdown(report, timings, from_cache))
+    atomic_write_text(out_dir / "report.md", render_markdown(report, timings, run.from_cache))
+
+
+def evaluate(
+    corpus_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    checkpoint: str | os.PathLike | None = None,
+    split: str = "test",
+    samples: int = 3,
+    seed: int = 0,
+    ablations: dict[str, str | os.PathLike] | None = None,
+    fgd_epochs: int = FGD_EPOCHS,
+    progress: bool = True,
+    quick: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    temperatures: Sequence[float] = (),
+) -> dict:
+    """Evaluate ``checkpoint`` (default :data:`cgvu.paths.DEFAULT_CHECKPOINT`) and ``ablations``
+    (name -> checkpoint) on ``split`` of a GENEA-layout corpus; see the module docstring.
+
+    ``cache_dir``: where features, FGD encoders and the classifier are cached (default
+    ``CORPUS/.cgvu_cache``, the preprocessing cache). ``quick``: at most 2 recordings and 2 FGD
+    epochs (tests). Writes report.json, report.md, timings.json, speed_histograms.png and
+    metrics.png into ``out_dir``; returns the report.json dict.
+    """
+    t_start = time.perf_counter()
+    s = _check_settings(
+        corpus_dir, out_dir, checkpoint, split, samples, seed, ablations, fgd_epochs, progress, quick, cache_dir, temperatures
+    )
+    run = _RunLog()
+    with run.timed("data"):
+        d = _load_data(s)
+    conditions = _reference_conditions(s, d, run)
+    with run.timed("generation"):
+        conditions += _generated_conditions(s, d, run)
+    with run.timed("fgd_encoders"):
+        encoders, fgd_info = _fgd_encoders(s, d, run)
+    with run.timed("classifier"):
+        clf, semantic_info = _semantic_classifier(s, d, run)
+    with run.timed("take_reference"):
+        take_ref, variety_info = _natural_take_reference(s, d, run)
+    with run.timed("metrics"):
+        ref = _Reference(d.nat_clips, d.wrists, d.speed_joints, encoders, d.speech, clf, take_distance=take_ref)
+        results = _condition_results(conditions, ref)
+    info = {"fgd": fgd_info, "semantic": semantic_info, "variety": variety_info}
+    report = _report_dict(s, d, conditions, results, info, run.notes)
+    run.timings["total"] = time.perf_counter() - t_start
+    _write_outputs(s, d, report, conditions, run)
     return report
 
 

@@ -18,10 +18,17 @@ def _fmt(v, fmt: str) -> str:
 
 
 def render_markdown(report: dict, timings: dict | None = None, from_cache: dict | None = None) -> str:
-    """report.md from a report.json dict (plus run times and which helpers came from the cache)."""
+    """report.md from a report.json dict (plus run times and which helpers came from the cache):
+    the summary and metric table, then one section each (see the ``_md_*`` helpers)."""
+    lines = _md_summary(report) + _md_table(report) + _md_conditions(report) + _md_n_vs_m(report)
+    lines += _md_variety(report) + _md_semantic(report) + _md_fgd(report, from_cache) + _md_footer(report, timings)
+    return "\n".join(lines) + "\n"
+
+
+def _md_summary(report: dict) -> list[str]:
+    """The title and one paragraph of counts (recordings, frames, onsets, segments, FGD windows)."""
     c = report["counts"]
-    eq = set(report["n_equals_m"])
-    lines = [
+    return [
         f"# Objective evaluation: {report['corpus']}, split {report['split']}",
         "",
         f"{c['recordings']} recordings, {c['frames']} frames ({c['duration_s']:.1f} s) at {report['fps']} fps; "
@@ -33,108 +40,152 @@ def render_markdown(report: dict, timings: dict | None = None, from_cache: dict 
         + ".",
         "",
     ]
+
+
+def _md_table(report: dict) -> list[str]:
+    """The table of every condition and metric (a † on the metrics where N equals M) and which way is better."""
+    eq = set(report["n_equals_m"])
     head = ["condition", "draws"] + [m["header"] + (" †" if m["key"] in eq else "") for m in report["metrics"]]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     fmts = {m.key: m.fmt for m in METRICS}
     for cond in report["conditions"]:
         cells = [cond["name"], str(cond["draws"])] + [_fmt(cond["metrics"][m["key"]], fmts[m["key"]]) for m in report["metrics"]]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Better: " + "; ".join(f"{m['header']}: {m['better']}" for m in report["metrics"]) + ".", ""]
-    lines += ["## Conditions", ""]
+    return lines
+
+
+def _md_conditions(report: dict) -> list[str]:
+    """## Conditions: one bullet per condition (description, checkpoint, onsets and segments)."""
+    lines = ["## Conditions", ""]
     for cond in report["conditions"]:
         extra = f" ({cond['checkpoint']}; {cond['info']})" if cond["checkpoint"] else ""
         lines.append(
             f"- **{cond['name']}**: {cond['description']}{extra}; {cond['onsets']} onsets and "
             f"{cond['segments']} segments inside its clips."
         )
-    lines += ["", "## What can judge appropriateness (N vs M)", ""]
+    return lines
+
+
+def _md_n_vs_m(report: dict) -> list[str]:
+    """## What can judge appropriateness: the metrics where N equals M, those that differ, those undefined."""
+    lines = ["", "## What can judge appropriateness (N vs M)", ""]
     if "M" not in {cond["name"] for cond in report["conditions"]}:
-        lines.append("No M condition (fewer than 2 recordings): appropriateness cannot be checked.")
-    else:
-        header = {m["key"]: m["header"] for m in report["metrics"]}
-        if eq:
-            motion_only = [header[k] for k in report["n_equals_m"] if k in MOTION_ONLY]
-            other = [header[k] for k in report["n_equals_m"] if k not in MOTION_ONLY]
-            lines.append(
-                "† **Cannot judge appropriateness**: N and M are equal for "
-                + ", ".join(header[k] for k in report["n_equals_m"])
-                + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
-                "about appropriateness."
+        return lines + ["No M condition (fewer than 2 recordings): appropriateness cannot be checked."]
+    eq = set(report["n_equals_m"])
+    header = {m["key"]: m["header"] for m in report["metrics"]}
+    if eq:
+        lines += _md_n_equals_m(report, header)
+    diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
+    if diff:
+        lines.append("")
+        lines.append("N and M differ for " + ", ".join(diff) + ": only these see the pairing with the speech.")
+    if report["undefined_for_n_or_m"]:
+        lines.append("")
+        lines.append(
+            "Not defined for N or M: "
+            + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
+            + " (one natural take per speech"
+            + (
+                "; seg. takes apart is the natural reference, N's row only"
+                if "take_distance" in report["undefined_for_n_or_m"]
+                else ""
             )
-            if motion_only:
-                lines += [
-                    "",
-                    f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
-                    "speech it is paired with (M is N's motion paired with other speech): motion quality, "
-                    "not appropriateness.",
-                ]
-            if other:
-                lines += [
-                    "",
-                    f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
-                    "(saturated, or too few recordings / segments to tell).",
-                ]
-        diff = [header[k] for k in header if k not in eq and k not in report["undefined_for_n_or_m"]]
-        if diff:
-            lines.append("")
-            lines.append("N and M differ for " + ", ".join(diff) + ": only these see the pairing with the speech.")
-        if report["undefined_for_n_or_m"]:
-            lines.append("")
-            lines.append(
-                "Not defined for N or M: "
-                + ", ".join(header[k] for k in report["undefined_for_n_or_m"])
-                + " (one natural take per speech"
-                + (
-                    "; seg. takes apart is the natural reference, N's row only"
-                    if "take_distance" in report["undefined_for_n_or_m"]
-                    else ""
-                )
-                + ")."
-            )
+            + ")."
+        )
+    return lines
+
+
+def _md_n_equals_m(report: dict, header: dict[str, str]) -> list[str]:
+    """The † paragraph: the metrics N and M score equally, split into motion-only ones (equal by
+    construction) and speech-seeing ones (equal in this run)."""
+    motion_only = [header[k] for k in report["n_equals_m"] if k in MOTION_ONLY]
+    other = [header[k] for k in report["n_equals_m"] if k not in MOTION_ONLY]
+    lines = [
+        "† **Cannot judge appropriateness**: N and M are equal for "
+        + ", ".join(header[k] for k in report["n_equals_m"])
+        + ". A metric that cannot tell matched from mismatched natural motion measures nothing "
+        "about appropriateness."
+    ]
+    if motion_only:
+        lines += [
+            "",
+            f"{', '.join(motion_only)}: equal by construction; they see the motion only, never the "
+            "speech it is paired with (M is N's motion paired with other speech): motion quality, "
+            "not appropriateness.",
+        ]
+    if other:
+        lines += [
+            "",
+            f"{', '.join(other)}: these see the speech, yet N and M score the same in this run "
+            "(saturated, or too few recordings / segments to tell).",
+        ]
+    return lines
+
+
+def _md_variety(report: dict) -> list[str]:
+    """## Sample variety: what the variety columns measure and the natural reference's size; [] without it."""
     var = report.get("variety")
-    if var:
-        ref = _fmt(var["take_distance_cm"], "{:.2f} cm")
-        lines += [
-            "",
-            "## Sample variety on the labelled segments",
-            "",
-            f"seg. samples apart: the mean distance between two samples for the same speech on a labelled "
-            f"segment (mean per-frame, per-joint distance of the hip-centric upper body, over every sample pair, "
-            f"then over the segments). seg. takes apart (N's row, {ref}): the natural reference, two natural "
-            f"takes of the segment's label, over {var['pairs']} pairs of {var['takes']} takes of {var['labels']} "
-            f"labels ({var['segments']} of {var['segments_total']} {report['split']} segments); method: "
-            f"{var['method']}. apart / takes: their ratio (1: samples differ as much as two performances of "
-            "the gesture; 0: every sample is one gesture). best-of-S / mean-of-S to N: the smallest and the "
-            "mean distance from the samples to the held-out natural take on the same frames (same speech, "
-            "no time normalisation).",
-        ]
+    if not var:
+        return []
+    ref = _fmt(var["take_distance_cm"], "{:.2f} cm")
+    return [
+        "",
+        "## Sample variety on the labelled segments",
+        "",
+        f"seg. samples apart: the mean distance between two samples for the same speech on a labelled "
+        f"segment (mean per-frame, per-joint distance of the hip-centric upper body, over every sample pair, "
+        f"then over the segments). seg. takes apart (N's row, {ref}): the natural reference, two natural "
+        f"takes of the segment's label, over {var['pairs']} pairs of {var['takes']} takes of {var['labels']} "
+        f"labels ({var['segments']} of {var['segments_total']} {report['split']} segments); method: "
+        f"{var['method']}. apart / takes: their ratio (1: samples differ as much as two performances of "
+        "the gesture; 0: every sample is one gesture). best-of-S / mean-of-S to N: the smallest and the "
+        "mean distance from the samples to the held-out natural take on the same frames (same speech, "
+        "no time normalisation).",
+    ]
+
+
+def _md_semantic(report: dict) -> list[str]:
+    """## Semantic classifier: its classes, training and scored segments, chance levels; [] without it."""
     sem = report.get("semantic")
-    if sem:
-        lines += [
-            "",
-            "## Semantic classifier",
-            "",
-            f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
-            f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
-            f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
-            f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
-            "the classifier's accuracy on real motion of that gesture.",
-        ]
-    if report["fgd"]:
-        lines += ["", "## FGD encoders", ""]
-        for w, info in report["fgd"].items():
-            how = {True: "from the cache", False: "trained now"}.get((from_cache or {}).get(info["encoder"]), "")
-            lines.append(
-                f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
-                f"{info['epochs']} epochs, {info['train_windows']} training windows, "
-                f"{info['test_windows']} {report['split']} windows)"
-            )
+    if not sem:
+        return []
+    return [
+        "",
+        "## Semantic classifier",
+        "",
+        f"Logistic regression over {sem['classes']} gesture labels, trained on {sem['train_segments']} "
+        f"natural training segments; scored on {sem['test_segments']} {report['split']} segments "
+        f"({sem['test_segments_unseen_label']} with a label absent from training). Chance: top-1 "
+        f"{sem['chance_top1']:.3f}, top-5 {sem['chance_top5']:.3f}. N's accuracy is the ceiling: "
+        "the classifier's accuracy on real motion of that gesture.",
+    ]
+
+
+def _md_fgd(report: dict, from_cache: dict | None) -> list[str]:
+    """## FGD encoders: one bullet per window (file, cached or trained now, epochs, windows); [] without FGD."""
+    if not report["fgd"]:
+        return []
+    lines = ["", "## FGD encoders", ""]
+    for w, info in report["fgd"].items():
+        how = {True: "from the cache", False: "trained now"}.get((from_cache or {}).get(info["encoder"]), "")
+        lines.append(
+            f"- window {w}: {info['encoder']} ({how + ', ' if how else ''}"
+            f"{info['epochs']} epochs, {info['train_windows']} training windows, "
+            f"{info['test_windows']} {report['split']} windows)"
+        )
+    return lines
+
+
+def _md_footer(report: dict, timings: dict | None) -> list[str]:
+    """The notes, the list of plots and the run times (seconds per step, when given)."""
+    lines = []
     if report["notes"]:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in report["notes"]]
     lines += ["", "Plots: speed_histograms.png (speed distributions per condition), metrics.png."]
     if timings:
         lines += ["", "Run time: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()) + "."]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 _MODEL_COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9")  # tab10 without its grey (C7)

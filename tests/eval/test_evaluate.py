@@ -341,3 +341,21 @@ def test_natural_takes_count_each_take_once_without_held_frames(tmp_path):
     again, path2, cached = E.take_reference(takes, tmp_path)
     assert cached and path2 == path and again == per_label
     assert E.take_reference({"x": takes["x"][:1]}, tmp_path)[0]["x"] == {"cm": None, "takes": 1, "pairs": 0}
+
+
+def test_n_m_agreement_sorts_metrics_into_equal_and_undefined():
+    keys = spec.METRIC_KEYS
+    n = dict.fromkeys(keys, 1.0)
+    m = dict(n, **{keys[0]: 1.0 + 1e-12, keys[1]: 2.0, keys[2]: None})
+    equal, undefined = E._n_m_agreement({"N": {"metrics": n}, "M": {"metrics": m}})
+    assert equal == [k for k in keys if k not in keys[1:3]]  # within EQUAL_RTOL counts as equal
+    assert undefined == [keys[2]]
+    assert E._n_m_agreement({"N": {"metrics": n}}) == ([], [])  # no M: nothing to compare
+
+
+def test_run_log_times_steps_in_the_order_they_end():
+    run = E._RunLog()
+    with run.timed("outer"):
+        with run.timed("inner"):
+            pass
+    assert list(run.timings) == ["inner", "outer"] and all(v >= 0 for v in run.timings.values())
