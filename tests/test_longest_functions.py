@@ -23,3 +23,8 @@ def test_it_ranks_functions_by_lines_and_fails_over_the_limit(tmp_path, capsys):
     assert script.main([str(src), "--top", "1", "--limit", "5"]) == 0
     assert "long" in capsys.readouterr().out
     assert script.main([str(src), "--limit", "4"]) == 1
+
+
+def test_no_function_of_the_package_or_the_app_is_over_80_lines(capsys):
+    script = load_script("longest_functions")
+    assert script.main(["--limit", "80"]) == 0, capsys.readouterr()
