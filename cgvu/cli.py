@@ -1,7 +1,8 @@
 """``python -m cgvu <command>``: build-corpus, preprocess, train, generate, evaluate, bench.
 
-Each command's ``--help`` lists its options. Errors a user can fix are printed as one line
-("error: ...") with exit status 2; no traceback.
+Each command's ``--help`` lists its options. Errors a user can fix (``cgvu.errors.UserError``, and
+the file system's) are printed as one line ("error: ...") with exit status 2; anything else is a
+bug, said as one with exit status 70; ``-v`` shows the traceback of either.
 """
 
 from __future__ import annotations
@@ -11,7 +12,10 @@ import json
 import logging
 import os
 import sys
+import traceback
 from pathlib import Path
+
+from cgvu.errors import InputError, UserError
 
 
 def _add_build_corpus(sub):
@@ -135,9 +139,9 @@ def cmd_train(a) -> int:
         try:
             cfg = Config.from_dict(json.loads(Path(a.config).read_text()))
         except ValueError as e:  # JSON that does not parse, or a configuration that does not fit
-            raise ValueError(f"--config {a.config}: {e}") from e
+            raise InputError(f"--config {a.config}: {e}") from e
     else:
-        raise ValueError(f"--config {a.config!r} is neither a named configuration ({', '.join(PRESETS)}) nor a file")
+        raise InputError(f"--config {a.config!r} is neither a named configuration ({', '.join(PRESETS)}) nor a file")
     overrides = list(a.set)
     if a.epochs is not None:
         overrides.append(f"train.epochs={a.epochs}")
@@ -168,7 +172,7 @@ def cmd_train(a) -> int:
 def _add_generate(sub):
     p = sub.add_parser(
         "generate",
-        help="speech -> sampled gestures (BVH, states, renders)",
+        help="speech -> sampled gestures (BVH, GLB, states, renders)",
         description="Generate N sampled gestures for a speech file. Words: --text (forced-aligned "
         "to the audio), --transcript (GENEA JSON or TextGrid), or neither (recognised).",
     )
@@ -193,6 +197,12 @@ def _add_generate(sub):
         help="force state STATE (1-based) of SRRFC module MODULE (1-based) from START_S to END_S seconds",
     )
     p.add_argument("--render", action="store_true", help="also write videos and pictures")
+    p.add_argument(
+        "--glb",
+        action="store_true",
+        help="also write sample_N.glb beside each sample_N.bvh: the motion as an animated glTF 2.0 binary (a skinned "
+        "skeleton in metres, Y up, at the BVH's frame rate) for web viewers, game engines and Blender",
+    )
     p.add_argument(
         "--fps",
         type=float,
@@ -278,13 +288,14 @@ def cmd_generate(a) -> int:
         joint_map=a.joint_map,
     )
     try:
-        result = generate_to_dir(req, a.out, prealigned=prealigned)
+        result = generate_to_dir(req, a.out, prealigned=prealigned, glb=a.glb)
     finally:
         if prealigned is not None:
             prealigned.close()
     shown = {
         k: result[k]
-        for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples", "words_source", "words_note", "timings_s")
+        for k in ("n_frames", "duration_s", "bvh_fps", "bvh_frames", "samples", "glb", "words_source", "words_note", "timings_s")
+        if k in result
     }
     shown["audio_notes"] = (result.get("audio") or {}).get("notes", [])
     print(json.dumps(shown, indent=2))
@@ -329,7 +340,7 @@ def cmd_evaluate(a) -> int:
 
     bad = [s for s in a.ablations if "=" not in s]
     if bad:
-        raise ValueError(f"--ablations takes NAME=CHECKPOINT, got {bad[0]!r}")
+        raise InputError(f"--ablations takes NAME=CHECKPOINT, got {bad[0]!r}")
     evaluate(
         a.corpus,
         a.out,
@@ -370,6 +381,12 @@ def _add_bench(sub):
         help="instead: training speed on this GENEA-layout corpus (teacher forcing, scheduled sampling frame by "
         "frame and in parallel passes; 1 and 2 threads), as training frames per second",
     )
+    p.add_argument(
+        "--glb",
+        action="store_true",
+        help="instead: the GLB output alone: writing 60 s x 4 samples (20 and 60 fps), and for 20 s x 3 samples the "
+        "time until every sample's GLB is written (the app's 3D viewers) in the app's order of work",
+    )
     p.add_argument("--cache-dir", type=Path, default=None, help="with --training: the corpus's feature cache")
     p.add_argument("--clients", type=int, default=3, help="with --load: clients at once (default 3)")
     p.add_argument("--requests", type=int, default=10, help="with --load: requests per client (default 10)")
@@ -381,6 +398,11 @@ def cmd_bench(a) -> int:
         from cgvu.eval.bench import run_training_bench
 
         run_training_bench(a.training, cache_dir=a.cache_dir, out=a.out)
+        return 0
+    if a.glb:
+        from cgvu.eval.bench import run_glb_bench
+
+        run_glb_bench(checkpoint=a.checkpoint, out=a.out)
         return 0
     if a.load:
         from cgvu.eval.bench import run_load_bench
@@ -408,8 +430,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return a.func(a)
-    except (ValueError, OSError, RuntimeError) as e:
-        # ValueError covers every input error class of the package (BVHError, AudioError, ...);
-        # OSError the file system's (a missing file, a folder that exists, no permission, a full disk)
+    except (UserError, OSError) as e:
+        # the user's to fix (cgvu.errors.UserError: every input error class of the package) or the
+        # file system's (a missing file, a folder that exists, no permission, a full disk): one line
+        if a.verbose:
+            traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # noqa: BLE001 - a bug: said as one, with where it happened under -v
+        if a.verbose:
+            traceback.print_exc()
+        print(f"internal error (a bug in cgvu, please report it): {type(e).__name__}: {e}", file=sys.stderr)
+        if not a.verbose:
+            print("run the command again with -v to see where it happened", file=sys.stderr)
+        return 70

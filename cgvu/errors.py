@@ -17,3 +17,11 @@ class UserError(Exception):
 class ConfigError(UserError, ValueError):
     """A configuration field of the wrong type or out of range (cgvu.config), or settings that do
     not fit together or with the data."""
+
+
+class InputError(UserError, ValueError):
+    """A setting or an input of a command that does not fit (an option's value, a file's contents)."""
+
+
+class CorpusError(UserError, ValueError):
+    """A corpus that cannot be used; the message lists every problem found."""

@@ -30,6 +30,7 @@ import numpy as np
 from cgvu import bvh, timeline
 from cgvu.config import MEL_NORM_MODES
 from cgvu.corpus.genea import Corpus, read_corpus
+from cgvu.errors import CorpusError, InputError
 from cgvu.io import atomic_path
 from cgvu.representation import PoseCodec, motion_to_pose_at, pose_dim
 from cgvu.skeleton import phases as skeleton_phases
@@ -246,7 +247,7 @@ def preprocess(
     skeleton = _corpus_skeleton(raw, corpus_dir)
     train = [r for r in raw if split_of.get(r) == "train"]
     if not train:
-        raise ValueError(f"{corpus_dir}: the training split is empty")
+        raise CorpusError(f"{corpus_dir}: the training split is empty")
     stats_path = cache / f"corpus-{_corpus_key(raw, split_of)}.npz"
     cached = dict(np.load(stats_path, allow_pickle=False)) if stats_path.is_file() else None
     if cached is not None:
@@ -277,7 +278,7 @@ def preprocess(
                     **norm.to_arrays(),
                 )
     if start_pose.shape != (pose_dim(skeleton),):  # a stale or foreign corpus cache
-        raise ValueError(
+        raise CorpusError(
             f"{stats_path}: start pose of shape {start_pose.shape}, the skeleton needs "
             f"({pose_dim(skeleton)},); delete the cache folder {cache} and preprocess again"
         )
@@ -289,7 +290,7 @@ def _feature_cache(cache: Path) -> Path:
     try:
         (cache / "recordings").mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise RuntimeError(
+        raise InputError(
             f"cannot write the feature cache in {cache} ({e.strerror}); pass --cache-dir with a writable folder"
         ) from e
     return cache
@@ -313,7 +314,7 @@ def _corpus_skeleton(raw: dict, corpus_dir) -> bvh.Skeleton:
     first = next(iter(skeletons.values()))
     other = [r for r, s in skeletons.items() if s["names"] != first["names"] or s["channels"] != first["channels"]]
     if other:
-        raise ValueError(f"{corpus_dir}: recordings use different skeletons (e.g. {other[0]}); one corpus, one skeleton")
+        raise CorpusError(f"{corpus_dir}: recordings use different skeletons (e.g. {other[0]}); one corpus, one skeleton")
     return bvh.Skeleton.from_signature(first)
 
 

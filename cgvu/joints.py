@@ -10,6 +10,8 @@ from typing import Sequence
 
 import numpy as np
 
+from cgvu.errors import InputError
+
 # ---------------------------------------------------------------------------------------------
 # Joint sets
 # ---------------------------------------------------------------------------------------------
@@ -61,7 +63,7 @@ def _convention(joint_names: Sequence[str]) -> str:
     found = [k for k, (upper, _) in _CONVENTIONS.items() if set(upper) <= names]
     if len(found) != 1:
         missing = {k: sorted(set(upper) - names) for k, (upper, _) in _CONVENTIONS.items()}
-        raise ValueError(
+        raise InputError(
             f"joint names match no single known skeleton convention (found {found}); missing per convention: {missing}"
         )
     return found[0]
@@ -104,4 +106,4 @@ def find_wrists(joint_names: Sequence[str]) -> tuple[int, int]:
         if left in names and right in names:
             return names.index(left), names.index(right)
     tried = ", ".join(f"{a}/{b}" for a, b in WRIST_NAMES)
-    raise ValueError(f"no wrist joints found among {len(names)} joint names; tried {tried}")
+    raise InputError(f"no wrist joints found among {len(names)} joint names; tried {tried}")

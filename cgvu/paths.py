@@ -7,6 +7,7 @@ local cache, and the shipped assets.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
 from pathlib import Path
@@ -35,18 +36,28 @@ def genea_format_dir() -> Path:
 
 def seg_dir() -> Path:
     """The unpacked official SeG release (``.../SeG_dataset`` with ``bvh/`` and ``SeG_list.xlsx``),
-    unpacked from ``SeG_dataset.tar.xz`` into the cache on first use."""
+    unpacked from ``SeG_dataset.tar.xz`` into the cache on first use. Processes calling it at once
+    (parallel test workers, an app beside a CLI) unpack it once: one holds a lock on the cache's
+    ``seg.lock`` while it unpacks, the others wait for it and then find the release there."""
     target = cache_dir() / "seg"
     root = target / "SeG_dataset"
-    if (root / "SeG_list.xlsx").is_file() and (root / "bvh").is_dir():
+
+    def unpacked() -> bool:
+        return (root / "SeG_list.xlsx").is_file() and (root / "bvh").is_dir()
+
+    if unpacked():
         return root
     archive = shared_data_dir() / "SeG_dataset.tar.xz"
     if not archive.is_file():
         raise FileNotFoundError(f"SeG archive not found at {archive}; set CGVU_SHARED_DATA to the folder that holds it")
-    tmp = target.with_name("seg.partial")
-    subprocess.run(["rm", "-rf", str(tmp)], check=True)
-    tmp.mkdir(parents=True)
-    subprocess.run(["tar", "-xJf", str(archive), "-C", str(tmp)], check=True)
-    subprocess.run(["rm", "-rf", str(target)], check=True)
-    tmp.rename(target)
+    with open(target.with_name("seg.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if the unpacking fails
+        if unpacked():  # another process unpacked it while this one waited
+            return root
+        tmp = target.with_name("seg.partial")
+        subprocess.run(["rm", "-rf", str(tmp)], check=True)
+        tmp.mkdir(parents=True)
+        subprocess.run(["tar", "-xJf", str(archive), "-C", str(tmp)], check=True)
+        subprocess.run(["rm", "-rf", str(target)], check=True)
+        tmp.rename(target)
     return root

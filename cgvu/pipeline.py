@@ -38,6 +38,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -114,8 +115,11 @@ class Sample:
     pose: np.ndarray  # (T, D) raw pose vectors after smoothing
 
 
-@dataclass
+@dataclass(frozen=True)
 class GenerationResult:
+    """What ``Pipeline.generate`` made; nothing changes it afterwards (``timings_s`` is read-only:
+    a writer keeps its own timings, e.g. ``write_outputs``'s summary)."""
+
     samples: list[Sample]
     words: list[Word]
     words_source: str
@@ -125,7 +129,7 @@ class GenerationResult:
     duration_s: float
     seed: int
     temperature: float
-    timings_s: dict
+    timings_s: MappingProxyType  # seconds by stage
     audio_path: Path | None  # the speech file (None when the speech came as an array)
     model: LoadedModel
     force: list[ForceState]
@@ -373,7 +377,7 @@ class Pipeline:
             duration_s=timeline.duration_s(heard.n_frames),
             seed=int(req.seed),
             temperature=plan.temperature,
-            timings_s=timings,
+            timings_s=MappingProxyType(timings),
             audio_path=None if isinstance(req.audio, np.ndarray) else Path(req.audio),
             model=self.model,
             force=list(req.force),
@@ -545,16 +549,3 @@ def _sample_gumbel(seed: int, k: int, n_frames: int, mc) -> torch.Tensor:
 
     g = torch.Generator().manual_seed(int(seed) * 1009 + k)  # one stream per (seed, sample)
     return gumbel_noise((n_frames, mc.n_modules, mc.n_states), g)
-
-
-# write_outputs, render_outputs and generate_to_dir live in cgvu.outputs (files are written there);
-# the names stay importable from here, as the README showed them before the outputs module existed.
-_MOVED_TO_OUTPUTS = ("write_outputs", "render_outputs", "generate_to_dir")
-
-
-def __getattr__(name: str):
-    if name in _MOVED_TO_OUTPUTS:
-        from cgvu.outputs import write
-
-        return getattr(write, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from cgvu import rotations
 from cgvu.bvh import POSITION_CHANNELS, ROTATION_CHANNELS, Motion, Skeleton
+from cgvu.errors import InputError
 
 
 def motion_to_pose(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
@@ -30,7 +31,7 @@ def motion_to_pose(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
         elif not rot_idx:
             rot[:, j] = np.eye(3)
         else:
-            raise ValueError(f"joint {sk.names[j]!r} has {len(rot_idx)} rotation channels; need 0 or 3")
+            raise InputError(f"joint {sk.names[j]!r} has {len(rot_idx)} rotation channels; need 0 or 3")
         if j == 0:
             for k, c in enumerate(chans):
                 if c in POSITION_CHANNELS:

@@ -24,7 +24,7 @@ def launched_app(base: Path, checkpoint: Path):
     )
     demo = app_module.build_app(settings)
     port = free_port()
-    demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
+    demo.launch(prevent_thread_lock=True, quiet=True, **{**app_module.launch_options(settings), "server_port": port})
     try:
         yield f"http://127.0.0.1:{port}/", demo
     finally:

@@ -73,6 +73,7 @@ def outputs(yielded) -> dict:
     names = ["bvh", "zip", "summary", "words", "note", "timings", "sbs", "wrists"]
     d = dict(zip(names, yielded[:8]))
     d["videos"], d["heatmaps"], d["rows"] = yielded[8:16], yielded[16:24], yielded[24:32]
+    d["glb"], d["viewers"] = yielded[32], yielded[33:41]
     return d
 
 
@@ -87,6 +88,12 @@ def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip)
     assert list(middle["heatmaps"]) == [None] * 8 and middle["zip"] is None
     assert middle["summary"] == first["summary"]  # result.json is final only with the last yield
     assert [r["visible"] for r in first["rows"]] == [True, True] + [False] * 6
+    # the 3D viewers come with the first answer, each playing its sample's GLB; the others stay hidden
+    assert [Path(p).name for p in first["glb"]] == ["sample_1.glb", "sample_2.glb"]
+    assert [v["value"] for v in first["viewers"][:2]] == first["glb"] and all(v["visible"] is True for v in first["viewers"][:2])
+    assert all(v["value"] is None and v["visible"] == "hidden" for v in first["viewers"][2:])
+    assert all(Path(p).is_file() and Path(p).is_relative_to(env.settings.work_dir) for p in first["glb"])
+    assert "glb" in first["summary"]["timings_s"] and first["summary"]["glb"] == ["sample_1.glb", "sample_2.glb"]
     n = timeline.n_frames(len(audio.load(speech_clip[0])), audio.SAMPLE_RATE)
     assert [Path(p).name for p in last["bvh"]] == ["sample_1.bvh", "sample_2.bvh"]
     for p in last["bvh"]:
@@ -106,6 +113,8 @@ def test_generate_yields_bvh_first_then_every_render(env, gen_args, speech_clip)
     assert {
         "sample_1.bvh",
         "sample_2.bvh",
+        "sample_1.glb",
+        "sample_2.glb",
         "sample_1.mp4",
         "side_by_side.mp4",
         "wrists.png",
@@ -718,6 +727,25 @@ def test_app_is_built_at_import_with_safe_launch_options(env):
     assert sorted(d.api_name for d in group) == ["generate", "steer"]
     assert all(d.concurrency_limit == env.settings.generate_concurrency == 3 for d in group)  # the group takes its lowest
     assert demo.analytics_enabled is False and isinstance(app_module.demo, gr.Blocks)
+
+
+def test_launch_host_and_port_are_local_unless_the_environment_sets_them(monkeypatch, tmp_path):
+    """Unset, the app serves on 127.0.0.1 only (gradio picks the first free port from 7860); a
+    Hugging Face Space sets GRADIO_SERVER_NAME=0.0.0.0 and GRADIO_SERVER_PORT=7860, and the app
+    serves there (the rest of the options stay as they are)."""
+    settings = AppSettings.from_env(models_dir=tmp_path / "m", data_root=tmp_path / "d", work_dir=tmp_path / "w")
+    monkeypatch.delenv("GRADIO_SERVER_NAME", raising=False)
+    monkeypatch.delenv("GRADIO_SERVER_PORT", raising=False)
+    local = app_module.launch_options(settings)
+    assert (local["server_name"], local["server_port"]) == ("127.0.0.1", None)
+    monkeypatch.setenv("GRADIO_SERVER_NAME", "0.0.0.0")
+    monkeypatch.setenv("GRADIO_SERVER_PORT", "7860")
+    space = app_module.launch_options(settings)
+    assert (space["server_name"], space["server_port"]) == ("0.0.0.0", 7860)
+    assert {k: v for k, v in space.items() if k not in ("server_name", "server_port")} == {
+        k: v for k, v in local.items() if k not in ("server_name", "server_port")
+    }
+    assert space["share"] is False and space["allowed_paths"] == []
 
 
 def test_request_modules_import_before_serving(monkeypatch):

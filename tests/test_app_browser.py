@@ -235,3 +235,87 @@ def test_an_example_fills_the_speech_and_its_text(page):
     page.get_by_text("turn_around.wav").first.click()
     page.locator("#speech [data-testid^=waveform]").first.wait_for()
     page.wait_for_function(f"() => document.querySelector('#text textarea').value === {text!r}")
+
+
+def canvas_picture(page, elem_id: str):
+    """The viewer's canvas as a grey-level array, once the figure is on it (the bones are far darker
+    than the viewer's light background)."""
+    import io
+    import time
+
+    import numpy as np
+    from PIL import Image
+
+    canvas = page.locator(f"#{elem_id} canvas")
+    canvas.wait_for()
+    deadline = time.monotonic() + 60
+    while True:
+        img = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("L"), dtype=float)
+        img = img[img.shape[0] // 8 :]  # below the label and the buttons drawn over the canvas
+        if np.mean(img < 180) > 0.002 or time.monotonic() > deadline:
+            return img
+        time.sleep(0.2)
+
+
+def test_the_3d_viewers_play_turn_and_stay_responsive_with_8_samples(page, server, speech_clip, tiny_model):
+    import time
+
+    import numpy as np
+
+    from cgvu import bvh
+    from cgvu.outputs import gltf
+    from cgvu.pipeline import load_model
+
+    # viewer 1 is given a still figure (the same writer; every frame the rest pose), so that only a
+    # drag can change its picture; the other seven play the generated motion
+    sk = load_model(tiny_model).skeleton
+    still = gltf.glb_bytes(bvh.Motion(sk, np.zeros((3, sk.n_channels)), 0.05))
+    page.route("**/sample_1.glb", lambda route: route.fulfill(body=still, content_type="model/gltf-binary"))
+    page.locator("#render input").uncheck()
+    wav, text = speech_clip
+    t0 = time.perf_counter()
+    generate(page, wav, text, seed=4, samples=8)
+    for k in range(1, 9):
+        page.locator(f"#viewer-{k} canvas").wait_for()
+    canvases_s = time.perf_counter() - t0
+    moving = canvas_picture(page, "viewer-2")
+    assert np.mean(moving < 180) > 0.002, "viewer 2 shows no figure"
+    time.sleep(0.6)
+    later = canvas_picture(page, "viewer-2")
+    assert np.mean(np.abs(later - moving) > 20) > 0.001, "two pictures of a playing sample 0.6 s apart are the same"
+    a = canvas_picture(page, "viewer-1")
+    time.sleep(0.5)
+    b = canvas_picture(page, "viewer-1")
+    assert np.mean(np.abs(a - b) > 20) < 0.0005  # the still figure stays still ...
+    box = page.locator("#viewer-1 canvas").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 120, y, steps=6)
+    page.mouse.up()
+    time.sleep(0.5)
+    turned = canvas_picture(page, "viewer-1")
+    assert np.mean(np.abs(turned - b) > 20) > 0.002, "a drag did not turn the figure"  # ... until it is turned
+    # responsive with 8 animated viewers: the page keeps drawing, its main thread is never blocked
+    # for long (the longest wait of a zero-delay timer: how late a key or a click would be handled),
+    # and a click opens the steering panel. Headless Chromium draws WebGL on the CPU (SwiftShader):
+    # a browser with a GPU is far faster
+    fps, lag_ms = page.evaluate(
+        """() => new Promise(done => { let n = 0, lag = 0; const t0 = performance.now();
+             function tick() { n++; if (performance.now() - t0 < 1500) requestAnimationFrame(tick); }
+             function probe() { const t = performance.now();
+               setTimeout(() => { lag = Math.max(lag, performance.now() - t);
+                 if (performance.now() - t0 < 1500) probe(); else done([n / 1.5, lag]); }, 0); }
+             requestAnimationFrame(tick); probe(); })"""
+    )
+    t1 = time.perf_counter()
+    page.get_by_text("Steer a state").click()
+    page.locator("#steer-from").wait_for(timeout=10_000)
+    click_s = time.perf_counter() - t1
+    assert fps >= 2 and lag_ms < 1000, (fps, lag_ms)
+    page.locator("#viewers").scroll_into_view_if_needed()
+    shot(page, "viewers_8_samples")
+    print(
+        f"8 viewers: canvases {canvases_s:.1f} s after the upload began; the page at {fps:.1f} frames/s, its longest "
+        f"block {lag_ms:.0f} ms; the steering panel opened {click_s:.2f} s after the click (Playwright's waits included)"
+    )

@@ -68,8 +68,12 @@ def test_generate_returns_the_bvh_files(url, speech_clip):
     assert all(bvh.read(p).n_frames == n for p in bvhs)
     assert summary["seed"] == 2 and summary["n_frames"] == n and summary["words_source"] == "aligned"
     assert Path(out[8]).suffix == ".mp4" and Path(out[16]).suffix == ".png"  # sample 1's video and heatmap
+    glbs, viewers = out[-9], out[-8:]  # the GLB files, then the 8 3D viewers (shown; their files came first)
+    assert [Path(p).name for p in glbs] == ["sample_1.glb", "sample_2.glb"] and summary["glb"] == ["sample_1.glb", "sample_2.glb"]
+    assert [Path(p).read_bytes()[:4] for p in glbs] == [b"glTF"] * 2
+    assert [v["visible"] for v in viewers] == [True, True] + ["hidden"] * 6
     with zipfile.ZipFile(zip_path) as z:
-        assert {"sample_1.bvh", "sample_1.mp4", "side_by_side.mp4", "result.json"} <= set(z.namelist())
+        assert {"sample_1.bvh", "sample_1.glb", "sample_1.mp4", "side_by_side.mp4", "result.json"} <= set(z.namelist())
 
 
 def test_generate_writes_bvh_at_the_asked_frame_rate(url, speech_clip):
@@ -176,14 +180,41 @@ def test_three_clients_at_once_each_get_their_own_result(url):
     assert len(contents) == 6  # 3 requests x 2 samples, all different files
 
 
-def test_only_the_apps_own_files_are_served(url, tmp_path):
+def test_only_the_apps_own_files_are_served(url, tmp_path, speech_clip):
     import urllib.error
+    import urllib.parse
     import urllib.request
+
+    from gradio_client import Client
 
     secret = Path(os.environ["CGVU_TEST_CLIENT_MODELS"]).parent / "data" / "secret.txt"
     secret.parent.mkdir(parents=True, exist_ok=True)
     secret.write_text("not for download")
-    for path in ("/etc/passwd", str(secret), str(paths.ASSETS / "default_model.pt"), str(Path(__file__))):
+    secret_glb = secret.with_name("secret.glb")  # a GLB the app did not write, where the viewer would look
+    secret_glb.write_bytes(b"glTF not for download")
+
+    # the 3D viewer's file, as the page's first answer gives it (later answers leave the viewer be)
+    class Streaming:  # call_generate's arguments, submitted: every answer stays readable
+        def __init__(self, client):
+            self.client = client
+
+        def predict(self, **kw):
+            return self.client.submit(**kw)
+
+    job = call_generate(Streaming(Client(url, verbose=False, download_files=False)), *speech_clip, 0, 1)
+    job.result()
+    viewer = job.outputs()[0][-8]["value"]  # the 8 viewers come last; sample 1's
+    served = viewer["path"]
+    assert Path(served).name == "sample_1.glb" and urllib.request.urlopen(viewer["url"]).read(4) == b"glTF"
+    sneaky = [
+        f"{served}/../../../{secret_glb.name}",
+        f"{Path(served).parent}/../{Path(served).parent.name}/../../{secret_glb.name}",
+        urllib.parse.quote(f"{Path(served).parent}/../../secret.glb"),
+        str(secret_glb),
+        str(secret_glb.parent / ".." / "data" / "secret.glb"),
+        f"{Path(served).parent}/%2e%2e/%2e%2e/etc/passwd",
+    ]
+    for path in ("/etc/passwd", str(secret), str(paths.ASSETS / "default_model.pt"), str(Path(__file__)), *sneaky):
         with pytest.raises(urllib.error.HTTPError) as e:
             urllib.request.urlopen(f"{url}gradio_api/file={path}")
         assert e.value.code in (403, 404), path
@@ -201,7 +232,7 @@ def test_uploads_over_the_limit_are_refused(tmp_path, tiny_model):
     )
     demo = app_module.build_app(settings)
     port = free_port()
-    demo.launch(prevent_thread_lock=True, quiet=True, server_port=port, **app_module.launch_options(settings))
+    demo.launch(prevent_thread_lock=True, quiet=True, **{**app_module.launch_options(settings), "server_port": port})
     try:
 
         def upload(n_bytes):

@@ -94,3 +94,37 @@ def test_file_system_and_setting_errors_are_one_line(tmp_path, capsys):
     assert main(["generate", str(wav), "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "mine")]) == 2
     assert "cgvu did not write: notes.txt" in capsys.readouterr().err  # before the missing model is noticed
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+
+
+def test_a_bug_is_said_as_one_and_a_user_error_is_not(tmp_path, capsys, monkeypatch):
+    """Only cgvu.errors.UserError (and the file system's errors) become one-line messages; any other
+    exception is a bug: exit code 70, said so, its traceback under -v."""
+    from cgvu import cli
+    from cgvu.errors import InputError
+
+    def failing(error):
+        def run(a):
+            raise error
+
+        return run
+
+    real = cli.build_parser
+
+    def parser_with(error):
+        p = real()
+        for action in p._subparsers._group_actions:
+            action.choices["preprocess"].set_defaults(func=failing(error))
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", lambda: parser_with(KeyError("model")))
+    assert main(["preprocess", str(tmp_path)]) == 70
+    err = capsys.readouterr().err
+    assert "internal error (a bug in cgvu" in err and "KeyError" in err and "Traceback" not in err and "-v" in err
+    assert main(["-v", "preprocess", str(tmp_path)]) == 70
+    assert "Traceback" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "build_parser", lambda: parser_with(ValueError("an unchecked value")))
+    assert main(["preprocess", str(tmp_path)]) == 70  # a ValueError is not by itself the user's
+    capsys.readouterr()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser_with(InputError("--x must be 1-3, got 9")))
+    assert main(["preprocess", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == "error: --x must be 1-3, got 9\n"

@@ -4,6 +4,7 @@ same result, timed words given as a list, and the written outputs read back."""
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,13 +180,17 @@ def test_outputs_replace_only_a_previous_result(pipe, speech, tmp_path, monkeypa
     assert (out / "thesis.tex").is_file() and (tmp_path / "other").is_dir()
 
 
-def test_the_readme_import_of_write_outputs_still_works():
+def test_the_output_writers_are_imported_from_cgvu_outputs_only():
+    """write_outputs, render_outputs and generate_to_dir come from cgvu.outputs (the package and its
+    write module give the same functions); cgvu.pipeline, which writes nothing, does not carry them
+    (an alias there made the two modules import each other)."""
     from cgvu import outputs, pipeline
-    from cgvu.pipeline import write_outputs as legacy
+    from cgvu.outputs import write
 
-    assert legacy is outputs.write_outputs and pipeline.generate_to_dir is outputs.generate_to_dir
-    with pytest.raises(AttributeError):
-        pipeline.no_such_name
+    for name in ("write_outputs", "render_outputs", "generate_to_dir"):
+        assert getattr(outputs, name) is getattr(write, name)
+        with pytest.raises(AttributeError):
+            getattr(pipeline, name)
 
 
 def test_requests_at_once_give_what_each_gives_alone(pipe):
@@ -246,3 +251,61 @@ def test_the_same_seed_gives_the_same_bits_for_every_thread_count(tmp_path, read
     ckpt = random_checkpoint(tmp_path / "model.pt", hidden=64, reads_past=reads_past)
     hashes = {n: output_with_threads(_GENERATE_HASH, n, str(ckpt)) for n in (1, 2)}
     assert hashes[1] == hashes[2], hashes
+
+
+def test_a_file_added_while_writing_is_kept_and_so_is_the_new_result(pipe, speech, tmp_path, monkeypatch):
+    """--out is checked again when the result is finished: a file the user put there meanwhile stays
+    (it was deleted with the previous result before), and the new result waits beside it."""
+    from cgvu.outputs import write
+
+    r = pipe.generate(request(speech, samples=1))
+    out = tmp_path / "out"
+    write_outputs(r, out)
+    real = write.bvh.write
+
+    def and_the_user_saves_a_file(motion, path, **kw):
+        (out / "notes.txt").write_text("mine")
+        return real(motion, path, **kw)
+
+    monkeypatch.setattr(write.bvh, "write", and_the_user_saves_a_file)
+    with pytest.raises(FileExistsError, match=r"notes.txt.*the new result is in .*out\.new-"):
+        write_outputs(r, out)
+    assert (out / "notes.txt").read_text() == "mine" and (out / "sample_1.bvh").is_file()
+    (kept,) = tmp_path.glob("out.new-*")
+    assert (kept / "sample_1.bvh").is_file() and (kept / "result.json").is_file()
+
+
+def test_a_crash_while_replacing_a_result_keeps_the_previous_one(pipe, speech, tmp_path, monkeypatch):
+    from cgvu.outputs import write
+
+    r = pipe.generate(request(speech, samples=1))
+    out = tmp_path / "out"
+    write_outputs(r, out)
+    before = (out / "sample_1.bvh").read_bytes()
+    real, calls = write.os.replace, []
+
+    def crash_on_moving_the_new_one_in(src, dst):
+        calls.append((Path(src).name, Path(dst).name))
+        if Path(src).name.startswith(".out.partial"):
+            raise OSError("power cut")
+        return real(src, dst)
+
+    monkeypatch.setattr(write.os, "replace", crash_on_moving_the_new_one_in)
+    with pytest.raises(OSError, match="power cut"):
+        write_outputs(r, out)
+    assert (out / "sample_1.bvh").read_bytes() == before  # the previous result, put back
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # nothing half-written left beside it
+    assert any(dst.startswith(".out.old-") for _, dst in calls)  # the previous result was moved aside, not deleted
+
+
+def test_a_generation_result_is_not_changed_by_its_writers(pipe, speech, tmp_path):
+    import dataclasses
+
+    r = pipe.generate(request(speech, samples=1))
+    before = dict(r.timings_s)
+    summary = write_outputs(r, tmp_path / "out")
+    assert dict(r.timings_s) == before and "export" in summary["timings_s"] and "export" not in before
+    with pytest.raises(TypeError):
+        r.timings_s["export"] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.seed = 3

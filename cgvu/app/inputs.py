@@ -195,6 +195,7 @@ def timing_rows(timings: dict) -> list[list]:
         "features": "speech features",
         "generation": "sampling",
         "export": "BVH export",
+        "glb": "GLB export (3D viewers)",
         "render": "rendering",
         "first_result": "click to first result",
         "first_video": "click to first video",

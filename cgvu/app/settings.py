@@ -24,11 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import paths
+from cgvu.errors import UserError
 
 log = logging.getLogger(__name__)
 
 
-class AppError(ValueError):
+class AppError(UserError, ValueError):
     """A request the app refuses; the message says what to change."""
 
 
@@ -114,6 +115,7 @@ REQUEST_MODULES = (
     "cgvu.outputs.plots",
     "cgvu.outputs.render",
     "cgvu.outputs.write",
+    "cgvu.outputs.gltf",  # pygltflib and its JSON schema classes: 0.6 s on a first request otherwise
     "cgvu.speech.align",
     "cgvu.speech.asr",
     "cgvu.speech.tts",

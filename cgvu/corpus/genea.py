@@ -22,15 +22,11 @@ from pathlib import Path
 import soundfile as sf
 
 from cgvu import bvh
-from cgvu.errors import UserError
+from cgvu.errors import CorpusError  # noqa: F401  (raised here; importable from here as before)
 
 AUDIO_EXTS = (".wav", ".flac", ".ogg", ".mp3", ".m4a")
 LENGTH_TOLERANCE_S = 0.5  # audio and motion of one recording may differ by at most this much
 SPLITS = ("train", "val", "test")
-
-
-class CorpusError(UserError, ValueError):
-    """A corpus that cannot be used; the message lists every problem found."""
 
 
 @dataclass(frozen=True)

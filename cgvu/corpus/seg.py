@@ -96,6 +96,7 @@ from pathlib import Path
 import numpy as np
 
 from cgvu import bvh, rotations
+from cgvu.errors import CorpusError, InputError
 from cgvu.io import atomic_write_text
 from cgvu.joints import SEG_WRISTS
 from cgvu.speech import tts
@@ -165,7 +166,7 @@ def clean_sentence(example: str) -> str:
     text = str(example).replace("\u2019", "'").replace("\u2018", "'").replace("\u201c", '"').replace("\u201d", '"')
     lines = [ln.strip() for ln in re.split(r"[\r\n]+", text) if ln.strip()]
     if not lines:
-        raise ValueError(f"empty example sentence: {example!r}")
+        raise CorpusError(f"empty example sentence: {example!r}")
     first = re.sub(r"^\s*(?:\(?\d+[.)]|[-*\u2022])\s+", "", lines[0])  # "1. ..." / "(1) ..." / "- ..."
     first = re.sub(r"\[\s*\d+(?:\s*[,-]\s*\d+)*\s*\]", "", first)  # citation marks
     first = first.replace('"', " ")
@@ -173,7 +174,7 @@ def clean_sentence(example: str) -> str:
     first = re.sub(r"(?<![\w.])(\d{1,3})(?![\w.,]?\d)", lambda m: number_text(int(m.group(1))), first)
     first = re.sub(r"\s+([,.;:!?])", r"\1", " ".join(first.split()))
     if not re.search(r"[A-Za-z]", first):
-        raise ValueError(f"example sentence has no words: {example!r}")
+        raise CorpusError(f"example sentence has no words: {example!r}")
     return first
 
 
@@ -188,12 +189,12 @@ def read_sheet(path: str | os.PathLike) -> list[SheetRow]:
     finally:
         wb.close()
     if len(rows) < HEADER_ROW:
-        raise ValueError(f"{path}: expected the header on row {HEADER_ROW}, the sheet has {len(rows)} rows")
+        raise CorpusError(f"{path}: expected the header on row {HEADER_ROW}, the sheet has {len(rows)} rows")
     header = [str(c).strip() if c is not None else "" for c in rows[HEADER_ROW - 1]]
     col = {}
     for name in SHEET_COLUMNS:
         if name not in header:
-            raise ValueError(f"{path}: header row {HEADER_ROW} lacks column {name!r} (found {header})")
+            raise CorpusError(f"{path}: header row {HEADER_ROW} lacks column {name!r} (found {header})")
         col[name] = header.index(name)
     out = []
     for r, cells in enumerate(rows[HEADER_ROW:], start=HEADER_ROW + 1):
@@ -219,7 +220,7 @@ def read_sheet(path: str | os.PathLike) -> list[SheetRow]:
     keys = {}
     for row in out:
         if row.key in keys:
-            raise ValueError(f"{path}: labels on rows {keys[row.key]} and {row.row} have the same key {row.key!r}")
+            raise CorpusError(f"{path}: labels on rows {keys[row.key]} and {row.row} have the same key {row.key!r}")
         keys[row.key] = row.row
     return out
 
@@ -270,7 +271,7 @@ def choose_voices(take: str, voices: tuple, n: int, seed: int) -> list:
     """``n`` distinct voices for one take (deterministic from seed and take name): the first at random,
     each next one preferring voices that differ in both rate and pitch from all chosen so far."""
     if n > len(voices):
-        raise ValueError(f"need {n} distinct voices for a take, tts offers {len(voices)}")
+        raise InputError(f"need {n} distinct voices for a take, tts offers {len(voices)}")
     order = [voices[i] for i in _take_rng(seed, "voices", take).permutation(len(voices))]
     chosen = [order[0]]
     while len(chosen) < n:
@@ -294,11 +295,11 @@ def plan_voices(
     like the test voice, must not be a train voice)."""
     for split, held in (("test", test_voice), ("validation", val_voice)):
         if held is not None and any(_voice_key(held)[0] == _voice_key(v)[0] for v in train_voices):
-            raise ValueError(f"the {split} voice {held} must not be one of the train voices")
+            raise InputError(f"the {split} voice {held} must not be one of the train voices")
     if val_voice is not None and _voice_key(val_voice)[0] == _voice_key(test_voice)[0]:
-        raise ValueError(f"the validation voice {val_voice} must not be the test voice: models are chosen on validation")
+        raise InputError(f"the validation voice {val_voice} must not be the test voice: models are chosen on validation")
     if train_passes < 1:
-        raise ValueError(f"train_passes must be >= 1, got {train_passes}")
+        raise InputError(f"train_passes must be >= 1, got {train_passes}")
     plan = []
     for take in splits["train"]:
         for p, v in enumerate(choose_voices(take, train_voices, train_passes, seed)):
@@ -349,7 +350,7 @@ def active_part(motion: bvh.Motion) -> tuple[int, int]:
 def load_take(path: Path, row: SheetRow) -> Take:
     m = bvh.read(path)
     if abs(m.fps - SEG_FPS) > 0.01:
-        raise ValueError(f"{path}: {m.fps:.3f} fps, expected {SEG_FPS}")
+        raise CorpusError(f"{path}: {m.fps:.3f} fps, expected {SEG_FPS}")
     return Take(path.name, row, parse_take_name(path.name)[1], m, active_part(m))
 
 
@@ -436,7 +437,7 @@ def _root_position_columns(sk: bvh.Skeleton) -> list[int]:
     cols = []
     for axis in bvh.POSITION_CHANNELS:
         if axis not in sk.channels[0]:
-            raise ValueError(f"root joint {sk.names[0]!r} has no {axis} channel")
+            raise CorpusError(f"root joint {sk.names[0]!r} has no {axis} channel")
         cols.append(sl.start + sk.channels[0].index(axis))
     return cols  # X, Y, Z columns
 
@@ -666,7 +667,7 @@ def _build_settings(
     """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
     if recording_s <= 0:
-        raise ValueError(f"recording_s must be positive, got {recording_s}")
+        raise InputError(f"recording_s must be positive, got {recording_s}")
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if n_workers > 1 and multiprocessing.parent_process() is not None:
         # a spawned worker re-runs an unguarded main script: fail at once instead of building again
@@ -684,7 +685,7 @@ def _read_takes(seg_dir: Path, takes: list[str] | None) -> tuple[list[str], dict
     rows = read_sheet(seg_dir / "SeG_list.xlsx")
     mapping, unmapped = map_takes(names, rows)
     if not mapping:
-        raise ValueError(
+        raise CorpusError(
             f"none of the {len(names)} take(s) in {seg_dir / 'bvh'} matches a row of {seg_dir / 'SeG_list.xlsx'} "
             f"(first: {names[:3]}); expected the SeG release's file names"
         )
@@ -708,10 +709,10 @@ def _load_takes(seg_dir: Path, mapping: dict[str, SheetRow], progress: bool) -> 
     for t in loaded.values():
         sk = t.motion.skeleton
         if sk.names != sk0.names or sk.channels != sk0.channels or not np.array_equal(sk.parents, sk0.parents):
-            raise ValueError(f"{t.name}: joint hierarchy differs from {min(loaded)}")
+            raise CorpusError(f"{t.name}: joint hierarchy differs from {min(loaded)}")
         max_offset_diff = max(max_offset_diff, float(np.abs(sk.offsets - sk0.offsets).max()))
     if max_offset_diff > SKELETON_OFFSET_TOL_CM:
-        raise ValueError(
+        raise CorpusError(
             f"bone offsets differ between takes by up to {max_offset_diff:.3f} cm (tolerance {SKELETON_OFFSET_TOL_CM} cm)"
         )
     return loaded, sk0, max_offset_diff

@@ -11,6 +11,11 @@ the same generation again without the check (the sampling alone, the same poses)
 Per clip it also times Whisper recognition of the whole clip (what happens when no text is given)
 and the text check alone.
 
+Per case it also writes every sample's GLB (``glb``) and times the app's order of work, from the
+request until every sample's GLB is written (``viewers``: when the app's 3D viewers can show them).
+``--glb`` (:func:`run_glb_bench`) times the GLB output alone: 60 s x 4 samples, and 20 s x 3
+samples until the viewers.
+
 ``--training CORPUS`` (:func:`run_training_bench`) measures training instead: steps of the paper's
 teacher forcing and of the default's scheduled sampling (frame by frame, and in parallel passes),
 on one and on two threads, as training frames per second.
@@ -92,10 +97,12 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
             check_text(y, audio.SAMPLE_RATE, aligned or heard)
             check_s = time.perf_counter() - r0
             for n in (n for dc, n in cases if dc == d):
+                r0 = time.perf_counter()  # the app's order of work: generate, then BVH and GLB files, then answer
                 res = pipe.generate(GenerationRequest(audio=wav, text=text, samples=n, seed=0))
                 t = dict(res.timings_s)
-                write_outputs(res, tmp / f"out_{d}_{n}", render=False)
-                t["export"] = res.timings_s["export"]
+                written = write_outputs(res, tmp / f"out_{d}_{n}", render=False, glb=True)["timings_s"]
+                t["viewers"] = time.perf_counter() - r0  # until every sample's GLB is there (the 3D viewers)
+                t["export"], t["glb"] = written["export"], written["glb"]
                 r0 = time.perf_counter()  # what GenerationRequest(fps=60) adds to the generation stage
                 for smp in res.samples:
                     motion_at_rate(pipe.model.skeleton, *pipe.model.codec.decode(smp.pose), 60)
@@ -118,7 +125,7 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
                 }
                 # what the user waits for: the text check runs beside the other stages (only its wait
                 # counts), the 60 fps resampling is an extra figure, rendering has its own column
-                extra = ("load", "render", "text_check", "resample_60fps", "generation_no_check")
+                extra = ("load", "render", "text_check", "resample_60fps", "generation_no_check", "glb", "viewers")
                 total = sum(v for k, v in t.items() if k not in extra)
                 row["total_without_render_rtf"] = round(d / total, 1)
                 row.update(
@@ -135,6 +142,52 @@ def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cas
     if out is not None:
         Path(out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
     return rows
+
+
+def run_glb_bench(checkpoint=None, out: Path | None = None, rounds: int = 3) -> dict:
+    """The GLB output alone (``bench --glb``): writing the GLB files of 60 s x 4 samples (at 20 and at
+    60 fps), and, for 20 s of speech and 3 samples in the app's order of work (generation with its
+    text check, then the BVH, GLB and states files), the time from the request until every sample's
+    GLB is written, i.e. until the app answers with the 3D viewers. Each is timed ``rounds`` times
+    after a warm-up; the best and the median are reported (the machine's own noise only slows a
+    round down)."""
+    from cgvu.outputs.write import write_glbs
+
+    pipe = Pipeline(checkpoint)
+    res: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        wav, text = speech(20.0, tmp)
+        long_wav, long_text = speech(60.0, tmp)
+        pipe.generate(GenerationRequest(audio=wav, text=text, samples=1))  # warm-up (models, numba, aligner)
+        for fps in (20, 60):
+            long = pipe.generate(GenerationRequest(audio=long_wav, text=long_text, samples=4, fps=fps, check_text=False))
+            write_glbs(long, tmp)  # warm-up
+            times = []
+            for k in range(rounds):
+                (tmp / f"glb_{fps}_{k}").mkdir()
+                r0 = time.perf_counter()
+                files = write_glbs(long, tmp / f"glb_{fps}_{k}")
+                times.append(time.perf_counter() - r0)
+            res[f"glb_60s_4_samples_{fps}fps_s"] = {"best": round(min(times), 3), "median": round(float(np.median(times)), 3)}
+            res[f"glb_60s_4_samples_{fps}fps_mb"] = round(sum(f.stat().st_size for f in files) / 1e6, 2)
+        times, first = [], []
+        for k in range(rounds + 1):
+            r0 = time.perf_counter()
+            result = pipe.generate(GenerationRequest(audio=wav, text=text, samples=3, seed=k))
+            written = write_outputs(result, tmp / f"viewers_{k}", render=False, glb=True)["timings_s"]
+            if k:  # the first round warms up
+                times.append(time.perf_counter() - r0)
+                first.append(written["glb"])
+        res["viewers_20s_3_samples_s"] = {"best": round(min(times), 3), "median": round(float(np.median(times)), 3)}
+        res["glb_20s_3_samples_s"] = {"best": round(min(first), 3), "median": round(float(np.median(first)), 3)}
+        res["viewers_20s_3_samples_stages_s"] = {k: round(v, 3) for k, v in written.items()}  # the last round
+    res["meta"] = {"cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "checkpoint": str(pipe.model.path)}
+    for k, v in res.items():
+        print(f"{k}: {v}", flush=True)
+    if out is not None:
+        Path(out).write_text(json.dumps(res, indent=2))
+    return res
 
 
 # (label, configuration, overrides, scheduled-sampling probability of the step); the ratios are
@@ -264,6 +317,7 @@ SPEED_COLUMNS = (
     ("generation", "generation_rtf"),
     ("generation, no text check", "generation_no_check_rtf"),
     ("BVH export", "export_rtf"),
+    ("GLB export", "glb_rtf"),
     ("60 fps resampling", "resample_60fps_rtf"),
     ("render", "render_rtf"),
     ("recognition (no text)", "recognition_rtf"),
@@ -294,7 +348,8 @@ def speed_table(rows: list[dict]) -> str:
 
 
 def _line(row: dict) -> str:
-    stages = ["features", "alignment", "generation", "generation_no_check", "export", "resample_60fps", "render", "recognition"]
+    stages = ["features", "alignment", "generation", "generation_no_check", "export", "glb", "viewers", "resample_60fps"]
+    stages += ["render", "recognition"]
     parts = [f"{row['speech_s']:>4.0f} s speech, {row['samples']} sample(s):"]
     for s in stages:
         if f"{s}_s" in row:

@@ -86,6 +86,7 @@ import scipy.linalg
 
 from cgvu import joints, paths, timeline
 from cgvu.config import TEMPERATURE_RANGE
+from cgvu.errors import CorpusError, InputError
 from cgvu.eval import fgd, metrics
 from cgvu.eval.classifier import GestureClassifier, gesture_classifier
 from cgvu.eval.report import plot_metrics, plot_speed_histograms, render_markdown
@@ -161,11 +162,11 @@ def _read_manifest(corpus_dir: Path) -> list[dict] | None:
     data = json.loads(path.read_text())
     rows = data.get("segments") if isinstance(data, dict) else data
     if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-        raise ValueError(f"{path}: expected a list of segment objects")
+        raise CorpusError(f"{path}: expected a list of segment objects")
     for k, r in enumerate(rows):
         missing = [key for key in ("recording", "start_s", "end_s", "label") if key not in r]
         if missing:
-            raise ValueError(f"{path}: segment {k} lacks {missing}")
+            raise CorpusError(f"{path}: segment {k} lacks {missing}")
     return rows
 
 
@@ -444,7 +445,7 @@ def _natural_clips(fs, stems: list[str]) -> dict[str, np.ndarray]:
             out[s.stem] = metrics.upper_body_positions(forward_kinematics(fs.skeleton, root, rot), names)
     missing = [s for s in stems if s not in out]
     if missing:
-        raise ValueError(f"no features for recordings {missing[:5]}")
+        raise CorpusError(f"no features for recordings {missing[:5]}")
     return out
 
 
@@ -556,20 +557,20 @@ def _check_settings(
     cache = Path(cache_dir) if cache_dir else corpus_dir / ".cgvu_cache"
     ablations = dict(ablations or {})
     if not 1 <= int(samples) <= MAX_SAMPLES:
-        raise ValueError(f"samples must be 1-{MAX_SAMPLES} (the pipeline's limit), got {samples}")
+        raise InputError(f"samples must be 1-{MAX_SAMPLES} (the pipeline's limit), got {samples}")
     if fgd_epochs < 1:
-        raise ValueError(f"fgd_epochs must be >= 1, got {fgd_epochs}")
+        raise InputError(f"fgd_epochs must be >= 1, got {fgd_epochs}")
     lo, hi = TEMPERATURE_RANGE
     bad = [t for t in temperatures if not lo <= float(t) <= hi]
     if bad:
-        raise ValueError(f"temperatures must be in {lo}-{hi}, got {bad}")
+        raise InputError(f"temperatures must be in {lo}-{hi}, got {bad}")
     counts = Counter(float(t) for t in temperatures)
     twice = sorted(t for t, n in counts.items() if n > 1)
     if twice:
-        raise ValueError(f"temperatures given more than once: {twice} (each names one condition)")
+        raise InputError(f"temperatures given more than once: {twice} (each names one condition)")
     clash = sorted(set(ablations) & (set(BUILTIN) | {"model"}))
     if clash:
-        raise ValueError(f"ablation names {clash} clash with the built-in conditions {BUILTIN + ('model',)}")
+        raise InputError(f"ablation names {clash} clash with the built-in conditions {BUILTIN + ('model',)}")
     checkpoint = Path(checkpoint) if checkpoint else paths.DEFAULT_CHECKPOINT
     for name, ck in [("model", checkpoint)] + list(ablations.items()):
         if not Path(ck).is_file():
@@ -592,7 +593,7 @@ def _load_data(s: _Settings) -> _EvalData:
     corpus = read_corpus(s.corpus_dir)
     recs = corpus.split(s.split)
     if not recs:
-        raise ValueError(f"{s.corpus_dir}: split {s.split!r} has no recordings")
+        raise CorpusError(f"{s.corpus_dir}: split {s.split!r} has no recordings")
     if s.quick:
         recs = recs[:QUICK_MAX_RECORDINGS]
     train_recs = corpus.split("train")

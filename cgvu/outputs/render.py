@@ -34,6 +34,7 @@ import numpy as np
 from PIL import Image
 
 from cgvu.config import MAX_SAMPLES
+from cgvu.errors import UserError
 from cgvu.io import atomic_path
 
 # Without this VTK first tries X and warns "bad X server connection" before falling back to EGL
@@ -77,6 +78,10 @@ _X264_PARAMS = "cabac=1:aq-mode=1:bframes=3"
 # One encoding thread per file: a render runs one encoder per video, so x264's own frame threads
 # would only add synchronisation
 _X264_THREADS = 1
+
+
+class SpeechTrackError(UserError, RuntimeError):
+    """The speech file given for a video cannot be read (ffmpeg says why)."""
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -658,7 +663,7 @@ class _SpeechTrack:
         _, err = self._proc.communicate()
         if self._proc.returncode != 0:
             why = err.decode(errors="replace").strip()[-400:]
-            raise RuntimeError(f"ffmpeg could not read the speech {self._source}: {why}")
+            raise SpeechTrackError(f"ffmpeg could not read the speech {self._source}: {why}")
         return self._out
 
     def __enter__(self) -> _SpeechTrack:

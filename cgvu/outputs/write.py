@@ -5,6 +5,7 @@ then ``render_sample_videos``, ``render_heatmaps``, ``render_wrists``, ``finish_
 give the same files.
 
     out_dir/sample_<k>.bvh       the sampled motion, at the requested frame rate (on the rig, if any)
+    out_dir/sample_<k>.glb       (glb) the same motion as an animated glTF 2.0 binary (cgvu.outputs.gltf)
     out_dir/states.npz           alpha (S, M, T, K), fps, words (JSON)
     out_dir/result.json          GenerationResult.summary() + file names, renders and timings
     out_dir/sample_<k>.mp4       (renders) each sample with the speech muxed in
@@ -33,7 +34,7 @@ RENDER_LOCK = threading.Lock()  # one offscreen VTK render at a time in this pro
 # the files a result folder may hold (the module docstring's list): a folder holding only these and
 # a result.json written by cgvu is a previous result, which a new one may replace
 _OUTPUT_FILE = re.compile(
-    r"sample_\d+\.(bvh|mp4)|states_sample_\d+\.png|side_by_side\.mp4|wrists\.png|states\.npz|result\.json|speech\.wav"
+    r"sample_\d+\.(bvh|glb|mp4)|states_sample_\d+\.png|side_by_side\.mp4|wrists\.png|states\.npz|result\.json|speech\.wav"
 )
 
 
@@ -71,8 +72,9 @@ def _is_cgvu_result(path: Path) -> bool:
     return isinstance(previous, dict) and {"samples", "states"} <= previous.keys()
 
 
-def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, progress=None) -> dict:
-    """Write BVH, states.npz, (renders) and result.json into ``out_dir``; returns result.json's content.
+def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, progress=None, glb: bool = False) -> dict:
+    """Write BVH, (GLB), states.npz, (renders) and result.json into ``out_dir``; returns result.json's
+    content. ``glb``: also each sample as an animated GLB (``summary["glb"]``, timed as "glb").
 
     Everything is written into a temporary sibling folder first and moved into place at the end, so
     a failure never leaves a half-written ``out_dir``. An existing ``out_dir`` must be empty or hold
@@ -82,6 +84,7 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}-{time.monotonic_ns()}"
     tmp.mkdir()
+    timings = dict(result.timings_s)  # the result stays as the pipeline made it; these are the files'
     try:
         summary = result.summary()
         t = time.perf_counter()
@@ -96,23 +99,61 @@ def write_outputs(result, out_dir: str | os.PathLike, render: bool = False, prog
         )
         summary["samples"] = names
         summary["states"] = "states.npz"
-        result.timings_s["export"] = time.perf_counter() - t
+        timings["export"] = time.perf_counter() - t
+        if glb:
+            t = time.perf_counter()
+            summary["glb"] = [p.name for p in write_glbs(result, tmp)]
+            timings["glb"] = time.perf_counter() - t
         if render:
             say(0.6, "rendering")
             t = time.perf_counter()
             summary["renders"] = render_outputs(result, tmp, progress=say)
-            result.timings_s["render"] = time.perf_counter() - t
+            timings["render"] = time.perf_counter() - t
         else:
-            result.timings_s["render"] = 0.0
-        summary["timings_s"] = {k: round(v, 4) for k, v in result.timings_s.items()}
+            timings["render"] = 0.0
+        summary["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
         (tmp / "result.json").write_text(json.dumps(summary, indent=2))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    _put_in_place(tmp, out_dir)
     return summary
+
+
+def _put_in_place(tmp: Path, out_dir: Path) -> None:
+    """Move the finished result ``tmp`` to ``out_dir``. ``out_dir`` is checked again first (a render
+    takes minutes; a file added meanwhile is the user's): refused, the new result stays, renamed
+    beside it, and the error says where. A previous result is moved aside before the new one moves
+    in and deleted only after, so a crash in between loses neither (the previous one is put back)."""
+    try:
+        check_out_dir(out_dir)
+    except FileExistsError as e:
+        kept = out_dir.parent / f"{out_dir.name}.new-{time.strftime('%Y%m%d-%H%M%S')}"
+        os.replace(tmp, kept)
+        raise FileExistsError(f"{e}; the new result is in {kept}") from None
+    old = None
+    if out_dir.exists():
+        old = out_dir.parent / f".{out_dir.name}.old-{os.getpid()}-{time.monotonic_ns()}"
+        os.replace(out_dir, old)
+    try:
+        os.replace(tmp, out_dir)
+    except BaseException:
+        if old is not None:
+            os.replace(old, out_dir)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_glbs(result, folder: Path) -> list[Path]:
+    """Every sample's motion as an animated GLB, ``sample_<k>.glb`` beside its BVH (cgvu.outputs.gltf)."""
+    from cgvu.outputs import gltf
+
+    if not result.samples:
+        return []
+    frame = gltf.scene_frame(result.samples[0].motion.skeleton)  # units and up axis: one skeleton for all
+    return [gltf.write_glb(s.motion, folder / f"sample_{k}.glb", frame=frame) for k, s in enumerate(result.samples, 1)]
 
 
 def render_outputs(result, folder: Path, progress=None) -> dict:
@@ -222,11 +263,10 @@ def render_wrists(result, folder: Path) -> Path:
     )
 
 
-def finish_outputs(result, folder: Path, summary: dict, renders: dict, render_s: float) -> tuple[Path, dict]:
-    """Rewrite result.json with the renders and final timings and zip the whole folder (beside it,
-    ``ZIP_NAME``). Returns the zip and the final result.json content."""
-    result.timings_s["render"] = render_s
-    summary = {**summary, "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()}}
+def finish_outputs(folder: Path, summary: dict, renders: dict, timings: dict) -> tuple[Path, dict]:
+    """Rewrite result.json with the renders and the final ``timings`` (seconds by stage) and zip the
+    whole folder (beside it, ``ZIP_NAME``). Returns the zip and the final result.json content."""
+    summary = {**summary, "timings_s": {k: round(v, 4) for k, v in timings.items()}}
     if renders:
         summary["renders"] = renders
     atomic_write_text(folder / "result.json", json.dumps(summary, indent=2))
@@ -238,12 +278,12 @@ def finish_outputs(result, folder: Path, summary: dict, renders: dict, render_s:
     return zip_path, summary
 
 
-def generate_to_dir(req, out_dir: str | os.PathLike, progress=None, prealigned=None) -> dict:
-    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs);
-    ``prealigned`` as ``Pipeline.generate``'s."""
+def generate_to_dir(req, out_dir: str | os.PathLike, progress=None, prealigned=None, glb: bool = False) -> dict:
+    """The CLI's ``generate``: run the pipeline and write every output (see write_outputs; ``glb``:
+    the GLB files too); ``prealigned`` as ``Pipeline.generate``'s."""
     from cgvu.pipeline import Pipeline
 
     check_out_dir(out_dir)  # before the model loads and the speech is read: a bad --out fails at once
     # the aligner is built only if the pipeline aligns after all (the child failed or does not match)
     result = Pipeline(req.checkpoint, preload_aligner=prealigned is None).generate(req, progress, prealigned=prealigned)
-    return write_outputs(result, out_dir, render=req.render, progress=progress)
+    return write_outputs(result, out_dir, render=req.render, progress=progress, glb=glb)

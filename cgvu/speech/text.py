@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cgvu.errors import CorpusError
 from cgvu.speech.words import Word, frame_word_index
 from cgvu.timeline import FPS
 
@@ -224,7 +225,7 @@ class WordPCA:
         from sklearn.decomposition import PCA
 
         if len(vectors) < n_components:
-            raise ValueError(f"PCA to {n_components} dims needs at least {n_components} words, got {len(vectors)}")
+            raise CorpusError(f"PCA to {n_components} dims needs at least {n_components} words, got {len(vectors)}")
         pca = PCA(n_components=n_components, svd_solver="full", random_state=seed).fit(vectors)
         return cls(pca.mean_.astype(np.float32), pca.components_.astype(np.float32))
 
