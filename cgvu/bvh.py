@@ -63,10 +63,12 @@ class Skeleton:
 
     @property
     def n_joints(self) -> int:
+        """Joints in the skeleton (J)."""
         return len(self.names)
 
     @property
     def n_channels(self) -> int:
+        """Channels of one motion frame (C), summed over the joints."""
         return sum(len(c) for c in self.channels)
 
     def channel_slices(self) -> list[slice]:
@@ -85,6 +87,7 @@ class Skeleton:
         return order
 
     def index(self, name: str) -> int:
+        """Index of the joint called ``name``; raises KeyError if the skeleton has none."""
         try:
             return self.names.index(name)
         except ValueError:
@@ -103,6 +106,7 @@ class Skeleton:
 
     @classmethod
     def from_signature(cls, sig: dict) -> "Skeleton":
+        """The skeleton a :meth:`signature` dict describes (as saved in a checkpoint)."""
         return cls(
             names=list(sig["names"]),
             parents=np.array(sig["parents"]),
@@ -113,6 +117,7 @@ class Skeleton:
         )
 
     def same_as(self, other: "Skeleton") -> bool:
+        """True when ``other`` has the same joints, parents, channels and offsets (within 1e-5 file units)."""
         return (
             self.names == other.names
             and np.array_equal(self.parents, other.parents)
@@ -145,10 +150,12 @@ class Motion:
 
     @property
     def n_frames(self) -> int:
+        """Frames in the motion (T)."""
         return self.values.shape[0]
 
     @property
     def fps(self) -> float:
+        """Frames per second (1 / frame_time)."""
         return 1.0 / self.frame_time
 
 
@@ -196,6 +203,7 @@ class _Hierarchy:
     end_parent: int = -1  # the joint whose End Site block is (or was last) open
 
     def fail(self, lineno: int, msg: str) -> NoReturn:
+        """Raise BVHError naming the file and 1-based line ``lineno``."""
         _fail(self.source, lineno, msg)
 
     def line(self, raw: str, i: int) -> bool:
@@ -224,6 +232,7 @@ class _Hierarchy:
         return False
 
     def joint(self, tok: list[str], i: int) -> None:
+        """ROOT or JOINT line: add the named joint under the open block; its '{' is expected next."""
         key = tok[0]
         if len(tok) < 2:
             self.fail(i, f"{key} without a joint name")
@@ -242,6 +251,7 @@ class _Hierarchy:
         self.pending = ("joint", len(self.names) - 1)
 
     def end_site(self, raw: str, i: int) -> None:
+        """End Site line of the open joint (at most one per joint); keeps the file's spelling of the keyword."""
         if not self.stack or self.stack[-1] < 0:
             self.fail(i, "End Site outside of a joint block")
         if raw.lower() != "end site":
@@ -253,6 +263,7 @@ class _Hierarchy:
         self.pending = ("end", self.stack[-1])
 
     def open(self, i: int) -> None:
+        """'{' line: open the block of the ROOT, JOINT or End Site just read."""
         if self.pending is None:
             self.fail(i, "'{' without a preceding ROOT, JOINT or End Site")
         kind, idx = self.pending
@@ -262,6 +273,7 @@ class _Hierarchy:
         self.pending = None
 
     def close(self, i: int) -> bool:
+        """'}' line: close the innermost block, which must have had its OFFSET; True when the hierarchy is complete."""
         if not self.stack:
             self.fail(i, "unbalanced '}'")
         top = self.stack.pop()
@@ -272,6 +284,7 @@ class _Hierarchy:
         return not self.stack
 
     def offset(self, tok: list[str], i: int) -> None:
+        """OFFSET line: the open joint's (or End Site's) offset, 3 numbers in file units."""
         if len(tok) != 4:
             self.fail(i, f"OFFSET needs 3 numbers, got {len(tok) - 1}")
         try:
@@ -286,6 +299,7 @@ class _Hierarchy:
             self.offsets[self.stack[-1]] = vec
 
     def channels_line(self, tok: list[str], i: int) -> None:
+        """CHANNELS line: the open joint's channel names, checked against its count and :data:`VALID_CHANNELS`."""
         if not self.stack or self.stack[-1] < 0:
             self.fail(i, "CHANNELS outside of a joint block")
         try:

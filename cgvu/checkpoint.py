@@ -46,6 +46,8 @@ class CheckpointError(UserError, ValueError):
 
 @dataclass
 class LoadedModel:
+    """A loaded checkpoint: the generator and everything generation needs (config, features, skeleton, statistics, PCA)."""
+
     generator: Generator
     config: Config
     settings: FeatureSettings
@@ -73,6 +75,7 @@ def model_payload(
     start_pose: np.ndarray,
     info: dict,
 ) -> dict:
+    """The dict a model file holds (format, config, features, skeleton, info as JSON; weights and statistics as tensors)."""
     stats = {k: _t(v) for k, v in norm.to_arrays().items()}
     stats["root_mean"] = torch.as_tensor(np.asarray(codec.root_mean, dtype=np.float64))
     stats["start_pose"] = _t(start_pose)
@@ -103,6 +106,8 @@ def save(payload: dict, path: str | os.PathLike) -> Path:
 
 
 def read_payload(path: str | os.PathLike) -> dict:
+    """A checkpoint file's dict, loaded on the CPU without pickles; raises CheckpointError for a missing, foreign or
+    unreadable file or a format version this code does not read."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")

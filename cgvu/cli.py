@@ -49,6 +49,7 @@ def _add_build_corpus(sub):
 
 
 def cmd_build_corpus(a) -> int:
+    """``build-corpus``: a GENEA-layout corpus from a SeG release; checks the voices first, prints the build report."""
     from cgvu.corpus.seg import build_seg_corpus
     from cgvu.speech import tts
 
@@ -77,6 +78,7 @@ def _add_preprocess(sub):
 
 
 def cmd_preprocess(a) -> int:
+    """``preprocess``: compute (or load cached) features of a corpus and print a summary."""
     import time
 
     from cgvu.features import preprocess
@@ -128,6 +130,7 @@ def _add_train(sub):
 
 
 def cmd_train(a) -> int:
+    """``train``: a configuration (named or a JSON file) with --set overrides, on one process or under torchrun."""
     import os
 
     from cgvu.config import PRESETS, Config, preset
@@ -256,6 +259,7 @@ def _text_argument(value: str | None) -> str | None:
 
 
 def cmd_generate(a) -> int:
+    """``generate``: gestures for one speech file, written to --out (text aligned in a child process meanwhile)."""
     if a.asr_model is not None:
         from cgvu.speech import asr
 
@@ -336,6 +340,7 @@ def _add_evaluate(sub):
 
 
 def cmd_evaluate(a) -> int:
+    """``evaluate``: a checkpoint (and ablations) on a corpus split; prints report.md."""
     from cgvu.eval.evaluate import evaluate
 
     bad = [s for s in a.ablations if "=" not in s]
@@ -394,6 +399,7 @@ def _add_bench(sub):
 
 
 def cmd_bench(a) -> int:
+    """``bench``: generation speed, or the training, GLB or load benchmark."""
     if a.training is not None:
         from cgvu.eval.bench import run_training_bench
 
@@ -416,6 +422,7 @@ def cmd_bench(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m cgvu`` argument parser with every subcommand."""
     parser = argparse.ArgumentParser(prog="python -m cgvu", description=__doc__.split("\n\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
@@ -425,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status: 0, 2 for the user's errors (one line), 70 for a bug."""
     parser = build_parser()
     a = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

@@ -97,6 +97,8 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Training settings; the comments say which come from the paper and which are switches beyond it."""
+
     epochs: int = 500  # paper sec. 4.1
     batch_size: int = 64  # windows per step (paper silent)
     rollout: int = 10  # frames per window (= the discriminator's stack; paper silent)
@@ -189,10 +191,13 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class Config:
+    """The whole configuration of a run: the model's and the training's settings."""
+
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
     def to_dict(self) -> dict:
+        """The configuration as a JSON-able dict {"model": {...}, "train": {...}}."""
         return asdict(self)
 
     @property
@@ -202,6 +207,7 @@ class Config:
         return self.model.sample_temperature or self.train.temp_end
 
     def to_json(self) -> str:
+        """The configuration as JSON with sorted keys (as saved in checkpoints and config.json)."""
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod

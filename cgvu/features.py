@@ -49,6 +49,8 @@ SILENCE_MARGIN = 1.0  # nats of mean log-mel above digital silence (log LOG_EPS)
 
 @dataclass(frozen=True)
 class FeatureSettings:
+    """The settings features are computed with; part of every cache key, so changing one recomputes the cache."""
+
     fps: int = timeline.FPS
     sample_rate: int = audio.SAMPLE_RATE
     n_mels: int = audio.N_MELS
@@ -60,10 +62,12 @@ class FeatureSettings:
     version: int = FEATURE_VERSION
 
     def to_dict(self) -> dict:
+        """The settings as a JSON-able dict."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "FeatureSettings":
+        """Settings from :meth:`to_dict`'s dict."""
         return cls(**d)
 
 
@@ -83,6 +87,7 @@ class Sequence:
 
     @property
     def n_frames(self) -> int:
+        """Frames in the sequence (T, at 20 fps)."""
         return self.pose.shape[0]
 
     def words_for(self, mcfg) -> np.ndarray:
@@ -121,14 +126,17 @@ class Normalizer:
     mel_speech_mean: np.ndarray | None = None
 
     def to_arrays(self) -> dict:
+        """The statistics as float32 arrays by name (for an npz or a checkpoint); absent fields are left out."""
         return {k: np.asarray(v, dtype=np.float32) for k, v in asdict(self).items() if v is not None}
 
     @classmethod
     def from_arrays(cls, d: dict) -> "Normalizer":
+        """Statistics from :meth:`to_arrays`'s dict; ``mel_speech_mean`` may be missing (older files)."""
         keys = ("mel_mean", "mel_std", "pose_mean", "pose_std") + (("mel_speech_mean",) if "mel_speech_mean" in d else ())
         return cls(**{k: np.asarray(d[k], dtype=np.float32) for k in keys})
 
     def mel(self, x):
+        """Log-mel (..., 27) -> normalised by the training split's mean and std per band."""
         return (x - self.mel_mean) / self.mel_std
 
     def speech_mel(self, x: np.ndarray, mode: str = "corpus") -> np.ndarray:
@@ -153,9 +161,11 @@ class Normalizer:
         return self.mel(x)
 
     def pose(self, x):
+        """Raw pose (..., D) -> normalised by the training split's mean and std per component."""
         return (x - self.pose_mean) / self.pose_std
 
     def pose_inv(self, x):
+        """Normalised pose (..., D) -> raw pose (root offset in cm, 6D rotations); inverse of :meth:`pose`."""
         return x * self.pose_std + self.pose_mean
 
     @property
@@ -166,6 +176,8 @@ class Normalizer:
 
 @dataclass
 class FeatureSet:
+    """A preprocessed corpus: its settings, skeleton, pose codec, word PCA, statistics, start pose (D,) and sequences."""
+
     settings: FeatureSettings
     skeleton: bvh.Skeleton
     codec: PoseCodec
@@ -175,6 +187,7 @@ class FeatureSet:
     sequences: list[Sequence] = field(default_factory=list)
 
     def split(self, name: str) -> list[Sequence]:
+        """The sequences (all phases) of split ``name`` ("train", "val" or "test")."""
         return [s for s in self.sequences if s.split == name]
 
 

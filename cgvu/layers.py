@@ -56,6 +56,7 @@ class SineLayer(nn.Module):
                 self.linear.weight.uniform_(-bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., in_features) -> (..., out_features): sin(omega_0 (W x + b))."""
         u = nn.functional.linear(x, self.linear.weight, self.linear.bias)  # = self.linear(x), no hook overhead
         return torch.sin(u if self.omega_0 == 1.0 else self.omega_0 * u)
 

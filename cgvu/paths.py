@@ -21,16 +21,19 @@ MODEL_CARDS = {DEFAULT_CHECKPOINT: ASSETS / "MODEL_CARD.md", PAPER_CHECKPOINT: A
 
 
 def shared_data_dir() -> Path:
+    """The shared data folder: $CGVU_SHARED_DATA, else ../shared/data beside the repository."""
     return Path(os.environ.get("CGVU_SHARED_DATA", REPO_ROOT.parent / "shared" / "data")).resolve()
 
 
 def cache_dir() -> Path:
+    """The feature cache folder: $CGVU_CACHE, else .cache in the repository; made if missing."""
     p = Path(os.environ.get("CGVU_CACHE", REPO_ROOT / ".cache"))
     p.mkdir(parents=True, exist_ok=True)
     return p
 
 
 def genea_format_dir() -> Path:
+    """The GENEA 2020 corpus in GENEA layout under the shared data folder."""
     return shared_data_dir() / "genea2020_format"
 
 

@@ -88,6 +88,8 @@ def parse_force_state(spec: str) -> ForceState:
 
 @dataclass
 class GenerationRequest:
+    """What to generate: the speech, its text or timed words, the model, samples, seed, temperature and outputs."""
+
     audio: str | os.PathLike | np.ndarray  # a speech file, or samples (n,) or (n, channels) at sample_rate
     text: str | None = None
     transcript: str | os.PathLike | list[Word] | None = None  # GENEA JSON / TextGrid file, or timed words
@@ -109,6 +111,8 @@ class GenerationRequest:
 
 @dataclass
 class Sample:
+    """One sampled gesture sequence: its motion, state choices alpha (M, T, K), positions (T, J, 3) in cm and poses (T, D)."""
+
     motion: bvh.Motion  # the checkpoint's skeleton (or the target rig) at the requested output rate
     alpha: np.ndarray  # (M, T, K) state selection per module and frame (20 fps, as everything below)
     positions: np.ndarray  # (T, J, 3) joint positions, cm
@@ -139,6 +143,7 @@ class GenerationResult:
     speech: np.ndarray | None = None  # (n,) float32 at 16 kHz: what the model heard (renders mux it in)
 
     def summary(self) -> dict:
+        """The result without its arrays, as a JSON-able dict (the body of result.json); times in seconds."""
         return {
             "fps": self.fps,
             "n_frames": self.n_frames,
@@ -238,6 +243,8 @@ def _smooth_once(pose: np.ndarray, mode: str, k: np.ndarray) -> np.ndarray:
 
 
 class Pipeline:
+    """Speech -> sampled gestures with one loaded model; see :meth:`generate`."""
+
     def __init__(self, checkpoint: str | os.PathLike | None = None, preload_aligner: bool = True):
         """Load the model, the word model (BERT) and the aligner: ``timings_s["load"]`` is all of it
         (once per process: later Pipelines reuse them, and their load is ~0). ``preload_aligner=False``

@@ -24,11 +24,14 @@ ROOT_DIMS = 3
 
 
 def pose_dim(skeleton: Skeleton) -> int:
+    """Length D of a pose vector for ``skeleton``: 3 root offset values plus 6 per joint."""
     return ROOT_DIMS + 6 * skeleton.n_joints
 
 
 @dataclass
 class PoseCodec:
+    """Converts between (root position, rotations) and pose vectors for one skeleton; see the module docstring."""
+
     skeleton: Skeleton
     root_mean: np.ndarray  # (3,) cm
 

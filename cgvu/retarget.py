@@ -215,6 +215,7 @@ class Mapping:
         return chain[::-1]
 
     def describe(self) -> dict[str, str]:
+        """The mapping as {part: joint name}."""
         return {p: self.skeleton.names[j] for p, j in self.parts.items()}
 
 
@@ -249,6 +250,7 @@ def map_joints(sk: Skeleton, overrides: dict[str, str | None] | None = None, sou
 
 
 def read_joint_map(path: str | os.PathLike) -> dict[str, str | None]:
+    """A joint-map JSON file {part: joint name or null}; raises RetargetError when it is missing or malformed."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))

@@ -17,15 +17,14 @@ def one_torch_thread():
     """Run torch ops on one intra-op thread, then restore the caller's setting.
 
     For small, sequential matrix work (the autoregressive rollout, the FGD network): a second
-    thread gains nothing on an idle machine and costs a lot when the cores are busy (measured:
-    rollout of 60 s x 4 samples 1.6-2.1 s on one thread vs 6.7-7.2 s on two at load average 3;
-    FGD training up to 35x slower with two spinning OpenMP threads on an oversubscribed CPU).
+    thread gains nothing on an idle machine and makes the work several times slower when the cores
+    are busy (two OpenMP threads spinning on an oversubscribed CPU).
 
     torch's thread count is partly per thread: ``torch.set_num_threads`` sets the calling thread's
     count and the default that threads pick up when they first run torch work, and a thread keeps
     its own after that. So every caller sets 1 for itself when it enters, whatever another caller
     did: a worker thread that once left last (its own count restored to 2) and entered while
-    another request was inside used to keep 2, and gave other bits (tests/test_threads.py). The
+    another request was inside would otherwise keep 2, and give other bits (tests/test_threads.py). The
     first caller to enter saves the count and the last to leave restores it; a caller leaving
     while others are still inside restores its own count (the others have set theirs). Without
     the count a request finishing early would restore two threads under another still running, or

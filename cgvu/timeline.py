@@ -51,6 +51,7 @@ def frame_times(n: int, fps: float = FPS) -> np.ndarray:
 
 
 def duration_s(n: int, fps: float = FPS) -> float:
+    """Seconds spanned by ``n`` frames at ``fps``."""
     return n / fps
 
 

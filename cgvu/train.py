@@ -87,6 +87,7 @@ def temperature_at(epoch: int, cfg) -> float:
 
 
 def sched_sampling_at(epoch: int, cfg) -> float:
+    """Probability of feeding the model its own past poses at ``epoch``: ramps linearly to train.sched_sampling_max."""
     ramp = max(1e-9, cfg.sched_sampling_warmup * cfg.epochs)
     return cfg.sched_sampling_max * min(1.0, epoch / ramp)
 
@@ -124,6 +125,8 @@ class Windows:
 
 
 def build_windows(fs: FeatureSet, split: str, mcfg: ModelConfig, L: int) -> Windows:
+    """The ``split``'s sequences of at least ``L`` frames as :class:`Windows` of rollout length ``L`` (frames).
+    Raises ConfigError when no recording is long enough."""
     seqs = [s for s in fs.split(split) if s.n_frames >= L]
     if not seqs:
         raise ConfigError(f"no {split} recording has at least {L} frames (train.rollout); lower train.rollout")
@@ -332,6 +335,7 @@ class Trainer:
 
     @property
     def steps_per_epoch(self) -> int:
+        """Optimiser steps per epoch: train.steps_per_epoch, or enough batches to cover the phase-0 frames once."""
         tc = self.cfg.train
         return tc.steps_per_epoch or max(1, self.train_w.frames_phase0 // (tc.batch_size * tc.rollout))
 
@@ -341,6 +345,7 @@ class Trainer:
 
     # -- one step -----------------------------------------------------------------------------
     def step(self, temperature: float, p_ss: float) -> dict:
+        """One optimiser step on a random batch of windows (and the discriminator's, with train.use_gan); returns its losses."""
         tc, mc = self.cfg.train, self.cfg.model
         B, L = tc.batch_size, tc.rollout
         idx = torch.randint(len(self.train_w.win_seq), (B,), generator=self.rng)
@@ -498,6 +503,7 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self, temperature: float) -> float:
+        """Validation MSE of sampled rollouts at ``temperature`` (EMA weights with train.ema_decay); NaN without a val split."""
         if self.val_w is None:
             return float("nan")
         with self._averaged():
@@ -515,12 +521,14 @@ class Trainer:
 
     # -- checkpoints --------------------------------------------------------------------------
     def model_payload(self, extra_info: dict | None = None) -> dict:
+        """What model.pt holds: the generator (averaged weights under train.ema_decay), config, features and info."""
         fs = self.fs
         info = {**self.info, "epochs_trained": self.epoch, "history": self.history, **(extra_info or {})}
         with self._averaged():  # with train.ema_decay the model file holds the averaged weights
             return ckpt.model_payload(self.G, self.cfg, fs.settings, fs.skeleton, fs.codec, fs.norm, fs.pca, fs.start_pose, info)
 
     def save(self):
+        """Write model.pt and checkpoint.pt (the model plus discriminator, optimisers and RNG, for a resume); rank 0 only."""
         self.saved_epoch = self.epoch
         if self.rank != 0:
             return
@@ -540,6 +548,7 @@ class Trainer:
         ckpt.save(payload, self.out_dir / "checkpoint.pt")
 
     def restore(self, path: Path):
+        """Resume from a checkpoint.pt; raises CheckpointError for a model file or a different model config or EMA setting."""
         payload = ckpt.read_payload(path)
         if payload.get("format") != TRAIN_FORMAT:
             raise ckpt.CheckpointError(f"{path}: a model file, not a training checkpoint; cannot resume from it")
@@ -575,6 +584,7 @@ class Trainer:
         self.history = json.loads(payload["info"]).get("history", [])
 
     def write_csv(self):
+        """Write the per-epoch history to losses.csv, atomically; rank 0 only."""
         if self.rank != 0:
             return
         with atomic_path(self.out_dir / "losses.csv") as tmp:
@@ -659,6 +669,7 @@ class Trainer:
 
 
 def corpus_info(fs: FeatureSet, corpus_dir: Path) -> dict:
+    """The corpus's name, recordings and minutes per split (phase 0), and its build report's summary, for the model's info."""
     by_split = {}
     for name in ("train", "val", "test"):
         seqs = [s for s in fs.split(name) if s.phase == 0]

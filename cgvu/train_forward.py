@@ -93,6 +93,7 @@ class _KnownInputLayer(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, weight, bias, speech, hist, speech_proj, w_past_t):
+        """speech_proj (..., H) + hist (..., P * D) @ w_past_t (P * D, H); refuses inputs that need a gradient."""
         if speech.requires_grad or hist.requires_grad:  # backward gives them none
             raise RuntimeError("_KnownInputLayer: the speech and past inputs must not need a gradient")
         ctx.save_for_backward(speech, hist)
@@ -102,6 +103,7 @@ class _KnownInputLayer(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):
+        """Gradients of the weight (H, S + P * D) and the bias (H,) only; the inputs get none."""
         speech, hist = ctx.saved_tensors
         device, enabled, dtype, weight_dtype = ctx.autocast
         with torch.autocast(device, dtype=dtype, enabled=enabled):

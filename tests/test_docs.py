@@ -71,3 +71,16 @@ def test_figures_name_versions_not_development_sessions():
         if dated_by_session.search(line)
     ]
     assert not found, "dated by development session instead of version: " + ", ".join(found[:10])
+
+
+def test_every_public_function_and_class_says_what_it_is():
+    import ast
+
+    missing = []
+    for f in sorted((ROOT / "cgvu").rglob("*.py")):
+        for node in ast.parse(f.read_text()).body:
+            for n in [node, *(node.body if isinstance(node, ast.ClassDef) else [])]:
+                public = isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and not n.name.startswith("_")
+                if public and ast.get_docstring(n) is None:
+                    missing.append(f"{f.relative_to(ROOT)}:{n.lineno} {n.name}")
+    assert not missing, "no docstring: " + ", ".join(missing[:10])

@@ -77,6 +77,7 @@ def speech_duration_s(path: Path) -> float | None:
 
 
 def check_speech_file(path, max_s: float) -> Path:
+    """The uploaded speech file as a Path; raises AppError when none came, it is empty, or it lasts over ``max_s`` seconds."""
     if path is None or str(path).strip() == "":
         raise AppError("no speech given: upload a speech file or record one with the microphone")
     p = Path(path)
@@ -91,6 +92,7 @@ def check_speech_file(path, max_s: float) -> Path:
 
 
 def parse_seed(seed) -> int:
+    """The seed box's value as an int; raises AppError unless it is a whole number from 0 to MAX_SEED."""
     try:
         v = float(seed)
     except (TypeError, ValueError):
@@ -101,6 +103,7 @@ def parse_seed(seed) -> int:
 
 
 def parse_samples(samples) -> int:
+    """The samples box's value as an int; raises AppError unless it is a whole number from 1 to MAX_SAMPLES."""
     try:
         v = float(samples)
     except (TypeError, ValueError):
@@ -185,10 +188,12 @@ def make_request(
 
 
 def words_rows(result) -> list[list]:
+    """A result's words as table rows [word, start s, end s], times rounded to ms."""
     return [[w.word, round(w.start_s, 3), round(w.end_s, 3)] for w in result.words]
 
 
 def timing_rows(timings: dict) -> list[list]:
+    """Stage timings (seconds by stage key) as table rows [readable stage name, seconds]."""
     names = {
         "load": "load model",
         "alignment": "word timings",

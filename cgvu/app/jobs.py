@@ -126,6 +126,8 @@ def _file_digest(path: Path) -> str:
 # ----------------------------------------------------------------------------------------------
 @dataclass
 class TrainPlan:
+    """What a training job from the app does: the corpus (or SeG release to build one from), config and run folder."""
+
     out_dir: Path  # the new run folder (its model.pt appears in the picker)
     config: Config
     corpus_dir: Path | None = None  # a checked GENEA-layout corpus ...
@@ -136,6 +138,8 @@ class TrainPlan:
 
 @dataclass
 class JobState:
+    """A training job's progress as the app shows it; copied out by :meth:`TrainingManager.snapshot`."""
+
     run: str = ""
     phase: str = "idle"  # idle | building corpus | preprocessing | training | finished | stopped | failed
     message: str = ""
@@ -151,6 +155,7 @@ class JobState:
 
     @property
     def running(self) -> bool:
+        """True while the job has not finished, stopped or failed."""
         return self.phase in ("starting", "building corpus", "preprocessing", "training")
 
 
@@ -168,6 +173,7 @@ class TrainingManager:
         self._thread: threading.Thread | None = None
 
     def snapshot(self) -> JobState:
+        """A copy of the current job state, safe to read from any thread."""
         with self._lock:
             s = self._state
             return replace(s, rows=list(s.rows))
@@ -193,6 +199,7 @@ class TrainingManager:
             self._refuse_if_running()
 
     def start(self, plan: TrainPlan) -> JobState:
+        """Start ``plan`` in a background thread and return its first state; refuses while a job is running."""
         with self._lock:
             self._refuse_if_running()
             self._stop.clear()
@@ -222,6 +229,7 @@ class TrainingManager:
             return True
 
     def wait(self, timeout: float | None = None) -> JobState:
+        """Wait up to ``timeout`` seconds (None: until it ends) for the job's thread; returns the state then."""
         t = self._thread
         if t is not None:
             t.join(timeout)
@@ -299,6 +307,7 @@ class TrainingManager:
 
 
 def status_markdown(st: JobState) -> str:
+    """A job state as a few lines of Markdown: phase, epoch and step, the last epoch's losses, seconds taken."""
     if st.phase == "idle":
         return "No training job has run since the app started."
     head = f"**{st.run}**: {st.phase}"
@@ -325,10 +334,12 @@ LOSS_COLUMNS = ("epoch", "train_loss", "train_mse", "val_mse", "entropy", "g_adv
 
 
 def loss_table(rows: list[dict]) -> list[list]:
+    """History rows -> table rows of :data:`LOSS_COLUMNS`, rounded to 5 decimals."""
     return [[round(float(r[c]), 5) if c != "epoch" else int(r[c]) for c in LOSS_COLUMNS] for r in rows]
 
 
 def loss_plot(rows: list[dict], path: Path, title: str) -> Path | None:
+    """Training curves of ``rows`` as a PNG at ``path``; None when there are no rows yet."""
     from cgvu.outputs import plots
 
     if not rows:

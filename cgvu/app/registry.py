@@ -17,6 +17,8 @@ PAPER_LABEL = "paper model"  # the shipped model of the paper's configuration (c
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ModelEntry:
+    """One model the picker offers: its label, its model.pt, and whether it is the default model."""
+
     label: str  # what the picker shows and sends back
     path: Path
     is_default: bool = False

@@ -18,10 +18,12 @@ MAX_SEARCH_DEPTH = 3  # folders below the data root searched for corpora (each l
 # Data root: corpora and SeG folders, never outside the root
 # ----------------------------------------------------------------------------------------------
 def is_corpus_folder(p: Path) -> bool:
+    """True when ``p`` looks like a GENEA-layout corpus (Audio/ and Motion/ folders)."""
     return (p / "Audio").is_dir() and (p / "Motion").is_dir()
 
 
 def is_seg_folder(p: Path) -> bool:
+    """True when ``p`` looks like a SeG release (bvh/ and SeG_list.xlsx)."""
     return (p / "bvh").is_dir() and (p / "SeG_list.xlsx").is_file()
 
 
@@ -165,5 +167,6 @@ def corpus_in(folder: Path) -> Path:
 
 
 def safe_name(text: str, default: str = "run") -> str:
+    """``text`` as a file-name-safe name of at most 40 characters (others become '-'); ``default`` when nothing is left."""
     s = re.sub(r"[^A-Za-z0-9_.-]+", "-", (text or "").strip()).strip("-.")[:40]
     return s or default

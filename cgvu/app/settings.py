@@ -38,6 +38,8 @@ class AppError(UserError, ValueError):
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AppSettings:
+    """The app's settings: model and data folders, its work folder, and the limits on speech, uploads and concurrency."""
+
     checkpoint: Path  # the default model (may not exist yet: the picker then lists trained ones)
     models_dir: Path
     data_root: Path
@@ -51,6 +53,7 @@ class AppSettings:
 
     @classmethod
     def from_env(cls, **overrides) -> "AppSettings":
+        """Settings from the CGVU_* environment variables, then ``overrides``; makes the work folder (temporary by default)."""
         env = os.environ.get
         work = env("CGVU_APP_WORK_DIR")
         if not work and "work_dir" not in overrides:
@@ -82,9 +85,8 @@ M_ARENA_MAX = -8  # glibc <malloc.h>
 def limit_malloc_arenas(n: int = 2) -> bool:
     """Cap glibc's malloc arenas (like MALLOC_ARENA_MAX=n). Gradio runs each request in a worker
     thread and glibc gives threads arenas of their own (up to 8 per core), each keeping its high-water
-    mark. Measured on 2 cores: resident memory after five browser requests of 10 s speech (3 samples,
-    renders) 1.43 GB without the cap (and still growing: 1.75 GB after nine), 1.21 GB with 2 arenas,
-    at no measurable cost in speed. False where it does not apply (no glibc)."""
+    mark, so resident memory keeps growing with requests; 2 arenas keep it bounded at no measurable
+    cost in speed. False where it does not apply (no glibc)."""
     import ctypes
     import ctypes.util
 

@@ -17,6 +17,7 @@ from cgvu.app.settings import AppSettings
 # Output folders
 # ----------------------------------------------------------------------------------------------
 def outputs_root(settings: AppSettings) -> Path:
+    """The folder under the work folder that holds the answers' output folders; made if missing."""
     p = settings.work_dir / "outputs"
     p.mkdir(parents=True, exist_ok=True)
     return p

@@ -31,6 +31,8 @@ SPLITS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class Recording:
+    """One recording of a corpus: its speech, motion and (optional) transcript files and its length in seconds."""
+
     stem: str
     audio: Path
     motion: Path
@@ -40,17 +42,21 @@ class Recording:
 
 @dataclass
 class Corpus:
+    """A GENEA-layout corpus: its folder, recordings and the stems of each split."""
+
     root: Path
     recordings: list[Recording]
     splits: dict[str, list[str]] = field(default_factory=dict)
 
     def split(self, name: str) -> list[Recording]:
+        """The recordings of split ``name``; raises ValueError for a name not in SPLITS."""
         if name not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {name!r}")
         keep = set(self.splits.get(name, []))
         return [r for r in self.recordings if r.stem in keep]
 
     def by_stem(self, stem: str) -> Recording:
+        """The recording called ``stem``; raises KeyError if there is none."""
         for r in self.recordings:
             if r.stem == stem:
                 return r
@@ -78,6 +84,7 @@ def _bvh_duration(path: Path) -> float:
 
 
 def default_splits(stems: list[str]) -> dict[str, list[str]]:
+    """Splits when the corpus names none: TestSeq* recordings are test, every 10th of the rest (sorted) val, the others train."""
     stems = sorted(stems)
     test = [s for s in stems if re.match(r"(?i)testseq", s)]
     rest = [s for s in stems if s not in test]

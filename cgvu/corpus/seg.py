@@ -137,6 +137,7 @@ class SheetRow:
 
     @property
     def key(self) -> str:
+        """The label's normalised key (:func:`label_key`), which takes names refer to."""
         return label_key(self.label)
 
 
@@ -317,6 +318,8 @@ def plan_voices(
 
 @dataclass
 class Take:
+    """One SeG motion take: its file name, gesture row, variant, motion (60 fps) and active frame range."""
+
     name: str
     row: SheetRow
     variant: int
@@ -325,6 +328,7 @@ class Take:
 
     @property
     def n_frames(self) -> int:
+        """Frames in the take (at 60 fps)."""
         return self.motion.n_frames
 
 
@@ -348,6 +352,7 @@ def active_part(motion: bvh.Motion) -> tuple[int, int]:
 
 
 def load_take(path: Path, row: SheetRow) -> Take:
+    """Read a take's BVH; raises CorpusError unless it is at 60 fps."""
     m = bvh.read(path)
     if abs(m.fps - SEG_FPS) > 0.01:
         raise CorpusError(f"{path}: {m.fps:.3f} fps, expected {SEG_FPS}")
@@ -386,6 +391,8 @@ def _run_speech_jobs(jobs: list, workers: int, progress: bool) -> list:
 
 @dataclass
 class Segment:
+    """One take with its synthesized speech (16 kHz) and word timings, padded to fit a recording."""
+
     split: str
     take: Take
     pass_index: int
@@ -399,10 +406,12 @@ class Segment:
 
     @property
     def n_frames(self) -> int:
+        """Frames of the padded segment (60 fps)."""
         return self.pad_before + self.take.n_frames + self.pad_after
 
     @property
     def speech_s(self) -> float:
+        """Length of the synthesized speech in seconds."""
         return len(self.audio) / SAMPLE_RATE
 
 
@@ -461,6 +470,8 @@ def transition(prev: np.ndarray, nxt: np.ndarray, n: int, sk: bvh.Skeleton) -> n
 
 @dataclass
 class RecordingPlan:
+    """How one built recording is laid out: its segments, the pauses (s) between them and each one's start frame."""
+
     stem: str
     split: str
     segments: list[Segment]

@@ -72,6 +72,8 @@ CASES = ((10.0, 1), (10.0, 4), (20.0, 3), (60.0, 1), (60.0, 4))
 
 
 def run_bench(checkpoint=None, render: bool = True, out: Path | None = None, cases=CASES) -> list[dict]:
+    """Time generation (and rendering) per speech length and sample count in ``cases``; prints and returns the rows.
+    Times are seconds and real-time factors (speech seconds per second); ``out``: also written as JSON."""
     rows = []
     pipe = Pipeline(checkpoint)
     durations = sorted({d for d, _ in cases})

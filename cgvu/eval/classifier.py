@@ -58,6 +58,7 @@ class GestureClassifier:
         return np.argsort(-self.scores(segments), axis=1, kind="stable")
 
     def save(self, path: Path) -> Path:
+        """Write the classifier as an npz (no pickles) at ``path``, atomically; returns the path."""
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(
@@ -73,6 +74,7 @@ class GestureClassifier:
 
     @classmethod
     def load(cls, path: Path) -> "GestureClassifier":
+        """Read a classifier written by :meth:`save`; raises ValueError for any other file."""
         with np.load(path, allow_pickle=False) as z:
             if str(z["format"]) != CLF_FORMAT:
                 raise ValueError(f"{path}: not a {CLF_FORMAT} file")

@@ -114,16 +114,20 @@ class FGDEncoder(nn.Module):
 
     @property
     def window(self) -> int:
+        """Frames per window (W)."""
         return self.config["window"]
 
     @property
     def n_features(self) -> int:
+        """Coordinates per frame (D = 3 * joints)."""
         return self.config["n_features"]
 
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw windows (B, D, W) in cm -> normalised per coordinate with the saved mean and std."""
         return (x - self.mean[:, None]) / self.std[:, None]  # (B, D, W)
 
     def encode_normalised(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised windows (B, D, W) -> FGD features (B, 32)."""
         h = self.enc(x)  # (B, H, W//4)
         return self.to_latent(h.flatten(1))  # (B, 32)
 
@@ -159,6 +163,7 @@ class FGDEncoder(nn.Module):
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "FGDEncoder":
+        """Read a trained encoder (in eval mode); raises ValueError for a file of another format."""
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
         cfg = ckpt.get("config", {}) if isinstance(ckpt, dict) else {}
         if cfg.get("format") != FGD_FORMAT:

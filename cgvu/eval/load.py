@@ -38,6 +38,8 @@ PAGE = 4096
 
 @dataclass
 class LoadReport:
+    """What a load test saw: latencies (s), errors and wrong answers, memory (MB) and request folders left."""
+
     clients: int
     requests: int
     latencies_s: list[float] = field(default_factory=list)
@@ -52,6 +54,7 @@ class LoadReport:
     wall_s: float = 0.0
 
     def summary(self) -> dict:
+        """The report as a JSON-able dict: latency percentiles (s), peak memory (MB), folders made and left."""
         lat = np.asarray(self.latencies_s) if self.latencies_s else np.zeros(1)
         return {
             "clients": self.clients,
@@ -168,6 +171,8 @@ def launch_app(checkpoint: Path, base: Path, output_max_age_s: float = 2.0, time
 
 @dataclass(frozen=True)
 class Job:
+    """One request of a load test: speech file, text, seed, samples and whether to render."""
+
     wav: Path
     text: str
     seed: int

@@ -209,6 +209,7 @@ def _pooled_histogram(clips: Sequence[np.ndarray], joints: np.ndarray) -> np.nda
 
 
 def plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_joints, path: Path) -> Path:
+    """Joint speed histograms (cm/s, log scale) of the wrists and the upper body, one line per condition, as a PNG."""
     from matplotlib.figure import Figure
 
     edges = metrics.SPEED_BIN_EDGES_CM_S
@@ -245,6 +246,7 @@ def plot_speed_histograms(conditions: list[Condition], ub_names, wrists, speed_j
 
 
 def plot_metrics(report: dict, path: Path) -> Path:
+    """Bar charts of the headline metrics per condition from a report dict, as a PNG at ``path``."""
     from matplotlib.figure import Figure
 
     keys = [

@@ -12,6 +12,8 @@ BUILTIN = ("N", "M", "static")
 
 @dataclass(frozen=True)
 class MetricSpec:
+    """One metric column of the report: its key, header, number format and which way is better."""
+
     key: str
     header: str
     fmt: str
@@ -71,6 +73,8 @@ class Speech:
 
 @dataclass
 class Condition:
+    """One evaluated condition (natural, mismatched, static or a model) and its sampled clips, positions in cm."""
+
     name: str
     kind: str  # natural | mismatched | static | model
     description: str

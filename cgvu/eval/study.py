@@ -84,6 +84,7 @@ class MIResult:
 
     @property
     def excess_bits(self) -> float:
+        """Observed MI above the chance mean, in bits."""
         return self.mi_bits - self.null_mean_bits
 
 

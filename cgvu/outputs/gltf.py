@@ -180,6 +180,7 @@ class _Blob:
         self.accessors: list[g.Accessor] = []
 
     def view(self, data: np.ndarray, target: int | None = None) -> int:
+        """Append ``data``'s bytes as a buffer view (4-byte aligned); returns the view's index."""
         raw = np.ascontiguousarray(data).tobytes()
         self.views.append(g.BufferView(buffer=0, byteOffset=self.size, byteLength=len(raw), target=target))
         pad = -len(raw) % 4
@@ -198,6 +199,7 @@ class _Blob:
         return len(self.accessors) - 1
 
     def bytes(self) -> bytes:
+        """The binary buffer: every view's bytes and padding, in order."""
         return b"".join(self.parts)
 
 

@@ -124,8 +124,8 @@ def state_heatmaps(alpha: np.ndarray, words: Sequence[Word], fps: float, path, t
 def state_heatmaps_many(alphas, words: Sequence[Word], fps: float, paths, titles=None) -> list[Path]:
     """:func:`state_heatmaps` of several samples of one speech (the same words, frames and states):
     the figure is laid out once and each further sample only swaps the pictures and the title (the
-    same pixels as drawing each alone, tested; 3 samples of 20 s: 1.9 -> 1.2 s, and the later samples
-    redraw only the heatmap axes: :class:`_HeatmapReuse`)."""
+    same pixels as drawing each alone, tested, in less time; the later samples redraw only the heatmap
+    axes: :class:`_HeatmapReuse`)."""
     titles = list(titles) if titles is not None else [None] * len(paths)
     if not len(alphas) == len(paths) == len(titles):
         raise ValueError(f"got {len(alphas)} alphas, {len(paths)} paths and {len(titles)} titles")
@@ -145,8 +145,7 @@ def state_heatmaps_many(alphas, words: Sequence[Word], fps: float, paths, titles
 class _HeatmapReuse:
     """A drawn heatmap figure whose later samples redraw only the heatmap axes: everything else (the
     word strip, the colour bar, the labels) is drawn once into a background, restored before each
-    sample (matplotlib's blitting). The same pixels as drawing the whole figure (tested); 3 samples
-    of 20 s: 0.99 -> 0.86 s."""
+    sample (matplotlib's blitting). The same pixels as drawing the whole figure (tested), faster."""
 
     def __init__(self, shape, fig: Figure, images, title_ax):
         self.shape, self.fig, self.images, self.title_ax = shape, fig, images, title_ax
@@ -154,6 +153,7 @@ class _HeatmapReuse:
         self.background = None
 
     def save(self, a: np.ndarray, title: str, path) -> Path:
+        """Redraw the heatmaps with one sample's alpha (M, T, K) and ``title``, write the PNG at ``path``; returns it."""
         path = Path(path)
         canvas = self.fig.canvas
         if self.background is None:  # the figure without its heatmap axes, at the saved resolution

@@ -417,6 +417,7 @@ class _SkeletonActor:
         return vtk_to_numpy(array), array
 
     def set_pose(self, pose: np.ndarray) -> None:
+        """Move the joint spheres and bone cylinders to joint positions ``pose`` (J, 3) in cm."""
         pose = np.asarray(pose, dtype=np.float64)
         for idx, shape, where in self._joints:  # shape: the sphere template scaled to each joint's radius
             np.add(pose[idx][:, None, :], shape, out=self._points[where].reshape(shape.shape), casting="same_kind")
@@ -538,6 +539,7 @@ class _Scene:
         return np.ascontiguousarray(img)
 
     def close(self) -> None:
+        """Close the plotter and its render window."""
         self.plotter.close()
 
 
@@ -638,7 +640,7 @@ class _SpeechTrack:
     """The speech as one AAC track of exactly ``duration_s`` (silence pads short speech, -t cuts
     long speech; apad with -shortest overshoots by a few hundred ms), for every video to copy: 4
     AAC encodes for 3 samples cost ~1 CPU s of a 20 s render. Its ffmpeg starts at once and runs
-    while the scene is built (0.17 s of a 20 s render's start, before); :meth:`path` waits for it.
+    while the scene is built, off the render's start; :meth:`path` waits for it.
     A context manager: leaving stops the encoder if it still runs and removes the file."""
 
     def __init__(self, audio_path, duration_s: float):
@@ -660,6 +662,7 @@ class _SpeechTrack:
             raise
 
     def path(self) -> Path:
+        """Wait for ffmpeg and return the encoded speech track; raises SpeechTrackError when ffmpeg failed."""
         _, err = self._proc.communicate()
         if self._proc.returncode != 0:
             why = err.decode(errors="replace").strip()[-400:]
@@ -687,9 +690,8 @@ def _speech(audio_path, samples: list[np.ndarray], fps: float):
 class _Feeders:
     """One thread per pipe (an object with ``write``, ffmpeg's stdin), each with a short queue, so
     the next frame is drawn while ffmpeg reads the last one: a frame (0.4-1.5 MB) does not fit the
-    64 KB pipe, and writing it from the drawing thread made drawing and encoding take turns
-    (measured, 4 samples: 39 ms a frame in turns, ~22 ms overlapped). An error in any writer is
-    raised in the drawing thread."""
+    64 KB pipe, and writing it from the drawing thread would make drawing and encoding take turns
+    instead of overlapping. An error in any writer is raised in the drawing thread."""
 
     def __init__(self, writers, depth: int = 3):
         import queue

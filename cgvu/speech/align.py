@@ -90,12 +90,11 @@ MAX_VOICED_SILENCE_FRACTION = 0.35  # right transcripts: <= 0.19 on espeak-ng sp
 FILLER_RE = re.compile(r"^(<.*>|\[.*\]|\+\+.*\+\+|\(NULL\))$")  # <sil>, </s>, [NOISE], ++NOISE++, (NULL)
 VARIANT_RE = re.compile(r"\(\d+\)$")  # "the(2)" -> "the"
 # Checking given text against the speech (module docstring, 2). Decisions: at most 3 stretches of
-# ~10 s (start, middle, end) are heard, so the cost stays bounded (measured on one core: 0.5 s for
-# 10 s of speech, 1.6 s for 60 s, 3.2 s for 10 minutes, with Whisper's word alignment, which the
-# check no longer asks for: 15-20 % less since); a text counts as not matching when the word
-# error rate of what is heard against it exceeds 0.5 (Whisper tiny.en, scripts/measure_asr.py: 0.02
-# on a neural voice, 0.15-0.21 on espeak-ng training voices, 0.42 on the unseen one; an unrelated
-# text in the tests: above 0.7).
+# ~10 s (start, middle, end) are heard, so the cost stays bounded (on one core about 0.5 s for
+# 10 s of speech and a few seconds for 10 minutes; no word timestamps are asked for); a text
+# counts as not matching when the word error rate of what is heard against it exceeds 0.5
+# (Whisper tiny.en, scripts/measure_asr.py: 0.02 on a neural voice, 0.15-0.21 on espeak-ng
+# training voices, 0.42 on the unseen one; an unrelated text in the tests: above 0.7).
 CHECK_WINDOWS = 3
 CHECK_WINDOW_S = 10.0
 CHECK_WORKERS = 2  # windows heard at once (check_text), CHECK_THREADS CPU threads each

@@ -84,6 +84,7 @@ class AudioReport:
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
+        """The report as a JSON-able dict, floats rounded to 4 decimals."""
         d = asdict(self)
         return {k: round(v, 4) if isinstance(v, float) else v for k, v in d.items()}
 
@@ -224,6 +225,7 @@ def load(path: str | os.PathLike, sr: int = SAMPLE_RATE) -> np.ndarray:
 
 
 def check_not_silent(y: np.ndarray, source: str = "audio") -> None:
+    """Raise AudioError if the samples ``y`` are empty, non-finite or silent (peak below -60 dBFS)."""
     if y.size == 0:
         raise AudioError(f"{source}: the audio is empty")
     if not np.isfinite(y).all():
@@ -303,6 +305,7 @@ def log_mel(y: np.ndarray, sr: int = SAMPLE_RATE) -> np.ndarray:
 
 
 def duration_s(y: np.ndarray, sr: int = SAMPLE_RATE) -> float:
+    """Length of samples ``y`` at rate ``sr`` (Hz), in seconds."""
     return len(y) / sr
 
 
@@ -335,6 +338,7 @@ def write_wav(path: str | os.PathLike, y: np.ndarray, sr: int = SAMPLE_RATE) -> 
 
 
 def ffmpeg_exe() -> str:
+    """Path of an ffmpeg executable: imageio-ffmpeg's bundled one, else the one on PATH."""
     import imageio_ffmpeg
 
     return imageio_ffmpeg.get_ffmpeg_exe() or shutil.which("ffmpeg")

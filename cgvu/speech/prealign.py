@@ -85,6 +85,7 @@ class ChildAlignment:
         return self._err.read().decode(errors="replace")[-500:] or f"exit status {self._proc.returncode}"
 
     def close(self) -> None:
+        """Kill the child if it still runs and close its stderr file; the result is then not used."""
         if self._proc.poll() is None:
             self._proc.kill()
             self._proc.wait()

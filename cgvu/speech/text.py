@@ -45,6 +45,7 @@ MAX_TOKENS = 256  # sub-word tokens per chunk (the model allows 512; 256 keeps a
 
 
 def default_model_path() -> str:
+    """Folder of the BERT model for word vectors: $CGVU_BERT_PATH, else the bundled all-MiniLM-L6-v2."""
     env = os.environ.get("CGVU_BERT_PATH")
     if env:
         return env
@@ -83,6 +84,7 @@ class LeanBert:
 
     @staticmethod
     def usable(folder: str) -> bool:
+        """True when ``folder`` holds a plain BERT (GELU, absolute positions) with model.safetensors and tokenizer.json."""
         import json
 
         try:
@@ -97,6 +99,7 @@ class LeanBert:
         )
 
     def pieces(self, word: str) -> list[int]:
+        """Word-piece ids of one word, without [CLS]/[SEP]."""
         return self.tokenizer.encode(word, add_special_tokens=False).ids
 
     def _lin(self, x, name):
@@ -150,6 +153,7 @@ class _HFBert:
         self._torch = torch
 
     def pieces(self, word: str) -> list[int]:
+        """Word-piece ids of one word, without [CLS]/[SEP]."""
         return self.tok(word, add_special_tokens=False)["input_ids"]
 
     def __call__(self, ids: list[int]):
@@ -222,6 +226,7 @@ class WordPCA:
 
     @classmethod
     def fit(cls, vectors: np.ndarray, n_components: int = PCA_DIMS, seed: int = 0) -> "WordPCA":
+        """Fit the PCA on word vectors (N, H); raises CorpusError with fewer than ``n_components`` words."""
         from sklearn.decomposition import PCA
 
         if len(vectors) < n_components:
@@ -230,6 +235,7 @@ class WordPCA:
         return cls(pca.mean_.astype(np.float32), pca.components_.astype(np.float32))
 
     def transform(self, vectors: np.ndarray) -> np.ndarray:
+        """Word vectors (W, H) -> (W, 32) float32; raises ValueError when H is not the fitted width (another BERT)."""
         if vectors.shape[-1] != self.mean.shape[0]:
             raise ValueError(
                 f"word vectors have {vectors.shape[-1]} dims but this PCA was fitted on {self.mean.shape[0]} "

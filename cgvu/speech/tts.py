@@ -67,10 +67,12 @@ class Voice:
 
     @property
     def language(self) -> str:
+        """The espeak-ng voice id without its variant (``"en-us"``)."""
         return self.name.split("+", 1)[0]
 
     @property
     def variant(self) -> str | None:
+        """The ``+variant`` part of the name (``"m3"``), or None."""
         return self.name.split("+", 1)[1] if "+" in self.name else None
 
 

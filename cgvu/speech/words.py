@@ -27,11 +27,14 @@ class TranscriptError(UserError, ValueError):
 
 @dataclass(frozen=True)
 class Word:
+    """One word and its time span in the speech, in seconds from the start."""
+
     word: str
     start_s: float
     end_s: float
 
     def to_dict(self) -> dict:
+        """The word as a JSON-able dict."""
         return asdict(self)
 
 
@@ -76,6 +79,7 @@ def read_genea_json(path: str | os.PathLike) -> list[Word]:
 
 
 def write_genea_json(path: str | os.PathLike, words: list[Word]) -> Path:
+    """Write ``words`` as a GENEA transcript JSON (times as "1.234s") at ``path``, atomically; returns the path."""
     from cgvu.io import atomic_write_text
 
     payload = [
@@ -155,6 +159,7 @@ def _unquote(token: str) -> str:
 
 
 def write_textgrid(path: str | os.PathLike, words: list[Word], duration_s: float) -> Path:
+    """Write ``words`` as a Praat TextGrid of one word tier (gaps as empty intervals) spanning ``duration_s`` seconds."""
     from cgvu.io import atomic_write_text
 
     ivs, t = [], 0.0
@@ -202,6 +207,7 @@ def read_plain_text(path: str | os.PathLike) -> str:
 
 
 def normalise_text(text: str, source: str = "text") -> str:
+    """``text`` with runs of whitespace collapsed to one space; raises TranscriptError when nothing is left."""
     text = " ".join(text.split())
     if not text:
         raise TranscriptError(f"{source}: the text is empty")
