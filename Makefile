@@ -5,9 +5,10 @@
 # The fast tier runs on both cores (pytest-xdist; worksteal: a worker that runs out of tests takes
 # some of the other's: 43-49 s against loadfile's 70 s on 2 cores), each worker on one OpenMP/BLAS
 # thread, so that two workers do not run four compute threads on two cores (the tests of thread
-# counts set their own in their subprocesses and fixtures). The slow tier runs serially after it, so its session fixtures (the tiny corpus and
-# model, the unpacked SeG cache) are built once and its app servers, browser and Blender runs keep
-# the machine to themselves. Together they are the whole suite.
+# counts set their own in their subprocesses and fixtures). The slow tier runs serially after it,
+# so its session fixtures (the tiny corpus and model, the unpacked SeG cache) are built once and
+# its app servers, browser and Blender runs keep the machine to themselves. Together they are the
+# whole suite.
 FAST_TIER = OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python -m pytest -q -m "not slow" -n 2 --dist worksteal
 .PHONY: setup app test test-fast lint bench
 setup:
