@@ -128,7 +128,7 @@ def _put_in_place(tmp: Path, out_dir: Path) -> None:
     try:
         check_out_dir(out_dir)
     except FileExistsError as e:
-        kept = out_dir.parent / f"{out_dir.name}.new-{time.strftime('%Y%m%d-%H%M%S')}"
+        kept = out_dir.parent / f"{out_dir.name}.new-{time.strftime('%Y%m%d-%H%M%S')}-{time.monotonic_ns() % 10**6:06d}"
         os.replace(tmp, kept)
         raise FileExistsError(f"{e}; the new result is in {kept}") from None
     old = None
