@@ -305,10 +305,10 @@ class Pipeline:
 
     def _force_tensor(self, force: list[ForceState], S: int, n_frames: int) -> torch.Tensor | None:
         """(S, n_frames, M) the forced state per module and frame, -1 where free (None without any);
-        a range that starts after the speech ends is refused."""
+        the modules and states were checked with the request (``_check``), a range that starts
+        after the speech ends is refused here."""
         if not force:
             return None
-        self._check_forced_states(force)
         out = torch.full((S, n_frames, self.model.config.model.n_modules), -1, dtype=torch.long)
         for f in force:
             a, b = timeline.frame_span(f.start_s, f.end_s)

@@ -71,7 +71,9 @@ def test_the_defaults_and_every_preset_are_valid_typed_data():
 def test_limits_are_defined_once():
     from cgvu import pipeline
     from cgvu.app import inputs
+    from cgvu.eval import evaluate
     from cgvu.outputs import render
 
     assert pipeline.MAX_SAMPLES is config.MAX_SAMPLES and render.MAX_SAMPLES is config.MAX_SAMPLES
+    assert evaluate.MAX_SAMPLES is config.MAX_SAMPLES
     assert pipeline.MAX_OUTPUT_FPS is config.MAX_OUTPUT_FPS and inputs.MAX_OUTPUT_FPS is config.MAX_OUTPUT_FPS

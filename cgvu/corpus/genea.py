@@ -22,7 +22,7 @@ from pathlib import Path
 import soundfile as sf
 
 from cgvu import bvh
-from cgvu.errors import CorpusError  # noqa: F401  (raised here; importable from here as before)
+from cgvu.errors import CorpusError
 
 AUDIO_EXTS = (".wav", ".flac", ".ogg", ".mp3", ".m4a")
 LENGTH_TOLERANCE_S = 0.5  # audio and motion of one recording may differ by at most this much

@@ -85,14 +85,14 @@ import numpy as np
 import scipy.linalg
 
 from cgvu import joints, paths, timeline
-from cgvu.config import TEMPERATURE_RANGE
+from cgvu.config import MAX_SAMPLES, TEMPERATURE_RANGE
 from cgvu.errors import CorpusError, InputError
 from cgvu.eval import fgd, metrics
 from cgvu.eval.classifier import GestureClassifier, gesture_classifier
 from cgvu.eval.report import plot_metrics, plot_speed_histograms, render_markdown
 from cgvu.eval.spec import BUILTIN, METRIC_KEYS, METRICS, Condition, Speech
 from cgvu.io import atomic_write_text, content_hash
-from cgvu.pipeline import MAX_SAMPLES, GenerationRequest, Pipeline
+from cgvu.pipeline import GenerationRequest, Pipeline
 from cgvu.skeleton import forward_kinematics
 from cgvu.speech import audio
 from cgvu.timeline import FPS
