@@ -45,6 +45,13 @@ def _add_build_corpus(sub):
         help="voice of the validation split, in the --test-voice forms (default: each validation take speaks with one "
         "of the train voices); a held-out voice lets models be chosen on unheard speech; train and test do not change",
     )
+    p.add_argument(
+        "--val-passes",
+        type=int,
+        default=1,
+        help="times each validation take is spoken, each time by another train voice (default 1); more speech to "
+        "choose models on, the same validation motion; train and test do not change",
+    )
     p.set_defaults(func=cmd_build_corpus)
 
 
@@ -59,7 +66,14 @@ def cmd_build_corpus(a) -> int:
         if v is not None:
             tts.synthesize("check", v)  # an unknown voice or a missing piper fails now, not after the takes load
     report = build_seg_corpus(
-        a.src, a.out, seed=a.seed, recording_s=a.recording_s, overwrite=a.overwrite, test_voice=voice, val_voice=val_voice
+        a.src,
+        a.out,
+        seed=a.seed,
+        recording_s=a.recording_s,
+        overwrite=a.overwrite,
+        test_voice=voice,
+        val_voice=val_voice,
+        val_passes=a.val_passes,
     )
     print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
     return 0

@@ -19,6 +19,7 @@ SINE_INITS = ("torch", "siren")  # ModelConfig.sine_init (cgvu.layers.SineLayer)
 SRRFC_FORMS = ("paper", "outer")  # ModelConfig.srrfc_form (cgvu.layers.SRRFC)
 TEMPERATURE_MODES = ("gumbel", "categorical")  # ModelConfig.temperature_mode (cgvu.model.selection_args)
 ENTROPY_KINDS = ("per_alpha", "marginal")  # TrainConfig.entropy (cgvu.train)
+VARIETY_GRADS = ("all", "closest")  # TrainConfig.variety_grad (cgvu.train.Trainer.step)
 DEVICES = ("auto", "cpu", "cuda")  # TrainConfig.device
 TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model file may ask for
 MAX_SEED = 2**31 - 1  # seeds a generation request may give (each sample k draws from seed * 1009 + k)
@@ -128,6 +129,16 @@ class TrainConfig:
     # motion, so different draws may learn different takes of one sentence instead of their average
     # (the entropy and the GAN see all K). 1: off, the paper's loss. Costs K times the forward.
     variety_draws: int = 1
+    # How the K draws are run (a switch, speed): "all": the K draws in one batch with the gradient
+    # (the entropy and the GAN see all K); "closest": the K draws are scored in one batch without
+    # the gradient, then each window runs once more, with its closest draw and the gradient. The
+    # pose losses' gradient is the same (a minimum's gradient is its argument's); the entropy and
+    # the GAN see the closest draws only. Cost about K / 3 + 1 plain steps instead of K.
+    variety_grad: str = "all"
+    # The epoch the variety loss starts at (0: from the first; e: epochs e + 1, e + 2, ... use it, the
+    # ones before are the plain loss, drawing what it always draws, so a run with the same seed is
+    # the plain run's until then: a candidate can resume from the plain run's checkpoint of epoch e)
+    variety_from_epoch: int = 0
     # weight of an MSE on second differences (frame-to-frame changes of velocity), against the true
     # ones: aimed at the high-frequency energy of the model's motion (its jerk). Not in the paper.
     lambda_acceleration: float = 0.0
@@ -291,6 +302,8 @@ _TRAIN_RULES = {
     "lambda_velocity": (0.0, None),
     "lambda_acceleration": (0.0, None),
     "variety_draws": (1, 64),
+    "variety_grad": VARIETY_GRADS,
+    "variety_from_epoch": (0, None),
     "ema_decay": (0.0, 1.0, "below"),  # 1 would never move from the initial weights
     "audio_offset_std": (0.0, None),
     "audio_noise_std": (0.0, None),

@@ -361,12 +361,15 @@ class Trainer:
         mask = None if mask is None else self._slice(mask)
         gumbel = gumbel if mc.use_states else None
         more = None  # train.variety_draws: the other K - 1 draws of every window (drawn only when on)
-        if tc.variety_draws > 1 and mc.use_states:
+        if self.variety_on:
             more = self._gumbel((tc.variety_draws - 1, B, L), self.rng)
             n = B // self.world
             more = more[:, self.rank * n : (self.rank + 1) * n].to(self.device)
         self.G.train()
         with self._autocast():
+            if more is not None and tc.variety_grad == "closest":  # score the K draws, then run the closest
+                window = (audio, words, past, target, before, gumbel, noise, teacher, mask)
+                gumbel, more = self._closest_draw(*window, temperature, more), None
             g_loss, out, pred = self._generator_loss(
                 audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more
             )
@@ -411,13 +414,41 @@ class Trainer:
         """bfloat16 autocast with train.bf16 (the forward; each backward runs in its forward's dtypes)."""
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.train.bf16)
 
+    @property
+    def variety_on(self) -> bool:
+        """The variety loss counts in this epoch (train.variety_draws > 1, from train.variety_from_epoch on)."""
+        tc = self.cfg.train
+        return tc.variety_draws > 1 and self.cfg.model.use_states and self.epoch >= tc.variety_from_epoch
+
+    def _forward(self, speech: Speech, past, fb: Feedback, temperature: float, gumbel):
+        """The generator over the training windows as the step's feedback asks: (pred, alpha)."""
+        tc = self.cfg.train
+        if bool(fb.teacher.all()):  # teacher forcing: every frame of the window in one batch
+            return train_forward.teacher_forced(self.G, speech, past, fb, temperature, gumbel)
+        if tc.sched_sampling_passes > 0:  # parallel scheduled sampling (a switch)
+            return train_forward.parallel_sampled(self.G, speech, past, fb, temperature, tc.sched_sampling_passes, gumbel)
+        # scheduled sampling frame by frame: the paper's loop, with the feedback
+        return self.G.rollout(speech, past, tc.rollout, Draws(temperature, gumbel=gumbel), fb)
+
+    @torch.no_grad()
+    def _closest_draw(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more):
+        """train.variety_grad = "closest": the K draws of every window scored in one batch without
+        the gradient; returns each window's closest draw (B, L, M, K), the one its pose losses would
+        count under "all"."""
+        k, B = 1 + more.shape[0], target.shape[0]
+        rep = lambda x: None if x is None else x.repeat(k, *(1,) * (x.dim() - 1))  # noqa: E731
+        draws = torch.cat([gumbel[None], more])
+        fb = Feedback(rep(target), rep(teacher), rep(noise) if self.cfg.train.past_noise_std > 0 else None, rep(mask))
+        pred, _ = self._forward(Speech(rep(audio), rep(words), rep(before)), rep(past), fb, temperature, draws.flatten(0, 1))
+        err = (pred.float() - rep(target)).pow(2).mean(dim=(1, 2)).view(k, B)
+        return draws[err.argmin(dim=0), torch.arange(B, device=draws.device)]
+
     def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more=None):
         """The generator's forward over the window and its loss without the GAN term: (loss, the
         step's figures so far, prediction). ``more`` (K - 1, B, L, M, K) Gumbel noise: the window
         runs K times in one batch, once per draw, and the pose losses count each window's closest
         draw (train.variety_draws); the prediction returned then holds all K (K B, L, D)."""
         tc, mc = self.cfg.train, self.cfg.model
-        L = tc.rollout
         k = 1 if more is None else 1 + more.shape[0]
         past_k, target_k = past, target
         if k > 1:  # the window once per draw, draw-major: row d B + b is window b's draw d
@@ -426,16 +457,8 @@ class Trainer:
                 for x in (audio, words, before, past, target, noise, teacher, mask)
             )
             gumbel = torch.cat([gumbel[None], more]).flatten(0, 1)
-        speech = Speech(audio, words, before)
         fb = Feedback(target_k, teacher, noise if tc.past_noise_std > 0 else None, mask)
-        if bool(teacher.all()):  # teacher forcing: every frame of the window in one batch
-            pred, alpha = train_forward.teacher_forced(self.G, speech, past_k, fb, temperature, gumbel)
-        elif tc.sched_sampling_passes > 0:  # parallel scheduled sampling (a switch)
-            pred, alpha = train_forward.parallel_sampled(
-                self.G, speech, past_k, fb, temperature, tc.sched_sampling_passes, gumbel
-            )
-        else:  # scheduled sampling frame by frame: the paper's loop, with the feedback
-            pred, alpha = self.G.rollout(speech, past_k, L, Draws(temperature, gumbel=gumbel), fb)
+        pred, alpha = self._forward(Speech(audio, words, before), past_k, fb, temperature, gumbel)
         pred, alpha = pred.float(), alpha.float()  # the losses in float32 (train.bf16; as they are without it)
         if k > 1:  # the variety loss: each window's closest draw
             B = target.shape[0]

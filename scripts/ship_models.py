@@ -21,6 +21,7 @@ import torch
 
 from cgvu import __version__, checkpoint, paths, timeline
 from cgvu.config import FIG4, FIG4_LABELS, PRESETS, SAMPLING_ONLY_FIELDS, Config, preset
+from cgvu.eval.report import plot_temperature_sweep
 from cgvu.outputs import plots
 from cgvu.speech.text import MAX_PHRASE_S, PHRASE_GAP_S
 
@@ -190,8 +191,9 @@ def variety_table(report: dict, names: list[str] | None = None) -> str:
     return report_table(report, names, VARIETY_KEYS)
 
 
-def variety_section(report: dict | None, kind: str) -> str:
-    """The card's "several samples" section, from an evaluation with several samples ("" without)."""
+def variety_section(report: dict | None, kind: str, picture: str | None = None) -> str:
+    """The card's "several samples" section, from an evaluation with several samples ("" without),
+    with ``picture`` (the temperature sweep's, a path relative to the card) when given."""
     if report is None:
         return ""
     v = report.get("variety") or {}
@@ -203,6 +205,7 @@ def variety_section(report: dict | None, kind: str) -> str:
         "performances of the same gesture, and how close the best and the average sample come to the held-out take.\n\n"
         + variety_table(report, [n for n in names if any(c["name"] == n for c in report["conditions"])])
         + "\n"
+        + (f"\nThe temperature as the knob (the same run):\n\n![ratio and FGD30 against the temperature]({picture})\n" if picture else "")
     )
 
 
@@ -324,7 +327,7 @@ sample pairs for the same speech whose classified gestures differ. How to read e
 The default model at other sampling temperatures:
 
 {report_table(test, ["model", *sweep])}
-{variety_section(variety, kind)}{other}
+{variety_section(variety, kind, f"{asset}_temperature.png" if (paths.ASSETS / f"{asset}_temperature.png").is_file() and variety else None)}{other}
 The validation split the model was chosen on, each switch measured, and the findings behind every
 choice: [docs/models/{kind}.md](../docs/models/{kind}.md).
 
@@ -586,6 +589,8 @@ def main(work: Path) -> None:
         plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         other = _other_speech(work, kind)
         variety = json.loads(test8.read_text()) if test8.is_file() else None
+        if variety is not None and kind == "default":  # the temperature sweep in one picture
+            plot_temperature_sweep(variety, assets / f"{stem}_temperature.png", checkpoint.load(dest).config.sampling_temperature)
         card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}, variety))
         page = paths.REPO_ROOT / "docs" / "models" / f"{kind}.md"
         page.write_text(measurements_page(kind, work, val if kind == "default" else None, other))

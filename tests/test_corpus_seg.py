@@ -157,6 +157,26 @@ def test_a_held_out_validation_voice_changes_only_the_validation_plan(mapping):
         seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_voice=tts.TEST_VOICE)
 
 
+def test_validation_passes_add_voices_to_the_validation_takes_only(mapping):
+    """val_passes = 3: every validation take spoken by 3 distinct train voices, the first the
+    one-pass plan's; the train and test plan as they were; with a held-out voice it is refused."""
+    sp = seg.split_takes(mapping)
+    plan = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0)
+    three = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0, val_passes=3)
+    assert [p for p in three if p[0] != "val"] == [p for p in plan if p[0] != "val"]
+    vals = [p for p in three if p[0] == "val"]
+    assert len(vals) == 3 * len(sp["val"]) > 0
+    first = {t: v for s, t, _, v in plan if s == "val"}
+    for take in sp["val"]:
+        mine = [(p, v) for s, t, p, v in vals if t == take]
+        assert [p for p, _ in mine] == [0, 1, 2] and mine[0][1] == first[take]
+        assert len({v for _, v in mine}) == 3 and all(v in tts.TRAIN_VOICES for _, v in mine)
+    with pytest.raises(ValueError, match="val_passes"):
+        seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_passes=0)
+    with pytest.raises(ValueError, match="train voices"):
+        seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_passes=2, val_voice=tts.Voice("en-gb-x-rp+m4", 165, 40))
+
+
 # ---------------------------------------------------------------- timing and transitions
 
 
@@ -406,7 +426,7 @@ def test_recording_plan_orders_names_and_chunks_every_segment_once():
 
 
 def test_build_settings_checks_the_recording_length_and_the_workers():
-    s = seg._build_settings("a", "b", 3, 30.0, 2, None, False, tts.TEST_VOICE, None)
+    s = seg._build_settings("a", "b", 3, 30.0, 2, 1, None, False, tts.TEST_VOICE, None)
     assert s.seg_dir == Path("a") and s.workers >= 1 and s.seed == 3
     with pytest.raises(ValueError, match="recording_s must be positive"):
-        seg._build_settings("a", "b", 0, 0.0, 2, 1, False, tts.TEST_VOICE, None)
+        seg._build_settings("a", "b", 0, 0.0, 2, 1, 1, False, tts.TEST_VOICE, None)

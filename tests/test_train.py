@@ -703,6 +703,50 @@ def test_the_variety_loss_counts_each_window_s_closest_draw(tiny_features):
     assert Trainer(tiny_features, cfg, None, {}).step(1.0, 0.0)["mse"] > 0
 
 
+def test_the_closest_draw_alone_gets_the_variety_loss_s_gradient(tiny_features):
+    """train.variety_grad = "closest": the K draws scored without the gradient, then one pass with
+    each window's closest draw: the same loss and the same update as running all K with the gradient
+    (the entropy and the GAN off, the two differ only there); a pass of the first draw alone does not."""
+    from cgvu.train import Trainer
+
+    base = ("train.variety_draws=4", "train.lambda_velocity=1.0", "train.use_gan=false", "train.lambda_entropy=0")
+    runs = {}
+    for grad in ("all", "closest"):
+        torch.manual_seed(0)
+        tr = Trainer(tiny_features, fast_cfg(*base, f"train.variety_grad={grad}"), None, {})
+        out = tr.step(0.7, 0.0)
+        runs[grad] = (out, [p.detach().clone() for p in tr.G.parameters()])
+    torch.manual_seed(0)
+    plain = Trainer(tiny_features, fast_cfg(*base[1:]), None, {})
+    first = plain.step(0.7, 0.0)
+    (a, wa), (c, wc) = runs["all"], runs["closest"]
+    assert c["mse"] == pytest.approx(a["mse"], rel=1e-5) and c["loss"] == pytest.approx(a["loss"], rel=1e-5)
+    assert c["mse"] < first["mse"]  # the closest of 4 beats the first draw alone
+    for pa, pc in zip(wa, wc):
+        torch.testing.assert_close(pc, pa, rtol=1e-5, atol=1e-6)
+    moved = [p.detach() for p in plain.G.parameters()]
+    assert max(float((pm - pc).abs().max()) for pm, pc in zip(moved, wc)) > 1e-6  # another update
+    with pytest.raises(ValueError, match="variety_grad"):
+        fast_cfg("train.variety_grad=some")
+
+
+def test_the_variety_loss_starts_at_its_epoch_and_draws_nothing_before(tiny_features):
+    """train.variety_from_epoch = e: the epochs before e are the plain run's, step for step (the
+    same draws, the same losses), so a candidate may resume from the plain run's checkpoint of epoch e."""
+    from cgvu.train import Trainer
+
+    torch.manual_seed(0)
+    plain = Trainer(tiny_features, fast_cfg(), None, {})
+    torch.manual_seed(0)
+    late = Trainer(tiny_features, fast_cfg("train.variety_draws=3", "train.variety_from_epoch=1"), None, {})
+    assert not late.variety_on and plain.step(1.0, 0.0) == late.step(1.0, 0.0)
+    assert torch.equal(plain.rng.get_state(), late.rng.get_state())
+    late.epoch = plain.epoch = 1
+    assert late.variety_on and not plain.variety_on
+    assert late.step(1.0, 0.0) != plain.step(1.0, 0.0)
+    assert not torch.equal(plain.rng.get_state(), late.rng.get_state())  # the K - 1 more draws
+
+
 def _rank_of_two(rank: int, port: int, out: str) -> None:
     """One of two data-parallel processes whose process 0 fails to preprocess the corpus."""
     import torch.distributed as dist

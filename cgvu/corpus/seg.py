@@ -44,7 +44,8 @@ Measured (seed 0, recording_s 60, 2 train passes): 66 train recordings (828 segm
 ``test_voice`` given (``tts.NeuralVoice()``: piper's neural voice; train and validation are then
 byte for byte the corpus built without it, so a model trained on one is tested on the other's
 test split with speech of a kind it never heard). Validation: one pass, one train voice per
-take, or the ``val_voice`` given (a held-out voice, not the test's: then models can be chosen on
+take (``val_passes`` > 1: that many passes, each take spoken by another train voice in each, the
+first pass the one-pass corpus's; train and test stay byte for byte), or the ``val_voice`` given (a held-out voice, not the test's: then models can be chosen on
 speech no train voice speaks; train and test stay byte for byte, though the validation motion is
 laid out anew around the other voice's sentence lengths). Train: ``train_passes`` (default 2)
 passes; every take appears once per pass, each time with a different train voice, the voices of one take chosen to differ from
@@ -290,10 +291,12 @@ def plan_voices(
     seed: int = 0,
     train_passes: int = TRAIN_PASSES,
     val_voice=None,
+    val_passes: int = 1,
 ) -> list[tuple[str, str, int, object]]:
     """-> [(split, take, pass, voice)] for every segment of the corpus. ``val_voice`` None: each
-    validation take speaks with one train voice; else every validation take with that voice (which,
-    like the test voice, must not be a train voice)."""
+    validation take speaks with ``val_passes`` train voices (the first one's pass is the corpus
+    built with one pass); else every validation take with that voice (which, like the test voice,
+    must not be a train voice; one pass)."""
     for split, held in (("test", test_voice), ("validation", val_voice)):
         if held is not None and any(_voice_key(held)[0] == _voice_key(v)[0] for v in train_voices):
             raise InputError(f"the {split} voice {held} must not be one of the train voices")
@@ -301,13 +304,19 @@ def plan_voices(
         raise InputError(f"the validation voice {val_voice} must not be the test voice: models are chosen on validation")
     if train_passes < 1:
         raise InputError(f"train_passes must be >= 1, got {train_passes}")
+    if val_passes < 1:
+        raise InputError(f"val_passes must be >= 1, got {val_passes}")
+    if val_passes > 1 and val_voice is not None:
+        raise InputError("val_passes > 1 needs the train voices (one validation voice speaks each take once)")
     plan = []
     for take in splits["train"]:
         for p, v in enumerate(choose_voices(take, train_voices, train_passes, seed)):
             plan.append(("train", take, p, v))
     for take in splits["val"]:
-        v = choose_voices(take, train_voices, 1, seed + 1)[0]  # drawn in either case: the seeds' use stays the same
-        plan.append(("val", take, 0, v if val_voice is None else val_voice))
+        # drawn in either case: the seeds' use stays the same (and the first voice whatever val_passes)
+        voices = choose_voices(take, train_voices, val_passes, seed + 1)
+        for p, v in enumerate(voices if val_voice is None else [val_voice]):
+            plan.append(("val", take, p, v))
     for take in splits["test"]:
         plan.append(("test", take, 0, test_voice))
     return plan
@@ -604,6 +613,7 @@ class _BuildSettings:
     seed: int
     recording_s: float
     train_passes: int
+    val_passes: int
     workers: int
     progress: bool
     test_voice: tts.Voice | tts.NeuralVoice
@@ -623,6 +633,7 @@ def build_seg_corpus(
     workers: int | None = None,
     test_voice: tts.Voice | tts.NeuralVoice = tts.TEST_VOICE,
     val_voice: tts.Voice | tts.NeuralVoice | None = None,
+    val_passes: int = 1,
 ) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
@@ -631,6 +642,8 @@ def build_seg_corpus(
     recording_s:  target recording length
     overwrite:    replace a non-empty ``out_dir`` (else FileExistsError)
     train_passes: times each train take appears (each time with another voice), >= 2 recommended
+    val_passes:   times each validation take appears (each time with another train voice): more
+                  speech to choose models on, the same validation motion; train and test unchanged
     workers:      processes for TTS + alignment (default min(2, CPUs)); results do not depend on it.
                   Workers are spawned: a script calling this needs ``if __name__ == "__main__":``
 
@@ -642,10 +655,18 @@ def build_seg_corpus(
     recording), pad_before / pad_after (held frames), pause_before_s.
     """
     t0 = time.time()
-    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, workers, progress, test_voice, val_voice)
+    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice)
     names, mapping, unmapped = _read_takes(s.seg_dir, takes)
     splits = split_takes(mapping)
-    plan = plan_voices(splits, tuple(tts.TRAIN_VOICES), test_voice, seed=seed, train_passes=train_passes, val_voice=val_voice)
+    plan = plan_voices(
+        splits,
+        tuple(tts.TRAIN_VOICES),
+        test_voice,
+        seed=seed,
+        train_passes=train_passes,
+        val_voice=val_voice,
+        val_passes=val_passes,
+    )
     tmp = _prepare_out(s.out_dir, overwrite)
     try:
         loaded, sk0, max_offset_diff = _load_takes(s.seg_dir, mapping, progress)
@@ -673,7 +694,7 @@ def build_seg_corpus(
 
 
 def _build_settings(
-    seg_dir, out_dir, seed, recording_s, train_passes, workers, progress, test_voice, val_voice
+    seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice
 ) -> _BuildSettings:
     """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
@@ -686,7 +707,9 @@ def _build_settings(
             "build_seg_corpus with workers > 1 was called inside a worker process; call it "
             "under `if __name__ == '__main__':` in scripts, or pass workers=1"
         )
-    return _BuildSettings(seg_dir, out_dir, seed, recording_s, train_passes, n_workers, progress, test_voice, val_voice)
+    return _BuildSettings(
+        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, n_workers, progress, test_voice, val_voice
+    )
 
 
 def _read_takes(seg_dir: Path, takes: list[str] | None) -> tuple[list[str], dict[str, SheetRow], list[str]]:
@@ -837,6 +860,7 @@ def _report_inputs(s: _BuildSettings, names: list[str], mapping: dict[str, Sheet
         "seed": s.seed,
         "recording_s": s.recording_s,
         "train_passes": s.train_passes,
+        "val_passes": s.val_passes,
         "takes_found": len(names),
         "takes_mapped": len(mapping),
         "unmapped_takes": unmapped,

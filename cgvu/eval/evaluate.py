@@ -89,7 +89,7 @@ from cgvu.config import MAX_SAMPLES, TEMPERATURE_RANGE
 from cgvu.errors import CorpusError, InputError
 from cgvu.eval import fgd, metrics
 from cgvu.eval.classifier import GestureClassifier, gesture_classifier
-from cgvu.eval.report import plot_metrics, plot_speed_histograms, render_markdown
+from cgvu.eval.report import plot_metrics, plot_speed_histograms, plot_temperature_sweep, render_markdown
 from cgvu.eval.spec import BUILTIN, METRIC_KEYS, METRICS, Condition, Speech
 from cgvu.io import atomic_write_text, content_hash
 from cgvu.pipeline import GenerationRequest, Pipeline
@@ -479,6 +479,8 @@ def _model_condition(
         "corpus": pipe.model.info.get("corpus"),
         "activation": pipe.model.config.model.activation,
         "use_states": pipe.model.config.model.use_states,
+        # the sampling temperature the condition ran at (the model's own when none is asked for)
+        "temperature": float(pipe.model.config.sampling_temperature if temperature is None else temperature),
     }
     at = "" if temperature is None else f", temperature {temperature:g}"
     return Condition(
@@ -847,6 +849,8 @@ def _write_outputs(s: _Settings, d: _EvalData, report: dict, conditions: list[Co
     atomic_write_text(out_dir / "timings.json", json.dumps({"timings_s": timings, "from_cache": run.from_cache}, indent=1))
     plot_speed_histograms(conditions, d.ub_names, d.wrists, d.speed_joints, out_dir / "speed_histograms.png")
     plot_metrics(report, out_dir / "metrics.png")
+    if s.temperatures and s.samples >= 2:  # the sweep: variety and naturalness against the temperature
+        plot_temperature_sweep(report, out_dir / "temperature.png")
     atomic_write_text(out_dir / "report.md", render_markdown(report, timings, run.from_cache))
 
 

@@ -266,3 +266,58 @@ def plot_metrics(report: dict, path: Path) -> Path:
         ax.set_title(header[key], fontsize=10)
     fig.tight_layout()
     return plots.save_png(fig, path)
+
+
+def temperature_sweep(report: dict, default_temperature: float | None = None) -> list[tuple[float, dict]]:
+    """The main model's conditions of a report ("model" and each "model T=..."), as (sampling
+    temperature, metrics) sorted by temperature. "model" runs at its model's own temperature, which
+    reports record since cgvu 0.3; for an older report give it as ``default_temperature`` (else
+    that condition is left out)."""
+    out = {}
+    for c in report["conditions"]:
+        if c["name"] == "model" or c["name"].startswith("model T="):
+            t = (c.get("info") or {}).get("temperature")
+            if t is None:
+                t = default_temperature if c["name"] == "model" else float(c["name"].removeprefix("model T="))
+            if t is not None:
+                out.setdefault(float(t), c["metrics"])
+    return sorted(out.items())
+
+
+def plot_temperature_sweep(report: dict, path: Path, default_temperature: float | None = None) -> Path:
+    """The temperature as the knob: samples apart / takes apart (left) and FGD30 (right) against the
+    sampling temperature, from a report with a sweep (``evaluate --temperatures ... --samples S``,
+    S >= 2); the natural spread (ratio 1) drawn, the model's own temperature marked."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import NullLocator
+
+    own = default_temperature
+    if own is None:
+        own = next((c.get("info", {}).get("temperature") for c in report["conditions"] if c["name"] == "model"), None)
+    sweep = [(t, m) for t, m in temperature_sweep(report, own) if m.get("sample_take_ratio") is not None]
+    if len(sweep) < 2:
+        raise ValueError("the report needs the model at two or more temperatures with 2 or more samples each")
+    t = np.array([p[0] for p in sweep])
+    ratio = np.array([p[1]["sample_take_ratio"] for p in sweep])
+    fgd = np.array([np.nan if p[1].get("fgd_w30") is None else p[1]["fgd_w30"] for p in sweep])
+    fig = Figure(figsize=(6.4, 4.0), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(t, ratio, "o-", color="tab:blue", label="samples apart / natural takes apart")
+    ax.axhline(1.0, color="tab:blue", lw=0.8, ls=":", label="two natural takes of one gesture")
+    ax.set(xscale="log", xlabel="sampling temperature", ylabel="samples apart / takes apart")
+    ax.set_ylim(0, max(1.2, float(np.nanmax(ratio)) * 1.15))
+    ax.yaxis.label.set_color("tab:blue")
+    right = ax.twinx()
+    right.plot(t, fgd, "s--", color="tab:red", label="FGD 30 (lower: more natural)")
+    right.set_ylabel("FGD 30", color="tab:red")
+    right.set_ylim(0, max(1.0, float(np.nanmax(fgd)) * 1.15))
+    if own is not None:
+        ax.axvline(own, color="0.4", lw=0.8, ls="--")
+        ax.annotate(f"default T = {own:g}", (own, ax.get_ylim()[1] * 0.95), fontsize=8, ha="left", color="0.3")
+    ax.set_xticks(t, [f"{v:g}" for v in t])
+    ax.xaxis.set_minor_locator(NullLocator())
+    lines = ax.get_legend_handles_labels(), right.get_legend_handles_labels()
+    fig.legend(lines[0][0] + lines[1][0], lines[0][1] + lines[1][1], fontsize=8, loc="outside lower center", ncols=2)
+    ax.grid(True, alpha=0.3)
+    ax.set_title(f"{report.get('split', '')} split, {report.get('samples')} samples, seed {report.get('seed')}", fontsize=10)
+    return plots.save_png(fig, path)

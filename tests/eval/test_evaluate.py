@@ -270,10 +270,16 @@ def test_temperature_sweep_adds_one_condition_per_temperature(eval_corpus, tiny_
     assert "temperature 0.25" in conds["model T=0.25"]["description"]
     assert conds["model T=0.25"]["metrics"] != conds["model T=2"]["metrics"]
     assert conds["model"]["metrics"]["label_variety"] is not None
+    from cgvu.checkpoint import load
+
+    own = load(tiny_model).config.sampling_temperature
+    assert [c["info"]["temperature"] for c in (conds["model"], conds["model T=0.25"])] == [own, 0.25]
+    assert (tmp_path / "sweep" / "temperature.png").is_file()  # the sweep's picture
 
 
 def test_sample_variety_on_the_labelled_segments(run1, eval_corpus):
     report, out = run1
+    assert not (out / "temperature.png").exists()  # no sweep asked for, no sweep picture
     var = report["variety"]
     # the halves manifest: labels "first half" and "second half" on each of the 8 recordings, one take
     # per row (no "take" key): 8 takes and 28 pairs per label; the 2 test recordings have 4 segments

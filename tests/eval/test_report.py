@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from cgvu.eval import report as R
 
 
@@ -46,3 +48,42 @@ def test_fgd_section_says_which_encoders_came_from_the_cache():
     )
     assert R._md_fgd(rep, None)[-1] == "- window 30: a.pt (2 epochs, 5 training windows, 1 test windows)"
     assert R._md_fgd({"fgd": {}}, None) == []
+
+
+def _sweep_report(with_temperature: bool = True) -> dict:
+    def cond(name, t, ratio, fgd):
+        info = {"temperature": t} if with_temperature else {}
+        return {"name": name, "info": info, "metrics": {"sample_take_ratio": ratio, "fgd_w30": fgd}}
+
+    return {
+        "split": "val",
+        "samples": 8,
+        "seed": 0,
+        "conditions": [
+            {"name": "N", "metrics": {"sample_take_ratio": None, "fgd_w30": 0.0}},
+            cond("model", 1.25, 0.7, 8.0),
+            cond("paper", 0.5, 2.4, 300.0),
+            cond("model T=0.25", 0.25, 0.1, 7.5),
+            cond("model T=2", 2.0, 1.1, 9.0),
+        ],
+    }
+
+
+def test_the_temperature_sweep_is_the_main_model_at_each_temperature_in_order():
+    sweep = R.temperature_sweep(_sweep_report())
+    assert [t for t, _ in sweep] == [0.25, 1.25, 2.0]  # the paper model is another model
+    assert [m["sample_take_ratio"] for _, m in sweep] == [0.1, 0.7, 1.1]
+    old = _sweep_report(with_temperature=False)  # a report written before conditions named their temperature
+    assert [t for t, _ in R.temperature_sweep(old)] == [0.25, 2.0]
+    assert [t for t, _ in R.temperature_sweep(old, default_temperature=1.25)] == [0.25, 1.25, 2.0]
+
+
+def test_the_temperature_picture_is_drawn_and_needs_a_sweep(tmp_path):
+    from PIL import Image
+
+    path = R.plot_temperature_sweep(_sweep_report(), tmp_path / "temperature.png")
+    assert Image.open(path).size[0] > 300
+    one = _sweep_report()
+    one["conditions"] = one["conditions"][:2]
+    with pytest.raises(ValueError, match="two or more temperatures"):
+        R.plot_temperature_sweep(one, tmp_path / "one.png")
