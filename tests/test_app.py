@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 import threading
@@ -296,6 +297,8 @@ def test_steering_changes_the_forced_sample_from_the_forced_time(env, gen_args):
     assert np.array_equal(forced.values[:19], plain.values[:19])  # forced from frame 20 (1.0 s); smoothing reaches 19
     assert not np.allclose(forced.values, plain.values)
     assert "differs from" in note
+    m = re.search(r"Inside the forced range the upper body is ([0-9.]+) cm from the unforced sample", note)
+    assert m and float(m.group(1)) > 0  # the distance of two natural takes, where the forcing is
     # the unforced sample is what a plain generation of one sample with the same seed gives
     g = outputs(drain(env.generate(**{**gen_args, "samples": 1}, render=False))[-1])
     assert Path(g["bvh"][0]).read_bytes() == (Path(forced_bvh).parent.parent / "unforced" / "sample_1.bvh").read_bytes()

@@ -274,7 +274,8 @@ class CgvuApp:
             h1 = outputs.render_heatmap(
                 forced, 1, root / "forced", title=f"state selection, sample 1, module {module} forced to state {state}"
             )
-            note = inputs.steer_note(force, plain.seed, steering_effect(plain.samples[0], forced.samples[0], force, forced.fps))
+            effect = steering_effect(plain.samples[0], forced.samples[0], force, forced.fps, pipe.model.skeleton.names)
+            note = inputs.steer_note(force, plain.seed, effect, pipe.model.info.get("take_distance_cm"))
             return str(video), str(h0), str(h1), str(root / "forced" / "sample_1.bvh"), note
         finally:
             workdir.release_request_dir(root)

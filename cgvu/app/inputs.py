@@ -244,8 +244,9 @@ def result_note(result) -> str:
     return note
 
 
-def steer_note(force, seed: int, effect: dict) -> str:
-    """What forcing did (cgvu.eval.diagnostics.steering_effect), in words."""
+def steer_note(force, seed: int, effect: dict, takes_apart_cm: float | None = None) -> str:
+    """What forcing did (cgvu.eval.diagnostics.steering_effect), in words; against two natural takes
+    of one gesture apart (``takes_apart_cm``, the model's training corpus) when known."""
     module, state = force.module + 1, force.state + 1
     note = (
         f"Forced module {module} to state {state} from {force.start_s:g} to {force.end_s:g} s (seed {seed}). "
@@ -253,7 +254,15 @@ def steer_note(force, seed: int, effect: dict) -> str:
     )
     if effect["changed_from_s"] is None:
         return note + "The motion did not change (the forced state was already selected)."
-    return note + (
+    note += (
         f"The motion differs from {effect['changed_from_s']:.2f} s on: mean joint distance "
         f"{effect['mean_cm']:.1f} cm, at most {effect['max_cm']:.1f} cm."
     )
+    inside = effect.get("inside_cm")
+    if inside is not None:
+        note += f" Inside the forced range the upper body is {inside:.1f} cm from the unforced sample"
+        if takes_apart_cm:
+            verdict = "another performance" if inside >= takes_apart_cm else "a smaller change than another performance"
+            note += f" (two natural takes of one gesture are {takes_apart_cm:.1f} cm apart: {verdict})"
+        note += "."
+    return note

@@ -42,14 +42,15 @@ Measured (seed 0, recording_s 60, 2 train passes): 66 train recordings (828 segm
 
 **Voices.** Test uses ``tts.TEST_VOICE`` only (it is not one of ``tts.TRAIN_VOICES``), or the
 ``test_voice`` given (``tts.NeuralVoice()``: piper's neural voice; train and validation are then
-byte for byte the corpus built without it, so a model trained on one is tested on the other's
-test split with speech of a kind it never heard). Validation: one pass, one train voice per
-take (``val_passes`` > 1: that many passes, each take spoken by another train voice in each, the
-first pass the one-pass corpus's; train and test stay byte for byte), or the ``val_voice`` given (a held-out voice, not the test's: then models can be chosen on
-speech no train voice speaks; train and test stay byte for byte, though the validation motion is
-laid out anew around the other voice's sentence lengths). Train: ``train_passes`` (default 2)
-passes; every take appears once per pass, each time with a different train voice, the voices of one take chosen to differ from
-each other in both rate and pitch where the voice set allows (checked in the report).
+byte for byte the corpus built without it, so a model trained on one is tested on the other's test
+split with speech of a kind it never heard). Validation: one pass, one train voice per take
+(``val_passes`` > 1: that many passes, each take spoken by another train voice in each, the first
+pass the one-pass corpus's; train and test stay byte for byte), or the ``val_voice`` given (a
+held-out voice, not the test's: then models can be chosen on speech no train voice speaks; train and
+test stay byte for byte, though the validation motion is laid out anew around the other voice's
+sentence lengths). Train: ``train_passes`` (default 2) passes; every take appears once per pass,
+each time with a different train voice, the voices of one take chosen to differ from each other in
+both rate and pitch where the voice set allows (checked in the report).
 
 **Timing of speech in a segment.** The gesture's active part comes from motion energy: the speed of
 both wrists (``LeftWrist``, ``RightWrist``, global positions, cm/s), the larger of the two per frame,

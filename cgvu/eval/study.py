@@ -15,11 +15,13 @@ integer arrays ``(T,)``; any integer values are allowed (they are relabelled int
 - :func:`frame_annotations`: per-frame speech on/off, gesture phase and label of a recording of a
   SeG-built corpus, from its ``manifest.json`` (``cgvu.corpus.seg``).
 - :func:`speech_energy_db`: frame energy of speech from the 27-band log-mel.
+- :func:`forcing_study`: every (module, state) forced over a time range against free samples of the
+  same seed: how far the forced motion moves inside the range and after it (:class:`ForcingStudy`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -222,3 +224,53 @@ def speech_energy_db(y: np.ndarray, sr: int = audio.SAMPLE_RATE) -> np.ndarray:
     of ``cgvu.speech.audio.log_mel`` (same frames and frame-count rule)."""
     mel = audio.log_mel(y, sr)  # (T, 27) natural log of power
     return (10.0 * np.log10(np.exp(mel.astype(np.float64)).sum(axis=1))).astype(np.float64)
+
+
+@dataclass(frozen=True)
+class ForcingStudy:
+    """What forcing each state did (:func:`forcing_study`): distances in cm, mean upper-body joint
+    distance (hip-centric, ``metrics.upper_body_positions``) between a forced sample and its free
+    twin (the same seed), averaged over the samples."""
+
+    span_s: tuple[float, float]  # the forced range
+    inside_cm: np.ndarray  # (M, K) inside the forced range
+    after_cm: np.ndarray  # (M, K) in the second after it
+    free_apart_cm: float  # two free samples apart inside the range (metrics.pairwise_diversity)
+    samples: int
+
+    def modules_moved(self, reference_cm: float) -> np.ndarray:
+        """(M,) bool: the modules with at least one state that moves the motion inside the range by
+        ``reference_cm`` or more (e.g. the natural take-pair distance: forcing makes another performance)."""
+        return (self.inside_cm >= reference_cm).any(axis=1)
+
+
+def forcing_study(pipe, request, span_s: tuple[float, float]) -> ForcingStudy:
+    """Force every (module, state) of ``pipe``'s model over ``span_s`` (seconds) for the speech of
+    ``request`` (a GenerationRequest; its samples, seed and temperature are used, its forcing
+    replaced), each against the free samples of the same seed: M x K + 1 generations."""
+    from cgvu.pipeline import ForceState
+
+    a, b = span_s
+    fr = slice(*timeline.frame_span(a, b))
+    after = slice(fr.stop, fr.stop + FPS)
+    names = pipe.model.skeleton.names
+
+    def upper(req):
+        r = pipe.generate(req)
+        return np.stack([metrics.upper_body_positions(smp.positions, names) for smp in r.samples])  # (S, T, J, 3)
+
+    # at the model's rate, on its own skeleton, without the text check (the speech is the same M x K + 1 times)
+    request = replace(request, fps=FPS, render=False, target_skeleton=None, joint_map=None, check_text=False)
+    free = upper(replace(request, force=[]))
+    if fr.stop > free.shape[1] or fr.stop <= fr.start:
+        raise ValueError(f"the forced range {a:g}-{b:g} s must lie inside the speech ({free.shape[1] / FPS:g} s)")
+    cfg = pipe.model.config.model
+    inside, later = np.zeros((cfg.n_modules, cfg.n_states)), np.zeros((cfg.n_modules, cfg.n_states))
+    for m in range(cfg.n_modules):
+        for k in range(cfg.n_states):
+            forced = upper(replace(request, force=[ForceState(m, k, a, b)]))
+            d = np.linalg.norm(forced - free, axis=-1).mean(-1)  # (S, T) cm
+            inside[m, k] = d[:, fr].mean()
+            later[m, k] = d[:, after].mean() if d[:, after].size else 0.0
+    apart = metrics.pairwise_diversity(free[:, fr]) if len(free) > 1 else 0.0
+    return ForcingStudy((a, b), inside, later, float(apart), len(free))

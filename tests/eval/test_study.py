@@ -168,3 +168,37 @@ def test_speech_energy_follows_loudness():
     e = study.speech_energy_db(y.astype(np.float32), sr)
     assert e.shape == (timeline.n_frames(len(y), sr),)
     assert e[2:8].mean() - e[12:18].mean() == pytest.approx(20.0, abs=1.0)  # 10x amplitude = 20 dB
+
+
+def test_the_forcing_study_moves_each_state_against_its_free_twin(speech_clip, tiny_model):
+    """Every (module, state) forced over 1-2 s against the free samples of the same seed: the
+    distances are measured where the forcing is (0 before it, by the twin construction), the
+    forcing of the selected state only where it was not already selected."""
+    from dataclasses import replace
+
+    from cgvu.eval import metrics
+    from cgvu.pipeline import ForceState, GenerationRequest, Pipeline
+
+    wav, text = speech_clip
+    pipe = Pipeline(tiny_model)
+    req = GenerationRequest(audio=wav, text=text, checkpoint=tiny_model, samples=2, seed=1, fps=30, check_text=False)
+    res = study.forcing_study(pipe, req, (1.0, 2.0))
+    cfg = pipe.model.config.model
+    assert res.inside_cm.shape == res.after_cm.shape == (cfg.n_modules, cfg.n_states) and res.samples == 2
+    assert (res.inside_cm > 0).any() and np.isfinite(res.after_cm).all() and res.free_apart_cm > 0
+    # one cell by hand: module 2, state 4, as the pipeline gives it
+    names = pipe.model.skeleton.names
+    plain = replace(req, fps=timeline.FPS)
+    free = [metrics.upper_body_positions(s.positions, names) for s in pipe.generate(plain).samples]
+    forced = pipe.generate(replace(plain, force=[ForceState(1, 3, 1.0, 2.0)])).samples
+    d = np.mean(
+        [
+            np.linalg.norm(metrics.upper_body_positions(s.positions, names) - f, axis=-1).mean(-1)[20:40].mean()
+            for s, f in zip(forced, free)
+        ]
+    )
+    assert res.inside_cm[1, 3] == pytest.approx(d)
+    moved = res.modules_moved(float(res.inside_cm.max()))
+    assert moved.dtype == bool and moved.sum() >= 1 and not res.modules_moved(float(res.inside_cm.max()) + 1).any()
+    with pytest.raises(ValueError, match="inside the speech"):
+        study.forcing_study(pipe, req, (50.0, 51.0))
