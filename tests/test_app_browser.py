@@ -319,3 +319,47 @@ def test_the_3d_viewers_play_turn_and_stay_responsive_with_8_samples(page, serve
         f"8 viewers: canvases {canvases_s:.1f} s after the upload began; the page at {fps:.1f} frames/s, its longest "
         f"block {lag_ms:.0f} ms; the steering panel opened {click_s:.2f} s after the click (Playwright's waits included)"
     )
+
+
+# The side-by-side video of an example clip with the shipped default model, 3 samples, seed 0:
+# how different the sample views look (cgvu.eval.diagnostics.view_difference: the share of the
+# figure's pixels only one of two views covers). Measured with cgvu 0.2.0's default (model 0.1.0):
+# 0.208 on turn_around (0.251 big_fish, 0.187 stop_here); the paper model 0.341 (0.571, 0.416).
+SHIPPED_VIEW_DIFFERENCE = 0.208
+VIEW_DIFFERENCE_FLOOR = 0.9 * SHIPPED_VIEW_DIFFERENCE  # the shipped model must not fall back
+
+
+@pytest.fixture(scope="module")
+def default_server(tmp_path_factory):
+    from cgvu import paths
+
+    with launched_app(tmp_path_factory.mktemp("browser_default"), paths.DEFAULT_CHECKPOINT) as (url, demo):
+        yield url, demo
+
+
+def test_the_default_model_s_samples_look_different_side_by_side(browser, default_server, tmp_path):
+    """An example clip, the shipped default model, 3 samples, seed 0, as a user asks for them: the
+    side-by-side video the page plays shows three different movements, by the pixels."""
+    from cgvu.eval.diagnostics import view_difference
+
+    ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+    page = ctx.new_page()
+    page.set_default_timeout(180_000)
+    try:
+        page.goto(default_server[0])
+        page.get_by_role("button", name="Generate", exact=True).wait_for()
+        page.get_by_text("turn_around.wav").first.click()
+        page.locator("#speech [data-testid^=waveform]").first.wait_for()
+        fill_number(page, "seed", 0)
+        fill_number(page, "samples", 3)
+        page.get_by_role("button", name="Generate", exact=True).click()
+        src = video_ready(page, "#side-by-side", timeout_ms=300_000)["src"]
+        video = tmp_path / "side_by_side.mp4"
+        video.write_bytes(page.request.get(src).body())
+        shot(page, "default_side_by_side")
+    finally:
+        ctx.close()
+    diff = view_difference(video, 3)
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "view_difference.json").write_text(json.dumps({"turn_around, 3 samples, seed 0": diff}))
+    assert diff >= VIEW_DIFFERENCE_FLOOR, f"the views differ by {diff:.3f} (the shipped default: {SHIPPED_VIEW_DIFFERENCE})"

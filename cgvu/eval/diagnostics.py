@@ -34,3 +34,52 @@ def steering_effect(plain, forced, force, fps: float = FPS, joint_names=None) ->
         "mean_cm": float(d[changed].mean()) if changed.size else 0.0,
         "max_cm": float(d.max()),
     }
+
+
+LABEL_BAND = 0.15  # the top of each view holds its label (cgvu.outputs.render: 12 % of the cell)
+FIGURE_DILATE_PX = 3  # the figure's lines widened by this many pixels before the views are compared
+
+
+def _figure_masks(rgb: np.ndarray) -> np.ndarray:
+    """(F, H, W, 3) frames -> (F, H, W) bool: the figure's pixels (its bones are red, blue or dark
+    grey; the backdrop and the floor are light, unsaturated grey), widened by FIGURE_DILATE_PX."""
+    from scipy.ndimage import binary_dilation
+
+    x = rgb.astype(np.int16)
+    mask = (x.mean(-1) < 170) | (x.max(-1) - x.min(-1) > 60)
+    r = FIGURE_DILATE_PX
+    disk = np.hypot(*np.mgrid[-r : r + 1, -r : r + 1]) <= r
+    return binary_dilation(mask, structure=disk[None])
+
+
+def view_difference(video, n_views: int) -> float:
+    """How different the sample views of a side-by-side video look: for every pair of views and
+    every frame, the share of the figure's pixels that only one of the two views covers (1 - the
+    intersection over union of the two figures, their lines widened by FIGURE_DILATE_PX), averaged
+    over pairs and frames; below the label band (the labels differ by their text alone). 0: every
+    view shows the same pose at every frame; 1: the figures never overlap. The layout is
+    ``cgvu.outputs.render.side_by_side_layout(n_views)``."""
+    import av
+
+    from cgvu.outputs.render import side_by_side_layout
+
+    if n_views < 2:
+        raise ValueError(f"need 2 or more views to compare, got {n_views}")
+    rows, cols = side_by_side_layout(n_views)
+    with av.open(str(video)) as box:
+        frames = [f.to_ndarray(format="rgb24") for f in box.decode(video=0)]
+    if not frames:
+        raise ValueError(f"{video}: no video frames")
+    frames = np.stack(frames)
+    h, w = frames.shape[1] // rows, frames.shape[2] // cols
+    top = int(round(LABEL_BAND * h))
+    views = [_figure_masks(frames[:, r * h + top : (r + 1) * h, c * w : (c + 1) * w]) for r in range(rows) for c in range(cols)][
+        :n_views
+    ]
+    out = []
+    for i in range(n_views):
+        for j in range(i + 1, n_views):
+            union = (views[i] | views[j]).sum(axis=(1, 2))
+            inter = (views[i] & views[j]).sum(axis=(1, 2))
+            out.append(np.where(union > 0, 1.0 - inter / np.maximum(union, 1), 0.0).mean())
+    return float(np.mean(out))

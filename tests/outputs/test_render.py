@@ -411,3 +411,23 @@ def test_the_skeleton_mesh_places_bones_as_vtk_glyphs_do(seg_take):
             np.testing.assert_allclose(spheres.mean(axis=1), pose[idx], atol=1e-3)
     finally:
         plotter.close()
+
+
+def test_the_view_difference_is_0_for_one_motion_and_grows_with_the_pose_gap(seg_take, tmp_path):
+    """cgvu.eval.diagnostics.view_difference on side-by-side videos: the same motion in every view
+    is 0 (the labels' text is left out), another stretch of the take in one view is more, and the
+    more views differ the more it is."""
+    from cgvu.eval.diagnostics import view_difference
+
+    pos, parents = seg_take
+    clip = pos[:16]
+
+    def diff(samples, name):
+        return view_difference(render.render_side_by_side(samples, parents, tmp_path / name, fps=FPS, cell_size=(160, 200)), 3)
+
+    same = diff([clip, clip, clip], "same.mp4")
+    one = diff([clip, clip, pos[-16:]], "one.mp4")
+    two = diff([clip, pos[-16:], pos[-16:][::-1]], "two.mp4")
+    assert same < 0.01 and one > 0.05 and two > one
+    with pytest.raises(ValueError, match="2 or more views"):
+        view_difference(tmp_path / "same.mp4", 1)
