@@ -63,7 +63,7 @@ def test_the_versions_agree():
 
 
 def test_figures_name_versions_not_development_sessions():
-    dated_by_session = re.compile(r"sessions? ?[0-9]+", re.I)
+    dated_by_session = re.compile(r"sessions?[ _-]?[0-9]+", re.I)
     found = [
         f"{f.relative_to(ROOT)}:{i}"
         for f in _tracked_text_files()
