@@ -205,7 +205,11 @@ def variety_section(report: dict | None, kind: str, picture: str | None = None) 
         "performances of the same gesture, and how close the best and the average sample come to the held-out take.\n\n"
         + variety_table(report, [n for n in names if any(c["name"] == n for c in report["conditions"])])
         + "\n"
-        + (f"\nThe temperature as the knob (the same run):\n\n![ratio and FGD30 against the temperature]({picture})\n" if picture else "")
+        + (
+            f"\nThe temperature as the knob (the same run):\n\n![ratio and FGD30 against the temperature]({picture})\n"
+            if picture
+            else ""
+        )
     )
 
 
@@ -531,12 +535,16 @@ def update_tables(test: dict, report_md: str) -> None:
 INFERENCE_ONLY = SAMPLING_ONLY_FIELDS  # model fields training never reads (cgvu.pipeline applies them)
 
 
-def ship(run: Path, kind: str, dest: Path) -> None:
+def ship(run: Path, kind: str, dest: Path, take_distance_cm: float | None = None) -> None:
     """Copy the run's model.pt to ``dest``, checking that its configuration is the named one. Fields
     that training never reads (the smoothing, its weight, the sampling temperature, the noise blend)
     are set to the configuration's value, so a run trained before such a field was chosen ships
-    exactly what ``--config KIND`` trains now."""
+    exactly what ``--config KIND`` trains now. ``take_distance_cm`` (two natural takes of one
+    gesture apart in the training corpus, from the evaluation) goes into the file's info, where the
+    app's steering note reads it."""
     payload = torch.load(run / "model.pt", weights_only=True)
+    if take_distance_cm is not None:
+        payload["info"] = json.dumps({**json.loads(payload["info"]), "take_distance_cm": round(float(take_distance_cm), 3)})
     cfg = checkpoint.config_of(payload).to_dict()  # every field, older files migrated
     want = preset(kind).to_dict()
     for section in ("model", "train"):
@@ -579,7 +587,8 @@ def main(work: Path) -> None:
     ):
         run = runs / kind
         assert kind in PRESETS
-        ship(run, kind, dest)
+        variety = json.loads(test8.read_text()) if test8.is_file() else None
+        ship(run, kind, dest, ((variety or {}).get("variety") or {}).get("take_distance_cm"))
         stem = dest.stem
         hist = checkpoint.load(dest).info["history"]
         with open(assets / f"{stem}_losses.csv", "w", newline="") as f:
@@ -588,7 +597,6 @@ def main(work: Path) -> None:
             w.writerows(hist)
         plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         other = _other_speech(work, kind)
-        variety = json.loads(test8.read_text()) if test8.is_file() else None
         if variety is not None and kind == "default":  # the temperature sweep in one picture
             plot_temperature_sweep(variety, assets / f"{stem}_temperature.png", checkpoint.load(dest).config.sampling_temperature)
         card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}, variety))
