@@ -343,7 +343,7 @@ choice: [docs/models/{kind}.md](../docs/models/{kind}.md).
 SeG release, trains this model, the other shipped model and the Fig. 4 ablations, evaluates them
 (`python -m cgvu evaluate CORPUS --split test ...`, the command in
 [docs/evaluation.md](../docs/evaluation.md)) and writes this card (`scripts/ship_models.py WORK`).
-A fresh machine reproduces the weights bit for bit.
+The same machine reproduces the weights bit for bit; another CPU may not (on an AMD EPYC with AVX-512, seed 0 retrained gave epoch 1's losses to 7 digits, then, training being chaotic, weights that differ as two seeds' do).
 
 ## Decisions where the paper is silent or has a typo
 {DECISIONS}
