@@ -133,7 +133,7 @@ class TrainConfig:
     # (the entropy and the GAN see all K); "closest": the K draws are scored in one batch without
     # the gradient, then each window runs once more, with its closest draw and the gradient. The
     # pose losses' gradient is the same (a minimum's gradient is its argument's); the entropy and
-    # the GAN see the closest draws only. Cost about K / 3 + 1 plain steps instead of K.
+    # the GAN see the closest draws only. Measured (one thread): K = 8 costs 4.5 plain steps, not 7.2.
     variety_grad: str = "all"
     # The epoch the variety loss starts at (0: from the first; e: epochs e + 1, e + 2, ... use it, the
     # ones before are the plain loss, drawing what it always draws, so a run with the same seed is
