@@ -27,6 +27,7 @@ from typing import Sequence
 import numpy as np
 
 from cgvu import joints, timeline
+from cgvu.errors import InputError
 from cgvu.eval import metrics
 from cgvu.speech import audio
 
@@ -257,18 +258,19 @@ def forcing_study(pipe, request, span_s: tuple[float, float]) -> ForcingStudy:
 
     def upper(req):
         r = pipe.generate(req)
-        return np.stack([metrics.upper_body_positions(smp.positions, names) for smp in r.samples])  # (S, T, J, 3)
+        return r, np.stack([metrics.upper_body_positions(smp.positions, names) for smp in r.samples])  # (S, T, J, 3)
 
     # at the model's rate, on its own skeleton, without the text check (the speech is the same M x K + 1 times)
     request = replace(request, fps=FPS, render=False, target_skeleton=None, joint_map=None, check_text=False)
-    free = upper(replace(request, force=[]))
+    first, free = upper(replace(request, force=[]))
+    request = replace(request, text=None, transcript=list(first.words))  # the words timed once, not M x K more times
     if fr.stop > free.shape[1] or fr.stop <= fr.start:
-        raise ValueError(f"the forced range {a:g}-{b:g} s must lie inside the speech ({free.shape[1] / FPS:g} s)")
+        raise InputError(f"the forced range {a:g}-{b:g} s must lie inside the speech ({free.shape[1] / FPS:g} s)")
     cfg = pipe.model.config.model
     inside, later = np.zeros((cfg.n_modules, cfg.n_states)), np.zeros((cfg.n_modules, cfg.n_states))
     for m in range(cfg.n_modules):
         for k in range(cfg.n_states):
-            forced = upper(replace(request, force=[ForceState(m, k, a, b)]))
+            forced = upper(replace(request, force=[ForceState(m, k, a, b)]))[1]
             d = np.linalg.norm(forced - free, axis=-1).mean(-1)  # (S, T) cm
             inside[m, k] = d[:, fr].mean()
             later[m, k] = d[:, after].mean() if d[:, after].size else 0.0
