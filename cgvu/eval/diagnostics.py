@@ -38,6 +38,7 @@ def steering_effect(plain, forced, force, fps: float = FPS, joint_names=None) ->
 
 LABEL_BAND = 0.15  # the top of each view holds its label (cgvu.outputs.render: 12 % of the cell)
 FIGURE_DILATE_PX = 3  # the figure's lines widened by this many pixels before the views are compared
+_CHUNK_FRAMES = 64  # frames decoded and compared at once (a minute of 960 x 400 video would be 1.4 GB)
 
 
 def _figure_masks(rgb: np.ndarray) -> np.ndarray:
@@ -66,20 +67,30 @@ def view_difference(video, n_views: int) -> float:
     if n_views < 2:
         raise ValueError(f"need 2 or more views to compare, got {n_views}")
     rows, cols = side_by_side_layout(n_views)
-    with av.open(str(video)) as box:
-        frames = [f.to_ndarray(format="rgb24") for f in box.decode(video=0)]
-    if not frames:
-        raise ValueError(f"{video}: no video frames")
-    frames = np.stack(frames)
-    h, w = frames.shape[1] // rows, frames.shape[2] // cols
-    top = int(round(LABEL_BAND * h))
-    views = [_figure_masks(frames[:, r * h + top : (r + 1) * h, c * w : (c + 1) * w]) for r in range(rows) for c in range(cols)][
-        :n_views
-    ]
-    out = []
-    for i in range(n_views):
-        for j in range(i + 1, n_views):
+    pairs = [(i, j) for i in range(n_views) for j in range(i + 1, n_views)]
+    total, n_frames = np.zeros(len(pairs)), 0
+
+    def add(chunk: list[np.ndarray]) -> None:  # a chunk of frames at once: memory stays bounded
+        frames = np.stack(chunk)
+        h, w = frames.shape[1] // rows, frames.shape[2] // cols
+        top = int(round(LABEL_BAND * h))
+        cells = [(r, c) for r in range(rows) for c in range(cols)][:n_views]
+        views = [_figure_masks(frames[:, r * h + top : (r + 1) * h, c * w : (c + 1) * w]) for r, c in cells]
+        for k, (i, j) in enumerate(pairs):
             union = (views[i] | views[j]).sum(axis=(1, 2))
             inter = (views[i] & views[j]).sum(axis=(1, 2))
-            out.append(np.where(union > 0, 1.0 - inter / np.maximum(union, 1), 0.0).mean())
-    return float(np.mean(out))
+            total[k] += np.where(union > 0, 1.0 - inter / np.maximum(union, 1), 0.0).sum()
+
+    chunk: list[np.ndarray] = []
+    with av.open(str(video)) as box:
+        for f in box.decode(video=0):
+            chunk.append(f.to_ndarray(format="rgb24"))
+            n_frames += 1
+            if len(chunk) == _CHUNK_FRAMES:
+                add(chunk)
+                chunk = []
+    if chunk:
+        add(chunk)
+    if n_frames == 0:
+        raise ValueError(f"{video}: no video frames")
+    return float(total.mean() / n_frames)
