@@ -430,17 +430,25 @@ class Trainer:
         # scheduled sampling frame by frame: the paper's loop, with the feedback
         return self.G.rollout(speech, past, tc.rollout, Draws(temperature, gumbel=gumbel), fb)
 
+    @staticmethod
+    def _per_draw(k: int, *xs):
+        """Each tensor repeated once per draw along the batch, draw-major (row d B + b is window b's
+        draw d); None stays None."""
+        return tuple(None if x is None else x.repeat(k, *(1,) * (x.dim() - 1)) for x in xs)
+
     @torch.no_grad()
     def _closest_draw(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more):
         """train.variety_grad = "closest": the K draws of every window scored in one batch without
         the gradient; returns each window's closest draw (B, L, M, K), the one its pose losses would
         count under "all"."""
         k, B = 1 + more.shape[0], target.shape[0]
-        rep = lambda x: None if x is None else x.repeat(k, *(1,) * (x.dim() - 1))  # noqa: E731
         draws = torch.cat([gumbel[None], more])
-        fb = Feedback(rep(target), rep(teacher), rep(noise) if self.cfg.train.past_noise_std > 0 else None, rep(mask))
-        pred, _ = self._forward(Speech(rep(audio), rep(words), rep(before)), rep(past), fb, temperature, draws.flatten(0, 1))
-        err = (pred.float() - rep(target)).pow(2).mean(dim=(1, 2)).view(k, B)
+        audio, words, before, past, target, noise, teacher, mask = self._per_draw(
+            k, audio, words, before, past, target, noise, teacher, mask
+        )
+        fb = Feedback(target, teacher, noise if self.cfg.train.past_noise_std > 0 else None, mask)
+        pred, _ = self._forward(Speech(audio, words, before), past, fb, temperature, draws.flatten(0, 1))
+        err = (pred.float() - target).pow(2).mean(dim=(1, 2)).view(k, B)
         return draws[err.argmin(dim=0), torch.arange(B, device=draws.device)]
 
     def _generator_loss(self, audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more=None):
@@ -451,10 +459,9 @@ class Trainer:
         tc, mc = self.cfg.train, self.cfg.model
         k = 1 if more is None else 1 + more.shape[0]
         past_k, target_k = past, target
-        if k > 1:  # the window once per draw, draw-major: row d B + b is window b's draw d
-            audio, words, before, past_k, target_k, noise, teacher, mask = (
-                None if x is None else x.repeat(k, *(1,) * (x.dim() - 1))
-                for x in (audio, words, before, past, target, noise, teacher, mask)
+        if k > 1:  # the window once per draw
+            audio, words, before, past_k, target_k, noise, teacher, mask = self._per_draw(
+                k, audio, words, before, past, target, noise, teacher, mask
             )
             gumbel = torch.cat([gumbel[None], more]).flatten(0, 1)
         fb = Feedback(target_k, teacher, noise if tc.past_noise_std > 0 else None, mask)

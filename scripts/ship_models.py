@@ -243,7 +243,15 @@ def curve_table(rows: list[dict], marks: tuple[int, ...]) -> str:
     )
 
 
-def card(kind: str, work: Path, test: dict, shipped: Path, other_speech: dict[str, dict], variety: dict | None = None) -> str:
+def card(
+    kind: str,
+    work: Path,
+    test: dict,
+    shipped: Path,
+    other_speech: dict[str, dict],
+    variety: dict | None = None,
+    picture: str | None = None,
+) -> str:
     """The model's user-facing card (assets/MODEL_CARD.md, assets/PAPER_MODEL_CARD.md): what it is,
     intended use, license, inputs, scores, limits and how to reproduce it. The validation tables, the
     per-switch measurements and the findings live in docs/ (``measurements_page``)."""
@@ -331,7 +339,7 @@ sample pairs for the same speech whose classified gestures differ. How to read e
 The default model at other sampling temperatures:
 
 {report_table(test, ["model", *sweep])}
-{variety_section(variety, kind, f"{asset}_temperature.png" if (paths.ASSETS / f"{asset}_temperature.png").is_file() and variety else None)}{other}
+{variety_section(variety, kind, picture)}{other}
 The validation split the model was chosen on, each switch measured, and the findings behind every
 choice: [docs/models/{kind}.md](../docs/models/{kind}.md).
 
@@ -565,6 +573,8 @@ def main(work: Path) -> None:
     runs = work / "runs"
     test = json.loads((work / "eval_test" / "report.json").read_text())
     test8 = work / "eval_test8" / "report.json"  # the same split with 8 samples: the variety section
+    variety = json.loads(test8.read_text()) if test8.is_file() else None
+    take_distance = ((variety or {}).get("variety") or {}).get("take_distance_cm")
     val_path = work / "eval_val" / "report.json"
     val = json.loads(val_path.read_text()) if val_path.is_file() else None
     (assets / "ablations").mkdir(parents=True, exist_ok=True)
@@ -587,8 +597,7 @@ def main(work: Path) -> None:
     ):
         run = runs / kind
         assert kind in PRESETS
-        variety = json.loads(test8.read_text()) if test8.is_file() else None
-        ship(run, kind, dest, ((variety or {}).get("variety") or {}).get("take_distance_cm"))
+        ship(run, kind, dest, take_distance)
         stem = dest.stem
         hist = checkpoint.load(dest).info["history"]
         with open(assets / f"{stem}_losses.csv", "w", newline="") as f:
@@ -597,9 +606,11 @@ def main(work: Path) -> None:
             w.writerows(hist)
         plots.training_curves(assets / f"{stem}_losses.csv", assets / f"{stem}_curve.png", title=f"{kind} model: training curves")
         other = _other_speech(work, kind)
+        picture = None
         if variety is not None and kind == "default":  # the temperature sweep in one picture
             plot_temperature_sweep(variety, assets / f"{stem}_temperature.png", checkpoint.load(dest).config.sampling_temperature)
-        card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}, variety))
+            picture = f"{stem}_temperature.png"
+        card_path.write_text(card(kind, work, test, dest, {h: r for h, (_, r, _, _) in other.items()}, variety, picture))
         page = paths.REPO_ROOT / "docs" / "models" / f"{kind}.md"
         page.write_text(measurements_page(kind, work, val if kind == "default" else None, other))
         print(f"wrote {dest}, {card_path} and {page}")
