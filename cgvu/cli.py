@@ -52,6 +52,14 @@ def _add_build_corpus(sub):
         help="times each validation take is spoken, each time by another train voice (default 1); more speech to "
         "choose models on, the same validation motion; train and test do not change",
     )
+    p.add_argument(
+        "--voices-by",
+        choices=["take", "label"],
+        default="take",
+        help="who the train voices are drawn for (default take): 'take', each take its own, so the voice tells a "
+        "label's takes apart; 'label', a label's takes share them, so in each pass one speech comes with all of the "
+        "label's performances; validation and test do not change",
+    )
     p.set_defaults(func=cmd_build_corpus)
 
 
@@ -74,6 +82,7 @@ def cmd_build_corpus(a) -> int:
         test_voice=voice,
         val_voice=val_voice,
         val_passes=a.val_passes,
+        voices_by=a.voices_by,
     )
     print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
     return 0

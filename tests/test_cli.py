@@ -128,3 +128,16 @@ def test_a_bug_is_said_as_one_and_a_user_error_is_not(tmp_path, capsys, monkeypa
     monkeypatch.setattr(cli, "build_parser", lambda: parser_with(InputError("--x must be 1-3, got 9")))
     assert main(["preprocess", str(tmp_path)]) == 2
     assert capsys.readouterr().err == "error: --x must be 1-3, got 9\n"
+
+
+def test_build_corpus_hands_the_voice_plan_to_the_builder(tmp_path, monkeypatch, capsys):
+    """``--voices-by label`` reaches build_seg_corpus (default "take"); another value is refused."""
+    import cgvu.corpus.seg as seg
+
+    seen = []
+    monkeypatch.setattr(seg, "build_seg_corpus", lambda src, out, **kw: seen.append(kw["voices_by"]) or {"clips": 1})
+    for extra, want in (([], "take"), (["--voices-by", "label"], "label")):
+        assert main(["build-corpus", "seg", str(tmp_path), str(tmp_path / "out"), *extra]) == 0
+        assert seen[-1] == want
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["build-corpus", "seg", "a", "b", "--voices-by", "voice"])

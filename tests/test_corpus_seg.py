@@ -177,6 +177,30 @@ def test_validation_passes_add_voices_to_the_validation_takes_only(mapping):
         seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, val_passes=2, val_voice=tts.Voice("en-gb-x-rp+m4", 165, 40))
 
 
+def test_voices_by_label_give_a_label_s_train_takes_one_voice_a_pass(mapping):
+    """labels given: every train take of a label speaks with the same voice in each pass (two
+    distinct ones over the passes), labels draw apart; validation and test as without."""
+    sp = seg.split_takes(mapping)
+    labels = {t: r.key for t, r in mapping.items()}
+    plan = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0)
+    shared = seg.plan_voices(sp, tts.TRAIN_VOICES, tts.TEST_VOICE, seed=0, labels=labels)
+    assert [p for p in shared if p[0] != "train"] == [p for p in plan if p[0] != "train"]
+    assert [p[:3] for p in shared if p[0] == "train"] == [p[:3] for p in plan if p[0] == "train"]
+    voices = {t: [v for s, tk, _, v in shared if s == "train" and tk == t] for t in sp["train"]}
+    by_label: dict[str, set] = {}
+    for t, vs in voices.items():
+        assert len(vs) == seg.TRAIN_PASSES and len(set(vs)) == len(vs)
+        by_label.setdefault(labels[t], set()).add(tuple(vs))
+    assert all(len(v) == 1 for v in by_label.values())
+    assert len({v for vs in by_label.values() for v in vs}) > 1  # not one voice pair for every label
+    several = [k for k in by_label if sum(labels[t] == k for t in sp["train"]) >= 2]
+    assert several, "the fixture needs a label with two train takes"
+    own = {t: [v for s, tk, _, v in plan if s == "train" and tk == t] for t in sp["train"]}
+    assert any(len({tuple(own[t]) for t in sp["train"] if labels[t] == k}) > 1 for k in several)
+    assert seg._labels_sharing_speech(shared, sp) == len(several)
+    assert seg._labels_sharing_speech(plan, sp) < len(several)
+
+
 # ---------------------------------------------------------------- timing and transitions
 
 
@@ -425,8 +449,10 @@ def test_recording_plan_orders_names_and_chunks_every_segment_once():
     assert [sg.take.name for r in other_seed for sg in r.segments] != [sg.take.name for r in recs for sg in r.segments]
 
 
-def test_build_settings_checks_the_recording_length_and_the_workers():
-    s = seg._build_settings("a", "b", 3, 30.0, 2, 1, None, False, tts.TEST_VOICE, None)
-    assert s.seg_dir == Path("a") and s.workers >= 1 and s.seed == 3
+def test_build_settings_checks_the_recording_length_the_voice_plan_and_the_workers():
+    s = seg._build_settings("a", "b", 3, 30.0, 2, 1, None, False, tts.TEST_VOICE, None, "take")
+    assert s.seg_dir == Path("a") and s.workers >= 1 and s.seed == 3 and s.voices_by == "take"
     with pytest.raises(ValueError, match="recording_s must be positive"):
-        seg._build_settings("a", "b", 0, 0.0, 2, 1, 1, False, tts.TEST_VOICE, None)
+        seg._build_settings("a", "b", 0, 0.0, 2, 1, 1, False, tts.TEST_VOICE, None, "take")
+    with pytest.raises(ValueError, match="voices_by must be one of take, label"):
+        seg._build_settings("a", "b", 0, 30.0, 2, 1, 1, False, tts.TEST_VOICE, None, "voice")

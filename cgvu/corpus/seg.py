@@ -50,7 +50,10 @@ held-out voice, not the test's: then models can be chosen on speech no train voi
 test stay byte for byte, though the validation motion is laid out anew around the other voice's
 sentence lengths). Train: ``train_passes`` (default 2) passes; every take appears once per pass,
 each time with a different train voice, the voices of one take chosen to differ from each other in
-both rate and pitch where the voice set allows (checked in the report).
+both rate and pitch where the voice set allows (checked in the report). With ``voices_by="label"``
+the voices are drawn per label instead: in each pass every train take of a label says the sentence
+in the same voice, so one speech comes with all of the label's performances (validation and test
+unchanged, byte for byte).
 
 **Timing of speech in a segment.** The gesture's active part comes from motion energy: the speed of
 both wrists (``LeftWrist``, ``RightWrist``, global positions, cm/s), the larger of the two per frame,
@@ -112,6 +115,11 @@ SHEET_COLUMNS = ("Semantics-Aware Index", "Copyright Source", "Label", "Descript
 TAKE_EXCEPTIONS: dict[str, str] = {}  # file key -> label key, for names the normalisation cannot match
 SPLIT_NAMES = ("train", "val", "test")
 TRAIN_PASSES = 2  # every train take appears this many times, each with another voice
+# Who the train voices are drawn for (``build_seg_corpus(voices_by=...)``): "take": each take its
+# own, so the voice tells a label's takes apart and no speech ever comes with two performances;
+# "label": the takes of a label together, so in a pass they all say the sentence in one voice,
+# the same clip placed on each take's active centre: one speech, several takes (a switch)
+VOICES_BY = ("take", "label")
 ENERGY_JOINTS = SEG_WRISTS
 ENERGY_SMOOTH_S = 0.2  # moving-average window of the wrist speed; removes mocap jitter, keeps strokes
 ENERGY_FRACTION = 0.2  # active = smoothed speed >= this fraction of its peak
@@ -293,11 +301,14 @@ def plan_voices(
     train_passes: int = TRAIN_PASSES,
     val_voice=None,
     val_passes: int = 1,
+    labels: dict[str, str] | None = None,
 ) -> list[tuple[str, str, int, object]]:
     """-> [(split, take, pass, voice)] for every segment of the corpus. ``val_voice`` None: each
     validation take speaks with ``val_passes`` train voices (the first one's pass is the corpus
     built with one pass); else every validation take with that voice (which, like the test voice,
-    must not be a train voice; one pass)."""
+    must not be a train voice; one pass). ``labels`` (take -> label key) None: each train take
+    draws its own voices; given: the train takes of one label draw theirs together, so in every
+    pass all of them speak with one voice (:data:`VOICES_BY`); validation and test as without."""
     for split, held in (("test", test_voice), ("validation", val_voice)):
         if held is not None and any(_voice_key(held)[0] == _voice_key(v)[0] for v in train_voices):
             raise InputError(f"the {split} voice {held} must not be one of the train voices")
@@ -311,7 +322,9 @@ def plan_voices(
         raise InputError("val_passes > 1 needs the train voices (one validation voice speaks each take once)")
     plan = []
     for take in splits["train"]:
-        for p, v in enumerate(choose_voices(take, train_voices, train_passes, seed)):
+        # by label: one draw per label, keyed apart from any take name
+        group = take if labels is None else "label:" + labels[take]
+        for p, v in enumerate(choose_voices(group, train_voices, train_passes, seed)):
             plan.append(("train", take, p, v))
     for take in splits["val"]:
         # drawn in either case: the seeds' use stays the same (and the first voice whatever val_passes)
@@ -619,6 +632,7 @@ class _BuildSettings:
     progress: bool
     test_voice: tts.Voice | tts.NeuralVoice
     val_voice: tts.Voice | tts.NeuralVoice | None
+    voices_by: str
 
 
 def build_seg_corpus(
@@ -635,6 +649,7 @@ def build_seg_corpus(
     test_voice: tts.Voice | tts.NeuralVoice = tts.TEST_VOICE,
     val_voice: tts.Voice | tts.NeuralVoice | None = None,
     val_passes: int = 1,
+    voices_by: str = "take",
 ) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
@@ -645,6 +660,9 @@ def build_seg_corpus(
     train_passes: times each train take appears (each time with another voice), >= 2 recommended
     val_passes:   times each validation take appears (each time with another train voice): more
                   speech to choose models on, the same validation motion; train and test unchanged
+    voices_by:    "take" (each train take draws its voices) or "label" (a label's train takes share
+                  them: one clip for all its takes in a pass; :data:`VOICES_BY`); validation and
+                  test do not change
     workers:      processes for TTS + alignment (default min(2, CPUs)); results do not depend on it.
                   Workers are spawned: a script calling this needs ``if __name__ == "__main__":``
 
@@ -656,7 +674,9 @@ def build_seg_corpus(
     recording), pad_before / pad_after (held frames), pause_before_s.
     """
     t0 = time.time()
-    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice)
+    s = _build_settings(
+        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice, voices_by
+    )
     names, mapping, unmapped = _read_takes(s.seg_dir, takes)
     splits = split_takes(mapping)
     plan = plan_voices(
@@ -667,6 +687,7 @@ def build_seg_corpus(
         train_passes=train_passes,
         val_voice=val_voice,
         val_passes=val_passes,
+        labels={t: r.key for t, r in mapping.items()} if voices_by == "label" else None,
     )
     tmp = _prepare_out(s.out_dir, overwrite)
     try:
@@ -695,12 +716,14 @@ def build_seg_corpus(
 
 
 def _build_settings(
-    seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice
+    seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice, voices_by
 ) -> _BuildSettings:
     """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
     if recording_s <= 0:
         raise InputError(f"recording_s must be positive, got {recording_s}")
+    if voices_by not in VOICES_BY:
+        raise InputError(f"voices_by must be one of {', '.join(VOICES_BY)}, got {voices_by!r}")
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if n_workers > 1 and multiprocessing.parent_process() is not None:
         # a spawned worker re-runs an unguarded main script: fail at once instead of building again
@@ -709,7 +732,7 @@ def _build_settings(
             "under `if __name__ == '__main__':` in scripts, or pass workers=1"
         )
     return _BuildSettings(
-        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, n_workers, progress, test_voice, val_voice
+        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, n_workers, progress, test_voice, val_voice, voices_by
     )
 
 
@@ -862,6 +885,7 @@ def _report_inputs(s: _BuildSettings, names: list[str], mapping: dict[str, Sheet
         "recording_s": s.recording_s,
         "train_passes": s.train_passes,
         "val_passes": s.val_passes,
+        "voices_by": s.voices_by,
         "takes_found": len(names),
         "takes_mapped": len(mapping),
         "unmapped_takes": unmapped,
@@ -900,6 +924,7 @@ def _report_outcome(
         "segments_estimated": seg_status.count("estimated"),
         "estimated_clips": sorted({f"{st} | {_voice_dict(v)['name']}" for (st, v), r in results.items() if r[2] != "aligned"}),
         "train_takes_with_distinct_voices": pair_ok,
+        "train_labels_with_one_speech_for_several_takes": _labels_sharing_speech(plan, splits),
         "train_voices": [_voice_dict(v) for v in tts.TRAIN_VOICES],
         "test_voice": _voice_dict(s.test_voice),
         "val_voice": None if s.val_voice is None else _voice_dict(s.val_voice),
@@ -916,3 +941,12 @@ def _voice_dict(v, name_key: str = "name") -> dict:
 
 def _voices_of(plan, take):
     return [v for s, t, _, v in plan if t == take and s == "train"]
+
+
+def _labels_sharing_speech(plan, splits) -> int:
+    """Labels whose train takes (two or more) speak with the same voices, pass by pass: with
+    ``voices_by="label"`` every label with two train takes, with "take" (nearly) none."""
+    by_label: dict[str, list[tuple]] = {}
+    for take in splits["train"]:
+        by_label.setdefault(parse_take_name(take)[0], []).append(tuple(_voice_key(v) for v in _voices_of(plan, take)))
+    return sum(len(v) >= 2 and len(set(v)) == 1 for v in by_label.values())
