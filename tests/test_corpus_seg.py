@@ -355,6 +355,37 @@ def test_a_neural_test_voice_changes_only_the_test_split(small, seg_root, tmp_pa
         assert (other / f"Audio/{stem}.wav").read_bytes() != (out / f"Audio/{stem}.wav").read_bytes()
 
 
+def test_voices_by_label_give_two_takes_of_a_label_one_speech(small, seg_root, tmp_path):
+    """voices_by="label": the two train takes of ARMS_RAISE_V_SHAPE say the sentence in the same
+    voice in each pass, sample for sample the same speech; validation and test are byte for byte
+    the default build's, and the report counts the label."""
+    out, default_report = small
+    other = tmp_path / "by_label"
+    report = seg.build_seg_corpus(
+        seg_root, other, takes=SMALL_TAKES, recording_s=15, progress=False, workers=1, voices_by="label"
+    )
+    assert report["voices_by"] == "label" and default_report["voices_by"] == "take"
+    assert report["train_labels_with_one_speech_for_several_takes"] == 1
+    splits = json.loads((out / "splits.json").read_text())
+    for stem in splits["val"] + splits["test"]:
+        for rel in (f"Audio/{stem}.wav", f"Motion/{stem}.bvh", f"Transcripts/{stem}.json"):
+            assert (other / rel).read_bytes() == (out / rel).read_bytes(), rel
+    entries = [e for e in json.loads((other / "manifest.json").read_text()) if e["split"] == "train"]
+    for p in range(seg.TRAIN_PASSES):
+        pair = [e for e in entries if e["pass"] == p and e["take"].startswith("ARMS_RAISE_V_SHAPE")]
+        assert sorted(e["take"] for e in pair) == ["ARMS_RAISE_V_SHAPE-1.bvh", "ARMS_RAISE_V_SHAPE-2.bvh"]
+        assert len({(e["voice"], e["rate_wpm"], e["pitch"]) for e in pair}) == 1
+        clips = []
+        for e in pair:
+            y, sr = sf.read(other / "Audio" / f"{e['recording']}.wav", dtype="int16")
+            a = round(e["speech_start_s"] * sr)
+            clips.append(y[a : a + round((e["speech_end_s"] - e["speech_start_s"]) * sr) - 1])
+        n = min(len(c) for c in clips) - 8  # the manifest's times are rounded to 0.1 ms: within 2 samples
+        assert n > sr and any(np.array_equal(clips[0][k : k + n], clips[1][4 : 4 + n]) for k in range(9))
+    default = [e for e in json.loads((out / "manifest.json").read_text()) if e["take"].startswith("ARMS_RAISE_V_SHAPE-")]
+    assert len({(e["voice"], e["rate_wpm"], e["pitch"]) for e in default if e["split"] == "train"}) > seg.TRAIN_PASSES
+
+
 def test_refuses_to_overwrite(small, seg_root):
     out, _ = small
     with pytest.raises(FileExistsError, match="overwrite"):
