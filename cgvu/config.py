@@ -59,6 +59,12 @@ class ModelConfig:
     sine_init: str = "torch"  # "torch": PyTorch default init (sec. 4.1) | "siren" (Sitzmann et al.)
     srrfc_form: str = "paper"  # "paper": eqs. 3-6 | "outer": cgvu 0.1's x + sin(u + s_new) (old checkpoints)
     noise_hold: int = 1  # frames each Gumbel draw is held; 1: a fresh draw every frame (eq. 4)
+    # Not in the paper (a switch): each module takes one state, alpha the one-hot argmax of the
+    # perturbed scores (a categorical draw) instead of their softmax (eq. 4). Training runs the
+    # straight-through estimator (Jang et al. 2017: the one-hot forward, the Gumbel-softmax's
+    # gradient backward), sampling the draw itself. With soft alphas every draw is a blend of the
+    # states, nearer their mean the more states share it; one state a module keeps draws apart
+    hard_states: bool = False
     # Sampling only: the first noise_blend frames of each held draw fade from the previous draw to
     # it (raised cosine on the Gumbel perturbations) instead of switching in one frame, where the
     # motion's jerk peaked (cgvu.model.persistent_noise). 0: the switch in one frame; at most

@@ -85,14 +85,20 @@ def select_state(
     noise: torch.Tensor | None,
     force: torch.Tensor | None,
     score_scale: float = 1.0,
+    hard: bool = False,
 ) -> torch.Tensor:
-    """alpha (B, K) = softmax((score_scale x . s_k + g) / T) (eqs. 3-4), one-hot e_k where force >= 0."""
+    """alpha (B, K) = softmax((score_scale x . s_k + g) / T) (eqs. 3-4), one-hot e_k where force >= 0.
+    ``hard`` (model.hard_states): the one-hot argmax of the same scores, with the softmax's
+    gradient (straight-through)."""
     scores = x @ states.t()
     if score_scale != 1.0:
         scores = scores * score_scale
     if noise is not None:
         scores = scores + noise
     alpha = torch.softmax(scores / temperature, dim=-1)
+    if hard:
+        onehot = nn.functional.one_hot(alpha.argmax(dim=-1), states.shape[0]).to(alpha.dtype)
+        alpha = onehot + alpha - alpha.detach()  # the value one-hot, the gradient the softmax's
     if force is not None:
         forced = force >= 0
         if forced.any():
@@ -113,11 +119,13 @@ def srrfc_step(
     noise: torch.Tensor | None,
     force: torch.Tensor | None,
     score_scale: float = 1.0,
+    hard: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One SRRFC module as the paper prints it (eqs. 3-6): (x_next, alpha), what ``SRRFC.forward``
     computes. Sampling (``cgvu.sampling``, ``Generator.sample``) regroups the same arithmetic
-    for speed; a test holds the two to float rounding of each other."""
-    alpha = select_state(x, states, temperature, noise, force, score_scale)  # eqs. 3-4 on x_i
+    for speed; a test holds the two to float rounding of each other. ``hard``: one state a
+    module (:func:`select_state`)."""
+    alpha = select_state(x, states, temperature, noise, force, score_scale, hard)  # eqs. 3-4 on x_i
     s_new = alpha @ states  # eq. 5
     u = nn.functional.linear(x + s_new if residual else s_new, weight, bias)  # eq. 6: phi_{i+1}(...)
     if sine:
@@ -140,6 +148,7 @@ class SRRFC(nn.Module):
         state_init: float = 0.5,
         init: str = "torch",
         form: str = "paper",
+        hard: bool = False,
     ):
         super().__init__()
         if form not in SRRFC_FORMS:
@@ -157,6 +166,7 @@ class SRRFC(nn.Module):
         self.residual = residual
         self.form = form
         self.n_states = n_states
+        self.hard = hard  # model.hard_states: one state a module (select_state)
         # K learnable states, U[-0.5, 0.5] (paper sec. 3.2)
         self.states = nn.Parameter(torch.empty(n_states, hidden).uniform_(-state_init, state_init))
         if not use_states:
@@ -173,7 +183,7 @@ class SRRFC(nn.Module):
         """alpha (B, K): Gumbel-softmax over x . s_k (eqs. 3-4), one-hot where forced.
         ``score_scale`` multiplies the scores before the noise is added (sampling temperature; see
         ``cgvu.model.selection_args``)."""
-        return select_state(x, self.states, temperature, noise, force, score_scale)
+        return select_state(x, self.states, temperature, noise, force, score_scale, self.hard)
 
     def step_params(self) -> tuple:
         """What :func:`srrfc_step` and the rollout's fast path need, looked up once: states, the
@@ -202,7 +212,7 @@ class SRRFC(nn.Module):
             alpha = self.select(u, temperature, noise, force, score_scale)
             h = self._phi(u + alpha @ self.states)
             return (x + h if self.residual else h), alpha
-        return srrfc_step(x, *self.step_params(), temperature, noise, force, score_scale)  # eqs. 3-6
+        return srrfc_step(x, *self.step_params(), temperature, noise, force, score_scale, self.hard)  # eqs. 3-6
 
     def _phi(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sin(x) if self.activation == "sine" else torch.relu(x)

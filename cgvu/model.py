@@ -148,6 +148,7 @@ class Generator(nn.Module):
                 state_init=cfg.state_init,
                 init=cfg.sine_init,
                 form=cfg.srrfc_form,
+                hard=cfg.hard_states,
             )
             for m in range(cfg.n_modules)
         )

@@ -63,13 +63,13 @@ def _fused_modules(G, c: float, H: int) -> list[tuple]:
     return modules
 
 
-def _select_and_mix(u, scores, noise, force_m, onehot, sw_m, relu: bool):
+def _select_and_mix(u, scores, noise, force_m, onehot, sw_m, relu: bool, hard: bool = False):
     """One SRRFC module after its product: alpha = softmax(scores + noise) (eqs. 3-4; the noise
-    already divided by T), one-hot where ``force_m`` >= 0; x_next = phi(u + alpha (S W^T)) (eqs. 5-6).
-    Returns (x_next, alpha)."""
+    already divided by T), with ``hard`` (model.hard_states) the one-hot of its argmax, one-hot
+    where ``force_m`` >= 0; x_next = phi(u + alpha (S W^T)) (eqs. 5-6). Returns (x_next, alpha)."""
     if noise is not None:
         scores = scores + noise
-    a = torch.softmax(scores, dim=-1)
+    a = onehot[scores.argmax(dim=-1)] if hard else torch.softmax(scores, dim=-1)
     if force_m is not None and (force_m >= 0).any():
         a = torch.where(force_m[:, None] >= 0, onehot[force_m.clamp(min=0)], a)
     x = torch.addmm(u, a, sw_m)
@@ -127,7 +127,7 @@ def frame_loop(G, speech_proj, w_past_t, modules, out_w, out_b, past, n_frames: 
                 u, scores = y_u, y_scores
             else:  # (a plain product: an addmm is slower for K columns)
                 u, scores = b_m, x @ w_m
-            x, a = _select_and_mix(u, scores, noise[m], None if f is None else f[:, m], onehot, sw_m, relu_m)
+            x, a = _select_and_mix(u, scores, noise[m], None if f is None else f[:, m], onehot, sw_m, relu_m, cfg.hard_states)
             alphas.append(a)
         pose = torch.addmm(out_b, x, out_w, out=slots[t])
         ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block
@@ -167,7 +167,7 @@ def frames_at_once(G, speech_proj, modules, out_w, out_b, temperature: float, fo
             if shared and m == 0:  # the shared first module: one copy per sample from here
                 u, scores = (v.reshape(1, n, -1).expand(B, -1, -1).reshape(B * n, -1) for v in (u, scores))
             g = None if noise is None else noise[:, :, m].reshape(B * n, K)
-            x, a = _select_and_mix(u, scores, g, None if f is None else f[:, m], onehot, sw_m, relu_m)
+            x, a = _select_and_mix(u, scores, g, None if f is None else f[:, m], onehot, sw_m, relu_m, G.cfg.hard_states)
             alphas[:, t0:t1, m] = a.view(B, n, K)
         poses[:, t0:t1] = torch.addmm(out_b, x, out_w).view(B, n, -1)
     return poses, alphas

@@ -111,6 +111,7 @@ def test_rollout_equals_stepwise_generation():
         {"omega_0": 30.0, "sine_init": "siren"},
         {"noise_hold": 3},
         {"noise_hold": 4, "noise_blend": 3},
+        {"hard_states": True, "noise_hold": 2},
     ],
 )
 def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
@@ -272,6 +273,33 @@ def test_srrfc_is_equation_6(residual):
     o1, _ = block(x, 0.7, g, force)
     o2, _ = block(x + torch.randn_like(x), 0.7, g, force)
     assert torch.equal(o1, o2) != residual
+
+
+def test_hard_states_take_one_state_with_the_softmax_s_gradient():
+    """model.hard_states: alpha is the one-hot of the soft alpha's argmax, the output eq. 6 with
+    it; the gradient reaches the states and the input through the softmax (straight-through),
+    where a plain one-hot would give the scores none."""
+    torch.manual_seed(1)
+    soft, hard = SRRFC(16, n_states=5), SRRFC(16, n_states=5, hard=True)
+    hard.load_state_dict(soft.state_dict())
+    x = torch.randn(6, 16, requires_grad=True)
+    g = gumbel_noise((6, 5), torch.Generator().manual_seed(2))
+    _, a_soft = soft(x, 0.7, g)
+    out, a_hard = hard(x, 0.7, g)
+    assert torch.allclose(a_hard.detach(), torch.eye(5)[a_soft.argmax(dim=-1)], atol=1e-6, rtol=0)
+    ref = torch.sin((x + torch.eye(5)[a_soft.argmax(dim=-1)] @ hard.states) @ hard.fc.linear.weight.t() + hard.fc.linear.bias)
+    assert torch.allclose(out, ref, atol=1e-6)
+    w = torch.randn(out.shape, generator=torch.Generator().manual_seed(3))
+    (out * w).sum().backward()
+    detached = SRRFC(16, n_states=5)
+    detached.load_state_dict(soft.state_dict())
+    x2 = x.detach().clone().requires_grad_(True)
+    onehot = torch.eye(5)[a_soft.argmax(dim=-1)]
+    out2 = torch.sin((x2 + onehot @ detached.states) @ detached.fc.linear.weight.t() + detached.fc.linear.bias)
+    (out2 * w).sum().backward()
+    assert torch.allclose(out2, out, atol=1e-6)
+    assert hard.states.grad.abs().sum() > 0 and not torch.allclose(hard.states.grad, detached.states.grad)
+    assert not torch.allclose(x.grad, x2.grad)  # the scores' path: x . s_k
 
 
 def test_states_off_gives_the_plain_fc_stack():
