@@ -45,14 +45,14 @@ def model_metrics(report: dict, condition: str = "model") -> dict:
 
 
 def summarise(runs: dict[str, list[dict]]) -> dict[str, dict[str, tuple[float, float]]]:
-    """recipe -> key -> (mean, sd over its seeds; sd 0 for one seed)."""
+    """recipe -> key -> (mean, sd over its seeds; None for one seed: a seed's sd is not known from itself)."""
     out = {}
     for recipe, rows in runs.items():
         out[recipe] = {}
         for key, _, _ in COLUMNS:
             vals = [r[key] for r in rows if r.get(key) is not None]
             if vals:
-                out[recipe][key] = (statistics.mean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0)
+                out[recipe][key] = (statistics.mean(vals), statistics.stdev(vals) if len(vals) > 1 else None)
     return out
 
 
@@ -67,6 +67,8 @@ def table(runs: dict[str, list[dict]], labels: dict[str, list[str]], against: st
     stats = summarise(runs)
     for recipe, s in stats.items():
         n = len(runs[recipe])
+        if n < 2:  # the seed's own row says it all
+            continue
         row = [f"{f.format(s[k][0])} ± {f.format(s[k][1])}" if k in s else "" for k, _, f in COLUMNS]
         lines.append(f"| **{recipe}**, mean ± sd of {n} | " + " | ".join(row) + " |")
     if against is not None:
@@ -77,8 +79,9 @@ def table(runs: dict[str, list[dict]], labels: dict[str, list[str]], against: st
             if recipe != against:
                 row = [f"{s[k][0] - ref[k][0]:+.3g}" if k in s and k in ref else "" for k, _, _ in COLUMNS]
                 lines.append(f"| {recipe} - {against} | " + " | ".join(row) + " |")
-        row = [f"{2 * ref[k][1] * math.sqrt(2 / n_ref):.3g}" if k in ref else "" for k, _, _ in COLUMNS]
-        lines.append(f"| resolved difference (2 sd sqrt(2/{n_ref})) | " + " | ".join(row) + " |")
+        if n_ref > 1:  # one seed of the reference: no sd, nothing to say what a difference resolves
+            row = [f"{2 * ref[k][1] * math.sqrt(2 / n_ref):.3g}" if k in ref else "" for k, _, _ in COLUMNS]
+            lines.append(f"| resolved difference (2 sd sqrt(2/{n_ref})) | " + " | ".join(row) + " |")
         if paired:
             lines += [_paired_row(runs[r], runs[against], f"{r} - {against}, paired") for r in stats if r != against]
     return "\n".join(lines)
@@ -94,7 +97,10 @@ def _paired_row(rows: list[dict], ref: list[dict], title: str) -> str:
         if not d:
             cells.append("")
             continue
-        sd = statistics.stdev(d) if len(d) > 1 else 0.0
+        if len(d) < 2:
+            cells.append(f"{d[0]:+.3g} (one pair)")
+            continue
+        sd = statistics.stdev(d)
         cells.append(f"{statistics.mean(d):+.3g} ± {sd:.2g} (res. {2 * sd / math.sqrt(len(d)):.2g})")
     return f"| {title} | " + " | ".join(cells) + " |"
 

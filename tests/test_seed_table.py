@@ -39,6 +39,11 @@ def test_the_seed_table_gives_means_sds_differences_and_the_resolution(tmp_path,
     assert cells["resolved difference (2 sd sqrt(2/3))"][ratio] == f"{2 * 0.1 * (2 / 3) ** 0.5:.3g}"
     assert cells["cand - base, paired"][ratio].startswith("+0.3 ± ") and "(res. " in cells["cand - base, paired"][ratio]
     assert cells["cand - base, paired"][fgd].startswith("+0.167")
+    # one seed: its row, no "± 0" (a seed's sd is not known from itself); the difference still shown
+    T.main([args[0], "one=" + args[1].split("=")[1].split(",")[0], "--against", "base"])
+    out = capsys.readouterr().out.splitlines()
+    cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[1:-1]] for ln in out[2:]}
+    assert "**one**, mean ± sd of 1" not in cells and cells["one - base"][ratio] == "+0.2"
     with pytest.raises(SystemExit, match="no condition"):
         T.model_metrics({"conditions": [{"name": "N", "metrics": {}}]})
     with pytest.raises(SystemExit, match="as many seeds"):
