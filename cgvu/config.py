@@ -62,8 +62,10 @@ class ModelConfig:
     # Not in the paper (a switch): each module takes one state, alpha the one-hot argmax of the
     # perturbed scores (a categorical draw) instead of their softmax (eq. 4). Training runs the
     # straight-through estimator (Jang et al. 2017: the one-hot forward, the Gumbel-softmax's
-    # gradient backward), sampling the draw itself. With soft alphas every draw is a blend of the
-    # states, nearer their mean the more states share it; one state a module keeps draws apart
+    # gradient backward), sampling the draw itself. Why try it: with soft alphas every draw is a
+    # blend of the states, nearer their mean the more states share it. Measured (one seed): with
+    # the variety loss more varied than the default, without it the states are nulled
+    # (docs/models/default.md, findings)
     hard_states: bool = False
     # Sampling only: the first noise_blend frames of each held draw fade from the previous draw to
     # it (raised cosine on the Gumbel perturbations) instead of switching in one frame, where the

@@ -88,6 +88,7 @@ def frame_loop(G, speech_proj, w_past_t, modules, out_w, out_b, past, n_frames: 
     B, H = past.shape[0], speech_proj.shape[-1]
     P, D, M, K = cfg.past_frames, cfg.pose_dim, cfg.n_modules, cfg.n_states
     hold, blend, temperature, force = max(1, cfg.noise_hold), draws.blend, draws.temperature, draws.force
+    hard = cfg.hard_states
     # the bias per sample (B, .) and, with residual, the product's output buffer (B, H + K + pad)
     # and its two parts as views, made once: slicing the product every frame cost as much as the
     # fused product saved
@@ -127,7 +128,7 @@ def frame_loop(G, speech_proj, w_past_t, modules, out_w, out_b, past, n_frames: 
                 u, scores = y_u, y_scores
             else:  # (a plain product: an addmm is slower for K columns)
                 u, scores = b_m, x @ w_m
-            x, a = _select_and_mix(u, scores, noise[m], None if f is None else f[:, m], onehot, sw_m, relu_m, cfg.hard_states)
+            x, a = _select_and_mix(u, scores, noise[m], None if f is None else f[:, m], onehot, sw_m, relu_m, hard)
             alphas.append(a)
         pose = torch.addmm(out_b, x, out_w, out=slots[t])
         ahead = min(k - 1 - t % k, n_frames - 1 - t)  # the later frames of this block
@@ -144,7 +145,7 @@ def frames_at_once(G, speech_proj, modules, out_w, out_b, temperature: float, fo
     differ with the row count, so the poses equal the loop's to float rounding, and with no pose fed
     back the rounding does not grow."""
     B, T, H = speech_proj.shape
-    M, K = len(modules), G.cfg.n_states
+    M, K, hard = len(modules), G.cfg.n_states, G.cfg.hard_states
     # samples of one speech (an expanded view) share the first module's product: their rows are the
     # same until the noise is added to the scores
     shared = B > 1 and speech_proj.stride(0) == 0
@@ -167,7 +168,7 @@ def frames_at_once(G, speech_proj, modules, out_w, out_b, temperature: float, fo
             if shared and m == 0:  # the shared first module: one copy per sample from here
                 u, scores = (v.reshape(1, n, -1).expand(B, -1, -1).reshape(B * n, -1) for v in (u, scores))
             g = None if noise is None else noise[:, :, m].reshape(B * n, K)
-            x, a = _select_and_mix(u, scores, g, None if f is None else f[:, m], onehot, sw_m, relu_m, G.cfg.hard_states)
+            x, a = _select_and_mix(u, scores, g, None if f is None else f[:, m], onehot, sw_m, relu_m, hard)
             alphas[:, t0:t1, m] = a.view(B, n, K)
         poses[:, t0:t1] = torch.addmm(out_b, x, out_w).view(B, n, -1)
     return poses, alphas

@@ -44,7 +44,7 @@ def model_metrics(report: dict, condition: str = "model") -> dict:
     return m
 
 
-def summarise(runs: dict[str, list[dict]]) -> dict[str, dict[str, tuple[float, float]]]:
+def summarise(runs: dict[str, list[dict]]) -> dict[str, dict[str, tuple[float, float | None]]]:
     """recipe -> key -> (mean, sd over its seeds; None for one seed: a seed's sd is not known from itself)."""
     out = {}
     for recipe, rows in runs.items():
