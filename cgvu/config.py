@@ -20,6 +20,7 @@ SRRFC_FORMS = ("paper", "outer")  # ModelConfig.srrfc_form (cgvu.layers.SRRFC)
 TEMPERATURE_MODES = ("gumbel", "categorical")  # ModelConfig.temperature_mode (cgvu.model.selection_args)
 ENTROPY_KINDS = ("per_alpha", "marginal")  # TrainConfig.entropy (cgvu.train)
 VARIETY_GRADS = ("all", "closest")  # TrainConfig.variety_grad (cgvu.train.Trainer.step)
+MAX_STATE_SPREAD = 4.0  # ModelConfig.state_spread's bound: 3 already took the default's jerk to 2x natural
 DEVICES = ("auto", "cpu", "cuda")  # TrainConfig.device
 TEMPERATURE_RANGE = (0.05, 10.0)  # sampling temperatures a request or a model file may ask for
 MAX_SEED = 2**31 - 1  # seeds a generation request may give (each sample k draws from seed * 1009 + k)
@@ -28,7 +29,7 @@ MAX_OUTPUT_FPS = 240  # the highest BVH frame rate a request may ask for (resamp
 MAX_SMOOTHING_WEIGHT = 1 / 3  # eq. 11's kernel (a, 1 - 2a, a) keeps its centre weight >= a
 # ModelConfig fields that only sampling reads (training never does): a model file's may be changed
 # without retraining (scripts/model_variant.py, scripts/ship_models.py, scripts/measure_switches.sh)
-SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "smoothing_passes", "sample_temperature", "noise_blend")
+SAMPLING_ONLY_FIELDS = ("smoothing", "smoothing_weight", "smoothing_passes", "sample_temperature", "noise_blend", "state_spread")
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,15 @@ class ModelConfig:
     # motion's jerk peaked (cgvu.model.persistent_noise). 0: the switch in one frame; at most
     # noise_hold - 1 frames are used (cgvu.model.effective_noise_blend).
     noise_blend: int = 0
+    # Not in the paper (sampling only, a switch): each module's state mixture is moved away from the
+    # module's mean state by this factor, s_new = s_mean + g (sum_k alpha_k s_k - s_mean), s_mean the
+    # mean of its K states (cgvu.layers.spread_states); the scores (eqs. 3-4) still read the learned
+    # states. 1: eq. 5 as printed; 0: every draw mixes the mean state (one gesture, whatever the noise);
+    # above 1 the states' differences are extrapolated, the reverse of the truncation trick (Brock et
+    # al. 2019, which shrinks a generator's latent towards its mean for fidelity over variety). The
+    # mean motion stays, the samples move apart; how far before the motion stops being the gesture is
+    # measured, not assumed (docs/models/default.md, findings)
+    state_spread: float = 1.0
     smoothing: str = "alternate"  # eq. 11 on frames t = 2, 4, 6, ... | "every_frame" | "none"
     # eq. 11's neighbour weight a in the kernel (a, 1 - 2a, a): 0.25 is the printed (0.5, 1, 0.5)
     # normalised to sum 1 (the paper's); a lower one on every frame is a lighter low-pass (a switch)
@@ -278,6 +288,7 @@ _MODEL_RULES = {
     "srrfc_form": SRRFC_FORMS,
     "noise_hold": (1, None),
     "noise_blend": (0, None),
+    "state_spread": (0.0, MAX_STATE_SPREAD),
     "smoothing": SMOOTHING_MODES,
     "smoothing_weight": (0.0, MAX_SMOOTHING_WEIGHT),
     "smoothing_passes": (1, None),

@@ -107,6 +107,16 @@ def select_state(
     return alpha
 
 
+def spread_states(states: torch.Tensor, spread: float) -> torch.Tensor:
+    """The states a module mixes with ``model.state_spread`` g: s_mean + g (s_k - s_mean), s_mean
+    their mean. Alphas sum to 1, so mixing these is s_mean + g (sum_k alpha_k s_k - s_mean); g = 1
+    returns ``states`` itself (eq. 5 as printed)."""
+    if spread == 1.0:
+        return states
+    mean = states.mean(dim=0, keepdim=True)
+    return mean + spread * (states - mean)
+
+
 def srrfc_step(
     x: torch.Tensor,
     states: torch.Tensor,
@@ -120,13 +130,15 @@ def srrfc_step(
     force: torch.Tensor | None,
     score_scale: float = 1.0,
     hard: bool = False,
+    spread: float = 1.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One SRRFC module as the paper prints it (eqs. 3-6): (x_next, alpha), what ``SRRFC.forward``
     computes. Sampling (``cgvu.sampling``, ``Generator.sample``) regroups the same arithmetic
     for speed; a test holds the two to float rounding of each other. ``hard``: one state a
-    module (:func:`select_state`)."""
+    module (:func:`select_state`); ``spread``: the mixture moved from the states' mean
+    (:func:`spread_states`, sampling only)."""
     alpha = select_state(x, states, temperature, noise, force, score_scale, hard)  # eqs. 3-4 on x_i
-    s_new = alpha @ states  # eq. 5
+    s_new = alpha @ spread_states(states, spread)  # eq. 5 (spread 1: as printed)
     u = nn.functional.linear(x + s_new if residual else s_new, weight, bias)  # eq. 6: phi_{i+1}(...)
     if sine:
         return torch.sin(u if omega_0 == 1.0 else omega_0 * u), alpha
@@ -199,9 +211,11 @@ class SRRFC(nn.Module):
         noise: torch.Tensor | None = None,
         force: torch.Tensor | None = None,
         score_scale: float = 1.0,
+        spread: float = 1.0,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """x (..., H); noise (..., K) Gumbel samples or None (plain softmax); force (...,) state
-        index or -1. Returns x_next (..., H) and alpha (..., K) (None when states are off)."""
+        index or -1; spread: ``model.state_spread`` (sampling; :func:`spread_states`). Returns
+        x_next (..., H) and alpha (..., K) (None when states are off)."""
         if not self.use_states:
             u = self.fc(x)
             if self.form == "outer" and self.residual:
@@ -210,9 +224,9 @@ class SRRFC(nn.Module):
         if self.form == "outer":  # cgvu 0.1 (not the paper): u = phi(x); x + sin(u + s_new)
             u = self.fc(x)
             alpha = self.select(u, temperature, noise, force, score_scale)
-            h = self._phi(u + alpha @ self.states)
+            h = self._phi(u + alpha @ spread_states(self.states, spread))
             return (x + h if self.residual else h), alpha
-        return srrfc_step(x, *self.step_params(), temperature, noise, force, score_scale, self.hard)  # eqs. 3-6
+        return srrfc_step(x, *self.step_params(), temperature, noise, force, score_scale, self.hard, spread)  # eqs. 3-6
 
     def _phi(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sin(x) if self.activation == "sine" else torch.relu(x)

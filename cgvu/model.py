@@ -103,7 +103,8 @@ class Draws:
     (B, n, M, K) per frame if given (its draws every ``noise_hold`` frames are used), else one draw
     per held block from ``generator``, else none (a deterministic softmax); ``blend`` > 0 fades each
     new draw in over that many frames (sampling: :func:`effective_noise_blend`; training: 0).
-    ``force`` (B, n, M): a state index per module and frame, -1 where free."""
+    ``force`` (B, n, M): a state index per module and frame, -1 where free. ``spread``: how far
+    the mixture is moved from the states' mean (sampling: ``model.state_spread``; training: 1)."""
 
     temperature: float
     gumbel: torch.Tensor | None = None
@@ -111,6 +112,7 @@ class Draws:
     score_scale: float = 1.0
     blend: int = 0
     force: torch.Tensor | None = None
+    spread: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,7 @@ class Generator(nn.Module):
         x = torch.cat([audio_win.reshape(B, -1), word_win.reshape(B, -1), past.reshape(B, -1)], dim=1)
         return self.trunk(torch.tanh(self.fc_in(x)), temperature, noise, force, score_scale)  # tanh FC (sec. 3.3)
 
-    def trunk(self, x: torch.Tensor, temperature: float, noise, force, score_scale: float = 1.0):
+    def trunk(self, x: torch.Tensor, temperature: float, noise, force, score_scale: float = 1.0, spread: float = 1.0):
         """(B, H) after the tanh FC -> pose (B, D), alpha (B, M, K) (zeros where states are off):
         x_{i+1} = phi_{i+1}(x_i + sum_k alpha_k s_k) per module (eqs. 3-6, cgvu.layers.srrfc_step),
         then the output FC."""
@@ -200,7 +202,12 @@ class Generator(nn.Module):
         alphas = []
         for m, block in enumerate(self.blocks):
             x, a = block(
-                x, temperature, None if noise is None else noise[:, m], None if force is None else force[:, m], score_scale
+                x,
+                temperature,
+                None if noise is None else noise[:, m],
+                None if force is None else force[:, m],
+                score_scale,
+                spread,
             )
             alphas.append(a if a is not None else x.new_zeros(B, self.cfg.n_states))
         return self.fc_out(x), torch.stack(alphas, dim=1)
@@ -259,7 +266,7 @@ class Generator(nn.Module):
             x = torch.tanh(speech_proj[:, t] + hist @ w_past_t)
             g = None if gumbel is None else gumbel[:, t]
             f = None if draws.force is None else draws.force[:, t]
-            pose, alpha = self.trunk(x, draws.temperature, g, f, draws.score_scale)
+            pose, alpha = self.trunk(x, draws.temperature, g, f, draws.score_scale, draws.spread)
             poses.append(pose)
             alphas.append(alpha)
             fed = pose if fb.teacher is None else torch.where(fb.teacher[:, t, None], fb.target[:, t], pose)

@@ -469,7 +469,9 @@ class Pipeline:
         w_t = torch.as_tensor(wf)[None].expand(S, -1, -1)
         t_gumbel, scale = selection_args(mc, plan.temperature, m.config.train.temp_end)
         with torch.inference_mode(), one_torch_thread():
-            draws = Draws(t_gumbel, gumbel if mc.use_states else None, None, scale, effective_noise_blend(mc), heard.force)
+            draws = Draws(
+                t_gumbel, gumbel if mc.use_states else None, None, scale, effective_noise_blend(mc), heard.force, mc.state_spread
+            )
             return m.generator.sample(Speech(a_t, w_t), past.contiguous(), n_frames, draws)
 
     def _decode(self, plan: "_Plan", poses: torch.Tensor, alphas: torch.Tensor) -> list[Sample]:

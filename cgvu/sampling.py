@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import torch
 
+from cgvu.layers import spread_states
+
 # Frames per block of the frame loop's past-pose product: 2, 3 and 4 frames tie within the noise
 # on one thread (scripts/bench_rollout.py), 1 and 6 are slower
 PAST_BLOCK = 3
@@ -37,23 +39,24 @@ def sample(G, speech, past: torch.Tensor, n_frames: int, draws):
     if not (cfg.use_states and cfg.srrfc_form == "paper"):
         return G.rollout(speech, past, n_frames, draws)
     speech_proj, w_past_t, gumbel = G.prepare(speech, past, n_frames, draws)
-    modules = _fused_modules(G, draws.score_scale / draws.temperature, speech_proj.shape[-1])
+    modules = _fused_modules(G, draws.score_scale / draws.temperature, speech_proj.shape[-1], draws.spread)
     out_w, out_b = G.fc_out.weight.t().contiguous(), G.fc_out.bias
     if _SKIP_UNREAD_PAST and not w_past_t.any():  # no frame depends on another
         return frames_at_once(G, speech_proj, modules, out_w, out_b, draws.temperature, draws.force, gumbel)
     return frame_loop(G, speech_proj, w_past_t, modules, out_w, out_b, past, n_frames, draws, gumbel)
 
 
-def _fused_modules(G, c: float, H: int) -> list[tuple]:
+def _fused_modules(G, c: float, H: int, spread: float = 1.0) -> list[tuple]:
     """Per module: the product's weight, [W^T | S^T c | 0] (H, H + K + pad) with residual, else
-    S^T c (H, K); its bias, [b | 0] or b; S W^T (K, H); ReLU instead of sine?; residual?"""
+    S^T c (H, K); its bias, [b | 0] or b; S' W^T (K, H), S' the states moved by ``spread``
+    (cgvu.layers.spread_states; S itself at 1); ReLU instead of sine?; residual?"""
     K = G.cfg.n_states
     modules = []
     for block in G.blocks:
         states, weight, bias, sine, omega, residual = block.step_params()
         f = omega if sine else 1.0
         s_t = states.t() * c
-        sw_m = (states @ weight.t() * f).contiguous()
+        sw_m = (spread_states(states, spread) @ weight.t() * f).contiguous()
         if residual:  # zero columns up to a multiple of 8: MKL's faster kernel
             pad = s_t.new_zeros(H, -(H + K) % 8)
             w_m = torch.cat([weight.t() * f, s_t, pad], dim=1).contiguous()

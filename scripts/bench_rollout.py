@@ -49,7 +49,7 @@ def main() -> None:
     past = start[None, None].expand(S, cfg.past_frames, -1).contiguous()
     gumbel = gumbel_noise((S, n, cfg.n_modules, cfg.n_states), g)
     temperature, scale = selection_args(cfg, m.config.sampling_temperature, m.config.train.temp_end)
-    draws = Draws(temperature, gumbel=gumbel, score_scale=scale, blend=effective_noise_blend(cfg))
+    draws = Draws(temperature, gumbel=gumbel, score_scale=scale, blend=effective_noise_blend(cfg), spread=cfg.state_spread)
     reads_past = bool(G.fc_in.weight[:, G.speech_inputs :].any())
     committed = {
         "PAST_BLOCK": sampling_module.PAST_BLOCK,

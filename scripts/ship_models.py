@@ -109,6 +109,9 @@ SWITCHES = {  # the default configuration's departures from the paper: what each
     "model.noise_blend": "the first frames of each held noise draw fade from the previous draw to it (a raised "
     "cosine on the Gumbel perturbations) instead of switching in one frame, where the motion's jerk peaked "
     "(`cgvu.model.persistent_noise`; sampling only)",
+    "model.state_spread": "each module's state mixture moved from the module's mean state by this factor, "
+    "s_mean + g (sum_k alpha_k s_k - s_mean), the scores reading the learned states (`cgvu.layers.spread_states`; "
+    "sampling only): above 1 the samples of one speech move further apart, 0 gives one motion",
     "model.sample_temperature": "the sampling temperature when none is asked for (the paper samples at its "
     "final training temperature, 0.5): kept from the autoregressive default, where it was chosen on the "
     "validation split. For this model it moves the kinematics little (validation jerk / N 0.75-0.77 over "

@@ -45,6 +45,7 @@ def _named(a, w, T, kw):
         kw.pop("score_scale", 1.0),
         kw.pop("noise_blend", 0),
         kw.pop("force", None),
+        kw.pop("spread", 1.0),
     )
     fb = {k: kw.pop(k) for k in ("target", "teacher", "past_noise", "past_mask") if k in kw}
     assert not kw, kw
@@ -112,6 +113,8 @@ def test_rollout_equals_stepwise_generation():
         {"noise_hold": 3},
         {"noise_hold": 4, "noise_blend": 3},
         {"hard_states": True, "noise_hold": 2},
+        {"state_spread": 1.7},
+        {"state_spread": 0.0, "residual": False},
     ],
 )
 def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
@@ -132,7 +135,7 @@ def test_sampling_fast_path_gives_the_training_loop_numbers(kw):
                 extra = {"generator": torch.Generator().manual_seed(9)}
             with torch.set_grad_enabled(grad):
                 poses, alphas = (loop if grad else sample)(
-                    G, a, w, past, 15, 0.6, score_scale=1.3, noise_blend=cfg.noise_blend, **extra
+                    G, a, w, past, 15, 0.6, score_scale=1.3, noise_blend=cfg.noise_blend, spread=cfg.state_spread, **extra
                 )
             runs.append((poses.detach(), alphas.detach()))
         (fast_p, fast_a), (loop_p, loop_a), (again_p, again_a) = runs
@@ -300,6 +303,43 @@ def test_hard_states_take_one_state_with_the_softmax_s_gradient():
     assert torch.allclose(out2, out, atol=1e-6)
     assert hard.states.grad.abs().sum() > 0 and not torch.allclose(hard.states.grad, detached.states.grad)
     assert not torch.allclose(x.grad, x2.grad)  # the scores' path: x . s_k
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_state_spread_moves_the_mixture_from_the_states_mean(residual):
+    """model.state_spread g: the module mixes s_mean + g (sum_k alpha_k s_k - s_mean), s_mean the
+    mean state, with alpha the unspread one's (the scores read the learned states); g = 1 is eq. 6
+    bit for bit, g = 0 gives every draw the mean state."""
+    torch.manual_seed(1)
+    block = SRRFC(16, n_states=5, residual=residual)
+    x = torch.randn(6, 16)
+    g1, g2 = (gumbel_noise((6, 5), torch.Generator().manual_seed(s)) for s in (2, 3))
+    out, alpha = block(x, 0.7, g1)
+    assert torch.equal(block(x, 0.7, g1, spread=1.0)[0], out)
+    mean = block.states.mean(dim=0)
+    lin = block.fc.linear
+    for spread in (0.0, 2.5):
+        got, got_alpha = block(x, 0.7, g1, spread=spread)
+        assert torch.equal(got_alpha, alpha)
+        s_new = mean + spread * (alpha @ block.states - mean)
+        ref = torch.sin(((x if residual else 0) + s_new) @ lin.weight.t() + lin.bias)
+        torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(block(x, 0.7, g1, spread=0.0)[0], block(x, 0.7, g2, spread=0.0)[0], rtol=0, atol=1e-6)
+
+
+def test_state_spread_sets_how_far_samples_of_one_speech_are_apart():
+    """Samples of one speech drawn with other noise: at spread 0 one motion, and further apart at
+    spread 2 than at 1 (the states' differences doubled before the sines)."""
+    cfg = tiny_cfg(past_frames=0)
+    G = make(cfg)
+    a, w, past = inputs(cfg, B=1, T=20)
+    a, w, past = a.expand(4, -1, -1), w.expand(4, -1, -1), past.expand(4, -1, -1)
+    gum = gumbel_noise((4, 20, cfg.n_modules, cfg.n_states), torch.Generator().manual_seed(5))
+    apart = []
+    for spread in (0.0, 1.0, 2.0):
+        poses, _ = sample(G, a, w, past, 20, 1.0, gumbel=gum, spread=spread)
+        apart.append(torch.cdist(poses.reshape(4, -1), poses.reshape(4, -1)).sum().item() / 12)
+    assert apart[0] < 1e-5 < apart[1] and apart[2] > 1.5 * apart[1]
 
 
 def test_states_off_gives_the_plain_fc_stack():

@@ -316,6 +316,24 @@ def test_a_model_file_with_noise_blend_fades_its_draws_in_reproducibly(speech_cl
     assert np.array_equal(*got)
 
 
+def test_a_model_file_s_state_spread_reaches_the_sampling(speech_clip, tmp_path):
+    """model.state_spread in a model file: 0 gives every sample of a speech the same motion (the
+    mean states), 1 the file without the field, 2 samples further apart than 1."""
+    from tests.random_model import random_checkpoint
+
+    kw = dict(noise_hold=4, temperature_mode="categorical")
+    apart = []
+    for spread in (0.0, 1.0, 2.0):
+        m = random_checkpoint(tmp_path / f"s{spread}.pt", state_spread=spread, **kw)
+        poses = [s.pose for s in Pipeline(m).generate(req(speech_clip, m, samples=3, seed=3)).samples]
+        apart.append(np.mean([np.abs(poses[i] - poses[j]).mean() for i, j in ((0, 1), (0, 2), (1, 2))]))
+        if spread == 1.0:
+            plain = random_checkpoint(tmp_path / "plain.pt", **kw)
+            same = Pipeline(plain).generate(req(speech_clip, plain, samples=3, seed=3)).samples
+            assert all(np.array_equal(p, s.pose) for p, s in zip(poses, same))
+    assert apart[0] < 1e-6 < apart[1] < apart[2]
+
+
 def test_eq11_smooths_frames_2_4_6_only():
     """The paper's eq. 11 at fixed spacing: frames t = 2, 4, 6, ... (1-based) are replaced by the
     average of their raw neighbours; frames 1, 3, 5, ... keep the network's output."""
