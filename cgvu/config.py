@@ -157,6 +157,11 @@ class TrainConfig:
     # ones before are the plain loss, drawing what it always draws, so a run with the same seed is
     # the plain run's until then: a candidate can resume from the plain run's checkpoint of epoch e)
     variety_from_epoch: int = 0
+    # Not in the paper (a switch, with variety_grad = "all"): the MSE of every draw, averaged over the
+    # K draws, added at this weight to the closest draw's, so that the draws the closest-of-K loss
+    # leaves free must still come near the take: aimed at samples that are each the sentence's
+    # gesture when the states are spread at sampling (model.state_spread). 0: the closest draw only
+    variety_mean_weight: float = 0.0
     # weight of an MSE on second differences (frame-to-frame changes of velocity), against the true
     # ones: aimed at the high-frequency energy of the model's motion (its jerk). Not in the paper.
     lambda_acceleration: float = 0.0
@@ -206,6 +211,10 @@ class TrainConfig:
 
     def __post_init__(self):
         _validate(self, "train", _TRAIN_RULES)
+        if self.variety_mean_weight > 0 and self.variety_grad != "all":
+            raise ConfigError(
+                "train.variety_mean_weight needs train.variety_grad=all (with closest only the closest draw has a gradient)"
+            )
         if self.room_snr_db_min > self.room_snr_db_max:
             raise ConfigError(
                 f"train.room_snr_db_min ({self.room_snr_db_min}) must not exceed train.room_snr_db_max ({self.room_snr_db_max})"
@@ -323,6 +332,7 @@ _TRAIN_RULES = {
     "variety_draws": (1, 64),
     "variety_grad": VARIETY_GRADS,
     "variety_from_epoch": (0, None),
+    "variety_mean_weight": (0.0, None),
     "ema_decay": (0.0, 1.0, "below"),  # 1 would never move from the initial weights
     "audio_offset_std": (0.0, None),
     "audio_noise_std": (0.0, None),

@@ -730,6 +730,35 @@ def test_the_closest_draw_alone_gets_the_variety_loss_s_gradient(tiny_features):
         fast_cfg("train.variety_grad=some")
 
 
+def test_the_variety_mean_weight_adds_every_draw_s_mse(tiny_features):
+    """train.variety_mean_weight w: the loss adds w times the mean MSE over all K draws to the
+    closest draw's (the same draws, prediction and reported MSE as without it); it needs every
+    draw's gradient."""
+    from cgvu.train import Trainer
+
+    base = ("train.variety_draws=3", "train.use_gan=false", "train.lambda_entropy=0")
+    tr = Trainer(tiny_features, fast_cfg(*base), None, {})
+    mc, L, B = tr.cfg.model, tr.cfg.train.rollout, 4
+    audio, words, past, target = tr.train_w.gather(torch.arange(B), L, mc.past_frames, mc.future_frames)
+    before, words = words[:, : mc.word_context], words[:, mc.word_context :]
+    g = torch.Generator().manual_seed(0)
+    draws = torch.stack([tr._gumbel((B, L), g) for _ in range(3)])
+    teacher = torch.ones(B, L, dtype=torch.bool)
+    args = (audio, words, past, target, before, draws[0], None, teacher, None, 0.7, draws[1:])
+    with torch.no_grad():
+        loss, out, pred = tr._generator_loss(*args)
+        heavy = Trainer(tiny_features, fast_cfg(*base, "train.variety_mean_weight=0.5"), None, {})
+        heavy.G.load_state_dict(tr.G.state_dict())
+        loss_w, out_w, pred_w = heavy._generator_loss(*args)
+    err = (pred.view(3, B, L, -1) - target).pow(2).mean(dim=(2, 3))
+    assert torch.equal(pred, pred_w) and out_w["mse"] == out["mse"]
+    assert out["mse"] == pytest.approx(float(err.min(0).values.mean()), rel=1e-5)
+    assert float(loss) == pytest.approx(out["mse"], rel=1e-5)  # no entropy, no velocity
+    assert float(loss_w) == pytest.approx(float(err.min(0).values.mean() + 0.5 * err.mean()), rel=1e-5)
+    with pytest.raises(ValueError, match="variety_mean_weight"):
+        fast_cfg(*base, "train.variety_mean_weight=0.5", "train.variety_grad=closest")
+
+
 def test_the_variety_loss_starts_at_its_epoch_and_draws_nothing_before(tiny_features):
     """train.variety_from_epoch = e: the epochs before e are the plain run's, step for step (the
     same draws, the same losses), so a candidate may resume from the plain run's checkpoint of epoch e."""
