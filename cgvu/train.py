@@ -472,14 +472,12 @@ class Trainer:
             err = (pred - target_k).pow(2).mean(dim=(1, 2)).view(k, B)
             chosen = pred.view(k, B, *pred.shape[1:])[err.argmin(dim=0), torch.arange(B, device=pred.device)]
             mse = err.min(dim=0).values.mean()
-            every = err.mean()  # every draw's MSE (train.variety_mean_weight)
+            every = tc.variety_mean_weight * err.mean()  # every draw near the take too (a switch; 0: off)
         else:
-            chosen, mse, every = pred, F.mse_loss(pred, target), None
+            chosen, mse, every = pred, F.mse_loss(pred, target), 0.0
         ent = _entropy(alpha, tc.entropy, self.dist) if mc.use_states else pred.new_zeros(())
         out = {"mse": mse.item(), "entropy": ent.item(), "g_adv": 0.0, "d_loss": 0.0}
-        g_loss = mse - tc.lambda_entropy * ent
-        if every is not None and tc.variety_mean_weight > 0:  # every draw near the take too (a switch)
-            g_loss = g_loss + tc.variety_mean_weight * every
+        g_loss = mse - tc.lambda_entropy * ent + every
         if tc.lambda_velocity > 0:  # differences from the last past pose on, against the true ones
             last = past[:, -1:]
             vel = F.mse_loss(torch.diff(torch.cat([last, chosen], 1), dim=1), torch.diff(torch.cat([last, target], 1), dim=1))
