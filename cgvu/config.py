@@ -211,9 +211,10 @@ class TrainConfig:
 
     def __post_init__(self):
         _validate(self, "train", _TRAIN_RULES)
-        if self.variety_mean_weight > 0 and self.variety_grad != "all":
+        if self.variety_mean_weight > 0 and (self.variety_grad != "all" or self.variety_draws < 2):
             raise ConfigError(
-                "train.variety_mean_weight needs train.variety_grad=all (with closest only the closest draw has a gradient)"
+                "train.variety_mean_weight needs train.variety_draws >= 2 and train.variety_grad=all "
+                "(with one draw there is nothing to average; with closest only the closest draw has a gradient)"
             )
         if self.room_snr_db_min > self.room_snr_db_max:
             raise ConfigError(

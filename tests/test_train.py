@@ -757,6 +757,8 @@ def test_the_variety_mean_weight_adds_every_draw_s_mse(tiny_features):
     assert float(loss_w) == pytest.approx(float(err.min(0).values.mean() + 0.5 * err.mean()), rel=1e-5)
     with pytest.raises(ValueError, match="variety_mean_weight"):
         fast_cfg(*base, "train.variety_mean_weight=0.5", "train.variety_grad=closest")
+    with pytest.raises(ValueError, match="variety_mean_weight"):
+        fast_cfg("train.variety_mean_weight=0.5")  # one draw: the weight would do nothing
 
 
 def test_the_variety_loss_starts_at_its_epoch_and_draws_nothing_before(tiny_features):
