@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -333,7 +332,7 @@ Validation MSE: the error of {cfg.train.rollout}-frame free-running rollouts on 
 ## Scores (`python -m cgvu evaluate`, test split, {test["counts"]["recordings"]} recordings, {test["counts"]["duration_s"]:.0f} s, {test["samples"]} samples, seed {test["seed"]})
 One evaluation run with every condition. N: natural test motion; M: the same motion with another
 recording's speech; static: the mean pose; model: the default model; paper: the paper model; the
-Fig. 4 ablations ({_epochs(work / "runs" / "ablations")} epochs each). Label variety: the fraction of
+Fig. 4 ablations ({_epochs(work)} epochs each). Label variety: the fraction of
 sample pairs for the same speech whose classified gestures differ. How to read every column:
 [docs/evaluation.md](../docs/evaluation.md).
 
@@ -410,7 +409,7 @@ def measurements_page(kind: str, work: Path, val: dict | None, other_speech_full
         "## Fig. 4 ablations (as the paper defines them)",
         *[f"- `{n}`: {FIG4_LABELS[n]}" for n in FIG4],
         "",
-        f"All five were trained with one budget ({_epochs(work / 'runs' / 'ablations')} epochs each, same data, seed "
+        f"All five were trained with one budget ({_epochs(work)} epochs each, same data, seed "
         "and everything else; `scripts/train_ablations.sh`). Their curves:",
         "",
         "![ablation curves](../../assets/ablation_curves.png)",
@@ -514,8 +513,21 @@ def _findings(kind: str) -> str:
     return FINDINGS_MARK + ("\n\n" + kept if kept else "")
 
 
-def _epochs(ablations: Path) -> str:
-    n = {len(list(csv.DictReader(open(p)))) for p in ablations.glob("*/losses.csv")}
+def ablation_curves(work: Path) -> dict[str, Path]:
+    """Each Fig. 4 ablation's per-epoch losses: WORK/runs/ablations/NAME/losses.csv where WORK has the
+    run, else the curve shipped before (assets/ablations/NAME.csv), so a model can be re-shipped on a
+    machine that no longer holds the ablation runs; neither: SystemExit naming what to train."""
+    curves = {}
+    for name in FIG4:
+        run, shipped = work / "runs" / "ablations" / name / "losses.csv", paths.ASSETS / "ablations" / f"{name}.csv"
+        if not (run.is_file() or shipped.is_file()):
+            raise SystemExit(f"no losses for the ablation {name!r}: train it (scripts/train_ablations.sh) into {run.parent}")
+        curves[name] = run if run.is_file() else shipped
+    return curves
+
+
+def _epochs(work: Path) -> str:
+    n = {len(list(csv.DictReader(open(p)))) for p in ablation_curves(work).values()}
     return "/".join(str(x) for x in sorted(n)) or "n/a"
 
 
@@ -581,13 +593,12 @@ def main(work: Path) -> None:
     val_path = work / "eval_val" / "report.json"
     val = json.loads(val_path.read_text()) if val_path.is_file() else None
     (assets / "ablations").mkdir(parents=True, exist_ok=True)
+    losses = {name: src.read_bytes() for name, src in ablation_curves(work).items()}  # before the old ones go
     for old in (assets / "ablations").glob("*.csv"):
         old.unlink()
-    curves = {}
-    for name in FIG4:
-        src = runs / "ablations" / name / "losses.csv"
-        shutil.copyfile(src, assets / "ablations" / f"{name}.csv")
-        curves[name] = src
+    curves = {name: assets / "ablations" / f"{name}.csv" for name in losses}
+    for name, dest in curves.items():
+        dest.write_bytes(losses[name])
     plots.loss_curves_compare(
         curves,
         assets / "ablation_curves.png",

@@ -27,3 +27,21 @@ def test_a_reship_without_the_switch_runs_keeps_the_old_table_marked(tmp_path):
     assert again.count(ship.KEPT_NOTE) == 1 and table in again and "After" not in again
     card.write_text("# card without a switch table\n")
     assert ship._kept_switch_table(card) == "" and ship._kept_switch_table(tmp_path / "none.md") == ""
+
+
+def test_the_ablation_curves_come_from_the_runs_else_from_the_shipped_ones(tmp_path, monkeypatch):
+    ship = load_script("ship_models")
+    monkeypatch.setattr(ship.paths, "ASSETS", tmp_path / "assets")
+    (tmp_path / "assets" / "ablations").mkdir(parents=True)
+    names = list(ship.FIG4)
+    with pytest.raises(SystemExit, match=names[0]):  # neither a run nor a shipped curve
+        ship.ablation_curves(tmp_path / "work")
+    for n in names:
+        (tmp_path / "assets" / "ablations" / f"{n}.csv").write_text("epoch,val_mse\n1,0.9\n2,0.8\n")
+    run = tmp_path / "work" / "runs" / "ablations" / names[0]
+    run.mkdir(parents=True)
+    (run / "losses.csv").write_text("epoch,val_mse\n1,0.9\n2,0.8\n3,0.7\n")
+    curves = ship.ablation_curves(tmp_path / "work")
+    assert curves[names[0]] == run / "losses.csv"
+    assert all(curves[n] == tmp_path / "assets" / "ablations" / f"{n}.csv" for n in names[1:])
+    assert ship._epochs(tmp_path / "work") == "2/3"
