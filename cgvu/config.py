@@ -99,6 +99,12 @@ class ModelConfig:
     # Discriminator: 3 sine FC layers on a flattened stack of consecutive poses (paper sec. 3.4)
     disc_frames: int = 10  # poses per stack (0.5 s; paper silent)
     disc_hidden: int = 256
+    # Not in the paper (a switch): the discriminator also reads the speech its poses were made for
+    # (the log-mel and word features of those frames and the future frames the generator heard), and
+    # learns to call real motion with another window's speech fake too (a matching-aware
+    # discriminator, Reed et al. 2016), so a motion must fit its speech, not only look natural; with
+    # train.variety_grad = "all" it judges every draw, not only the closest
+    disc_speech: bool = False
 
     def __post_init__(self):
         _validate(self, "model", _MODEL_RULES)

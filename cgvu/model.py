@@ -293,12 +293,25 @@ class Discriminator(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
+        n_in = cfg.disc_frames * cfg.pose_dim + (self.speech_frames * (cfg.audio_dim + cfg.word_dim) if cfg.disc_speech else 0)
         self.net = nn.Sequential(
-            SineLayer(cfg.disc_frames * cfg.pose_dim, cfg.disc_hidden, cfg.omega_0, is_first=True, init=cfg.sine_init),
+            SineLayer(n_in, cfg.disc_hidden, cfg.omega_0, is_first=True, init=cfg.sine_init),
             SineLayer(cfg.disc_hidden, cfg.disc_hidden, cfg.omega_0, init=cfg.sine_init),
             nn.Linear(cfg.disc_hidden, 1),
         )
 
-    def forward(self, poses: torch.Tensor) -> torch.Tensor:
-        """poses (B, disc_frames, D) -> logits (B,)."""
-        return self.net(poses.reshape(poses.shape[0], -1)).squeeze(-1)
+    @property
+    def speech_frames(self) -> int:
+        """Frames of speech a stack's poses were made from (model.disc_speech): its own and the future ones."""
+        return self.cfg.disc_frames + self.cfg.future_frames - 1
+
+    def forward(self, poses: torch.Tensor, speech: torch.Tensor | None = None) -> torch.Tensor:
+        """poses (B, disc_frames, D) -> logits (B,); with model.disc_speech also ``speech``
+        (B, disc_frames + future_frames - 1, audio_dim + word_dim), the features those poses heard."""
+        x = poses.reshape(poses.shape[0], -1)
+        if self.cfg.disc_speech:
+            if speech is None or speech.shape[1:] != (self.speech_frames, self.cfg.audio_dim + self.cfg.word_dim):
+                got = None if speech is None else tuple(speech.shape)
+                raise ValueError(f"model.disc_speech: the discriminator needs the speech of its poses, got {got}")
+            x = torch.cat([x, speech.reshape(speech.shape[0], -1)], dim=1)
+        return self.net(x).squeeze(-1)

@@ -374,21 +374,10 @@ class Trainer:
                 audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more
             )
         if tc.use_gan:
-            real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
-            with self._autocast():
-                d_real, d_fake = self.D(real), self.D(fake.detach())
-                d_loss = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + F.binary_cross_entropy_with_logits(
-                    d_fake, torch.zeros_like(d_fake)
-                )
-            self.opt_d.zero_grad(set_to_none=True)
-            d_loss.backward()
-            self._reduce_grads(self.D)
-            self.opt_d.step()
-            with self._autocast():
-                g_fake = self.D(fake)
-                g_adv = F.binary_cross_entropy_with_logits(g_fake, torch.ones_like(g_fake))
-                g_loss = g_loss + tc.lambda_gan * g_adv
-            out.update(g_adv=g_adv.item(), d_loss=d_loss.item())
+            heard = torch.cat([audio, words], dim=-1) if mc.disc_speech else None
+            g_adv, d_loss = self._adversarial(target, pred, heard)
+            g_loss = g_loss + tc.lambda_gan * g_adv
+            out.update(g_adv=g_adv.item(), d_loss=d_loss)
         self.opt_g.zero_grad(set_to_none=True)
         g_loss.backward()
         self._reduce_grads(self.G)
@@ -396,6 +385,35 @@ class Trainer:
         self._update_ema()
         out["loss"] = g_loss.item()
         return out
+
+    def _adversarial(self, target: torch.Tensor, pred: torch.Tensor, speech: torch.Tensor | None):
+        """The discriminator's step on the last ``disc_frames`` poses of each window, real against
+        generated (every draw's with K draws), then the generator's adversarial term: (g_adv, d_loss).
+        With model.disc_speech it reads the speech those poses were made from (``speech``: the
+        window's log-mel and word features), and real motion with another window's speech is fake
+        too (weighted as the generated, so real and fake count alike)."""
+        mc, L = self.cfg.model, target.shape[1]
+        real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
+        heard = heard_fake = None
+        if mc.disc_speech:
+            heard = speech[:, L - mc.disc_frames : L + mc.future_frames - 1]
+            heard_fake = heard.repeat(fake.shape[0] // real.shape[0], 1, 1)  # K draws: draw-major, as pred
+        bce = F.binary_cross_entropy_with_logits
+        with self._autocast():
+            d_real, d_fake = self.D(real, heard), self.D(fake.detach(), heard_fake)
+            loss_real, loss_fake = bce(d_real, torch.ones_like(d_real)), bce(d_fake, torch.zeros_like(d_fake))
+            if mc.disc_speech and real.shape[0] > 1:
+                d_wrong = self.D(real, heard.roll(1, dims=0))
+                d_loss = loss_real + (loss_fake + bce(d_wrong, torch.zeros_like(d_wrong))) / 2
+            else:
+                d_loss = loss_real + loss_fake
+        self.opt_d.zero_grad(set_to_none=True)
+        d_loss.backward()
+        self._reduce_grads(self.D)
+        self.opt_d.step()
+        with self._autocast():
+            g_fake = self.D(fake, heard_fake)
+            return bce(g_fake, torch.ones_like(g_fake)), d_loss.item()
 
     def _augment_speech(self, audio: torch.Tensor) -> torch.Tensor:
         """The speech augmentation of the step's windows (train.audio_room, audio_offset_std, audio_noise_std):

@@ -87,6 +87,27 @@ def test_shapes_and_alpha_is_a_distribution():
     assert logits.shape == (5,)
 
 
+def test_the_speech_reading_discriminator_judges_poses_with_their_speech():
+    """model.disc_speech: the discriminator reads the speech of its poses' frames and the future
+    ones; other speech, another logit; without that speech it refuses; off: poses only, as printed."""
+    cfg = tiny_cfg(disc_speech=True)
+    torch.manual_seed(0)
+    disc = Discriminator(cfg)
+    n = cfg.disc_frames + cfg.future_frames - 1
+    assert disc.speech_frames == n
+    assert disc.net[0].linear.in_features == cfg.disc_frames * D + n * (cfg.audio_dim + cfg.word_dim)
+    poses, speech = torch.randn(4, cfg.disc_frames, D), torch.randn(4, n, cfg.audio_dim + cfg.word_dim)
+    logits = disc(poses, speech)
+    assert logits.shape == (4,) and not torch.allclose(logits, disc(poses, speech.roll(1, dims=0)))
+    with pytest.raises(ValueError, match="disc_speech"):
+        disc(poses)
+    with pytest.raises(ValueError, match="disc_speech"):
+        disc(poses, speech[:, 1:])
+    plain = Discriminator(tiny_cfg())
+    assert plain.net[0].linear.in_features == cfg.disc_frames * D
+    assert torch.equal(plain(poses), plain(poses, speech))  # off: the speech is not read
+
+
 def test_rollout_equals_stepwise_generation():
     """The speech-projection shortcut in rollout gives what step() gives frame by frame."""
     cfg = tiny_cfg()

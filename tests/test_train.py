@@ -1,6 +1,7 @@
 """Training on real cached features: finite losses, loadable checkpoints, determinism, resume,
 the temperature schedule, and data-parallel equivalence (2 CPU processes with gloo)."""
 
+import copy
 import csv
 import json
 import math
@@ -759,6 +760,42 @@ def test_the_variety_mean_weight_adds_every_draw_s_mse(tiny_features):
         fast_cfg(*base, "train.variety_mean_weight=0.5", "train.variety_grad=closest")
     with pytest.raises(ValueError, match="variety_mean_weight"):
         fast_cfg("train.variety_mean_weight=0.5")  # one draw: the weight would do nothing
+
+
+def test_the_speech_reading_discriminator_calls_real_motion_with_other_speech_fake(tiny_features):
+    """model.disc_speech: the discriminator's loss is real + (generated + real with another
+    window's speech) / 2, each judged with the speech of its frames (every draw with its window's);
+    the generator's term is the generated draws' judged with their speech; a step trains."""
+    import torch.nn.functional as F
+
+    from cgvu.train import Trainer
+
+    tr = Trainer(tiny_features, fast_cfg("model.disc_speech=true", "train.variety_draws=2"), None, {})
+    mc, L, B = tr.cfg.model, tr.cfg.train.rollout, 4
+    audio, words, past, target = tr.train_w.gather(torch.arange(B), L, mc.past_frames, mc.future_frames)
+    speech = torch.cat([audio, words[:, mc.word_context :]], dim=-1)
+    pred = torch.randn(2 * B, L, mc.pose_dim)  # two draws, draw-major
+    D0 = copy.deepcopy(tr.D)
+    heard = speech[:, L - mc.disc_frames : L + mc.future_frames - 1]
+    real, fake = target[:, -mc.disc_frames :], pred[:, -mc.disc_frames :]
+    with torch.no_grad():
+        one, zero = torch.ones(B), torch.zeros(B)
+        want_d = (
+            F.binary_cross_entropy_with_logits(D0(real, heard), one)
+            + (
+                F.binary_cross_entropy_with_logits(D0(fake, heard.repeat(2, 1, 1)), torch.zeros(2 * B))
+                + F.binary_cross_entropy_with_logits(D0(real, heard.roll(1, dims=0)), zero)
+            )
+            / 2
+        )
+    g_adv, d_loss = tr._adversarial(target, pred, speech)
+    assert d_loss == pytest.approx(float(want_d), rel=1e-5)
+    with torch.no_grad():  # after the discriminator's step, on every draw with its window's speech
+        want_g = F.binary_cross_entropy_with_logits(tr.D(fake, heard.repeat(2, 1, 1)), torch.ones(2 * B))
+    assert g_adv.item() == pytest.approx(float(want_g), rel=1e-5)
+    assert not torch.equal(D0.net[0].linear.weight, tr.D.net[0].linear.weight)
+    out = tr.step(1.0, 0.0)
+    assert all(math.isfinite(out[k]) for k in ("loss", "g_adv", "d_loss"))
 
 
 def test_the_variety_loss_starts_at_its_epoch_and_draws_nothing_before(tiny_features):
