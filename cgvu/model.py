@@ -293,7 +293,7 @@ class Discriminator(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
-        n_in = cfg.disc_frames * cfg.pose_dim + (self.speech_frames * (cfg.audio_dim + cfg.word_dim) if cfg.disc_speech else 0)
+        n_in = cfg.disc_frames * cfg.pose_dim + (self.speech_frames * (cfg.audio_dim + cfg.word_width) if cfg.disc_speech else 0)
         self.net = nn.Sequential(
             SineLayer(n_in, cfg.disc_hidden, cfg.omega_0, is_first=True, init=cfg.sine_init),
             SineLayer(cfg.disc_hidden, cfg.disc_hidden, cfg.omega_0, init=cfg.sine_init),
@@ -307,10 +307,10 @@ class Discriminator(nn.Module):
 
     def forward(self, poses: torch.Tensor, speech: torch.Tensor | None = None) -> torch.Tensor:
         """poses (B, disc_frames, D) -> logits (B,); with model.disc_speech also ``speech``
-        (B, disc_frames + future_frames - 1, audio_dim + word_dim), the features those poses heard."""
+        (B, disc_frames + future_frames - 1, audio_dim + word_width), the features those poses heard."""
         x = poses.reshape(poses.shape[0], -1)
         if self.cfg.disc_speech:
-            if speech is None or speech.shape[1:] != (self.speech_frames, self.cfg.audio_dim + self.cfg.word_dim):
+            if speech is None or speech.shape[1:] != (self.speech_frames, self.cfg.audio_dim + self.cfg.word_width):
                 got = None if speech is None else tuple(speech.shape)
                 raise ValueError(f"model.disc_speech: the discriminator needs the speech of its poses, got {got}")
             x = torch.cat([x, speech.reshape(speech.shape[0], -1)], dim=1)

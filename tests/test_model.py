@@ -90,13 +90,13 @@ def test_shapes_and_alpha_is_a_distribution():
 def test_the_speech_reading_discriminator_judges_poses_with_their_speech():
     """model.disc_speech: the discriminator reads the speech of its poses' frames and the future
     ones; other speech, another logit; without that speech it refuses; off: poses only, as printed."""
-    cfg = tiny_cfg(disc_speech=True)
+    cfg = tiny_cfg(disc_speech=True, phrase_features=True)  # each word frame: its word's and its phrase's vector
     torch.manual_seed(0)
     disc = Discriminator(cfg)
     n = cfg.disc_frames + cfg.future_frames - 1
     assert disc.speech_frames == n
-    assert disc.net[0].linear.in_features == cfg.disc_frames * D + n * (cfg.audio_dim + cfg.word_dim)
-    poses, speech = torch.randn(4, cfg.disc_frames, D), torch.randn(4, n, cfg.audio_dim + cfg.word_dim)
+    assert disc.net[0].linear.in_features == cfg.disc_frames * D + n * (cfg.audio_dim + 2 * cfg.word_dim)
+    poses, speech = torch.randn(4, cfg.disc_frames, D), torch.randn(4, n, cfg.audio_dim + 2 * cfg.word_dim)
     logits = disc(poses, speech)
     assert logits.shape == (4,) and not torch.allclose(logits, disc(poses, speech.roll(1, dims=0)))
     with pytest.raises(ValueError, match="disc_speech"):

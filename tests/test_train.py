@@ -770,7 +770,8 @@ def test_the_speech_reading_discriminator_calls_real_motion_with_other_speech_fa
 
     from cgvu.train import Trainer
 
-    tr = Trainer(tiny_features, fast_cfg("model.disc_speech=true", "train.variety_draws=2"), None, {})
+    cfg = fast_cfg("model.disc_speech=true", "model.phrase_features=true", "train.variety_draws=2")
+    tr = Trainer(tiny_features, cfg, None, {})
     mc, L, B = tr.cfg.model, tr.cfg.train.rollout, 4
     audio, words, past, target = tr.train_w.gather(torch.arange(B), L, mc.past_frames, mc.future_frames)
     speech = torch.cat([audio, words[:, mc.word_context :]], dim=-1)
