@@ -241,6 +241,10 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self):
+        if self.model.disc_speech and not self.train.use_gan:  # it would train nothing
+            raise ConfigError("model.disc_speech needs the discriminator: set train.use_gan=true or leave disc_speech off")
+
     def to_dict(self) -> dict:
         """The configuration as a JSON-able dict {"model": {...}, "train": {...}}."""
         return asdict(self)

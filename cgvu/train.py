@@ -402,7 +402,7 @@ class Trainer:
         with self._autocast():
             d_real, d_fake = self.D(real, heard), self.D(fake.detach(), heard_fake)
             loss_real, loss_fake = bce(d_real, torch.ones_like(d_real)), bce(d_fake, torch.zeros_like(d_fake))
-            if mc.disc_speech and real.shape[0] > 1:
+            if mc.disc_speech and real.shape[0] > 1:  # the next window's speech (in a random batch rarely the same sentence)
                 d_wrong = self.D(real, heard.roll(1, dims=0))
                 d_loss = loss_real + (loss_fake + bce(d_wrong, torch.zeros_like(d_wrong))) / 2
             else:

@@ -28,6 +28,7 @@ from cgvu.config import PRESETS, Config, ModelConfig, TrainConfig, preset
         ({"train": {"device": "tpu"}}, "train.device must be one of"),
         ({"train": {"room_snr_db_min": 30.0, "room_snr_db_max": 10.0}}, "room_snr_db_min .* must not exceed"),
         ({"train": {"use_gan": 1}}, "train.use_gan must be true or false"),
+        ({"model": {"disc_speech": True}, "train": {"use_gan": False}}, "model.disc_speech needs the discriminator"),
     ],
 )
 def test_a_wrong_type_or_range_is_refused_naming_the_field(d, message):
