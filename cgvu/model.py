@@ -286,7 +286,8 @@ class Generator(nn.Module):
 
 
 class Discriminator(nn.Module):
-    """Three FC layers on a flattened stack of ``disc_frames`` consecutive poses (paper sec. 3.4):
+    """Three FC layers on a flattened stack of ``disc_frames`` consecutive poses (paper sec. 3.4;
+    with model.disc_speech, and on the speech those poses were made from):
     two sine layers (initialised as the generator's) and a linear output giving one real/fake logit
     (decision, as for the generator's output: a sine would cap the logit at +-1)."""
 

@@ -374,8 +374,7 @@ class Trainer:
                 audio, words, past, target, before, gumbel, noise, teacher, mask, temperature, more
             )
         if tc.use_gan:
-            heard = torch.cat([audio, words], dim=-1) if mc.disc_speech else None
-            g_adv, d_loss = self._adversarial(target, pred, heard)
+            g_adv, d_loss = self._adversarial(target, pred, torch.cat([audio, words], dim=-1) if mc.disc_speech else None)
             g_loss = g_loss + tc.lambda_gan * g_adv
             out.update(g_adv=g_adv.item(), d_loss=d_loss)
         self.opt_g.zero_grad(set_to_none=True)
