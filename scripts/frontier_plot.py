@@ -8,7 +8,8 @@ takes apart (``sample_take_ratio``), y its semantic top-1 (left panel) and top-5
 bars are dashed: a ratio of at least ``RATIO`` and top-1 / top-5 of at least ``TOP1`` / ``TOP5``; the
 points inside them are listed. The natural take is drawn at a ratio of 1 (two natural takes are as far
 apart as two natural takes) with N's top-1 / top-5, the classifier's score of a held-out performance.
-Prints the points as a Markdown table.
+The reports must share a corpus and a split (their points are comparable then). Prints the points as a
+Markdown table.
 """
 
 from __future__ import annotations
@@ -117,8 +118,12 @@ def main(argv: list[str] | None = None) -> None:
             if not path.is_file():
                 raise SystemExit(f"{path} does not exist: give evaluate's --out folders")
             report = json.loads(path.read_text())
+            where = (report.get("corpus"), report.get("split"))
+            if natural is None:
+                natural, first = natural_point(report), (where, path)
+            elif where != first[0]:
+                raise SystemExit(f"{path} evaluates {where}, {first[1]} {first[0]}: give evaluations of one corpus and split")
             points += report_points(report, label, Path(f).name)
-            natural = natural or natural_point(report)
     bars = tuple(a.bars)
     print(table(points))
     inside = within(points, bars)

@@ -64,6 +64,10 @@ def test_reports_it_cannot_read_are_refused(tmp_path):
         F.main([str(tmp_path / "f.png"), f"x={tmp_path / 'missing'}"])
     with pytest.raises(SystemExit, match="LABEL=EV"):
         F.main([str(tmp_path / "f.png"), "no-folders"])
+    other = _report(("model", 0.3, 0.4, 0.6)) | {"corpus": "/c", "split": "test"}
+    val = _write(tmp_path / "ev_val", _report(("model", 0.3, 0.4, 0.6)) | {"corpus": "/c", "split": "val"})
+    with pytest.raises(SystemExit, match="one corpus and split"):
+        F.main([str(tmp_path / "f.png"), f"x={val}", f"y={_write(tmp_path / 'ev_test', other)}"])
     none = _write(tmp_path / "ev_none", _report())
     with pytest.raises(SystemExit, match="no model condition"):
         F.main([str(tmp_path / "f.png"), f"x={none}"])
