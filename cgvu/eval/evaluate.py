@@ -47,7 +47,9 @@ hip-centric upper-body joint positions (cm, 20 fps, :func:`cgvu.eval.metrics.upp
   their ratio ``sample_take_ratio`` (1: samples differ as much as two performances of a gesture,
   0: one gesture); ``best_of_s_distance`` and ``mean_of_s_distance``, the smallest and the mean
   distance from the S samples to the held-out natural take of the same frames (sample and take
-  share the speech and the frames: no time normalisation). Not defined for N and M (one take per
+  share the speech and the frames: no time normalisation), and their natural reference in the
+  report's ``variety``: how near the nearest and the average other natural take of its label come to
+  each of the split's takes (:func:`other_take_distances`). Not defined for N and M (one take per
   speech; M's segments belong to other speech);
 - semantic appropriateness: a gesture-label classifier trained on the training split's labelled
   natural segments (``manifest.json`` of a SeG-built corpus: each segment's [start_s, end_s] cut
@@ -287,6 +289,29 @@ def _label_variety(
     return float(np.mean(fractions)) if fractions else None
 
 
+def _take_rows(manifest: list[dict], clips: dict[str, np.ndarray]) -> list[tuple[str, str, str, np.ndarray]]:
+    """Every natural take once, as (label, take, recording, frames (T, K, 3)), from the recordings in
+    ``clips`` (see :func:`natural_takes`); a row without a ``take`` is named by its recording and start."""
+    from cgvu.corpus.seg import SEG_FPS
+
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for m in manifest:
+        stem, label = m["recording"], str(m["label"])
+        take = str(m["take"]) if m.get("take") is not None else f"{stem}@{m['start_s']}"
+        if stem not in clips or (label, take) in seen:
+            continue
+        start = float(m["start_s"]) + int(m.get("pad_before", 0)) / SEG_FPS
+        end = float(m["end_s"]) - int(m.get("pad_after", 0)) / SEG_FPS
+        a, b = timeline.frame_span(start, end)
+        cut = clips[stem][a : min(b, len(clips[stem]))]
+        if len(cut) < CLF_MIN_FRAMES:
+            continue
+        seen.add((label, take))
+        out.append((label, take, stem, cut))
+    return out
+
+
 def natural_takes(manifest: list[dict], clips: dict[str, np.ndarray]) -> dict[str, list[np.ndarray]]:
     """Every natural take of each label, once: label -> [(T, K, 3)], from the recordings in ``clips``.
 
@@ -295,24 +320,34 @@ def natural_takes(manifest: list[dict], clips: dict[str, np.ndarray]) -> dict[st
     The take's frames are the segment without the frames held before and after it (``pad_before``,
     ``pad_after``, counted at the corpus motion's 60 fps): the performance itself, not the hold that
     makes room for a longer sentence. Takes shorter than CLF_MIN_FRAMES frames are dropped."""
-    from cgvu.corpus.seg import SEG_FPS
-
-    seen: set[tuple[str, str]] = set()
     out: dict[str, list[np.ndarray]] = {}
-    for m in manifest:
-        stem, label, take = m["recording"], str(m["label"]), m.get("take")
-        if stem not in clips or (take is not None and (label, str(take)) in seen):
-            continue
-        start = float(m["start_s"]) + int(m.get("pad_before", 0)) / SEG_FPS
-        end = float(m["end_s"]) - int(m.get("pad_after", 0)) / SEG_FPS
-        a, b = timeline.frame_span(start, end)
-        cut = clips[stem][a : min(b, len(clips[stem]))]
-        if len(cut) < CLF_MIN_FRAMES:
-            continue
-        if take is not None:
-            seen.add((label, str(take)))
+    for label, _, _, cut in _take_rows(manifest, clips):
         out.setdefault(label, []).append(cut)
     return out
+
+
+def other_take_distances(manifest: list[dict], clips: dict[str, np.ndarray], stems: set[str]) -> dict | None:
+    """How near a label's other natural takes come to each take of the recordings ``stems`` (a
+    split's): per such take with another take of its label in the corpus (all splits), the distance
+    to the nearest and the mean distance to all of them, each take time-normalised as for
+    :func:`take_reference`; averaged over those takes. The reference for best-of-S and mean-of-S: what
+    a sampler that drew the label's other real performances would score. None without such a take."""
+    rows = _take_rows(manifest, clips)
+    by_label: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for label, take, _, cut in rows:
+        by_label.setdefault(label, []).append((take, metrics.time_normalise(cut, TAKE_FRAMES)))
+    nearest, mean = [], []
+    for label, take, stem, _ in rows:
+        others = [x for t, x in by_label[label] if t != take]
+        if stem not in stems or not others:
+            continue
+        own = next(x for t, x in by_label[label] if t == take)
+        d = np.linalg.norm(np.stack(others) - own, axis=-1).mean(axis=(1, 2))
+        nearest.append(float(d.min()))
+        mean.append(float(d.mean()))
+    if not nearest:
+        return None
+    return {"nearest_other_take_cm": float(np.mean(nearest)), "other_take_cm": float(np.mean(mean)), "takes_scored": len(nearest)}
 
 
 def take_reference(takes: dict[str, list[np.ndarray]], cache_dir: Path) -> tuple[dict[str, dict], Path, bool]:
@@ -748,6 +783,7 @@ def _natural_take_reference(s: _Settings, d: _EvalData, run: _RunLog) -> tuple[f
         "takes": sum(per_label[lab]["takes"] for lab in ref_labels),
         "pairs": sum(per_label[lab]["pairs"] for lab in ref_labels),
         "reference": path.name,
+        **(other_take_distances(d.manifest, clips, {r.stem for r in d.recs}) or {}),
     }
     if len(covered) < len(seg_labels):
         run.notes.append(

@@ -141,8 +141,20 @@ def _md_variety(report: dict) -> list[str]:
         f"{var['method']}. apart / takes: their ratio (1: samples differ as much as two performances of "
         "the gesture; 0: every sample is one gesture). best-of-S / mean-of-S to N: the smallest and the "
         "mean distance from the samples to the held-out natural take on the same frames (same speech, "
-        "no time normalisation).",
+        "no time normalisation)." + _md_other_takes(var),
     ]
+
+
+def _md_other_takes(var: dict) -> str:
+    """The sentence on the label's other natural takes, what best-of-S and mean-of-S compare with."""
+    if var.get("nearest_other_take_cm") is None:
+        return ""
+    return (
+        f" Their natural reference: from each of {var['takes_scored']} {'takes' if var['takes_scored'] != 1 else 'take'} "
+        f"of the split, the nearest other natural take of its label lies {var['nearest_other_take_cm']:.2f} cm away "
+        f"and the average one {var['other_take_cm']:.2f} cm (time-normalised as above): what a sampler drawing "
+        "the label's other real performances would score."
+    )
 
 
 def _md_semantic(report: dict) -> list[str]:

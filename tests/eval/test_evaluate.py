@@ -302,6 +302,9 @@ def test_sample_variety_on_the_labelled_segments(run1, eval_corpus):
     md = (out / "report.md").read_text()
     assert "## Sample variety on the labelled segments" in md and "over 56 pairs of 16 takes of 2 labels" in md
     assert "seg. takes apart is the natural reference" in md
+    # every test take has 7 other takes of its label: the nearest no further than the average one
+    assert var["takes_scored"] == 4 and 0 < var["nearest_other_take_cm"] < var["other_take_cm"]
+    assert f"lies {var['nearest_other_take_cm']:.2f} cm away" in md
 
 
 def _variety_speech():
@@ -347,6 +350,29 @@ def test_natural_takes_count_each_take_once_without_held_frames(tmp_path):
     again, path2, cached = E.take_reference(takes, tmp_path)
     assert cached and path2 == path and again == per_label
     assert E.take_reference({"x": takes["x"][:1]}, tmp_path)[0]["x"] == {"cm": None, "takes": 1, "pairs": 0}
+
+
+def test_other_take_distances_known_answers():
+    # label x: take A-1 in the scored recording "v" (once per pass: two rows), A-2 and A-3 in "t",
+    # 1 and 3 cm away along x on every frame and joint; label y has one take (not scored)
+    clip = lambda dx, n=20: np.zeros((n, 2, 3)) + [dx, 0.0, 0.0]  # noqa: E731
+    clips = {"v": np.concatenate([clip(0.0), clip(0.0), clip(7.0)]), "t": np.concatenate([clip(1.0), clip(3.0, 30)])}
+    manifest = [
+        {"recording": "v", "start_s": 0.0, "end_s": 1.0, "label": "x", "take": "A-1"},
+        {"recording": "v", "start_s": 1.0, "end_s": 2.0, "label": "x", "take": "A-1"},
+        {"recording": "v", "start_s": 2.0, "end_s": 3.0, "label": "y", "take": "B-1"},
+        {"recording": "t", "start_s": 0.0, "end_s": 1.0, "label": "x", "take": "A-2"},
+        {"recording": "t", "start_s": 1.0, "end_s": 2.5, "label": "x", "take": "A-3"},  # longer: time-normalised
+    ]
+    got = E.other_take_distances(manifest, clips, {"v"})
+    assert got == {"nearest_other_take_cm": pytest.approx(1.0), "other_take_cm": pytest.approx(2.0), "takes_scored": 1}
+    both = E.other_take_distances(manifest, clips, {"v", "t"})  # 1 and 2 away; A-3: 3 and 2 away
+    assert both["takes_scored"] == 3 and both["nearest_other_take_cm"] == pytest.approx((1 + 1 + 2) / 3)
+    assert both["other_take_cm"] == pytest.approx((2 + 1.5 + 2.5) / 3)
+    assert E.other_take_distances(manifest, clips, {"nowhere"}) is None
+    # rows without a take are each their own take
+    plain = [dict(m, take=None) for m in manifest[:2]]
+    assert E.other_take_distances(plain, clips, {"v"}) == {"nearest_other_take_cm": 0.0, "other_take_cm": 0.0, "takes_scored": 2}
 
 
 def test_n_m_agreement_sorts_metrics_into_equal_and_undefined():
