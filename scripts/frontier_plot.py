@@ -67,7 +67,7 @@ def plot(points: list[dict], natural: dict, bars: tuple[float, float, float], pa
     """The two panels (top-1 and top-5 against the ratio) as a PNG."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.6), dpi=110)
+    fig = Figure(figsize=(11, 5.6), dpi=110)
     groups = list(dict.fromkeys(p["group"] for p in points))
     markers = "osD^v<>ph*"
     for ax, key, bar, title in zip(fig.subplots(1, 2), ("top1", "top5"), bars[1:], ("top-1", "top-5")):
@@ -83,8 +83,10 @@ def plot(points: list[dict], natural: dict, bars: tuple[float, float, float], pa
         ax.set_ylabel(f"semantic {title}")
         ax.set_xlim(0, max(1.15, max(p["ratio"] for p in points) + 0.05))
         ax.grid(alpha=0.3)
-    fig.axes[0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    rows = -(-len(labels) // 3)
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)  # below: no point hidden
+    fig.tight_layout(rect=(0, 0.045 * rows + 0.02, 1, 1))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
