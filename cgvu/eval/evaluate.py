@@ -333,15 +333,12 @@ def other_take_distances(manifest: list[dict], clips: dict[str, np.ndarray], ste
     :func:`take_reference`; averaged over those takes. The reference for best-of-S and mean-of-S: what
     a sampler that drew the label's other real performances would score. None without such a take."""
     rows = _take_rows(manifest, clips)
-    by_label: dict[str, list[tuple[str, np.ndarray]]] = {}
-    for label, take, _, cut in rows:
-        by_label.setdefault(label, []).append((take, metrics.time_normalise(cut, TAKE_FRAMES)))
+    norm = [metrics.time_normalise(cut, TAKE_FRAMES) for *_, cut in rows]
     nearest, mean = [], []
-    for label, take, stem, _ in rows:
-        others = [x for t, x in by_label[label] if t != take]
-        if stem not in stems or not others:
+    for (label, take, stem, _), own in zip(rows, norm):
+        others = [x for (lab, t, _, _), x in zip(rows, norm) if lab == label and t != take] if stem in stems else []
+        if not others:
             continue
-        own = next(x for t, x in by_label[label] if t == take)
         d = np.linalg.norm(np.stack(others) - own, axis=-1).mean(axis=(1, 2))
         nearest.append(float(d.min()))
         mean.append(float(d.mean()))
