@@ -60,6 +60,14 @@ def _add_build_corpus(sub):
         "label's takes apart; 'label', a label's takes share them, so in each pass one speech comes with all of the "
         "label's performances; validation and test do not change",
     )
+    p.add_argument(
+        "--takes-per-speech",
+        type=int,
+        default=1,
+        help="renders of every train recording (default 1): render k puts the label's k-th next train take on each "
+        "segment, time-warped so its active part lies where the own take's does, under the same audio and words; "
+        "one speech then comes with several performances; validation and test do not change",
+    )
     p.set_defaults(func=cmd_build_corpus)
 
 
@@ -83,6 +91,7 @@ def cmd_build_corpus(a) -> int:
         val_voice=val_voice,
         val_passes=a.val_passes,
         voices_by=a.voices_by,
+        takes_per_speech=a.takes_per_speech,
     )
     print(json.dumps({k: v for k, v in report.items() if not isinstance(v, list)}, indent=2))
     return 0

@@ -116,8 +116,8 @@ def sixd_to_euler(d6: np.ndarray, order: str) -> np.ndarray:
 
 
 def slerp(m0: np.ndarray, m1: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """(3, 3) rotations ``m0``, ``m1`` and weights (n,) -> (n, 3, 3): the rotation ``w`` of the way
-    from ``m0`` to ``m1`` along the shorter arc (0 gives ``m0``, 1 gives ``m1``)."""
+    """Rotations ``m0``, ``m1`` ((3, 3), or (n, 3, 3) pairs) and weights (n,) -> (n, 3, 3): the
+    rotation ``w`` of the way from ``m0`` to ``m1`` along the shorter arc (0 gives ``m0``, 1 ``m1``)."""
     r0, r1 = Rotation.from_matrix(np.asarray(m0, dtype=np.float64)), Rotation.from_matrix(np.asarray(m1, dtype=np.float64))
-    delta = (r0.inv() * r1).as_rotvec()
-    return (r0 * Rotation.from_rotvec(np.asarray(w, dtype=np.float64)[:, None] * delta[None])).as_matrix()
+    delta = (r0.inv() * r1).as_rotvec().reshape(-1, 3)  # (1, 3) for one pair, (n, 3) for n
+    return (r0 * Rotation.from_rotvec(np.asarray(w, dtype=np.float64)[:, None] * delta)).as_matrix()

@@ -141,3 +141,20 @@ def test_build_corpus_hands_the_voice_plan_to_the_builder(tmp_path, monkeypatch,
         assert seen[-1] == want
     with pytest.raises(SystemExit):
         build_parser().parse_args(["build-corpus", "seg", "a", "b", "--voices-by", "voice"])
+
+
+def test_build_corpus_hands_takes_per_speech_to_the_builder(tmp_path, monkeypatch, capsys):
+    """``--takes-per-speech 2`` reaches build_seg_corpus (default 1); a value below 1 is refused
+    with the builder's message (exit 2)."""
+    import cgvu.corpus.seg as seg
+
+    seen = []
+    real = seg.build_seg_corpus
+    monkeypatch.setattr(seg, "build_seg_corpus", lambda src, out, **kw: seen.append(kw["takes_per_speech"]) or {"clips": 1})
+    for extra, want in (([], 1), (["--takes-per-speech", "2"], 2)):
+        assert main(["build-corpus", "seg", str(tmp_path), str(tmp_path / "out"), *extra]) == 0
+        assert seen[-1] == want
+    monkeypatch.setattr(seg, "build_seg_corpus", real)
+    assert main(["build-corpus", "seg", str(tmp_path), str(tmp_path / "out"), "--takes-per-speech", "0"]) == 2
+    assert "takes_per_speech must be a whole number >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

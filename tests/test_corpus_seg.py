@@ -386,6 +386,68 @@ def test_voices_by_label_give_two_takes_of_a_label_one_speech(small, seg_root, t
     assert len({(e["voice"], e["rate_wpm"], e["pitch"]) for e in default if e["split"] == "train"}) > seg.TRAIN_PASSES
 
 
+def test_warp_take_lays_the_active_part_where_asked(seg_root, mapping):
+    """warp_take onto the take's own length and active part gives the take back; onto another
+    length, its active part's first and last frames land on the frames asked for, and the joint
+    rotations between are geodesic steps (no frame jumps)."""
+    name = "ARMS_RAISE_V_SHAPE-2.bvh"
+    take = seg.load_take(seg_root / "bvh" / name, mapping[name])
+    same = seg.warp_take(take, take.n_frames, take.active)
+    assert np.allclose(same, take.motion.values, atol=1e-9)
+    n, active = take.n_frames + 61, (take.active[0] + 40, take.active[1] + 50)
+    v = seg.warp_take(take, n, active)
+    assert v.shape == (n, take.motion.skeleton.n_channels)
+    _, own = motion_to_pose(take.motion)
+    _, warped = motion_to_pose(bvh.Motion(take.motion.skeleton, v, take.motion.frame_time))
+    for src, dst in ((0, 0), (take.active[0], active[0]), (take.active[1], active[1]), (take.n_frames - 1, n - 1)):
+        assert np.allclose(warped[dst], own[src], atol=1e-9), (src, dst)
+    steps = _rotation_steps(bvh.Motion(take.motion.skeleton, v, take.motion.frame_time)).max(axis=1)
+    assert steps.max() <= _rotation_steps(take.motion).max() + 1e-6  # a slower playback: no larger step
+    assert np.abs(np.diff(v, axis=0)).max() < 180  # Euler channels unwrapped along time
+
+
+def test_takes_per_speech_render_the_same_speech_with_the_label_s_other_take(small, seg_root, tmp_path):
+    """takes_per_speech=2: each train recording is followed by a render with the same audio and
+    words, byte for byte, where the two ARMS_RAISE_V_SHAPE train takes trade places (warped onto
+    each other's segment) and a label with one train take keeps it; validation and test are the
+    default build's content (renumbered), and the report says how far the warp went."""
+    out, default_report = small
+    other = tmp_path / "tp2"
+    report = seg.build_seg_corpus(
+        seg_root, other, takes=SMALL_TAKES, recording_s=15, progress=False, workers=1, takes_per_speech=2
+    )
+    assert report["takes_per_speech"] == 2 and default_report["takes_per_speech"] == 1
+    assert report["splits"]["train"]["segments"] == 2 * default_report["splits"]["train"]["segments"]
+    assert report["performers"] == 2 * seg.TRAIN_PASSES  # the two V-shape takes, in each pass
+    assert 0.5 < report["performer_speed_range"][0] <= report["performer_speed_range"][1] < 2
+    splits, base = json.loads((other / "splits.json").read_text()), json.loads((out / "splits.json").read_text())
+    assert len(splits["train"]) == 2 * len(base["train"]) and len(splits["val"]) == len(base["val"])
+    for mine, theirs in zip(splits["val"] + splits["test"], base["val"] + base["test"]):
+        for sub, ext in (("Audio", "wav"), ("Motion", "bvh"), ("Transcripts", "json")):
+            assert (other / sub / f"{mine}.{ext}").read_bytes() == (out / sub / f"{theirs}.{ext}").read_bytes()
+    manifest = json.loads((other / "manifest.json").read_text())
+    for first, second in zip(splits["train"][::2], splits["train"][1::2]):
+        assert (other / f"Audio/{first}.wav").read_bytes() == (other / f"Audio/{second}.wav").read_bytes()
+        assert (other / f"Transcripts/{first}.json").read_bytes() == (other / f"Transcripts/{second}.json").read_bytes()
+        a = [e for e in manifest if e["recording"] == first]
+        b = [e for e in manifest if e["recording"] == second]
+        assert [e["performance"] for e in a + b] == [0] * len(a) + [1] * len(b)
+        assert [e["speech_take"] for e in a] == [e["speech_take"] for e in b] == [e["take"] for e in a]
+        drop = ("recording", "take", "performance")
+        assert [{k: v for k, v in e.items() if k not in drop} for e in a] == [
+            {k: v for k, v in e.items() if k not in drop} for e in b
+        ]
+        for ea, eb in zip(a, b):
+            if ea["take"].startswith("ARMS_RAISE_V_SHAPE"):
+                assert {ea["take"], eb["take"]} == {"ARMS_RAISE_V_SHAPE-1.bvh", "ARMS_RAISE_V_SHAPE-2.bvh"}
+            else:
+                assert eb["take"] == ea["take"]
+        ma, mb = bvh.read(other / f"Motion/{first}.bvh"), bvh.read(other / f"Motion/{second}.bvh")
+        assert ma.n_frames == mb.n_frames and not np.allclose(ma.values, mb.values)
+        steps = _rotation_steps(mb).max(axis=1)
+        assert steps.max() <= 3 * np.percentile(_rotation_steps(ma).max(axis=1), 99.9)  # no jump where takes meet
+
+
 def test_refuses_to_overwrite(small, seg_root):
     out, _ = small
     with pytest.raises(FileExistsError, match="overwrite"):
@@ -487,3 +549,5 @@ def test_build_settings_checks_the_recording_length_the_voice_plan_and_the_worke
         seg._build_settings("a", "b", 0, 0.0, 2, 1, 1, False, tts.TEST_VOICE, None, "take")
     with pytest.raises(ValueError, match="voices_by must be one of take, label"):
         seg._build_settings("a", "b", 0, 30.0, 2, 1, 1, False, tts.TEST_VOICE, None, "voice")
+    with pytest.raises(ValueError, match="takes_per_speech must be a whole number >= 1"):
+        seg._build_settings("a", "b", 0, 30.0, 2, 1, 1, False, tts.TEST_VOICE, None, "take", 0)

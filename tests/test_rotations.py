@@ -201,3 +201,17 @@ def test_numpy_gram_schmidt_is_the_vector_formula_bit_for_bit():
     assert got.shape == (50, 7, 3, 3) and got.dtype == np.float64
     assert np.array_equal(got, want)
     assert np.array_equal(R.sixd_to_matrix(d6[3, 2]), want[3, 2])  # one 6D vector
+
+
+def test_slerp_of_pairs_goes_each_pair_s_way():
+    """slerp on (n, 3, 3) pairs: each row the rotation w of the way along its own pair's shorter
+    arc, the same as slerp of that one pair."""
+    from scipy.spatial.transform import Rotation
+
+    a = Rotation.random(5, random_state=1).as_matrix()
+    b = Rotation.random(5, random_state=2).as_matrix()
+    w = np.linspace(0, 1, 5)
+    got = R.slerp(a, b, w)
+    for k in range(5):
+        assert np.allclose(got[k], R.slerp(a[k], b[k], w[k : k + 1])[0], atol=1e-12)
+    assert np.allclose(got[0], a[0]) and np.allclose(got[-1], b[-1])

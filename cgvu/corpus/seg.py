@@ -55,6 +55,14 @@ the voices are drawn per label instead: in each pass every train take of a label
 in the same voice, so one speech comes with all of the label's performances (validation and test
 unchanged, byte for byte).
 
+**Takes per speech.** With ``takes_per_speech`` P > 1 every train recording is rendered P times:
+render k (k = 0 .. P-1) puts on each segment the train take k places after the segment's own in its
+label's sorted train takes (cycling; a label with one train take keeps it), time-warped onto the
+segment by :func:`warp_take`, so its active part lies where the own take's did. The audio and the
+word timings of every render are the first render's, byte for byte: one speech then comes with P
+performances (as many as the label has), and nothing in the speech tells them apart. The renders
+of a recording follow each other among the train recordings; validation and test do not change.
+
 **Timing of speech in a segment.** The gesture's active part comes from motion energy: the speed of
 both wrists (``LeftWrist``, ``RightWrist``, global positions, cm/s), the larger of the two per frame,
 smoothed by a centred moving average of :data:`ENERGY_SMOOTH_S`; active frames are those at or
@@ -94,7 +102,7 @@ import time
 import warnings
 import zlib
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -426,6 +434,8 @@ class Segment:
     pad_before: int = 0  # frames holding the take's first frame
     pad_after: int = 0
     speech_offset_s: float = 0.0  # speech start within the segment
+    performer: Take | None = None  # another take of the label warped onto the segment (takes_per_speech)
+    performance: int = 0  # the render of the recording this segment is in (0: its own take)
 
     @property
     def n_frames(self) -> int:
@@ -450,6 +460,9 @@ def place_speech(n_take_frames: int, active: tuple[int, int], speech_s: float) -
 
 
 def _segment_values(seg: Segment) -> np.ndarray:
+    if seg.performer is not None:
+        a0 = seg.pad_before + seg.take.active[0]
+        return warp_take(seg.performer, seg.n_frames, (a0, seg.pad_before + seg.take.active[1]))
     v = seg.take.motion.values
     return np.concatenate([np.repeat(v[:1], seg.pad_before, 0), v, np.repeat(v[-1:], seg.pad_after, 0)])
 
@@ -488,6 +501,36 @@ def transition(prev: np.ndarray, nxt: np.ndarray, n: int, sk: bvh.Skeleton) -> n
         m1 = rotations.euler_to_matrix(np.deg2rad(nxt[cols]), order)
         ang = np.rad2deg(rotations.matrix_to_euler(rotations.slerp(m0, m1, w), order))
         out[:, cols] = np.unwrap(np.concatenate([prev[None, cols], ang]), period=360.0, axis=0)[1:]
+    return out
+
+
+def warp_take(take: Take, n_frames: int, active: tuple[int, int]) -> np.ndarray:
+    """Channel values (``n_frames``, C) of ``take`` played over ``n_frames`` frames with its active
+    part on frames ``active`` (first, last): time warped piecewise linearly (the rest before the
+    active part, the active part, the rest after it each stretched on its own), each new frame a
+    quaternion slerp between the take's two nearest frames (positions interpolated linearly).
+    Euler angles are unwrapped along time, starting at the take's own range."""
+    v = take.motion.values
+    m = len(v)
+    (a0, a1), (b0, b1) = active, take.active
+    if a1 <= a0 or b1 <= b0 or m < 2:
+        xs, ys = [0, n_frames - 1], [0, m - 1]  # no active part to align: stretch the whole take
+    else:
+        xs, ys = [a0, a1], [b0, b1]
+        if a0 > 0:
+            xs, ys = [0] + xs, [0] + ys
+        if a1 < n_frames - 1:
+            xs, ys = xs + [n_frames - 1], ys + [m - 1]
+    src = np.interp(np.arange(n_frames), xs, ys) if n_frames > 1 else np.zeros(1)
+    i0 = np.minimum(np.floor(src).astype(int), m - 2) if m >= 2 else np.zeros(n_frames, int)
+    i1 = np.minimum(i0 + 1, m - 1)
+    w = src - i0
+    out = v[i0] + w[:, None] * (v[i1] - v[i0])  # positions (and a placeholder for rotations)
+    for _, cols, order in _rotation_channels(take.motion.skeleton):
+        mats = rotations.euler_to_matrix(np.deg2rad(v[:, cols]), order)  # (m, 3, 3)
+        ang = np.rad2deg(rotations.matrix_to_euler(rotations.slerp(mats[i0], mats[i1], w), order))
+        ang = np.unwrap(ang, period=360.0, axis=0)
+        out[:, cols] = ang + 360.0 * np.round((v[i0[0], cols] - ang[0]) / 360.0)
     return out
 
 
@@ -633,6 +676,7 @@ class _BuildSettings:
     test_voice: tts.Voice | tts.NeuralVoice
     val_voice: tts.Voice | tts.NeuralVoice | None
     voices_by: str
+    takes_per_speech: int = 1
 
 
 def build_seg_corpus(
@@ -650,6 +694,7 @@ def build_seg_corpus(
     val_voice: tts.Voice | tts.NeuralVoice | None = None,
     val_passes: int = 1,
     voices_by: str = "take",
+    takes_per_speech: int = 1,
 ) -> dict:
     """Build the SeG speech + motion corpus into ``out_dir`` (GENEA 2020 layout) and return the report.
 
@@ -663,6 +708,8 @@ def build_seg_corpus(
     voices_by:    "take" (each train take draws its voices) or "label" (a label's train takes share
                   them: one clip for all its takes in a pass; :data:`VOICES_BY`); validation and
                   test do not change
+    takes_per_speech: renders of every train recording, each with the label's next train take
+                  warped onto each segment (module docstring: takes per speech); 1: each take its own
     workers:      processes for TTS + alignment (default min(2, CPUs)); results do not depend on it.
                   Workers are spawned: a script calling this needs ``if __name__ == "__main__":``
 
@@ -675,7 +722,18 @@ def build_seg_corpus(
     """
     t0 = time.time()
     s = _build_settings(
-        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice, voices_by
+        seg_dir,
+        out_dir,
+        seed,
+        recording_s,
+        train_passes,
+        val_passes,
+        workers,
+        progress,
+        test_voice,
+        val_voice,
+        voices_by,
+        takes_per_speech,
     )
     names, mapping, unmapped = _read_takes(s.seg_dir, takes)
     splits = split_takes(mapping)
@@ -695,6 +753,7 @@ def build_seg_corpus(
         jobs = sorted({(mapping[take].sentence, v) for _, take, _, v in plan}, key=lambda j: (j[0], _voice_key(j[1])))
         results = dict(zip(jobs, _run_speech_jobs(jobs, s.workers, progress)))
         recordings = _plan_recordings(_segments_by_pass(plan, mapping, loaded, results), seed, recording_s)
+        recordings = _other_performances(recordings, takes_per_speech)
         manifest, max_mismatch = _write_recordings(tmp, recordings, sk0, progress)
         split_stems = {sp: [r.stem for r in recordings if r.split == sp] for sp in SPLIT_NAMES}
         atomic_write_text(tmp / "splits.json", json.dumps(split_stems, indent=1))
@@ -716,7 +775,18 @@ def build_seg_corpus(
 
 
 def _build_settings(
-    seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, test_voice, val_voice, voices_by
+    seg_dir,
+    out_dir,
+    seed,
+    recording_s,
+    train_passes,
+    val_passes,
+    workers,
+    progress,
+    test_voice,
+    val_voice,
+    voices_by,
+    takes_per_speech=1,
 ) -> _BuildSettings:
     """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
     seg_dir, out_dir = Path(seg_dir), Path(out_dir)
@@ -724,6 +794,8 @@ def _build_settings(
         raise InputError(f"recording_s must be positive, got {recording_s}")
     if voices_by not in VOICES_BY:
         raise InputError(f"voices_by must be one of {', '.join(VOICES_BY)}, got {voices_by!r}")
+    if not isinstance(takes_per_speech, int) or takes_per_speech < 1:
+        raise InputError(f"takes_per_speech must be a whole number >= 1, got {takes_per_speech!r}")
     n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     if n_workers > 1 and multiprocessing.parent_process() is not None:
         # a spawned worker re-runs an unguarded main script: fail at once instead of building again
@@ -732,7 +804,18 @@ def _build_settings(
             "under `if __name__ == '__main__':` in scripts, or pass workers=1"
         )
     return _BuildSettings(
-        seg_dir, out_dir, seed, recording_s, train_passes, val_passes, n_workers, progress, test_voice, val_voice, voices_by
+        seg_dir,
+        out_dir,
+        seed,
+        recording_s,
+        train_passes,
+        val_passes,
+        n_workers,
+        progress,
+        test_voice,
+        val_voice,
+        voices_by,
+        takes_per_speech,
     )
 
 
@@ -812,8 +895,13 @@ def _plan_recordings(per_split: dict[str, list[list[Segment]]], seed: int, recor
         pauses[0] = 0.0
         for g in chunk_recordings(ordered, list(pauses), recording_s):
             recordings.append(RecordingPlan("", split, [ordered[i] for i in g], [0.0] + [float(pauses[i]) for i in g[1:]]))
-    n_rec = 0
-    n_test = 0
+    _name_recordings(recordings)
+    return recordings
+
+
+def _name_recordings(recordings: list[RecordingPlan]) -> None:
+    """Stems in list order: ``TestSeq<k>`` for the test split, ``Recording_<k>`` for the others."""
+    n_rec = n_test = 0
     for rec in recordings:
         if rec.split == "test":
             n_test += 1
@@ -821,7 +909,32 @@ def _plan_recordings(per_split: dict[str, list[list[Segment]]], seed: int, recor
         else:
             n_rec += 1
             rec.stem = f"Recording_{n_rec:03d}"
-    return recordings
+
+
+def _other_performances(recordings: list[RecordingPlan], takes_per_speech: int) -> list[RecordingPlan]:
+    """The recordings with each train recording followed by its ``takes_per_speech - 1`` other
+    renders (module docstring: takes per speech), renamed; the other splits' unchanged."""
+    if takes_per_speech == 1:
+        return recordings
+    by_label: dict[str, list[Take]] = {}
+    for sg in {sg.take.name: sg for r in recordings if r.split == "train" for sg in r.segments}.values():
+        by_label.setdefault(sg.take.row.key, []).append(sg.take)
+    for takes in by_label.values():
+        takes.sort(key=lambda t: (t.variant, t.name))
+    out = []
+    for rec in recordings:
+        out.append(rec)
+        if rec.split != "train":
+            continue
+        for k in range(1, takes_per_speech):
+            segs = []
+            for sg in rec.segments:
+                takes = by_label[sg.take.row.key]
+                other = takes[([t.name for t in takes].index(sg.take.name) + k) % len(takes)]
+                segs.append(replace(sg, performer=None if other is sg.take else other, performance=k))
+            out.append(RecordingPlan("", "train", segs, list(rec.pauses_s)))
+    _name_recordings(out)
+    return out
 
 
 def _write_recordings(tmp: Path, recordings: list[RecordingPlan], sk0: bvh.Skeleton, progress: bool) -> tuple[list[dict], float]:
@@ -859,14 +972,16 @@ def _manifest_entries(rec: RecordingPlan) -> list[dict]:
                 "end_s": round((f0 + seg.n_frames) / SEG_FPS, 4),
                 "speech_start_s": sp0,
                 "speech_end_s": round(sp0 + seg.speech_s, 4),
-                "take": seg.take.name,
+                "take": (seg.performer or seg.take).name,  # the performance in the motion
+                "speech_take": seg.take.name,  # the take the speech was laid out on (takes per speech)
+                "performance": seg.performance,
                 "label": seg.take.row.label,
                 "sheet_row": seg.take.row.row,
                 "semantic_index": seg.take.row.index,
                 "sentence": seg.take.row.sentence,
                 **_voice_dict(seg.voice, "voice"),
                 "alignment": seg.alignment,
-                "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),
+                "active_start_s": round(t_take + seg.take.active[0] / SEG_FPS, 4),  # a performer's lies there too
                 "active_end_s": round(t_take + (seg.take.active[1] + 1) / SEG_FPS, 4),
                 "pad_before": seg.pad_before,
                 "pad_after": seg.pad_after,
@@ -886,6 +1001,7 @@ def _report_inputs(s: _BuildSettings, names: list[str], mapping: dict[str, Sheet
         "train_passes": s.train_passes,
         "val_passes": s.val_passes,
         "voices_by": s.voices_by,
+        "takes_per_speech": s.takes_per_speech,
         "takes_found": len(names),
         "takes_mapped": len(mapping),
         "unmapped_takes": unmapped,
@@ -930,6 +1046,24 @@ def _report_outcome(
         "val_voice": None if s.val_voice is None else _voice_dict(s.val_voice),
         "sentences_longer_than_take": sum(1 for sg in all_segs if sg.pad_before + sg.pad_after),
         "held_frames_s": round(sum(sg.pad_before + sg.pad_after for sg in all_segs) / SEG_FPS, 2),
+        **_warp_extent(all_segs),
+    }
+
+
+def _warp_extent(segs: list[Segment]) -> dict:
+    """How far :func:`warp_take` stretched the performers' active parts (their length over the
+    own take's: > 1 played faster); empty without performers."""
+    r = [
+        (sg.performer.active[1] - sg.performer.active[0]) / max(1, sg.take.active[1] - sg.take.active[0])
+        for sg in segs
+        if sg.performer is not None
+    ]
+    if not r:
+        return {}
+    return {
+        "performers": len(r),
+        "performer_speed_median": round(float(np.median(r)), 3),
+        "performer_speed_range": [round(float(np.min(r)), 3), round(float(np.max(r)), 3)],
     }
 
 

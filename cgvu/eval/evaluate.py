@@ -299,8 +299,8 @@ def _take_rows(manifest: list[dict], clips: dict[str, np.ndarray]) -> list[tuple
     for m in manifest:
         stem, label = m["recording"], str(m["label"])
         take = str(m["take"]) if m.get("take") is not None else f"{stem}@{m['start_s']}"
-        if stem not in clips or (label, take) in seen:
-            continue
+        if stem not in clips or (label, take) in seen or m.get("speech_take", take) != take:
+            continue  # (the last: another take warped onto this one's speech, takes_per_speech: not natural)
         start = float(m["start_s"]) + int(m.get("pad_before", 0)) / SEG_FPS
         end = float(m["end_s"]) - int(m.get("pad_after", 0)) / SEG_FPS
         a, b = timeline.frame_span(start, end)
@@ -316,7 +316,9 @@ def natural_takes(manifest: list[dict], clips: dict[str, np.ndarray]) -> dict[st
     """Every natural take of each label, once: label -> [(T, K, 3)], from the recordings in ``clips``.
 
     A manifest row with a ``take`` (SeG-built corpora: the take's file name; a training take appears
-    once per pass) counts once per (label, take), its first row; a row without one is its own take.
+    once per pass) counts once per (label, take), its first row; a row without one is its own take;
+    a row whose ``speech_take`` is another take (warped onto that take's speech, takes_per_speech) is
+    not a natural take and is left out.
     The take's frames are the segment without the frames held before and after it (``pad_before``,
     ``pad_after``, counted at the corpus motion's 60 fps): the performance itself, not the hold that
     makes room for a longer sentence. Takes shorter than CLF_MIN_FRAMES frames are dropped."""

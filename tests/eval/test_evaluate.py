@@ -342,7 +342,9 @@ def test_natural_takes_count_each_take_once_without_held_frames(tmp_path):
         {"recording": "gone", "start_s": 0.0, "end_s": 1.0, "label": "x", "take": "A-3"},  # not in the clips
         {"recording": "r", "start_s": 0.0, "end_s": 3 / 20, "label": "y", "take": "B-1"},  # too short
     ]
-    takes = E.natural_takes(manifest, {"r": clip})
+    # a take warped onto another take's speech (takes_per_speech) is not a natural take: left out
+    warped = {"recording": "r", "start_s": 0.0, "end_s": 2.0, "label": "x", "take": "A-2", "speech_take": "A-1"}
+    takes = E.natural_takes([warped] + manifest, {"r": clip})
     assert list(takes) == ["x"] and [len(t) for t in takes["x"]] == [20, 15]
     assert takes["x"][0].max() == 1.0  # the held frames are not part of the take
     per_label, path, cached = E.take_reference(takes, tmp_path)
