@@ -721,32 +721,11 @@ def build_seg_corpus(
     recording), pad_before / pad_after (held frames), pause_before_s.
     """
     t0 = time.time()
-    s = _build_settings(
-        seg_dir,
-        out_dir,
-        seed,
-        recording_s,
-        train_passes,
-        val_passes,
-        workers,
-        progress,
-        test_voice,
-        val_voice,
-        voices_by,
-        takes_per_speech,
-    )
+    speech = (test_voice, val_voice, voices_by, takes_per_speech)
+    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, *speech)
     names, mapping, unmapped = _read_takes(s.seg_dir, takes)
     splits = split_takes(mapping)
-    plan = plan_voices(
-        splits,
-        tuple(tts.TRAIN_VOICES),
-        test_voice,
-        seed=seed,
-        train_passes=train_passes,
-        val_voice=val_voice,
-        val_passes=val_passes,
-        labels={t: r.key for t, r in mapping.items()} if voices_by == "label" else None,
-    )
+    plan = _voice_plan(s, splits, mapping)
     tmp = _prepare_out(s.out_dir, overwrite)
     try:
         loaded, sk0, max_offset_diff = _load_takes(s.seg_dir, mapping, progress)
@@ -816,6 +795,20 @@ def _build_settings(
         val_voice,
         voices_by,
         takes_per_speech,
+    )
+
+
+def _voice_plan(s: _BuildSettings, splits: dict[str, list[str]], mapping: dict[str, SheetRow]) -> list:
+    """:func:`plan_voices` with the build's settings (the train voices drawn per label or per take)."""
+    return plan_voices(
+        splits,
+        tuple(tts.TRAIN_VOICES),
+        s.test_voice,
+        seed=s.seed,
+        train_passes=s.train_passes,
+        val_voice=s.val_voice,
+        val_passes=s.val_passes,
+        labels={t: r.key for t, r in mapping.items()} if s.voices_by == "label" else None,
     )
 
 
