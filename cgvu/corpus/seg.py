@@ -716,13 +716,14 @@ def build_seg_corpus(
     The corpus is built in a hidden sibling folder and renamed onto ``out_dir`` at the end, so a
     failure leaves no half-built corpus. ``manifest.json`` has one entry per segment: recording stem,
     split, pass, start_s / end_s (segment in the recording), speech_start_s / speech_end_s, take file
-    name, label, sheet row, semantic index, sentence, voice name / rate_wpm / pitch, alignment
+    name (the motion's), speech_take (the take the speech was laid out on), performance (the
+    render), label, sheet row, semantic index, sentence, voice name / rate_wpm / pitch, alignment
     ("aligned" | "estimated"), active_start_s / active_end_s (the gesture's active part in the
     recording), pad_before / pad_after (held frames), pause_before_s.
     """
     t0 = time.time()
-    speech = (test_voice, val_voice, voices_by, takes_per_speech)
-    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, *speech)
+    speech_opts = (test_voice, val_voice, voices_by, takes_per_speech)
+    s = _build_settings(seg_dir, out_dir, seed, recording_s, train_passes, val_passes, workers, progress, *speech_opts)
     names, mapping, unmapped = _read_takes(s.seg_dir, takes)
     splits = split_takes(mapping)
     plan = _voice_plan(s, splits, mapping)
