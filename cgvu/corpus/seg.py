@@ -671,7 +671,7 @@ class _BuildSettings:
     recording_s: float
     train_passes: int
     val_passes: int
-    workers: int
+    workers: int | None  # None: resolved by _build_settings
     progress: bool
     test_voice: tts.Voice | tts.NeuralVoice
     val_voice: tts.Voice | tts.NeuralVoice | None
@@ -754,49 +754,24 @@ def build_seg_corpus(
     return report
 
 
-def _build_settings(
-    seg_dir,
-    out_dir,
-    seed,
-    recording_s,
-    train_passes,
-    val_passes,
-    workers,
-    progress,
-    test_voice,
-    val_voice,
-    voices_by,
-    takes_per_speech=1,
-) -> _BuildSettings:
-    """Check the arguments (ValueError, RuntimeError inside a spawned worker) and resolve the worker count."""
-    seg_dir, out_dir = Path(seg_dir), Path(out_dir)
-    if recording_s <= 0:
-        raise InputError(f"recording_s must be positive, got {recording_s}")
-    if voices_by not in VOICES_BY:
-        raise InputError(f"voices_by must be one of {', '.join(VOICES_BY)}, got {voices_by!r}")
-    if not isinstance(takes_per_speech, int) or takes_per_speech < 1:
-        raise InputError(f"takes_per_speech must be a whole number >= 1, got {takes_per_speech!r}")
-    n_workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+def _build_settings(*fields) -> _BuildSettings:
+    """A :class:`_BuildSettings` from its fields in order, checked (ValueError, RuntimeError inside a
+    spawned worker), the paths made Paths and the worker count resolved."""
+    s = _BuildSettings(*fields)
+    if s.recording_s <= 0:
+        raise InputError(f"recording_s must be positive, got {s.recording_s}")
+    if s.voices_by not in VOICES_BY:
+        raise InputError(f"voices_by must be one of {', '.join(VOICES_BY)}, got {s.voices_by!r}")
+    if not isinstance(s.takes_per_speech, int) or s.takes_per_speech < 1:
+        raise InputError(f"takes_per_speech must be a whole number >= 1, got {s.takes_per_speech!r}")
+    n_workers = s.workers if s.workers is not None else min(2, os.cpu_count() or 1)
     if n_workers > 1 and multiprocessing.parent_process() is not None:
         # a spawned worker re-runs an unguarded main script: fail at once instead of building again
         raise RuntimeError(
             "build_seg_corpus with workers > 1 was called inside a worker process; call it "
             "under `if __name__ == '__main__':` in scripts, or pass workers=1"
         )
-    return _BuildSettings(
-        seg_dir,
-        out_dir,
-        seed,
-        recording_s,
-        train_passes,
-        val_passes,
-        n_workers,
-        progress,
-        test_voice,
-        val_voice,
-        voices_by,
-        takes_per_speech,
-    )
+    return replace(s, seg_dir=Path(s.seg_dir), out_dir=Path(s.out_dir), workers=n_workers)
 
 
 def _voice_plan(s: _BuildSettings, splits: dict[str, list[str]], mapping: dict[str, SheetRow]) -> list:
@@ -911,10 +886,11 @@ def _other_performances(recordings: list[RecordingPlan], takes_per_speech: int) 
     if takes_per_speech == 1:
         return recordings
     by_label: dict[str, list[Take]] = {}
-    for sg in {sg.take.name: sg for r in recordings if r.split == "train" for sg in r.segments}.values():
-        by_label.setdefault(sg.take.row.key, []).append(sg.take)
+    for take in {sg.take.name: sg.take for r in recordings if r.split == "train" for sg in r.segments}.values():
+        by_label.setdefault(take.row.key, []).append(take)
     for takes in by_label.values():
         takes.sort(key=lambda t: (t.variant, t.name))
+    place = {t.name: i for takes in by_label.values() for i, t in enumerate(takes)}  # a take's place in its label's
     out = []
     for rec in recordings:
         out.append(rec)
@@ -924,7 +900,7 @@ def _other_performances(recordings: list[RecordingPlan], takes_per_speech: int) 
             segs = []
             for sg in rec.segments:
                 takes = by_label[sg.take.row.key]
-                other = takes[([t.name for t in takes].index(sg.take.name) + k) % len(takes)]
+                other = takes[(place[sg.take.name] + k) % len(takes)]
                 segs.append(replace(sg, performer=None if other is sg.take else other, performance=k))
             out.append(RecordingPlan("", "train", segs, list(rec.pauses_s)))
     _name_recordings(out)
